@@ -32,6 +32,20 @@ cdef struct Body:
     double rmin         # smallest half-axis (scale of the deep-overlap test)
     double k1           # support exponents e1 / (2 - e1), e2 / (2 - e2) (PSE kernel)
     double k2
+    double rin          # radius of a ball about pos inside the body (Euclidean depth certificates)
+
+# Warm-start information of one persistent contact (contact_bodies_warm), supplied by a caller that bounds how far
+# every point of each body has moved since the last evaluation.
+cdef struct WarmInfo:
+    int known_overlap   # in: the caller has proved that the bodies intersect (an earlier certificate whose depth
+                        #     exceeds the motion since); the converged LM answer is then accepted without the
+                        #     radial-distance certification, provided its depth f <= f_max
+    double f_max        # in: previous depth + motion bound since (the depth along the warm normal cannot grow more)
+    int skip_global     # in: skip the deep-overlap seed search (the warm normal is the result of a recent one)
+    double eta          # out: lower bound of the Euclidean depth of a contact point strictly inside the other body
+                        #      (a certificate that survives any motion smaller than eta; 0 when none was computed)
+    int global_done     # out: 1 when the deep-overlap seed search ran
+    int reused          # out: 1 when known_overlap replaced the certification
 
 cdef void default_tolerances(ContactTol* tol) noexcept nogil
 
@@ -40,6 +54,10 @@ cdef void init_body(Body* b, const double* shape, const double* pos, const doubl
 # contact_pse_pse on two prepared bodies (not both spheres): same algorithm, same results.
 cdef int contact_bodies(const Body* a, const Body* b, double* normal_cache, int have_cache,
                         const ContactTol* tol, ContactResult* out) noexcept nogil
+
+# contact_bodies with warm-start information (w may be NULL: same as contact_bodies).
+cdef int contact_bodies_warm(const Body* a, const Body* b, double* normal_cache, int have_cache,
+                             const ContactTol* tol, WarmInfo* w, ContactResult* out) noexcept nogil
 
 # Support function h(u) of a prepared body (one support point, u world, non-zero).
 cdef double body_h(const Body* b, const double* u) noexcept nogil

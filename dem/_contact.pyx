@@ -79,8 +79,10 @@ cdef struct SupInfo:
 
 
 cdef struct Pair:
-    Body a
-    Body b
+    const Body* a       # the two bodies (not copied: the engine's posed bodies are shared by all pairs)
+    const Body* b
+    Body ta             # storage for bodies owned by the pair (one-off kernels) and the eroded copies of GJK
+    Body tb
     SupInfo ia          # last support evaluation of A (direction c)
     SupInfo ib          # last support evaluation of B (direction -c)
     int calls
@@ -197,6 +199,41 @@ cdef void init_body(Body* b, const double* shape, const double* pos, const doubl
     b.rmin = fmin(fmin(fmin(shape[0], shape[1]), fmin(shape[2], shape[3])), fmin(shape[4], shape[5]))
     b.k1 = shape[6] / (2.0 - shape[6])
     b.k2 = shape[7] / (2.0 - shape[7])
+    b.rin = _inscribed_radius(shape, b.kind)
+
+
+cdef inline double _inscribed_radius(const double* shape, int kind) noexcept nogil:
+    """Radius of a ball about the geometric centre inside the body. eps1, eps2 <= 1: the body contains its octant
+    ellipsoids, so the smallest half-axis; otherwise (eps up to 2, convex) it contains the octahedron spanned by
+    its six axis points, whose inscribed radius is min over octants of (sum 1/r_i^2)^(-1/2)."""
+    cdef double a, b, c
+    if kind == K_SPHERE:
+        return shape[0]
+    a = fmin(shape[0], shape[1])
+    b = fmin(shape[2], shape[3])
+    c = fmin(shape[4], shape[5])
+    if shape[6] <= 1.0 and shape[7] <= 1.0:
+        return fmin(a, fmin(b, c))
+    return 1.0 / sqrt(1.0 / (a * a) + 1.0 / (b * b) + 1.0 / (c * c))
+
+
+cdef inline double _depth_bound(const Body* b, const double* p, double r) noexcept nogil:
+    """Lower bound of the Euclidean distance from a point p strictly inside body b (radial distance r < 0) to the
+    boundary: with s = |p - centre| and rho = s - r the surface radius along the ray, b contains the ball of radius
+    rin about the centre and the surface point q = p rho / s, hence (convexity) the ball of radius (1 - s/rho) rin
+    about p. A relative margin of 1e-9 covers the rounding of r."""
+    cdef double d[3]
+    cdef double s, rho
+    if not (r < 0.0) or b.kind == K_TRIANGLE:
+        return 0.0
+    d[0] = p[0] - b.pos[0]
+    d[1] = p[1] - b.pos[1]
+    d[2] = p[2] - b.pos[2]
+    s = _norm(d)
+    rho = s - r
+    if not (rho > 0.0):
+        return 0.0
+    return (-r / rho) * b.rin * (1.0 - 1e-9)
 
 
 cdef void _init_triangle(Body* b, const double* tri) noexcept nogil:
@@ -219,6 +256,7 @@ cdef void _init_triangle(Body* b, const double* tri) noexcept nogil:
     b.rmin = INFINITY
     b.k1 = 0.0
     b.k2 = 0.0
+    b.rin = 0.0
 
 
 cdef inline void _ellipsoid_support_local(const double* s, const double* n, double* out) noexcept nogil:
@@ -427,8 +465,8 @@ cdef inline double _mink(Pair* P, const double* c, double* d, double* pa, double
     nc[0] = -c[0]
     nc[1] = -c[1]
     nc[2] = -c[2]
-    _body_support(&P.a, c, pa, &P.ia)
-    _body_support(&P.b, nc, pb, &P.ib)
+    _body_support(P.a, c, pa, &P.ia)
+    _body_support(P.b, nc, pb, &P.ib)
     d[0] = pa[0] - pb[0]
     d[1] = pa[1] - pb[1]
     d[2] = pa[2] - pb[2]
@@ -486,8 +524,8 @@ cdef inline void _jac_dir(const Pair* P, const double* w, double* out) noexcept 
     out[0] = 0.0
     out[1] = 0.0
     out[2] = 0.0
-    _jac_add(&P.a, &P.ia, w, out)
-    _jac_add(&P.b, &P.ib, w, out)
+    _jac_add(P.a, &P.ia, w, out)
+    _jac_add(P.b, &P.ib, w, out)
 
 
 # --------------------------------------------------------------------------- Levenberg-Marquardt (paper 5.2)
@@ -870,18 +908,25 @@ cdef inline void _fill(ContactResult* out, double overlap, const double* c, cons
     out.method = method
 
 
-cdef inline int _certified(const Pair* P, const double* pa, const double* pb) noexcept nogil:
-    # a support point of one body strictly inside the other proves that the bodies overlap
+cdef inline int _certified(const Pair* P, const double* pa, const double* pb, WarmInfo* w) noexcept nogil:
+    # a support point of one body strictly inside the other proves that the bodies overlap (w: its depth bound)
     cdef double tiny = 1e-12 * (P.scale + fmax(_norm(pa), _norm(pb)))
-    if _body_radial(&P.b, pa) < -tiny:
+    cdef double r = _body_radial(P.b, pa)
+    if r < -tiny:
+        if w != NULL:
+            w.eta = _depth_bound(P.b, pa, r)
         return 1
-    if P.a.kind != K_TRIANGLE and _body_radial(&P.a, pb) < -tiny:
-        return 1
+    if P.a.kind != K_TRIANGLE:
+        r = _body_radial(P.a, pb)
+        if r < -tiny:
+            if w != NULL:
+                w.eta = _depth_bound(P.a, pb, r)
+            return 1
     return 0
 
 
 cdef int _accept(Pair* P, const double* c, const double* d, const double* pa, const double* pb, double f,
-                 const ContactTol* tol) noexcept nogil:
+                 const ContactTol* tol, WarmInfo* w) noexcept nogil:
     """Acceptance check of a candidate contact: positive and collinear (or laterally consistent within e_c), each
     contact point inside or within e_c times the mean radius of the other body, and the overlap certified (one
     contact point strictly inside the other body, or exact GJK finds a simplex of support points enclosing the
@@ -892,12 +937,16 @@ cdef int _accept(Pair* P, const double* c, const double* d, const double* pa, co
         return 0
     if not _collinear(P, d, f, tol.e_l, tol.e_c):
         return 0
-    rb = _body_radial(&P.b, pa)
-    ra = _body_radial(&P.a, pb) if P.a.kind != K_TRIANGLE else INFINITY
+    rb = _body_radial(P.b, pa)
+    ra = _body_radial(P.a, pb) if P.a.kind != K_TRIANGLE else INFINITY
     tiny = 1e-12 * (P.scale + fmax(_norm(pa), _norm(pb)))
     # (the same test as _certified, on the radial distances already computed)
     if rb <= tol.e_c * P.b.rmean and (P.a.kind == K_TRIANGLE or ra <= tol.e_c * P.a.rmean) and \
             (rb < -tiny or ra < -tiny):
+        if w != NULL:
+            # certificate for the next evaluations: the deeper of the two interior points
+            w.eta = fmax(_depth_bound(P.b, pa, rb) if rb < -tiny else 0.0,
+                         _depth_bound(P.a, pb, ra) if ra < -tiny else 0.0)
         return 1
     _copy3(c, cg)
     return 1 if _gjk(P, cg, tol.gjk_max_iter, 1e-12, &lower) == GJK_INTERSECT else 0
@@ -912,10 +961,10 @@ cdef void _face_points(const Pair* P, const double* c, double f, double* pa, dou
     cdef int k
     if t2 <= (1e-6 * P.scale) ** 2:
         return
-    if P.a.kind != K_TRIANGLE and _body_radial(&P.a, pb) < -tiny:
+    if P.a.kind != K_TRIANGLE and _body_radial(P.a, pb) < -tiny:
         for k in range(3):
             pa[k] = pb[k] + f * c[k]
-    elif _body_radial(&P.b, pa) < -tiny:
+    elif _body_radial(P.b, pa) < -tiny:
         for k in range(3):
             pb[k] = pa[k] - f * c[k]
 
@@ -933,7 +982,7 @@ cdef int _seed_dirs(const Pair* P, const double* lead, int n_lead, double* seeds
         _copy3(&lead[3 * i], &seeds[3 * ns])
         ns += 1
     for i in range(2):
-        b = &P.a if i == 0 else &P.b
+        b = P.a if i == 0 else P.b
         if b.kind == K_TRIANGLE or b.kind == K_SPHERE:
             continue
         for k in range(3):
@@ -993,14 +1042,16 @@ cdef double _seed_search(Pair* P, double* seeds, int ns, int n_desc, double f_ca
 
 
 cdef int _finish_contact(Pair* P, double* c, double* d, double* pa, double* pb, double f, const double* c_centre,
-                         int method, int force, ContactResult* out) noexcept nogil:
+                         int method, int force, ContactResult* out, WarmInfo* w) noexcept nogil:
     """Report a certified contact of depth f. Deep overlaps (f above DEEP_FRAC times the smaller inscribed
     half-axis) may sit in a worse local minimum of f: f is evaluated at the global seeds (centre direction,
     principal axes and diagonals of both bodies) and the descent runs from the (at most two) best seeds that are
     already below the current f; a lower result replaces the answer (method "global" when it is lower by more
     than 1e-6 relative). force != 0 runs the search whatever the depth (answers of the descent stage, which starts
     from wherever LM stalled). The pair is
-    certified intersecting, so every f(c) is >= the true depth > 0: the sign cannot change."""
+    certified intersecting, so every f(c) is >= the true depth > 0: the sign cannot change. With w.skip_global the
+    caller vouches that the warm normal came from a recent search (the depth of the tracked minimum and of any other
+    can each have moved by at most the motion since), and the search is skipped."""
     cdef double seeds[3 * MAX_SEEDS]
     cdef double cb[3]
     cdef double db[3]
@@ -1008,7 +1059,9 @@ cdef int _finish_contact(Pair* P, double* c, double* d, double* pa, double* pb, 
     cdef double pbb[3]
     cdef double fb
     cdef int ns
-    if force or f > DEEP_FRAC * fmin(P.a.rmin, P.b.rmin):
+    if force or (f > DEEP_FRAC * fmin(P.a.rmin, P.b.rmin) and not (w != NULL and w.skip_global)):
+        if w != NULL:
+            w.global_done = 1
         ns = _seed_dirs(P, c_centre, 1, seeds)
         fb = _seed_search(P, seeds, ns, 3, f, cb, db, pab, pbb)
         if fb < f:
@@ -1059,7 +1112,7 @@ cdef int _robust(Pair* P, double* c, double* d, double* pa, double* pb, const do
     if fbest < 0.0:
         _fill(out, fbest, c, pa, pb, sep_method, P)
         return 0
-    if fbest > 0.0 and (status == GJK_INTERSECT or _certified(P, pa, pb)):
+    if fbest > 0.0 and (status == GJK_INTERSECT or _certified(P, pa, pb, NULL)):
         _face_points(P, c, fbest, pa, pb)
         _fill(out, fbest, c, pa, pb, contact_method, P)
         return 1
@@ -1167,16 +1220,21 @@ cdef double _facet_min(Pair* P, const double* nf, double* c, double* d, double* 
             _copy3(pbc, pb)
     # vertex contacts: minimise g_i alone (B reduced to the vertex), then evaluate f there
     for i in range(3):
-        if not (_body_radial(&P.a, &P.b.tri[3 * i]) < 0.0):
+        if not (_body_radial(P.a, &P.b.tri[3 * i]) < 0.0):
             continue
         Q = P[0]
         Q.calls = 0
         Q.iters = 0
+        # B reduced to the vertex: a degenerate triangle in Q's own storage
+        Q.tb = P.b[0]
         for q in range(3):
-            Q.b.tri[q] = P.b.tri[3 * i + q]
-            Q.b.tri[3 + q] = P.b.tri[3 * i + q]
-            Q.b.tri[6 + q] = P.b.tri[3 * i + q]
+            Q.tb.tri[q] = P.b.tri[3 * i + q]
+            Q.tb.tri[3 + q] = P.b.tri[3 * i + q]
+            Q.tb.tri[6 + q] = P.b.tri[3 * i + q]
             cc[q] = P.b.tri[3 * i + q] - P.a.pos[q]
+        Q.b = &Q.tb
+        if P.a == &P.ta:
+            Q.a = &Q.ta
         if not _normalize(cc):
             _copy3(n0, cc)
         fv = _mink(&Q, cc, dc, pac, pbc)
@@ -1248,8 +1306,10 @@ cdef int contact_pse_pse(const double* shape_a, const double* pos_a, const doubl
     cdef double pb[3]
     cdef double f, delta, lower, f2
     cdef int status, hit
-    init_body(&P.a, shape_a, pos_a, quat_a)
-    init_body(&P.b, shape_b, pos_b, quat_b)
+    init_body(&P.ta, shape_a, pos_a, quat_a)
+    init_body(&P.tb, shape_b, pos_b, quat_b)
+    P.a = &P.ta
+    P.b = &P.tb
     P.calls = 0
     P.iters = 0
     P.scale = P.a.rmean + P.b.rmean
@@ -1268,7 +1328,7 @@ cdef int contact_pse_pse(const double* shape_a, const double* pos_a, const doubl
             _copy3(c_centre, c)
     else:
         _copy3(c_centre, c)
-    hit = _pair_solve(&P, c, c_centre, tol, out)
+    hit = _pair_solve(&P, c, c_centre, tol, out, NULL)
     if normal_cache != NULL:
         _copy3(out.normal, normal_cache)
     return hit
@@ -1277,14 +1337,19 @@ cdef int contact_pse_pse(const double* shape_a, const double* pos_a, const doubl
 cdef int contact_bodies(const Body* a, const Body* b, double* normal_cache, int have_cache,
                         const ContactTol* tol, ContactResult* out) noexcept nogil:
     """contact_pse_pse on bodies prepared once per particle and step by init_body (not both spheres)."""
+    return contact_bodies_warm(a, b, normal_cache, have_cache, tol, NULL, out)
+
+
+cdef int contact_bodies_warm(const Body* a, const Body* b, double* normal_cache, int have_cache,
+                             const ContactTol* tol, WarmInfo* w, ContactResult* out) noexcept nogil:
+    """contact_bodies with the warm-start information ``w`` of a persistent contact (NULL: none). Outputs in w are
+    reset here."""
     cdef Pair P
     cdef double c[3]
     cdef double c_centre[3]
     cdef int hit
-    P.a = a[0]
-    P.b = b[0]
-    P.a.erode = 0.0
-    P.b.erode = 0.0
+    P.a = a
+    P.b = b
     P.calls = 0
     P.iters = 0
     P.scale = P.a.rmean + P.b.rmean
@@ -1298,7 +1363,11 @@ cdef int contact_bodies(const Body* a, const Body* b, double* normal_cache, int 
             _copy3(c_centre, c)
     else:
         _copy3(c_centre, c)
-    hit = _pair_solve(&P, c, c_centre, tol, out)
+    if w != NULL:
+        w.eta = 0.0
+        w.global_done = 0
+        w.reused = 0
+    hit = _pair_solve(&P, c, c_centre, tol, out, w)
     if normal_cache != NULL:
         _copy3(out.normal, normal_cache)
     return hit
@@ -1312,32 +1381,56 @@ cdef double body_h(const Body* b, const double* u) noexcept nogil:
 
 
 cdef int _pair_solve(Pair* P, double* c, const double* c_centre, const ContactTol* tol,
-                     ContactResult* out) noexcept nogil:
+                     ContactResult* out, WarmInfo* w) noexcept nogil:
     cdef double d[3]
     cdef double pa[3]
     cdef double pb[3]
     cdef double cg[3]
     cdef double f, lower, delta
     cdef int status
+    cdef const Body* pa0
+    cdef const Body* pb0
     f = _mink(P, c, d, pa, pb)
+    if w != NULL and w.known_overlap and w.skip_global and f > 0.0 and f <= w.f_max:
+        # a persistent deep contact whose warm normal came from a recent seed search (and is certified): the depth
+        # along it is within twice the motion since the search of the minimum (the caller keeps that below
+        # GLOBAL_TOL of the depth), so it is the answer, with the contact points of the flat-face rule
+        w.reused = 1
+        _face_points(P, c, f, pa, pb)
+        _fill(out, f, c, pa, pb, M_DESCENT, P)
+        return 1
     status = _lm(P, c, d, pa, pb, &f, tol.e_l, tol.e_m, tol.e_c, tol.max_iter)
     if status == LM_SEPARATED:
         _fill(out, f, c, pa, pb, M_LM_SEPARATED, P)
         return 0
-    if status == LM_CONVERGED and _accept(P, c, d, pa, pb, f, tol):
-        return _finish_contact(P, c, d, pa, pb, f, c_centre, M_LM, 0, out)
+    if status == LM_CONVERGED and w != NULL and w.known_overlap and f > 0.0 and f <= w.f_max:
+        # the caller has proved the overlap: no certification by radial distances; the depth bound f <= f_max
+        # (the depth along the warm normal grows by at most the motion) keeps LM from jumping to another branch
+        w.reused = 1
+        return _finish_contact(P, c, d, pa, pb, f, c_centre, M_LM, 0, out, w)
+    if status == LM_CONVERGED and _accept(P, c, d, pa, pb, f, tol, w):
+        return _finish_contact(P, c, d, pa, pb, f, c_centre, M_LM, 0, out, w)
     if status == LM_STALLED:
         # paper Eqs. 34-36: GJK on the eroded shapes gives the normal, LM polishes it
         delta = 0.1 * fmin(P.a.rmean if P.a.kind != K_TRIANGLE else INFINITY,
                            P.b.rmean if P.b.kind != K_TRIANGLE else INFINITY)
-        if P.a.kind != K_TRIANGLE:
-            P.a.erode = delta
-        if P.b.kind != K_TRIANGLE:
-            P.b.erode = delta
+        # eroded copies in the pair's own storage (the bodies themselves are shared and const)
+        pa0 = P.a
+        pb0 = P.b
+        P.ta = pa0[0]
+        P.tb = pb0[0]
+        if P.ta.kind != K_TRIANGLE:
+            P.ta.erode = delta
+        if P.tb.kind != K_TRIANGLE:
+            P.tb.erode = delta
+        P.a = &P.ta
+        P.b = &P.tb
         _copy3(c, cg)
         status = _gjk(P, cg, tol.gjk_max_iter, 1e-10, &lower)
-        P.a.erode = 0.0
-        P.b.erode = 0.0
+        P.a = pa0
+        P.b = pb0
+        P.ta.erode = 0.0
+        P.tb.erode = 0.0
         if status != GJK_INTERSECT:
             _copy3(cg, c)
             f = _mink(P, c, d, pa, pb)
@@ -1345,8 +1438,8 @@ cdef int _pair_solve(Pair* P, double* c, const double* c_centre, const ContactTo
             if status == LM_SEPARATED:
                 _fill(out, f, c, pa, pb, M_LM_SEPARATED, P)
                 return 0
-            if status == LM_CONVERGED and _accept(P, c, d, pa, pb, f, tol):
-                return _finish_contact(P, c, d, pa, pb, f, c_centre, M_GJK_ERODED, 0, out)
+            if status == LM_CONVERGED and _accept(P, c, d, pa, pb, f, tol, w):
+                return _finish_contact(P, c, d, pa, pb, f, c_centre, M_GJK_ERODED, 0, out, w)
     # LM failed (typically flat faces, where d(c) jumps across a face while f stays smooth): the monotone descent
     # of f from the last LM iterate; accepted when a contact point lies strictly inside the other body
     if f > 0.0:
@@ -1354,9 +1447,9 @@ cdef int _pair_solve(Pair* P, double* c, const double* c_centre, const ContactTo
         if f < 0.0:
             _fill(out, f, c, pa, pb, M_LM_SEPARATED, P)
             return 0
-        if f > 0.0 and _certified(P, pa, pb):
+        if f > 0.0 and _certified(P, pa, pb, w):
             _face_points(P, c, f, pa, pb)
-            return _finish_contact(P, c, d, pa, pb, f, c_centre, M_DESCENT, 1, out)
+            return _finish_contact(P, c, d, pa, pb, f, c_centre, M_DESCENT, 1, out, w)
     return _robust(P, c, d, pa, pb, c_centre, tol, out, M_FALLBACK_CONTACT, M_FALLBACK_SEPARATED)
 
 
@@ -1404,8 +1497,10 @@ cdef int contact_pse_triangle(const double* shape, const double* pos, const doub
     cdef double ntri[3]
     cdef double s, d00, d01, d11, d20, d21, den, bv, bw, area, f, lower
     cdef int k, status
-    init_body(&P.a, shape, pos, quat)
-    _init_triangle(&P.b, tri)
+    init_body(&P.ta, shape, pos, quat)
+    _init_triangle(&P.tb, tri)
+    P.a = &P.ta
+    P.b = &P.tb
     P.calls = 0
     P.iters = 0
     P.scale = P.a.rmean
@@ -1426,7 +1521,7 @@ cdef int contact_pse_triangle(const double* shape, const double* pos, const doub
         m[0] = -nf[0]
         m[1] = -nf[1]
         m[2] = -nf[2]
-        _body_support(&P.a, m, pa, NULL)
+        _body_support(P.a, m, pa, NULL)
         P.calls += 1
         s = (tri[0] - pa[0]) * nf[0] + (tri[1] - pa[1]) * nf[1] + (tri[2] - pa[2]) * nf[2]
         if s <= 0.0:
@@ -1470,7 +1565,7 @@ cdef int contact_pse_triangle(const double* shape, const double* pos, const doub
     f = _facet_min(&P, ntri, c, d, pa, pb)
     for k in range(3):
         pb[k] = pa[k] - f * c[k]
-    if f > 0.0 and (status == GJK_INTERSECT or _certified(&P, pa, pb)):
+    if f > 0.0 and (status == GJK_INTERSECT or _certified(&P, pa, pb, NULL)):
         _fill(out, f, c, pa, pb, M_FACET_EDGE, &P)
         return 1
     _fill(out, fmin(f, 0.0), c, pa, pb, M_FACET_EDGE, &P)

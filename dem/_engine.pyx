@@ -21,7 +21,7 @@ The contact loop writes one slot per contact (``prange``, OpenMP when compiled w
 slots to the particles in list order, so results do not depend on the thread count and restarts are bit-exact.
 """
 from cython.parallel cimport prange
-from libc.math cimport sqrt, fabs, cos, sin, floor, log
+from libc.math cimport sqrt, fabs, cos, sin, floor, log, INFINITY
 from libc.stdlib cimport malloc, realloc, free
 from libc.string cimport memcpy, memset
 from posix.time cimport clock_gettime, timespec, CLOCK_MONOTONIC
@@ -30,8 +30,9 @@ import numpy as np
 cimport numpy as cnp
 
 from dem._geometry cimport quat_matrix, quat_rotate, quat_rotate_inv, support_local
-from dem._contact cimport (ContactTol, ContactResult, Body, default_tolerances, init_body, contact_bodies,
-                           body_h, contact_sphere_sphere, contact_pse_plane, contact_pse_triangle)
+from dem._contact cimport (ContactTol, ContactResult, Body, WarmInfo, default_tolerances, init_body,
+                           contact_bodies_warm, body_h, contact_sphere_sphere, contact_pse_plane,
+                           contact_pse_triangle)
 
 cnp.import_array()
 
@@ -49,10 +50,16 @@ cdef enum:
     ST_NARROW_SEP = 4   # narrow phase called, separated
     ST_NARROW_HIT = 5   # narrow phase called, contact
     ST_BOUND = 6        # rejected along the cached direction (or the centre line) by the box/ellipsoid bounds
-    NSTAGE = 7
+    ST_GAP = 7          # skipped: the gap proved at an earlier evaluation exceeds the motion of both bodies since
+    NSTAGE = 8
 
 STAGE_NAMES = ("none", "bounding_sphere", "obb", "cached_direction", "narrow_separated", "narrow_contact",
-               "direction_bound")
+               "direction_bound", "gap_skip")
+
+# a deep contact (narrow-phase seed search) keeps its normal without a new search while twice the motion of its
+# bodies since the last search stays below this fraction of its depth (the tracked and any other local minimum of
+# the depth can each have moved by at most the motion)
+DEF GLOBAL_TOL = 0.01
 
 MODEL_LINEAR = 0
 MODEL_HERTZ = 1
@@ -97,6 +104,8 @@ cdef struct Sys:
     double* sell
     double* xref
     Body* bod           # posed bodies of the contact kernel (once per particle and step)
+    double* mv          # accumulated motion bound since the last list build: no point of particle i has moved
+                        # farther (sum over steps of |v| dt + 2 R |sin(dtheta / 2)|, plus rounding)
     # pair tables (nmat * nmat)
     double* p_kn
     double* p_kt
@@ -140,8 +149,15 @@ cdef struct Sys:
     double* fnm
     int* stg
     int* nsc
+    double* gsk         # separated pairs: skip while mv[i] + mv[j] < gsk (proved gap + motion sums at the proof)
+    double* cth         # contacts: overlap certified while mv[i] + mv[j] < cth (certificate depth + motion sum)
+    double* dlast       # contacts: mv[i] + mv[j] at the last evaluation
+    double* dgl         # deep contacts: mv[i] + mv[j] at the last seed search (< 0: none)
+    int* wfl            # contacts: what the last evaluation reused (1 certificate, 2 seed search skipped, 4 run)
     ContactTol tol
     int prefilter
+    int reuse           # reuse gap proofs, overlap certificates and seed searches across steps (motion bounds)
+    long nreuse[4]      # [certificates reused, seed searches skipped, seed searches run, gap skips]
     long cnt[2 * NSTAGE]
     long ncalls[4]
     # accumulators
@@ -398,7 +414,15 @@ cdef inline void _tri_normal(const double* t, double* nout) noexcept nogil:
 # ----------------------------------------------------------------------------------------------- exact rejections
 cdef int obb_separated(const double* ca, const double* Ra, const double* ha,
                        const double* cb, const double* Rb, const double* hb) noexcept nogil:
-    """1 when two oriented boxes are disjoint (separating-axis test on the 15 candidate axes), else 0.
+    """1 when two oriented boxes are disjoint (separating-axis test on the 15 candidate axes), else 0."""
+    return 1 if obb_gap(ca, Ra, ha, cb, Rb, hb) > 0.0 else 0
+
+
+cdef double obb_gap(const double* ca, const double* Ra, const double* ha,
+                    const double* cb, const double* Rb, const double* hb) noexcept nogil:
+    """Separating-axis test of two oriented boxes on the 15 candidate axes: > 0 when they are disjoint, and then a
+    lower bound of their distance (the excess |t.L| - r_A - r_B on the first separating axis L found, |L| <= 1);
+    -1 when no axis separates them.
 
     Boxes: world centre ``c``, rotation ``R`` (row-major, columns = box axes), half extents ``h``. Exact for boxes;
     the half extents are given slightly inflated by the caller so that touching boxes are never rejected.
@@ -420,50 +444,50 @@ cdef int obb_separated(const double* ca, const double* Ra, const double* ha,
     for i in range(3):
         rb = hb[0] * A[i][0] + hb[1] * A[i][1] + hb[2] * A[i][2]
         if fabs(t[i]) > ha[i] + rb:
-            return 1
+            return fabs(t[i]) - ha[i] - rb
     # axes of B
     for j in range(3):
         ra = ha[0] * A[0][j] + ha[1] * A[1][j] + ha[2] * A[2][j]
         if fabs(t[0] * C[0][j] + t[1] * C[1][j] + t[2] * C[2][j]) > ra + hb[j]:
-            return 1
+            return fabs(t[0] * C[0][j] + t[1] * C[1][j] + t[2] * C[2][j]) - ra - hb[j]
     # cross products a_i x b_j
     ra = ha[1] * A[2][0] + ha[2] * A[1][0]
     rb = hb[1] * A[0][2] + hb[2] * A[0][1]
     if fabs(t[2] * C[1][0] - t[1] * C[2][0]) > ra + rb:
-        return 1
+        return fabs(t[2] * C[1][0] - t[1] * C[2][0]) - ra - rb
     ra = ha[1] * A[2][1] + ha[2] * A[1][1]
     rb = hb[0] * A[0][2] + hb[2] * A[0][0]
     if fabs(t[2] * C[1][1] - t[1] * C[2][1]) > ra + rb:
-        return 1
+        return fabs(t[2] * C[1][1] - t[1] * C[2][1]) - ra - rb
     ra = ha[1] * A[2][2] + ha[2] * A[1][2]
     rb = hb[0] * A[0][1] + hb[1] * A[0][0]
     if fabs(t[2] * C[1][2] - t[1] * C[2][2]) > ra + rb:
-        return 1
+        return fabs(t[2] * C[1][2] - t[1] * C[2][2]) - ra - rb
     ra = ha[0] * A[2][0] + ha[2] * A[0][0]
     rb = hb[1] * A[1][2] + hb[2] * A[1][1]
     if fabs(t[0] * C[2][0] - t[2] * C[0][0]) > ra + rb:
-        return 1
+        return fabs(t[0] * C[2][0] - t[2] * C[0][0]) - ra - rb
     ra = ha[0] * A[2][1] + ha[2] * A[0][1]
     rb = hb[0] * A[1][2] + hb[2] * A[1][0]
     if fabs(t[0] * C[2][1] - t[2] * C[0][1]) > ra + rb:
-        return 1
+        return fabs(t[0] * C[2][1] - t[2] * C[0][1]) - ra - rb
     ra = ha[0] * A[2][2] + ha[2] * A[0][2]
     rb = hb[0] * A[1][1] + hb[1] * A[1][0]
     if fabs(t[0] * C[2][2] - t[2] * C[0][2]) > ra + rb:
-        return 1
+        return fabs(t[0] * C[2][2] - t[2] * C[0][2]) - ra - rb
     ra = ha[0] * A[1][0] + ha[1] * A[0][0]
     rb = hb[1] * A[2][2] + hb[2] * A[2][1]
     if fabs(t[1] * C[0][0] - t[0] * C[1][0]) > ra + rb:
-        return 1
+        return fabs(t[1] * C[0][0] - t[0] * C[1][0]) - ra - rb
     ra = ha[0] * A[1][1] + ha[1] * A[0][1]
     rb = hb[0] * A[2][2] + hb[2] * A[2][0]
     if fabs(t[1] * C[0][1] - t[0] * C[1][1]) > ra + rb:
-        return 1
+        return fabs(t[1] * C[0][1] - t[0] * C[1][1]) - ra - rb
     ra = ha[0] * A[1][2] + ha[1] * A[0][2]
     rb = hb[0] * A[2][1] + hb[1] * A[2][0]
     if fabs(t[1] * C[0][2] - t[0] * C[1][2]) > ra + rb:
-        return 1
-    return 0
+        return fabs(t[1] * C[0][2] - t[0] * C[1][2]) - ra - rb
+    return -1.0
 
 
 cdef inline double support_h(const double* shape, const double* xg, const double* R, const double* u) noexcept nogil:
@@ -493,30 +517,31 @@ cdef inline double support_bound(const double* sh, double sell, const double* xg
     return (hb if hb < he else he) + _dot(xg, u)
 
 
-cdef inline int bound_separates(Sys* s, int i, int j, const double* u, double margin) noexcept nogil:
-    """1 when the bounds of :func:`support_bound` already separate i and j along u (A -> B): exact."""
+cdef inline double bound_gap(Sys* s, int i, int j, const double* u) noexcept nogil:
+    """Gap between the slabs of the bounds of :func:`support_bound` of i and j along u (A -> B): when positive, a
+    lower bound of the distance of the bodies (exact); -inf for u = 0."""
     cdef double m[3]
     cdef double nrm = _dot(u, u)
     if not nrm > 0.0:
-        return 0
+        return -INFINITY
     m[0] = -u[0]
     m[1] = -u[1]
     m[2] = -u[2]
-    return (support_bound(&s.shape[8 * i], s.sell[i], &s.xg[3 * i], &s.rot[9 * i], u)
-            + support_bound(&s.shape[8 * j], s.sell[j], &s.xg[3 * j], &s.rot[9 * j], m) < -margin * sqrt(nrm))
+    return -(support_bound(&s.shape[8 * i], s.sell[i], &s.xg[3 * i], &s.rot[9 * i], u)
+             + support_bound(&s.shape[8 * j], s.sell[j], &s.xg[3 * j], &s.rot[9 * j], m)) / sqrt(nrm)
 
 
-cdef int direction_separates(const Body* a, const Body* b, const double* u, double margin) noexcept nogil:
-    """1 when the plane normal to u (A -> B) separates the bodies with a gap above ``margin``: h_A(u) + h_B(-u) <
-    -margin. Exact (two support points, the contact kernel's support function)."""
+cdef double direction_gap(const Body* a, const Body* b, const double* u) noexcept nogil:
+    """Gap -(h_A(u) + h_B(-u)) / |u| between the supporting planes normal to u (A -> B): when positive, a lower
+    bound of the distance of the bodies (exact: two support points of the contact kernel); -inf for u = 0."""
     cdef double m[3]
     cdef double nrm = _dot(u, u)
     if not nrm > 0.0:
-        return 0
+        return -INFINITY
     m[0] = -u[0]
     m[1] = -u[1]
     m[2] = -u[2]
-    return body_h(a, u) + body_h(b, m) < -margin * sqrt(nrm)
+    return -(body_h(a, u) + body_h(b, m)) / sqrt(nrm)
 
 
 cdef inline int _obb_above_plane(Sys* s, int i, const double* pp, const double* pn) noexcept nogil:
@@ -535,6 +560,11 @@ cdef inline int _obb_above_plane(Sys* s, int i, const double* pp, const double* 
 
 
 # ----------------------------------------------------------------------------------------------- one contact
+cdef inline double _set(double* dst, double v) noexcept nogil:
+    dst[0] = v
+    return v
+
+
 cdef void contact_one(Sys* s, int k) noexcept nogil:
     cdef int i = s.ci[k]
     cdef int j = s.cj[k]
@@ -552,9 +582,10 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
     cdef double wz[3]
     cdef double nb[3]
     cdef double f[3]
-    cdef double d2, rr, dist, meff, rstar, r_a, r_b, fnm, eel, dis
+    cdef double d2, rr, dist, meff, rstar, r_a, r_b, fnm, eel, dis, dsum, gap
     cdef const double* wb
     cdef ContactResult res
+    cdef WarmInfo warm
     wz[0] = 0.0
     wz[1] = 0.0
     wz[2] = 0.0
@@ -565,36 +596,81 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
     rr = 0.0
     s.act[k] = 0
     if kind == KIND_PAIR:
+        dsum = s.mv[i] + s.mv[j]
+        gap = -1.0
+        if s.reuse and dsum < s.gsk[k]:
+            # separated at an earlier evaluation by a proved gap larger than the motion of both bodies since
+            s.stg[k] = ST_GAP
+            s.ft[3 * k] = 0.0
+            s.ft[3 * k + 1] = 0.0
+            s.ft[3 * k + 2] = 0.0
+            s.ov[k] = 0.0
+            return
         for a in range(3):
             d[a] = s.x[3 * j + a] - s.x[3 * i + a]
         d2 = _dot(d, d)
         rr = s.rad[i] + s.rad[j]
         if d2 >= rr * rr:
             stage = ST_SPHERE
+            gap = sqrt(d2) - rr
         elif s.sph[i] and s.sph[j]:
             hit = contact_sphere_sphere(s.shape[8 * i], &s.xg[3 * i], s.shape[8 * j], &s.xg[3 * j], &res)
             stage = ST_NARROW_HIT if hit else ST_NARROW_SEP
+            if not hit:
+                gap = -res.overlap
         # (the rejections are skipped for pairs in contact at the last evaluation: they almost never separate
         # within a step, and the narrow phase decides them exactly anyway). Order by measured payoff: the bound
         # along the cached separating direction (~100 instructions) first: it takes 11% of the rejections
         # the oriented boxes (~330 instructions) made when they ran first; then the boxes, the centre-direction bound and
         # the exact cached direction (2 support calls).
-        elif s.prefilter and s.hc[k] and s.stg[k] != ST_NARROW_HIT and bound_separates(s, i, j, &s.ncache[3 * k],
-                                                                                     1e-12 * rr):
+        elif s.prefilter and s.hc[k] and s.stg[k] != ST_NARROW_HIT and _set(&gap, bound_gap(
+                s, i, j, &s.ncache[3 * k])) > 1e-12 * rr:
             stage = ST_BOUND
-        elif s.prefilter and s.stg[k] != ST_NARROW_HIT and obb_separated(
-                &s.obc[3 * i], &s.rot[9 * i], &s.obh[3 * i], &s.obc[3 * j], &s.rot[9 * j], &s.obh[3 * j]):
+        elif s.prefilter and s.stg[k] != ST_NARROW_HIT and _set(&gap, obb_gap(
+                &s.obc[3 * i], &s.rot[9 * i], &s.obh[3 * i], &s.obc[3 * j], &s.rot[9 * j], &s.obh[3 * j])) > 0.0:
             stage = ST_OBB
-        elif s.prefilter and s.stg[k] != ST_NARROW_HIT and bound_separates(s, i, j, d, 1e-12 * rr):
+        elif s.prefilter and s.stg[k] != ST_NARROW_HIT and _set(&gap, bound_gap(s, i, j, d)) > 1e-12 * rr:
             stage = ST_BOUND
         elif (s.prefilter and s.hc[k] and s.stg[k] != ST_NARROW_HIT
-              and direction_separates(&s.bod[i], &s.bod[j], &s.ncache[3 * k], 1e-12 * rr)):
+              and _set(&gap, direction_gap(&s.bod[i], &s.bod[j], &s.ncache[3 * k])) > 1e-12 * rr):
             stage = ST_SEP
         else:
-            hit = contact_bodies(&s.bod[i], &s.bod[j], &s.ncache[3 * k], s.hc[k], &s.tol, &res)
+            warm.known_overlap = 0
+            warm.skip_global = 0
+            warm.f_max = 0.0
+            if s.reuse and s.stg[k] == ST_NARROW_HIT:
+                # persistent contact: its certificate holds while the motion since stays below its depth; the
+                # depth along the warm normal can have grown by at most the motion since the last evaluation
+                warm.known_overlap = 1 if dsum < s.cth[k] else 0
+                warm.f_max = s.ov[k] + (dsum - s.dlast[k]) + 1e-12 * rr
+                warm.skip_global = 1 if (s.dgl[k] >= 0.0 and 2.0 * (dsum - s.dgl[k]) <= GLOBAL_TOL * s.ov[k]) else 0
+            hit = contact_bodies_warm(&s.bod[i], &s.bod[j], &s.ncache[3 * k], s.hc[k], &s.tol, &warm, &res)
             s.hc[k] = 1
             s.nsc[k] = res.support_calls
             stage = ST_NARROW_HIT if hit and res.overlap > 0.0 else ST_NARROW_SEP
+            if stage == ST_NARROW_HIT:
+                if warm.eta > 0.0:
+                    s.cth[k] = dsum + warm.eta
+                elif not warm.reused:
+                    s.cth[k] = -1.0
+                s.dlast[k] = dsum
+                if warm.global_done:
+                    s.dgl[k] = dsum
+                elif not warm.skip_global:
+                    s.dgl[k] = -1.0
+                # (counted in compute_forces from the per-slot flags)
+                s.wfl[k] = warm.reused + 2 * warm.skip_global * (1 - warm.global_done) + 4 * warm.global_done
+            else:
+                s.cth[k] = -1.0
+                s.dgl[k] = -1.0
+                if res.overlap < 0.0:
+                    gap = -res.overlap
+        if stage != ST_NARROW_HIT:
+            # a proved gap (any rejection stage): skip the pair until the bodies may have closed it. Margins:
+            # 1e-9 relative and 1e-12 of the pair's size for rounding
+            s.gsk[k] = (dsum + gap * (1.0 - 1e-9) - 1e-12 * rr) if (s.reuse and gap > 0.0) else -1.0
+        else:
+            s.gsk[k] = -1.0
         if hit and res.overlap > 0.0:
             mj = s.mat[j]
             for a in range(3):
@@ -912,7 +988,13 @@ cdef int _ensure_cap(Sys* s, int cap) noexcept nogil:
     s.fnm = <double*> realloc(s.fnm, cap * sizeof(double))
     s.stg = <int*> realloc(s.stg, cap * sizeof(int))
     s.nsc = <int*> realloc(s.nsc, cap * sizeof(int))
-    if (s.stg == NULL or s.nsc == NULL or s.ci == NULL or s.cj == NULL or s.ck == NULL or s.hc == NULL or s.act == NULL
+    s.gsk = <double*> realloc(s.gsk, cap * sizeof(double))
+    s.cth = <double*> realloc(s.cth, cap * sizeof(double))
+    s.dlast = <double*> realloc(s.dlast, cap * sizeof(double))
+    s.dgl = <double*> realloc(s.dgl, cap * sizeof(double))
+    s.wfl = <int*> realloc(s.wfl, cap * sizeof(int))
+    if (s.gsk == NULL or s.cth == NULL or s.dlast == NULL or s.dgl == NULL or s.wfl == NULL
+            or s.stg == NULL or s.nsc == NULL or s.ci == NULL or s.cj == NULL or s.ck == NULL or s.hc == NULL or s.act == NULL
             or s.ft == NULL or s.ncache == NULL or s.ov == NULL or s.cf == NULL or s.cp == NULL or s.cn == NULL or s.ta == NULL
             or s.tb == NULL or s.eel == NULL or s.cdis == NULL or s.fnm == NULL):
         return -1
@@ -982,7 +1064,15 @@ cdef int rebuild(Sys* s) noexcept nogil:
                 s.ft[3 * t + a] = 0.0
                 s.ncache[3 * t + a] = 0.0
         s.act[t] = 0
+        s.gsk[t] = -1.0
+        s.cth[t] = -1.0
+        s.dlast[t] = 0.0
+        s.dgl[t] = -1.0
+        s.wfl[t] = 0
     s.nc = b.n
+    # the motion bounds restart with the new list (every proof above is dropped with them)
+    for t in range(s.n):
+        s.mv[t] = 0.0
     free(oi)
     free(oj)
     free(ok)
@@ -1117,9 +1207,17 @@ cdef int compute_forces(Sys* s) noexcept nogil:
             contact_one(s, k)
     for k in range(s.nc):
         s.cnt[(0 if s.ck[k] == KIND_PAIR else NSTAGE) + s.stg[k]] += 1
-        if s.ck[k] == KIND_PAIR and s.stg[k] >= ST_NARROW_SEP and not (s.sph[s.ci[k]] and s.sph[s.cj[k]]):
+        if s.ck[k] == KIND_PAIR and (s.stg[k] == ST_NARROW_SEP or s.stg[k] == ST_NARROW_HIT) and not (
+                s.sph[s.ci[k]] and s.sph[s.cj[k]]):
             # support calls of the PSE narrow phase: [separated, contact]
             s.ncalls[s.stg[k] - ST_NARROW_SEP] += s.nsc[k]
+            if s.stg[k] == ST_NARROW_HIT:
+                if s.wfl[k] & 1:
+                    s.nreuse[0] += 1
+                if s.wfl[k] & 2:
+                    s.nreuse[1] += 1
+                if s.wfl[k] & 4:
+                    s.nreuse[2] += 1
         if not s.act[k]:
             continue
         i = s.ci[k]
@@ -1168,6 +1266,14 @@ cdef int compute_forces(Sys* s) noexcept nogil:
     return 0
 
 
+cdef inline double _rot_vec_norm(const double* a, const double* b) noexcept nogil:
+    """|vector part of conj(a) b| = |sin(theta / 2)| of the rotation taking unit quaternion a to b."""
+    cdef double x = a[0] * b[1] - a[1] * b[0] - a[2] * b[3] + a[3] * b[2]
+    cdef double y = a[0] * b[2] + a[1] * b[3] - a[2] * b[0] - a[3] * b[1]
+    cdef double z = a[0] * b[3] - a[1] * b[2] + a[2] * b[1] - a[3] * b[0]
+    return sqrt(x * x + y * y + z * z)
+
+
 cdef void kick(Sys* s) noexcept nogil:
     cdef int i, a
     cdef double h = 0.5 * s.dt
@@ -1181,10 +1287,26 @@ cdef void drift(Sys* s) noexcept nogil:
     cdef int i, a
     cdef double dt = s.dt
     cdef double pw = 0.0
+    cdef double q0[4]
+    cdef double sn, vv
     for i in range(s.n):
         for a in range(3):
             s.x[3 * i + a] += s.v[3 * i + a] * dt
+        q0[0] = s.q[4 * i]
+        q0[1] = s.q[4 * i + 1]
+        q0[2] = s.q[4 * i + 2]
+        q0[3] = s.q[4 * i + 3]
         rot_drift(&s.q[4 * i], &s.L[3 * i], &s.Imom[3 * i], dt)
+        if s.reuse:
+            # motion bound of every point of the body: |v| dt for the mass centre, plus the chord 2 R sin(theta/2)
+            # of the rotation (theta/2 from the vector part of conj(q0) q, R the bounding radius about the mass
+            # centre; spheres: rotation moves no point of the set), plus rounding of the positions
+            vv = sqrt(_dot(&s.v[3 * i], &s.v[3 * i])) * dt
+            sn = 0.0
+            if not s.sph[i]:
+                sn = _rot_vec_norm(q0, &s.q[4 * i])
+            s.mv[i] += (vv + 2.0 * s.rad[i] * sn) * (1.0 + 1e-9) + 1e-15 * (
+                fabs(s.x[3 * i]) + fabs(s.x[3 * i + 1]) + fabs(s.x[3 * i + 2]) + s.rad[i])
     for i in range(s.npl):
         pw += _dot(&s.pl_F[3 * i], &s.pl_v[3 * i])
         for a in range(3):
@@ -1330,6 +1452,7 @@ cdef class Engine:
         arr["obh"] = np.ascontiguousarray(0.5 * (sh[:, 0:6:2] + sh[:, 1:6:2]) * (1.0 + 1e-9))
         arr["sell"] = ellipsoid_scale(sh[:, 6], sh[:, 7]) * (1.0 + 1e-9)
         arr["xref"] = _f64(particles.get("xref", arr["x"].copy()), (n, 3)).copy()
+        arr["mv"] = np.zeros(n)
         nm = int(tables["kn"].shape[0])
         for key in ("kn", "kt", "mu", "damp", "estar", "gstar"):
             arr["p_" + key] = _f64(tables[key], (nm, nm))
@@ -1402,6 +1525,8 @@ cdef class Engine:
         s.sell = _ptr(arr["sell"])
         s.prefilter = int(config.get("prefilter", 1))
         s.xref = _ptr(arr["xref"])
+        s.mv = _ptr(arr["mv"])
+        s.reuse = int(config.get("reuse", 1))
         s.p_kn = _ptr(arr["p_kn"])
         s.p_kt = _ptr(arr["p_kt"])
         s.p_mu = _ptr(arr["p_mu"])
@@ -1464,6 +1589,11 @@ cdef class Engine:
         free(self.s.fnm)
         free(self.s.stg)
         free(self.s.nsc)
+        free(self.s.gsk)
+        free(self.s.cth)
+        free(self.s.dlast)
+        free(self.s.dgl)
+        free(self.s.wfl)
 
     def run(self, long nsteps):
         """Advance ``nsteps`` steps without the GIL."""
@@ -1516,6 +1646,9 @@ cdef class Engine:
                for kind, off in (("pair", 0), ("wall", NSTAGE))}
         out["pair"]["support_calls_separated"] = int(self.s.ncalls[0])
         out["pair"]["support_calls_contact"] = int(self.s.ncalls[1])
+        out["pair"]["certificates_reused"] = int(self.s.nreuse[0])
+        out["pair"]["seed_searches_skipped"] = int(self.s.nreuse[1])
+        out["pair"]["seed_searches_run"] = int(self.s.nreuse[2])
         return out
 
     def reset_timers(self):
@@ -1524,6 +1657,7 @@ cdef class Engine:
             self.s.cnt[t] = 0
         for t in range(4):
             self.s.ncalls[t] = 0
+            self.s.nreuse[t] = 0
         self.s.t_broad = 0.0
         self.s.t_contact = 0.0
         self.s.t_integrate = 0.0
@@ -1541,7 +1675,8 @@ cdef class Engine:
                "active": np.empty(m, bool), "overlap": np.empty(m), "normal_force": np.empty(m),
                "force": np.empty((m, 3)), "point": np.empty((m, 3)), "normal": np.empty((m, 3)),
                "tangential_spring": np.empty((m, 3)), "normal_cache": np.empty((m, 3)),
-               "have_cache": np.empty(m, np.int32), "stage": np.empty(m, np.int32), "elastic_energy": np.empty(m)}
+               "have_cache": np.empty(m, np.int32), "stage": np.empty(m, np.int32), "elastic_energy": np.empty(m),
+               "support_calls": np.empty(m, np.int32)}
         for c in range(m):
             k = idx[c]
             out["i"][c] = self.s.ci[k]
@@ -1550,6 +1685,8 @@ cdef class Engine:
             out["active"][c] = self.s.act[k] != 0
             out["have_cache"][c] = self.s.hc[k]
             out["stage"][c] = self.s.stg[k]
+            out["support_calls"][c] = self.s.nsc[k] if (self.s.stg[k] == ST_NARROW_SEP or
+                                                         self.s.stg[k] == ST_NARROW_HIT) else 0
             if self.s.act[k]:
                 out["overlap"][c] = self.s.ov[k]
                 out["normal_force"][c] = self.s.fnm[k]
@@ -1581,8 +1718,15 @@ cdef class Engine:
 
     def export_list(self):
         """Candidate list with history and the Verlet reference (for checkpoints), plus the last contact outputs."""
+        cdef int k
         d = self.get_contacts(active_only=False)
         d["xref"] = self.arrays["xref"].copy()
+        d["motion"] = self.arrays["mv"].copy()
+        nc = self.s.nc
+        d["gap_bound"] = np.array([self.s.gsk[k] for k in range(nc)], dtype=np.float64)
+        d["cert_bound"] = np.array([self.s.cth[k] for k in range(nc)], dtype=np.float64)
+        d["eval_mark"] = np.array([self.s.dlast[k] for k in range(nc)], dtype=np.float64)
+        d["search_mark"] = np.array([self.s.dgl[k] for k in range(nc)], dtype=np.float64)
         d["pl_disp"] = self.arrays["pl_disp"].copy()
         d["tri_disp"] = self.arrays["tri_disp"].copy()
         return d
@@ -1604,6 +1748,18 @@ cdef class Engine:
             self.s.fnm[k] = d["normal_force"][k]
             self.s.eel[k] = d["elastic_energy"][k]
             self.s.cdis[k] = 0.0
+            self.s.wfl[k] = 0
+            if "gap_bound" in d:
+                self.s.gsk[k] = d["gap_bound"][k]
+                self.s.cth[k] = d["cert_bound"][k]
+                self.s.dlast[k] = d["eval_mark"][k]
+                self.s.dgl[k] = d["search_mark"][k]
+            else:
+                # (older checkpoints) no proofs carried: every pair is evaluated afresh once
+                self.s.gsk[k] = -1.0
+                self.s.cth[k] = -1.0
+                self.s.dlast[k] = 0.0
+                self.s.dgl[k] = -1.0
             for a in range(3):
                 self.s.ft[3 * k + a] = d["tangential_spring"][k, a]
                 self.s.ncache[3 * k + a] = d["normal_cache"][k, a]
@@ -1614,6 +1770,14 @@ cdef class Engine:
                 self.s.tb[3 * k + a] = 0.0
         self.s.nc = m
         self.arrays["xref"][...] = d["xref"]
+        if "motion" in d and len(d["motion"]) == len(self.arrays["mv"]):
+            self.arrays["mv"][...] = d["motion"]
+        else:
+            self.arrays["mv"][...] = 0.0
+            for k in range(m):
+                self.s.gsk[k] = -1.0
+                self.s.cth[k] = -1.0
+                self.s.dgl[k] = -1.0
         self.arrays["pl_disp"][...] = d["pl_disp"]
         self.arrays["tri_disp"][...] = d["tri_disp"]
         self.s.dirty = 0

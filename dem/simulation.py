@@ -139,6 +139,13 @@ class Simulation:
         Exact cheap rejections before the narrow phase (oriented bounding boxes of each grain's exact shape-frame
         box, then the pair's previous separating direction re-tested with two support calls). They never reject
         a touching pair; ``False`` only to measure what they save.
+    reuse : bool
+        Reuse exact proofs across steps with per-particle motion bounds (the accumulated ``|v| dt`` plus the chord
+        of the rotation times the bounding radius since the last list build): a pair separated by a proved gap is
+        skipped until the bodies may have closed it; a contact whose overlap was certified by an interior point at
+        Euclidean depth ``eta`` needs no new certification while the motion since stays below ``eta``; a deep
+        contact keeps its searched normal while twice the motion since the search stays below 1% of its depth.
+        The skips are exact (the same contacts are found); ``False`` only to measure what they save.
 
     Examples
     --------
@@ -153,7 +160,7 @@ class Simulation:
     """
 
     def __init__(self, dt, gravity=(0.0, 0.0, -9.81), contact_model="linear", damping=0.0, skin=None, threads=1,
-                 tolerances=None, twist=True, prefilter=True, accuracy="balanced"):
+                 tolerances=None, twist=True, prefilter=True, accuracy="balanced", reuse=True):
         if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)):
             raise TypeError("dt must be a number")
         if not math.isfinite(dt) or dt <= 0:
@@ -182,6 +189,7 @@ class Simulation:
         self.tolerances.update(tolerances or {})
         self.twist = bool(twist)
         self.prefilter = bool(prefilter)
+        self.reuse = bool(reuse)
         self.default_material = Material(density=2650.0, youngs_modulus=1e8, poisson_ratio=0.25, kn=1e5,
                                          name="default")
         self.default_wall_material = Material.rigid()
@@ -480,7 +488,8 @@ class Simulation:
             skin = 0.3 * float(np.median(rad))
         return {"model": _MODELS[self.contact_model], "friction": int(friction), "local_damping": self.damping,
                 "threads": self.threads, "twist": int(self.twist), "dt": self.dt, "skin": skin,
-                "gravity": self.gravity, "tolerances": self.tolerances, "prefilter": int(self.prefilter)}
+                "gravity": self.gravity, "tolerances": self.tolerances, "prefilter": int(self.prefilter),
+                "reuse": int(self.reuse)}
 
     def _ensure_engine(self):
         if self._engine is not None and not self._dirty:
@@ -807,6 +816,7 @@ class Simulation:
         meta = {"dt": self.dt, "gravity": self.gravity.tolist(), "contact_model": self.contact_model,
                 "damping": self.damping, "skin": self._config()["skin"], "threads": self.threads,
                 "tolerances": self.tolerances, "twist": self.twist, "prefilter": self.prefilter,
+                "reuse": self.reuse,
                 "materials": [m.to_dict() for m in self._materials], "mesh_ranges": self._mesh_ranges,
                 "scalars": {k: sc[k] for k in ("time", "step", "dissipated", "wall_work", "nbuild",
                                                "forces_valid")},
@@ -826,7 +836,8 @@ class Simulation:
             raise ValueError(f"{path} is not a dem checkpoint")
         sim = cls(dt=meta["dt"], gravity=meta["gravity"], contact_model=meta["contact_model"],
                   damping=meta["damping"], skin=meta["skin"], threads=meta["threads"],
-                  tolerances=meta["tolerances"], twist=meta["twist"], prefilter=meta.get("prefilter", True))
+                  tolerances=meta["tolerances"], twist=meta["twist"], prefilter=meta.get("prefilter", True),
+                  reuse=meta.get("reuse", True))
         sim._materials = [Material.from_dict(m) for m in meta["materials"]]
         sim._p = {k[2:]: d[k].copy() for k in d if k.startswith("p_")}
         sim._p["xref"] = d["c_xref"].copy()
