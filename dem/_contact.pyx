@@ -74,7 +74,8 @@ cdef struct SupInfo:
     int ok              # 1: analytic Jacobian available (otherwise finite differences)
     double n[3]         # direction (local frame; world frame for spheres)
     double x[3]         # local support point
-    double wa, wb, wg, wc   # PSE weights: d log g / d log a, ... (see _pse_jac_local)
+    double G, Tt, H, Uu     # PSE: 1 + t^p1, t^p1, 1 + u^p2, u^p2 (the weights of _jac_add, formed only there)
+    int ab, gc              # PSE: a >= b, g >= c
     double s            # ellipsoid: |diag(r) n|
 
 
@@ -332,14 +333,12 @@ cdef inline void _pse_support_local(const double* s, double k1, double k2, const
         px = T * Gm
         py = Gm
     if info != NULL:
-        # weights of the log-derivatives (a^p1 / (a^p1 + b^p1) etc.), exact zeros make the Jacobian 0/0
+        # what the weights of the log-derivatives (a^p1 / (a^p1 + b^p1) etc.) need; they are formed in _jac_add
+        # only when LM iterates. Exact zeros make the Jacobian 0/0
         info.ok = 1 if (n[0] != 0.0 and n[1] != 0.0 and n[2] != 0.0) else 0
-        if a >= b:
-            info.wa = 1.0 / G
-            info.wb = T * t / G
-        else:
-            info.wa = T * t / G
-            info.wb = 1.0 / G
+        info.G = G
+        info.Tt = T * t
+        info.ab = 1 if a >= b else 0
     if g >= c:
         u = c / g
         U = _powr(u, k2) if u > 0.0 else 0.0
@@ -355,12 +354,9 @@ cdef inline void _pse_support_local(const double* s, double k1, double k2, const
         sxy = U * Hm
         pz = Hm
     if info != NULL:
-        if g >= c:
-            info.wg = 1.0 / H
-            info.wc = U * u / H
-        else:
-            info.wg = U * u / H
-            info.wc = 1.0 / H
+        info.H = H
+        info.Uu = U * u
+        info.gc = 1 if g >= c else 0
     out[0] = rx * px * sxy
     out[1] = ry * py * sxy
     out[2] = rz * pz
@@ -485,7 +481,7 @@ cdef void _jac_add(const Body* b, const SupInfo* I, const double* w, double* out
     cdef double wl[3]
     cdef double y[3]
     cdef double yw[3]
-    cdef double t, k1, k2, rx, ry, rz, q0, q1, q2
+    cdef double t, k1, k2, rx, ry, rz, q0, q1, q2, wa, wb, wg, wc
     cdef int k
     if b.kind == K_SPHERE:
         t = _dot(I.n, w)
@@ -505,14 +501,24 @@ cdef void _jac_add(const Body* b, const SupInfo* I, const double* w, double* out
     else:
         k1 = b.k1
         k2 = b.k2
+        if I.ab:
+            wa = 1.0 / I.G
+            wb = I.Tt / I.G
+        else:
+            wa = I.Tt / I.G
+            wb = 1.0 / I.G
+        if I.gc:
+            wg = 1.0 / I.H
+            wc = I.Uu / I.H
+        else:
+            wg = I.Uu / I.H
+            wc = 1.0 / I.H
         q0 = wl[0] / I.n[0]
         q1 = wl[1] / I.n[1]
         q2 = wl[2] / I.n[2]
-        y[0] = I.x[0] * ((k1 * I.wb + k2 * I.wa * I.wc) * q0 + (-k1 * I.wb + k2 * I.wb * I.wc) * q1
-                         - k2 * I.wc * q2)
-        y[1] = I.x[1] * ((-k1 * I.wa + k2 * I.wa * I.wc) * q0 + (k1 * I.wa + k2 * I.wb * I.wc) * q1
-                         - k2 * I.wc * q2)
-        y[2] = I.x[2] * k2 * I.wg * (q2 - I.wa * q0 - I.wb * q1)
+        y[0] = I.x[0] * ((k1 * wb + k2 * wa * wc) * q0 + (-k1 * wb + k2 * wb * wc) * q1 - k2 * wc * q2)
+        y[1] = I.x[1] * ((-k1 * wa + k2 * wa * wc) * q0 + (k1 * wa + k2 * wb * wc) * q1 - k2 * wc * q2)
+        y[2] = I.x[2] * k2 * wg * (q2 - wa * q0 - wb * q1)
     _rot(b.rot, y, yw)
     out[0] += yw[0]
     out[1] += yw[1]
@@ -1788,3 +1794,25 @@ def _bounding_radius_batch(const double[:, ::1] shapes, const double[:, ::1] abo
             out[i] = bounding_radius_about(&shapes[i, 0], &about[i, 0])
         else:
             out[i] = bounding_radius_centre(&shapes[i, 0])
+
+
+def _depth_certificate(shape, pos, quat, point):
+    """(radial distance, Euclidean depth bound eta, inscribed radius) of a world point against one posed body
+    (for tests): eta > 0 only for points strictly inside; the ball of radius eta about the point lies in the body."""
+    cdef double sh[8]
+    cdef double p[3]
+    cdef double x[3]
+    cdef double q[4]
+    cdef Body b
+    cdef double r
+    cdef int t
+    for t in range(8):
+        sh[t] = shape[t]
+    for t in range(3):
+        p[t] = pos[t]
+        x[t] = point[t]
+    for t in range(4):
+        q[t] = quat[t]
+    init_body(&b, sh, p, q)
+    r = _body_radial(&b, x)
+    return r, _depth_bound(&b, x, r), b.rin

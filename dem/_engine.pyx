@@ -59,7 +59,12 @@ STAGE_NAMES = ("none", "bounding_sphere", "obb", "cached_direction", "narrow_sep
 # a deep contact (narrow-phase seed search) keeps its normal without a new search while twice the motion of its
 # bodies since the last search stays below this fraction of its depth (the tracked and any other local minimum of
 # the depth can each have moved by at most the motion)
-DEF GLOBAL_TOL = 0.01
+DEF GLOBAL_TOL = 0.001
+
+# proofs reused across steps (Sys.reuse bit flags)
+DEF REUSE_GAPS = 1      # separated pairs skipped while their proved gap exceeds the motion since
+DEF REUSE_CERTS = 2     # contacts accepted without re-certification while their certificate depth exceeds it
+DEF REUSE_SEARCHES = 4  # deep contacts keep a recent seed search's normal (GLOBAL_TOL)
 
 MODEL_LINEAR = 0
 MODEL_HERTZ = 1
@@ -156,7 +161,8 @@ cdef struct Sys:
     int* wfl            # contacts: what the last evaluation reused (1 certificate, 2 seed search skipped, 4 run)
     ContactTol tol
     int prefilter
-    int reuse           # reuse gap proofs, overlap certificates and seed searches across steps (motion bounds)
+    int reuse           # proofs reused across steps with the motion bounds, bit flags: REUSE_GAPS, REUSE_CERTS,
+                        # REUSE_SEARCHES
     long nreuse[4]      # [certificates reused, seed searches skipped, seed searches run, gap skips]
     long cnt[2 * NSTAGE]
     long ncalls[4]
@@ -229,11 +235,12 @@ cdef void rot_drift(double* q, const double* Lw, const double* I, double dt) noe
         q[1] = qn[1]
         q[2] = qn[2]
         q[3] = qn[3]
-        # body-frame angular momentum rotates by -th about axis k
+        # body-frame angular momentum rotates by -th about axis k (cos th, sin th from the half angle: one sincos)
         k1 = (k + 1) % 3
         k2 = (k + 2) % 3
-        c = cos(th)
-        s = sin(th)
+        a = c
+        c = (a - s) * (a + s)
+        s = 2.0 * s * a
         a = Lb[k1]
         b = Lb[k2]
         Lb[k1] = c * a + s * b
@@ -598,7 +605,7 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
     if kind == KIND_PAIR:
         dsum = s.mv[i] + s.mv[j]
         gap = -1.0
-        if s.reuse and dsum < s.gsk[k]:
+        if (s.reuse & REUSE_GAPS) and dsum < s.gsk[k]:
             # separated at an earlier evaluation by a proved gap larger than the motion of both bodies since
             s.stg[k] = ST_GAP
             s.ft[3 * k] = 0.0
@@ -641,9 +648,10 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
             if s.reuse and s.stg[k] == ST_NARROW_HIT:
                 # persistent contact: its certificate holds while the motion since stays below its depth; the
                 # depth along the warm normal can have grown by at most the motion since the last evaluation
-                warm.known_overlap = 1 if dsum < s.cth[k] else 0
+                warm.known_overlap = 1 if ((s.reuse & REUSE_CERTS) and dsum < s.cth[k]) else 0
                 warm.f_max = s.ov[k] + (dsum - s.dlast[k]) + 1e-12 * rr
-                warm.skip_global = 1 if (s.dgl[k] >= 0.0 and 2.0 * (dsum - s.dgl[k]) <= GLOBAL_TOL * s.ov[k]) else 0
+                warm.skip_global = 1 if ((s.reuse & REUSE_SEARCHES) and s.dgl[k] >= 0.0
+                                         and 2.0 * (dsum - s.dgl[k]) <= GLOBAL_TOL * s.ov[k]) else 0
             hit = contact_bodies_warm(&s.bod[i], &s.bod[j], &s.ncache[3 * k], s.hc[k], &s.tol, &warm, &res)
             s.hc[k] = 1
             s.nsc[k] = res.support_calls
@@ -668,7 +676,7 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
         if stage != ST_NARROW_HIT:
             # a proved gap (any rejection stage): skip the pair until the bodies may have closed it. Margins:
             # 1e-9 relative and 1e-12 of the pair's size for rounding
-            s.gsk[k] = (dsum + gap * (1.0 - 1e-9) - 1e-12 * rr) if (s.reuse and gap > 0.0) else -1.0
+            s.gsk[k] = (dsum + gap * (1.0 - 1e-9) - 1e-12 * rr) if ((s.reuse & REUSE_GAPS) and gap > 0.0) else -1.0
         else:
             s.gsk[k] = -1.0
         if hit and res.overlap > 0.0:

@@ -105,6 +105,27 @@ def _atomic_savez(path, **arrays):
         np.savez(fh, **arrays)
 
 
+_REUSE_FLAGS = {"gaps": 1, "certificates": 2, "searches": 4}
+
+
+def _reuse_flags(reuse):
+    """Engine bit flags of a ``reuse`` argument (bool, or an iterable of the names in ``_REUSE_FLAGS``)."""
+    if isinstance(reuse, (bool, np.bool_)):
+        return 7 if reuse else 0
+    if isinstance(reuse, str):
+        reuse = [reuse]
+    try:
+        names = list(reuse)
+    except TypeError:
+        raise TypeError(f"reuse must be a bool or an iterable of {sorted(_REUSE_FLAGS)}, got {reuse!r}") from None
+    flags = 0
+    for name in names:
+        if name not in _REUSE_FLAGS:
+            raise ValueError(f"unknown reuse {name!r}; choose from {sorted(_REUSE_FLAGS)}")
+        flags |= _REUSE_FLAGS[name]
+    return flags
+
+
 class Simulation:
     """A DEM simulation of poly-superellipsoid and spherical grains.
 
@@ -139,13 +160,15 @@ class Simulation:
         Exact cheap rejections before the narrow phase (oriented bounding boxes of each grain's exact shape-frame
         box, then the pair's previous separating direction re-tested with two support calls). They never reject
         a touching pair; ``False`` only to measure what they save.
-    reuse : bool
-        Reuse exact proofs across steps with per-particle motion bounds (the accumulated ``|v| dt`` plus the chord
-        of the rotation times the bounding radius since the last list build): a pair separated by a proved gap is
-        skipped until the bodies may have closed it; a contact whose overlap was certified by an interior point at
-        Euclidean depth ``eta`` needs no new certification while the motion since stays below ``eta``; a deep
-        contact keeps its searched normal while twice the motion since the search stays below 1% of its depth.
-        The skips are exact (the same contacts are found); ``False`` only to measure what they save.
+    reuse : bool or iterable of {"gaps", "certificates", "searches"}
+        Reuse proofs across steps with per-particle motion bounds (the accumulated ``|v| dt`` plus the chord of
+        the rotation times the bounding radius since the last list build). ``"gaps"``: a pair separated by a
+        proved gap is skipped until the bodies may have closed it. ``"certificates"``: a contact whose overlap was
+        certified by an interior point at Euclidean depth ``eta`` is not certified again while the motion since
+        stays below ``eta``. Both are exact: the results are bit-identical without them. ``"searches"``: a deep
+        contact keeps the normal of its last seed search while twice the motion since stays below 0.1% of its
+        depth (every local minimum of the depth moves by at most the motion, so the answer stays within 0.1% of
+        the searched one). ``True`` (default): all three; ``False``: none, only to measure what they save.
 
     Examples
     --------
@@ -189,7 +212,8 @@ class Simulation:
         self.tolerances.update(tolerances or {})
         self.twist = bool(twist)
         self.prefilter = bool(prefilter)
-        self.reuse = bool(reuse)
+        self.reuse = reuse
+        _reuse_flags(reuse)      # validates
         self.default_material = Material(density=2650.0, youngs_modulus=1e8, poisson_ratio=0.25, kn=1e5,
                                          name="default")
         self.default_wall_material = Material.rigid()
@@ -489,7 +513,7 @@ class Simulation:
         return {"model": _MODELS[self.contact_model], "friction": int(friction), "local_damping": self.damping,
                 "threads": self.threads, "twist": int(self.twist), "dt": self.dt, "skin": skin,
                 "gravity": self.gravity, "tolerances": self.tolerances, "prefilter": int(self.prefilter),
-                "reuse": int(self.reuse)}
+                "reuse": _reuse_flags(self.reuse)}
 
     def _ensure_engine(self):
         if self._engine is not None and not self._dirty:
@@ -816,7 +840,7 @@ class Simulation:
         meta = {"dt": self.dt, "gravity": self.gravity.tolist(), "contact_model": self.contact_model,
                 "damping": self.damping, "skin": self._config()["skin"], "threads": self.threads,
                 "tolerances": self.tolerances, "twist": self.twist, "prefilter": self.prefilter,
-                "reuse": self.reuse,
+                "reuse": self.reuse if isinstance(self.reuse, bool) else sorted(self.reuse),
                 "materials": [m.to_dict() for m in self._materials], "mesh_ranges": self._mesh_ranges,
                 "scalars": {k: sc[k] for k in ("time", "step", "dissipated", "wall_work", "nbuild",
                                                "forces_valid")},

@@ -30,6 +30,7 @@ sys.path.insert(0, REPO)
 
 import dem  # noqa: E402
 from dem.demo import paper_shapes  # noqa: E402
+from morpho._atomic import atomic_write_text  # noqa: E402
 from morpho.mass import mass_properties_batch  # noqa: E402
 from morpho.transforms import random_quaternions  # noqa: E402
 
@@ -205,17 +206,22 @@ def _pair_stats(sim):
             "overlap_rel_max": float(ov.max()) if len(ov) else 0.0}
 
 
-def measure(kind, n, steps, threads=1, seed=0, prefilter=None, tolerances=None):
-    """One timed run of ``steps`` steps restarted from the settled checkpoint."""
+def measure(kind, n, steps, threads=1, seed=0, prefilter=None, tolerances=None, reuse=True, warmup=20):
+    """One timed run of ``steps`` steps restarted from the settled checkpoint, after ``warmup`` untimed steps (the
+    proofs reused across steps with ``reuse`` are not part of the checkpoints written before they existed; the
+    warm-up also fills the caches of both configurations alike)."""
     sim = dem.Simulation.load_checkpoint(checkpoint_path(kind, n, seed))
-    if threads != sim.threads or prefilter is not None or tolerances is not None:
+    if threads != sim.threads or prefilter is not None or tolerances is not None or reuse != sim.reuse:
         # engine options are not part of the physical state: rebuild the engine from the checkpoint state
         sim.threads = threads
         if prefilter is not None:
             sim.prefilter = bool(prefilter)
         if tolerances is not None:
             sim.tolerances.update(tolerances)
+        sim.reuse = bool(reuse)
         sim._dirty = True
+    if warmup:
+        sim.run(warmup, progress=False)
     stats = _pair_stats(sim)
     sim.reset_timings()
     t0 = time.perf_counter()
@@ -226,7 +232,7 @@ def measure(kind, n, steps, threads=1, seed=0, prefilter=None, tolerances=None):
     tot = tm["t_broad"] + tm["t_contact"] + tm["t_integrate"]
     narrow = st["narrow_separated"] + st["narrow_contact"]
     calls = st["support_calls_separated"] + st["support_calls_contact"]
-    out = {"n": n, "kind": kind, "prefilter": sim.prefilter, "steps": steps, "wall_s": wall,
+    out = {"n": n, "kind": kind, "prefilter": sim.prefilter, "reuse": sim.reuse, "steps": steps, "wall_s": wall,
            "particle_steps_per_s": n * steps / wall, "us_per_particle_step": 1e6 * wall / (n * steps),
            "split": {"broad": tm["t_broad"] / tot, "contact": tm["t_contact"] / tot,
                      "integration": tm["t_integrate"] / tot},
@@ -248,7 +254,8 @@ def _median_run(runs):
     return med
 
 
-STAGES = [("bounding_sphere", "bounding spheres"),
+STAGES = [("gap_skip", "skipped: gap proved earlier > motion since (reuse)"),
+          ("bounding_sphere", "bounding spheres"),
           ("direction_bound", "box/ellipsoid bound along cached (before the boxes) or centre direction (after)"),
           ("obb", "oriented boxes (15-axis SAT)"),
           ("cached_direction", "cached separating direction (2 support calls)"),
@@ -302,6 +309,7 @@ def main(argv=None):
     ap.add_argument("--settle-threads", type=int, default=1)
     ap.add_argument("--kinds", nargs="+", default=["sphere", "pse"])
     ap.add_argument("--no-prefilter-run", action="store_true", help="skip the PSE run without the prefilter")
+    ap.add_argument("--no-reuse-runs", action="store_true", help="skip the runs without proof reuse")
     ap.add_argument("--sweep-size", type=int, default=500, help="grains of the accuracy sweep (0: skip it)")
     ap.add_argument("--drift-steps", type=int, default=100000)
     ap.add_argument("--out", default=os.path.join(REPO, "benchmarks"))
@@ -320,41 +328,60 @@ def main(argv=None):
     if args.settle_only:
         return 0
     res = []
-    configs = [("sphere", None), ("pse", True)] + ([] if args.no_prefilter_run else [("pse", False)])
+    # (kind, prefilter, reuse); the first of each kind is the default configuration
+    configs = [("sphere", True, True), ("pse", True, True)]
+    if not args.no_reuse_runs:
+        configs += [("sphere", True, False), ("pse", True, False)]
+    if not args.no_prefilter_run:
+        configs += [("pse", False, False)]
     for n in args.sizes:
         runs = {c: [] for c in configs}
         for _ in range(args.repeats):
-            for kind, pre in configs:
+            for kind, pre, reuse in configs:
                 steps = args.steps if kind == "pse" else args.steps * 4
-                r = measure(kind, n, steps, args.threads, prefilter=pre)
-                runs[(kind, pre)].append(r)
-                print(json.dumps({k: r[k] for k in ("n", "kind", "prefilter", "us_per_particle_step",
+                r = measure(kind, n, steps, args.threads, prefilter=pre, reuse=reuse)
+                runs[(kind, pre, reuse)].append(r)
+                print(json.dumps({k: r[k] for k in ("n", "kind", "prefilter", "reuse", "us_per_particle_step",
                                                     "support_calls_per_narrow_call")}), flush=True)
         res += [_median_run(runs[c]) for c in configs]
-    ratios, ratios_off = {}, {}
+
+    def pick(n, kind, pre=True, reuse=True):
+        got = [r for r in res if r["n"] == n and r["kind"] == kind and r["prefilter"] == pre and r["reuse"] == reuse]
+        return got[0] if got else None
+
+    ratios, ratios_off, ratios_noreuse, ratios_best = {}, {}, {}, {}
     for n in args.sizes:
-        s = next(r for r in res if r["n"] == n and r["kind"] == "sphere")
-        p = next(r for r in res if r["n"] == n and r["kind"] == "pse" and r["prefilter"])
+        s = pick(n, "sphere")
+        p = pick(n, "pse")
         ratios[str(n)] = p["us_per_particle_step"] / s["us_per_particle_step"]
-        p0 = [r for r in res if r["n"] == n and r["kind"] == "pse" and not r["prefilter"]]
+        # against the fastest sphere configuration measured (the sphere path may not gain from the reuse)
+        sbest = min((r for r in res if r["n"] == n and r["kind"] == "sphere"), key=lambda r: r["us_per_particle_step"])
+        ratios_best[str(n)] = p["us_per_particle_step"] / sbest["us_per_particle_step"]
+        p1 = pick(n, "pse", True, False)
+        s1 = pick(n, "sphere", True, False)
+        if p1 and s1:
+            ratios_noreuse[str(n)] = p1["us_per_particle_step"] / s1["us_per_particle_step"]
+        p0 = pick(n, "pse", False, False)
         if p0:
-            ratios_off[str(n)] = p0[0]["us_per_particle_step"] / s["us_per_particle_step"]
+            ratios_off[str(n)] = p0["us_per_particle_step"] / (s1 or s)["us_per_particle_step"]
     sweep = accuracy_sweep(args.sweep_size, args.steps, args.repeats, args.threads, args.drift_steps) \
         if args.sweep_size else []
     out = {"results": res, "settled": settled, "accuracy_sweep": sweep, "pse_over_sphere_cost": ratios,
-           "pse_over_sphere_cost_without_prefilter": ratios_off, "threads": args.threads, "repeats": args.repeats,
+           "pse_over_fastest_sphere_cost": ratios_best, "pse_over_sphere_cost_without_reuse": ratios_noreuse,
+           "pse_over_sphere_cost_without_prefilter_and_reuse": ratios_off, "threads": args.threads,
+           "repeats": args.repeats,
            "steps": args.steps,
            "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
                        "cores": os.cpu_count()}}
     os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "dem.json"), "w") as fh:
-        json.dump(out, fh, indent=1)
+    atomic_write_text(os.path.join(args.out, "dem.json"), json.dumps(out, indent=1))
     md = ["# DEM step cost", "",
           f"`scripts/bench_dem.py`, {args.threads} thread(s), shared {os.cpu_count()}-core machine (timings are "
           f"noisy: median of {args.repeats} interleaved repeats, all repeats in `dem.json`). Packings at rest, "
           "gravity-settled with the engine (paper section 6.1 parameters: kn 1e5, kt 7e4, friction 0.1, "
           "frictionless walls kn 1e6, local damping 0.3, dt 5e-5 s, gravity on); each timed run restarts from the "
-          f"settled checkpoint and runs {args.steps} steps (spheres {4 * args.steps}). Spheres: the "
+          f"settled checkpoint, runs 20 untimed steps, then {args.steps} timed steps (spheres {4 * args.steps}). "
+          "Spheres: the "
           "volume-equivalent spheres of the same PSE rows; default contact accuracy (balanced).", "",
           "Settled packings:", "",
           "| packing | settle steps | settle wall (s) | at rest | max speed (m/s) | bed grid |", "|---|---|---|---|---|---|"]
@@ -363,24 +390,29 @@ def main(argv=None):
                   f"{s['grid'][0]} x {s['grid'][1]} x {s['grid'][2]} |")
     md += ["", "5000-grain packings: the settled 500 packing tiled 2 x 5 in a box 2 x 5 times wider (interior walls "
            "removed, contacts and history copied) and relaxed until at rest (column `settle steps`: relax steps).",
-           "", "| grains | kind | prefilter | us / particle-step | particle-steps/s | contacts / grain (+ walls) | "
+           "", "Columns `prefilter` (exact cheap rejections before the narrow phase) and `reuse` (proofs reused across "
+           "steps with per-particle motion bounds: gap skips, overlap certificates, seed searches; "
+           "`Simulation(reuse=...)`); the first row of each kind is the default.", "",
+           "| grains | kind | prefilter | reuse | us / particle-step | particle-steps/s | contacts / grain (+ walls) | "
            "overlap / smaller half-axis p50 (p90) | narrow calls / grain-step | support calls / narrow call | "
-           "broad | contact | integration |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "broad | contact | integration |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res:
-        md.append(f"| {r['n']} | {r['kind']} | {'on' if r['prefilter'] else 'off'} | "
+        md.append(f"| {r['n']} | {r['kind']} | {'on' if r['prefilter'] else 'off'} | {'on' if r['reuse'] else 'off'} | "
                   f"{r['us_per_particle_step']:.3g} | {r['particle_steps_per_s']:.3g} | "
                   f"{r['contacts_per_grain']:.2f} (+{r['wall_contacts_per_grain']:.2f}) | "
                   f"{100 * r['overlap_rel_p50']:.2f}% ({100 * r['overlap_rel_p90']:.2f}%) | "
                   f"{r['narrow_calls_per_grain_step']:.2f} | {r['support_calls_per_narrow_call']:.2f} | "
                   f"{100 * r['split']['broad']:.1f}% | {100 * r['split']['contact']:.1f}% | "
                   f"{100 * r['split']['integration']:.1f}% |")
-    md += ["", "| grains | PSE / sphere step cost | without the prefilter |", "|---|---|---|"]
-    md += [f"| {n} | {ratios[n]:.2f}x | " + (f"{ratios_off[n]:.2f}x" if n in ratios_off else "-") + " |"
-           for n in ratios]
+    md += ["", "| grains | PSE / sphere step cost (defaults) | PSE / fastest sphere configuration | "
+           "both without reuse | PSE without prefilter and reuse / sphere without reuse |", "|---|---|---|---|---|"]
+    md += [f"| {n} | {ratios[n]:.2f}x | {ratios_best[n]:.2f}x | "
+           + (f"{ratios_noreuse[n]:.2f}x" if n in ratios_noreuse else "-") + " | "
+           + (f"{ratios_off[n]:.2f}x" if n in ratios_off else "-") + " |" for n in ratios]
     md += ["", "How the PSE candidate pairs (Verlet list) were decided, fraction of all evaluations "
-           "(prefilter on):", "", "| stage | " + " | ".join(str(n) for n in args.sizes) + " |",
+           "(default configuration):", "", "| stage | " + " | ".join(str(n) for n in args.sizes) + " |",
            "|---|" + "---|" * len(args.sizes)]
-    pse = [next(r for r in res if r["n"] == n and r["kind"] == "pse" and r["prefilter"]) for n in args.sizes]
+    pse = [pick(n, "pse") for n in args.sizes]
     for key, label in STAGES:
         row = []
         for r in pse:
@@ -390,6 +422,13 @@ def main(argv=None):
         md.append(f"| {label} | " + " | ".join(row) + " |")
     md.append("| narrow-phase support calls per contact | " +
               " | ".join(f"{r['support_calls_per_contact']:.2f}" for r in pse) + " |")
+    md.append("| contacts accepted on a carried certificate (no radial distances) | " +
+              " | ".join(f"{100 * r['stages']['certificates_reused'] / max(1, r['stages']['narrow_contact']):.1f}%"
+                         for r in pse) + " |")
+    md.append("| deep-contact seed searches run / skipped (per 1000 contacts) | " +
+              " | ".join(f"{1000 * r['stages']['seed_searches_run'] / max(1, r['stages']['narrow_contact']):.2f} / "
+                         f"{1000 * r['stages']['seed_searches_skipped'] / max(1, r['stages']['narrow_contact']):.2f}"
+                         for r in pse) + " |")
     if sweep:
         md += ["", f"Accuracy presets (`Simulation(accuracy=...)`, collinearity tolerance e_l of the narrow phase): "
                f"step cost of the settled {args.sweep_size}-PSE packing (median of {args.repeats}) and the worst "
@@ -400,9 +439,9 @@ def main(argv=None):
         md += [f"| {r['accuracy']} | {r['e_l']:.0e} | {r['us_per_particle_step']:.3g} | "
                f"{r['support_calls_per_contact']:.2f} | "
                + (f"{100 * r['cluster_drift']:.3f}% |" if r["cluster_drift"] is not None else "- |") for r in sweep]
-    md += ["", "Paper: PSE steps cost 6-7x spheres, contacts 97% of the time.", ""]
-    with open(os.path.join(args.out, "dem.md"), "w") as fh:
-        fh.write("\n".join(md))
+    md += ["", "Paper: PSE steps cost 6-7x spheres, contacts 97% of the time.", "",
+           "Hand-written notes on these runs (what changed, instruction counts, what is left): `dem_notes.md`.", ""]
+    atomic_write_text(os.path.join(args.out, "dem.md"), "\n".join(md))
     print("\n".join(md))
     return 0
 

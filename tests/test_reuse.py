@@ -1,0 +1,153 @@
+"""Proofs reused across steps (``Simulation(reuse=True)``): the per-particle motion bounds really bound the motion,
+the Euclidean depth certificate of an interior point really is a ball inside the body, and a dense PSE pile finds
+the same contacts with and without the reuse, step after step."""
+import numpy as np
+import pytest
+
+import dem
+from dem import _contact
+from dem.demo import paper_shapes
+from morpho.geometry import inside_outside
+from morpho.transforms import random_quaternions, rotate
+
+
+def _quat_conj(q):
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def _quat_mul(a, b):
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+
+
+def test_depth_certificate_is_a_ball_inside(rng):
+    """For interior points of random PSEs (eps in [0.2, 1.9], aspect up to 10), the whole sphere of radius eta about
+    the point lies inside (brute force on 4000 sphere points against morpho.geometry's inside-outside function),
+    and eta is not vacuous for points well inside."""
+    n_checked = 0
+    useful = []
+    for trial in range(60):
+        r = rng.uniform(0.01, 0.1, 6)
+        r[rng.integers(6)] *= rng.choice([1.0, 0.1])
+        e1, e2 = rng.uniform(0.2, 1.9, 2)
+        shape = np.r_[r, e1, e2]
+        pos = rng.normal(size=3)
+        q = random_quaternions(1, seed=trial)[0]
+        for frac in (0.999, 0.99, 0.9, 0.5, 0.1):
+            u = rng.normal(size=3)
+            u /= np.linalg.norm(u)
+            # surface point along u (local frame), pulled towards the centre
+            rho = np.linalg.norm(u) / inside_outside(u[None], r[None], e1, e2)[0] ** (e2 / 2)
+            p_local = frac * rho * u
+            point = pos + rotate(q, p_local)
+            radial, eta, rin = _contact._depth_certificate(shape, pos, q, point)
+            assert radial < 0 and eta > 0
+            assert rin <= r.min() + 1e-15
+            s = rng.normal(size=(4000, 3))
+            s /= np.linalg.norm(s, axis=1, keepdims=True)
+            ball_local = p_local + eta * s
+            F = inside_outside(ball_local, r[None], e1, e2)
+            assert np.all(F <= 1.0 + 1e-9), (trial, frac, F.max())
+            n_checked += 1
+            if frac == 0.5:
+                useful.append(eta / rin)
+    assert n_checked == 300
+    assert np.median(useful) > 0.3          # half-way in: eta = rin / 2 by the bound
+
+
+def test_depth_certificate_outside_points_give_nothing():
+    shape = [0.05, 0.04, 0.03, 0.03, 0.02, 0.05, 0.7, 1.3]
+    radial, eta, _ = _contact._depth_certificate(shape, [0, 0, 0], [1, 0, 0, 0], [0.2, 0.0, 0.0])
+    assert radial > 0 and eta == 0.0
+
+
+def _pile(reuse, n=48, seed=31):
+    P = paper_shapes(n, seed=seed)
+    side = int(np.ceil(n ** (1 / 3)))
+    g = np.array([[i, j, k] for k in range(side) for j in range(side) for i in range(side)])[:n] * 0.075 + 0.05
+    sim = dem.Simulation(dt=5e-5, gravity=(0, 0, -9.81), damping=0.2, reuse=reuse)
+    sim.add_particles(P, g, random_quaternions(n, seed=seed + 1),
+                      material=dem.Material(density=2650, kn=1e5, kt=7e4, friction=0.1),
+                      velocities=np.random.default_rng(seed + 2).normal(0, 0.05, (n, 3)),
+                      angular_velocities=np.random.default_rng(seed + 3).normal(0, 2.0, (n, 3)))
+    sim.add_box((0, 0, 0), (0.35, 0.35, 0.5), material=dem.Material(kn=1e6))
+    return sim
+
+
+def test_motion_bound_bounds_the_motion():
+    """mv[i] >= the largest displacement of any point of grain i since the last list build: |dx| + 2 R sin(dtheta/2)
+    of the net motion (the per-step sums can only be larger)."""
+    sim = _pile(True)
+    sim.run(200, progress=False)
+    eng = sim._engine
+    worst = 0.0
+    for _ in range(30):
+        eng.request_rebuild()
+        sim.run(1, progress=False)       # the rebuild at this step's force evaluation zeroes mv
+        x0 = sim.positions
+        q0 = sim.principal_quaternions
+        mv0 = eng.arrays["mv"].copy()
+        sim.run(7, progress=False)
+        if eng.scalars()["nbuild"] and np.any(eng.arrays["mv"] < mv0):
+            continue                      # an automatic rebuild happened in between: bounds restarted
+        dq = _quat_mul(_quat_conj(q0), sim.principal_quaternions)
+        net = np.linalg.norm(sim.positions - x0, axis=1) + 2 * sim.bounding_radii * np.linalg.norm(dq[:, 1:], axis=1)
+        moved = eng.arrays["mv"] - mv0
+        assert np.all(moved >= net * (1 - 1e-9))
+        worst = max(worst, float(np.max(net / np.maximum(moved, 1e-300))))
+    assert worst > 0.5                    # the bound is not vacuous (net vs summed motion over 7 steps)
+
+
+def test_exact_reuse_is_bit_identical():
+    """Gap skips and carried certificates are exact: a dense falling, spinning PSE pile gives bit-identical
+    trajectories and the same contacts at every check with and without them (a chaotic flow: any difference in
+    any contact would grow), and both kinds of reuse actually happened."""
+    sims = [_pile(("gaps", "certificates")), _pile(False)]
+    for _ in range(30):
+        keys = []
+        for sim in sims:
+            sim.run(20, progress=False)
+            c = sim.contacts()
+            keys.append(sorted(zip(c["kind"].tolist(), c["i"].tolist(), c["j"].tolist())))
+        assert keys[0] == keys[1]
+    np.testing.assert_array_equal(sims[0].positions, sims[1].positions)
+    np.testing.assert_array_equal(sims[0].quaternions, sims[1].quaternions)
+    st = sims[0].stage_counts()["pair"]
+    assert st["gap_skip"] > 0 and 0 < st["certificates_reused"] <= st["narrow_contact"]
+    assert st["seed_searches_skipped"] == 0
+    st_off = sims[1].stage_counts()["pair"]
+    assert st_off["gap_skip"] == st_off["certificates_reused"] == st_off["seed_searches_skipped"] == 0
+    assert st["narrow_contact"] == st_off["narrow_contact"]
+
+
+def test_search_reuse_stays_close():
+    """With the seed-search reuse too (the default), the pile follows the exact one closely over a short horizon
+    (before the chaotic flow amplifies the 0.1%-of-depth differences of deep contacts)."""
+    sims = [_pile(True), _pile(False)]
+    for sim in sims:
+        sim.run(100, progress=False)
+    a, b = (s.contacts() for s in sims)
+    assert sorted(zip(a["i"].tolist(), a["j"].tolist())) == sorted(zip(b["i"].tolist(), b["j"].tolist()))
+    np.testing.assert_allclose(sims[0].positions, sims[1].positions, atol=1e-7)
+
+
+def test_reuse_argument_validation():
+    with pytest.raises(ValueError, match="unknown reuse"):
+        dem.Simulation(dt=1e-5, reuse=["gaps", "everything"])
+    with pytest.raises(TypeError, match="reuse"):
+        dem.Simulation(dt=1e-5, reuse=3.5)
+    assert dem.Simulation(dt=1e-5, reuse="gaps").reuse == "gaps"
+
+
+def test_checkpoint_restart_with_reuse_is_bit_exact(tmp_path):
+    a = _pile(True)
+    a.run(400, progress=False)
+    a.save_checkpoint(tmp_path / "c.npz")
+    b = dem.Simulation.load_checkpoint(tmp_path / "c.npz")
+    assert b.reuse
+    a.run(300, progress=False)
+    b.run(300, progress=False)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.quaternions, b.quaternions)
