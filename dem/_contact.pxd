@@ -51,6 +51,10 @@ cdef void default_tolerances(ContactTol* tol) noexcept nogil
 
 cdef void init_body(Body* b, const double* shape, const double* pos, const double* quat) noexcept nogil
 
+# Move a body prepared by init_body to a new pose: geometric centre and row-major rotation matrix (shape -> world,
+# from a unit quaternion); the per-shape constants are kept.
+cdef void pose_body(Body* b, const double* pos, const double* rot) noexcept nogil
+
 # contact_pse_pse on two prepared bodies (not both spheres): same algorithm, same results.
 cdef int contact_bodies(const Body* a, const Body* b, double* normal_cache, int have_cache,
                         const ContactTol* tol, ContactResult* out) noexcept nogil

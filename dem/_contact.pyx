@@ -203,6 +203,13 @@ cdef void init_body(Body* b, const double* shape, const double* pos, const doubl
     b.rin = _inscribed_radius(shape, b.kind)
 
 
+cdef void pose_body(Body* b, const double* pos, const double* rot) noexcept nogil:
+    cdef int k
+    _copy3(pos, b.pos)
+    for k in range(9):
+        b.rot[k] = rot[k]
+
+
 cdef inline double _inscribed_radius(const double* shape, int kind) noexcept nogil:
     """Radius of a ball about the geometric centre inside the body. eps1, eps2 <= 1: the body contains its octant
     ellipsoids, so the smallest half-axis; otherwise (eps up to 2, convex) it contains the octahedron spanned by

@@ -30,7 +30,7 @@ import numpy as np
 cimport numpy as cnp
 
 from dem._geometry cimport quat_matrix, quat_rotate, quat_rotate_inv, support_local
-from dem._contact cimport (ContactTol, ContactResult, Body, WarmInfo, default_tolerances, init_body,
+from dem._contact cimport (ContactTol, ContactResult, Body, WarmInfo, default_tolerances, init_body, pose_body,
                            contact_bodies_warm, body_h, contact_sphere_sphere, contact_pse_plane,
                            contact_pse_triangle)
 
@@ -1168,7 +1168,8 @@ cdef void update_geometry(Sys* s) noexcept nogil:
         o[2] = 0.5 * (sh[4] - sh[5])
         for a in range(3):
             s.obc[3 * i + a] = s.xg[3 * i + a] + R[3 * a] * o[0] + R[3 * a + 1] * o[1] + R[3 * a + 2] * o[2]
-        init_body(&s.bod[i], sh, &s.xg[3 * i], &s.qs[4 * i])
+        # the body's shape constants were prepared once at engine creation: only the pose changes
+        pose_body(&s.bod[i], &s.xg[3 * i], R)
 
 
 cdef int _duplicate_facet_contact(Sys* s, int k) noexcept nogil:
@@ -1569,11 +1570,12 @@ cdef class Engine:
         if s.bod == NULL:
             raise MemoryError("cannot allocate the particle bodies")
         for i in range(n):
+            # every body is prepared once here (shape constants); update_geometry only poses it. Spheres keep the
+            # identity frame (update_geometry only moves them)
+            init_body(&s.bod[i], &s.shape[8 * i], &s.x[3 * i], qid)
             if s.sph[i]:
-                # sphere bodies: posed once here (identity frame); update_geometry only moves them
                 for a in range(9):
                     s.rot[9 * i + a] = 1.0 if a % 4 == 0 else 0.0
-                init_body(&s.bod[i], &s.shape[8 * i], &s.x[3 * i], qid)
         with nogil:
             update_geometry(s)
 
