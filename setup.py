@@ -50,7 +50,9 @@ for pyx in sorted(glob.glob(os.path.join("dem", "*.pyx"))):
     name = "dem." + stem
     extensions.append(Extension(
         name, [pyx],
-        include_dirs=[np.get_include()],
+        include_dirs=["dem", np.get_include()],
+        # the inline math kernels (dem/_fastmath.h and its generated tables) are included by the C sources
+        depends=sorted(glob.glob(os.path.join("dem", "*.h"))),
         define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
         extra_compile_args=compile_args,
         extra_link_args=link_args,

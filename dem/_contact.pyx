@@ -282,97 +282,179 @@ cdef inline void _ellipsoid_support_local(const double* s, const double* n, doub
     out[2] = rz * c / h
 
 
-cdef inline double _powr(double x, double y) noexcept nogil:
-    # x^y for finite x > 0 (ratios in (0, 1], G, H in [1, 2]) as exp2(y log2 x): about 30% fewer instructions
-    # than libm pow with its errno wrapper (callgrind); relative error about |y log2 x| ulp, below 1e-14 whenever
-    # the power is above 1e-30 (|y log2 x| < 100)
-    return exp2(y * log2(x))
+cdef extern from "_fastmath.h" nogil:
+    # inline log2 / exp2 (dem/_fastmath.h, tested in tests/test_fastmath.py): no call, no errno, below about
+    # 0.51 ulp; inlined, the independent chains of two support evaluations can overlap
+    double _flog2 "dem_log2"(double x)
+    double _fexp2 "dem_exp2"(double x)
+
+
+cdef inline int _pse_support_regular(const double* s, const double* n) noexcept nogil:
+    """1 when the log-domain kernel applies: no component below 1e-150 in magnitude unless exactly zero (the log
+    form of dem._geometry is exact there) and a non-zero xy part (otherwise the support point is the z pole)."""
+    if (n[0] != 0.0 and fabs(n[0]) < 1e-150) or (n[1] != 0.0 and fabs(n[1]) < 1e-150) or \
+            (n[2] != 0.0 and fabs(n[2]) < 1e-150):
+        return 0
+    return 1 if (n[0] != 0.0 or n[1] != 0.0) else 0
+
+
+cdef inline void _pse_support_core(const double* sh, double k1, double k2, const double* n, double* out,
+                                   SupInfo* info) noexcept nogil:
+    """PSE support point in the local frame, log domain (see _pse_support_local for the preconditions: no component
+    below 1e-150 in magnitude unless exactly zero, max(|nx| rx, |ny| ry) > 0)."""
+    cdef double rx, ry, rz, a, b, c, ma, mi, la, lt, lc, X, LG, lgc, lu, Y, LH, E, Ul, Ls, Lz, xM, xm, zz, px, py
+    cdef int sw, zb
+    rx = sh[0] if n[0] >= 0.0 else sh[1]
+    ry = sh[2] if n[1] >= 0.0 else sh[3]
+    rz = sh[4] if n[2] >= 0.0 else sh[5]
+    a = fabs(n[0]) * rx
+    b = fabs(n[1]) * ry
+    c = fabs(n[2]) * rz
+    sw = 1 if a < b else 0
+    ma = b if sw else a
+    mi = a if sw else b
+    la = _flog2(ma)
+    lt = _flog2(mi) - la
+    lc = _flog2(c)
+    X = _fexp2((k1 + 1.0) * lt)
+    LG = _flog2(1.0 + X)
+    lgc = lc - (la + (1.0 - 0.5 * sh[6]) * LG)
+    zb = 1 if lgc > 0.0 else 0
+    lu = -lgc if zb else lgc
+    Y = _fexp2((k2 + 1.0) * lu)
+    LH = _flog2(1.0 + Y)
+    E = -0.5 * sh[6] * LG - 0.5 * sh[7] * LH
+    Ul = k2 * lu
+    Ls = E + Ul if zb else E
+    Lz = -0.5 * sh[7] * LH + (0.0 if zb else Ul)
+    xM = _fexp2(Ls)
+    xm = _fexp2(Ls + k1 * lt)
+    zz = _fexp2(Lz)
+    px = xm if sw else xM
+    py = xM if sw else xm
+    out[0] = rx * px if n[0] >= 0.0 else -rx * px
+    out[1] = ry * py if n[1] >= 0.0 else -ry * py
+    out[2] = rz * zz if n[2] >= 0.0 else -rz * zz
+    if info != NULL:
+        info.ok = 1 if (n[0] != 0.0 and n[1] != 0.0 and n[2] != 0.0) else 0
+        info.G = 1.0 + X
+        info.Tt = X
+        info.ab = 1 - sw
+        info.H = 1.0 + Y
+        info.Uu = Y
+        info.gc = 1 - zb
+
+
+cdef inline void _pse_support_core2(const double* sh_a, double k1_a, double k2_a, const double* n_a, double* out_a,
+                                    SupInfo* info_a, const double* sh_b, double k1_b, double k2_b, const double* n_b,
+                                    double* out_b, SupInfo* info_b) noexcept nogil:
+    """_pse_support_core for two bodies at once, statement by statement interleaved: the two dependency chains of
+    transcendental functions are independent, so the processor overlaps them (bit-identical to two single calls)."""
+    cdef double rx_a, ry_a, rz_a, a_a, b_a, c_a, ma_a, mi_a, la_a, lt_a, lc_a, X_a, LG_a, lgc_a, lu_a, Y_a, LH_a, E_a, Ul_a, Ls_a, Lz_a, xM_a, xm_a, zz_a, px_a, py_a
+    cdef int sw_a, zb_a
+    cdef double rx_b, ry_b, rz_b, a_b, b_b, c_b, ma_b, mi_b, la_b, lt_b, lc_b, X_b, LG_b, lgc_b, lu_b, Y_b, LH_b, E_b, Ul_b, Ls_b, Lz_b, xM_b, xm_b, zz_b, px_b, py_b
+    cdef int sw_b, zb_b
+    rx_a = sh_a[0] if n_a[0] >= 0.0 else sh_a[1]
+    rx_b = sh_b[0] if n_b[0] >= 0.0 else sh_b[1]
+    ry_a = sh_a[2] if n_a[1] >= 0.0 else sh_a[3]
+    ry_b = sh_b[2] if n_b[1] >= 0.0 else sh_b[3]
+    rz_a = sh_a[4] if n_a[2] >= 0.0 else sh_a[5]
+    rz_b = sh_b[4] if n_b[2] >= 0.0 else sh_b[5]
+    a_a = fabs(n_a[0]) * rx_a
+    a_b = fabs(n_b[0]) * rx_b
+    b_a = fabs(n_a[1]) * ry_a
+    b_b = fabs(n_b[1]) * ry_b
+    c_a = fabs(n_a[2]) * rz_a
+    c_b = fabs(n_b[2]) * rz_b
+    sw_a = 1 if a_a < b_a else 0
+    sw_b = 1 if a_b < b_b else 0
+    ma_a = b_a if sw_a else a_a
+    ma_b = b_b if sw_b else a_b
+    mi_a = a_a if sw_a else b_a
+    mi_b = a_b if sw_b else b_b
+    la_a = _flog2(ma_a)
+    la_b = _flog2(ma_b)
+    lt_a = _flog2(mi_a) - la_a
+    lt_b = _flog2(mi_b) - la_b
+    lc_a = _flog2(c_a)
+    lc_b = _flog2(c_b)
+    X_a = _fexp2((k1_a + 1.0) * lt_a)
+    X_b = _fexp2((k1_b + 1.0) * lt_b)
+    LG_a = _flog2(1.0 + X_a)
+    LG_b = _flog2(1.0 + X_b)
+    lgc_a = lc_a - (la_a + (1.0 - 0.5 * sh_a[6]) * LG_a)
+    lgc_b = lc_b - (la_b + (1.0 - 0.5 * sh_b[6]) * LG_b)
+    zb_a = 1 if lgc_a > 0.0 else 0
+    zb_b = 1 if lgc_b > 0.0 else 0
+    lu_a = -lgc_a if zb_a else lgc_a
+    lu_b = -lgc_b if zb_b else lgc_b
+    Y_a = _fexp2((k2_a + 1.0) * lu_a)
+    Y_b = _fexp2((k2_b + 1.0) * lu_b)
+    LH_a = _flog2(1.0 + Y_a)
+    LH_b = _flog2(1.0 + Y_b)
+    E_a = -0.5 * sh_a[6] * LG_a - 0.5 * sh_a[7] * LH_a
+    E_b = -0.5 * sh_b[6] * LG_b - 0.5 * sh_b[7] * LH_b
+    Ul_a = k2_a * lu_a
+    Ul_b = k2_b * lu_b
+    Ls_a = E_a + Ul_a if zb_a else E_a
+    Ls_b = E_b + Ul_b if zb_b else E_b
+    Lz_a = -0.5 * sh_a[7] * LH_a + (0.0 if zb_a else Ul_a)
+    Lz_b = -0.5 * sh_b[7] * LH_b + (0.0 if zb_b else Ul_b)
+    xM_a = _fexp2(Ls_a)
+    xM_b = _fexp2(Ls_b)
+    xm_a = _fexp2(Ls_a + k1_a * lt_a)
+    xm_b = _fexp2(Ls_b + k1_b * lt_b)
+    zz_a = _fexp2(Lz_a)
+    zz_b = _fexp2(Lz_b)
+    px_a = xm_a if sw_a else xM_a
+    px_b = xm_b if sw_b else xM_b
+    py_a = xM_a if sw_a else xm_a
+    py_b = xM_b if sw_b else xm_b
+    out_a[0] = rx_a * px_a if n_a[0] >= 0.0 else -rx_a * px_a
+    out_b[0] = rx_b * px_b if n_b[0] >= 0.0 else -rx_b * px_b
+    out_a[1] = ry_a * py_a if n_a[1] >= 0.0 else -ry_a * py_a
+    out_b[1] = ry_b * py_b if n_b[1] >= 0.0 else -ry_b * py_b
+    out_a[2] = rz_a * zz_a if n_a[2] >= 0.0 else -rz_a * zz_a
+    out_b[2] = rz_b * zz_b if n_b[2] >= 0.0 else -rz_b * zz_b
+    if info_a != NULL:
+        info_a.ok = 1 if (n_a[0] != 0.0 and n_a[1] != 0.0 and n_a[2] != 0.0) else 0
+        info_a.G = 1.0 + X_a
+        info_a.Tt = X_a
+        info_a.ab = 1 - sw_a
+        info_a.H = 1.0 + Y_a
+        info_a.Uu = Y_a
+        info_a.gc = 1 - zb_a
+    if info_b != NULL:
+        info_b.ok = 1 if (n_b[0] != 0.0 and n_b[1] != 0.0 and n_b[2] != 0.0) else 0
+        info_b.G = 1.0 + X_b
+        info_b.Tt = X_b
+        info_b.ab = 1 - sw_b
+        info_b.H = 1.0 + Y_b
+        info_b.Uu = Y_b
+        info_b.gc = 1 - zb_b
 
 
 cdef inline void _pse_support_local(const double* s, double k1, double k2, const double* n, double* out,
                                     SupInfo* info) noexcept nogil:
-    """PSE support point with four pow calls and no overflow (the log form of dem._geometry.support_local costs
-    about 13 log/exp). With a = |nx| rx, b = |ny| ry, c = |nz| rz, k_i = e_i/(2 - e_i), p_i = k_i + 1:
-    g = (a^p1 + b^p1)^(1/p1), h = (g^p2 + c^p2)^(1/p2), x = rx (a/g)^k1 (g/h)^k2, y = ry (b/g)^k1 (g/h)^k2,
-    z = rz (c/h)^k2. Every power is taken of a ratio in [0, 1] (t = min(a, b)/max(a, b), u = min(g, c)/max(g, c))
-    or of G = 1 + t^p1, H = 1 + u^p2 in [1, 2]: with T = t^k1 (t^p1 = T t), G^(-e1/2) (g = max(a, b) G G^(-e1/2)),
-    U = u^k2 and H^(-e2/2) the point follows, e.g. (a/g)^k1 = G^(-e1/2), (b/g)^k1 = T G^(-e1/2) when a >= b."""
-    cdef double rx = s[0] if n[0] >= 0.0 else s[1]
-    cdef double ry = s[2] if n[1] >= 0.0 else s[3]
-    cdef double rz = s[4] if n[2] >= 0.0 else s[5]
-    cdef double e1 = s[6]
-    cdef double e2 = s[7]
-    cdef double a = fabs(n[0]) * rx
-    cdef double b = fabs(n[1]) * ry
-    cdef double c = fabs(n[2]) * rz
-    cdef double ma, t, T, G, Gm, g, px, py, u, U, H, Hm, sxy, pz
-    if (n[0] != 0.0 and fabs(n[0]) < 1e-150) or (n[1] != 0.0 and fabs(n[1]) < 1e-150) or \
-            (n[2] != 0.0 and fabs(n[2]) < 1e-150):
-        # components near or below the subnormal range lose digits in the products: the log form is exact there
-        support_local(s, n, out)
+    """PSE support point in the log domain, no overflow, no division. With a = |nx| rx, b = |ny| ry, c = |nz| rz,
+    k_i = e_i/(2 - e_i), p_i = k_i + 1: g = (a^p1 + b^p1)^(1/p1), h = (g^p2 + c^p2)^(1/p2), x = rx (a/g)^k1
+    (g/h)^k2, y = ry (b/g)^k1 (g/h)^k2, z = rz (c/h)^k2. With t = min(a, b)/max(a, b) (lt = log2 t <= 0),
+    X = t^p1, LG = log2(1 + X), log2 g = log2 max(a, b) + (1 - e1/2) LG, u = min(g, c)/max(g, c) (lu <= 0),
+    Y = u^p2, LH = log2(1 + Y): every coordinate is r 2^L with L a short linear combination of lt, LG, lu, LH
+    (e.g. (a/g)^k1 (g/h)^k2 = 2^(-e1/2 LG - e2/2 LH) for a >= b, g >= c). Chain of 6 transcendental functions
+    (log2 -> exp2 -> log2 -> exp2 -> log2 -> exp2), all of arguments in [-1100, 2] or of 1 + [0, 1]."""
+    if not _pse_support_regular(s, n):
+        if n[0] == 0.0 and n[1] == 0.0:
+            out[0] = 0.0
+            out[1] = 0.0
+            out[2] = s[4] if n[2] >= 0.0 else -s[5]
+        else:
+            # components near or below the subnormal range: the log form is exact there
+            support_local(s, n, out)
         if info != NULL:
             info.ok = 0
         return
-    if a >= b:
-        ma = a
-        t = b / a if a > 0.0 else 0.0
-    else:
-        ma = b
-        t = a / b
-    if ma > 0.0:
-        T = _powr(t, k1) if t > 0.0 else 0.0
-        G = 1.0 + T * t
-        Gm = _powr(G, -0.5 * e1)
-        g = ma * G * Gm
-    else:
-        g = 0.0
-    if not (g > 0.0):
-        out[0] = 0.0
-        out[1] = 0.0
-        out[2] = rz if n[2] >= 0.0 else -rz
-        if info != NULL:
-            info.ok = 0
-        return
-    if a >= b:
-        px = Gm
-        py = T * Gm
-    else:
-        px = T * Gm
-        py = Gm
-    if info != NULL:
-        # what the weights of the log-derivatives (a^p1 / (a^p1 + b^p1) etc.) need; they are formed in _jac_add
-        # only when LM iterates. Exact zeros make the Jacobian 0/0
-        info.ok = 1 if (n[0] != 0.0 and n[1] != 0.0 and n[2] != 0.0) else 0
-        info.G = G
-        info.Tt = T * t
-        info.ab = 1 if a >= b else 0
-    if g >= c:
-        u = c / g
-        U = _powr(u, k2) if u > 0.0 else 0.0
-        H = 1.0 + U * u
-        Hm = _powr(H, -0.5 * e2)
-        sxy = Hm
-        pz = U * Hm
-    else:
-        u = g / c
-        U = _powr(u, k2) if u > 0.0 else 0.0
-        H = 1.0 + U * u
-        Hm = _powr(H, -0.5 * e2)
-        sxy = U * Hm
-        pz = Hm
-    if info != NULL:
-        info.H = H
-        info.Uu = U * u
-        info.gc = 1 if g >= c else 0
-    out[0] = rx * px * sxy
-    out[1] = ry * py * sxy
-    out[2] = rz * pz
-    if n[0] < 0.0:
-        out[0] = -out[0]
-    if n[1] < 0.0:
-        out[1] = -out[1]
-    if n[2] < 0.0:
-        out[2] = -out[2]
+    _pse_support_core(s, k1, k2, n, out, info)
 
 
 cdef inline void _body_support(const Body* b, const double* n, double* out, SupInfo* info) noexcept nogil:
@@ -462,12 +544,39 @@ cdef double _body_radial(const Body* b, const double* p) noexcept nogil:
     return radial_distance_pow(b.shape, pl)
 
 
+cdef inline void _pose_out(const Body* b, const double* sl, SupInfo* info, const double* nl, double* out) noexcept nogil:
+    _copy3(nl, info.n)
+    _copy3(sl, info.x)
+    _rot(b.rot, sl, out)
+    out[0] += b.pos[0]
+    out[1] += b.pos[1]
+    out[2] += b.pos[2]
+
+
 cdef inline double _mink(Pair* P, const double* c, double* d, double* pa, double* pb) noexcept nogil:
     # d = S_A(c) - S_B(-c); returns f = c . d (c unit)
     cdef double nc[3]
+    cdef double nla[3]
+    cdef double nlb[3]
+    cdef double sla[3]
+    cdef double slb[3]
     nc[0] = -c[0]
     nc[1] = -c[1]
     nc[2] = -c[2]
+    if P.a.kind == K_PSE and P.b.kind == K_PSE and P.a.erode == 0.0 and P.b.erode == 0.0:
+        _rot_t(P.a.rot, c, nla)
+        _rot_t(P.b.rot, nc, nlb)
+        if _pse_support_regular(P.a.shape, nla) and _pse_support_regular(P.b.shape, nlb):
+            # both supports at once (interleaved, bit-identical to _body_support)
+            _pse_support_core2(P.a.shape, P.a.k1, P.a.k2, nla, sla, &P.ia, P.b.shape, P.b.k1, P.b.k2, nlb, slb,
+                               &P.ib)
+            _pose_out(P.a, sla, &P.ia, nla, pa)
+            _pose_out(P.b, slb, &P.ib, nlb, pb)
+            d[0] = pa[0] - pb[0]
+            d[1] = pa[1] - pb[1]
+            d[2] = pa[2] - pb[2]
+            P.calls += 1
+            return _dot(c, d)
     _body_support(P.a, c, pa, &P.ia)
     _body_support(P.b, nc, pb, &P.ib)
     d[0] = pa[0] - pb[0]
@@ -1823,3 +1932,29 @@ def _depth_certificate(shape, pos, quat, point):
     init_body(&b, sh, p, q)
     r = _body_radial(&b, x)
     return r, _depth_bound(&b, x, r), b.rin
+
+
+def _pse_support_points(const double[:, ::1] shapes, const double[:, ::1] dirs, bint paired):
+    """(n, 3) local support points of PSE rows in local directions (for tests): one row at a time, or rows
+    (2k, 2k + 1) through the interleaved two-body kernel where both are regular (odd n: the last row single)."""
+    cdef Py_ssize_t n = shapes.shape[0], i
+    cdef double k1a, k2a, k1b, k2b
+    out = np.zeros((n, 3))
+    cdef double[:, ::1] o = out
+    cdef SupInfo ia
+    cdef SupInfo ib
+    i = 0
+    while i < n:
+        k1a = shapes[i, 6] / (2.0 - shapes[i, 6])
+        k2a = shapes[i, 7] / (2.0 - shapes[i, 7])
+        if paired and i + 1 < n and _pse_support_regular(&shapes[i, 0], &dirs[i, 0]) and \
+                _pse_support_regular(&shapes[i + 1, 0], &dirs[i + 1, 0]):
+            k1b = shapes[i + 1, 6] / (2.0 - shapes[i + 1, 6])
+            k2b = shapes[i + 1, 7] / (2.0 - shapes[i + 1, 7])
+            _pse_support_core2(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &ia,
+                               &shapes[i + 1, 0], k1b, k2b, &dirs[i + 1, 0], &o[i + 1, 0], &ib)
+            i += 2
+        else:
+            _pse_support_local(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &ia)
+            i += 1
+    return out

@@ -33,7 +33,13 @@ cdef inline void quat_matrix(const double* q, double* R) noexcept nogil:
 # inline here so dem._contact gets it without a cross-module call. Falls back to the log form
 # (radial_distance_local) when a coordinate is tiny or huge (|p|max outside [1e-140, 1e140]) or a ratio of
 # coordinate to half-axis is. Same answer as the log form to ~1e-15 relative of the surface radius.
-from libc.math cimport exp2 as _g_exp2, log2 as _g_log2, fabs as _g_fabs, sqrt as _g_sqrt
+from libc.math cimport fabs as _g_fabs, sqrt as _g_sqrt
+
+cdef extern from "_fastmath.h" nogil:
+    # inline log2 / exp2 / x^y (dem/_fastmath.h, tested in tests/test_fastmath.py): no call, no errno; below
+    # about 0.51 ulp
+    double _g_log2 "dem_log2"(double x)
+    double _g_exp2 "dem_exp2"(double x)
 
 
 cdef inline double radial_distance_pow(const double* shape, const double* p) noexcept nogil:

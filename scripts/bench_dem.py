@@ -143,6 +143,34 @@ def tile(kind, seed=0, base=TILE_BASE, layout=TILE_LAYOUT, relax_chunk=500, rela
     return summary
 
 
+def relax_more(kind, n, max_steps, seed=0, chunk=2000, log=print):
+    """Continue the relaxation of a saved packing until it is at rest (max speed below its rest speed) or
+    ``max_steps`` more steps; the checkpoint and its summary are updated (``steps`` and ``wall_s`` accumulate)."""
+    path = checkpoint_path(kind, n, seed)
+    with open(path[:-4] + ".json") as fh:
+        info = json.load(fh)
+    sim = dem.Simulation.load_checkpoint(path)
+    rest = info["rest_speed"]
+    t0 = time.perf_counter()
+    done = 0
+    vmax = float(np.linalg.norm(sim.velocities, axis=1).max())
+    while vmax >= rest and done < max_steps:
+        sim.run(chunk, progress=False)
+        done += chunk
+        vmax = float(np.linalg.norm(sim.velocities, axis=1).max())
+        log(f"relax {kind} {n}: +{done} steps, max speed {vmax:.3g} (rest < {rest:.3g}), "
+            f"{time.perf_counter() - t0:.0f} s")
+    sim.save_checkpoint(path)
+    hi = np.array(info["box_hi"])
+    info.update({"steps": info["steps"] + done, "wall_s": info["wall_s"] + time.perf_counter() - t0,
+                 "max_speed": vmax, "at_rest": bool(vmax < rest),
+                 "outside": int(np.sum(np.any((sim.positions < 0.0) | (sim.positions > hi), axis=1)))})
+    if done:
+        info["method"] = info.get("method", "") + f", then {done} more steps"
+    atomic_write_text(path[:-4] + ".json", json.dumps(info, indent=1))
+    return info
+
+
 def settle(kind, n, seed=0, depth=5.0, threads=1, chunk=2000, max_steps=80000, accuracy="balanced", log=print):
     """Gravity-settle ``n`` grains of ``kind`` and save the checkpoint; returns the settling summary."""
     rows = packing_rows(kind, n, seed)
@@ -306,6 +334,8 @@ def main(argv=None):
     ap.add_argument("--depth", type=float, default=5.0, help="bed depth of the settled packings, in grain sizes")
     ap.add_argument("--resettle", action="store_true", help="settle again even if a checkpoint exists")
     ap.add_argument("--settle-only", action="store_true")
+    ap.add_argument("--relax-more", type=int, default=0,
+                    help="continue relaxing saved packings that are not at rest by up to this many steps")
     ap.add_argument("--settle-threads", type=int, default=1)
     ap.add_argument("--kinds", nargs="+", default=["sphere", "pse"])
     ap.add_argument("--no-prefilter-run", action="store_true", help="skip the PSE run without the prefilter")
@@ -325,6 +355,8 @@ def main(argv=None):
                     settle(kind, n, depth=args.depth, threads=args.settle_threads)
             with open(p[:-4] + ".json") as fh:
                 settled[f"{kind}_{n}"] = json.load(fh)
+            if args.relax_more and not settled[f"{kind}_{n}"]["at_rest"]:
+                settled[f"{kind}_{n}"] = relax_more(kind, n, args.relax_more)
     if args.settle_only:
         return 0
     res = []

@@ -472,3 +472,45 @@ def test_warm_persistent_contact_matches_cold(group):
     assert np.mean(warm_calls) < 2.5
     assert np.mean(warm_calls) < 0.6 * np.mean(cold_calls)
     assert np.median(worst_rel) < 5e-3
+
+
+def test_interleaved_support_pair_is_bit_identical_and_accurate():
+    """The two-body interleaved PSE support kernel (the narrow phase's Minkowski support) gives bit for bit the
+    single-body kernel, and both match 40-digit mpmath to 1e-13 relative at eps 0.02 ... 1.98, radii over 6 decades,
+    zero and tiny direction components."""
+    import mpmath as mp
+
+    from dem import _contact
+
+    rng = np.random.default_rng(7)
+    n = 60000
+    s = np.column_stack([np.exp(rng.uniform(-3, 3, (n, 6))), rng.uniform(0.02, 1.98, (n, 2))])
+    s[::3, 6:] = [0.05, 1.95]
+    s[1::3, 6:] = [1.95, 0.05]
+    s[2::9, 6:] = [0.02, 0.02]
+    s[5::9, 6:] = [1.98, 1.98]
+    d = rng.normal(size=(n, 3))
+    d[::5, 0] = 0.0
+    d[::7, 1] = 1e-200
+    d[::13, 0] = 1e-140
+    d[::17, 1] = 1e-149
+    d /= np.abs(d).max(axis=1, keepdims=True)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    single = _contact._pse_support_points(s, d, False)
+    paired = _contact._pse_support_points(s, d, True)
+    np.testing.assert_array_equal(single, paired)
+    mp.mp.dps = 40
+    worst = 0.0
+    for i in rng.choice(n, 1500, replace=False):
+        sh, u = s[i], d[i]
+        rx, ry, rz = (sh[0] if u[0] >= 0 else sh[1]), (sh[2] if u[1] >= 0 else sh[3]), (sh[4] if u[2] >= 0 else sh[5])
+        e1, e2 = mp.mpf(sh[6]), mp.mpf(sh[7])
+        a, b, c = (abs(mp.mpf(u[0])) * rx, abs(mp.mpf(u[1])) * ry, abs(mp.mpf(u[2])) * rz)
+        p1, p2, k1, k2 = 2 / (2 - e1), 2 / (2 - e2), e1 / (2 - e1), e2 / (2 - e2)
+        g = (a ** p1 + b ** p1) ** (1 / p1)
+        h = (g ** p2 + c ** p2) ** (1 / p2)
+        ref = np.array([float(mp.sign(u[0]) * (rx * (a / g) ** k1 * (g / h) ** k2 if a > 0 else 0)),
+                        float(mp.sign(u[1]) * (ry * (b / g) ** k1 * (g / h) ** k2 if b > 0 else 0)),
+                        float(mp.sign(u[2]) * (rz * (c / h) ** k2 if c > 0 else 0))])
+        worst = max(worst, float(np.abs(single[i] - ref).max() / np.abs(ref).max()))
+    assert worst < 1e-13
