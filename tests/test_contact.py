@@ -514,3 +514,17 @@ def test_interleaved_support_pair_is_bit_identical_and_accurate():
                         float(mp.sign(u[2]) * (rz * (c / h) ** k2 if c > 0 else 0))])
         worst = max(worst, float(np.abs(single[i] - ref).max() / np.abs(ref).max()))
     assert worst < 1e-13
+
+
+def test_support_kernels_match_their_generator():
+    """dem/_contact.pyx holds the single and the interleaved support kernels exactly as scripts/gen_pse_support.py
+    generates them from one statement list (edit the generator, not the kernels)."""
+    import importlib.util
+    import os
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = importlib.util.spec_from_file_location("gen_pse_support", os.path.join(root, "scripts", "gen_pse_support.py"))
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    with open(os.path.join(root, "dem", "_contact.pyx")) as fh:
+        assert gen.generated() in fh.read()
