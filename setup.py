@@ -34,7 +34,9 @@ def _compiler_has_openmp():
 
 
 OPENMP = _compiler_has_openmp() and sys.platform != "win32"
-compile_args = ["-O3", "-fno-math-errno"] if sys.platform != "win32" else ["/O2"]
+# no FMA contraction: the interleaved and the single support kernels must round alike (bit-identical), whatever
+# the target's default (GCC contracts by default on aarch64)
+compile_args = ["-O3", "-fno-math-errno", "-ffp-contract=off"] if sys.platform != "win32" else ["/O2"]
 link_args = []
 if OPENMP:
     compile_args.append("-fopenmp")

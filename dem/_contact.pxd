@@ -45,6 +45,7 @@ cdef struct WarmInfo:
     double eta          # out: lower bound of the Euclidean depth of a contact point strictly inside the other body
                         #      (a certificate that survives any motion smaller than eta; 0 when none was computed)
     int global_done     # out: 1 when the deep-overlap seed search ran
+    int global_skipped  # out: 1 when it would have run but skip_global replaced it
     int reused          # out: 1 when known_overlap replaced the certification
 
 cdef void default_tolerances(ContactTol* tol) noexcept nogil

@@ -229,7 +229,7 @@ cdef inline double _depth_bound(const Body* b, const double* p, double r) noexce
     """Lower bound of the Euclidean distance from a point p strictly inside body b (radial distance r < 0) to the
     boundary: with s = |p - centre| and rho = s - r the surface radius along the ray, b contains the ball of radius
     rin about the centre and the surface point q = p rho / s, hence (convexity) the ball of radius (1 - s/rho) rin
-    about p. A relative margin of 1e-9 covers the rounding of r."""
+    about p. An absolute margin of 1e-14 rho and a relative one of 1e-9 cover the rounding of r."""
     cdef double d[3]
     cdef double s, rho
     if not (r < 0.0) or b.kind == K_TRIANGLE:
@@ -241,7 +241,11 @@ cdef inline double _depth_bound(const Body* b, const double* p, double r) noexce
     rho = s - r
     if not (rho > 0.0):
         return 0.0
-    return (-r / rho) * b.rin * (1.0 - 1e-9)
+    # the rounding of r is about 1e-15 of max(s, rho) absolute: removed before the (relative) margin
+    r = -r - 1e-14 * rho
+    if not (r > 0.0):
+        return 0.0
+    return (r / rho) * b.rin * (1.0 - 1e-9)
 
 
 cdef void _init_triangle(Body* b, const double* tri) noexcept nogil:
@@ -1183,7 +1187,9 @@ cdef int _finish_contact(Pair* P, double* c, double* d, double* pa, double* pb, 
     cdef double pbb[3]
     cdef double fb
     cdef int ns
-    if force or (f > DEEP_FRAC * fmin(P.a.rmin, P.b.rmin) and not (w != NULL and w.skip_global)):
+    if not force and w != NULL and w.skip_global and f > DEEP_FRAC * fmin(P.a.rmin, P.b.rmin):
+        w.global_skipped = 1
+    elif force or f > DEEP_FRAC * fmin(P.a.rmin, P.b.rmin):
         if w != NULL:
             w.global_done = 1
         ns = _seed_dirs(P, c_centre, 1, seeds)
@@ -1490,6 +1496,7 @@ cdef int contact_bodies_warm(const Body* a, const Body* b, double* normal_cache,
     if w != NULL:
         w.eta = 0.0
         w.global_done = 0
+        w.global_skipped = 0
         w.reused = 0
     hit = _pair_solve(&P, c, c_centre, tol, out, w)
     if normal_cache != NULL:
@@ -1520,6 +1527,7 @@ cdef int _pair_solve(Pair* P, double* c, const double* c_centre, const ContactTo
         # along it is within twice the motion since the search of the minimum (the caller keeps that below
         # GLOBAL_TOL of the depth), so it is the answer, with the contact points of the flat-face rule
         w.reused = 1
+        w.global_skipped = 1
         _face_points(P, c, f, pa, pb)
         _fill(out, f, c, pa, pb, M_DESCENT, P)
         return 1
@@ -1541,8 +1549,10 @@ cdef int _pair_solve(Pair* P, double* c, const double* c_centre, const ContactTo
         # eroded copies in the pair's own storage (the bodies themselves are shared and const)
         pa0 = P.a
         pb0 = P.b
-        P.ta = pa0[0]
-        P.tb = pb0[0]
+        if pa0 != &P.ta:
+            P.ta = pa0[0]
+        if pb0 != &P.tb:
+            P.tb = pb0[0]
         if P.ta.kind != K_TRIANGLE:
             P.ta.erode = delta
         if P.tb.kind != K_TRIANGLE:

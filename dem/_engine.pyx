@@ -107,6 +107,7 @@ cdef struct Sys:
     double* obc
     double* obh
     double* sell
+    double* kap         # box motion factor: a point of the shape-frame box moves at most kap x (the motion bound)
     double* xref
     Body* bod           # posed bodies of the contact kernel (once per particle and step)
     double* mv          # accumulated motion bound since the last list build: no point of particle i has moved
@@ -163,7 +164,7 @@ cdef struct Sys:
     int prefilter
     int reuse           # proofs reused across steps with the motion bounds, bit flags: REUSE_GAPS, REUSE_CERTS,
                         # REUSE_SEARCHES
-    long nreuse[4]      # [certificates reused, seed searches skipped, seed searches run, gap skips]
+    long nreuse[4]      # [certificates reused, seed searches skipped, seed searches run, unused]
     long cnt[2 * NSTAGE]
     long ncalls[4]
     # accumulators
@@ -605,7 +606,7 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
     if kind == KIND_PAIR:
         dsum = s.mv[i] + s.mv[j]
         gap = -1.0
-        if (s.reuse & REUSE_GAPS) and dsum < s.gsk[k]:
+        if (s.reuse & REUSE_GAPS) and s.prefilter and dsum < s.gsk[k]:
             # separated at an earlier evaluation by a proved gap larger than the motion of both bodies since
             s.stg[k] = ST_GAP
             s.ft[3 * k] = 0.0
@@ -622,6 +623,7 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
             gap = sqrt(d2) - rr
         elif s.sph[i] and s.sph[j]:
             hit = contact_sphere_sphere(s.shape[8 * i], &s.xg[3 * i], s.shape[8 * j], &s.xg[3 * j], &res)
+            s.nsc[k] = 0
             stage = ST_NARROW_HIT if hit else ST_NARROW_SEP
             if not hit:
                 gap = -res.overlap
@@ -633,15 +635,32 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
         elif s.prefilter and s.hc[k] and s.stg[k] != ST_NARROW_HIT and _set(&gap, bound_gap(
                 s, i, j, &s.ncache[3 * k])) > 1e-12 * rr:
             stage = ST_BOUND
+            # the bound shapes lie in the boxes, whose points move up to kap times the motion bound: with the gap
+            # divided by kap, the same test still rejects whenever the skip holds (bit-identical skips)
+            gap = gap / (s.kap[i] if s.kap[i] > s.kap[j] else s.kap[j])
         elif s.prefilter and s.stg[k] != ST_NARROW_HIT and _set(&gap, obb_gap(
                 &s.obc[3 * i], &s.rot[9 * i], &s.obh[3 * i], &s.obc[3 * j], &s.rot[9 * j], &s.obh[3 * j])) > 0.0:
             stage = ST_OBB
+            gap = gap / (s.kap[i] if s.kap[i] > s.kap[j] else s.kap[j])
         elif s.prefilter and s.stg[k] != ST_NARROW_HIT and _set(&gap, bound_gap(s, i, j, d)) > 1e-12 * rr:
+            # the centre line changes from step to step. A pair without a cached direction keeps it as its cached
+            # separating direction, so that the next evaluation tests the same direction first and the skip stays
+            # bit-identical; a pair with one keeps that (it is what a later narrow phase starts from) and gets no
+            # skip from this stage
             stage = ST_BOUND
+            if s.hc[k]:
+                gap = -1.0
+            else:
+                dist = sqrt(d2)
+                for a in range(3):
+                    s.ncache[3 * k + a] = d[a] / dist
+                s.hc[k] = 1
+                gap = gap / (s.kap[i] if s.kap[i] > s.kap[j] else s.kap[j])
         elif (s.prefilter and s.hc[k] and s.stg[k] != ST_NARROW_HIT
               and _set(&gap, direction_gap(&s.bod[i], &s.bod[j], &s.ncache[3 * k])) > 1e-12 * rr):
             stage = ST_SEP
         else:
+            gap = -1.0
             warm.known_overlap = 0
             warm.skip_global = 0
             warm.f_max = 0.0
@@ -667,7 +686,7 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
                 elif not warm.skip_global:
                     s.dgl[k] = -1.0
                 # (counted in compute_forces from the per-slot flags)
-                s.wfl[k] = warm.reused + 2 * warm.skip_global * (1 - warm.global_done) + 4 * warm.global_done
+                s.wfl[k] = warm.reused + 2 * warm.global_skipped + 4 * warm.global_done
             else:
                 s.cth[k] = -1.0
                 s.dgl[k] = -1.0
@@ -675,8 +694,9 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
                     gap = -res.overlap
         if stage != ST_NARROW_HIT:
             # a proved gap (any rejection stage): skip the pair until the bodies may have closed it. Margins:
-            # 1e-9 relative and 1e-12 of the pair's size for rounding
-            s.gsk[k] = (dsum + gap * (1.0 - 1e-9) - 1e-12 * rr) if ((s.reuse & REUSE_GAPS) and gap > 0.0) else -1.0
+            # 1e-9 relative and 1e-10 of the pair's size (rounding, and the 1e-12 tolerances of the tests, which
+            # must still reject while the skip holds)
+            s.gsk[k] = (dsum + gap * (1.0 - 1e-9) - 1e-10 * rr) if ((s.reuse & REUSE_GAPS) and gap > 0.0) else -1.0
         else:
             s.gsk[k] = -1.0
         if hit and res.overlap > 0.0:
@@ -1077,6 +1097,7 @@ cdef int rebuild(Sys* s) noexcept nogil:
         s.dlast[t] = 0.0
         s.dgl[t] = -1.0
         s.wfl[t] = 0
+        s.nsc[t] = 0
     s.nc = b.n
     # the motion bounds restart with the new list (every proof above is dropped with them)
     for t in range(s.n):
@@ -1460,6 +1481,13 @@ cdef class Engine:
         sh = arr["shape"]
         arr["obh"] = np.ascontiguousarray(0.5 * (sh[:, 0:6:2] + sh[:, 1:6:2]) * (1.0 + 1e-9))
         arr["sell"] = ellipsoid_scale(sh[:, 6], sh[:, 7]) * (1.0 + 1e-9)
+        # the motion bound counts rotation with the bounding radius of the grain; the corners of its box and the
+        # points of its scaled octant ellipsoid (the two support bounds) sit up to |offp| + max(corner radius,
+        # sell x largest half-axis) from the mass centre, so their motion is bounded by kap times the motion bound
+        corner = np.maximum(np.sqrt(np.maximum(sh[:, 0], sh[:, 1]) ** 2 + np.maximum(sh[:, 2], sh[:, 3]) ** 2
+                                    + np.maximum(sh[:, 4], sh[:, 5]) ** 2),
+                            arr["sell"] * sh[:, :6].max(axis=1)) * (1.0 + 1e-9)
+        arr["kap"] = np.maximum(1.0, (np.linalg.norm(arr["offp"], axis=1) + corner) / arr["rad"]) * (1.0 + 1e-9)
         arr["xref"] = _f64(particles.get("xref", arr["x"].copy()), (n, 3)).copy()
         arr["mv"] = np.zeros(n)
         nm = int(tables["kn"].shape[0])
@@ -1532,10 +1560,11 @@ cdef class Engine:
         s.obc = _ptr(arr["obc"])
         s.obh = _ptr(arr["obh"])
         s.sell = _ptr(arr["sell"])
+        s.kap = _ptr(arr["kap"])
         s.prefilter = int(config.get("prefilter", 1))
         s.xref = _ptr(arr["xref"])
         s.mv = _ptr(arr["mv"])
-        s.reuse = int(config.get("reuse", 1))
+        s.reuse = int(config.get("reuse", 7))
         s.p_kn = _ptr(arr["p_kn"])
         s.p_kt = _ptr(arr["p_kt"])
         s.p_mu = _ptr(arr["p_mu"])
@@ -1759,6 +1788,7 @@ cdef class Engine:
             self.s.eel[k] = d["elastic_energy"][k]
             self.s.cdis[k] = 0.0
             self.s.wfl[k] = 0
+            self.s.nsc[k] = 0
             if "gap_bound" in d:
                 self.s.gsk[k] = d["gap_bound"][k]
                 self.s.cth[k] = d["cert_bound"][k]

@@ -108,20 +108,32 @@ def _atomic_savez(path, **arrays):
 _REUSE_FLAGS = {"gaps": 1, "certificates": 2, "searches": 4}
 
 
-def _reuse_flags(reuse):
-    """Engine bit flags of a ``reuse`` argument (bool, or an iterable of the names in ``_REUSE_FLAGS``)."""
+def _normalise_reuse(reuse):
+    """A ``reuse`` argument as True, False or a sorted tuple of the names in ``_REUSE_FLAGS`` (any iterable of
+    names, a single name, a bool or a NumPy bool)."""
     if isinstance(reuse, (bool, np.bool_)):
-        return 7 if reuse else 0
+        return bool(reuse)
     if isinstance(reuse, str):
         reuse = [reuse]
     try:
         names = list(reuse)
     except TypeError:
         raise TypeError(f"reuse must be a bool or an iterable of {sorted(_REUSE_FLAGS)}, got {reuse!r}") from None
-    flags = 0
     for name in names:
-        if name not in _REUSE_FLAGS:
+        if not isinstance(name, str) or name not in _REUSE_FLAGS:
             raise ValueError(f"unknown reuse {name!r}; choose from {sorted(_REUSE_FLAGS)}")
+    names = tuple(sorted(set(names)))
+    if len(names) == len(_REUSE_FLAGS):
+        return True
+    return names if names else False
+
+
+def _reuse_flags(reuse):
+    """Engine bit flags of a normalised ``reuse`` value."""
+    if isinstance(reuse, bool):
+        return 7 if reuse else 0
+    flags = 0
+    for name in reuse:
         flags |= _REUSE_FLAGS[name]
     return flags
 
@@ -212,8 +224,7 @@ class Simulation:
         self.tolerances.update(tolerances or {})
         self.twist = bool(twist)
         self.prefilter = bool(prefilter)
-        self.reuse = reuse
-        _reuse_flags(reuse)      # validates
+        self._reuse = _normalise_reuse(reuse)
         self.default_material = Material(density=2650.0, youngs_modulus=1e8, poisson_ratio=0.25, kn=1e5,
                                          name="default")
         self.default_wall_material = Material.rigid()
@@ -466,14 +477,18 @@ class Simulation:
             self._engine.arrays["tri_v"][a:b] = v
 
     def _sync_walls_from_engine(self):
-        if self._engine is not None:
-            arr = self._engine.arrays
-            self._planes["p"] = arr["pl_p"].copy()
-            self._planes["F"] = arr["pl_F"].copy()
-            self._planes["disp"] = arr["pl_disp"].copy()
-            self._tris["tri"] = arr["tri"].copy()
-            self._tris["F"] = arr["tri_F"].copy()
-            self._tris["disp"] = arr["tri_disp"].copy()
+        """Copy the moving wall state (positions, forces, displacements) of the engine's rows back; rows added
+        since the engine was built are kept, with zero force and displacement."""
+        if self._engine is None:
+            return
+        arr = self._engine.arrays
+        for store, geo, prefix in ((self._planes, "p", "pl_"), (self._tris, "tri", "tri_")):
+            built = arr["pl_p" if geo == "p" else "tri"]
+            total = len(store[geo])
+            store[geo] = np.vstack([built, store[geo][len(built):]])
+            for key in ("F", "disp"):
+                got = arr[prefix + key]
+                store[key] = np.vstack([got, np.zeros((total - len(got), 3))])
 
     @property
     def n_walls(self):
@@ -504,6 +519,20 @@ class Simulation:
         return np.array([f[a:b].sum(axis=0) for a, b in self._mesh_ranges]).reshape(-1, 3)
 
     # ------------------------------------------------------------------------------------------ engine
+    @property
+    def reuse(self):
+        """True, False or a sorted tuple of ``"certificates"``, ``"gaps"``, ``"searches"``: the proofs reused across
+        steps (see the class docstring). Setting it takes effect at the next step (the engine is rebuilt from the
+        current state)."""
+        return self._reuse
+
+    @reuse.setter
+    def reuse(self, value):
+        value = _normalise_reuse(value)
+        if value != self._reuse:
+            self._reuse = value
+            self._dirty = True
+
     def _config(self):
         friction = any(m.friction > 0 for m in self._materials)
         skin = self.skin
@@ -814,9 +843,14 @@ class Simulation:
         dict
             ``{"pair": {...}, "wall": {...}}`` with counts for ``bounding_sphere`` (rejected by the bounding
             spheres, or the plane distance for walls), ``obb`` (rejected by the oriented bounding boxes of the exact
-            shape-frame boxes: 15-axis separating-axis test, box-plane for walls), ``cached_direction`` (rejected by
-            the previous narrow-phase direction, two support calls), ``narrow_separated`` and ``narrow_contact``
-            (narrow phase called).
+            shape-frame boxes: 15-axis separating-axis test, box-plane for walls), ``direction_bound`` (rejected by
+            the transcendental-free support bounds along the cached or the centre direction), ``cached_direction``
+            (rejected by the previous narrow-phase direction, two support calls), ``gap_skip`` (not evaluated: a
+            gap proved earlier exceeds the motion since, ``reuse``), ``narrow_separated`` and ``narrow_contact``
+            (narrow phase called); for pairs also ``support_calls_separated`` / ``support_calls_contact`` (narrow-
+            phase support calls), ``certificates_reused`` (contacts accepted on a carried overlap certificate, no
+            radial distances; includes the seed-search reuse), ``seed_searches_run`` and ``seed_searches_skipped``
+            (deep-overlap seed searches of the narrow phase, run or replaced by a recent one).
         """
         return self._ensure_engine().stage_counts()
 
@@ -840,7 +874,7 @@ class Simulation:
         meta = {"dt": self.dt, "gravity": self.gravity.tolist(), "contact_model": self.contact_model,
                 "damping": self.damping, "skin": self._config()["skin"], "threads": self.threads,
                 "tolerances": self.tolerances, "twist": self.twist, "prefilter": self.prefilter,
-                "reuse": self.reuse if isinstance(self.reuse, bool) else sorted(self.reuse),
+                "reuse": self.reuse if isinstance(self.reuse, bool) else list(self.reuse),
                 "materials": [m.to_dict() for m in self._materials], "mesh_ranges": self._mesh_ranges,
                 "scalars": {k: sc[k] for k in ("time", "step", "dissipated", "wall_work", "nbuild",
                                                "forces_valid")},

@@ -95,7 +95,10 @@ def tile(kind, seed=0, base=TILE_BASE, layout=TILE_LAYOUT, relax_chunk=500, rela
     # contacts: particle pairs in every tile; a wall contact only where that wall is still a boundary of the tile
     # (walls 0/1: x lo/hi, 2/3: y lo/hi, 4/5: floor/top, the order of Simulation.add_box)
     ck = d["c_kind"]
-    keys = [k for k in d if k.startswith("c_") and k not in ("c_xref", "c_pl_disp", "c_tri_disp")]
+    keys = [k for k in d if k.startswith("c_") and k not in ("c_xref", "c_pl_disp", "c_tri_disp", "c_motion")]
+    if "c_motion" in d:
+        # per-particle motion bounds (the proofs they carry are dropped by the rebuild below)
+        out["c_motion"] = np.zeros(m * ntile)
     parts = {k: [] for k in keys}
     for t, (iy, ix) in enumerate([(iy, ix) for iy in range(ny) for ix in range(nx)]):
         outer = {0: ix == 0, 1: ix == nx - 1, 2: iy == 0, 3: iy == ny - 1, 4: True, 5: True}

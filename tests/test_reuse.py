@@ -138,7 +138,52 @@ def test_reuse_argument_validation():
         dem.Simulation(dt=1e-5, reuse=["gaps", "everything"])
     with pytest.raises(TypeError, match="reuse"):
         dem.Simulation(dt=1e-5, reuse=3.5)
-    assert dem.Simulation(dt=1e-5, reuse="gaps").reuse == "gaps"
+    assert dem.Simulation(dt=1e-5, reuse="gaps").reuse == ("gaps",)
+    assert dem.Simulation(dt=1e-5, reuse=np.True_).reuse is True
+    assert dem.Simulation(dt=1e-5, reuse=iter(["searches", "gaps", "certificates"])).reuse is True
+    assert dem.Simulation(dt=1e-5, reuse=[]).reuse is False
+
+
+@pytest.mark.parametrize("reuse", ["gaps", ("certificates", "gaps"), np.True_, False])
+def test_reuse_survives_checkpoints(tmp_path, reuse):
+    sim = _pile(reuse, n=8)
+    sim.run(50, progress=False)
+    sim.save_checkpoint(tmp_path / "c.npz")
+    back = dem.Simulation.load_checkpoint(tmp_path / "c.npz")
+    assert back.reuse == sim.reuse
+    c = back.contacts()
+    assert np.all((c["support_calls"] >= 0) & (c["support_calls"] < 10000))
+
+
+def test_setting_reuse_rebuilds_the_engine():
+    sim = _pile(True, n=8)
+    sim.run(20, progress=False)
+    x = sim.positions
+    sim.reuse = False
+    sim.run(1, progress=False)
+    assert sim.stage_counts()["pair"]["gap_skip"] == 0
+    assert np.all(np.isfinite(sim.positions)) and not np.array_equal(x, sim.positions)
+
+
+def test_gap_skips_bit_identical_next_to_a_spinning_grain():
+    """A spinning eps-0.9 grain beside an approaching sphere: the corners of its box move faster than the
+    rotation of the grain itself suggests (box motion factor kap); skips stay bit-identical through first contact."""
+    def make(reuse):
+        sim = dem.Simulation(dt=1e-5, gravity=(0, 0, 0), reuse=reuse)
+        w = 10.0 * np.array([0.0, 1.0, -1.0]) / np.sqrt(2)
+        mat = dem.Material(density=2650, kn=1e4, kt=5e3, friction=0.3)
+        sim.add_particles(np.array([[0.01] * 6 + [0.9, 0.9]]), np.zeros((1, 3)), angular_velocities=w[None],
+                          material=mat)
+        sim.add_particles([0.01], np.array([[0.02002, 0.0013, 0.0007]]), velocities=np.array([[-0.01, 0.003, -0.002]]),
+                          material=mat)
+        return sim
+    a, b = make("gaps"), make(False)
+    for _ in range(30):
+        a.run(100, progress=False)
+        b.run(100, progress=False)
+        np.testing.assert_array_equal(a.positions, b.positions)
+    assert a.stage_counts()["pair"]["gap_skip"] > 0
+    assert b.stage_counts()["pair"]["narrow_contact"] > 0
 
 
 def test_checkpoint_restart_with_reuse_is_bit_exact(tmp_path):
