@@ -497,8 +497,12 @@ class Simulation:
 
     @property
     def wall_points(self):
-        """(W, 3): current points of the planes (they move with their velocity)."""
-        return (self._engine.arrays["pl_p"] if self._engine is not None else self._planes["p"]).copy()
+        """(W, 3): current points of the planes (they move with their velocity), including planes added since the
+        last step."""
+        if self._engine is not None and not self._dirty:
+            return self._engine.arrays["pl_p"].copy()
+        self._sync_walls_from_engine()
+        return self._planes["p"].copy()
 
     @property
     def wall_normals(self):

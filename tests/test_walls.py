@@ -91,3 +91,25 @@ def test_grains_in_open_mesh_box_settle(tmp_path):
     assert np.all((x[:, :2] > 0) & (x[:, :2] < 0.2)) and np.all(x[:, 2] > 0.019)
     weight = sim.masses.sum() * 9.81
     assert sim.mesh_forces[m][2] == pytest.approx(-weight, rel=0.02)
+
+
+def test_walls_and_meshes_added_after_the_engine_exists():
+    """Adding a plane or a mesh after the simulation has run keeps the moved walls and adds the new ones (the
+    engine rebuild used to overwrite the new rows with the old wall state)."""
+    import trimesh
+
+    sim = dem.Simulation(dt=1e-5, gravity=(0, 0, -9.81))
+    sim.add_particle(0.01, (0, 0, 0.05), material=dem.Material(kn=1e5))
+    floor = sim.add_wall((0, 0, 0), (0, 0, 1), velocity=(0, 0, 0.1))
+    sim.run(10)
+    top = sim.add_wall((0, 0, 0.2), (0, 0, -1))
+    assert len(sim.wall_points) == 2 and sim.wall_points[0][2] == pytest.approx(10 * 1e-5 * 0.1)
+    box = trimesh.creation.box(extents=(1, 1, 0.01))
+    box.apply_translation((0, 0, -0.1))
+    mesh = sim.add_mesh(box)
+    sim.run(10)
+    p = sim.wall_points
+    assert len(p) == 2 and top == 1 and floor == 0 and mesh == 0
+    assert p[0][2] == pytest.approx(20 * 1e-5 * 0.1)      # the moving floor kept its displacement
+    assert p[1][2] == pytest.approx(0.2)
+    assert len(sim._engine.arrays["tri"]) == 12
