@@ -175,9 +175,12 @@ class Simulation:
     reuse : bool or iterable of {"gaps", "certificates", "searches"}
         Reuse proofs across steps with per-particle motion bounds (the accumulated ``|v| dt`` plus the chord of
         the rotation times the bounding radius since the last list build). ``"gaps"``: a pair separated by a
-        proved gap is skipped until the bodies may have closed it. ``"certificates"``: a contact whose overlap was
+        proved gap is skipped until the bodies may have closed it (with ``prefilter`` only). ``"certificates"``: a contact whose overlap was
         certified by an interior point at Euclidean depth ``eta`` is not certified again while the motion since
-        stays below ``eta``. Both are exact: the results are bit-identical without them. ``"searches"``: a deep
+        stays below ``eta`` (the converged narrow-phase answer must also keep its depth within the previous depth
+        plus the motion). Gap skips are bit-identical by construction (every skipped pair would have been rejected
+        by the same cheap test, which changes no state); certificates replace a check that a certified pair can
+        only fail at a spurious stationary point, and were bit-identical in every scene tested. ``"searches"``: a deep
         contact keeps the normal of its last seed search while twice the motion since stays below 0.1% of its
         depth (every local minimum of the depth moves by at most the motion, so the answer stays within 0.1% of
         the searched one). ``True`` (default): all three; ``False``: none, only to measure what they save.
