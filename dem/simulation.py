@@ -161,8 +161,8 @@ class Simulation:
         Speed/accuracy knob of the narrow phase: the collinearity tolerance ``e_l`` of the contact normal
         (``|d.c| > (1 - e_l)|d|``) is 1e-3, 1e-4 or 1e-6. Tighter normals make the contact forces closer to
         conservative; measured in ``benchmarks/dem.md`` (frictionless undamped PSE cluster, 1e5 steps: worst energy
-        drift 0.062%, 0.059%, 0.010%; step cost of the settled 500-PSE packing 0.98, 0.98, 1.01 us per
-        particle-step). Default ``"balanced"``: below 0.1% drift at the cost of ``"fast"``, with a margin.
+        drift 0.120%, 0.061%, 0.029%; step cost of the settled 500-PSE packing 0.98, 0.985, 1.01 us per
+        particle-step). Default ``"balanced"``: the cheapest preset below 0.1% drift.
     tolerances : dict, optional
         Narrow-phase tolerances (``e_l``, ``e_m``, ``e_c``, ``max_iter``, ``gjk_max_iter``); they override the
         ``accuracy`` preset.
