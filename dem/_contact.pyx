@@ -29,6 +29,8 @@ from cython.parallel cimport prange
 from libc.math cimport sqrt, fabs, exp, log, log1p, exp2, log2, fmax, fmin, cos, sin, pow, INFINITY
 
 from dem._geometry cimport support_local, radial_distance_local, radial_distance_pow, quat_matrix
+# inline log2 / exp2 of dem/_fastmath.h (declared in dem/_geometry.pxd)
+from dem._geometry cimport _g_log2 as _flog2, _g_exp2 as _fexp2
 
 import numpy as np
 cimport numpy as cnp
@@ -284,13 +286,6 @@ cdef inline void _ellipsoid_support_local(const double* s, const double* n, doub
     out[0] = rx * a / h
     out[1] = ry * b / h
     out[2] = rz * c / h
-
-
-cdef extern from "_fastmath.h" nogil:
-    # inline log2 / exp2 (dem/_fastmath.h, tested in tests/test_fastmath.py): no call, no errno, below about
-    # 0.51 ulp; inlined, the independent chains of two support evaluations can overlap
-    double _flog2 "dem_log2"(double x)
-    double _fexp2 "dem_exp2"(double x)
 
 
 cdef inline int _pse_support_regular(const double* s, const double* n) noexcept nogil:

@@ -36,8 +36,9 @@ cdef inline void quat_matrix(const double* q, double* R) noexcept nogil:
 from libc.math cimport fabs as _g_fabs, sqrt as _g_sqrt
 
 cdef extern from "_fastmath.h" nogil:
-    # inline log2 / exp2 / x^y (dem/_fastmath.h, tested in tests/test_fastmath.py): no call, no errno; below
-    # about 0.51 ulp
+    # inline log2 / exp2 (dem/_fastmath.h, tested in tests/test_fastmath.py): no call, no errno, below about
+    # 0.51 ulp; inlined, independent chains (e.g. the two support evaluations of dem._contact) can overlap.
+    # The one declaration for the dem kernels: dem._contact cimports it from here
     double _g_log2 "dem_log2"(double x)
     double _g_exp2 "dem_exp2"(double x)
 
