@@ -60,6 +60,19 @@ def checkpoint_path(kind, n, seed=0):
     return os.path.join(BUILD, f"{kind}_{n}_s{seed}.npz")
 
 
+def _run_to_rest(sim, rest, max_steps, chunk, min_steps, label, log, vmax=np.inf):
+    """Step ``sim`` in chunks until its max speed is below ``rest`` (after at least ``min_steps``) or ``max_steps``
+    are done; ``vmax`` is the max speed at entry (inf: run at least one chunk). Returns (steps, max speed, wall s)."""
+    t0 = time.perf_counter()
+    done = 0
+    while done < max_steps and not (vmax < rest and done >= min_steps):
+        sim.run(chunk, progress=False)
+        done += chunk
+        vmax = float(np.linalg.norm(sim.velocities, axis=1).max())
+        log(f"{label}: step {done}, max speed {vmax:.3g} (rest < {rest:.3g}), {time.perf_counter() - t0:.0f} s")
+    return done, vmax, time.perf_counter() - t0
+
+
 def tile(kind, seed=0, base=TILE_BASE, layout=TILE_LAYOUT, relax_chunk=500, relax_min=1000, relax_max=8000,
          log=print):
     """The settled ``base`` packing copied ``layout`` (nx, ny) times side by side in a box nx x ny times wider
@@ -122,18 +135,8 @@ def tile(kind, seed=0, base=TILE_BASE, layout=TILE_LAYOUT, relax_chunk=500, rela
     os.remove(tmp)
     sim._engine.request_rebuild()   # pairs across the former interior walls enter the candidate list
     rest = info["rest_speed"]
-    t0 = time.perf_counter()
-    done = 0
-    vmax = np.inf
-    while done < relax_max:
-        sim.run(relax_chunk, progress=False)
-        done += relax_chunk
-        vmax = float(np.linalg.norm(sim.velocities, axis=1).max())
-        log(f"relax tiled {kind} {m * ntile}: step {done}, max speed {vmax:.3g} (rest < {rest:.3g}), "
-            f"{time.perf_counter() - t0:.0f} s")
-        if vmax < rest and done >= relax_min:
-            break
-    wall = time.perf_counter() - t0
+    done, vmax, wall = _run_to_rest(sim, rest, relax_max, relax_chunk, relax_min, f"relax tiled {kind} {m * ntile}",
+                                    log)
     sim.save_checkpoint(path)
     lo = np.zeros(3)
     summary = {"kind": kind, "n": m * ntile, "seed": seed, "steps": done, "wall_s": wall, "max_speed": vmax,
@@ -154,18 +157,11 @@ def relax_more(kind, n, max_steps, seed=0, chunk=2000, log=print):
         info = json.load(fh)
     sim = dem.Simulation.load_checkpoint(path)
     rest = info["rest_speed"]
-    t0 = time.perf_counter()
-    done = 0
-    vmax = float(np.linalg.norm(sim.velocities, axis=1).max())
-    while vmax >= rest and done < max_steps:
-        sim.run(chunk, progress=False)
-        done += chunk
-        vmax = float(np.linalg.norm(sim.velocities, axis=1).max())
-        log(f"relax {kind} {n}: +{done} steps, max speed {vmax:.3g} (rest < {rest:.3g}), "
-            f"{time.perf_counter() - t0:.0f} s")
+    done, vmax, wall = _run_to_rest(sim, rest, max_steps, chunk, 0, f"relax {kind} {n} (more)", log,
+                                    vmax=float(np.linalg.norm(sim.velocities, axis=1).max()))
     sim.save_checkpoint(path)
     hi = np.array(info["box_hi"])
-    info.update({"steps": info["steps"] + done, "wall_s": info["wall_s"] + time.perf_counter() - t0,
+    info.update({"steps": info["steps"] + done, "wall_s": info["wall_s"] + wall,
                  "max_speed": vmax, "at_rest": bool(vmax < rest),
                  "outside": int(np.sum(np.any((sim.positions < 0.0) | (sim.positions > hi), axis=1)))})
     if done:
@@ -199,18 +195,7 @@ def settle(kind, n, seed=0, depth=5.0, threads=1, chunk=2000, max_steps=80000, a
     sim.add_particles(rows, pos, random_quaternions(n, seed=seed + 1), material=mat)
     sim.add_box(lo, hi, material=dem.Material(name="walls", **WALL))
     rest = 0.01 * math.sqrt(9.81 * size)
-    t0 = time.perf_counter()
-    done = 0
-    vmax = np.inf
-    while done < max_steps:
-        sim.run(chunk, progress=False)
-        done += chunk
-        vmax = float(np.linalg.norm(sim.velocities, axis=1).max())
-        log(f"settle {kind} {n}: step {done}, max speed {vmax:.3g} (rest < {rest:.3g}), "
-            f"{time.perf_counter() - t0:.0f} s")
-        if vmax < rest and done >= 4 * chunk:
-            break
-    wall = time.perf_counter() - t0
+    done, vmax, wall = _run_to_rest(sim, rest, max_steps, chunk, 4 * chunk, f"settle {kind} {n}", log)
     os.makedirs(BUILD, exist_ok=True)
     path = checkpoint_path(kind, n, seed)
     sim.save_checkpoint(path)
