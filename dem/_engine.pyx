@@ -439,7 +439,7 @@ cdef double obb_gap(const double* ca, const double* Ra, const double* ha,
     cdef double A[3][3]
     cdef double t[3]
     cdef double d[3]
-    cdef double ra, rb
+    cdef double ra, rb, e
     cdef int i, j, k
     for k in range(3):
         d[k] = cb[k] - ca[k]
@@ -451,50 +451,61 @@ cdef double obb_gap(const double* ca, const double* Ra, const double* ha,
     # axes of A
     for i in range(3):
         rb = hb[0] * A[i][0] + hb[1] * A[i][1] + hb[2] * A[i][2]
-        if fabs(t[i]) > ha[i] + rb:
-            return fabs(t[i]) - ha[i] - rb
+        e = fabs(t[i])
+        if e > ha[i] + rb:
+            return e - ha[i] - rb
     # axes of B
     for j in range(3):
         ra = ha[0] * A[0][j] + ha[1] * A[1][j] + ha[2] * A[2][j]
-        if fabs(t[0] * C[0][j] + t[1] * C[1][j] + t[2] * C[2][j]) > ra + hb[j]:
-            return fabs(t[0] * C[0][j] + t[1] * C[1][j] + t[2] * C[2][j]) - ra - hb[j]
+        e = fabs(t[0] * C[0][j] + t[1] * C[1][j] + t[2] * C[2][j])
+        if e > ra + hb[j]:
+            return e - ra - hb[j]
     # cross products a_i x b_j
     ra = ha[1] * A[2][0] + ha[2] * A[1][0]
     rb = hb[1] * A[0][2] + hb[2] * A[0][1]
-    if fabs(t[2] * C[1][0] - t[1] * C[2][0]) > ra + rb:
-        return fabs(t[2] * C[1][0] - t[1] * C[2][0]) - ra - rb
+    e = fabs(t[2] * C[1][0] - t[1] * C[2][0])
+    if e > ra + rb:
+        return e - ra - rb
     ra = ha[1] * A[2][1] + ha[2] * A[1][1]
     rb = hb[0] * A[0][2] + hb[2] * A[0][0]
-    if fabs(t[2] * C[1][1] - t[1] * C[2][1]) > ra + rb:
-        return fabs(t[2] * C[1][1] - t[1] * C[2][1]) - ra - rb
+    e = fabs(t[2] * C[1][1] - t[1] * C[2][1])
+    if e > ra + rb:
+        return e - ra - rb
     ra = ha[1] * A[2][2] + ha[2] * A[1][2]
     rb = hb[0] * A[0][1] + hb[1] * A[0][0]
-    if fabs(t[2] * C[1][2] - t[1] * C[2][2]) > ra + rb:
-        return fabs(t[2] * C[1][2] - t[1] * C[2][2]) - ra - rb
+    e = fabs(t[2] * C[1][2] - t[1] * C[2][2])
+    if e > ra + rb:
+        return e - ra - rb
     ra = ha[0] * A[2][0] + ha[2] * A[0][0]
     rb = hb[1] * A[1][2] + hb[2] * A[1][1]
-    if fabs(t[0] * C[2][0] - t[2] * C[0][0]) > ra + rb:
-        return fabs(t[0] * C[2][0] - t[2] * C[0][0]) - ra - rb
+    e = fabs(t[0] * C[2][0] - t[2] * C[0][0])
+    if e > ra + rb:
+        return e - ra - rb
     ra = ha[0] * A[2][1] + ha[2] * A[0][1]
     rb = hb[0] * A[1][2] + hb[2] * A[1][0]
-    if fabs(t[0] * C[2][1] - t[2] * C[0][1]) > ra + rb:
-        return fabs(t[0] * C[2][1] - t[2] * C[0][1]) - ra - rb
+    e = fabs(t[0] * C[2][1] - t[2] * C[0][1])
+    if e > ra + rb:
+        return e - ra - rb
     ra = ha[0] * A[2][2] + ha[2] * A[0][2]
     rb = hb[0] * A[1][1] + hb[1] * A[1][0]
-    if fabs(t[0] * C[2][2] - t[2] * C[0][2]) > ra + rb:
-        return fabs(t[0] * C[2][2] - t[2] * C[0][2]) - ra - rb
+    e = fabs(t[0] * C[2][2] - t[2] * C[0][2])
+    if e > ra + rb:
+        return e - ra - rb
     ra = ha[0] * A[1][0] + ha[1] * A[0][0]
     rb = hb[1] * A[2][2] + hb[2] * A[2][1]
-    if fabs(t[1] * C[0][0] - t[0] * C[1][0]) > ra + rb:
-        return fabs(t[1] * C[0][0] - t[0] * C[1][0]) - ra - rb
+    e = fabs(t[1] * C[0][0] - t[0] * C[1][0])
+    if e > ra + rb:
+        return e - ra - rb
     ra = ha[0] * A[1][1] + ha[1] * A[0][1]
     rb = hb[0] * A[2][2] + hb[2] * A[2][0]
-    if fabs(t[1] * C[0][1] - t[0] * C[1][1]) > ra + rb:
-        return fabs(t[1] * C[0][1] - t[0] * C[1][1]) - ra - rb
+    e = fabs(t[1] * C[0][1] - t[0] * C[1][1])
+    if e > ra + rb:
+        return e - ra - rb
     ra = ha[0] * A[1][2] + ha[1] * A[0][2]
     rb = hb[0] * A[2][1] + hb[1] * A[2][0]
-    if fabs(t[1] * C[0][2] - t[0] * C[1][2]) > ra + rb:
-        return fabs(t[1] * C[0][2] - t[0] * C[1][2]) - ra - rb
+    e = fabs(t[1] * C[0][2] - t[0] * C[1][2])
+    if e > ra + rb:
+        return e - ra - rb
     return -1.0
 
 
