@@ -1048,6 +1048,27 @@ cdef inline int _certified(const Pair* P, const double* pa, const double* pb, Wa
     return 0
 
 
+cdef inline int _centre_inside(const Pair* P, WarmInfo* w) noexcept nogil:
+    """Coincident and nearly coincident centres: the geometric centre of one body within the inscribed ball about
+    the other's centre (radius ``rin``) proves the overlap. GJK cannot prove it there: for symmetric pairs its first
+    two support points are opposite (d(-c) = -d(c)) and the segment through the origin reads as touching. ``w``
+    gets the Euclidean depth of that centre inside the other body, ``rin - s`` (less a relative margin)."""
+    cdef double d[3]
+    cdef double s, r
+    if P.a.kind == K_TRIANGLE or P.b.kind == K_TRIANGLE:
+        return 0
+    d[0] = P.b.pos[0] - P.a.pos[0]
+    d[1] = P.b.pos[1] - P.a.pos[1]
+    d[2] = P.b.pos[2] - P.a.pos[2]
+    s = _norm(d)
+    r = fmax(P.a.rin, P.b.rin) * (1.0 - 1e-12)
+    if not (s < r):
+        return 0
+    if w != NULL:
+        w.eta = (r - s) * (1.0 - 1e-9)
+    return 1
+
+
 cdef int _accept(Pair* P, const double* c, const double* d, const double* pa, const double* pb, double f,
                  const ContactTol* tol, WarmInfo* w) noexcept nogil:
     """Acceptance check of a candidate contact: positive and collinear (or laterally consistent within e_c), each
@@ -1072,7 +1093,9 @@ cdef int _accept(Pair* P, const double* c, const double* d, const double* pa, co
                          _depth_bound(P.a, pb, ra) if ra < -tiny else 0.0)
         return 1
     _copy3(c, cg)
-    return 1 if _gjk(P, cg, tol.gjk_max_iter, 1e-12, &lower) == GJK_INTERSECT else 0
+    if _gjk(P, cg, tol.gjk_max_iter, 1e-12, &lower) == GJK_INTERSECT:
+        return 1
+    return _centre_inside(P, w)
 
 
 cdef void _face_points(const Pair* P, const double* c, double f, double* pa, double* pb) noexcept nogil:
@@ -1237,7 +1260,7 @@ cdef int _robust(Pair* P, double* c, double* d, double* pa, double* pb, const do
     if fbest < 0.0:
         _fill(out, fbest, c, pa, pb, sep_method, P)
         return 0
-    if fbest > 0.0 and (status == GJK_INTERSECT or _certified(P, pa, pb, NULL)):
+    if fbest > 0.0 and (status == GJK_INTERSECT or _certified(P, pa, pb, NULL) or _centre_inside(P, NULL)):
         _face_points(P, c, fbest, pa, pb)
         _fill(out, fbest, c, pa, pb, contact_method, P)
         return 1

@@ -370,6 +370,26 @@ def _certified(P, pa, pb):
     return P.a.kind != "tri" and P.a.radial(pb) < -tiny
 
 
+def _inscribed_radius(body):
+    """Radius of a ball about the geometric centre inside the body (see the kernel's _inscribed_radius)."""
+    s = body.shape
+    if _is_sphere(body):
+        return float(s[0])
+    a, b, c = min(s[0], s[1]), min(s[2], s[3]), min(s[4], s[5])
+    if s[6] <= 1.0 and s[7] <= 1.0:
+        return float(min(a, b, c))
+    return float(1.0 / math.sqrt(1.0 / (a * a) + 1.0 / (b * b) + 1.0 / (c * c)))
+
+
+def _centre_inside(P):
+    """Coincident / nearly coincident centres: the centre of one body inside the inscribed ball of the other
+    proves the overlap (GJK reads the symmetric case d(-c) = -d(c) as touching)."""
+    if P.a.kind == "tri" or P.b.kind == "tri":
+        return False
+    s = float(np.linalg.norm(P.b.pos - P.a.pos))
+    return s < max(_inscribed_radius(P.a), _inscribed_radius(P.b)) * (1.0 - 1e-12)
+
+
 def _accept(P, c, d, pa, pb, f, tol):
     if not f > 0.0:
         return False
@@ -379,7 +399,9 @@ def _accept(P, c, d, pa, pb, f, tol):
     ra = P.a.radial(pb) if P.a.kind != "tri" else -math.inf
     if rb <= tol["e_c"] * P.b.rmean and ra <= tol["e_c"] * P.a.rmean and _certified(P, pa, pb):
         return True
-    return _gjk(P, c.copy(), tol["gjk_max_iter"], 1e-12)[0] == "intersect"
+    if _gjk(P, c.copy(), tol["gjk_max_iter"], 1e-12)[0] == "intersect":
+        return True
+    return _centre_inside(P)
 
 
 def _face_points(P, c, f, pa, pb):
@@ -453,7 +475,7 @@ def _robust(P, c, c_centre, tol, contact_method, sep_method):
     f, c, d, pa, pb = best
     if f < 0.0:
         return _result(P, f, c, pa, pb, sep_method)
-    if f > 0.0 and (status == "intersect" or _certified(P, pa, pb)):
+    if f > 0.0 and (status == "intersect" or _certified(P, pa, pb) or _centre_inside(P)):
         pa, pb = _face_points(P, c, f, pa, pb)
         return _result(P, f, c, pa, pb, contact_method)
     return _result(P, 0.0, c, pa, pb, "fallback_touch")

@@ -160,6 +160,8 @@ cdef struct Sys:
     double* dlast       # contacts: mv[i] + mv[j] at the last evaluation
     double* dgl         # deep contacts: mv[i] + mv[j] at the last seed search (< 0: none)
     int* wfl            # contacts: what the last evaluation reused (1 certificate, 2 seed search skipped, 4 run)
+    double* rst         # contacts (Hertz): equivalent curvature radius R* frozen at first touch (0: not touching);
+                        # with R* constant during a contact the Hertz force is the gradient of its elastic energy
     ContactTol tol
     int prefilter
     int reuse           # proofs reused across steps with the motion bounds, bit flags: REUSE_GAPS, REUSE_CERTS,
@@ -624,6 +626,7 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
             s.ft[3 * k + 1] = 0.0
             s.ft[3 * k + 2] = 0.0
             s.ov[k] = 0.0
+            s.rst[k] = 0.0
             return
         for a in range(3):
             d[a] = s.x[3 * j + a] - s.x[3 * i + a]
@@ -772,6 +775,7 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
         s.ft[3 * k + 1] = 0.0
         s.ft[3 * k + 2] = 0.0
         s.ov[k] = 0.0
+        s.rst[k] = 0.0
         return
     mi = s.mat[i]
     pid = mi * s.nmat + mj
@@ -790,9 +794,11 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
     else:
         for a in range(3):
             vrel[a] = vb[a] - va[a]
-    # equivalent curvature radius (Hertz only)
-    rstar = 0.0
-    if s.model == 1:
+    # equivalent curvature radius (Hertz only), frozen at first touch: the force kh(R*) d^1.5 is then the gradient of
+    # the reported elastic energy 0.4 kh d^2.5 for the whole contact (a radius re-evaluated at every step at the
+    # moving contact point makes the law non-conservative on PSEs: +2.6% energy at eps 0.5, +48% at 1.9)
+    rstar = s.rst[k]
+    if s.model == 1 and not (rstar > 0.0):
         if s.sph[i]:
             r_a = s.shape[8 * i]
         else:
@@ -807,6 +813,7 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
             rstar = r_a * r_b / (r_a + r_b)
         else:
             rstar = r_a
+        s.rst[k] = rstar
     if s.friction:
         rotate_spring(&s.ft[3 * k], res.normal, &s.w[3 * i], wb, s.dt, s.twist)
     contact_law(s.model, s.friction, s.dt, res.overlap, res.normal, vrel, meff, rstar, s.p_kn[pid], s.p_kt[pid],
@@ -1032,7 +1039,8 @@ cdef int _ensure_cap(Sys* s, int cap) noexcept nogil:
     s.dlast = <double*> realloc(s.dlast, cap * sizeof(double))
     s.dgl = <double*> realloc(s.dgl, cap * sizeof(double))
     s.wfl = <int*> realloc(s.wfl, cap * sizeof(int))
-    if (s.gsk == NULL or s.cth == NULL or s.dlast == NULL or s.dgl == NULL or s.wfl == NULL
+    s.rst = <double*> realloc(s.rst, cap * sizeof(double))
+    if (s.rst == NULL or s.gsk == NULL or s.cth == NULL or s.dlast == NULL or s.dgl == NULL or s.wfl == NULL
             or s.stg == NULL or s.nsc == NULL or s.ci == NULL or s.cj == NULL or s.ck == NULL or s.hc == NULL or s.act == NULL
             or s.ft == NULL or s.ncache == NULL or s.ov == NULL or s.cf == NULL or s.cp == NULL or s.cn == NULL or s.ta == NULL
             or s.tb == NULL or s.eel == NULL or s.cdis == NULL or s.fnm == NULL):
@@ -1052,6 +1060,7 @@ cdef int rebuild(Sys* s) noexcept nogil:
     cdef int* ost
     cdef double* oft
     cdef double* onc
+    cdef double* ors
     cdef int t, u, c, a
     b.n = 0
     b.cap = 0
@@ -1071,7 +1080,9 @@ cdef int rebuild(Sys* s) noexcept nogil:
     ost = <int*> malloc((nold + 1) * sizeof(int))
     oft = <double*> malloc((3 * nold + 1) * sizeof(double))
     onc = <double*> malloc((3 * nold + 1) * sizeof(double))
-    if oi == NULL or oj == NULL or ok == NULL or ohc == NULL or ost == NULL or oft == NULL or onc == NULL:
+    ors = <double*> malloc((nold + 1) * sizeof(double))
+    if (oi == NULL or oj == NULL or ok == NULL or ohc == NULL or ost == NULL or oft == NULL or onc == NULL
+            or ors == NULL):
         return -1
     if nold > 0:
         memcpy(oi, s.ci, nold * sizeof(int))
@@ -1081,6 +1092,7 @@ cdef int rebuild(Sys* s) noexcept nogil:
         memcpy(ost, s.stg, nold * sizeof(int))
         memcpy(oft, s.ft, 3 * nold * sizeof(double))
         memcpy(onc, s.ncache, 3 * nold * sizeof(double))
+        memcpy(ors, s.rst, nold * sizeof(double))
     if _ensure_cap(s, b.n) < 0:
         return -1
     u = 0
@@ -1093,12 +1105,14 @@ cdef int rebuild(Sys* s) noexcept nogil:
         if u < nold and _cmp(ok[u], oi[u], oj[u], b.k[t], b.i[t], b.j[t]) == 0:
             s.hc[t] = ohc[u]
             s.stg[t] = ost[u]
+            s.rst[t] = ors[u]
             for a in range(3):
                 s.ft[3 * t + a] = oft[3 * u + a]
                 s.ncache[3 * t + a] = onc[3 * u + a]
         else:
             s.hc[t] = 0
             s.stg[t] = ST_NONE
+            s.rst[t] = 0.0
             for a in range(3):
                 s.ft[3 * t + a] = 0.0
                 s.ncache[3 * t + a] = 0.0
@@ -1120,6 +1134,7 @@ cdef int rebuild(Sys* s) noexcept nogil:
     free(ost)
     free(oft)
     free(onc)
+    free(ors)
     free(b.i)
     free(b.j)
     free(b.k)
@@ -1269,6 +1284,7 @@ cdef int compute_forces(Sys* s) noexcept nogil:
             s.ft[3 * k] = 0.0
             s.ft[3 * k + 1] = 0.0
             s.ft[3 * k + 2] = 0.0
+            s.rst[k] = 0.0
             continue
         diss += s.cdis[k]
         for a in range(3):
@@ -1644,6 +1660,7 @@ cdef class Engine:
         free(self.s.dlast)
         free(self.s.dgl)
         free(self.s.wfl)
+        free(self.s.rst)
 
     def run(self, long nsteps):
         """Advance ``nsteps`` steps without the GIL."""
@@ -1726,7 +1743,7 @@ cdef class Engine:
                "force": np.empty((m, 3)), "point": np.empty((m, 3)), "normal": np.empty((m, 3)),
                "tangential_spring": np.empty((m, 3)), "normal_cache": np.empty((m, 3)),
                "have_cache": np.empty(m, np.int32), "stage": np.empty(m, np.int32), "elastic_energy": np.empty(m),
-               "support_calls": np.empty(m, np.int32)}
+               "support_calls": np.empty(m, np.int32), "curvature_radius": np.empty(m)}
         for c in range(m):
             k = idx[c]
             out["i"][c] = self.s.ci[k]
@@ -1735,6 +1752,7 @@ cdef class Engine:
             out["active"][c] = self.s.act[k] != 0
             out["have_cache"][c] = self.s.hc[k]
             out["stage"][c] = self.s.stg[k]
+            out["curvature_radius"][c] = self.s.rst[k]
             out["support_calls"][c] = self.s.nsc[k] if (self.s.stg[k] == ST_NARROW_SEP or
                                                          self.s.stg[k] == ST_NARROW_HIT) else 0
             if self.s.act[k]:
@@ -1800,6 +1818,8 @@ cdef class Engine:
             self.s.cdis[k] = 0.0
             self.s.wfl[k] = 0
             self.s.nsc[k] = 0
+            # (older checkpoints have no frozen radius: it is taken afresh at the next evaluation)
+            self.s.rst[k] = d["curvature_radius"][k] if "curvature_radius" in d else 0.0
             if "gap_bound" in d:
                 self.s.gsk[k] = d["gap_bound"][k]
                 self.s.cth[k] = d["cert_bound"][k]
