@@ -1,34 +1,164 @@
-"""``dem`` command line: ``dem run scene.toml`` and ``dem demo {pack,paper}``."""
+"""``dem`` command line: ``dem run scene.toml`` and ``dem demo {pack,paper}``.
+
+Overwrite rule (shared with ``morpho``): a command never writes over one of its inputs (the scene file, the files
+it references, the grain library), whatever the flags; it refuses to replace existing outputs unless ``--force``.
+"""
 import argparse
 import json
 import logging
+import os
 import sys
 
 __all__ = ["main"]
 
+# what each command writes inside its output folder (files and folders)
+RUN_PRODUCTS = ("energies.csv", "energies.png", "final.npz", "summary.json", "vtp", "checkpoints")
+DEMO_PRODUCTS = ("energies.csv", "energies.png", "summary.json", "vtp")
+
+
+def _real(path):
+    return os.path.realpath(os.path.abspath(os.fspath(path)))
+
+
+def _inside(path, folder):
+    try:
+        return os.path.commonpath([path, folder]) == folder
+    except ValueError:
+        return False
+
+
+def check_outputs(out_dir, products, inputs, force=False, snapshots=False):
+    """Refuse outputs that would overwrite an input, or existing outputs without ``force``.
+
+    Parameters
+    ----------
+    out_dir : str
+        The output folder.
+    products : sequence of str
+        Names (files or folders) the command writes inside ``out_dir``.
+    inputs : sequence of str
+        Input files and folders.
+    force : bool
+        Allow replacing existing outputs (never inputs).
+    snapshots : bool
+        The command also writes ``snapshot_*.png`` files.
+
+    Raises
+    ------
+    ValueError
+        Naming the input or the existing output.
+    """
+    out = _real(out_dir)
+    ins = [(_real(p), os.fspath(p)) for p in inputs if p is not None and os.path.exists(p)]
+    if os.path.exists(out) and not os.path.isdir(out):
+        for real, given in ins:
+            if real == out:
+                raise ValueError(f"the output folder {out_dir} is the input {given}: refusing to overwrite it")
+        raise ValueError(f"the output folder {out_dir} is an existing file")
+    targets = [os.path.join(out, name) for name in products]
+    for real, given in ins:
+        if real == out:
+            raise ValueError(f"the output folder {out_dir} is the input {given}: choose another --out")
+        for t in targets:
+            if real == t or _inside(real, t):
+                raise ValueError(f"the output {t} would overwrite the input {given}: choose another --out")
+        if snapshots and os.path.dirname(real) == out and os.path.basename(real).startswith("snapshot_") and \
+                real.endswith(".png"):
+            raise ValueError(f"the snapshots in {out_dir} would overwrite the input {given}: choose another --out")
+    if force:
+        return
+    existing = [t for t in targets if os.path.exists(t)]
+    if snapshots and os.path.isdir(out):
+        existing += sorted(os.path.join(out, f) for f in os.listdir(out)
+                           if f.startswith("snapshot_") and f.endswith(".png"))
+    if existing:
+        raise ValueError(f"output {existing[0]} exists; use --force to overwrite")
+
+
+def _scene_inputs(path):
+    """The scene file and the files it references (STL walls, grid shape files)."""
+    from .scene import _toml_load
+    try:
+        cfg = _toml_load(path)
+    except Exception:  # reported by load_scene
+        return [path], None
+    base = os.path.dirname(os.path.abspath(path))
+
+    def p(rel):
+        return rel if os.path.isabs(rel) else os.path.join(base, rel)
+    out = [path]
+    for w in cfg.get("walls", []) if isinstance(cfg.get("walls", []), list) else []:
+        if isinstance(w, dict) and w.get("type") == "stl" and isinstance(w.get("path"), str):
+            out.append(p(w["path"]))
+    for g in cfg.get("grids", []) if isinstance(cfg.get("grids", []), list) else []:
+        src = g.get("shapes") if isinstance(g, dict) else None
+        if isinstance(src, str) and src not in ("sphere", "paper"):
+            out.append(p(src))
+    o = cfg.get("output", {})
+    d = o.get("dir") if isinstance(o, dict) else None
+    return out, (p(d) if isinstance(d, str) else None)
+
+
+def _stability(sim):
+    """Stability margin dt / dt_critical estimated at the start of the run (and at its end)."""
+    rep = sim.start_report
+    est = rep["time_step"]
+    end = sim.critical_time_step()
+    out = {"dt": sim.dt, "dt_critical": None, "stability_margin": None}
+    if est is not None:
+        out.update(dt_critical=est["dt_critical"], stability_margin=est["margin"], dt_basis=est["basis"])
+        if "rayleigh_time_step" in est:
+            out["rayleigh_time_step"] = est["rayleigh_time_step"]
+    if end is not None:
+        out["stability_margin_end"] = end["margin"]
+    if rep["overlaps"] is not None:
+        out["start_max_relative_overlap"] = rep["overlaps"]["max_relative"]
+    return out
+
 
 def _run(args):
+    from morpho._atomic import atomic_open
+
     from .scene import run_scene
-    sim = run_scene(args.scene, steps=args.steps, out_dir=args.out, progress=not args.quiet)
+    if not os.path.isfile(args.scene):
+        raise FileNotFoundError(f"scene file not found: {args.scene}")
+    inputs, scene_dir = _scene_inputs(args.scene)
+    out_dir = args.out if args.out is not None else scene_dir
+    if out_dir:
+        check_outputs(out_dir, RUN_PRODUCTS, inputs, force=args.force)
+    sim = run_scene(args.scene, steps=args.steps, out_dir=args.out, progress=not args.quiet,
+                    allow_unstable_dt=args.force_dt)
     e = sim.energies()
-    print(json.dumps({"particles": sim.n_particles, "steps": sim.step, "time": sim.time,
-                      "kinetic": e["kinetic_translational"] + e["kinetic_rotational"]}, indent=1))
+    summary = {"particles": sim.n_particles, "steps": sim.step, "time": sim.time,
+               "kinetic": e["kinetic_translational"] + e["kinetic_rotational"]}
+    summary.update(_stability(sim))
+    if out_dir:
+        with atomic_open(os.path.join(out_dir, "summary.json"), "w") as fh:
+            json.dump(summary, fh, indent=1)
+    print(json.dumps(summary, indent=1))
     return 0
 
 
 def _demo(args):
     from . import demo
     if args.what == "paper":
+        check_outputs(args.out, DEMO_PRODUCTS, [], force=args.force, snapshots=True)
         s = demo.paper_packing(args.out, n_steps=args.steps or 35000, seed=args.seed, progress=not args.quiet)
     else:
         if not args.library:
             print("dem demo pack: --library PATH is required", file=sys.stderr)
             return 2
+        if not os.path.exists(args.library):
+            raise FileNotFoundError(f"library not found: {args.library}")
+        check_outputs(args.out, DEMO_PRODUCTS, [args.library], force=args.force, snapshots=True)
         s = demo.pack_library(args.library, args.out, n_steps=args.steps, seed=args.seed,
                               n_grains=args.n_grains, scale=args.scale, progress=not args.quiet)
-    s.pop("simulation", None)
-    print(json.dumps({k: s[k] for k in ("n_grains", "packing_fraction", "mean_coordination", "at_rest",
-                                        "grains_outside_box", "wall_clock_s")}, indent=1))
+    sim = s.pop("simulation", None)
+    out = {k: s[k] for k in ("n_grains", "packing_fraction", "mean_coordination", "at_rest",
+                             "grains_outside_box", "wall_clock_s")}
+    if sim is not None:
+        out.update(_stability(sim))
+    print(json.dumps(out, indent=1))
     return 0
 
 
@@ -40,12 +170,16 @@ def main(argv=None):
     r.add_argument("scene")
     r.add_argument("--steps", type=int, default=None, help="override [simulation] steps")
     r.add_argument("--out", default=None, help="override [output] dir")
+    r.add_argument("--force", action="store_true", help="replace existing outputs (never an input)")
+    r.add_argument("--force-dt", action="store_true",
+                   help="run even when dt exceeds the estimated critical time step")
     r.add_argument("-q", "--quiet", action="store_true")
     r.set_defaults(fn=_run)
     d = sub.add_parser("demo", help="gravity packing demos")
     d.add_argument("what", choices=["pack", "paper"], help="pack: a grain library; paper: section 6.1 scene")
     d.add_argument("--library", help="GrainLibrary folder/file, or .npy/.csv of (n, 8) rows")
     d.add_argument("--out", default="packing")
+    d.add_argument("--force", action="store_true", help="replace existing outputs (never an input)")
     d.add_argument("--steps", type=int, default=None)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--n-grains", type=int, default=None)

@@ -9,6 +9,7 @@ Layout (all tables optional except ``[simulation]`` and at least one particle so
     contact_model = "linear"          # or "hertz_mindlin"
     damping = 0.3                     # local damping
     accuracy = "balanced"             # narrow-phase preset: "fast" | "balanced" | "precise"
+    allow_unstable_dt = false         # run even above the estimated critical time step (dem run --force-dt)
     threads = 1
     seed = 0
 
@@ -72,8 +73,9 @@ def _check_keys(table, allowed, where):
         raise ValueError(f"{where}: unknown keys {sorted(extra)}")
 
 
-def load_scene(path):
-    """Parse a scene file; returns ``(simulation, run_options)`` where run_options holds steps and output."""
+def load_scene(path, allow_unstable_dt=None):
+    """Parse a scene file; returns ``(simulation, run_options)`` where run_options holds steps and output.
+    ``allow_unstable_dt`` (bool) overrides the scene's ``[simulation] allow_unstable_dt``."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"scene file not found: {path}")
@@ -81,6 +83,8 @@ def load_scene(path):
         cfg = _toml_load(path)
     except Exception as exc:  # tomllib.TOMLDecodeError
         raise ValueError(f"{path}: invalid TOML: {exc}") from None
+    if allow_unstable_dt is not None and isinstance(cfg.get("simulation"), dict) and allow_unstable_dt:
+        cfg["simulation"]["allow_unstable_dt"] = True
     return build_scene(cfg, base=os.path.dirname(os.path.abspath(path)))
 
 
@@ -91,13 +95,14 @@ def build_scene(cfg, base="."):
     _check_keys(cfg, {"simulation", "materials", "walls", "particles", "grids", "output"}, "scene")
     s = cfg["simulation"]
     _check_keys(s, {"dt", "steps", "gravity", "contact_model", "damping", "threads", "seed", "skin", "tolerances",
-                    "accuracy"}, "[simulation]")
+                    "accuracy", "allow_unstable_dt"}, "[simulation]")
     if "dt" not in s:
         raise ValueError("[simulation] needs dt")
     sim = Simulation(dt=s["dt"], gravity=s.get("gravity", (0.0, 0.0, -9.81)),
                      contact_model=s.get("contact_model", "linear"), damping=s.get("damping", 0.0),
                      skin=s.get("skin"), threads=s.get("threads", 1), tolerances=s.get("tolerances"),
-                     accuracy=s.get("accuracy", "balanced"))
+                     accuracy=s.get("accuracy", "balanced"),
+                     allow_unstable_dt=bool(s.get("allow_unstable_dt", False)))
     seed = int(s.get("seed", 0))
     mats = {name: Material.from_dict(dict(d, name=d.get("name", name)))
             for name, d in cfg.get("materials", {}).items()}
@@ -181,11 +186,12 @@ def build_scene(cfg, base="."):
     return sim, opts
 
 
-def run_scene(path, steps=None, out_dir=None, progress=None):
-    """Load and run a scene file; returns the :class:`Simulation` (outputs as configured in ``[output]``)."""
+def run_scene(path, steps=None, out_dir=None, progress=None, allow_unstable_dt=False):
+    """Load and run a scene file; returns the :class:`Simulation` (outputs as configured in ``[output]``).
+    ``allow_unstable_dt=True`` runs even above the estimated critical time step."""
     from .writers import CheckpointWriter, EnergyWriter, VTPWriter
 
-    sim, opts = load_scene(path)
+    sim, opts = load_scene(path, allow_unstable_dt=allow_unstable_dt or None)
     out = opts["output"]
     if out_dir is not None:
         out["dir"] = os.fspath(out_dir)

@@ -184,6 +184,15 @@ class Simulation:
         contact keeps the normal of its last seed search while twice the motion since stays below 0.1% of its
         depth (every local minimum of the depth moves by at most the motion, so the answer stays within 0.1% of
         the searched one). ``True`` (default): all three; ``False``: none, only to measure what they save.
+    allow_unstable_dt : bool
+        Run even when ``dt`` exceeds :attr:`DT_REFUSE_FRACTION` times the estimated critical time step
+        (:meth:`critical_time_step`); by default :meth:`run` refuses with a ValueError.
+
+    Notes
+    -----
+    The first :meth:`run` of a new simulation checks the start state (:meth:`check_overlaps`) and logs a warning
+    naming the worst pair when an overlap exceeds :attr:`OVERLAP_WARNING` times the smaller half-axis of the grains
+    involved; :meth:`relax_overlaps` removes such overlaps before the run.
 
     Examples
     --------
@@ -197,8 +206,16 @@ class Simulation:
     True
     """
 
+    #: run() warns when dt exceeds this fraction of the estimated critical time step
+    DT_WARN_FRACTION = 0.2
+    #: run() refuses (ValueError) when dt exceeds this multiple of it, unless allow_unstable_dt
+    DT_REFUSE_FRACTION = 1.0
+    #: the first run() warns when an initial overlap exceeds this fraction of the smaller half-axis
+    OVERLAP_WARNING = 0.05
+
     def __init__(self, dt, gravity=(0.0, 0.0, -9.81), contact_model="linear", damping=0.0, skin=None, threads=1,
-                 tolerances=None, twist=True, prefilter=True, accuracy="balanced", reuse=True):
+                 tolerances=None, twist=True, prefilter=True, accuracy="balanced", reuse=True,
+                 allow_unstable_dt=False):
         if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)):
             raise TypeError("dt must be a number")
         if not math.isfinite(dt) or dt <= 0:
@@ -228,6 +245,11 @@ class Simulation:
         self.twist = bool(twist)
         self.prefilter = bool(prefilter)
         self._reuse = _normalise_reuse(reuse)
+        self.allow_unstable_dt = bool(allow_unstable_dt)
+        self._dt_estimate = None
+        self._started = False
+        self._start_overlap = None
+        self._start_dt = None
         self.default_material = Material(density=2650.0, youngs_modulus=1e8, poisson_ratio=0.25, kn=1e5,
                                          name="default")
         self.default_wall_material = Material.rigid()
@@ -611,16 +633,258 @@ class Simulation:
         return eng
 
     def _check_dt(self, tables):
-        if self.contact_model != "linear" or self._p is None:
+        """Estimate the critical step of the built state (:meth:`critical_time_step`) and warn above
+        :attr:`DT_WARN_FRACTION` of it; :meth:`run` refuses above :attr:`DT_REFUSE_FRACTION`."""
+        self._dt_estimate = est = self._critical_step(tables)
+        if est is None:
             return
-        kmax = float(np.max(tables["kn"])) if tables["kn"].size else 0.0
-        if kmax <= 0:
-            return
-        mmin = float(np.min(self._p["m"]))
-        dtc = math.sqrt(mmin / kmax)
-        if self.dt > 0.2 * dtc:
-            logger.warning("dt = %.3g s exceeds 0.2 sqrt(m_min/kn_max) = %.3g s; the contacts may be unstable",
-                           self.dt, 0.2 * dtc)
+        if est["margin"] > self.DT_WARN_FRACTION:
+            logger.warning("dt = %.3g s is %.3g x the estimated critical time step %.3g s (%s law, %s); the "
+                           "contacts may be unstable (use dt <= %.2g x critical)", self.dt, est["margin"],
+                           est["dt_critical"], self.contact_model, est["basis"], self.DT_WARN_FRACTION)
+
+    def _critical_step(self, tables):
+        if self._p is None or not len(self._p["m"]):
+            return None
+        p = self._p
+        mats = np.unique(p["mat"])
+        wall_mats = np.unique(np.concatenate([self._planes["mat"], self._tris["mat"]])).astype(np.int64)
+        has_walls = len(self._planes["p"]) + len(self._tris["tri"]) > 0
+        pairs = [(a, b) for a in mats for b in mats] if len(p["m"]) > 1 else []
+        if has_walls:
+            pairs += [(a, b) for a in mats for b in wall_mats]
+        if not pairs:
+            return None
+        pa, pb = np.array(pairs).T
+        friction = bool(np.any(tables["mu"][pa, pb] > 0.0))
+        # contact mass of each grain: a force at a point at lever arm r (its bounding radius) accelerates that
+        # point by F (1/m + r^2/I_min) at most; the rotational term is dropped for frictionless spheres (their
+        # normal forces pass through the centre)
+        m = p["m"]
+        rot = np.where(p["sph"].astype(bool) & (not friction), 0.0, p["rad"] ** 2 / np.min(p["I"], axis=1))
+        mc = 1.0 / (1.0 / m + rot)
+        # two of the lightest grains against each other (or one against a wall)
+        meff = 0.5 * float(np.min(mc)) if len(p["m"]) > 1 else float(np.min(mc))
+        out = {"model": self.contact_model, "dt": self.dt, "effective_mass": meff}
+        if self.contact_model == "linear":
+            k = float(np.max(tables["kn"][pa, pb]))
+            if friction:
+                k = max(k, float(np.max(tables["kt"][pa, pb])))
+            if not k > 0.0:
+                return None
+            xi = 0.5 * float(np.max(tables["damp"][pa, pb]))
+            # velocity Verlet on a damped spring: stable for w dt < 2 (sqrt(1 + xi^2) - xi)
+            dtc = 2.0 * math.sqrt(meff / k) * (math.sqrt(1.0 + xi * xi) - xi)
+            out.update(dt_critical=dtc, stiffness=k, basis="2 sqrt(m_eff/k_max)")
+        else:
+            estar = float(np.max(tables["estar"][pa, pb]))
+            gstar = float(np.max(tables["gstar"][pa, pb]))
+            if not estar > 0.0:
+                return None
+            # the largest equivalent radius a contact can get: spheres their radius, PSEs the engine's clamp of
+            # the curvature radius (10 x the bounding radius)
+            rmax = float(np.max(np.where(p["sph"].astype(bool), p["shape"][:, 0], 10.0 * p["rad"])))
+            # impact-velocity scale: twice the fastest grain plus the fastest wall, and the fall over the extent
+            # of the packing along gravity (plus two bounding radii)
+            vmax = float(np.max(np.linalg.norm(p["v"], axis=1))) + float(np.max(p["rad"])) * float(
+                np.max(np.linalg.norm(p["L"], axis=1) / np.min(p["I"], axis=1)))
+            vwall = max([0.0] + [float(np.max(np.linalg.norm(w, axis=1))) for w in (self._planes["v"],
+                                                                                  self._tris["v"]) if len(w)])
+            g = float(np.linalg.norm(self.gravity))
+            v_g = 0.0
+            if g > 0.0:
+                h = float(np.ptp(p["x"] @ (self.gravity / g))) + 2.0 * float(np.max(p["rad"]))
+                v_g = math.sqrt(2.0 * g * h)
+            v = max(2.0 * vmax + vwall, v_g)
+            kh = 4.0 / 3.0 * estar * math.sqrt(rmax)
+            # largest overlap of an elastic Hertz impact at v (energy: m v^2 / 2 = 0.4 kh d^2.5) and the static
+            # overlap under the weight of the heaviest grain
+            d_imp = (1.25 * meff * v * v / kh) ** 0.4
+            d_st = (float(np.max(m)) * g / kh) ** (2.0 / 3.0)
+            d = max(d_imp, d_st)
+            # Rayleigh time step (Li, Xu & Thornton 2005, Powder Technol. 160; Thornton 2015, "Granular dynamics,
+            # contact mechanics and particle system simulations", Eq. 3.7): pi R sqrt(rho/G) / (0.1631 nu + 0.8766)
+            # of the smallest grain, a velocity-independent estimate common in DEM practice
+            rho = np.array([self._materials[k].density for k in p["mat"]])
+            nu = np.array([self._materials[k].poisson_ratio for k in p["mat"]])
+            gmod = np.array([self._materials[k].shear_modulus for k in p["mat"]], dtype=np.float64)
+            rmin = np.min(p["shape"][:, :6], axis=1)
+            t_r = float(np.min(math.pi * rmin * np.sqrt(rho / gmod) / (0.1631 * nu + 0.8766)))
+            if d > 0.0:
+                # tangent stiffness of the Hertz law at the characteristic overlap (dF/dd = 1.5 kh sqrt(d)) and
+                # the Mindlin tangential stiffness 8 G* sqrt(R* d)
+                k = 1.5 * kh * math.sqrt(d)
+                if friction:
+                    k = max(k, 8.0 * gstar * math.sqrt(rmax * d))
+                dtc = 2.0 * math.sqrt(meff / k)
+                basis = "2 sqrt(m_eff/k_Hertz(d)) at d = %.3g m (impact speed %.3g m/s)" % (d, v)
+            else:
+                k = 0.0
+                dtc = t_r
+                basis = "Rayleigh time step (no velocity or gravity scale)"
+            out.update(dt_critical=dtc, stiffness=k, basis=basis, characteristic_overlap=d, impact_speed=v,
+                       rayleigh_time_step=t_r)
+        out["margin"] = self.dt / out["dt_critical"]
+        return out
+
+    def critical_time_step(self):
+        """Estimated critical time step of the current state and the stability margin ``dt / dt_critical``.
+
+        The estimate is the velocity-Verlet stability limit ``2 / omega`` of the stiffest contact between two
+        of the lightest grains (one grain against a wall when there is a single grain), with the contact mass
+        ``(1/m + r^2/I_min)^-1`` of a force at the bounding radius ``r`` (the rotational term is dropped for
+        frictionless spheres):
+
+        * linear law: ``2 sqrt(m_eff / k_max) (sqrt(1 + xi^2) - xi)`` with ``k_max`` the largest ``kn`` (and ``kt``
+          with friction) of the material pairs in use and ``xi`` the largest damping ratio;
+        * Hertz-Mindlin: ``2 sqrt(m_eff / k(d))`` with the tangent stiffness ``k(d) = 2 E* sqrt(R* d)`` (and the
+          Mindlin ``8 G* sqrt(R* d)`` with friction) at a characteristic overlap ``d``: the larger of the maximum
+          overlap of an elastic impact at the speed scale (twice the fastest grain plus the fastest wall, or the
+          fall over the packing height) and the static overlap under the heaviest grain's weight; ``R*`` is the
+          largest radius the law can use. The Rayleigh time step ``pi R sqrt(rho/G) / (0.1631 nu + 0.8766)``
+          (Li, Xu & Thornton 2005; Thornton 2015) of the smallest grain is reported too, and used when there is
+          no speed scale.
+
+        :meth:`run` warns above :attr:`DT_WARN_FRACTION` of it and refuses (ValueError) above
+        :attr:`DT_REFUSE_FRACTION` unless the simulation was created with ``allow_unstable_dt=True``.
+
+        Returns
+        -------
+        dict or None
+            ``dt``, ``dt_critical``, ``margin`` (= dt / dt_critical), ``basis``, ``stiffness``, ``effective_mass``
+            (and for Hertz ``characteristic_overlap``, ``impact_speed``, ``rayleigh_time_step``); None without
+            any possible contact (a single grain and no walls, or no stiffness).
+        """
+        self._ensure_engine()
+        if self._engine is not None:
+            arr = self._engine.arrays
+            for k in ("x", "v", "L"):
+                self._p[k] = arr[k].copy()
+        est = self._critical_step(pair_tables(self._materials, self.contact_model))
+        return None if est is None else dict(est)
+
+    # ------------------------------------------------------------------------------------------ start state
+    @property
+    def start_report(self):
+        """dict: what the first :meth:`run` checked: ``"time_step"`` (:meth:`critical_time_step` at the start) and
+        ``"overlaps"`` (:meth:`check_overlaps` at the start); both None before the first run (or after a
+        checkpoint restart)."""
+        return {"time_step": None if self._start_dt is None else dict(self._start_dt),
+                "overlaps": None if self._start_overlap is None else dict(self._start_overlap)}
+
+    def check_overlaps(self):
+        """Largest particle-particle and particle-wall overlaps of the current state, relative to the smaller
+        half-axis (radius) of the grains involved.
+
+        Returns
+        -------
+        dict
+            ``max_relative`` (float, 0 without contacts), ``max_overlap`` (m), ``kind`` ("particle", "plane" or
+            "triangle"), ``i`` and ``j`` (the worst pair: particle index and partner index) and ``n_contacts``.
+        """
+        eng = self._ensure_engine()
+        eng.prepare()
+        c = eng.get_contacts(True)
+        out = {"max_relative": 0.0, "max_overlap": 0.0, "kind": None, "i": None, "j": None,
+               "n_contacts": int(len(c["i"]))}
+        if not len(c["i"]):
+            return out
+        small = np.min(eng.arrays["shape"][:, :6], axis=1)
+        scale = small[c["i"]].copy()
+        pair = c["kind"] == 0
+        scale[pair] = np.minimum(scale[pair], small[c["j"][pair]])
+        rel = c["overlap"] / scale
+        k = int(np.argmax(rel))
+        out.update(max_relative=float(rel[k]), max_overlap=float(c["overlap"][k]), kind=KIND_NAMES[c["kind"][k]],
+                   i=int(c["i"][k]), j=int(c["j"][k]))
+        return out
+
+    def _check_start(self):
+        ov = self.check_overlaps()
+        self._start_overlap = ov
+        if ov["max_relative"] > self.OVERLAP_WARNING:
+            partner = "particle %d" % ov["j"] if ov["kind"] == "particle" else "%s %d" % (ov["kind"], ov["j"])
+            logger.warning("the start state overlaps: particle %d and %s by %.3g m (%.3g x the smaller half-axis); "
+                           "the contact forces will push them apart violently. Simulation.relax_overlaps() removes "
+                           "the overlaps before the run", ov["i"], partner, ov["max_overlap"], ov["max_relative"])
+        return ov
+
+    def relax_overlaps(self, max_steps=1000, tol=1e-3, max_move=0.05):
+        """Remove initial overlaps by capped, damped displacements (no dynamics), then zero the velocities.
+
+        Each iteration evaluates the contacts of the current state (the engine's narrow phase) and moves every
+        grain by the sum over its contacts of the overlap along the contact normal (half of it for a pair of
+        grains, all of it against a wall), times 0.8 (under-relaxation), capped at ``max_move`` times its smaller
+        half-axis. Orientations are kept. It stops when the largest overlap relative to the smaller half-axis of
+        the grains involved is at most ``tol`` or after ``max_steps`` iterations. Velocities, angular momenta,
+        tangential springs and the frozen Hertz radii are reset afterwards.
+
+        Parameters
+        ----------
+        max_steps : int
+            Iteration cap (>= 1).
+        tol : float
+            Target largest relative overlap (> 0).
+        max_move : float
+            Largest displacement per iteration, in smaller half-axes of the grain (> 0).
+
+        Returns
+        -------
+        dict
+            ``iterations``, ``converged`` (bool), ``initial`` and ``final`` (:meth:`check_overlaps` results) and
+            ``max_displacement`` (m, largest total displacement of a grain).
+        """
+        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+            raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
+        for name, val in (("tol", tol), ("max_move", max_move)):
+            if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)) or not (
+                    math.isfinite(val) and val > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {val!r}")
+        eng = self._ensure_engine()
+        a = eng.arrays
+        n = len(a["x"])
+        small = np.min(a["shape"][:, :6], axis=1)
+        x0 = a["x"].copy()
+        initial = self.check_overlaps()
+        current = initial
+        it = 0
+        while current["max_relative"] > tol and it < int(max_steps):
+            c = eng.get_contacts(True)
+            push = c["overlap"][:, None] * c["normal"]
+            disp = np.zeros((n, 3))
+            pair = c["kind"] == 0
+            # i is pushed against the normal (the normal points from i to its partner), j along it
+            np.add.at(disp, c["i"], np.where(pair[:, None], -0.5 * push, -push))
+            np.add.at(disp, c["j"][pair], 0.5 * push[pair])
+            disp *= 0.8
+            cap = float(max_move) * small
+            nrm = np.linalg.norm(disp, axis=1)
+            over = nrm > cap
+            disp[over] *= (cap[over] / nrm[over])[:, None]
+            a["x"][...] = a["x"] + disp
+            a["v"][...] = 0.0
+            a["L"][...] = 0.0
+            # teleported grains: drop the candidate list's motion proofs and rebuild it
+            eng.request_rebuild()
+            eng.refresh_geometry()
+            eng.invalidate_forces()
+            it += 1
+            current = self.check_overlaps()
+        lst = eng.export_list()
+        lst["tangential_spring"][...] = 0.0
+        lst["curvature_radius"][...] = 0.0
+        eng.import_list(lst)
+        eng.request_rebuild()
+        a["v"][...] = 0.0
+        a["L"][...] = 0.0
+        eng.refresh_geometry()
+        eng.invalidate_forces()
+        final = self.check_overlaps()
+        if final["max_relative"] > tol:
+            logger.warning("relax_overlaps: %d iterations left a relative overlap of %.3g (> tol %.3g)", it,
+                           final["max_relative"], tol)
+        return {"iterations": it, "converged": bool(final["max_relative"] <= tol), "initial": initial,
+                "final": final, "max_displacement": float(np.max(np.linalg.norm(a["x"] - x0, axis=1)))}
 
     def run(self, steps, writers=(), progress=None):
         """Advance ``steps`` time steps.
@@ -642,7 +906,18 @@ class Simulation:
             if not isinstance(ev, (int, np.integer)) or ev < 1 or not hasattr(w, "write"):
                 raise TypeError("writers need an integer 'every' >= 1 and a write(sim) method")
         eng = self._ensure_engine()
+        est = self._dt_estimate
+        if est is not None and est["margin"] > self.DT_REFUSE_FRACTION and not self.allow_unstable_dt:
+            raise ValueError(
+                f"dt = {self.dt:.3g} s is {est['margin']:.3g} x the estimated critical time step "
+                f"{est['dt_critical']:.3g} s of the {self.contact_model} law ({est['basis']}); the run would blow "
+                f"up. Use dt <= {self.DT_WARN_FRACTION:g} x {est['dt_critical']:.3g} s, or allow_unstable_dt=True "
+                f"(dem run --force-dt) to run anyway")
         eng.prepare()
+        if not self._started and self.step == 0:
+            self._check_start()
+            self._start_dt = None if est is None else dict(est)
+        self._started = True
         start = self.step
         end = start + int(steps)
         for w in writers:
@@ -882,6 +1157,7 @@ class Simulation:
                 "damping": self.damping, "skin": self._config()["skin"], "threads": self.threads,
                 "tolerances": self.tolerances, "twist": self.twist, "prefilter": self.prefilter,
                 "reuse": self.reuse if isinstance(self.reuse, bool) else list(self.reuse),
+                "allow_unstable_dt": self.allow_unstable_dt,
                 "materials": [m.to_dict() for m in self._materials], "mesh_ranges": self._mesh_ranges,
                 "scalars": {k: sc[k] for k in ("time", "step", "dissipated", "wall_work", "nbuild",
                                                "forces_valid")},
@@ -902,7 +1178,7 @@ class Simulation:
         sim = cls(dt=meta["dt"], gravity=meta["gravity"], contact_model=meta["contact_model"],
                   damping=meta["damping"], skin=meta["skin"], threads=meta["threads"],
                   tolerances=meta["tolerances"], twist=meta["twist"], prefilter=meta.get("prefilter", True),
-                  reuse=meta.get("reuse", True))
+                  reuse=meta.get("reuse", True), allow_unstable_dt=meta.get("allow_unstable_dt", False))
         sim._materials = [Material.from_dict(m) for m in meta["materials"]]
         sim._p = {k[2:]: d[k].copy() for k in d if k.startswith("p_")}
         sim._p["xref"] = d["c_xref"].copy()
@@ -920,4 +1196,6 @@ class Simulation:
         eng.import_list(lst)
         sim._engine = eng
         sim._dirty = False
+        sim._started = True
+        sim._check_dt(tables)
         return sim
