@@ -206,8 +206,9 @@ class Simulation:
     True
     """
 
-    #: run() warns when dt exceeds this fraction of the estimated critical time step
-    DT_WARN_FRACTION = 0.2
+    #: run() warns when dt exceeds this fraction of the estimated critical time step (the estimate bounds the
+    #: limit of one contact from below; several contacts on a grain stiffen it, hence the margin)
+    DT_WARN_FRACTION = 0.5
     #: run() refuses (ValueError) when dt exceeds this multiple of it, unless allow_unstable_dt
     DT_REFUSE_FRACTION = 1.0
     #: the first run() warns when an initial overlap exceeds this fraction of the smaller half-axis
@@ -657,11 +658,9 @@ class Simulation:
             return None
         pa, pb = np.array(pairs).T
         friction = bool(np.any(tables["mu"][pa, pb] > 0.0))
-        # contact mass of each grain: a force at a point at lever arm r (its bounding radius) accelerates that
-        # point by F (1/m + r^2/I_min) at most; the rotational term is dropped for frictionless spheres (their
-        # normal forces pass through the centre)
         m = p["m"]
-        rot = np.where(p["sph"].astype(bool) & (not friction), 0.0, p["rad"] ** 2 / np.min(p["I"], axis=1))
+        rot = self._point_mobility(p)
+        rot = np.where(p["sph"].astype(bool) & (not friction), 0.0, rot)
         mc = 1.0 / (1.0 / m + rot)
         # two of the lightest grains against each other (or one against a wall)
         meff = 0.5 * float(np.min(mc)) if len(p["m"]) > 1 else float(np.min(mc))
@@ -725,6 +724,42 @@ class Simulation:
             out.update(dt_critical=dtc, stiffness=k, basis=basis, characteristic_overlap=d, impact_speed=v,
                        rayleigh_time_step=t_r)
         out["margin"] = self.dt / out["dt_critical"]
+        return out
+
+    @staticmethod
+    def _point_mobility(p):
+        """(N,) upper bound of the rotational part of the mobility of a surface point (acceleration per unit
+        force): the largest eigenvalue of ``[r]x^T I^-1 [r]x`` over the body's points, bounded by the smaller of
+        ``r_b^2 / I_min`` (bounding radius) and the trace bound ``sum_k rho_k^2 / I_k`` with ``rho_k`` bounding
+        the distance of a point from principal axis k (from the half-extents along the other two axes, by the
+        support function about the mass centre)."""
+        from morpho.geometry import support
+
+        n = len(p["m"])
+        inertia = p["I"]
+        out = p["rad"] ** 2 / np.min(inertia, axis=1)
+        pse = ~p["sph"].astype(bool)
+        if not np.any(pse):
+            return out
+        rows = p["shape"][pse]
+        qr = _conj(p["qrt"][pse])            # principal -> shape frame
+        cen = p["centroid"][pse] if "centroid" in p else np.zeros((int(pse.sum()), 3))
+        half = np.zeros((len(rows), 3))
+        for k in range(3):
+            e = np.zeros((len(rows), 3))
+            e[:, k] = 1.0
+            u = _rotate(qr, e)
+            for sgn in (1.0, -1.0):
+                d = sgn * u
+                h = np.einsum("ij,ij->i", support(d, rows[:, :6], rows[:, 6], rows[:, 7]), d) - \
+                    np.einsum("ij,ij->i", cen, d)
+                half[:, k] = np.maximum(half[:, k], h)
+        ip = inertia[pse]
+        trace = ((half[:, 1] ** 2 + half[:, 2] ** 2) / ip[:, 0] + (half[:, 0] ** 2 + half[:, 2] ** 2) / ip[:, 1]
+                 + (half[:, 0] ** 2 + half[:, 1] ** 2) / ip[:, 2])
+        out = out.copy()
+        out[pse] = np.minimum(out[pse], trace)
+        assert len(out) == n
         return out
 
     def critical_time_step(self):

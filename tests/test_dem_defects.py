@@ -180,13 +180,13 @@ def test_issue_hertz_scene_with_huge_dt_is_refused():
 
 @pytest.mark.parametrize("model", ["hertz_mindlin", "linear"])
 def test_critical_step_estimate_is_conservative(model, caplog):
-    """Half the estimate is stable (the bounce keeps its speed); three times it blows up."""
+    """0.6 x the estimate is stable (the bounce keeps its speed) and warned about; three times it blows up."""
     dtc = _sphere_on_plane(1e-6, model).critical_time_step()["dt_critical"]
     v0 = np.sqrt(2 * 9.81 * 0.01)
     with caplog.at_level(logging.WARNING, logger="dem.simulation"):
-        ok = _sphere_on_plane(0.5 * dtc, model)
-        ok.run(int(0.15 / (0.5 * dtc)))
-    assert any("critical time step" in r.getMessage() for r in caplog.records)  # 0.5 > 0.2: warned
+        ok = _sphere_on_plane(0.6 * dtc, model)
+        ok.run(int(0.15 / (0.6 * dtc)))
+    assert any("critical time step" in r.getMessage() for r in caplog.records)  # 0.6 > 0.5: warned
     assert np.abs(ok.velocities).max() < 1.2 * v0
     bad = _sphere_on_plane(3.0 * dtc, model, allow=True)
     vmax = 0.0
@@ -201,7 +201,7 @@ def test_small_dt_does_not_warn(caplog):
         sim = _sphere_on_plane(1e-6)
         sim.run(10)
     assert not [r for r in caplog.records if "critical" in r.getMessage()]
-    assert sim.start_report["time_step"]["margin"] < 0.2
+    assert sim.start_report["time_step"]["margin"] < dem.Simulation.DT_WARN_FRACTION
 
 
 # ----------------------------------------------------------------------------------------------- item 7
@@ -345,3 +345,30 @@ def test_dem_demo_pack_refuses_to_overwrite_its_library(tmp_path, capsys):
     assert dem_cli.main(["demo", "pack", "--library", str(lib), "--out", str(tmp_path / "pk"), "-q"]) == 2
     assert "--force" in capsys.readouterr().err
     assert (tmp_path / "pk" / "summary.json").read_text() == "{}"
+
+
+def test_point_mobility_bounds_every_surface_point():
+    """The rotational mobility used by the time-step estimate bounds that of every sampled surface point."""
+    from morpho.geometry import support
+    from morpho.transforms import random_quaternions
+    from dem.demo import paper_shapes
+    sim = dem.Simulation(dt=1e-6, gravity=(0, 0, 0))
+    rows = np.vstack([paper_shapes(6, seed=3), PSE, SPHERE])
+    sim.add_particles(rows, np.arange(len(rows))[:, None] * np.array([1.0, 0, 0]),
+                      random_quaternions(len(rows), seed=4))
+    sim._ensure_engine()
+    bound = dem.Simulation._point_mobility(sim._p)
+    from morpho.transforms import quaternion_to_matrix
+    dirs = np.random.default_rng(0).normal(size=(2000, 3))
+    for k, row in enumerate(rows):
+        pts = support(dirs, row[:6], row[6], row[7]) - sim._p["centroid"][k]
+        # principal frame: v_shape = R v_principal with R the rotation of the quaternion conj(qrt)
+        R = quaternion_to_matrix(np.r_[sim._p["qrt"][k][0], -sim._p["qrt"][k][1:]])
+        p = pts @ R
+        z = np.zeros(len(p))
+        cx = np.stack([np.stack([z, -p[:, 2], p[:, 1]], 1), np.stack([p[:, 2], z, -p[:, 0]], 1),
+                       np.stack([-p[:, 1], p[:, 0], z], 1)], 1)
+        m = np.einsum("nji,j,njk->nik", cx, 1.0 / sim._p["I"][k], cx)
+        worst = float(np.linalg.eigvalsh(m).max())
+        assert worst <= bound[k] * (1 + 1e-9)
+        assert worst >= 0.2 * bound[k]  # and it is not absurdly loose
