@@ -1069,6 +1069,19 @@ cdef inline int _centre_inside(const Pair* P, WarmInfo* w) noexcept nogil:
     return 1
 
 
+cdef inline int _near_coincident(const Pair* P) noexcept nogil:
+    """Centres within 1e-6 of the pair's size (not triangles): the centre direction and the principal axes are
+    then stationary points of the depth by symmetry (saddles as often as minima), so the seed search descends
+    from every seed, whatever its depth."""
+    cdef double d[3]
+    if P.a.kind == K_TRIANGLE or P.b.kind == K_TRIANGLE:
+        return 0
+    d[0] = P.b.pos[0] - P.a.pos[0]
+    d[1] = P.b.pos[1] - P.a.pos[1]
+    d[2] = P.b.pos[2] - P.a.pos[2]
+    return 1 if _norm(d) <= 1e-6 * P.scale else 0
+
+
 cdef int _accept(Pair* P, const double* c, const double* d, const double* pa, const double* pb, double f,
                  const ContactTol* tol, WarmInfo* w) noexcept nogil:
     """Acceptance check of a candidate contact: positive and collinear (or laterally consistent within e_c), each
@@ -1211,7 +1224,10 @@ cdef int _finish_contact(Pair* P, double* c, double* d, double* pa, double* pb, 
         if w != NULL:
             w.global_done = 1
         ns = _seed_dirs(P, c_centre, 1, seeds)
-        fb = _seed_search(P, seeds, ns, 3, f, cb, db, pab, pbb)
+        if _near_coincident(P):
+            fb = _seed_search(P, seeds, ns, ns, INFINITY, cb, db, pab, pbb)
+        else:
+            fb = _seed_search(P, seeds, ns, 3, f, cb, db, pab, pbb)
         if fb < f:
             if fb < f * (1.0 - 1e-6):
                 method = M_GLOBAL
@@ -1249,7 +1265,7 @@ cdef int _robust(Pair* P, double* c, double* d, double* pa, double* pb, const do
     _copy3(cg, &lead[3])
     _copy3(c_centre, &lead[6])
     ns = _seed_dirs(P, lead, 3, seeds)
-    fbest = _seed_search(P, seeds, ns, 3, INFINITY, cbest, dbest, pab, pbb)
+    fbest = _seed_search(P, seeds, ns, ns if _near_coincident(P) else 3, INFINITY, cbest, dbest, pab, pbb)
     if fbest == INFINITY:
         _copy3(c, cbest)
         fbest = _mink(P, cbest, dbest, pab, pbb)

@@ -390,6 +390,13 @@ def _centre_inside(P):
     return s < max(_inscribed_radius(P.a), _inscribed_radius(P.b)) * (1.0 - 1e-12)
 
 
+def _near_coincident(P):
+    """Centres within 1e-6 of the pair's size: the seed search descends from every seed (see the kernel)."""
+    if P.a.kind == "tri" or P.b.kind == "tri":
+        return False
+    return float(np.linalg.norm(P.b.pos - P.a.pos)) <= 1e-6 * P.scale
+
+
 def _accept(P, c, d, pa, pb, f, tol):
     if not f > 0.0:
         return False
@@ -457,7 +464,11 @@ def _seed_search(P, seeds, n_desc, f_cap=math.inf):
 def _finish_contact(P, c, d, pa, pb, f, c_centre, method, force=False):
     """Certified contact; deep overlaps get the global seed search (see the kernel's _finish_contact)."""
     if force or f > DEEP_FRAC * min(P.a.rmin, P.b.rmin):
-        best = _seed_search(P, _seed_dirs(P, [c_centre]), 3, f)
+        seeds = _seed_dirs(P, [c_centre])
+        if _near_coincident(P):
+            best = _seed_search(P, seeds, len(seeds))
+        else:
+            best = _seed_search(P, seeds, 3, f)
         if best is not None and best[0] < f:
             if best[0] < f * (1.0 - 1e-6):
                 method = "global"
@@ -471,7 +482,8 @@ def _robust(P, c, c_centre, tol, contact_method, sep_method):
     if status == "separated":
         f, d, pa, pb = P.mink(cg)
         return _result(P, min(f, -lower), cg, pa, pb, sep_method)
-    best = _seed_search(P, _seed_dirs(P, [c, cg, c_centre]), 3)
+    seeds = _seed_dirs(P, [c, cg, c_centre])
+    best = _seed_search(P, seeds, len(seeds) if _near_coincident(P) else 3)
     f, c, d, pa, pb = best
     if f < 0.0:
         return _result(P, f, c, pa, pb, sep_method)

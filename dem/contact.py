@@ -142,6 +142,19 @@ def detect_pairs(shape_a, pos_a, quat_a, shape_b, pos_b, quat_b, normal_guess=No
     Returns
     -------
     Contacts
+
+    Notes
+    -----
+    Coincident and nearly coincident centres: a pair whose geometric centres lie closer than the larger inscribed
+    radius of the two bodies is certified in contact (the centre of one lies inside the other), whatever GJK says
+    (for symmetric pairs its first two support points are opposite and it reads the origin as touching). The
+    normal is then the minimiser of the penetration ``f(c) = h_A(c) + h_B(-c) - c.(pos_b - pos_a)`` found by the
+    deep-overlap seed search (centre direction, principal axes and diagonals of both bodies, then a descent; with
+    centres closer than 1e-6 of the pair's size the descent runs from every seed, since symmetry makes the axes
+    stationary points of ``f``, saddles as often as minima): at exact coincidence the direction of the smallest
+    combined extent (for two identical bodies, their smallest width), ties resolved by the fixed seed order (the
+    centre direction, +x at exact coincidence, first). The overlap is the true penetration along that normal.
+    Two spheres at one point separate along +x.
     """
     tol = _tolerances(tolerances)
     n = _count(shape_a, shape_b, pos_a, pos_b, quat_a, quat_b)

@@ -659,7 +659,7 @@ class Simulation:
         pa, pb = np.array(pairs).T
         friction = bool(np.any(tables["mu"][pa, pb] > 0.0))
         m = p["m"]
-        rot = self._point_mobility(p)
+        rot = self._point_mobility(p, normal_only=not friction)
         rot = np.where(p["sph"].astype(bool) & (not friction), 0.0, rot)
         mc = 1.0 / (1.0 / m + rot)
         # two of the lightest grains against each other (or one against a wall)
@@ -727,39 +727,54 @@ class Simulation:
         return out
 
     @staticmethod
-    def _point_mobility(p):
-        """(N,) upper bound of the rotational part of the mobility of a surface point (acceleration per unit
-        force): the largest eigenvalue of ``[r]x^T I^-1 [r]x`` over the body's points, bounded by the smaller of
-        ``r_b^2 / I_min`` (bounding radius) and the trace bound ``sum_k rho_k^2 / I_k`` with ``rho_k`` bounding
-        the distance of a point from principal axis k (from the half-extents along the other two axes, by the
-        support function about the mass centre)."""
-        from morpho.geometry import support
+    def _point_mobility(p, normal_only=False, n_dirs=326):
+        """(N,) rotational part of the mobility of a surface point (its acceleration per unit force, less 1/m).
 
-        n = len(p["m"])
-        inertia = p["I"]
-        out = p["rad"] ** 2 / np.min(inertia, axis=1)
-        pse = ~p["sph"].astype(bool)
-        if not np.any(pse):
+        For spheres ``r^2 / I`` (the tangential worst case; 0 along the normal). For PSEs the maximum over the
+        support points ``x`` of a fixed set of ``n_dirs`` outward normals ``n`` (the 26 axis, edge and corner
+        directions of the principal frame and a Fibonacci lattice) of the largest eigenvalue of
+        ``[x]x^T I^-1 [x]x`` (any force direction: friction), or of ``(x cross n)^T I^-1 (x cross n)`` with
+        ``normal_only`` (normal forces only: frictionless contacts), ``x`` about the mass centre. Computed once per
+        distinct shape row (it is a property of the shape: m/I does not depend on the density).
+        """
+        from morpho.geometry import support
+        from morpho.transforms import quaternion_to_matrix
+
+        out = p["rad"] ** 2 / np.min(p["I"], axis=1)
+        pse = np.nonzero(~p["sph"].astype(bool))[0]
+        if not len(pse):
             return out
-        rows = p["shape"][pse]
-        qr = _conj(p["qrt"][pse])            # principal -> shape frame
-        cen = p["centroid"][pse] if "centroid" in p else np.zeros((int(pse.sum()), 3))
-        half = np.zeros((len(rows), 3))
-        for k in range(3):
-            e = np.zeros((len(rows), 3))
-            e[:, k] = 1.0
-            u = _rotate(qr, e)
-            for sgn in (1.0, -1.0):
-                d = sgn * u
-                h = np.einsum("ij,ij->i", support(d, rows[:, :6], rows[:, 6], rows[:, 7]), d) - \
-                    np.einsum("ij,ij->i", cen, d)
-                half[:, k] = np.maximum(half[:, k], h)
-        ip = inertia[pse]
-        trace = ((half[:, 1] ** 2 + half[:, 2] ** 2) / ip[:, 0] + (half[:, 0] ** 2 + half[:, 2] ** 2) / ip[:, 1]
-                 + (half[:, 0] ** 2 + half[:, 1] ** 2) / ip[:, 2])
+        k = np.arange(n_dirs - 26) + 0.5
+        phi = np.arccos(1.0 - 2.0 * k / len(k))
+        th = np.pi * (1.0 + 5.0 ** 0.5) * k
+        grid = np.array([(i, j, l) for i in (-1, 0, 1) for j in (-1, 0, 1) for l in (-1, 0, 1)
+                         if (i, j, l) != (0, 0, 0)], dtype=np.float64)
+        dirs = np.concatenate([grid / np.linalg.norm(grid, axis=1, keepdims=True),
+                               np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], 1)])
+        rows, first, inverse = np.unique(p["shape"][pse], axis=0, return_index=True, return_inverse=True)
+        geo = np.empty(len(rows))
+        nd = len(dirs)
+        for start in range(0, len(rows), 256):
+            sel = np.arange(start, min(start + 256, len(rows)))
+            idx = pse[first[sel]]
+            # principal frame -> shape frame: v_shape = R v_principal (R of the quaternion conj(qrt))
+            qr = _conj(p["qrt"][idx])
+            R = np.stack([_rotate(qr, np.eye(3)[c][None, :].repeat(len(idx), 0)) for c in range(3)], axis=2)
+            n_shape = np.einsum("uij,dj->udi", R, dirs).reshape(-1, 3)
+            r = np.repeat(rows[sel], nd, axis=0)
+            x = support(n_shape, r[:, :6], r[:, 6], r[:, 7]).reshape(len(sel), nd, 3) - p["centroid"][idx][:, None]
+            x = np.einsum("udi,uij->udj", x, R)
+            w = p["m"][idx][:, None] / p["I"][idx]       # m / I_k, principal frame
+            if normal_only:
+                t = np.cross(x, dirs[None, :, :])
+                geo[sel] = np.max(np.einsum("udk,uk,udk->ud", t, w, t), axis=1)
+            else:
+                z = np.zeros(x.shape[:2])
+                cx = np.stack([np.stack([z, -x[..., 2], x[..., 1]], -1), np.stack([x[..., 2], z, -x[..., 0]], -1),
+                               np.stack([-x[..., 1], x[..., 0], z], -1)], -2)
+                geo[sel] = np.max(np.linalg.eigvalsh(np.einsum("udji,uj,udjk->udik", cx, w, cx)), axis=(1, 2))
         out = out.copy()
-        out[pse] = np.minimum(out[pse], trace)
-        assert len(out) == n
+        out[pse] = geo[np.asarray(inverse).ravel()] / p["m"][pse]
         return out
 
     def critical_time_step(self):
@@ -767,8 +782,10 @@ class Simulation:
 
         The estimate is the velocity-Verlet stability limit ``2 / omega`` of the stiffest contact between two
         of the lightest grains (one grain against a wall when there is a single grain), with the contact mass
-        ``(1/m + r^2/I_min)^-1`` of a force at the bounding radius ``r`` (the rotational term is dropped for
-        frictionless spheres):
+        ``m_c = (1/m + mu_rot)^-1`` of each grain: ``mu_rot`` is the largest rotational mobility of a surface point
+        (acceleration per unit force through the rotation), along the normal for frictionless contacts and in any
+        direction with friction (0 and ``r^2/I`` for spheres; sampled over 326 normals for PSEs), and
+        ``m_eff = min(m_c) / 2`` for a pair of grains:
 
         * linear law: ``2 sqrt(m_eff / k_max) (sqrt(1 + xi^2) - xi)`` with ``k_max`` the largest ``kn`` (and ``kt``
           with friction) of the material pairs in use and ``xi`` the largest damping ratio;
@@ -815,13 +832,15 @@ class Simulation:
         -------
         dict
             ``max_relative`` (float, 0 without contacts), ``max_overlap`` (m), ``kind`` ("particle", "plane" or
-            "triangle"), ``i`` and ``j`` (the worst pair: particle index and partner index) and ``n_contacts``.
+            "triangle"), ``i`` and ``j`` (the worst pair: particle index and partner index), ``n_contacts``, and
+            ``particle_particle`` / ``particle_wall``: the same fields for the worst pair of each kind (None when
+            there is none).
         """
         eng = self._ensure_engine()
         eng.prepare()
         c = eng.get_contacts(True)
         out = {"max_relative": 0.0, "max_overlap": 0.0, "kind": None, "i": None, "j": None,
-               "n_contacts": int(len(c["i"]))}
+               "n_contacts": int(len(c["i"])), "particle_particle": None, "particle_wall": None}
         if not len(c["i"]):
             return out
         small = np.min(eng.arrays["shape"][:, :6], axis=1)
@@ -832,6 +851,14 @@ class Simulation:
         k = int(np.argmax(rel))
         out.update(max_relative=float(rel[k]), max_overlap=float(c["overlap"][k]), kind=KIND_NAMES[c["kind"][k]],
                    i=int(c["i"][k]), j=int(c["j"][k]))
+        for name, sel in (("particle_particle", pair), ("particle_wall", ~pair)):
+            if np.any(sel):
+                idx = np.nonzero(sel)[0]
+                m = int(idx[np.argmax(rel[idx])])
+                out[name] = {"max_relative": float(rel[m]), "max_overlap": float(c["overlap"][m]),
+                             "kind": KIND_NAMES[c["kind"][m]], "i": int(c["i"][m]), "j": int(c["j"][m])}
+            else:
+                out[name] = None
         return out
 
     def _check_start(self):

@@ -209,12 +209,13 @@ def _overlapping(case, model="linear"):
     sim = dem.Simulation(dt=2e-6, contact_model=model, gravity=(0, 0, -9.81))
     mat = dem.Material(density=2650.0, kn=1e4, youngs_modulus=5e7, restitution=0.5)
     if case == "wall":
-        # a PSE overlapping the floor by half its size (smaller z half-axis 2 mm: centre 1 mm above the plane)
+        # a PSE overlapping the floor by half its size: z extent 2 + 3 mm, geometric centre 0.5 mm above the plane,
+        # so 2.5 mm below it
         sim.add_particle(PSE, (0, 0, 0.0), material=mat)
         sim.add_wall((0, 0, 0.0), (0, 0, 1))
         z = sim.geometric_centres[0, 2]
         sim2 = dem.Simulation(dt=2e-6, contact_model=model, gravity=(0, 0, -9.81))
-        sim2.add_particle(PSE, (0, 0, 0.001 - z + 0.0), material=mat)
+        sim2.add_particle(PSE, (0, 0, 0.0005 - z), material=mat)
         sim2.add_wall((0, 0, 0), (0, 0, 1))
         return sim2
     sim.add_particle(0.002, (0, 0, 0.01), material=mat)
@@ -229,6 +230,13 @@ def test_start_overlap_is_reported(case, caplog):
     ov = sim.check_overlaps()
     assert ov["max_relative"] > 0.4
     assert ov["kind"] == ("plane" if case == "wall" else "particle")
+    worst = ov["particle_wall" if case == "wall" else "particle_particle"]
+    assert worst["max_relative"] == ov["max_relative"]
+    if case == "wall":
+        assert ov["particle_particle"] is None
+        assert worst["max_overlap"] == pytest.approx(2.5e-3, rel=1e-6)
+    else:
+        assert worst["max_overlap"] == pytest.approx(4e-3, rel=1e-9)  # two 2 mm spheres at one point
     with caplog.at_level(logging.WARNING, logger="dem.simulation"):
         sim.run(1)
     msgs = [r.getMessage() for r in caplog.records if "start state overlaps" in r.getMessage()]
@@ -347,28 +355,33 @@ def test_dem_demo_pack_refuses_to_overwrite_its_library(tmp_path, capsys):
     assert (tmp_path / "pk" / "summary.json").read_text() == "{}"
 
 
-def test_point_mobility_bounds_every_surface_point():
-    """The rotational mobility used by the time-step estimate bounds that of every sampled surface point."""
+def test_point_mobility_matches_dense_sampling():
+    """The rotational mobility of the time-step estimate (326 sampled normals) is within 5% of a dense sampling
+    (2000 random normals) in any force direction and within 15% along the normal (it peaks sharply at edges);
+    along the normal it is smaller. (A 15% lower mobility raises the time-step estimate by under 8%.)"""
     from morpho.geometry import support
-    from morpho.transforms import random_quaternions
+    from morpho.transforms import quaternion_to_matrix, random_quaternions
     from dem.demo import paper_shapes
     sim = dem.Simulation(dt=1e-6, gravity=(0, 0, 0))
     rows = np.vstack([paper_shapes(6, seed=3), PSE, SPHERE])
     sim.add_particles(rows, np.arange(len(rows))[:, None] * np.array([1.0, 0, 0]),
                       random_quaternions(len(rows), seed=4))
     sim._ensure_engine()
-    bound = dem.Simulation._point_mobility(sim._p)
-    from morpho.transforms import quaternion_to_matrix
+    p = sim._p
+    est = dem.Simulation._point_mobility(p)
+    est_n = dem.Simulation._point_mobility(p, normal_only=True)
     dirs = np.random.default_rng(0).normal(size=(2000, 3))
-    for k, row in enumerate(rows):
-        pts = support(dirs, row[:6], row[6], row[7]) - sim._p["centroid"][k]
-        # principal frame: v_shape = R v_principal with R the rotation of the quaternion conj(qrt)
-        R = quaternion_to_matrix(np.r_[sim._p["qrt"][k][0], -sim._p["qrt"][k][1:]])
-        p = pts @ R
-        z = np.zeros(len(p))
-        cx = np.stack([np.stack([z, -p[:, 2], p[:, 1]], 1), np.stack([p[:, 2], z, -p[:, 0]], 1),
-                       np.stack([-p[:, 1], p[:, 0], z], 1)], 1)
-        m = np.einsum("nji,j,njk->nik", cx, 1.0 / sim._p["I"][k], cx)
-        worst = float(np.linalg.eigvalsh(m).max())
-        assert worst <= bound[k] * (1 + 1e-9)
-        assert worst >= 0.2 * bound[k]  # and it is not absurdly loose
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    for k, row in enumerate(rows[:-1]):
+        R = quaternion_to_matrix(np.r_[p["qrt"][k][0], -p["qrt"][k][1:]])
+        x = (support(dirs @ R.T, row[:6], row[6], row[7]) - p["centroid"][k]) @ R
+        z = np.zeros(len(x))
+        cx = np.stack([np.stack([z, -x[:, 2], x[:, 1]], 1), np.stack([x[:, 2], z, -x[:, 0]], 1),
+                       np.stack([-x[:, 1], x[:, 0], z], 1)], 1)
+        dense = float(np.linalg.eigvalsh(np.einsum("nji,j,njk->nik", cx, 1.0 / p["I"][k], cx)).max())
+        assert est[k] == pytest.approx(dense, rel=0.05)
+        t = np.cross(x, dirs)
+        dense_n = float(np.max(np.einsum("nk,k,nk->n", t, 1.0 / p["I"][k], t)))
+        assert est_n[k] == pytest.approx(dense_n, rel=0.15) and est_n[k] <= est[k]
+    # a sphere: r^2 / I = 2.5 / m
+    assert est[-1] == pytest.approx(2.5 / p["m"][-1], rel=1e-12)
