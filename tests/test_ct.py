@@ -21,7 +21,28 @@ def _match(truth, point):
     return min(truth["grains"], key=lambda g: np.linalg.norm(np.array(g["center"]) - point))
 
 
+def _assert_same_json(a, b, path="truth", rel=1e-12):
+    """Structure, strings, integers and booleans exact; floats (results of library maths) to ``rel``."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and sorted(a) == sorted(b), path
+        for k in a:
+            _assert_same_json(a[k], b[k], f"{path}.{k}", rel)
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_same_json(x, y, f"{path}[{i}]", rel)
+    elif isinstance(a, float) or isinstance(b, float):
+        assert not isinstance(a, bool) and not isinstance(b, bool), path
+        assert b == pytest.approx(a, rel=rel, abs=1e-300), path
+    else:
+        assert a == b and type(a) is type(b), path
+
+
 def test_synthetic_volume_is_what_the_generator_makes(synthetic, tmp_path):
+    # The generator uses library maths (numpy powers inside PolySuperellipsoid.contains, scipy's Gaussian filter
+    # and beta functions), whose last bits may change between numpy/scipy releases: the grain table is compared to
+    # 1e-12 relative, and the grey values up to the few voxels that a sub-voxel sample on the very surface of a
+    # grain (1/64 of a voxel's partial volume, ~350 grey levels before the blur) or a rounding at .5 can move.
     import sys
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
@@ -29,8 +50,22 @@ def test_synthetic_volume_is_what_the_generator_makes(synthetic, tmp_path):
     vol, truth = synthetic
     v2, t2 = make_synthetic_ct.make_volume()
     assert vol.dtype == np.uint16 and vol.shape == v2.shape
-    np.testing.assert_array_equal(vol, v2)
-    assert t2["grains"] == json.loads(json.dumps(truth["grains"]))
+    diff = np.abs(vol.astype(np.int64) - v2.astype(np.int64))
+    assert diff.max() <= 400
+    assert np.count_nonzero(diff > 1) <= 1e-3 * diff.size
+    assert np.count_nonzero(diff) <= 1e-2 * diff.size
+    _assert_same_json(json.loads(json.dumps(truth["grains"])), t2["grains"])
+    assert [g["id"] for g in t2["grains"]] == list(range(len(truth["grains"])))
+
+
+def test_json_comparison_tolerates_last_bit_only():
+    a = {"id": 3, "volume": 9.042659163781955e-13, "shape": {"type": "PolySuperellipsoid", "radii": [1.0, 2.0]}}
+    _assert_same_json(a, {"id": 3, "volume": 9.042659163781954e-13,
+                          "shape": {"type": "PolySuperellipsoid", "radii": [1.0, 2.0]}})
+    for bad in ({**a, "id": 4}, {**a, "volume": 9.05e-13}, {**a, "shape": {"type": "X", "radii": [1.0, 2.0]}},
+                {**a, "shape": {"type": "PolySuperellipsoid", "radii": [1.0]}}):
+        with pytest.raises(AssertionError):
+            _assert_same_json(a, bad)
 
 
 def test_segment_synthetic_and_fit_against_truth(synthetic):
