@@ -79,6 +79,10 @@ def run(args):
     """Execute ``morpho fit``; returns the exit code (0 if at least one grain was fitted)."""
     from .batch import fit_batch
 
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1 (1 = in this process), got {args.workers}")
+    if args.max_plots < 0:
+        raise ValueError(f"--max-plots must be >= 0, got {args.max_plots}")
     items = _items(args)
     if not items:
         print("morpho fit: no grains found in the input")
@@ -88,9 +92,13 @@ def run(args):
         opts["cost"] = args.cost
     if args.backend:
         opts["backend"] = args.backend
+    # everything that changes the results is recorded in the partial file and checked on resume
+    settings = {"ct": bool(args.ct), "voxel_size": args.voxel_size, "threshold": args.threshold,
+                "min_voxels": args.min_voxels, "units": args.units, "scale": args.scale, "sample": args.sample}
     doc = fit_batch(items, preset=args.preset, robust=args.robust, workers=args.workers,
                     scheduler=args.scheduler, output=args.output, resume=not args.no_resume,
-                    progress=not args.no_progress, **opts)
+                    progress=not args.no_progress, settings=settings,
+                    input_files=list(args.inputs) if args.ct else (), **opts)
     s = doc["summary"]
     print(f"fitted {s['n_fitted']} of {s['n_total']} grains ({s['n_failed']} failed, "
           f"{s['n_not_converged']} not converged) -> {args.output}")

@@ -9,11 +9,17 @@
 
 While it runs, every finished grain is appended as one JSON line to ``output + ".partial.jsonl"``; a batch that was
 interrupted resumes from that file (grains already there are not fitted again) and the file is removed once the
-final document is written. One grain's failure is recorded in ``failures``, never fatal; a non-converged fit is a
+final document is written. The first line of the partial file records the settings that change results (preset,
+robust, the fit options, the caller's ``settings`` such as the CT voxel size, and the identity of ``input_files``)
+and every grain line records the identity of its input (size, mtime_ns and a SHA-256 of the first and last MiB of a
+file, or a SHA-256 of the points); a resume whose settings or inputs differ stops with a ``ValueError`` naming what
+differs (``resume=False`` / ``morpho fit --no-resume`` refits from scratch), so results of two settings never mix. One grain's failure is recorded in ``failures``, never fatal; a non-converged fit is a
 result with ``converged = false`` and is counted in the summary.
 """
+import hashlib
 import json
 import logging
+import numbers
 import os
 import time
 
@@ -23,10 +29,146 @@ from ._atomic import atomic_open
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["fit_batch", "load_results", "write_results", "summarize", "FORMAT", "VERSION"]
+__all__ = ["fit_batch", "load_results", "write_results", "summarize", "file_identity", "FORMAT", "VERSION"]
 
 FORMAT = "morpho-fit-results"
 VERSION = 1
+PARTIAL_FORMAT = "morpho-fit-partial"
+PARTIAL_VERSION = 1
+_HASH_BLOCK = 1 << 20  # files up to 2 blocks are hashed whole
+
+
+def file_identity(path):
+    """Identity of an input file: ``{"size", "mtime_ns", "sha256", "complete"}``.
+
+    ``sha256`` covers the size and the first and last MiB of the file (the whole file when it is at most 2 MiB,
+    then ``complete`` is true).
+    """
+    st = os.stat(path)
+    h = hashlib.sha256(str(st.st_size).encode())
+    with open(path, "rb") as fh:
+        if st.st_size <= 2 * _HASH_BLOCK:
+            h.update(fh.read())
+        else:
+            h.update(fh.read(_HASH_BLOCK))
+            fh.seek(-_HASH_BLOCK, os.SEEK_END)
+            h.update(fh.read(_HASH_BLOCK))
+    return {"size": int(st.st_size), "mtime_ns": int(st.st_mtime_ns), "sha256": h.hexdigest(),
+            "complete": st.st_size <= 2 * _HASH_BLOCK}
+
+
+def _same_file(old, new):
+    """Whether two :func:`file_identity` records describe the same content (mtime only matters when the hash does
+    not cover the whole file)."""
+    if not isinstance(old, dict) or not isinstance(new, dict):
+        return old == new
+    if old.get("size") != new.get("size") or old.get("sha256") != new.get("sha256"):
+        return False
+    return bool(old.get("complete") and new.get("complete")) or old.get("mtime_ns") == new.get("mtime_ns")
+
+
+def _describe_file_change(old, new):
+    if not isinstance(old, dict) or not isinstance(new, dict):
+        return "not recorded"
+    if old.get("size") != new.get("size"):
+        return f"size {old.get('size')} -> {new.get('size')} bytes"
+    if old.get("sha256") != new.get("sha256"):
+        return "content changed"
+    return f"modification time changed (mtime_ns {old.get('mtime_ns')} -> {new.get('mtime_ns')})"
+
+
+def _jsonable(x):
+    """A JSON-comparable description of a setting (arrays by their SHA-256, objects by their type)."""
+    if x is None or isinstance(x, (bool, str)):
+        return x
+    if isinstance(x, numbers.Integral):
+        return int(x)
+    if isinstance(x, numbers.Real):
+        return float(x)
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in sorted(x.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _array_digest(x)
+    if isinstance(x, os.PathLike):
+        return os.fspath(x)
+    return f"<{type(x).__module__}.{type(x).__name__}>"
+
+
+def _array_digest(a):
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+    return {"array_sha256": h.hexdigest(), "shape": list(a.shape)}
+
+
+def _input_identity(pts, options):
+    """Identity of one batch item's input: the file (:func:`file_identity`) or the SHA-256 of its points."""
+    ident = {"options": _jsonable(options)}
+    if isinstance(pts, str):
+        ident["file"] = file_identity(pts)
+    else:
+        ident["points"] = _array_digest(np.asarray(pts, dtype=np.float64))
+    return ident
+
+
+def _same_input(old, new):
+    if not isinstance(old, dict):
+        return False
+    if old.get("options") != new.get("options") or ("file" in old) != ("file" in new):
+        return False
+    if "file" in new:
+        return _same_file(old["file"], new["file"])
+    return old.get("points") == new.get("points")
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v and not ({"sha256", "size"} <= set(v) or "array_sha256" in v):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _check_resume(partial, header, settings, done, current):
+    """Raise ``ValueError`` if the partial file's settings or inputs differ from this run's."""
+    how = ("Rerun with the settings and inputs of the interrupted run to resume it, or with --no-resume "
+           "(resume=False) to refit every grain from scratch.")
+    if header is None:
+        raise ValueError(f"cannot resume from {partial}: it records no settings (written by an older morpho or "
+                         f"damaged), so its {len(done)} grain(s) might come from other settings. {how}")
+    if header.get("version", 0) > PARTIAL_VERSION:
+        raise ValueError(f"cannot resume from {partial}: partial-file version {header.get('version')} is newer "
+                         f"than this reader ({PARTIAL_VERSION}). {how}")
+    old, new = _flat(header.get("settings", {})), _flat(settings)
+    diffs = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k, "<unset>"), new.get(k, "<unset>")
+        if k.startswith("input_files."):
+            if not _same_file(a, b):
+                diffs.append(f"input file {k[len('input_files.'):]}: "
+                             + ("not in this run" if b == "<unset>" else "new in this run" if a == "<unset>"
+                                else _describe_file_change(a, b)))
+        elif a != b:
+            diffs.append(f"{k}: {json.dumps(a)} in the partial file, {json.dumps(b)} now")
+    if diffs:
+        raise ValueError(f"cannot resume from {partial}: the interrupted run used other settings or inputs ("
+                         + "; ".join(diffs) + f"). {how}")
+    changed = [gid for gid, rec in done.items() if gid in current and not _same_input(rec.get("input"), current[gid])]
+    if changed:
+        detail = []
+        for gid in changed[:5]:
+            o, n = done[gid].get("input") or {}, current[gid]
+            if "file" in n and "file" in o:
+                detail.append(f"{gid} ({_describe_file_change(o['file'], n['file'])})")
+            else:
+                detail.append(f"{gid} (points or options differ)")
+        raise ValueError(f"cannot resume from {partial}: the input of {len(changed)} grain(s) changed since the "
+                         f"interrupted run: " + ", ".join(detail) + ("..." if len(changed) > 5 else "")
+                         + f". {how}")
 
 
 def _normalise_items(items):
@@ -90,20 +232,28 @@ def _read_input(path, read_options):
 
 
 def _read_partial(path):
-    """Records of a partial JSONL file (a truncated last line is ignored)."""
+    """``(header, records)`` of a partial JSONL file (a truncated line is ignored; header None when absent)."""
     recs = []
+    header = None
     if not os.path.exists(path):
-        return recs
+        return header, recs
     with open(path, "r", encoding="utf-8") as fh:
         for line in fh:
             line = line.strip()
             if not line:
                 continue
             try:
-                recs.append(json.loads(line))
+                rec = json.loads(line)
             except json.JSONDecodeError:
                 logger.warning("ignoring a truncated line in %s", path)
-    return recs
+                continue
+            if isinstance(rec, dict) and rec.get("format") == PARTIAL_FORMAT:
+                header = header or rec
+            elif isinstance(rec, dict) and "grain_id" in rec and "status" in rec:
+                recs.append(rec)
+            else:
+                logger.warning("ignoring an unrecognised line in %s", path)
+    return header, recs
 
 
 def summarize(grains, failures):
@@ -199,7 +349,7 @@ def _crash_record(payload, exc):
 
 
 def fit_batch(items, preset="balanced", robust=False, workers=1, scheduler=None, output=None, resume=True,
-              progress=False, **fit_options):
+              progress=False, settings=None, input_files=(), **fit_options):
     """Fit a batch of grains.
 
     Parameters
@@ -217,9 +367,17 @@ def fit_batch(items, preset="balanced", robust=False, workers=1, scheduler=None,
     output : str, optional
         Path of the batch JSON; results stream to ``output + ".partial.jsonl"`` while running.
     resume : bool
-        Skip grains already in the partial file of an interrupted run with the same ``output``.
+        Skip grains already in the partial file of an interrupted run with the same ``output``. The run's settings
+        and inputs must be those recorded in that file, else ``ValueError`` (nothing is mixed); ``False`` removes
+        the partial file and fits every grain.
     progress : bool
         Show a tqdm progress bar (on stderr).
+    settings : dict, optional
+        Further JSON-serialisable settings that change the results (e.g. the CT voxel size, threshold, units),
+        recorded in the partial file and compared on resume.
+    input_files : sequence of str, optional
+        Files the items were made from (e.g. CT volumes); their identities (:func:`file_identity`) are recorded
+        and compared on resume. File items are always checked.
     **fit_options
         Passed to :func:`morpho.fit.fit_points` for every grain.
 
@@ -231,30 +389,55 @@ def fit_batch(items, preset="balanced", robust=False, workers=1, scheduler=None,
     from tqdm.auto import tqdm
 
     t0 = time.perf_counter()
+    if isinstance(workers, bool) or not isinstance(workers, (numbers.Integral, type(None))):
+        raise TypeError(f"workers must be an integer >= 1, got {workers!r}")
+    if workers is not None and int(workers) < 1:
+        raise ValueError(f"workers must be >= 1 (1 = in this process), got {workers}")
     norm = _normalise_items(items)
     partial = None if output is None else os.fspath(output) + ".partial.jsonl"
     done = {}
+    identity = {}
+    run_settings = None
+    if partial is not None:
+        identity = {str(gid): _input_identity(pts, {**fit_options, **opts}) for gid, _, pts, _, opts in norm}
+        run_settings = {"preset": preset, "robust": bool(robust), "fit_options": _jsonable(fit_options),
+                        "settings": _jsonable(dict(settings or {})),
+                        "input_files": {os.fspath(f): file_identity(f) for f in input_files}}
+        run_settings = json.loads(json.dumps(run_settings))
+    fresh = True
     if partial is not None and os.path.exists(partial):
         if resume:
-            for rec in _read_partial(partial):
+            header, recs = _read_partial(partial)
+            for rec in recs:
                 done[str(rec.get("grain_id"))] = rec
-            logger.info("resuming: %d grains already in %s", len(done), partial)
+            if header is None and not done:
+                logger.info("ignoring %s: it holds no settings and no grain", partial)
+                os.remove(partial)
+            else:
+                _check_resume(partial, header, run_settings, done, identity)
+                fresh = False
+                logger.info("resuming: %d grains already in %s", len(done), partial)
         else:
             os.remove(partial)
     todo = [(gid, src, pts, ref, {**fit_options, **opts}) for gid, src, pts, ref, opts in norm
             if str(gid) not in done]
-    payloads = [(gid, src, pts, ref, preset, robust, opts) for gid, src, pts, ref, opts in todo]
+    payloads = [(gid, src, pts, ref, preset, robust, dict(opts)) for gid, src, pts, ref, opts in todo]
     if partial is not None:
         os.makedirs(os.path.dirname(os.path.abspath(partial)), exist_ok=True)
     fh = open(partial, "a", encoding="utf-8") if partial is not None else None
     new = []
     try:
+        if fh is not None and fresh:
+            fh.write(json.dumps({"format": PARTIAL_FORMAT, "version": PARTIAL_VERSION,
+                                 "settings": run_settings}, allow_nan=False) + "\n")
+            fh.flush()
         with tqdm(total=len(norm), initial=len(norm) - len(todo), disable=not progress, unit="grain",
                   desc="fit") as bar:
             for rec in _executor_iter(payloads, workers, scheduler):
                 new.append(rec)
                 if fh is not None:
-                    fh.write(json.dumps(rec, allow_nan=False) + "\n")
+                    fh.write(json.dumps({**rec, "input": identity.get(str(rec["grain_id"]))},
+                                        allow_nan=False) + "\n")
                     fh.flush()
                 bar.update(1)
     finally:

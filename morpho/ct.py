@@ -443,4 +443,6 @@ def fit_ct(path_or_volume, voxel_size=1.0, preset="balanced", robust=False, work
     grains = segment(vol, voxel_size=vs, **(segment_options or {}))
     items = [{"points": g.points, "grain_id": g.label, "source": src, "reference": g} for g in grains]
     return fit_batch(items, preset=preset, robust=robust, workers=workers, scheduler=scheduler,
-                     progress=progress, output=output, **fit_options)
+                     progress=progress, output=output,
+                     settings={"voxel_size": vs, "segment_options": segment_options or {}},
+                     input_files=[src] if isinstance(path_or_volume, (str, os.PathLike)) else (), **fit_options)

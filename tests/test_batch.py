@@ -42,19 +42,100 @@ def test_non_converged_counted_in_summary():
     assert doc["summary"]["not_converged"] == [0, 1]
 
 
-def test_interrupted_batch_resumes(tmp_path):
+def _interrupt_after(monkeypatch, n):
+    """Make the batch die (like a kill) after ``n`` grains were written to the partial file."""
+    import morpho.batch as B
+    real = B._executor_iter
+
+    def dying(*a, **k):
+        for i, rec in enumerate(real(*a, **k)):
+            if i == n:
+                raise KeyboardInterrupt
+            yield rec
+    monkeypatch.setattr(B, "_executor_iter", dying)
+    return lambda: monkeypatch.setattr(B, "_executor_iter", real)
+
+
+def test_interrupted_batch_resumes(tmp_path, monkeypatch):
     items = _clouds(4)
     out = tmp_path / "g.json"
-    first = fit_batch(items[:2], preset="fast")
+    restore = _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        fit_batch(items, preset="fast", output=out)
+    restore()
     partial = tmp_path / "g.json.partial.jsonl"
-    with open(partial, "w") as fh:
-        for g in first["grains"]:
-            fh.write(json.dumps({"status": "ok", "grain_id": g["grain_id"], "result": g}) + "\n")
+    lines = partial.read_text().splitlines()
+    assert len(lines) == 3 and json.loads(lines[0])["format"] == "morpho-fit-partial"
+    first = [json.loads(x) for x in lines[1:]]
+    with open(partial, "a") as fh:
         fh.write('{"status": "ok", "grain_id": 2, "resu')  # a line cut by the interruption
     doc = fit_batch(items, preset="fast", output=out)
     assert doc["summary"]["n_resumed"] == 2
     assert [g["grain_id"] for g in doc["grains"]] == [0, 1, 2, 3]
-    assert doc["grains"][0]["time"] == first["grains"][0]["time"]  # not refitted
+    assert doc["grains"][0]["time"] == first[0]["result"]["time"]  # not refitted
+    assert not partial.exists()
+
+
+def test_resume_with_other_settings_or_inputs_is_refused(tmp_path, monkeypatch):
+    # issue 13 item 2: before, a resumed run silently mixed grains of two settings
+    items = _clouds(3)
+    out = tmp_path / "g.json"
+    restore = _interrupt_after(monkeypatch, 1)
+    with pytest.raises(KeyboardInterrupt):
+        fit_batch(items, preset="fast", output=out, settings={"voxel_size": 1.0})
+    restore()
+    with pytest.raises(ValueError, match=r'voxel_size: 1\.0 in the partial file, 2\.0 now.*--no-resume'):
+        fit_batch(items, preset="fast", output=out, settings={"voxel_size": 2.0})
+    with pytest.raises(ValueError, match=r'preset: "fast" in the partial file, "balanced" now'):
+        fit_batch(items, preset="balanced", output=out, settings={"voxel_size": 1.0})
+    with pytest.raises(ValueError, match=r"fit_options.cost"):
+        fit_batch(items, preset="fast", output=out, settings={"voxel_size": 1.0}, cost="radial")
+    moved = [items[0] * 1.01] + items[1:]
+    with pytest.raises(ValueError, match=r"input of 1 grain\(s\) changed.*0 \(points or options differ\)"):
+        fit_batch(moved, preset="fast", output=out, settings={"voxel_size": 1.0})
+    assert (tmp_path / "g.json.partial.jsonl").exists()  # nothing was mixed or lost
+    doc = fit_batch(items, preset="fast", output=out, settings={"voxel_size": 2.0}, resume=False)
+    assert doc["summary"]["n_resumed"] == 0 and doc["summary"]["n_fitted"] == 3
+
+
+def test_resume_checks_file_identity(tmp_path, monkeypatch):
+    paths = []
+    for k, c in enumerate(_clouds(2)):
+        paths.append(str(tmp_path / f"c{k}.xyz"))
+        write_points(paths[-1], c)
+    out = tmp_path / "f.json"
+    restore = _interrupt_after(monkeypatch, 1)
+    with pytest.raises(KeyboardInterrupt):
+        fit_batch(paths, preset="fast", output=out)
+    restore()
+    done = json.loads((tmp_path / "f.json.partial.jsonl").read_text().splitlines()[1])["grain_id"]
+    with open(done, "a") as fh:
+        fh.write("0 0 0\n")
+    with pytest.raises(ValueError, match=r"input of 1 grain\(s\) changed.*c[01]\.xyz \(size \d+ -> \d+ bytes\)"):
+        fit_batch(paths, preset="fast", output=out)
+
+
+def test_legacy_partial_without_settings_is_refused(tmp_path):
+    out = tmp_path / "g.json"
+    g = fit_batch(_clouds(1), preset="fast")["grains"][0]
+    (tmp_path / "g.json.partial.jsonl").write_text(json.dumps({"status": "ok", "grain_id": 0, "result": g}) + "\n")
+    with pytest.raises(ValueError, match="records no settings.*--no-resume"):
+        fit_batch(_clouds(2), preset="fast", output=out)
+
+
+@pytest.mark.parametrize("workers", [0, -2, 1.5])
+def test_bad_worker_counts_rejected(workers):
+    with pytest.raises((ValueError, TypeError), match="workers"):
+        fit_batch(_clouds(1), workers=workers)
+
+
+def test_cli_fit_refuses_bad_workers(tmp_path):
+    write_points(tmp_path / "a.xyz", _clouds(1)[0])
+    for w in ("0", "-2"):
+        args = _parser().parse_args(["fit", str(tmp_path / "a.xyz"), "-o", str(tmp_path / "o.json"),
+                                     "--workers", w])
+        with pytest.raises(ValueError, match="--workers must be >= 1"):
+            args.func(args)
 
 
 def test_process_pool_matches_sequential():
