@@ -19,10 +19,25 @@ def register(subparsers):
     p.add_argument("--preset", default="balanced", help="fit preset (fast, balanced, accurate)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true", help="write into an existing, non-empty report folder "
+                   "(its report files are replaced); never over the shipped data")
     p.set_defaults(func=run)
 
 
 def run(args):
+    from ._atomic import output_policy
+
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    inputs = [p for p in DATA.rglob("*") if p.is_file()]  # the shipped sample data
+    with output_policy(inputs, force=getattr(args, "force", False)) as pol:
+        pol.claim(folders=[args.out])
+        if DATA.resolve() == Path(args.out).resolve() or DATA.resolve() in Path(args.out).resolve().parents:
+            raise ValueError(f"refusing to write the report into the shipped data folder {DATA}")
+        return _run(args)
+
+
+def _run(args):
     from ._atomic import atomic_write_text
     from .reports import load_shapes, mass_report
 

@@ -37,6 +37,8 @@ def register(subparsers):
     p.add_argument("--sample", type=int, default=None, help="meshes: fit N surface samples instead of vertices")
     p.add_argument("--no-resume", action="store_true", help="start over instead of resuming an interrupted run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output (and write into a non-empty "
+                   "--plots folder); never an input")
     p.set_defaults(func=run)
     return p
 
@@ -77,6 +79,21 @@ def _items(args):
 
 def run(args):
     """Execute ``morpho fit``; returns the exit code (0 if at least one grain was fitted)."""
+    from ._atomic import output_policy
+
+    if args.ct and args.voxel_size is None:
+        raise ValueError("--ct needs --voxel-size")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1 (1 = in this process), got {args.workers}")
+    with output_policy(args.inputs, force=getattr(args, "force", False)) as pol:
+        pol.claim(files=[args.output], folders=[args.plots])
+        partial = args.output + ".partial.jsonl"
+        if pol.input_of(partial):
+            raise ValueError(f"refusing to use {partial} as the resume file: it is an input of this command")
+        return _run(args)
+
+
+def _run(args):
     from .batch import fit_batch
 
     if args.workers < 1:

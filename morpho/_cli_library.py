@@ -24,6 +24,9 @@ def register(subparsers):
     p.add_argument("--reference", help="Sand Atlas CSV drawn underneath in the figures, with KS distances")
     p.add_argument("--voxel-size", type=float, default=1.0, help="voxel edge (m) for label images")
     p.add_argument("--density", type=float, default=2650.0)
+    p.add_argument("--units", default=None, help="unit of Sand Atlas length columns whose header gives none "
+                   "(m, mm, um, ...); without it such sizes must be plausible in metres (1 um - 0.5 m)")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files (never an input)")
     p.set_defaults(func=_describe)
 
     p = subparsers.add_parser("library", help="generate a grain library (from distributions, fitted grains or a "
@@ -46,6 +49,9 @@ def register(subparsers):
     g.add_argument("--sieve", metavar="SIZES:PASSING", help="sieve curve 'd1,d2,..:p1,p2,..' (m, %% passing by mass)")
     g.add_argument("--ottawa-20-30", action="store_true", help="Ottawa 20-30 grading (0.60-0.85 mm)")
     p.add_argument("--csv", help="also write the library CSV")
+    p.add_argument("--units", default=None, help="--match: unit of the table's length columns whose header gives "
+                   "none (m, mm, um, ...)")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files (never an input)")
     p.set_defaults(func=_library)
 
     p = subparsers.add_parser("export", help="export a library to a DEM code, meshes or neutral tables")
@@ -63,7 +69,15 @@ def register(subparsers):
     p.add_argument("--young", type=float, default=1e7, help="Young's modulus (Pa) of the generated DEM run")
     p.add_argument("--resolution", type=int, default=24, help="mesh resolution (stl/ply/obj/vtp)")
     p.add_argument("--seed", type=int, default=0, help="seed of clumps and of grid poses for unposed libraries")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files (never the input); "
+                   "an existing output folder may hold other files, only files of the same names are refused")
     p.set_defaults(func=_export)
+
+
+def _is_mesh_ply(path):
+    from .io import _is_mesh_ply
+
+    return _is_mesh_ply(path)
 
 
 def _load_library(path, density=2650.0):
@@ -89,6 +103,14 @@ def _print_summary(table, out=sys.stdout):
 
 
 def _describe(args):
+    from ._atomic import output_policy
+
+    with output_policy([args.input, args.reference], force=getattr(args, "force", False)) as pol:
+        pol.claim(files=[args.output, args.zingg, args.hist])
+        return _describe_run(args)
+
+
+def _describe_run(args):
     from . import descriptors as D
     from .descriptors import DescriptorTable
 
@@ -99,11 +121,16 @@ def _describe(args):
     if ext in (".json", ".parquet", ".pq"):
         table = _load_library(path, args.density).descriptors()
     elif ext == ".csv":
-        table = D.read_sand_atlas_csv(path)
+        table = D.read_sand_atlas_csv(path, units=getattr(args, "units", None))
     elif ext in (".tif", ".tiff"):
         import tifffile
 
         table = D.voxel_descriptors(tifffile.imread(path), voxel_size=args.voxel_size)
+    elif ext == ".ply" and not _is_mesh_ply(path):
+        from .io import read_points
+
+        row = D.point_cloud_descriptors(read_points(path))  # strict reader: a truncated cloud is an error
+        table = DescriptorTable({k: np.array([v]) for k, v in row.items()})
     elif ext in (".stl", ".obj", ".ply", ".off"):
         import trimesh
 
@@ -113,8 +140,10 @@ def _describe(args):
         else:
             row = D.point_cloud_descriptors(np.asarray(geom.vertices))
         table = DescriptorTable({k: np.array([v]) for k, v in row.items()})
-    elif ext in (".xyz", ".txt", ".pts"):
-        row = D.point_cloud_descriptors(np.loadtxt(path)[:, :3])
+    elif ext in (".xyz", ".txt", ".pts", ".pcd"):
+        from .io import read_points
+
+        row = D.point_cloud_descriptors(read_points(path))
         table = DescriptorTable({k: np.array([v]) for k, v in row.items()})
     else:
         raise ValueError(f"cannot describe {ext!r} files")
@@ -151,16 +180,29 @@ def _parse_sieve(text):
 
 
 def _library(args):
+    from ._atomic import output_policy
+
+    with output_policy([args.match, args.from_fits], force=getattr(args, "force", False)) as pol:
+        pol.claim(files=[args.output, args.csv])
+        return _library_run(args)
+
+
+def _library_run(args):
     from .library import OTTAWA_20_30, GrainLibrary
 
     if args.n < 1:
         raise ValueError("--n must be >= 1")
     if args.match:
         lib = GrainLibrary.match_descriptors(args.match, args.n, seed=args.seed, density=args.density,
+                                             units=getattr(args, "units", None),
                                              **{k: tuple(v) for k, v in (("eps1", args.eps1), ("eps2", args.eps2),
                                                                          ("eccentricity", args.eccentricity))
                                                 if v is not None})
         ks = lib.metadata["ks_distances"]
+        used, dropped = lib.metadata["n_table_rows"], lib.metadata.get("n_table_rows_dropped", 0)
+        print(f"table {os.path.basename(args.match)}: {used} of {used + dropped} rows used"
+              + (f" ({dropped} dropped: flatness/elongation missing or outside (0, 1], or no diameter)"
+                 if dropped else ""))
         print("KS distances vs " + os.path.basename(args.match) + ": "
               + ", ".join(f"{k} {v:.4f}" for k, v in ks.items()))
     elif args.from_fits:
@@ -187,14 +229,49 @@ def _library(args):
     return 0
 
 
+#: file written by each single-file export format when ``-o`` is a folder
+_EXPORT_NAMES = {"yade": "yade_script.py", "liggghts-multisphere": "in.liggghts",
+                 "liggghts-superquadric": "in.liggghts_superquadric", "sudodem": "sudodem_script.py",
+                 "vtp": "grains.vtp", "json": "grains.json", "csv": "grains.csv"}
+
+
+def export_targets(lib, fmt, output):
+    """The files (and, for unknown formats, the folder) an export will write: ``(files, folders)``."""
+    from . import export as E
+
+    out = os.fspath(output)
+    if fmt in ("stl", "ply", "obj"):
+        if os.path.exists(out) and not os.path.isdir(out):
+            raise FileExistsError(f"--format {fmt} writes one file per grain into a folder, and {out} is an "
+                                  f"existing file; choose a folder")
+        return [os.path.join(out, E.mesh_file_name(g, fmt)) for g in lib.grain_ids], []
+    if fmt not in _EXPORT_NAMES:
+        return ([], [out]) if E._is_folder_output(out) else ([out], [])
+    main = os.path.join(out, _EXPORT_NAMES[fmt]) if E._is_folder_output(out) else out
+    files = [main]
+    if fmt == "liggghts-multisphere":
+        clumps = E.clump_folder(out)
+        files += [os.path.join(clumps, f"clump_{i + 1:04d}.txt") for i in range(len(lib))]
+    return files, []
+
+
 def _export(args):
+    from ._atomic import output_policy
+
+    if args.workers < 0:
+        raise ValueError(f"--workers must be >= 0 (0 = one per CPU core), got {args.workers}")
+    with output_policy([args.library], force=getattr(args, "force", False)) as pol:
+        lib = _load_library(args.library)
+        files, folders = export_targets(lib, args.format, args.output)
+        pol.claim(files=files, folders=folders)
+        return _export_run(args, lib)
+
+
+def _export_run(args, lib):
     from .export import export_library
 
-    lib = _load_library(args.library)
     opts = {}
     if args.format in ("yade", "liggghts-multisphere"):
-        if args.workers < 0:
-            raise ValueError("--workers must be >= 0 (0 = one per CPU core)")
         opts = {"n_spheres": args.n_spheres, "steps": args.steps, "young": args.young, "seed": args.seed,
                 "clump": args.clump, "workers": args.workers, "progress": not args.no_progress}
     elif args.format in ("liggghts-superquadric",):

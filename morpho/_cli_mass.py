@@ -15,10 +15,20 @@ def register(subparsers):
     p.add_argument("--qmc-points", type=int, default=2 ** 20, help="QMC points per grain (power of two)")
     p.add_argument("--scrambles", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true", help="write into an existing, non-empty output folder "
+                   "(its report files are replaced); never over the input")
     p.set_defaults(func=run)
 
 
 def run(args):
+    from ._atomic import output_policy
+
+    with output_policy([args.input], force=getattr(args, "force", False)) as pol:
+        pol.claim(folders=[args.out])
+        return _run(args)
+
+
+def _run(args):
     from .reports import load_shapes, mass_report
 
     shapes, density = load_shapes(args.input)

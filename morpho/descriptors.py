@@ -551,12 +551,30 @@ def _parse_header(h):
     return key, factor
 
 
-def read_sand_atlas_csv(path):
+#: Sand Atlas columns that are lengths, with their power (volume m^3, area m^2)
+_LENGTH_COLUMNS = {"volume": 3, "surface_area": 2, "equivalent_diameter": 1, "major_axis_length": 1,
+                   "middle_axis_length": 1, "minor_axis_length": 1}
+#: plausible equivalent diameters of a grain (m) when a table's header gives no unit
+PLAUSIBLE_DIAMETER = (1e-6, 0.5)
+
+
+def read_sand_atlas_csv(path, units=None, encoding=None):
     """Read a per-grain descriptor table in the Sand Atlas CSV format, converted to SI units (metres).
 
     Headers such as ``Equivalent Diameter (µm)`` are mapped to snake_case names (``equivalent_diameter``) and scaled
-    by their unit; empty cells become NaN. Tables written by :meth:`DescriptorTable.to_csv` (snake_case, SI) are read
-    unchanged. ``flatness`` and ``elongation`` are derived from the axis lengths when absent.
+    by their unit; empty cells become NaN (cells that are not numbers too, counted in a warning). Tables written by
+    :meth:`DescriptorTable.to_csv` (snake_case, SI) are read unchanged.
+    ``flatness`` and ``elongation`` are derived from the axis lengths when absent.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    units : str or float, optional
+        Unit of the length columns whose header gives none ("m", "mm", "um", ... or metres per unit). Without it,
+        such columns are read as metres only if every grain size lies in :data:`PLAUSIBLE_DIAMETER`
+        (1 µm - 0.5 m); otherwise a ``ValueError`` asks for the unit. A unit in the header always wins.
+    encoding : str, optional
+        Text encoding; by default UTF-8, and a file that is not UTF-8 is read as Latin-1 with a warning.
 
     Returns
     -------
@@ -565,28 +583,66 @@ def read_sand_atlas_csv(path):
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"descriptor table not found: {path}")
-    with open(path, newline="", encoding="utf-8-sig") as fh:
-        rows = list(csv.reader(fh))
+    with open(path, "rb") as fh:
+        raw = fh.read()
+    try:
+        text = raw.decode(encoding or "utf-8-sig")
+    except UnicodeDecodeError as exc:
+        if encoding:
+            raise ValueError(f"{path}: not {encoding} text ({exc.reason} at byte {exc.start}); pass the file's "
+                             f"encoding") from None
+        text = raw.decode("latin-1")
+        logger.warning("%s is not UTF-8 (byte 0x%02x at %d); read as Latin-1 (ISO-8859-1): pass encoding=... if "
+                       "it is another encoding", path, raw[exc.start], exc.start)
+    rows = list(csv.reader(io.StringIO(text, newline="")))
     if len(rows) < 2:
         raise ValueError(f"{path}: no data rows")
     header = rows[0]
     cols = {}
+    unitless = []
+    bad_cells = []
+    if units is not None:
+        from .io import unit_factor
+
+        ufac = unit_factor(units)
     for j, h in enumerate(header):
         key, factor = _parse_header(h)
+        has_unit = bool(re.search(r"\([^)]*\)\s*$", h))
+        if key in _LENGTH_COLUMNS and not has_unit:
+            if units is not None:
+                factor = ufac ** _LENGTH_COLUMNS[key]
+            else:
+                unitless.append((key, h))
         vals = []
-        for r in rows[1:]:
+        for i, r in enumerate(rows[1:], start=2):
             x = r[j].strip() if j < len(r) else ""
             try:
                 vals.append(float(x) * factor if x else np.nan)
             except ValueError:
                 vals.append(np.nan)
+                bad_cells.append((i, h))
         cols[key] = np.array(vals)
+    if bad_cells:
+        lines = sorted({i for i, _ in bad_cells})
+        logger.warning("%s: %d cell(s) in %d row(s) are not numbers and were read as missing (first: line %d, "
+                       "column %r)", path, len(bad_cells), len(lines), bad_cells[0][0], bad_cells[0][1])
     if "flatness" not in cols and {"minor_axis_length", "middle_axis_length"} <= set(cols):
         cols["flatness"] = cols["minor_axis_length"] / cols["middle_axis_length"]
     if "elongation" not in cols and {"middle_axis_length", "major_axis_length"} <= set(cols):
         cols["elongation"] = cols["middle_axis_length"] / cols["major_axis_length"]
     if "equivalent_diameter" not in cols and "volume" in cols:
         cols["equivalent_diameter"] = equivalent_diameter(cols["volume"])
+    lo, hi = PLAUSIBLE_DIAMETER
+    for key, h in unitless:
+        v = cols[key]
+        size = equivalent_diameter(v) if key == "volume" else np.sqrt(v / np.pi) if key == "surface_area" else v
+        size = size[np.isfinite(size)]
+        if size.size and (size.min() < lo or size.max() > hi):
+            raise ValueError(
+                f"{path}: column {h!r} has no unit and its values would be grain sizes of {size.min():.4g} - "
+                f"{size.max():.4g} m, outside the plausible {lo:g} - {hi:g} m; give the unit of the table "
+                f"(units='um', or --units um on the command line) or write it in the header, e.g. "
+                f"'{h.strip()} (µm)'")
     return DescriptorTable(cols)
 
 

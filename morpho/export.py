@@ -153,13 +153,35 @@ def _floor_z(library):
     return float(np.min(library.positions[:, 2] - library.bounding_radii()))
 
 
+def _is_folder_output(output):
+    """Whether ``output`` names a folder (ends with a separator, is a folder, or has no extension)."""
+    output = os.fspath(output)
+    return output.endswith(os.sep) or os.path.isdir(output) or not os.path.splitext(output)[1]
+
+
 def _resolve(output, default_name):
     output = os.fspath(output)
-    if output.endswith(os.sep) or os.path.isdir(output) or not os.path.splitext(output)[1]:
+    if _is_folder_output(output):
         os.makedirs(output, exist_ok=True)
         return os.path.join(output, default_name)
     os.makedirs(os.path.dirname(os.path.abspath(output)), exist_ok=True)
     return output
+
+
+def clump_folder(output):
+    """Folder of the liggghts-multisphere sphere files: the output folder itself, or with ``output`` a file
+    ``DIR/NAME.EXT``, the folder ``DIR/NAME_clumps`` of its own next to it."""
+    output = os.fspath(output)
+    if _is_folder_output(output):
+        return output
+    base = os.path.splitext(os.path.basename(output))[0] or os.path.basename(output)
+    return os.path.join(os.path.dirname(os.path.abspath(output)), f"{base}_clumps")
+
+
+def mesh_file_name(grain_id, fmt):
+    """File name of one grain's mesh in :func:`export_meshes`."""
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(grain_id))
+    return f"grain_{safe}.{fmt}"
 
 
 # ------------------------------------------------------------------------------------------------ YADE
@@ -353,8 +375,9 @@ def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=
     ----------
     library : GrainLibrary
     output : str
-        Input file path or a folder (then ``in.liggghts``); sphere files ``clump_XXXX.txt`` go next to it, and the
-        run writes ``post/dump_*.liggghts`` and ``log.liggghts`` there.
+        Input file path or a folder (then ``in.liggghts``); the sphere files ``clump_XXXX.txt`` go into the folder,
+        or with a file path ``DIR/NAME.EXT`` into ``DIR/NAME_clumps/`` (:func:`clump_folder`); the run writes
+        ``post/dump_*.liggghts`` and ``log.liggghts`` next to the input.
     n_spheres : int
         Spheres per template (at most).
     steps : int
@@ -380,6 +403,7 @@ def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=
     lib = _posed(library, seed)
     path = _resolve(output, "in.liggghts")
     folder = os.path.dirname(os.path.abspath(path))
+    sphere_dir = clump_folder(output)  # the output folder, or NAME_clumps/ next to an output file
     mp = lib.mass_properties()
     clumps, kw = _world_clumps(lib, n_spheres, seed, clump, workers, progress)
     prot = _max_protrusion(lib, clumps, kw)
@@ -410,11 +434,12 @@ def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=
               f"fix floor all wall/gran model hertz tangential history primitive type 1 zplane {_f(fz)}", ""]
     for i, (centers, radii, Iw) in enumerate(clumps):
         rel = centers - lib.positions[i]
-        name = f"clump_{i + 1:04d}.txt"
+        file_path = os.path.join(sphere_dir, f"clump_{i + 1:04d}.txt")
+        name = os.path.relpath(file_path, folder).replace(os.sep, "/")  # relative to the input's folder
         body = "".join(f"{_f(x)} {_f(y)} {_f(z)} {_f(r)}\n" for (x, y, z), r in zip(rel, radii))
-        atomic_write_text(os.path.join(folder, name),
+        atomic_write_text(file_path,
                           f"# grain {lib.grain_ids[i]}: x y z r (m), world axes about the mass centre\n" + body)
-        files.append(os.path.join(folder, name))
+        files.append(file_path)
         total += len(radii)
         I = Iw
         lines.append(
@@ -597,8 +622,7 @@ def export_meshes(library, output, fmt="stl", resolution=24, frame="world"):
     os.makedirs(folder, exist_ok=True)
     files = []
     for gid, (v, f) in zip(library.grain_ids, _grain_meshes(library, resolution, frame)):
-        safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in gid)
-        path = os.path.join(folder, f"grain_{safe}.{fmt}")
+        path = os.path.join(folder, mesh_file_name(gid, fmt))
         data = trimesh.Trimesh(vertices=v, faces=f, process=False).export(file_type=fmt)
         atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())
         files.append(path)
@@ -678,7 +702,10 @@ def _neutral_rows(library):
 
 
 def export_json(library, output):
-    """Neutral JSON (``morpho-grains``): per grain shape, pose (mass centre + shape quaternion), mass properties."""
+    """Neutral JSON (``morpho-grains``): per grain shape, pose (mass centre + shape quaternion), mass properties.
+
+    :meth:`morpho.library.GrainLibrary.load` (and so ``morpho export``) reads it back (shapes, density, poses, ids).
+    """
     path = _resolve(output, "grains.json")
     doc = {"format": "morpho-grains", "version": 1,
            "conventions": {"position": "world mass centre", "quaternion": "(w, x, y, z), shape frame -> world",

@@ -180,6 +180,7 @@ class GrainLibrary:
         arr = np.asarray(params, dtype=np.float64)
         if arr.ndim != 2 or arr.shape[1] != 8:
             raise ValueError(f"params must have shape (n, 8) (rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2), got {arr.shape}")
+        _check_grain_rows(arr, grain_ids)
         P = _mass._params_of(arr) if len(arr) else np.zeros((0, 8))
         self._params = _readonly(P)
         if isinstance(density, bool) or not isinstance(density, (numbers.Real, np.floating)):
@@ -197,11 +198,16 @@ class GrainLibrary:
                 raise ValueError(f"positions must have shape ({n}, 3), got {pos.shape}")
             if q.shape != (n, 4):
                 raise ValueError(f"quaternions must have shape ({n}, 4), got {q.shape}")
-            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(q))):
-                raise ValueError("positions and quaternions must be finite")
+            bad = np.flatnonzero(~(np.isfinite(pos).all(axis=1) & np.isfinite(q).all(axis=1)))
+            if bad.size:
+                raise ValueError(f"{_grain_name(bad[0], grain_ids)}: position and quaternion must be finite, got "
+                                 f"{pos[bad[0]].tolist()}, {q[bad[0]].tolist()} ({bad.size} such grain(s))")
             nq = np.linalg.norm(q, axis=1)
-            if np.any(np.abs(nq - 1.0) > 1e-6):
-                raise ValueError("quaternions must be unit quaternions (w, x, y, z)")
+            bad = np.flatnonzero(np.abs(nq - 1.0) > 1e-6)
+            if bad.size:
+                raise ValueError(f"{_grain_name(bad[0], grain_ids)}: quaternion must be a unit quaternion "
+                                 f"(w, x, y, z), got {q[bad[0]].tolist()} (norm {nq[bad[0]]:.6g}; {bad.size} "
+                                 f"such grain(s))")
             self._positions, self._quaternions = _readonly(pos), _readonly(q)
         else:
             self._positions = self._quaternions = None
@@ -437,7 +443,8 @@ class GrainLibrary:
 
     @classmethod
     def load(cls, path):
-        """Load a library saved by :meth:`save`."""
+        """Load a library saved by :meth:`save`, a ``morpho-fit-results`` file (:meth:`from_fit_results`) or the
+        neutral ``morpho-grains`` JSON written by ``morpho export --format json`` (shapes, density, poses, ids)."""
         path = os.fspath(path)
         if not os.path.isfile(path):
             raise FileNotFoundError(f"library file not found: {path}")
@@ -450,6 +457,12 @@ class GrainLibrary:
                     raise ValueError(f"{path}: invalid JSON: {exc}") from None
             if isinstance(d, dict) and d.get("format") == "morpho-fit-results":
                 return cls.from_fit_results(path)
+            if isinstance(d, dict) and d.get("format") == "morpho-grains":  # export --format json
+                return _from_neutral(d, path)
+            if not isinstance(d, dict) or d.get("format") != FORMAT:
+                fmt = d.get("format") if isinstance(d, dict) else type(d).__name__
+                raise ValueError(f"{path}: not a grain library (format {fmt!r}); readable formats: {FORMAT}, "
+                                 f"morpho-grains (morpho export --format json), morpho-fit-results (morpho fit)")
             return cls.from_dict(d)
         if ext in (".parquet", ".pq"):
             return cls._load_parquet(path)
@@ -700,7 +713,7 @@ class GrainLibrary:
 
     @classmethod
     def match_descriptors(cls, table, n, seed=None, density=2650.0, eps1=(0.7, 1.3), eps2=(0.7, 1.3),
-                          eccentricity=(0.4, 0.6), max_iter=40, tol=1e-9):
+                          eccentricity=(0.4, 0.6), max_iter=40, tol=1e-9, units=None):
         """A library whose flatness, elongation and equivalent diameter match a real sand's descriptor table.
 
         Rows of the table (flatness S/I, elongation I/L, equivalent diameter, all from the inertia-equivalent
@@ -718,6 +731,8 @@ class GrainLibrary:
         seed : int or None
         eps1, eps2, eccentricity : float or (low, high)
             Ranges of the parameters that the table does not determine.
+        units : str or float, optional
+            Unit of a CSV table's length columns whose header gives none (:func:`read_sand_atlas_csv`).
 
         Returns
         -------
@@ -725,7 +740,7 @@ class GrainLibrary:
         """
         if isinstance(n, bool) or not isinstance(n, (numbers.Integral, np.integer)) or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
-        ref = _as_table(table)
+        ref = _as_table(table, units)
         for c in ("flatness", "elongation", "equivalent_diameter"):
             if c not in ref:
                 raise ValueError(f"descriptor table lacks the column {c!r}")
@@ -733,8 +748,13 @@ class GrainLibrary:
         E = np.asarray(ref["elongation"], float)
         D = np.asarray(ref["equivalent_diameter"], float)
         ok = np.isfinite(F) & np.isfinite(E) & np.isfinite(D) & (F > 0) & (F <= 1) & (E > 0) & (E <= 1) & (D > 0)
-        if ok.sum() < 2:
-            raise ValueError("descriptor table has fewer than 2 valid rows (flatness, elongation in (0, 1], d > 0)")
+        n_rows, n_ok = len(F), int(ok.sum())
+        if n_ok < n_rows:
+            logger.warning("match_descriptors: %d of %d table rows dropped (flatness or elongation missing or "
+                           "outside (0, 1], or no diameter > 0); %d used", n_rows - n_ok, n_rows, n_ok)
+        if n_ok < 2:
+            raise ValueError(f"descriptor table has {n_ok} valid row(s) of {n_rows} ({n_rows - n_ok} dropped: "
+                             f"flatness, elongation must be in (0, 1] and the diameter > 0); at least 2 are needed")
         rng = np.random.default_rng(seed)
         rows = rng.choice(np.flatnonzero(ok), size=int(n), replace=True)
         Ft, Et, Dt = F[rows], E[rows], D[rows]
@@ -804,7 +824,7 @@ class GrainLibrary:
         lib = cls(P, density, sources=[f"match:{os.path.basename(str(src))}"] * int(n),
                   attributes={"table_row": rows.astype(float)},
                   metadata={"generator": "match_descriptors", "seed": seed, "table": str(src),
-                            "n_table_rows": int(ok.sum()), "eps1": eps1, "eps2": eps2, "eccentricity": eccentricity,
+                            "n_table_rows": n_ok, "n_table_rows_dropped": n_rows - n_ok, "eps1": eps1, "eps2": eps2, "eccentricity": eccentricity,
                             "shape_iterations": it + 1, "shape_max_relative_error": err})
         ks = lib.ks_distances(ref)
         lib._meta["ks_distances"] = ks
@@ -812,9 +832,68 @@ class GrainLibrary:
         return lib
 
 
-def _as_table(table):
+def _grain_name(i, grain_ids):
+    """``grain <index> (id <id>)`` for error messages."""
+    i = int(i)
+    try:
+        gid = None if grain_ids is None else list(grain_ids)[i]
+    except (IndexError, TypeError):
+        gid = None
+    return f"grain {i} (id {str(i) if gid is None else str(gid)!r})"
+
+
+def _check_grain_rows(arr, grain_ids):
+    """Raise a ValueError naming the first grain (index and id) whose parameters are invalid."""
+    if arr.ndim != 2 or arr.shape[1] != 8 or not len(arr):
+        return
+    names = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2")
+    finite = np.isfinite(arr)
+    bad_r = finite[:, :6] & (arr[:, :6] <= 0)
+    bad_e = finite[:, 6:] & ((arr[:, 6:] <= 0) | (arr[:, 6:] >= 2))
+    bad = ~finite.all(axis=1) | bad_r.any(axis=1) | bad_e.any(axis=1)
+    if not bad.any():
+        return
+    rows = np.flatnonzero(bad)
+    i = int(rows[0])
+    if not finite[i].all():
+        why = "NaN or infinite " + ", ".join(n for n, ok in zip(names, finite[i]) if not ok)
+    elif bad_r[i].any():
+        why = "radii must be > 0, got " + ", ".join(f"{n}={float(arr[i, k])!r}" for k, n in enumerate(names[:6])
+                                                    if bad_r[i, k])
+    else:
+        why = "eps1 and eps2 must lie in the open interval (0, 2), got " + ", ".join(
+            f"{n}={float(arr[i, 6 + k])!r}" for k, n in enumerate(names[6:]) if bad_e[i, k])
+    raise ValueError(f"{_grain_name(i, grain_ids)}: {why}" + (f" ({len(rows)} invalid grains in all)"
+                                                               if len(rows) > 1 else ""))
+
+
+def _from_neutral(d, path):
+    """A library from the neutral ``morpho-grains`` JSON of :func:`morpho.export.export_json`."""
+    if int(d.get("version", 0)) > 1:
+        raise ValueError(f"{path}: morpho-grains version {d.get('version')} is newer than this reader (1)")
+    rows = d.get("grains")
+    if not isinstance(rows, list) or not rows:
+        raise ValueError(f"{path}: morpho-grains document without grains")
+    try:
+        params = [list(r["shape"]["radii"]) + [r["shape"]["eps1"], r["shape"]["eps2"]] for r in rows]
+        dens = {float(r["density"]) for r in rows}
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: morpho-grains grain without {exc}") from None
+    if len(dens) != 1:
+        raise ValueError(f"{path}: morpho-grains grains have different densities {sorted(dens)}")
+    posed = ["mass_centre" in r and "quaternion" in r for r in rows]
+    if any(posed) and not all(posed):
+        raise ValueError(f"{path}: some morpho-grains grains have a pose and others not")
+    ids = [r.get("grain_id", str(k)) for k, r in enumerate(rows)]
+    return GrainLibrary(np.array(params, dtype=np.float64), dens.pop(),
+                        [r["mass_centre"] for r in rows] if all(posed) else None,
+                        [r["quaternion"] for r in rows] if all(posed) else None, ids,
+                        metadata={"generator": "morpho-grains", "source": os.fspath(path)})
+
+
+def _as_table(table, units=None):
     if isinstance(table, (str, os.PathLike)):
-        t = read_sand_atlas_csv(table)
+        t = read_sand_atlas_csv(table, units=units)
         return t
     if isinstance(table, DescriptorTable):
         return table
