@@ -335,7 +335,7 @@ def test_powr_special_values():
     np.testing.assert_array_equal(z, np.array(expect))
     # integer powers of 2 are exact, x^1 = x (error < 1 ulp of an exact double)
     n = np.arange(-1074, 1024).astype(np.float64)
-    assert np.array_equal(F.powr(np.full_like(n, 2.0), n), np.exp2(n))
+    assert np.array_equal(F.powr(np.full_like(n, 2.0), n), np.ldexp(1.0, n.astype(np.int64)))  # exact, not libm
     xs = np.random.default_rng(4).uniform(1e-3, 2.0, 10000)
     assert np.array_equal(F.powr(xs, np.ones_like(xs)), xs)
     assert np.array_equal(F.powr(xs, np.zeros_like(xs)), np.ones_like(xs))
