@@ -53,6 +53,21 @@ def load_shapes(path):
     return shapes, (float(density) if density is not None else None)
 
 
+def _z_scores(exact, estimate, std_error):
+    """(exact - estimate) / std_error, elementwise; NaN where the QMC standard error is zero.
+
+    A zero standard error happens for tiny runs (every scramble gives the same estimate) or for quantities that
+    vanish by symmetry; the difference is then not a z-score and is reported as NaN instead of dividing by zero.
+    """
+    exact = np.atleast_1d(np.asarray(exact, dtype=float))
+    estimate = np.atleast_1d(np.asarray(estimate, dtype=float))
+    se = np.broadcast_to(np.asarray(std_error, dtype=float), exact.shape)
+    out = np.full(exact.shape, np.nan)
+    ok = se > 0
+    out[ok] = (exact[ok] - estimate[ok]) / se[ok]
+    return out
+
+
 def mass_report(shapes, out_dir, density=2650.0, n_points=2 ** 20, n_scrambles=8, seed=0, progress=False):
     """Closed-form mass properties of each shape, validated by scrambled-Sobol QMC, written to ``out_dir``.
 
@@ -92,14 +107,15 @@ def mass_report(shapes, out_dir, density=2650.0, n_points=2 ** 20, n_scrambles=8
         q = quasi_monte_carlo(s, n_points=n_points, n_scrambles=n_scrambles, seed=int(rng.integers(2 ** 31)),
                               density=density)
         iu = np.triu_indices(3)
-        z = np.concatenate([[(mp.volume - q.volume) / q.volume_se], (mp.centroid - q.centroid) / q.centroid_se,
-                            ((mp.inertia - q.inertia) / q.inertia_se)[iu]])
+        z = np.concatenate([_z_scores(mp.volume, q.volume, q.volume_se), _z_scores(mp.centroid, q.centroid, q.centroid_se),
+                            _z_scores(mp.inertia, q.inertia, q.inertia_se)[iu]])
         rows.append({"grain": i, "params": s.params.tolist(), "volume": mp.volume, "mass": mp.mass,
                      "centroid": mp.centroid.tolist(), "inertia": mp.inertia.tolist(),
                      "principal_moments": mp.principal_moments.tolist(), "principal_rotation": mp.rotation.tolist(),
                      "qmc_volume": q.volume, "qmc_volume_se": q.volume_se, "qmc_centroid": q.centroid.tolist(),
                      "qmc_inertia": q.inertia.tolist(), "qmc_inertia_se": q.inertia_se.tolist(),
-                     "z_scores": z.tolist(), "max_abs_z": float(np.max(np.abs(z)))})
+                     "z_scores": z.tolist(),
+                     "max_abs_z": float(np.nanmax(np.abs(z))) if np.any(np.isfinite(z)) else float("nan")})
     header = ["grain", "rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2", "volume", "mass", "cx", "cy", "cz",
               "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz", "I1", "I2", "I3", "qmc_volume", "qmc_volume_se", "max_abs_z"]
     lines = [",".join(header)]
@@ -111,7 +127,7 @@ def mass_report(shapes, out_dir, density=2650.0, n_points=2 ** 20, n_scrambles=8
         lines.append(",".join(repr(float(v)) if not isinstance(v, int) else str(v) for v in vals))
     atomic_write_text(out / "mass_properties.csv", "\n".join(lines) + "\n")
     summary = {"grains": len(rows), "density": density, "qmc_points": int(n_points), "qmc_scrambles": n_scrambles,
-               "max_abs_z": max(r["max_abs_z"] for r in rows),
+               "max_abs_z": float(np.nanmax([r["max_abs_z"] for r in rows])) if any(np.isfinite(r["max_abs_z"]) for r in rows) else float("nan"),
                "median_rel_volume_diff": float(np.median([abs(r["volume"] - r["qmc_volume"]) / r["volume"]
                                                           for r in rows]))}
     atomic_write_text(out / "mass_properties.json", json.dumps({"summary": summary, "grains": rows}, indent=1))

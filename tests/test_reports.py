@@ -62,3 +62,15 @@ def test_mass_command(tmp_path, repo_root, capsys):
     assert args.func(args) == 0
     assert "6 grains" in capsys.readouterr().out
     assert (tmp_path / "m" / "mass_vs_qmc.png").exists()
+
+
+def test_mass_report_tiny_qmc_run_has_no_division_by_zero(tmp_path):
+    # a tiny QMC run can give a zero standard error (symmetric shape: the products of inertia vanish in every
+    # scramble); that entry is NaN, not a ZeroDivisionError, and the finite z-scores still make the summary
+    s = PolySuperellipsoid((1, 1, 1, 1, 1, 1), 1.0, 1.0)
+    summary = mass_report([s, PolySuperellipsoid((1, 2, 3, 4, 5, 6), 0.5, 1.5)], tmp_path / "r",
+                          n_points=1024, n_scrambles=2, seed=1)
+    assert np.isfinite(summary["max_abs_z"])
+    report = json.loads((tmp_path / "r" / "mass_properties.json").read_text())
+    z = np.array([g["z_scores"] for g in report["grains"]], dtype=float)
+    assert z.shape == (2, 10) and np.isfinite(z).any()
