@@ -64,13 +64,14 @@ def test_mass_command(tmp_path, repo_root, capsys):
     assert (tmp_path / "m" / "mass_vs_qmc.png").exists()
 
 
-def test_mass_report_tiny_qmc_run_has_no_division_by_zero(tmp_path):
-    # a tiny QMC run can give a zero standard error (symmetric shape: the products of inertia vanish in every
-    # scramble); that entry is NaN, not a ZeroDivisionError, and the finite z-scores still make the summary
-    s = PolySuperellipsoid((1, 1, 1, 1, 1, 1), 1.0, 1.0)
-    summary = mass_report([s, PolySuperellipsoid((1, 2, 3, 4, 5, 6), 0.5, 1.5)], tmp_path / "r",
-                          n_points=1024, n_scrambles=2, seed=1)
+def test_mass_report_tiny_qmc_run_has_no_division_by_zero(tmp_path, repo_root):
+    # a tiny QMC run can give a zero standard error (both scrambles count the same points inside: seen on the
+    # sample grains at 1024 points); that entry is NaN instead of a ZeroDivisionError, the others stay z-scores
+    shapes, rho = load_shapes(repo_root / "data" / "sample_grains.json")
+    summary = mass_report(shapes, tmp_path / "r", density=rho, n_points=1024, n_scrambles=2, seed=0)
     assert np.isfinite(summary["max_abs_z"])
     report = json.loads((tmp_path / "r" / "mass_properties.json").read_text())
     z = np.array([g["z_scores"] for g in report["grains"]], dtype=float)
-    assert z.shape == (2, 10) and np.isfinite(z).any()
+    assert z.shape == (len(shapes), 10) and np.isfinite(z).sum() > z.size // 2
+    se = np.array([g["qmc_volume_se"] for g in report["grains"]])
+    assert np.all(np.isnan(z[se == 0, 0]))
