@@ -1,6 +1,7 @@
-"""Build the Cython extensions of the ``dem`` package.
+"""Build the Cython extensions of the ``dem`` and ``morpho`` packages.
 
-Every ``dem/*.pyx`` file becomes an extension ``dem.<name>``. Extensions are compiled with -O3, and with OpenMP
+Every ``dem/*.pyx`` file becomes an extension ``dem.<name>`` and every ``morpho/*.pyx`` file (the compiled fitting
+kernel ``morpho/_fit_cy.pyx``; ``morpho`` never imports ``dem``) an extension ``morpho.<name>``. Extensions are compiled with -O3, and with OpenMP
 when the compiler accepts ``-fopenmp`` (serial otherwise; the sources never ``cimport openmp`` directly).
 """
 import glob
@@ -42,7 +43,7 @@ if OPENMP:
     compile_args.append("-fopenmp")
     link_args.append("-fopenmp")
 
-# DEM_EXTENSIONS=_contact,_engine restricts an in-place developer build to the named modules
+# DEM_EXTENSIONS=_contact,_engine restricts an in-place developer build to the named modules (of either package)
 _only = {s.strip() for s in os.environ.get("DEM_EXTENSIONS", "").split(",") if s.strip()}
 extensions = []
 for pyx in sorted(glob.glob(os.path.join("dem", "*.pyx"))):
@@ -59,6 +60,18 @@ for pyx in sorted(glob.glob(os.path.join("dem", "*.pyx"))):
         extra_compile_args=compile_args,
         extra_link_args=link_args,
         # link libm explicitly so the kernels bind to the current versioned libm symbols (measured: <1% faster)
+        libraries=["m"] if sys.platform.startswith("linux") else [],
+    ))
+for pyx in sorted(glob.glob(os.path.join("morpho", "*.pyx"))):
+    stem = os.path.splitext(os.path.basename(pyx))[0]
+    if _only and stem not in _only:
+        continue
+    extensions.append(Extension(
+        "morpho." + stem, [pyx],
+        include_dirs=[np.get_include()],
+        define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
+        extra_compile_args=compile_args,
+        extra_link_args=link_args,
         libraries=["m"] if sys.platform.startswith("linux") else [],
     ))
 

@@ -15,10 +15,20 @@ With ``G = log F`` (F the inside-outside function of paper Eq. 4) the costs are
 ``G`` and its partial derivatives are evaluated in log space (``logaddexp`` weights), so neither small exponents
 nor far points overflow. Derivatives are exact; :func:`numeric_jacobian` is the finite-difference check used in the
 tests.
+
+:func:`evaluate` is the vectorised NumPy reference (the oracle); the fitter uses the compiled kernel
+``morpho._fit_cy`` (the same model in one serial C loop without the GIL) through :func:`evaluate_compiled`, the
+validated entry point, and :class:`Model`, the solvers' preallocated form of either.
 """
 import numpy as np
 
-__all__ = ["COSTS", "N_PARAMS", "evaluate", "so3_exp", "left_jacobian", "numeric_jacobian"]
+from . import _fit_cy
+
+__all__ = ["COSTS", "N_PARAMS", "KERNELS", "evaluate", "evaluate_compiled", "Model", "so3_exp", "left_jacobian",
+           "numeric_jacobian"]
+
+#: model implementations: the compiled kernel (default of the fitter) and the NumPy reference
+KERNELS = ("compiled", "numpy")
 
 COSTS = ("radial", "solina", "inside_outside")
 N_PARAMS = 14
@@ -188,3 +198,106 @@ def numeric_jacobian(x, points, r0, cost="radial", h=1e-7):
         cols.append((evaluate(x + dx, points, r0, cost, False) - evaluate(x - dx, points, r0, cost, False))
                     / (2 * dx[k]))
     return np.stack(cols, axis=1)
+
+
+def _check_cost(cost):
+    if cost not in COSTS:
+        raise ValueError(f"unknown cost {cost!r}; choose one of {COSTS}")
+    return _fit_cy.COST_CODES[cost]
+
+
+def evaluate_compiled(x, points, r0, cost="radial", jacobian=True, sw=None):
+    """The compiled kernel with the signature of :func:`evaluate` (validated; optional per-point factors).
+
+    Parameters
+    ----------
+    x : (14,) float
+    points : (n, 3) float
+    r0 : (3, 3) float
+    cost : {"radial", "solina", "inside_outside"}
+    jacobian : bool
+    sw : (n,) float, optional
+        Per-point factors multiplying the residuals and the Jacobian rows (square roots of weights).
+
+    Returns
+    -------
+    r : (n,) float
+    J : (n, 14) float, only when ``jacobian`` is true
+    """
+    code = _check_cost(cost)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if x.shape != (N_PARAMS,):
+        raise ValueError(f"x must have shape ({N_PARAMS},), got {x.shape}")
+    if not (np.all(x[:6] > 0) and np.all(x[6:8] > 0)):
+        raise ValueError("radii and exponents in x must be > 0")
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must have shape (n, 3), got {points.shape}")
+    r0 = np.ascontiguousarray(r0, dtype=np.float64)
+    if r0.shape != (3, 3):
+        raise ValueError(f"r0 must have shape (3, 3), got {r0.shape}")
+    n = len(points)
+    if sw is not None:
+        sw = np.ascontiguousarray(sw, dtype=np.float64)
+        if sw.shape != (n,):
+            raise ValueError(f"sw must have shape ({n},), got {sw.shape}")
+    r = np.empty(n)
+    jac = np.empty((n, N_PARAMS)) if jacobian else None
+    _fit_cy.evaluate_into(x, points, r0, code, sw, r, None if jac is None else jac.reshape(-1))
+    return (r, jac) if jacobian else r
+
+
+class Model:
+    """Residuals and Jacobian of one cost on fixed points, with preallocated outputs (used by the solvers).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    r0 : (3, 3) float
+    cost : str
+    sw : (n,) float, optional
+        Per-point factors (square roots of the weights).
+    kernel : {"compiled", "numpy"}
+        The compiled kernel or the NumPy reference :func:`evaluate` (the slow oracle, for benchmarks and tests).
+    """
+
+    def __init__(self, points, r0, cost="radial", sw=None, kernel="compiled"):
+        self.code = _check_cost(cost)
+        if kernel not in KERNELS:
+            raise ValueError(f"unknown kernel {kernel!r}; choose one of {KERNELS}")
+        self.kernel = kernel
+        self.cost = cost
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.r0 = np.ascontiguousarray(r0, dtype=np.float64)
+        self.sw = None if sw is None else np.ascontiguousarray(sw, dtype=np.float64)
+        self.n = len(self.points)
+        self.r = np.empty(self.n)
+        self.jac = np.empty((self.n, N_PARAMS))
+        self._jflat = self.jac.reshape(-1)
+
+    def residuals(self, x, out=None):
+        """Residuals (n,) into ``out`` (default: an internal buffer); returns (r, all_finite)."""
+        out = self.r if out is None else out
+        if self.kernel == "compiled":
+            ok = _fit_cy.evaluate_into(x, self.points, self.r0, self.code, self.sw, out, None)
+            return out, ok
+        r = evaluate(x, self.points, self.r0, self.cost, False)
+        if self.sw is not None:
+            r = r * self.sw
+        out[:] = r
+        return out, bool(np.all(np.isfinite(out)))
+
+    def residuals_jacobian(self, x, r_out=None, j_out=None):
+        """Residuals (n,) and row-major Jacobian (n * 14,) into the given flat buffers; returns (r, J, ok)."""
+        r_out = self.r if r_out is None else r_out
+        j_out = self._jflat if j_out is None else j_out
+        if self.kernel == "compiled":
+            ok = _fit_cy.evaluate_into(x, self.points, self.r0, self.code, self.sw, r_out, j_out)
+            return r_out, j_out, ok
+        r, j = evaluate(x, self.points, self.r0, self.cost, True)
+        if self.sw is not None:
+            r = r * self.sw
+            j = j * self.sw[:, None]
+        r_out[:] = r
+        j_out[:] = j.ravel()
+        return r_out, j_out, bool(np.all(np.isfinite(r_out)) and np.all(np.isfinite(j_out)))

@@ -35,21 +35,20 @@ def _check_loss(loss):
 
 
 def solve_scipy(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_scale=1.0, max_iterations=50,
-                tolerance=1e-8):
+                tolerance=1e-8, kernel="compiled"):
     """Solve with :func:`scipy.optimize.least_squares` (trust-region reflective, analytic Jacobian)."""
     from scipy.optimize import least_squares
 
     loss = _check_loss(loss)
+    model = _m.Model(points, r0, cost, sw, kernel)
     cache = {}
 
     def both(x):
         key = x.tobytes()
         if cache.get("key") != key:
-            r, j = _m.evaluate(x, points, r0, cost, True)
-            if sw is not None:
-                r = r * sw
-                j = j * sw[:, None]
-            cache.update(key=key, r=r, j=j)
+            r, j, _ = model.residuals_jacobian(np.ascontiguousarray(x, dtype=np.float64),
+                                               np.empty(model.n), np.empty(model.n * _m.N_PARAMS))
+            cache.update(key=key, r=r, j=j.reshape(model.n, _m.N_PARAMS))
         return cache["r"], cache["j"]
 
     fin_lo, fin_hi = np.isfinite(lower), np.isfinite(upper)
@@ -64,47 +63,34 @@ def solve_scipy(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_sca
                        termination=str(res.message), iterations=int(res.njev or res.nfev), backend="scipy")
 
 
-def _make_ceres_cost(pyceres, points, r0, cost, sw):
+def _make_ceres_cost(pyceres, model):
     class _PSECost(pyceres.CostFunction):
-        """All N point residuals in one cost function with one 14-parameter block."""
+        """All N point residuals in one cost function with one 14-parameter block.
+
+        The model writes straight into the buffers Ceres passes (row-major (n, 14) Jacobian)."""
 
         def __init__(self):
             super().__init__()
-            self.set_num_residuals(len(points))
+            self.set_num_residuals(model.n)
             self.set_parameter_block_sizes([_m.N_PARAMS])
 
         def Evaluate(self, parameters, residuals, jacobians):  # noqa: N802 (ceres API name)
-            x = np.asarray(parameters[0], dtype=np.float64)
             if jacobians is not None and jacobians[0] is not None:
-                r, j = _m.evaluate(x, points, r0, cost, True)
-                if sw is not None:
-                    r = r * sw
-                    j = j * sw[:, None]
-                if not (np.all(np.isfinite(r)) and np.all(np.isfinite(j))):
-                    return False
-                residuals[:] = r
-                jacobians[0][:] = j.ravel()  # row-major (n, 14)
-            else:
-                r = _m.evaluate(x, points, r0, cost, False)
-                if sw is not None:
-                    r = r * sw
-                if not np.all(np.isfinite(r)):
-                    return False
-                residuals[:] = r
-            return True
+                return model.residuals_jacobian(parameters[0], residuals, jacobians[0])[2]
+            return model.residuals(parameters[0], residuals)[1]
 
     return _PSECost()
 
 
 def solve_ceres(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_scale=1.0, max_iterations=50,
-                tolerance=1e-8):
+                tolerance=1e-8, kernel="compiled"):
     """Solve with pyceres (Levenberg-Marquardt, dense QR) and the same bounds."""
     import pyceres
 
     pyceres.logging.minloglevel = 3
     loss = _check_loss(loss)
     x = np.ascontiguousarray(np.clip(np.asarray(x0, dtype=np.float64), lower, upper))
-    cost_fn = _make_ceres_cost(pyceres, points, r0, cost, sw)
+    cost_fn = _make_ceres_cost(pyceres, _m.Model(points, r0, cost, sw, kernel))
     if loss == "trivial":
         loss_fn = None
     elif loss == "huber":

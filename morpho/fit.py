@@ -13,7 +13,13 @@ statistics and the solver diagnostics. The pipeline:
 4. multi-start over the axis assignment (which principal axis is the shape's z axis) and the EMS-style duality
    switch (a superellipse of exponent eps rotated by 45 degrees resembles one of exponent 2 - eps); candidates
    are compared by the radial distance;
-5. ``robust=True``: EM weights of every point against a uniform outlier component, re-solved until stable.
+5. ``robust=True``: EM weights of every point against a uniform outlier component, re-solved until stable;
+6. the covariance of the 14 parameters at the solution (:attr:`FitResult.covariance`, see there).
+
+The residuals and the Jacobian come from the compiled kernel ``morpho._fit_cy`` (serial, without the GIL, no
+thread pool; the NumPy reference :func:`morpho._fit_model.evaluate` stays as the oracle and as the ``kernel="numpy"``
+option, for benchmarks); the preprocessing avoids BLAS/LAPACK calls on the point arrays (``einsum``), so a
+one-grain fit does not spin up a thread pool.
 
 Presets (:data:`PRESETS`) trade speed for accuracy; every preset entry can be overridden by keyword.
 """
@@ -23,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import _fit_cy
 from . import _fit_model as _m
 from . import _fit_solvers as _s
 from ._validate import as_points
@@ -31,10 +38,16 @@ from .transforms import matrix_to_quaternion, quaternion_to_matrix
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["fit_points", "FitResult", "PRESETS", "COSTS", "solid_iou", "mask_iou", "world_aabb",
-           "prepare_points"]
+__all__ = ["fit_points", "FitResult", "PRESETS", "COSTS", "COVARIANCE_PARAMETERS", "solid_iou", "mask_iou",
+           "world_aabb", "prepare_points", "align_shape_parameters"]
 
 COSTS = _m.COSTS
+
+#: the 14 parameters of :attr:`FitResult.covariance`, in order: the 8 shape parameters (radii in the length unit of
+#: the points), the world position of the geometric centre, and a rotation vector (radians) about the fitted
+#: shape's own axes (``rotation -> rotation @ Exp(phi)``, zero at the fit)
+COVARIANCE_PARAMETERS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2", "cx", "cy", "cz",
+                         "phix", "phiy", "phiz")
 
 #: presets: point budget, cost, number of axis-assignment starts, duality switch, solver iterations, tolerance
 PRESETS = {
@@ -87,6 +100,23 @@ class FitResult:
         ``(V_fit - V_ref) / V_ref`` when a reference solid was given.
     iou : float or None
         Volumetric intersection over union with the reference solid.
+    covariance : (14, 14) float or None
+        Asymptotic covariance of the parameters :data:`COVARIANCE_PARAMETERS` (shape, centre, rotation vector about
+        the fitted axes): ``s^2 (J^T J)^+`` with ``J`` the Jacobian of the (weighted) residuals of the fitted cost
+        at the solution and ``s^2 = sum r^2 / (n_eff - 14)`` the residual variance (``n_eff`` = number of points
+        used, or the sum of the EM weights in robust mode), mapped to the user's parameters. A direction the data
+        do not determine (e.g. the rotation about the axis of a body of revolution, a half-axis with no points in
+        its octant) is detected from the pseudo-inverse of the column-scaled ``J^T J`` (relative eigenvalue
+        cut-off 1e-10): those parameters get an infinite variance and NaN covariances (``None`` in JSON).
+        It assumes independent residuals of equal variance and a model that fits: the misfit of a grain that is
+        not a PSE is treated as noise. Points that are not independent samples underestimate it: the
+        marching-cubes points of a CT surface come a few per surface voxel and share the voxel noise and the
+        blur, so the independent information is about one sample per surface voxel. The fit uses at most the
+        preset's ``max_points`` (voxel-grid downsampling), which is below the surface-voxel count of most CT
+        grains; measured z-score spreads on synthetic CT are in ``benchmarks/fit_resolution.md``. Eps at an
+        active bound (0.1 or 1.9) is not accounted for.
+    shape_std : (8,) float or None
+        Standard errors of ``rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2`` (square roots of the covariance diagonal).
     """
 
     shape: PolySuperellipsoid
@@ -116,6 +146,8 @@ class FitResult:
     source: str = None
     grain_id: object = None
     extra: dict = field(default_factory=dict)
+    covariance: np.ndarray = None
+    shape_std: np.ndarray = None
 
     def to_local(self, points):
         """World points (n, 3) -> geometric-frame coordinates (n, 3)."""
@@ -152,6 +184,8 @@ class FitResult:
             "source": None if self.source is None else str(self.source),
             "grain_id": _json_id(self.grain_id),
             "extra": _json_safe(self.extra),
+            "covariance": None if self.covariance is None else _json_safe(np.asarray(self.covariance)),
+            "shape_std": None if self.shape_std is None else _json_safe(np.asarray(self.shape_std)),
         }
 
     @classmethod
@@ -182,7 +216,29 @@ class FitResult:
                    inlier_fraction=float(data.get("inlier_fraction", 1.0)),
                    n_candidates=int(data.get("n_candidates", 1)),
                    volume_error=data.get("volume_error"), iou=data.get("iou"), source=data.get("source"),
-                   grain_id=data.get("grain_id"), extra=dict(data.get("extra") or {}))
+                   grain_id=data.get("grain_id"), extra=dict(data.get("extra") or {}),
+                   covariance=_covariance_from_json(data.get("covariance")),
+                   shape_std=_std_from_json(data.get("shape_std")))
+
+
+def _std_from_json(v):
+    """Standard errors from JSON: ``None`` entries (not determined by the data) become ``inf``."""
+    if v is None:
+        return None
+    return np.array([np.inf if e is None else float(e) for e in v], dtype=np.float64)
+
+
+def _covariance_from_json(v):
+    """Covariance from JSON: ``None`` becomes ``inf`` on the diagonal and NaN elsewhere (see FitResult)."""
+    if v is None:
+        return None
+    c = np.array([[np.nan if e is None else float(e) for e in row] for row in v], dtype=np.float64)
+    if c.shape != (_m.N_PARAMS, _m.N_PARAMS):
+        raise ValueError(f"covariance must be {_m.N_PARAMS} x {_m.N_PARAMS}, got {c.shape}")
+    d = np.diagonal(c).copy()
+    d[np.isnan(d)] = np.inf
+    np.fill_diagonal(c, d)
+    return c
 
 
 def _json_id(v):
@@ -215,6 +271,65 @@ def _json_safe(obj):
 def _principal_pose(shape, rotation, center):
     _, rp = shape.principal_frame()
     return center + rotation @ shape.centroid, rotation @ rp
+
+
+def _z_preserving_permutations():
+    """The 8 proper signed permutation matrices that map the z axis to +/- z (x, y may swap)."""
+    out = []
+    for perm in ((0, 1, 2), (1, 0, 2)):
+        for sx in (1.0, -1.0):
+            for sy in (1.0, -1.0):
+                m = np.zeros((3, 3))
+                m[perm[0], 0], m[perm[1], 1] = sx, sy
+                m[2, 2] = 1.0
+                m[2, 2] = np.linalg.det(m)  # proper: the z sign follows
+                out.append(m)
+    return out
+
+
+def align_shape_parameters(result, rotation):
+    """The fitted shape parameters and their covariance in the labelling of a reference pose.
+
+    A PSE has equivalent descriptions under the signed axis permutations that keep its z axis (x and y may swap,
+    an axis may flip, which swaps its + and - half-axes). This picks the one whose rotation is closest to
+    ``rotation`` (e.g. the true pose of a synthetic grain) and relabels the 8 shape parameters and their
+    covariance accordingly, so fitted and true parameters can be compared entry by entry.
+
+    Parameters
+    ----------
+    result : FitResult
+    rotation : (3, 3) float
+        Reference rotation (``world = rotation @ local + center``).
+
+    Returns
+    -------
+    params : (8,) float
+        ``rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2`` in the reference labelling.
+    cov : (8, 8) float or None
+        Their covariance (None when the result has none).
+    angle : float
+        Remaining rotation angle (radians) between the relabelled fitted frame and ``rotation``.
+    """
+    rot = np.asarray(rotation, dtype=np.float64)
+    best = None
+    for m in _z_preserving_permutations():
+        # world = R_fit q_fit = (R_fit m^T) (m q_fit): the relabelled frame is R_fit m^T with coordinates m q_fit
+        rr = result.rotation @ m.T
+        c = np.clip((np.trace(rot.T @ rr) - 1.0) / 2.0, -1.0, 1.0)
+        ang = float(np.arccos(c))
+        if best is None or ang < best[0]:
+            best = (ang, m)
+    ang, m = best
+    idx = np.empty(8, dtype=np.int64)
+    for i in range(3):
+        j = int(np.flatnonzero(m[i])[0])
+        plus = m[i, j] > 0
+        idx[2 * i] = 2 * j if plus else 2 * j + 1
+        idx[2 * i + 1] = 2 * j + 1 if plus else 2 * j
+    idx[6], idx[7] = 6, 7
+    p = np.r_[result.shape.radii, result.shape.eps1, result.shape.eps2][idx]
+    cov = None if result.covariance is None else np.asarray(result.covariance)[np.ix_(idx, idx)]
+    return p, cov, ang
 
 
 # ---------------------------------------------------------------------------------------------- geometry helpers
@@ -384,7 +499,9 @@ def prepare_points(points, min_points=MIN_POINTS):
         raise ValueError(f"points has {len(uniq)} distinct points (of {len(p)}); a 14-parameter PSE fit needs "
                          f"at least {min_points}")
     c = uniq - uniq.mean(axis=0)
-    sv = np.linalg.svd(c, compute_uv=False)
+    # singular values of the centred cloud from its 3 x 3 scatter (einsum: no BLAS/LAPACK thread pool on a
+    # tiny problem); sqrt(eigenvalue) resolves ratios down to ~1e-8, far below the 1e-6 thresholds
+    sv = np.sqrt(np.clip(np.linalg.eigvalsh(np.einsum("ni,nj->ij", c, c)), 0.0, None))[::-1]
     if sv[0] == 0.0:
         raise ValueError("points are all identical")
     if sv[1] < 1e-6 * sv[0]:
@@ -398,7 +515,7 @@ def _pca(p, weights=None):
     w = np.ones(len(p)) if weights is None else weights
     mean = (w[:, None] * p).sum(0) / w.sum()
     c = p - mean
-    cov = (w[:, None] * c).T @ c / w.sum()
+    cov = np.einsum("n,ni,nj->ij", w, c, c) / w.sum()
     evals, evecs = np.linalg.eigh(cov)
     if np.linalg.det(evecs) < 0:
         evecs[:, 2] *= -1
@@ -465,13 +582,69 @@ def _dual_candidates(x, r0, lower, upper, threshold=0.3):
     return res
 
 
+def _radial(x, y, r0):
+    """Radial distances (n,) of the normalised points (compiled kernel)."""
+    d = np.empty(len(y))
+    _fit_cy.evaluate_into(np.ascontiguousarray(x, dtype=np.float64), y, np.ascontiguousarray(r0), 0, None, d, None)
+    return d
+
+
 def _score(x, y, r0, sw=None):
     """Mean squared radial distance (weighted) of the normalised points."""
-    d = _m.evaluate(x, y, r0, "radial", False)
+    d = _radial(x, y, r0)
     if sw is None:
         return float(np.mean(d * d))
     w = sw * sw
     return float(np.sum(w * d * d) / max(np.sum(w), 1e-300))
+
+
+def _covariance(x, y, r0, cost, sw, scale, cutoff=1e-10):
+    """Covariance (14, 14) of :data:`COVARIANCE_PARAMETERS` at the solution ``x`` of the normalised problem.
+
+    ``J`` is the Jacobian of the weighted residuals in the internal parameters (shape and centre in units of the
+    normalisation ``scale``, rotation vector ``w`` with pose ``r0 Exp(w)``); the user's rotation vector about the
+    fitted axes is ``phi = Jr(w) dw`` with the right Jacobian ``Jr(w) = Jl(w)^T``, so ``C = T C_int T^T`` with
+    ``T = diag(scale I6, I2, scale I3, Jl(w)^T)``. Returns ``(covariance, rank)``.
+    """
+    model = _m.Model(y, r0, cost, sw)
+    r, jf, ok = model.residuals_jacobian(np.ascontiguousarray(x, dtype=np.float64))
+    npar = _m.N_PARAMS
+    cov = np.full((npar, npar), np.nan)
+    if not ok:
+        np.fill_diagonal(cov, np.inf)
+        return cov, 0
+    n_eff = float(np.sum(sw * sw)) if sw is not None else float(model.n)
+    dof = n_eff - npar
+    if dof <= 0:
+        np.fill_diagonal(cov, np.inf)
+        return cov, 0
+    s2 = float(r @ r) / dof
+    a = _fit_cy.normal_matrix(jf.reshape(model.n, npar), np.empty((npar, npar)))
+    dg = np.sqrt(np.diagonal(a))
+    live = dg > 0.0
+    dsafe = np.where(live, dg, 1.0)
+    a_s = a / np.outer(dsafe, dsafe)
+    ev, vec = np.linalg.eigh(a_s)
+    keep = ev > cutoff * max(float(ev[-1]), 1e-300)
+    inv = (vec[:, keep] / ev[keep]) @ vec[:, keep].T
+    c_int = s2 * inv / np.outer(dsafe, dsafe)
+    # parameters with a component in the null space (or with a zero column) are not determined by the data
+    null = vec[:, ~keep]
+    undetermined = ~live | (np.sum(null * null, axis=1) > 1e-6)
+    t = np.zeros((npar, npar))
+    t[:6, :6] = scale * np.eye(6)
+    t[6:8, 6:8] = np.eye(2)
+    t[8:11, 8:11] = scale * np.eye(3)
+    t[11:14, 11:14] = _m.left_jacobian(x[11:14]).T
+    c = t @ c_int @ t.T
+    c = 0.5 * (c + c.T)
+    # the rotation block mixes its three components: one undetermined component makes all three undetermined
+    if np.any(undetermined[11:14]):
+        undetermined[11:14] = True
+    c[undetermined, :] = np.nan
+    c[:, undetermined] = np.nan
+    c[undetermined, undetermined] = np.inf
+    return c, int(np.count_nonzero(keep))
 
 
 def _em_weights(d, sigma, w0, spread):
@@ -485,12 +658,14 @@ def _resolve_options(preset, options):
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
     opts = dict(PRESETS[preset])
-    opts.update(eps_bounds=(0.1, 1.9), loss=None, loss_scale=None, outlier_removal=None, seed=0,
+    opts.update(kernel="compiled", eps_bounds=(0.1, 1.9), loss=None, loss_scale=None, outlier_removal=None, seed=0,
                 reference=None, source=None, grain_id=None, quantile=None)
     unknown = set(options) - set(opts)
     if unknown:
         raise TypeError(f"fit_points got unknown option(s) {sorted(unknown)}; valid: {sorted(opts)}")
     opts.update({k: v for k, v in options.items()})
+    if opts["kernel"] not in _m.KERNELS:
+        raise ValueError(f"unknown kernel {opts['kernel']!r}; choose one of {_m.KERNELS}")
     if opts["cost"] not in COSTS:
         raise ValueError(f"unknown cost {opts['cost']!r}; choose one of {COSTS}")
     lo, hi = opts["eps_bounds"]
@@ -560,7 +735,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
     lower[6:8], upper[6:8] = e_lo, e_hi
     backend, cost = opts["backend"], opts["cost"]
     quantile = opts["quantile"] if opts["quantile"] is not None else (0.98 if robust else 1.0)
-    kw = dict(max_iterations=opts["max_iterations"], tolerance=opts["tolerance"])
+    kw = dict(max_iterations=opts["max_iterations"], tolerance=opts["tolerance"], kernel=opts["kernel"])
     if robust:
         loss, loss_scale = "cauchy", (0.05 if opts["loss_scale"] is None else opts["loss_scale"])
     else:
@@ -575,7 +750,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
     def robust_score(res, r0, sw=None):
         if not robust:
             return _score(res.x, y, r0, sw)
-        d = _m.evaluate(res.x, y, r0, "radial", False)
+        d = _radial(res.x, y, r0)
         return float(np.mean(np.log1p((d / loss_scale) ** 2)))
 
     best_res, best_r0 = min(candidates, key=lambda c: robust_score(*c))
@@ -584,7 +759,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
     sw = None
     inlier_fraction = 1.0
     if robust:
-        d = _m.evaluate(best_res.x, y, best_r0, "radial", False)
+        d = _radial(best_res.x, y, best_r0)
         spread = 2.0 * float(np.max(np.linalg.norm(y, axis=1)))
         sigma = max(1.4826 * float(np.median(np.abs(d))), 1e-3)
         w0 = 0.7
@@ -595,7 +770,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
             sw = np.sqrt(w)
             x_prev = best_res.x
             best_res = _s.solve(backend, best_res.x, y, best_r0, cost, lower, upper, sw=sw, **kw)
-            d = _m.evaluate(best_res.x, y, best_r0, "radial", False)
+            d = _radial(best_res.x, y, best_r0)
             if np.max(np.abs(best_res.x - x_prev)) < 1e-5:
                 break
         inlier_fraction = float(np.mean(_em_weights(d, sigma, w0, spread) > 0.5))
@@ -618,9 +793,11 @@ def fit_points(points, preset="balanced", robust=False, **options):
     centroid, prot = _principal_pose(shape, rotation, center)
 
     # residual statistics over the validated input points (inliers only in robust mode)
-    d_all = np.abs(shape.radial_distance((p_all - center) @ rotation))
+    # (the compiled radial distance in the normalised frame, times the scale: shape.radial_distance of the
+    # local coordinates, in one C loop)
+    d_all = scale * np.abs(_radial(x, (p_all - mean) / scale, best_r0))
     if robust:
-        sig = max(np.sqrt(np.mean(_m.evaluate(x, y, best_r0, "radial", False) ** 2 * (sw ** 2))
+        sig = max(np.sqrt(np.mean(_radial(x, y, best_r0) ** 2 * (sw ** 2))
                           / max(np.mean(sw ** 2), 1e-12)) * scale, 1e-12)
         inl = d_all <= 3.0 * sig
         d_stat = d_all[inl] if np.count_nonzero(inl) >= MIN_POINTS else d_all
@@ -629,13 +806,16 @@ def fit_points(points, preset="balanced", robust=False, **options):
     rms = float(np.sqrt(np.mean(d_stat ** 2)))
     p95 = float(np.percentile(d_stat, 95))
 
+    cov, rank = _covariance(x, y, best_r0, cost, sw, scale)
     result = FitResult(shape=shape, center=center, rotation=rotation, quaternion=quat, centroid=centroid,
                        principal_rotation=prot, principal_quaternion=matrix_to_quaternion(prot),
                        cost=float(best_res.cost), rms=rms, p95=p95, converged=bool(best_res.converged),
                        termination=best_res.termination, iterations=int(best_res.iterations), time=0.0,
                        n_points=n_input, n_used=len(p), cost_name=cost, preset=preset, backend=best_res.backend,
                        robust=bool(robust), inlier_fraction=inlier_fraction, n_candidates=n_cand,
-                       source=opts["source"], grain_id=opts["grain_id"])
+                       source=opts["source"], grain_id=opts["grain_id"], covariance=cov,
+                       shape_std=np.sqrt(np.diagonal(cov)[:8]))
+    result.extra["covariance_rank"] = rank
     if opts["reference"] is not None:
         result.volume_error, result.iou = compare_to_reference(result, opts["reference"])
     if not result.converged:
