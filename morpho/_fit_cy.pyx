@@ -276,3 +276,234 @@ def normal_matrix(const double[:, ::1] jac, double[:, ::1] out):
             for j in range(i):
                 out[i, j] = out[j, i]
     return np.asarray(out)
+
+
+# ------------------------------------------------------------------------------------------------ compiled LM
+LOSS_CODES = {"trivial": 0, "huber": 1, "cauchy": 2, "soft_l1": 3}
+DEF NP = 14
+
+
+cdef inline void _loss(int code, double s, double a2, double *rho, double *rho1) noexcept nogil:
+    """Robust loss rho(s) of a squared residual s with scale a (a2 = a^2), Ceres' conventions, and rho'(s)."""
+    cdef double u
+    if code == 0:
+        rho[0] = s
+        rho1[0] = 1.0
+    elif code == 1:  # huber
+        if s <= a2:
+            rho[0] = s
+            rho1[0] = 1.0
+        else:
+            u = sqrt(s)
+            rho[0] = 2.0 * sqrt(a2) * u - a2
+            rho1[0] = sqrt(a2) / u
+    elif code == 2:  # cauchy
+        rho[0] = a2 * log1p(s / a2)
+        rho1[0] = 1.0 / (1.0 + s / a2)
+    else:  # soft_l1
+        u = sqrt(1.0 + s / a2)
+        rho[0] = 2.0 * a2 * (u - 1.0)
+        rho1[0] = 1.0 / u
+
+
+cdef double _robustify(Py_ssize_t n, double *r, double *jac, int loss, double a2) noexcept nogil:
+    """Total cost 0.5 sum rho(r^2); with a loss, r and J rows become sqrt(rho') r and sqrt(rho') J (IRLS, the
+    Ceres corrector for losses with rho'' <= 0). ``jac`` may be NULL."""
+    cdef double cost = 0.0, rho, rho1, w
+    cdef Py_ssize_t t, k
+    for t in range(n):
+        _loss(loss, r[t] * r[t], a2, &rho, &rho1)
+        cost += 0.5 * rho
+        if loss != 0:
+            w = sqrt(rho1)
+            r[t] *= w
+            if jac != NULL:
+                for k in range(NP):
+                    jac[NP * t + k] *= w
+    return cost
+
+
+cdef void _normal(Py_ssize_t n, const double *jac, const double *r, double *a, double *g) noexcept nogil:
+    """a = J^T J (NP x NP, full), g = J^T r."""
+    cdef Py_ssize_t t, i, j
+    cdef double v
+    cdef const double *row
+    for i in range(NP * NP):
+        a[i] = 0.0
+    for i in range(NP):
+        g[i] = 0.0
+    for t in range(n):
+        row = &jac[NP * t]
+        for i in range(NP):
+            v = row[i]
+            if v == 0.0:
+                continue
+            g[i] += v * r[t]
+            for j in range(i, NP):
+                a[NP * i + j] += v * row[j]
+    for i in range(NP):
+        for j in range(i):
+            a[NP * i + j] = a[NP * j + i]
+
+
+cdef int _cholesky_solve(double *m, double *b) noexcept nogil:
+    """Solve m x = b in place (b <- x) by Cholesky; m (NP x NP) is overwritten. Returns 0 if not positive."""
+    cdef Py_ssize_t i, j, k
+    cdef double s
+    for j in range(NP):
+        s = m[NP * j + j]
+        for k in range(j):
+            s -= m[NP * j + k] * m[NP * j + k]
+        if not (s > 0.0):
+            return 0
+        m[NP * j + j] = sqrt(s)
+        for i in range(j + 1, NP):
+            s = m[NP * i + j]
+            for k in range(j):
+                s -= m[NP * i + k] * m[NP * j + k]
+            m[NP * i + j] = s / m[NP * j + j]
+    for i in range(NP):
+        s = b[i]
+        for k in range(i):
+            s -= m[NP * i + k] * b[k]
+        b[i] = s / m[NP * i + i]
+    for i in range(NP - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, NP):
+            s -= m[NP * k + i] * b[k]
+        b[i] = s / m[NP * i + i]
+    return 1
+
+
+cdef inline double _clip(double v, double lo, double hi) noexcept nogil:
+    return lo if v < lo else (hi if v > hi else v)
+
+
+cdef int _lm(double *x, const double *lo, const double *hi, const double *pts, Py_ssize_t n, const double *r0,
+             int cost_code, const double *sw, int loss, double a2, int max_iter, double ftol, double xtol,
+             double gtol, double *r, double *jac, double *rt, double *jt, double *out) noexcept nogil:
+    """Levenberg-Marquardt with box bounds (steps projected onto the box), Ceres-like defaults: initial trust
+    radius 1e4 (mu = 1e-4), diagonal D = clamp(diag J^T J, 1e-6, 1e32), (J^T J + mu D) dx = -J^T r, ratio test
+    1e-3, mu update of Nielsen. out = (cost, iterations, successful, status); status 1 function tolerance,
+    2 parameter tolerance, 3 gradient tolerance, 0 iteration limit, -1 non-finite start, -2 no progress."""
+    cdef double a[NP * NP]
+    cdef double m[NP * NP]
+    cdef double g[NP]
+    cdef double dx[NP]
+    cdef double xn[NP]
+    cdef double dg[NP]
+    cdef double cost, cost_n, mu = 1e-4, nu = 2.0, pred, rho, gmax, xn2, dn2, v, t3
+    cdef int it = 0, succ = 0, status = 0, ok, tries
+    cdef Py_ssize_t i, j
+    cdef double *tmp
+    for i in range(NP):
+        x[i] = _clip(x[i], lo[i], hi[i])
+    ok = _evaluate(x, pts, n, r0, cost_code, sw, r, jac)
+    if not ok:
+        out[0] = 0.0; out[1] = 0.0; out[2] = 0.0; out[3] = -1.0
+        return -1
+    cost = _robustify(n, r, jac, loss, a2)
+    _normal(n, jac, r, a, g)
+    while it < max_iter:
+        # projected gradient: |x - P(x - g)|_inf
+        gmax = 0.0
+        for i in range(NP):
+            v = fabs(x[i] - _clip(x[i] - g[i], lo[i], hi[i]))
+            if v > gmax:
+                gmax = v
+        if gmax <= gtol:
+            status = 3
+            break
+        for i in range(NP):
+            dg[i] = _clip(a[NP * i + i], 1e-6, 1e32)
+        tries = 0
+        while True:
+            it += 1
+            tries += 1
+            for i in range(NP * NP):
+                m[i] = a[i]
+            for i in range(NP):
+                m[NP * i + i] += mu * dg[i]
+                dx[i] = -g[i]
+            if not _cholesky_solve(m, dx):
+                mu *= nu
+                nu *= 2.0
+                if it >= max_iter:
+                    break
+                continue
+            xn2 = 0.0
+            dn2 = 0.0
+            for i in range(NP):
+                xn[i] = _clip(x[i] + dx[i], lo[i], hi[i])
+                dx[i] = xn[i] - x[i]
+                xn2 += x[i] * x[i]
+                dn2 += dx[i] * dx[i]
+            if sqrt(dn2) <= xtol * (sqrt(xn2) + xtol):
+                status = 2
+                break
+            # predicted decrease of the quadratic model for the projected step
+            pred = 0.0
+            for i in range(NP):
+                v = 0.0
+                for j in range(NP):
+                    v += a[NP * i + j] * dx[j]
+                pred -= g[i] * dx[i] + 0.5 * dx[i] * v
+            ok = _evaluate(xn, pts, n, r0, cost_code, sw, rt, jt)
+            cost_n = _robustify(n, rt, jt, loss, a2) if ok else 0.0
+            if ok and pred > 0.0 and cost_n < cost and (cost - cost_n) / pred > 1e-3:
+                rho = (cost - cost_n) / pred
+                for i in range(NP):
+                    x[i] = xn[i]
+                tmp = r; r = rt; rt = tmp
+                tmp = jac; jac = jt; jt = tmp
+                succ += 1
+                t3 = 2.0 * rho - 1.0
+                t3 = 1.0 - t3 * t3 * t3
+                mu *= t3 if t3 > 1.0 / 3.0 else 1.0 / 3.0
+                nu = 2.0
+                if (cost - cost_n) <= ftol * cost:
+                    cost = cost_n
+                    status = 1
+                    break
+                cost = cost_n
+                _normal(n, jac, r, a, g)
+                break
+            mu *= nu
+            nu *= 2.0
+            if mu > 1e32:
+                status = -2
+                break
+            if it >= max_iter:
+                break
+        if status != 0:
+            break
+    out[0] = cost
+    out[1] = it
+    out[2] = succ
+    out[3] = status
+    return status
+
+
+def lm_solve(double[::1] x, const double[::1] lower, const double[::1] upper, const double[:, ::1] points,
+             const double[:, ::1] r0, int cost, const double[::1] sw, int loss, double loss_scale, int max_iter,
+             double ftol, double xtol, double gtol):
+    """Compiled bounded Levenberg-Marquardt of the 14-parameter fit; ``x`` (14,) is updated in place.
+
+    No validation (see :func:`morpho._fit_solvers.solve_lm`). Returns ``(cost, iterations, successful_steps,
+    status)``.
+    """
+    cdef Py_ssize_t n = points.shape[0]
+    cdef const double *psw = NULL
+    r_a = np.empty(n)
+    r_b = np.empty(n)
+    j_a = np.empty(n * NP)
+    j_b = np.empty(n * NP)
+    cdef double[::1] ra = r_a, rb = r_b, ja = j_a, jb = j_b
+    cdef double out[4]
+    cdef double a2 = loss_scale * loss_scale
+    if sw is not None:
+        psw = &sw[0]
+    with nogil:
+        _lm(&x[0], &lower[0], &upper[0], &points[0, 0], n, &r0[0, 0], cost, psw, loss, a2, max_iter, ftol,
+            xtol, gtol, &ra[0], &ja[0], &rb[0], &jb[0], out)
+    return out[0], int(out[1]), int(out[2]), int(out[3])

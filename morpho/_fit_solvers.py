@@ -125,10 +125,46 @@ def solve_ceres(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_sca
                        backend="ceres")
 
 
+_LM_STATUS = {1: "CONVERGENCE: function tolerance reached", 2: "CONVERGENCE: parameter tolerance reached",
+              3: "CONVERGENCE: gradient tolerance reached", 0: "NO_CONVERGENCE: iteration limit reached",
+              -1: "FAILURE: residuals or Jacobian not finite at the start",
+              -2: "NO_CONVERGENCE: no decrease found (damping at its limit)"}
+
+
+def solve_lm(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_scale=1.0, max_iterations=50,
+             tolerance=1e-8, kernel="compiled"):
+    """Solve with the compiled bounded Levenberg-Marquardt of :mod:`morpho._fit_cy` (no Python in the loop).
+
+    The same problem, losses and tolerances as :func:`solve_ceres` (function and parameter tolerance
+    ``tolerance``, gradient tolerance ``tolerance * 1e-2``); ``kernel="numpy"`` is not available here (the model
+    is evaluated inside the compiled loop).
+    """
+    from . import _fit_cy
+
+    if kernel != "compiled":
+        raise ValueError("backend 'lm' evaluates the compiled kernel only; use backend 'ceres' or 'scipy' for "
+                         "kernel='numpy'")
+    loss = _check_loss(loss)
+    x = np.array(np.clip(np.asarray(x0, dtype=np.float64), lower, upper), dtype=np.float64)
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    sw = None if sw is None else np.ascontiguousarray(sw, dtype=np.float64)
+    cost_val, it, succ, status = _fit_cy.lm_solve(
+        x, np.ascontiguousarray(lower, dtype=np.float64), np.ascontiguousarray(upper, dtype=np.float64), pts,
+        np.ascontiguousarray(r0, dtype=np.float64), _fit_cy.COST_CODES[cost], sw, _fit_cy.LOSS_CODES[loss],
+        float(loss_scale), int(max_iterations), float(tolerance), float(tolerance), float(tolerance) * 1e-2)
+    return SolveResult(x=x, cost=float(cost_val), converged=status > 0, termination=_LM_STATUS[status],
+                       iterations=int(it), backend="lm")
+
+
+BACKENDS = ("ceres", "lm", "scipy")
+
+
 def solve(backend, *args, **kwargs):
-    """Dispatch to :func:`solve_ceres` (``"ceres"``) or :func:`solve_scipy` (``"scipy"``)."""
+    """Dispatch to :func:`solve_ceres` (``"ceres"``), :func:`solve_lm` (``"lm"``) or :func:`solve_scipy`."""
     if backend in ("ceres", "pyceres"):
         return solve_ceres(*args, **kwargs)
+    if backend == "lm":
+        return solve_lm(*args, **kwargs)
     if backend == "scipy":
         return solve_scipy(*args, **kwargs)
-    raise ValueError(f"unknown backend {backend!r}; choose 'ceres' or 'scipy'")
+    raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
