@@ -106,8 +106,10 @@ class FitResult:
         at the solution and ``s^2 = sum r^2 / (n_eff - 14)`` the residual variance (``n_eff`` = number of points
         used, or the sum of the EM weights in robust mode), mapped to the user's parameters. A direction the data
         do not determine (e.g. the rotation about the axis of a body of revolution, a half-axis with no points in
-        its octant) is detected from the pseudo-inverse of the column-scaled ``J^T J`` (relative eigenvalue
-        cut-off 1e-10): those parameters get an infinite variance and NaN covariances (``None`` in JSON).
+        its octant) is detected from a Jacobian column below 1e-8 of the largest one (normalised units) and from
+        the pseudo-inverse of the column-scaled ``J^T J`` (relative eigenvalue cut-off 1e-10): those parameters
+        get an infinite variance and NaN covariances (``None`` in JSON). A nearly symmetric shape has a
+        determined but large rotation error (the rotation is fixed only by its small asymmetry).
         It assumes independent residuals of equal variance and a model that fits: the misfit of a grain that is
         not a PSE is treated as noise. Points that are not independent samples underestimate it: the
         marching-cubes points of a CT surface come a few per surface voxel and share the voxel noise and the
@@ -627,7 +629,7 @@ def _covariance(x, y, r0, cost, sw, scale, cutoff=1e-10):
     s2 = float(r @ r) / dof
     a = _fit_cy.normal_matrix(jf.reshape(model.n, npar), np.empty((npar, npar)))
     dg = np.sqrt(np.diagonal(a))
-    live = dg > 0.0
+    live = dg > 1e-8 * max(float(dg.max()), 1e-300)
     dsafe = np.where(live, dg, 1.0)
     a_s = a / np.outer(dsafe, dsafe)
     ev, vec = np.linalg.eigh(a_s)

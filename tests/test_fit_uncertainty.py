@@ -1,0 +1,104 @@
+"""FitResult.covariance / shape_std: calibration (z-scores of repeated noisy fits), rank deficiency, JSON."""
+import json
+
+import numpy as np
+import pytest
+
+from morpho import PolySuperellipsoid
+from morpho.fit import COVARIANCE_PARAMETERS, FitResult, align_shape_parameters, fit_points
+from morpho.transforms import quaternion_to_matrix
+
+SHAPE = PolySuperellipsoid([1.0, 0.8, 0.7, 0.6, 0.45, 0.5], 0.7, 1.2)
+Q = np.array([0.9, 0.2, -0.3, 0.1]) / np.linalg.norm([0.9, 0.2, -0.3, 0.1])
+
+
+def _truth():
+    return np.r_[SHAPE.radii, SHAPE.eps1, SHAPE.eps2]
+
+
+@pytest.mark.parametrize("preset,noise,n_points", [("balanced", 0.01, 2000), ("fast", 0.02, 1500)])
+def test_shape_std_is_calibrated(preset, noise, n_points):
+    """Repeated fits of a known shape with independent Gaussian noise: std of z = (fit - true) / std in 0.7-1.5."""
+    rot = quaternion_to_matrix(Q)
+    rng = np.random.default_rng(0)
+    z = []
+    for k in range(40):
+        pts = SHAPE.sample_surface(n_points, seed=100 + k) @ rot.T + np.array([0.3, -0.1, 0.2])
+        pts = pts + noise * rng.normal(size=pts.shape)
+        res = fit_points(pts, preset)
+        est, cov, ang = align_shape_parameters(res, rot)
+        assert ang < 0.05
+        std = np.sqrt(np.diagonal(cov))
+        np.testing.assert_array_equal(np.sort(std[:6]), np.sort(res.shape_std[:6]))
+        assert np.all(np.isfinite(std)) and np.all(std > 0)
+        z.append((est - _truth()) / std)
+    z = np.array(z)
+    spread = z.std(axis=0, ddof=1)
+    assert np.all(spread > 0.7) and np.all(spread < 1.5), spread
+    # the bias of each parameter is small against its standard error
+    assert np.all(np.abs(z.mean(axis=0)) < 1.5), z.mean(axis=0)
+
+
+def test_covariance_shape_symmetry_and_units():
+    rot = quaternion_to_matrix(Q)
+    pts = SHAPE.sample_surface(2000, seed=1) @ rot.T
+    pts = pts + 0.01 * np.random.default_rng(1).normal(size=pts.shape)
+    res = fit_points(pts, "balanced")
+    c = res.covariance
+    assert c.shape == (14, 14) and len(COVARIANCE_PARAMETERS) == 14
+    np.testing.assert_allclose(c, c.T, rtol=0, atol=1e-12 * np.abs(c).max())
+    assert np.min(np.linalg.eigvalsh(c)) > -1e-12 * np.abs(c).max()
+    np.testing.assert_allclose(res.shape_std, np.sqrt(np.diagonal(c)[:8]), rtol=1e-12)
+    assert res.extra["covariance_rank"] == 14
+    # scaling the cloud by 1000 scales length standard errors by 1000, leaves eps and angles alone
+    big = fit_points(pts * 1000.0, "balanced")
+    np.testing.assert_allclose(big.shape_std[:6], 1000.0 * res.shape_std[:6], rtol=1e-3)
+    np.testing.assert_allclose(big.shape_std[6:], res.shape_std[6:], rtol=1e-3)
+    np.testing.assert_allclose(np.sqrt(np.diagonal(big.covariance)[8:11]),
+                               1000.0 * np.sqrt(np.diagonal(c)[8:11]), rtol=1e-3)
+    np.testing.assert_allclose(np.sqrt(np.diagonal(big.covariance)[11:]), np.sqrt(np.diagonal(c)[11:]), rtol=1e-3)
+
+
+def test_sphere_rotation_is_undetermined_and_json_roundtrip():
+    sphere = PolySuperellipsoid([1.0] * 6, 1.0, 1.0)
+    # a noisy sphere: its rotation is fixed only by the noise-level asymmetry of the fit (large, finite error)
+    noisy = sphere.sample_surface(1500, seed=2) + 0.005 * np.random.default_rng(2).normal(size=(1500, 3))
+    res = fit_points(noisy, "balanced", duality=False)
+    assert np.all(np.sqrt(np.diagonal(res.covariance)[11:]) > 0.02)
+    assert np.all(np.isfinite(res.covariance))
+    # a clean sphere fitted to ~1e-11: the rotation is not determined at all
+    res = fit_points(sphere.sample_surface(1500, seed=2), "accurate", duality=False)
+    std_rot = np.sqrt(np.diagonal(res.covariance)[11:])
+    assert np.all(np.isinf(std_rot))
+    assert np.all(np.isnan(res.covariance[11:, :11]))
+    assert np.all(np.isfinite(res.shape_std)) and np.all(res.shape_std < 1e-6)
+    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    assert d["covariance"][11][11] is None and d["shape_std"] == [float(v) for v in res.shape_std]
+    back = FitResult.from_dict(d)
+    np.testing.assert_array_equal(back.shape_std, res.shape_std)
+    np.testing.assert_array_equal(np.isinf(np.diagonal(back.covariance)), np.isinf(np.diagonal(res.covariance)))
+    fin = np.isfinite(res.covariance)
+    np.testing.assert_array_equal(back.covariance[fin], res.covariance[fin])
+    assert np.all(np.isnan(back.covariance[~fin & ~np.eye(14, dtype=bool)]))
+    # results written before the covariance existed still load
+    d.pop("covariance")
+    d.pop("shape_std")
+    old = FitResult.from_dict(d)
+    assert old.covariance is None and old.shape_std is None
+
+
+def test_align_shape_parameters_relabels_permuted_frames():
+    rot = quaternion_to_matrix(Q)
+    pts = SHAPE.sample_surface(1500, seed=3) @ rot.T
+    res = fit_points(pts, "balanced")
+    p, cov, ang = align_shape_parameters(res, rot)
+    assert ang < 0.02
+    np.testing.assert_allclose(p, _truth(), atol=0.02)
+    # the same solid described in a frame turned by 90 degrees about z (x -> y) relabels back to the truth
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    p2, cov2, ang2 = align_shape_parameters(res, rot @ turn)
+    assert ang2 < 0.02
+    # reference x' = true y, reference y' = true -x: (rx'+, rx'-, ry'+, ry'-) = (ry+, ry-, rx-, rx+)
+    idx = [3, 2, 0, 1, 4, 5, 6, 7]
+    np.testing.assert_array_equal(p2[idx], p)
+    np.testing.assert_array_equal(cov2[np.ix_(idx, idx)], cov)
