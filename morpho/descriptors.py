@@ -23,6 +23,10 @@ Definitions (L >= I >= S are the principal dimensions, V the volume, A the surfa
 * ``convexity`` = V / V(convex hull). Every PSE with eps1, eps2 in (0, 2) is convex, so it is exactly 1 there.
 * PSE only: ``asymmetry_x/y/z`` = the eccentricities of paper Eq. 37, ``e = r+ / (r+ + r-)`` (0.5 = symmetric), and the
   squareness exponents ``eps1``, ``eps2``.
+* Standard errors (PSE only, when the shape parameters have a covariance, e.g. from a fit): ``flatness_std``,
+  ``elongation_std``, ``sphericity_std`` by linear propagation ``sqrt(g^T C g)`` of the 8 x 8 covariance ``C`` of
+  ``(rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2)`` with the gradient ``g`` of each descriptor
+  (:func:`pse_descriptor_std`).
 
 The PSE surface area has no closed form: it is the area of the radially projected cube-grid mesh at two resolutions,
 Richardson-extrapolated (the mesh area converges roughly as h^2; against resolution 160, the default resolution 48
@@ -47,6 +51,7 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "DescriptorTable", "ZINGG_THRESHOLD", "equivalent_diameter", "inertia_equivalent_dimensions", "shape_indices",
     "zingg_class", "wadell_sphericity", "surface_area_batch", "principal_box_dimensions", "pse_descriptors",
+    "pse_descriptor_std",
     "mesh_descriptors", "point_cloud_descriptors", "voxel_descriptors", "read_sand_atlas_csv", "zingg_diagram",
     "descriptor_histograms", "atomic_write_text",
 ]
@@ -366,7 +371,93 @@ def _form_columns(dims, volume, area, convexity, obb):
     return cols
 
 
-def pse_descriptors(shapes, density=1.0, surface_area=True, obb="principal", area_resolution=48):
+def _shape_covariances(shape_cov, n):
+    """(n, 8, 8) covariances from (n, 8, 8) covariances or (n, 8) standard errors (independent parameters)."""
+    c = np.asarray(shape_cov, dtype=np.float64)
+    if c.shape == (n, 8):
+        out = np.zeros((n, 8, 8))
+        idx = np.arange(8)
+        out[:, idx, idx] = c * c
+        return out
+    if c.shape == (n, 8, 8):
+        return c
+    raise ValueError(f"shape_cov must have shape ({n}, 8) (standard errors) or ({n}, 8, 8) (covariances), "
+                     f"got {c.shape}")
+
+
+def _propagate(grad, cov):
+    """sqrt(g^T C g) per row; an infinite variance with a non-zero gradient gives inf, NaN covariances count 0."""
+    c = np.where(np.isfinite(cov), cov, 0.0)
+    var = np.einsum("ni,nij,nj->n", grad, c, grad)
+    diag = np.diagonal(cov, axis1=1, axis2=2)
+    bad = np.any((~np.isfinite(diag)) & (np.abs(grad) > 0.0), axis=1)
+    out = np.sqrt(np.clip(var, 0.0, None))
+    out[bad] = np.inf
+    return out
+
+
+def pse_descriptor_std(params, shape_cov, density=1.0, sphericity=True, area_resolution=12, rel_step=1e-4):
+    """Standard errors of flatness, elongation and sphericity by linear propagation of the shape covariance.
+
+    Parameters
+    ----------
+    params : (n, 8) float or sequence of PolySuperellipsoid
+    shape_cov : (n, 8, 8) or (n, 8) float
+        Covariance of ``(rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2)`` per grain (e.g.
+        ``FitResult.covariance[:8, :8]``), or standard errors (``FitResult.shape_std``), then taken as
+        independent (which ignores e.g. the anticorrelation of ``r+`` and ``r-`` through the centre and
+        usually overstates the error of the ratios). Infinite entries (undetermined parameters) give ``inf``.
+    density : float
+    sphericity : bool
+        Also propagate to the Wadell sphericity (needs surface-area derivatives: ``d ln A`` from central
+        differences of the cube-grid mesh area at ``area_resolution``, all perturbed shapes of one call on the
+        same grid, so the mesh error cancels to first order; ``d ln V`` exact).
+    area_resolution : int
+    rel_step : float
+        Central-difference step, relative to each radius (absolute for eps).
+
+    Returns
+    -------
+    dict
+        ``flatness_std``, ``elongation_std`` and (if ``sphericity``) ``sphericity_std``, each (n,).
+    """
+    P = _as_params(params)
+    n = len(P)
+    cov = _shape_covariances(shape_cov, n)
+    if n == 0:
+        out = {"flatness_std": np.zeros(0), "elongation_std": np.zeros(0)}
+        if sphericity:
+            out["sphericity_std"] = np.zeros(0)
+        return out
+    h = np.empty((n, 8))
+    h[:, :6] = rel_step * P[:, :6]
+    h[:, 6:] = rel_step
+    # eps steps stay inside (0, 2)
+    h[:, 6:] = np.minimum(h[:, 6:], 0.5 * np.minimum(P[:, 6:], 2.0 - P[:, 6:]))
+    stack = np.empty((8, 2, n, 8))
+    for k in range(8):
+        stack[k] = P
+        stack[k, 0, :, k] += h[:, k]
+        stack[k, 1, :, k] -= h[:, k]
+    flat = stack.reshape(-1, 8)
+    mp = _mass.mass_properties_batch(flat, density)
+    dims = inertia_equivalent_dimensions(mp["principal_moments"] / float(density), mp["volume"])
+    f = (dims[:, 2] / dims[:, 1]).reshape(8, 2, n)
+    e = (dims[:, 1] / dims[:, 0]).reshape(8, 2, n)
+    two_h = 2.0 * h.T  # (8, n)
+    out = {"flatness_std": _propagate(((f[:, 0] - f[:, 1]) / two_h).T, cov),
+           "elongation_std": _propagate(((e[:, 0] - e[:, 1]) / two_h).T, cov)}
+    if sphericity:
+        lv = np.log(mp["volume"]).reshape(8, 2, n)
+        la = np.log(surface_area_batch(flat, area_resolution, extrapolate=False)).reshape(8, 2, n)
+        dln = ((2.0 / 3.0) * (lv[:, 0] - lv[:, 1]) - (la[:, 0] - la[:, 1])) / two_h  # d ln(sphericity)
+        base_mp = _mass.mass_properties_batch(P, density)
+        psi = wadell_sphericity(base_mp["volume"], surface_area_batch(P, 48))
+        out["sphericity_std"] = _propagate((dln * psi[None, :]).T, cov)
+    return out
+
+
+def pse_descriptors(shapes, density=1.0, surface_area=True, obb="principal", area_resolution=48, shape_cov=None):
     """Descriptor table of poly-superellipsoids.
 
     Parameters
@@ -380,6 +471,9 @@ def pse_descriptors(shapes, density=1.0, surface_area=True, obb="principal", are
         Box for ``obb_*``: exact principal-axis box (vectorised) or trimesh's minimum-volume box of a mesh.
     area_resolution : int
         See :func:`surface_area_batch`.
+    shape_cov : (n, 8, 8) or (n, 8) float, optional
+        Covariances (or standard errors) of the shape parameters: adds ``flatness_std``, ``elongation_std`` and
+        (with ``surface_area``) ``sphericity_std`` (:func:`pse_descriptor_std`).
 
     Returns
     -------
@@ -407,6 +501,9 @@ def pse_descriptors(shapes, density=1.0, surface_area=True, obb="principal", are
     cols["asymmetry_z"] = P[:, 4] / lz
     cols["eps1"] = P[:, 6].copy()
     cols["eps2"] = P[:, 7].copy()
+    if shape_cov is not None:
+        std = pse_descriptor_std(P, shape_cov, density, sphericity=bool(surface_area))
+        cols.update(std)
     return DescriptorTable(cols)
 
 

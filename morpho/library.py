@@ -35,7 +35,7 @@ import numpy as np
 from . import mass as _mass
 from ._atomic import atomic_path
 from .descriptors import (DescriptorTable, atomic_write_text, equivalent_diameter, inertia_equivalent_dimensions,
-                          pse_descriptors, read_sand_atlas_csv)
+                          pse_descriptor_std, pse_descriptors, read_sand_atlas_csv)
 from .shape import PolySuperellipsoid
 from .transforms import matrix_to_quaternion, quaternion_multiply, quaternion_to_matrix, random_quaternions
 
@@ -144,6 +144,25 @@ def ks_distance(a, b):
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     return float(ks_2samp(a[np.isfinite(a)], b[np.isfinite(b)]).statistic)
+
+
+def _fit_shape_covariance(g):
+    """8 x 8 shape covariance of one fit-result dict (from ``covariance``, else ``shape_std``), or None.
+
+    ``None`` entries (parameters the data did not determine) become ``inf`` on the diagonal, NaN elsewhere."""
+    cov = g.get("covariance")
+    if cov is not None:
+        c = np.array([[np.nan if e is None else float(e) for e in row[:8]] for row in cov[:8]], dtype=np.float64)
+        d = np.diagonal(c).copy()
+        d[np.isnan(d)] = np.inf
+        np.fill_diagonal(c, d)
+        return c
+    std = g.get("shape_std")
+    if std is not None:
+        s = np.array([np.inf if e is None else float(e) for e in std], dtype=np.float64)
+        c = np.diag(s * s)
+        return c
+    return None
 
 
 def _readonly(a):
@@ -381,17 +400,29 @@ class GrainLibrary:
             self._cache["rb"] = out
         return self._cache["rb"]
 
+    @property
+    def shape_std(self):
+        """(n, 8) standard errors of the shape parameters (fitted libraries), or None."""
+        names = [f"shape_std_{p}" for p in PARAM_NAMES]
+        if not all(k in self._attrs for k in names):
+            return None
+        return np.stack([self._attrs[k] for k in names], axis=1)
+
     def descriptors(self, surface_area=True):
         """Descriptor table (:class:`morpho.descriptors.DescriptorTable`), cached.
 
         Columns include ``flatness``, ``elongation``, ``equivalent_diameter``, ``sphericity`` (see
-        :mod:`morpho.descriptors`), plus ``grain_id``.
+        :mod:`morpho.descriptors`), plus ``grain_id``, and for fitted libraries ``flatness_std``,
+        ``elongation_std``, ``sphericity_std`` (see :meth:`from_fit_results`).
         """
         key = ("desc", bool(surface_area))
         if key not in self._cache:
             t = pse_descriptors(self._params, self._density, surface_area=surface_area)
             cols = {"grain_id": np.array(self._ids)}
             cols.update(t.to_dict())
+            for k in ("flatness_std", "elongation_std", "sphericity_std"):
+                if k in self._attrs and (surface_area or k != "sphericity_std"):
+                    cols[k] = np.array(self._attrs[k])
             self._cache[key] = DescriptorTable(cols)
         return self._cache[key]
 
@@ -596,7 +627,10 @@ class GrainLibrary:
 
         Each grain's world *geometric* centre ``center`` and shape-frame quaternion become a pose: the mass centre
         is ``center + R(q) centroid``. Unconverged fits are skipped unless ``include_unconverged``. The fit ``rms``
-        and ``converged`` flags are kept as attributes.
+        and ``converged`` flags are kept as attributes; so are, when the fits have them, the standard errors of the
+        shape parameters (``shape_std_<param>`` attributes, :attr:`shape_std`) and of ``flatness``,
+        ``elongation`` and ``sphericity`` propagated from each fit's full 8 x 8 shape covariance
+        (``flatness_std``, ``elongation_std``, ``sphericity_std``; also columns of :meth:`descriptors`).
         """
         data = path_or_list
         src_name = ""
@@ -616,7 +650,7 @@ class GrainLibrary:
             grains = data
         else:
             raise TypeError(f"expected a path, a fit-results dict or a list of grain dicts, got {type(data).__name__}")
-        params, centers, quats, ids, sources, rms, conv = [], [], [], [], [], [], []
+        params, centers, quats, ids, sources, rms, conv, covs = [], [], [], [], [], [], [], []
         skipped = 0
         for k, g in enumerate(grains):
             if not isinstance(g, dict) or "shape" not in g:
@@ -633,6 +667,7 @@ class GrainLibrary:
             sources.append(str(g.get("source", src_name)))
             rms.append(float(g.get("rms", np.nan)) if g.get("rms") is not None else np.nan)
             conv.append(1.0 if c else 0.0)
+            covs.append(_fit_shape_covariance(g))
         if not params:
             raise ValueError("no usable grains in the fit results")
         P = np.array(params)
@@ -646,7 +681,14 @@ class GrainLibrary:
         meta = {"generator": "from_fit_results", "source": src_name, "skipped_unconverged": skipped}
         if skipped:
             logger.info("from_fit_results: skipped %d unconverged fits", skipped)
-        return cls(P, density, pos, q, ids, sources, {"rms": rms, "converged": conv}, meta)
+        attrs = {"rms": rms, "converged": conv}
+        if any(c is not None for c in covs):
+            cov = np.array([np.full((8, 8), np.nan) if c is None else c for c in covs])
+            std = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+            for j, name in enumerate(PARAM_NAMES):
+                attrs[f"shape_std_{name}"] = std[:, j]
+            attrs.update(pse_descriptor_std(P, cov, density))
+        return cls(P, density, pos, q, ids, sources, attrs, meta)
 
     def resample_fitted(self, n, seed=None, canonicalize=True):
         """New grains drawn from the joint distribution of this library's parameters (correlations kept).

@@ -102,3 +102,68 @@ def test_align_shape_parameters_relabels_permuted_frames():
     idx = [3, 2, 0, 1, 4, 5, 6, 7]
     np.testing.assert_array_equal(p2[idx], p)
     np.testing.assert_array_equal(cov2[np.ix_(idx, idx)], cov)
+
+
+# ------------------------------------------------------------------ propagation into descriptors and libraries
+def test_descriptor_std_matches_monte_carlo():
+    from morpho.descriptors import pse_descriptor_std, pse_descriptors
+
+    p = np.array([1.0, 0.8, 0.7, 0.6, 0.5, 0.45, 0.7, 1.2])
+    std = np.r_[np.full(6, 0.01), 0.02, 0.02]
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(8, 8))
+    corr = np.corrcoef(a @ a.T + 8 * np.eye(8))
+    cov = corr * np.outer(std, std)
+    lin = pse_descriptor_std(p[None, :], cov[None])
+    draws = rng.multivariate_normal(p, cov, size=600)
+    mc = pse_descriptors(draws, area_resolution=24)
+    for k in ("flatness", "elongation", "sphericity"):
+        ratio = lin[f"{k}_std"][0] / np.std(mc[k], ddof=1)
+        assert 0.85 < ratio < 1.15, (k, ratio)
+    # standard errors alone = a diagonal covariance
+    d1 = pse_descriptor_std(p[None, :], std[None, :], sphericity=False)
+    d2 = pse_descriptor_std(p[None, :], np.diag(std ** 2)[None], sphericity=False)
+    np.testing.assert_allclose(d1["flatness_std"], d2["flatness_std"], rtol=1e-12)
+    # an undetermined parameter that the descriptor depends on gives inf
+    c = np.diag(std ** 2)
+    c[0, 0] = np.inf
+    assert np.isinf(pse_descriptor_std(p[None, :], c[None], sphericity=False)["elongation_std"][0])
+    with pytest.raises(ValueError, match="shape_cov"):
+        pse_descriptor_std(p[None, :], np.ones((1, 7)))
+    t = pse_descriptors(p[None, :], shape_cov=cov[None])
+    np.testing.assert_allclose(t["flatness_std"], lin["flatness_std"], rtol=1e-12)
+
+
+def test_fit_uncertainty_reaches_batch_output_and_library(tmp_path):
+    from morpho.batch import fit_batch, load_results
+    from morpho.library import PARAM_NAMES, GrainLibrary
+
+    rot = quaternion_to_matrix(Q)
+    rng = np.random.default_rng(5)
+    items = [SHAPE.sample_surface(800, seed=k) @ rot.T + k + 0.01 * rng.normal(size=(800, 3)) for k in range(3)]
+    out = tmp_path / "fits.json"
+    doc = fit_batch(items, preset="fast", output=out)
+    on_disk = json.loads(out.read_text())
+    for g, r in zip(on_disk["grains"], doc["grains"]):
+        assert len(g["shape_std"]) == 8 and len(g["covariance"]) == 14
+        assert g["shape_std"] == r["shape_std"]
+    results, _ = load_results(out)
+    assert results[0].covariance.shape == (14, 14) and np.all(np.isfinite(results[0].shape_std))
+    lib = GrainLibrary.from_fit_results(str(out))
+    std = lib.shape_std
+    np.testing.assert_array_equal(std, np.array([g["shape_std"] for g in on_disk["grains"]]))
+    d = lib.descriptors()
+    for k in ("flatness_std", "elongation_std", "sphericity_std"):
+        assert np.all(np.isfinite(d[k])) and np.all(d[k] > 0)
+    assert "flatness_std" in lib.descriptors(surface_area=False)
+    for ext in ("json", "parquet"):
+        lib.save(tmp_path / f"lib.{ext}")
+        back = GrainLibrary.load(tmp_path / f"lib.{ext}")
+        np.testing.assert_array_equal(back.shape_std, std)
+        np.testing.assert_array_equal(back.attributes["sphericity_std"], lib.attributes["sphericity_std"])
+    assert [f"shape_std_{p}" for p in PARAM_NAMES][0] in lib.attributes
+    # fits without uncertainty (older files) give a library without it
+    for g in on_disk["grains"]:
+        g.pop("covariance")
+        g.pop("shape_std")
+    assert GrainLibrary.from_fit_results(on_disk).shape_std is None
