@@ -7,7 +7,9 @@ statistics and the solver diagnostics. The pipeline:
 1. validation (NaN/inf, too few distinct points, planar or collinear clouds are rejected with a ``ValueError``),
    optional statistical outlier removal (open3d) and voxel-grid downsampling to the preset's point budget;
 2. PCA alignment and an initial guess of the six half-axes from the extents along the +/- principal axes;
-3. 14-variable bounded nonlinear least squares (pyceres or ``scipy.optimize.least_squares``) of one of three costs
+3. 14-variable bounded nonlinear least squares (the compiled Levenberg-Marquardt ``"lm"`` of
+   :mod:`morpho._fit_cy`, the default; pyceres ``"ceres"``; ``scipy.optimize.least_squares`` ``"scipy"``) of one
+   of three costs
    (``"radial"`` Euclidean distance along the ray, ``"solina"`` Solina-Bajcsy, ``"inside_outside"`` paper Eq. 8)
    with an analytic Jacobian (:mod:`morpho._fit_model`);
 4. multi-start over the axis assignment (which principal axis is the shape's z axis) and the EMS-style duality
@@ -49,14 +51,17 @@ COSTS = _m.COSTS
 COVARIANCE_PARAMETERS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2", "cx", "cy", "cz",
                          "phix", "phiy", "phiz")
 
-#: presets: point budget, cost, number of axis-assignment starts, duality switch, solver iterations, tolerance
+#: presets: point budget, cost, number of axis-assignment starts, duality switch, solver iterations, tolerance.
+#: The backend is the compiled LM: with the same compiled model, pyceres' per-iteration overhead (Python callback,
+#: bound handling with extra Jacobian evaluations, dense QR) makes ``backend="ceres"`` about 2x slower at the same
+#: IoU, above the per-grain time goals (benchmarks/fit.md measures both side by side)
 PRESETS = {
     "fast": dict(max_points=250, cost="radial", starts=3, duality=False, max_iterations=25, tolerance=1e-6,
-                 backend="ceres", em_iterations=3),
+                 backend="lm", em_iterations=3),
     "balanced": dict(max_points=800, cost="radial", starts=3, duality=True, max_iterations=60, tolerance=1e-8,
-                     backend="ceres", em_iterations=5),
+                     backend="lm", em_iterations=5),
     "accurate": dict(max_points=2000, cost="radial", starts=3, duality=True, max_iterations=100, tolerance=1e-10,
-                     backend="ceres", em_iterations=8),
+                     backend="lm", em_iterations=8),
 }
 
 MIN_POINTS = 20
@@ -698,8 +703,9 @@ def fit_points(points, preset="balanced", robust=False, **options):
         against a uniform outlier component.
     **options
         Override preset entries: ``max_points``, ``cost`` ("radial", "solina", "inside_outside"), ``starts``
-        (1-3 axis assignments), ``duality`` (bool), ``max_iterations``, ``tolerance``, ``backend`` ("ceres" or
-        "scipy"), ``em_iterations``; and ``eps_bounds`` (default (0.1, 1.9)), ``loss`` ("huber", "cauchy",
+        (1-3 axis assignments), ``duality`` (bool), ``max_iterations``, ``tolerance``, ``backend`` ("lm", "ceres"
+        or "scipy"), ``em_iterations``; ``kernel`` ("compiled", or "numpy" for the slow NumPy reference model,
+        Ceres/scipy backends only); and ``eps_bounds`` (default (0.1, 1.9)), ``loss`` ("huber", "cauchy",
         "soft_l1"; applies to the plain mode), ``loss_scale`` (in units of the cloud's RMS radius),
         ``outlier_removal`` (bool; default = ``robust``), ``quantile`` of the initial extents, ``seed``,
         ``reference`` (a closed solid to score against: a ``ct.Grain``, a ``(shape, rotation, center)`` tuple,

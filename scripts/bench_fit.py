@@ -1,46 +1,60 @@
-"""Benchmark of morpho.fit: time and accuracy of every preset and cost on synthetic clouds with known truth and on
-the snow CT grains. Writes ``benchmarks/fit.json``, ``benchmarks/fit.md`` and ``benchmarks/fit_pareto.png``.
+"""Benchmark of morpho.fit: time and accuracy of every preset, backend and cost on synthetic clouds with known truth
+and on the snow CT grains. Writes ``benchmarks/fit.json``, ``benchmarks/fit.md`` and ``benchmarks/fit_pareto.png``.
 
 Synthetic clouds: random PSEs from paper Table 1 group 1 (eps in [0.4, 1.6], l in [0.5, 2], e in [0.2, 0.8]),
 uniform random pose, 2000 area-uniform surface points; conditions: clean; Gaussian noise of 1% and 2% of the mean
 half-axis; 30% uniform outliers (of the total) in the cloud's bounding box grown by 25% per side; a 60% partial
 view (the 60% of points facing a random direction). IoU: scrambled Sobol sampling (2^16 points) of the common box
-of the fitted and the true solid. Times are whole fits incl. preprocessing on one core: CPU time of the process
-(``time.process_time``, robust to other jobs sharing the machine) and wall time (``FitResult.time``).
+of the fitted and the true solid.
 
-Usage: python scripts/bench_fit.py [--grains 30] [--snow PATH] [--quick]
+Timing: whole fits incl. preprocessing, one process, run as a user runs them: the script does NOT set
+``OMP_NUM_THREADS`` (the fit itself must not spin up thread pools). CPU time of the process
+(``time.process_time``, robust to other jobs sharing the machine) and wall time (``FitResult.time``), medians per
+preset at 2000 / 3000 / 5000 clean points, for the compiled LM backend (default), the Ceres backend with the
+compiled model, and -- measured in the same run -- the Ceres backend with the NumPy reference model
+(``kernel="numpy"``, the model of the previous version), so the speed-up is a ratio from one run. The machine's
+calibration figure (``scripts/_common.machine_calibration``: a fixed single-threaded NumPy/SciPy workload) is
+recorded in the JSON and the Markdown, so tables from different machines compare.
+
+Usage: python scripts/bench_fit.py [--grains 20] [--timing-grains 15] [--snow PATH] [--quick]
 """
-import os
-
-os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core: no BLAS/OpenMP threads
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 import argparse
 import json
-import platform
+import os
 import sys
 import time
 
 import numpy as np
 
-from morpho import PolySuperellipsoid
-from morpho.fit import fit_points, solid_iou
-from morpho.transforms import quaternion_to_matrix, random_quaternions
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import machine, machine_calibration  # noqa: E402
+
+from morpho import PolySuperellipsoid  # noqa: E402
+from morpho.fit import fit_points, solid_iou  # noqa: E402
+from morpho.transforms import quaternion_to_matrix, random_quaternions  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "..", "benchmarks")
 
-CONFIGS = [  # (name, preset, options)
-    ("fast", "fast", {}),
-    ("balanced", "balanced", {}),
-    ("accurate", "accurate", {}),
-    ("balanced/solina", "balanced", {"cost": "solina"}),
-    ("balanced/inside_outside", "balanced", {"cost": "inside_outside"}),
-    ("balanced/scipy", "balanced", {"backend": "scipy"}),
-    ("accurate/solina", "accurate", {"cost": "solina"}),
-    ("accurate/inside_outside", "accurate", {"cost": "inside_outside"}),
+PRESET_NAMES = ("fast", "balanced", "accurate")
+GOALS_MS = {"fast": 5.0, "balanced": 15.0, "accurate": 30.0}  # issue 14: per grain at 3000 points, one core
+CONFIGS = [  # (name, preset, options, conditions)
+    ("fast", "fast", {}, None),
+    ("balanced", "balanced", {}, None),
+    ("accurate", "accurate", {}, None),
+    ("fast/ceres", "fast", {"backend": "ceres"}, None),
+    ("balanced/ceres", "balanced", {"backend": "ceres"}, None),
+    ("accurate/ceres", "accurate", {"backend": "ceres"}, None),
+    ("balanced/solina", "balanced", {"cost": "solina"}, ("clean", "noise2", "partial60")),
+    ("balanced/inside_outside", "balanced", {"cost": "inside_outside"}, ("clean", "noise2", "partial60")),
+    ("balanced/scipy", "balanced", {"backend": "scipy"}, ("clean", "noise2")),
 ]
 CONDITIONS = ["clean", "noise1", "noise2", "outliers30", "partial60"]
+TIMING_VARIANTS = [  # (name, options): default (compiled LM), pyceres + compiled model, pyceres + NumPy model
+    ("lm", {}),
+    ("ceres", {"backend": "ceres"}),
+    ("ceres+numpy", {"backend": "ceres", "kernel": "numpy"}),
+]
 
 
 def make_cases(n, n_points=2000, seed=2024):
@@ -72,10 +86,12 @@ def make_cases(n, n_points=2000, seed=2024):
 
 def run_synthetic(cases, configs, conditions):
     rows = []
-    for name, preset, opts in configs:
+    for name, preset, opts, conds in configs:
         for cond in conditions:
+            if conds is not None and cond not in conds:
+                continue
             modes = [False, True] if cond in ("outliers30", "partial60") else [False]
-            if cond in ("noise1", "noise2", "partial60") and name not in ("fast", "balanced", "accurate"):
+            if conds is not None:
                 modes = [False]
             for robust in modes:
                 ious, times, verr, conv, cpu = [], [], [], [], []
@@ -91,28 +107,46 @@ def run_synthetic(cases, configs, conditions):
                        "n": len(cases), "iou_median": float(np.median(ious)),
                        "iou_p10": float(np.percentile(ious, 10)), "iou_mean": float(np.mean(ious)),
                        "abs_volume_error_median": float(np.median(np.abs(verr))),
-                       "time_median_ms": 1e3 * float(np.median(times)), "time_p90_ms": 1e3 * float(np.percentile(times, 90)),
+                       "time_median_ms": 1e3 * float(np.median(times)),
+                       "time_p90_ms": 1e3 * float(np.percentile(times, 90)),
                        "cpu_median_ms": 1e3 * float(np.median(cpu)), "cpu_p90_ms": 1e3 * float(np.percentile(cpu, 90)),
                        "converged_fraction": float(np.mean(conv))}
                 rows.append(row)
                 print(f"{name:26s} {cond:10s} robust={robust!s:5s} IoU med {row['iou_median']:.4f} "
-                      f"p10 {row['iou_p10']:.4f} cpu {row['cpu_median_ms']:.1f} ms wall {row['time_median_ms']:.1f} ms", flush=True)
+                      f"p10 {row['iou_p10']:.4f} cpu {row['cpu_median_ms']:.1f} ms wall {row['time_median_ms']:.1f} ms",
+                      flush=True)
     return rows
 
 
-def run_timing_5k(cases):
-    """Median time per grain with 5000 points (clean), per preset."""
+def run_timing(cases, sizes=(2000, 3000, 5000)):
+    """Median CPU and wall ms per grain on clean clouds of each size, per preset and timing variant.
+
+    The variants run interleaved grain by grain, so a change of the machine's load hits all of them alike."""
     out = {}
-    for name in ("fast", "balanced", "accurate"):
-        ts = []
-        for case in cases:
+    for n_pts in sizes:
+        clouds = []
+        for k, case in enumerate(cases):
             shape, rot, c = case["truth"]
-            pts = shape.sample_surface(5000, seed=1) @ rot.T + c
-            t0 = time.process_time()
-            fit_points(pts, name)
-            ts.append(time.process_time() - t0)
-        out[name] = 1e3 * float(np.median(ts))
-        print(f"5k points {name}: {out[name]:.1f} ms", flush=True)
+            clouds.append(shape.sample_surface(n_pts, seed=1000 + k) @ rot.T + c)
+        for preset in PRESET_NAMES:
+            cpu = {v: [] for v, _ in TIMING_VARIANTS}
+            wall = {v: [] for v, _ in TIMING_VARIANTS}
+            iou = {v: [] for v, _ in TIMING_VARIANTS}
+            for cloud, case in zip(clouds, cases):
+                for v, opts in TIMING_VARIANTS:
+                    t0, w0 = time.process_time(), time.perf_counter()
+                    r = fit_points(cloud, preset, **opts)
+                    cpu[v].append(time.process_time() - t0)
+                    wall[v].append(time.perf_counter() - w0)
+                    iou[v].append(solid_iou(r, case["truth"], n_points=2 ** 14))
+            for v, _ in TIMING_VARIANTS:
+                key = f"{preset}/{v}/{n_pts}"
+                out[key] = {"preset": preset, "variant": v, "n_points": n_pts, "n": len(cases),
+                            "cpu_median_ms": 1e3 * float(np.median(cpu[v])),
+                            "wall_median_ms": 1e3 * float(np.median(wall[v])),
+                            "iou_median": float(np.median(iou[v]))}
+                print(f"timing {key:28s} cpu {out[key]['cpu_median_ms']:7.2f} ms wall {out[key]['wall_median_ms']:7.2f} ms "
+                      f"IoU {out[key]['iou_median']:.4f}", flush=True)
     return out
 
 
@@ -127,11 +161,13 @@ def run_snow(path):
            "n_voxels_median": float(np.median([g.n_voxels for g in grains])),
            "mesh_over_voxel_volume_median": float(np.median([g.mesh_volume / g.voxel_volume for g in grains])),
            "presets": {}}
-    for name in ("fast", "balanced", "accurate"):
+    for name, preset, opts in (("fast", "fast", {}), ("balanced", "balanced", {}), ("accurate", "accurate", {}),
+                               ("fast/ceres", "fast", {"backend": "ceres"}),
+                               ("accurate/ceres", "accurate", {"backend": "ceres"})):
         rs, cpu = [], []
         for g in grains:
             t0 = time.process_time()
-            rs.append(fit_points(g.points, name, reference=g))
+            rs.append(fit_points(g.points, preset, reference=g, **opts))
             cpu.append(time.process_time() - t0)
         ve = np.array([r.volume_error for r in rs])
         res["presets"][name] = {
@@ -143,7 +179,9 @@ def run_snow(path):
             "iou_mask_median": float(np.median([r.iou for r in rs])),
             "time_median_ms": 1e3 * float(np.median([r.time for r in rs])),
             "cpu_median_ms": 1e3 * float(np.median(cpu)),
-            "converged_fraction": float(np.mean([r.converged for r in rs]))}
+            "converged_fraction": float(np.mean([r.converged for r in rs])),
+            "eps1_std_median": float(np.median([r.shape_std[6] for r in rs])),
+            "eps2_std_median": float(np.median([r.shape_std[7] for r in rs]))}
         print(f"snow {name}: {res['presets'][name]}", flush=True)
     return res
 
@@ -180,59 +218,113 @@ def pareto_plot(rows, path):
     os.replace(tmp, path)
 
 
+def _timing_table(doc):
+    t = doc["timing"]
+    cal = doc["calibration"]["calibration_s"]
+    sizes = sorted({v["n_points"] for v in t.values()})
+    L = ["| preset | variant | " + " | ".join(f"CPU ms {n}" for n in sizes) + " | wall ms 3000 | IoU 3000 | "
+         "CPU 3000 / calibration | goal 3000 | speed-up vs NumPy model (3000, CPU) |",
+         "|---|---|" + "---|" * len(sizes) + "---|---|---|---|---|"]
+    for preset in PRESET_NAMES:
+        for v, _ in TIMING_VARIANTS:
+            rows = [t.get(f"{preset}/{v}/{n}") for n in sizes]
+            if any(r is None for r in rows):
+                continue
+            r3 = t.get(f"{preset}/{v}/3000", rows[-1])
+            ref = t.get(f"{preset}/ceres+numpy/{r3['n_points']}")
+            sp = f"{ref['cpu_median_ms'] / r3['cpu_median_ms']:.2f}x" if ref and v != "ceres+numpy" else "1 (reference)"
+            goal = GOALS_MS[preset]
+            ok = "met" if r3["cpu_median_ms"] <= goal else "not met"
+            L.append(f"| {preset} | {v} | " + " | ".join(f"{r['cpu_median_ms']:.2f}" for r in rows) +
+                     f" | {r3['wall_median_ms']:.2f} | {r3['iou_median']:.4f} | {1e-3 * r3['cpu_median_ms'] / cal:.4f} | "
+                     f"<= {goal:g} ms: {ok if v != 'ceres+numpy' else '-'} | {sp} |")
+    return L
+
+
 def write_md(doc, path):
+    cal = doc["calibration"]
     L = ["# Fitting benchmark (`scripts/bench_fit.py`)", "",
-         f"Machine: {doc['machine']}; {doc['n_grains']} random PSEs (paper Table 1 group 1), random pose, "
-         f"2000 surface points each; times are whole fits (preprocessing + all starts) on one core: CPU time "
-         f"(process_time; the machine was shared with other jobs, so wall times are inflated) and wall time. "
-         f"IoU = volumetric IoU with the true solid (scrambled Sobol, 2^16 points in the common box).", "",
-         "## Synthetic clouds", "",
-         "| config | condition | robust | median IoU | p10 IoU | median abs vol. err | median CPU ms | p90 CPU ms | "
-         "median wall ms | converged |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
+         f"Machine: {doc['machine']}; load average at the start {doc['loadavg_start']}, at the end "
+         f"{doc['loadavg_end']} (a shared 2-core machine: CPU times are the robust figure, wall times include the "
+         f"waiting for the core). `OMP_NUM_THREADS` = {doc['omp_num_threads']!r} (not set by the script: timings "
+         "as a user runs them).", "",
+         f"**Calibration figure** (`scripts/_common.machine_calibration`, {cal['calibration_workload']}): "
+         f"**{cal['calibration_s']:.3f} s** wall (runs {', '.join(f'{v:.3f}' for v in cal['calibration_runs_s'])}); "
+         f"its CPU time in this run {doc['calibration_cpu_s']:.3f} s. Divide a timing by the calibration figure "
+         "to compare machines.", "",
+         f"## Time per grain (clean clouds, {doc['n_timing']} grains, medians; whole fits incl. preprocessing)", "",
+         "Variants: `lm` = default (compiled Levenberg-Marquardt, compiled model), `ceres` = pyceres with the "
+         "compiled model (`backend=\"ceres\"`), `ceres+numpy` = pyceres with the NumPy reference model "
+         "(`kernel=\"numpy\"`: the previous version's configuration), measured interleaved in the same run.", ""]
+    L += _timing_table(doc)
+    L += ["", f"## Accuracy ({doc['n_grains']} random PSEs of paper Table 1 group 1, random pose, 2000 points)", "",
+          "IoU = volumetric IoU with the true solid (scrambled Sobol, 2^16 points in the common box).", "",
+          "| config | condition | robust | median IoU | p10 IoU | median abs vol. err | median CPU ms | p90 CPU ms | "
+          "median wall ms | converged |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     for r in doc["synthetic"]:
         L.append(f"| {r['config']} | {r['condition']} | {'yes' if r['robust'] else 'no'} | {r['iou_median']:.4f} | "
                  f"{r['iou_p10']:.4f} | {100 * r['abs_volume_error_median']:.2f}% | {r['cpu_median_ms']:.1f} | "
                  f"{r['cpu_p90_ms']:.1f} | {r['time_median_ms']:.1f} | {100 * r['converged_fraction']:.0f}% |")
-    L += ["", "Median CPU time per grain with 5000 clean points: " +
-          ", ".join(f"{k} {v:.1f} ms" for k, v in doc["timing_5k_ms"].items()) + ".", ""]
     s = doc.get("snow")
     if s:
-        L += ["## Snow micro-CT (`../shared/data/ct/snow.tif`, voxel units)", "",
+        L += ["", "## Snow micro-CT (`../shared/data/ct/snow.tif`, voxel units)", "",
               f"{s['n_grains']} interior grains (segmentation {s['segment_time_s']:.2f} s; median "
               f"{s['n_voxels_median']:.0f} voxels, {s['n_points_median']:.0f} surface points). Volume error = "
-              "(V_PSE - V_voxels) / V_voxels; IoU against the voxel mask (snow grains are not convex).", "",
+              "(V_PSE - V_voxels) / V_voxels; IoU against the voxel mask (snow grains are not convex). "
+              "eps std = median `FitResult.shape_std` of eps1 / eps2 (the misfit of a non-PSE grain counts as "
+              "noise).", "",
               "| preset | median abs vol. err | p90 abs vol. err | median signed | median rms (vox) | "
-              "median p95 (vox) | median IoU (mask) | median CPU ms | converged |", "|---|---|---|---|---|---|---|---|---|"]
+              "median p95 (vox) | median IoU (mask) | median CPU ms | converged | median std eps1 / eps2 |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
         for k, v in s["presets"].items():
             L.append(f"| {k} | {100 * v['abs_volume_error_median']:.2f}% | {100 * v['abs_volume_error_p90']:.2f}% | "
                      f"{100 * v['volume_error_median']:+.2f}% | {v['rms_median_voxels']:.3f} | "
                      f"{v['p95_median_voxels']:.3f} | {v['iou_mask_median']:.3f} | {v['cpu_median_ms']:.1f} | "
-                     f"{100 * v['converged_fraction']:.0f}% |")
-    L += ["", "![Pareto](fit_pareto.png)", ""]
+                     f"{100 * v['converged_fraction']:.0f}% | {v['eps1_std_median']:.3f} / {v['eps2_std_median']:.3f} |")
+    L += ["", "![Pareto](fit_pareto.png)", "", f"Total run time {doc['wall_time_s']:.0f} s.", ""]
     tmp = path + ".tmp"
     with open(tmp, "w") as fh:
         fh.write("\n".join(L))
     os.replace(tmp, path)
 
 
+def _loadavg():
+    try:
+        return " / ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:  # pragma: no cover
+        return "n/a"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--grains", type=int, default=30)
+    ap.add_argument("--grains", type=int, default=20)
+    ap.add_argument("--timing-grains", type=int, default=15)
     ap.add_argument("--snow", default=os.path.join(HERE, "..", "..", "shared", "data", "ct", "snow.tif"))
+    ap.add_argument("--no-snow", action="store_true")
     ap.add_argument("--quick", action="store_true", help="few grains and configs (smoke run)")
     ap.add_argument("--out", default=OUT)
     args = ap.parse_args(argv)
-    n = 4 if args.quick else args.grains
-    configs = CONFIGS[:3] if args.quick else CONFIGS
+    n = 3 if args.quick else args.grains
+    nt = 3 if args.quick else args.timing_grains
+    configs = CONFIGS[:2] if args.quick else CONFIGS
     t0 = time.perf_counter()
-    cases = make_cases(n)
-    rows = run_synthetic(cases, configs, CONDITIONS)
-    doc = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-                      f"Python {platform.python_version()}",
-           "n_grains": n, "synthetic": rows, "timing_5k_ms": run_timing_5k(cases[:min(n, 15)])}
-    if os.path.exists(args.snow):
+    load0 = _loadavg()
+    c0 = time.process_time()
+    cal = machine_calibration()
+    cal_cpu = (time.process_time() - c0) / (len(cal["calibration_runs_s"]) + 1)
+    print(f"calibration {cal['calibration_s']:.3f} s (cpu {cal_cpu:.3f} s)", flush=True)
+    cases = make_cases(max(n, nt))
+    timing = run_timing(cases[:nt], (2000, 3000) if args.quick else (2000, 3000, 5000))
+    rows = run_synthetic(cases[:n], configs, CONDITIONS)
+    m = machine()
+    doc = {"machine": f"{m['cpu']}, {m['cores']} cores, Python {m['python']}, NumPy {m['numpy']}",
+           "calibration": cal, "calibration_cpu_s": cal_cpu, "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+           "loadavg_start": load0, "n_grains": n, "n_timing": nt, "goals_ms_3000": GOALS_MS,
+           "timing": timing, "synthetic": rows}
+    if os.path.exists(args.snow) and not args.no_snow and not args.quick:
         doc["snow"] = run_snow(args.snow)
+    doc["loadavg_end"] = _loadavg()
     doc["wall_time_s"] = time.perf_counter() - t0
     os.makedirs(args.out, exist_ok=True)
     jp = os.path.join(args.out, "fit.json")

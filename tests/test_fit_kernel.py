@@ -190,8 +190,10 @@ def test_lm_losses_reduce_the_cost(loss):
 
 def test_numpy_kernel_option_gives_the_same_fit():
     truth, pts = _cloud(4)
-    a = fit_points(pts, "fast")
-    b = fit_points(pts, "fast", kernel="numpy")
+    a = fit_points(pts, "fast", backend="ceres")
+    b = fit_points(pts, "fast", backend="ceres", kernel="numpy")
     assert solid_iou(a, b) > 0.999
     with pytest.raises(ValueError, match="kernel"):
         fit_points(pts, "fast", kernel="gpu")
+    with pytest.raises(ValueError, match="compiled kernel only"):
+        fit_points(pts, "fast", kernel="numpy")  # the default backend "lm" has the model compiled in
