@@ -595,6 +595,16 @@ def _dual_candidates(x, r0, lower, upper, threshold=0.3):
     return res
 
 
+def _percentile(a, q):
+    """``np.percentile(a, q)`` (linear interpolation) from a partial sort (a fraction of the cost)."""
+    n = len(a)
+    k = (n - 1) * q / 100.0
+    lo = int(np.floor(k))
+    hi = min(lo + 1, n - 1)
+    part = np.partition(a, [lo, hi])
+    return float(part[lo] + (part[hi] - part[lo]) * (k - lo))
+
+
 def _radial(x, y, r0):
     """Radial distances (n,) of the normalised points (compiled kernel)."""
     d = np.empty(len(y))
@@ -818,7 +828,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
     else:
         d_stat = d_all
     rms = float(np.sqrt(np.mean(d_stat ** 2)))
-    p95 = float(np.percentile(d_stat, 95))
+    p95 = _percentile(d_stat, 95.0)
 
     cov, rank = _covariance(x, y, best_r0, cost, sw, scale)
     result = FitResult(shape=shape, center=center, rotation=rotation, quaternion=quat, centroid=centroid,

@@ -192,3 +192,17 @@ def test_robust_losses_on_both_backends(backend, loss):
     res = fit_points(pts, "balanced", max_points=300, duality=False, backend=backend, loss=loss, loss_scale=0.02,
                      reference=(shape, rot, c))
     assert res.backend == backend and res.iou > 0.9
+
+
+def test_prepare_points_drops_exact_duplicates_only():
+    from morpho.fit import prepare_points
+
+    rng = np.random.default_rng(9)
+    p = rng.normal(size=(200, 3))
+    p[5] = [0.0, 1.0, 2.0]
+    dup = np.vstack([p, p[:50], [[-0.0, 1.0, 2.0]]])  # -0.0 equals 0.0
+    near = p[:10] + np.array([0.0, 0.0, 1e-15])
+    out = prepare_points(np.vstack([dup, near]))
+    assert len(out) == 210
+    key = {tuple(r) for r in np.vstack([p, near])}
+    assert {tuple(r) for r in out} == key
