@@ -120,8 +120,13 @@ class FitResult:
         marching-cubes points of a CT surface come a few per surface voxel and share the voxel noise and the
         blur, so the independent information is about one sample per surface voxel. The fit uses at most the
         preset's ``max_points`` (voxel-grid downsampling), which is below the surface-voxel count of most CT
-        grains; measured z-score spreads on synthetic CT are in ``benchmarks/fit_resolution.md``. Eps at an
-        active bound (0.1 or 1.9) is not accounted for.
+        grains, so point density is not what limits it there; the errors of CT grains are dominated by
+        systematic effects the residual variance does not see (partial volume, blur, the faceted
+        marching-cubes surface). Measured: on clouds with independent Gaussian noise the z-scores
+        ``(fit - true) / std`` have a spread of 0.7-1.2 (tests/test_fit_uncertainty.py); on synthetic CT
+        (``benchmarks/fit_resolution.md``) the spread is about 10-20, so for CT grains read ``shape_std`` as
+        a lower bound and use the measured error per resolution of that benchmark. Eps at an active bound
+        (0.1 or 1.9) is not accounted for.
     shape_std : (8,) float or None
         Standard errors of ``rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2`` (square roots of the covariance diagonal).
     """

@@ -42,9 +42,16 @@ PARAMS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2")
 
 def one_grain(scale, seed, preset):
     """Render, segment and fit one grain; return a dict of truth, fit and errors (or None if not segmented)."""
-    size = int(np.ceil(4.2 * scale)) + 14
-    vol, truth = make_volume(size=size, n_grains=1, voxel_size=1.0, seed=seed, grain_scale=scale,
-                             supersample=4 if scale <= 12 else 2)
+    for factor in (4.2, 5.5, 7.0):  # the generator needs room for its (loose) bounding radius
+        size = int(np.ceil(factor * scale)) + 14
+        try:
+            vol, truth = make_volume(size=size, n_grains=1, voxel_size=1.0, seed=seed, grain_scale=scale,
+                                     supersample=4 if scale <= 12 else 2)
+            break
+        except (ValueError, RuntimeError):
+            continue
+    else:
+        return None
     g = truth["grains"][0]
     shape = PolySuperellipsoid.from_dict(g["shape"])
     rot = np.asarray(g["rotation"], dtype=np.float64)
@@ -88,6 +95,9 @@ def summarise(rows, n_attempted):
            "iou_median": float(np.median([r["iou"] for r in rows])),
            "cpu_ms_median": 1e3 * float(np.median([r["cpu_s"] for r in rows])),
            "converged_fraction": float(np.mean([r["converged"] for r in rows]))}
+    miss = [r for r in rows if r["frame_angle"] >= np.radians(20)]
+    out["frame_miss_iou"] = [float(r["iou"]) for r in miss]
+    out["frame_miss_true_eps_gap"] = [float(abs(r["true"][6] - r["true"][7])) for r in miss]
     if not ok:
         return out
     eps = np.abs(np.array([r["eps_err"] for r in ok])).ravel()
@@ -196,6 +206,15 @@ def write_md(doc, path):
                  f"{100 * x['radius_rel_err_p90']:.1f}% | {de['flatness']:.3f} / {de['elongation']:.3f} / "
                  f"{de['sphericity']:.3f} | {ds['flatness']:.3f} / {ds['elongation']:.3f} / {ds['sphericity']:.3f} | "
                  f"{x['cpu_ms_median']:.0f} |")
+    L += ["", "Grains whose fitted frame differs from the true one (excluded above): their IoU with the true solid "
+          "and the true |eps1 - eps2| (near 0 the z axis is interchangeable with x or y, so a different axis "
+          "assignment describes nearly the same solid and cannot be relabelled parameter by parameter):", "",
+          "| d_eq (vox) | frame misses | their IoU | their true abs(eps1 - eps2) |", "|---|---|---|---|"]
+    for x in lv:
+        if x.get("frame_miss_iou"):
+            L.append(f"| {x['d_eq_vox_median']:.1f} | {len(x['frame_miss_iou'])} | "
+                     + ", ".join(f"{v:.3f}" for v in x["frame_miss_iou"]) + " | "
+                     + ", ".join(f"{v:.2f}" for v in x["frame_miss_true_eps_gap"]) + " |")
     L += ["", "## Calibration of `FitResult.shape_std` on CT points", "",
           "z-score spread std((fit - true) / shape_std) per parameter (1 = honest; > 1 = the standard errors are "
           "too small). CT errors are dominated by systematic effects (partial volume, blur, the marching-cubes "
@@ -225,7 +244,22 @@ def main(argv=None):
     ap.add_argument("--preset", default="balanced")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=str(BENCH))
+    ap.add_argument("--from-json", help="re-summarise and re-render an earlier fit_resolution.json (no new fits)")
     args = ap.parse_args(argv)
+    if args.from_json:
+        import json
+        with open(args.from_json, encoding="utf-8") as fh:
+            doc = json.load(fh)
+        for lv in doc["levels"]:
+            rows = [r for r in doc["grains"] if r["scale"] == lv["grain_scale"]]
+            new = summarise(rows, lv["n_attempted"])
+            new["grain_scale"] = lv["grain_scale"]
+            lv.clear()
+            lv.update(new)
+        write_json(os.path.join(args.out, "fit_resolution.json"), doc)
+        write_md(doc, os.path.join(args.out, "fit_resolution.md"))
+        plot(doc["levels"], os.path.join(args.out, "fit_resolution.png"))
+        return 0
     scales = [float(s) for s in args.scales.split(",")]
     n = args.grains
     if args.quick:
