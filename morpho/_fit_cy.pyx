@@ -383,8 +383,8 @@ cdef int _lm(double *x, const double *lo, const double *hi, const double *pts, P
              int cost_code, const double *sw, int loss, double a2, int max_iter, double ftol, double xtol,
              double gtol, double *r, double *jac, double *rt, double *jt, double *out) noexcept nogil:
     """Levenberg-Marquardt with box bounds (steps projected onto the box), Ceres-like defaults: initial trust
-    radius 1e4 (mu = 1e-4), diagonal D = clamp(diag J^T J, 1e-6, 1e32), (J^T J + mu D) dx = -J^T r, ratio test
-    1e-3, mu update of Nielsen. out = (cost, iterations, successful, status); status 1 function tolerance,
+    radius 1e4 (mu = 1e-4), diagonal D = clamp(diag J^T J, 1e-6, 1e32), (J^T J + mu D) dx = -J^T r, steps
+    limited to 1 per parameter, ratio test 1e-3, mu update of Nielsen. out = (cost, iterations, successful, status); status 1 function tolerance,
     2 parameter tolerance, 3 gradient tolerance, 0 iteration limit, -1 non-finite start, -2 no progress."""
     cdef double a[NP * NP]
     cdef double m[NP * NP]
@@ -392,7 +392,7 @@ cdef int _lm(double *x, const double *lo, const double *hi, const double *pts, P
     cdef double dx[NP]
     cdef double xn[NP]
     cdef double dg[NP]
-    cdef double cost, cost_n, mu = 1e-4, nu = 2.0, pred, rho, gmax, xn2, dn2, v, t3
+    cdef double cost, cost_n, mu = 1e-4, nu = 2.0, pred, rho, gmax, xn2, dn2, v, t3, max_step = 1.0
     cdef int it = 0, succ = 0, status = 0, ok, tries
     cdef Py_ssize_t i, j
     cdef double *tmp
@@ -431,6 +431,16 @@ cdef int _lm(double *x, const double *lo, const double *hi, const double *pts, P
                 if it >= max_iter:
                     break
                 continue
+            # no step longer than 1 in any parameter (the normalised cloud has unit RMS radius; rotations in
+            # radians): a parameter the points hardly see (the half-axis of an unobserved side of a partial
+            # view) would otherwise take a huge, barely damped step
+            v = 0.0
+            for i in range(NP):
+                if fabs(dx[i]) > v:
+                    v = fabs(dx[i])
+            if v > max_step:
+                for i in range(NP):
+                    dx[i] *= max_step / v
             xn2 = 0.0
             dn2 = 0.0
             for i in range(NP):

@@ -296,6 +296,29 @@ def _loadavg():
         return "n/a"
 
 
+def _timing_only(args):
+    jp = os.path.join(args.out, "fit.json")
+    with open(jp, encoding="utf-8") as fh:
+        doc = json.load(fh)
+    t0 = time.perf_counter()
+    doc["loadavg_start"] = _loadavg()
+    c0 = time.process_time()
+    doc["calibration"] = machine_calibration()
+    doc["calibration_cpu_s"] = (time.process_time() - c0) / (len(doc["calibration"]["calibration_runs_s"]) + 1)
+    doc["omp_num_threads"] = os.environ.get("OMP_NUM_THREADS")
+    cases = make_cases(max(doc["n_grains"], args.timing_grains))
+    doc["timing"] = run_timing(cases[:args.timing_grains])
+    doc["n_timing"] = args.timing_grains
+    doc["loadavg_end"] = _loadavg()
+    doc["timing_wall_time_s"] = time.perf_counter() - t0
+    with open(jp + ".tmp", "w") as fh:
+        json.dump(doc, fh, indent=1)
+    os.replace(jp + ".tmp", jp)
+    write_md(doc, os.path.join(args.out, "fit.md"))
+    print(f"re-measured the timing section of {jp} in {doc['timing_wall_time_s']:.0f} s")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--grains", type=int, default=20)
@@ -304,7 +327,12 @@ def main(argv=None):
     ap.add_argument("--no-snow", action="store_true")
     ap.add_argument("--quick", action="store_true", help="few grains and configs (smoke run)")
     ap.add_argument("--out", default=OUT)
+    ap.add_argument("--timing-only", action="store_true",
+                    help="re-measure the calibration figure and the timing table only, keeping the accuracy and "
+                         "snow sections of an existing fit.json")
     args = ap.parse_args(argv)
+    if args.timing_only:
+        return _timing_only(args)
     n = 3 if args.quick else args.grains
     nt = 3 if args.quick else args.timing_grains
     configs = CONFIGS[:2] if args.quick else CONFIGS
