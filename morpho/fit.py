@@ -826,8 +826,8 @@ def fit_points(points, preset="balanced", robust=False, **options):
     # local coordinates, in one C loop)
     d_all = scale * np.abs(_radial(x, (p_all - mean) / scale, best_r0))
     if robust:
-        sig = max(np.sqrt(np.mean(_radial(x, y, best_r0) ** 2 * (sw ** 2))
-                          / max(np.mean(sw ** 2), 1e-12)) * scale, 1e-12)
+        w2 = np.ones(len(y)) if sw is None else sw ** 2  # sw is None with em_iterations=0
+        sig = max(np.sqrt(np.mean(_radial(x, y, best_r0) ** 2 * w2) / max(np.mean(w2), 1e-12)) * scale, 1e-12)
         inl = d_all <= 3.0 * sig
         d_stat = d_all[inl] if np.count_nonzero(inl) >= MIN_POINTS else d_all
     else:

@@ -206,3 +206,9 @@ def test_prepare_points_drops_exact_duplicates_only():
     assert len(out) == 210
     key = {tuple(r) for r in np.vstack([p, near])}
     assert {tuple(r) for r in out} == key
+
+
+def test_robust_without_em_iterations():
+    shape, rot, c, pts = _posed_cloud(4, n=600)
+    res = fit_points(pts, "fast", robust=True, em_iterations=0, reference=(shape, rot, c))
+    assert res.iou > 0.9 and np.isfinite(res.rms)
