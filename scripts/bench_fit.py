@@ -220,10 +220,10 @@ def pareto_plot(rows, path):
 
 def _timing_table(doc):
     t = doc["timing"]
-    cal = doc["calibration"]["calibration_s"]
+    cal = doc.get("calibration_cpu_s") or doc["calibration"]["calibration_s"]
     sizes = sorted({v["n_points"] for v in t.values()})
     L = ["| preset | variant | " + " | ".join(f"CPU ms {n}" for n in sizes) + " | wall ms 3000 | IoU 3000 | "
-         "CPU 3000 / calibration | goal 3000 | speed-up vs NumPy model (3000, CPU) |",
+         "CPU 3000 / calibration CPU | goal 3000 | speed-up vs NumPy model (3000, CPU) |",
          "|---|---|" + "---|" * len(sizes) + "---|---|---|---|---|"]
     for preset in PRESET_NAMES:
         for v, _ in TIMING_VARIANTS:
@@ -250,8 +250,9 @@ def write_md(doc, path):
          "as a user runs them).", "",
          f"**Calibration figure** (`scripts/_common.machine_calibration`, {cal['calibration_workload']}): "
          f"**{cal['calibration_s']:.3f} s** wall (runs {', '.join(f'{v:.3f}' for v in cal['calibration_runs_s'])}); "
-         f"its CPU time in this run {doc['calibration_cpu_s']:.3f} s. Divide a timing by the calibration figure "
-         "to compare machines.", "",
+         f"its CPU time in this run **{doc['calibration_cpu_s']:.3f} s** (the column `CPU / calibration CPU` "
+         "divides CPU times by this). Divide a timing by the calibration figure to compare machines; on a "
+         "loaded machine compare the CPU figures.", "",
          f"## Time per grain (clean clouds, {doc['n_timing']} grains, medians; whole fits incl. preprocessing)", "",
          "Variants: `lm` = default (compiled Levenberg-Marquardt, compiled model), `ceres` = pyceres with the "
          "compiled model (`backend=\"ceres\"`), `ceres+numpy` = pyceres with the NumPy reference model "
