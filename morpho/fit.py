@@ -7,13 +7,21 @@ statistics and the solver diagnostics. The pipeline:
 1. validation (NaN/inf, too few distinct points, planar or collinear clouds are rejected with a ``ValueError``),
    optional statistical outlier removal (open3d) and voxel-grid downsampling to the preset's point budget;
 2. PCA alignment and an initial guess of the six half-axes from the extents along the +/- principal axes;
-3. 14-variable bounded nonlinear least squares (pyceres or ``scipy.optimize.least_squares``) of one of three costs
+3. 14-variable bounded nonlinear least squares (the compiled Levenberg-Marquardt ``"lm"`` of
+   :mod:`morpho._fit_cy`, the default; pyceres ``"ceres"``; ``scipy.optimize.least_squares`` ``"scipy"``) of one
+   of three costs
    (``"radial"`` Euclidean distance along the ray, ``"solina"`` Solina-Bajcsy, ``"inside_outside"`` paper Eq. 8)
    with an analytic Jacobian (:mod:`morpho._fit_model`);
 4. multi-start over the axis assignment (which principal axis is the shape's z axis) and the EMS-style duality
    switch (a superellipse of exponent eps rotated by 45 degrees resembles one of exponent 2 - eps); candidates
    are compared by the radial distance;
-5. ``robust=True``: EM weights of every point against a uniform outlier component, re-solved until stable.
+5. ``robust=True``: EM weights of every point against a uniform outlier component, re-solved until stable;
+6. the covariance of the 14 parameters at the solution (:attr:`FitResult.covariance`, see there).
+
+The residuals and the Jacobian come from the compiled kernel ``morpho._fit_cy`` (serial, without the GIL, no
+thread pool; the NumPy reference :func:`morpho._fit_model.evaluate` stays as the oracle and as the ``kernel="numpy"``
+option, for benchmarks); the preprocessing avoids BLAS/LAPACK calls on the point arrays (``einsum``), so a
+one-grain fit does not spin up a thread pool.
 
 Presets (:data:`PRESETS`) trade speed for accuracy; every preset entry can be overridden by keyword.
 """
@@ -23,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import _fit_cy
 from . import _fit_model as _m
 from . import _fit_solvers as _s
 from ._validate import as_points
@@ -31,19 +40,28 @@ from .transforms import matrix_to_quaternion, quaternion_to_matrix
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["fit_points", "FitResult", "PRESETS", "COSTS", "solid_iou", "mask_iou", "world_aabb",
-           "prepare_points"]
+__all__ = ["fit_points", "FitResult", "PRESETS", "COSTS", "COVARIANCE_PARAMETERS", "solid_iou", "mask_iou",
+           "world_aabb", "prepare_points", "align_shape_parameters"]
 
 COSTS = _m.COSTS
 
-#: presets: point budget, cost, number of axis-assignment starts, duality switch, solver iterations, tolerance
+#: the 14 parameters of :attr:`FitResult.covariance`, in order: the 8 shape parameters (radii in the length unit of
+#: the points), the world position of the geometric centre, and a rotation vector (radians) about the fitted
+#: shape's own axes (``rotation -> rotation @ Exp(phi)``, zero at the fit)
+COVARIANCE_PARAMETERS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2", "cx", "cy", "cz",
+                         "phix", "phiy", "phiz")
+
+#: presets: point budget, cost, number of axis-assignment starts, duality switch, solver iterations, tolerance.
+#: The backend is the compiled LM: with the same compiled model, pyceres' per-iteration overhead (Python callback,
+#: bound handling with extra Jacobian evaluations, dense QR) makes ``backend="ceres"`` about 2x slower at the same
+#: IoU, above the per-grain time goals (benchmarks/fit.md measures both side by side)
 PRESETS = {
     "fast": dict(max_points=250, cost="radial", starts=3, duality=False, max_iterations=25, tolerance=1e-6,
-                 backend="ceres", em_iterations=3),
+                 backend="lm", em_iterations=3),
     "balanced": dict(max_points=800, cost="radial", starts=3, duality=True, max_iterations=60, tolerance=1e-8,
-                     backend="ceres", em_iterations=5),
+                     backend="lm", em_iterations=5),
     "accurate": dict(max_points=2000, cost="radial", starts=3, duality=True, max_iterations=100, tolerance=1e-10,
-                     backend="ceres", em_iterations=8),
+                     backend="lm", em_iterations=8),
 }
 
 MIN_POINTS = 20
@@ -87,6 +105,30 @@ class FitResult:
         ``(V_fit - V_ref) / V_ref`` when a reference solid was given.
     iou : float or None
         Volumetric intersection over union with the reference solid.
+    covariance : (14, 14) float or None
+        Asymptotic covariance of the parameters :data:`COVARIANCE_PARAMETERS` (shape, centre, rotation vector about
+        the fitted axes): ``s^2 (J^T J)^+`` with ``J`` the Jacobian of the (weighted) residuals of the fitted cost
+        at the solution and ``s^2 = sum r^2 / (n_eff - 14)`` the residual variance (``n_eff`` = number of points
+        used, or the sum of the EM weights in robust mode), mapped to the user's parameters. A direction the data
+        do not determine (e.g. the rotation about the axis of a body of revolution, a half-axis with no points in
+        its octant) is detected from a Jacobian column below 1e-8 of the largest one (normalised units) and from
+        the pseudo-inverse of the column-scaled ``J^T J`` (relative eigenvalue cut-off 1e-10): those parameters
+        get an infinite variance and NaN covariances (``None`` in JSON). A nearly symmetric shape has a
+        determined but large rotation error (the rotation is fixed only by its small asymmetry).
+        It assumes independent residuals of equal variance and a model that fits: the misfit of a grain that is
+        not a PSE is treated as noise. Points that are not independent samples underestimate it: the
+        marching-cubes points of a CT surface come a few per surface voxel and share the voxel noise and the
+        blur, so the independent information is about one sample per surface voxel. The fit uses at most the
+        preset's ``max_points`` (voxel-grid downsampling), which is below the surface-voxel count of most CT
+        grains, so point density is not what limits it there; the errors of CT grains are dominated by
+        systematic effects the residual variance does not see (partial volume, blur, the faceted
+        marching-cubes surface). Measured: on clouds with independent Gaussian noise the z-scores
+        ``(fit - true) / std`` have a spread of 0.7-1.2 (tests/test_fit_uncertainty.py); on synthetic CT
+        (``benchmarks/fit_resolution.md``) the spread is about 10-20, so for CT grains read ``shape_std`` as
+        a lower bound and use the measured error per resolution of that benchmark. Eps at an active bound
+        (0.1 or 1.9) is not accounted for.
+    shape_std : (8,) float or None
+        Standard errors of ``rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2`` (square roots of the covariance diagonal).
     """
 
     shape: PolySuperellipsoid
@@ -116,6 +158,8 @@ class FitResult:
     source: str = None
     grain_id: object = None
     extra: dict = field(default_factory=dict)
+    covariance: np.ndarray = None
+    shape_std: np.ndarray = None
 
     def to_local(self, points):
         """World points (n, 3) -> geometric-frame coordinates (n, 3)."""
@@ -152,6 +196,8 @@ class FitResult:
             "source": None if self.source is None else str(self.source),
             "grain_id": _json_id(self.grain_id),
             "extra": _json_safe(self.extra),
+            "covariance": None if self.covariance is None else _json_safe(np.asarray(self.covariance)),
+            "shape_std": None if self.shape_std is None else _json_safe(np.asarray(self.shape_std)),
         }
 
     @classmethod
@@ -182,7 +228,29 @@ class FitResult:
                    inlier_fraction=float(data.get("inlier_fraction", 1.0)),
                    n_candidates=int(data.get("n_candidates", 1)),
                    volume_error=data.get("volume_error"), iou=data.get("iou"), source=data.get("source"),
-                   grain_id=data.get("grain_id"), extra=dict(data.get("extra") or {}))
+                   grain_id=data.get("grain_id"), extra=dict(data.get("extra") or {}),
+                   covariance=_covariance_from_json(data.get("covariance")),
+                   shape_std=_std_from_json(data.get("shape_std")))
+
+
+def _std_from_json(v):
+    """Standard errors from JSON: ``None`` entries (not determined by the data) become ``inf``."""
+    if v is None:
+        return None
+    return np.array([np.inf if e is None else float(e) for e in v], dtype=np.float64)
+
+
+def _covariance_from_json(v):
+    """Covariance from JSON: ``None`` becomes ``inf`` on the diagonal and NaN elsewhere (see FitResult)."""
+    if v is None:
+        return None
+    c = np.array([[np.nan if e is None else float(e) for e in row] for row in v], dtype=np.float64)
+    if c.shape != (_m.N_PARAMS, _m.N_PARAMS):
+        raise ValueError(f"covariance must be {_m.N_PARAMS} x {_m.N_PARAMS}, got {c.shape}")
+    d = np.diagonal(c).copy()
+    d[np.isnan(d)] = np.inf
+    np.fill_diagonal(c, d)
+    return c
 
 
 def _json_id(v):
@@ -215,6 +283,65 @@ def _json_safe(obj):
 def _principal_pose(shape, rotation, center):
     _, rp = shape.principal_frame()
     return center + rotation @ shape.centroid, rotation @ rp
+
+
+def _z_preserving_permutations():
+    """The 8 proper signed permutation matrices that map the z axis to +/- z (x, y may swap)."""
+    out = []
+    for perm in ((0, 1, 2), (1, 0, 2)):
+        for sx in (1.0, -1.0):
+            for sy in (1.0, -1.0):
+                m = np.zeros((3, 3))
+                m[perm[0], 0], m[perm[1], 1] = sx, sy
+                m[2, 2] = 1.0
+                m[2, 2] = np.linalg.det(m)  # proper: the z sign follows
+                out.append(m)
+    return out
+
+
+def align_shape_parameters(result, rotation):
+    """The fitted shape parameters and their covariance in the labelling of a reference pose.
+
+    A PSE has equivalent descriptions under the signed axis permutations that keep its z axis (x and y may swap,
+    an axis may flip, which swaps its + and - half-axes). This picks the one whose rotation is closest to
+    ``rotation`` (e.g. the true pose of a synthetic grain) and relabels the 8 shape parameters and their
+    covariance accordingly, so fitted and true parameters can be compared entry by entry.
+
+    Parameters
+    ----------
+    result : FitResult
+    rotation : (3, 3) float
+        Reference rotation (``world = rotation @ local + center``).
+
+    Returns
+    -------
+    params : (8,) float
+        ``rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2`` in the reference labelling.
+    cov : (8, 8) float or None
+        Their covariance (None when the result has none).
+    angle : float
+        Remaining rotation angle (radians) between the relabelled fitted frame and ``rotation``.
+    """
+    rot = np.asarray(rotation, dtype=np.float64)
+    best = None
+    for m in _z_preserving_permutations():
+        # world = R_fit q_fit = (R_fit m^T) (m q_fit): the relabelled frame is R_fit m^T with coordinates m q_fit
+        rr = result.rotation @ m.T
+        c = np.clip((np.trace(rot.T @ rr) - 1.0) / 2.0, -1.0, 1.0)
+        ang = float(np.arccos(c))
+        if best is None or ang < best[0]:
+            best = (ang, m)
+    ang, m = best
+    idx = np.empty(8, dtype=np.int64)
+    for i in range(3):
+        j = int(np.flatnonzero(m[i])[0])
+        plus = m[i, j] > 0
+        idx[2 * i] = 2 * j if plus else 2 * j + 1
+        idx[2 * i + 1] = 2 * j + 1 if plus else 2 * j
+    idx[6], idx[7] = 6, 7
+    p = np.r_[result.shape.radii, result.shape.eps1, result.shape.eps2][idx]
+    cov = None if result.covariance is None else np.asarray(result.covariance)[np.ix_(idx, idx)]
+    return p, cov, ang
 
 
 # ---------------------------------------------------------------------------------------------- geometry helpers
@@ -302,12 +429,13 @@ def _voxel_downsample(p, target, rng):
     """Voxel-grid downsampling to about ``target`` points (centroid of each occupied cell), then a random cut."""
     if len(p) <= target:
         return p
-    ext = np.ptp(p, axis=0)
+    pmin = p.min(axis=0)
+    ext = p.max(axis=0) - pmin
     # a closed surface of extent L has area ~ 2 (Lx Ly + Ly Lz + Lz Lx); cells of side h hold ~ area / h^2
     area = 2.0 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[2] * ext[0])
     h = np.sqrt(area / target) * 0.9
     for _ in range(4):
-        ijk = np.floor((p - p.min(axis=0)) / h).astype(np.int64)
+        ijk = np.floor((p - pmin) / h).astype(np.int64)
         dims = ijk.max(axis=0) + 1
         key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]  # one int64 per cell (1-D unique is fast)
         _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
@@ -315,8 +443,7 @@ def _voxel_downsample(p, target, rng):
         if len(counts) >= target or h < 1e-12:
             break
         h *= np.sqrt(len(counts) / target) * 0.9
-    out = np.zeros((len(counts), 3))
-    np.add.at(out, inv, p)
+    out = np.stack([np.bincount(inv, p[:, k], len(counts)) for k in range(3)], axis=1)
     out /= counts[:, None]
     if len(out) > target:
         out = out[rng.choice(len(out), target, replace=False)]
@@ -373,8 +500,14 @@ def prepare_points(points, min_points=MIN_POINTS):
     p = as_points(points, name="points")
     if len(p) == 0:
         raise ValueError("points is empty: a PSE fit needs a surface point cloud")
-    order = np.lexsort(p.T)
-    sp = p[order]
+    # exact duplicates are adjacent after sorting by a 64-bit hash of the coordinates' bits (one integer sort
+    # instead of a 3-key lexsort, 7x faster); "+ 0.0" maps -0.0 to 0.0 so equal values have equal bits
+    q = p + 0.0
+    b = q.view(np.uint64)
+    h = (b[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (b[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) \
+        ^ (b[:, 2] * np.uint64(0x165667B19E3779F9))
+    order = np.argsort(h)
+    sp = q[order]
     keep = np.ones(len(sp), dtype=bool)
     keep[1:] = np.any(sp[1:] != sp[:-1], axis=1)
     uniq = sp[keep]
@@ -384,7 +517,9 @@ def prepare_points(points, min_points=MIN_POINTS):
         raise ValueError(f"points has {len(uniq)} distinct points (of {len(p)}); a 14-parameter PSE fit needs "
                          f"at least {min_points}")
     c = uniq - uniq.mean(axis=0)
-    sv = np.linalg.svd(c, compute_uv=False)
+    # singular values of the centred cloud from its 3 x 3 scatter (einsum: no BLAS/LAPACK thread pool on a
+    # tiny problem); sqrt(eigenvalue) resolves ratios down to ~1e-8, far below the 1e-6 thresholds
+    sv = np.sqrt(np.clip(np.linalg.eigvalsh(np.einsum("ni,nj->ij", c, c)), 0.0, None))[::-1]
     if sv[0] == 0.0:
         raise ValueError("points are all identical")
     if sv[1] < 1e-6 * sv[0]:
@@ -398,7 +533,7 @@ def _pca(p, weights=None):
     w = np.ones(len(p)) if weights is None else weights
     mean = (w[:, None] * p).sum(0) / w.sum()
     c = p - mean
-    cov = (w[:, None] * c).T @ c / w.sum()
+    cov = np.einsum("n,ni,nj->ij", w, c, c) / w.sum()
     evals, evecs = np.linalg.eigh(cov)
     if np.linalg.det(evecs) < 0:
         evecs[:, 2] *= -1
@@ -465,13 +600,79 @@ def _dual_candidates(x, r0, lower, upper, threshold=0.3):
     return res
 
 
+def _percentile(a, q):
+    """``np.percentile(a, q)`` (linear interpolation) from a partial sort (a fraction of the cost)."""
+    n = len(a)
+    k = (n - 1) * q / 100.0
+    lo = int(np.floor(k))
+    hi = min(lo + 1, n - 1)
+    part = np.partition(a, [lo, hi])
+    return float(part[lo] + (part[hi] - part[lo]) * (k - lo))
+
+
+def _radial(x, y, r0):
+    """Radial distances (n,) of the normalised points (compiled kernel)."""
+    d = np.empty(len(y))
+    _fit_cy.evaluate_into(np.ascontiguousarray(x, dtype=np.float64), y, np.ascontiguousarray(r0), 0, None, d, None)
+    return d
+
+
 def _score(x, y, r0, sw=None):
     """Mean squared radial distance (weighted) of the normalised points."""
-    d = _m.evaluate(x, y, r0, "radial", False)
+    d = _radial(x, y, r0)
     if sw is None:
         return float(np.mean(d * d))
     w = sw * sw
     return float(np.sum(w * d * d) / max(np.sum(w), 1e-300))
+
+
+def _covariance(x, y, r0, cost, sw, scale, cutoff=1e-10):
+    """Covariance (14, 14) of :data:`COVARIANCE_PARAMETERS` at the solution ``x`` of the normalised problem.
+
+    ``J`` is the Jacobian of the weighted residuals in the internal parameters (shape and centre in units of the
+    normalisation ``scale``, rotation vector ``w`` with pose ``r0 Exp(w)``); the user's rotation vector about the
+    fitted axes is ``phi = Jr(w) dw`` with the right Jacobian ``Jr(w) = Jl(w)^T``, so ``C = T C_int T^T`` with
+    ``T = diag(scale I6, I2, scale I3, Jl(w)^T)``. Returns ``(covariance, rank)``.
+    """
+    model = _m.Model(y, r0, cost, sw)
+    r, jf, ok = model.residuals_jacobian(np.ascontiguousarray(x, dtype=np.float64))
+    npar = _m.N_PARAMS
+    cov = np.full((npar, npar), np.nan)
+    if not ok:
+        np.fill_diagonal(cov, np.inf)
+        return cov, 0
+    n_eff = float(np.sum(sw * sw)) if sw is not None else float(model.n)
+    dof = n_eff - npar
+    if dof <= 0:
+        np.fill_diagonal(cov, np.inf)
+        return cov, 0
+    s2 = float(r @ r) / dof
+    a = _fit_cy.normal_matrix(jf.reshape(model.n, npar), np.empty((npar, npar)))
+    dg = np.sqrt(np.diagonal(a))
+    live = dg > 1e-8 * max(float(dg.max()), 1e-300)
+    dsafe = np.where(live, dg, 1.0)
+    a_s = a / np.outer(dsafe, dsafe)
+    ev, vec = np.linalg.eigh(a_s)
+    keep = ev > cutoff * max(float(ev[-1]), 1e-300)
+    inv = (vec[:, keep] / ev[keep]) @ vec[:, keep].T
+    c_int = s2 * inv / np.outer(dsafe, dsafe)
+    # parameters with a component in the null space (or with a zero column) are not determined by the data
+    null = vec[:, ~keep]
+    undetermined = ~live | (np.sum(null * null, axis=1) > 1e-6)
+    t = np.zeros((npar, npar))
+    t[:6, :6] = scale * np.eye(6)
+    t[6:8, 6:8] = np.eye(2)
+    t[8:11, 8:11] = scale * np.eye(3)
+    t[11:14, 11:14] = _m.left_jacobian(x[11:14]).T
+    c = t @ c_int @ t.T
+    c = 0.5 * (c + c.T)
+    # the rotation block mixes its three components: one undetermined component makes all three undetermined
+    if np.any(undetermined[11:14]):
+        undetermined[11:14] = True
+    c[undetermined, :] = np.nan
+    c[:, undetermined] = np.nan
+    c[undetermined, undetermined] = np.inf
+    return c, int(np.count_nonzero(keep))
 
 
 def _em_weights(d, sigma, w0, spread):
@@ -485,12 +686,14 @@ def _resolve_options(preset, options):
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
     opts = dict(PRESETS[preset])
-    opts.update(eps_bounds=(0.1, 1.9), loss=None, loss_scale=None, outlier_removal=None, seed=0,
+    opts.update(kernel="compiled", eps_bounds=(0.1, 1.9), loss=None, loss_scale=None, outlier_removal=None, seed=0,
                 reference=None, source=None, grain_id=None, quantile=None)
     unknown = set(options) - set(opts)
     if unknown:
         raise TypeError(f"fit_points got unknown option(s) {sorted(unknown)}; valid: {sorted(opts)}")
     opts.update({k: v for k, v in options.items()})
+    if opts["kernel"] not in _m.KERNELS:
+        raise ValueError(f"unknown kernel {opts['kernel']!r}; choose one of {_m.KERNELS}")
     if opts["cost"] not in COSTS:
         raise ValueError(f"unknown cost {opts['cost']!r}; choose one of {COSTS}")
     lo, hi = opts["eps_bounds"]
@@ -515,8 +718,9 @@ def fit_points(points, preset="balanced", robust=False, **options):
         against a uniform outlier component.
     **options
         Override preset entries: ``max_points``, ``cost`` ("radial", "solina", "inside_outside"), ``starts``
-        (1-3 axis assignments), ``duality`` (bool), ``max_iterations``, ``tolerance``, ``backend`` ("ceres" or
-        "scipy"), ``em_iterations``; and ``eps_bounds`` (default (0.1, 1.9)), ``loss`` ("huber", "cauchy",
+        (1-3 axis assignments), ``duality`` (bool), ``max_iterations``, ``tolerance``, ``backend`` ("lm", "ceres"
+        or "scipy"), ``em_iterations``; ``kernel`` ("compiled", or "numpy" for the slow NumPy reference model,
+        Ceres/scipy backends only); and ``eps_bounds`` (default (0.1, 1.9)), ``loss`` ("huber", "cauchy",
         "soft_l1"; applies to the plain mode), ``loss_scale`` (in units of the cloud's RMS radius),
         ``outlier_removal`` (bool; default = ``robust``), ``quantile`` of the initial extents, ``seed``,
         ``reference`` (a closed solid to score against: a ``ct.Grain``, a ``(shape, rotation, center)`` tuple,
@@ -560,7 +764,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
     lower[6:8], upper[6:8] = e_lo, e_hi
     backend, cost = opts["backend"], opts["cost"]
     quantile = opts["quantile"] if opts["quantile"] is not None else (0.98 if robust else 1.0)
-    kw = dict(max_iterations=opts["max_iterations"], tolerance=opts["tolerance"])
+    kw = dict(max_iterations=opts["max_iterations"], tolerance=opts["tolerance"], kernel=opts["kernel"])
     if robust:
         loss, loss_scale = "cauchy", (0.05 if opts["loss_scale"] is None else opts["loss_scale"])
     else:
@@ -575,7 +779,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
     def robust_score(res, r0, sw=None):
         if not robust:
             return _score(res.x, y, r0, sw)
-        d = _m.evaluate(res.x, y, r0, "radial", False)
+        d = _radial(res.x, y, r0)
         return float(np.mean(np.log1p((d / loss_scale) ** 2)))
 
     best_res, best_r0 = min(candidates, key=lambda c: robust_score(*c))
@@ -584,7 +788,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
     sw = None
     inlier_fraction = 1.0
     if robust:
-        d = _m.evaluate(best_res.x, y, best_r0, "radial", False)
+        d = _radial(best_res.x, y, best_r0)
         spread = 2.0 * float(np.max(np.linalg.norm(y, axis=1)))
         sigma = max(1.4826 * float(np.median(np.abs(d))), 1e-3)
         w0 = 0.7
@@ -595,7 +799,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
             sw = np.sqrt(w)
             x_prev = best_res.x
             best_res = _s.solve(backend, best_res.x, y, best_r0, cost, lower, upper, sw=sw, **kw)
-            d = _m.evaluate(best_res.x, y, best_r0, "radial", False)
+            d = _radial(best_res.x, y, best_r0)
             if np.max(np.abs(best_res.x - x_prev)) < 1e-5:
                 break
         inlier_fraction = float(np.mean(_em_weights(d, sigma, w0, spread) > 0.5))
@@ -618,24 +822,29 @@ def fit_points(points, preset="balanced", robust=False, **options):
     centroid, prot = _principal_pose(shape, rotation, center)
 
     # residual statistics over the validated input points (inliers only in robust mode)
-    d_all = np.abs(shape.radial_distance((p_all - center) @ rotation))
+    # (the compiled radial distance in the normalised frame, times the scale: shape.radial_distance of the
+    # local coordinates, in one C loop)
+    d_all = scale * np.abs(_radial(x, (p_all - mean) / scale, best_r0))
     if robust:
-        sig = max(np.sqrt(np.mean(_m.evaluate(x, y, best_r0, "radial", False) ** 2 * (sw ** 2))
-                          / max(np.mean(sw ** 2), 1e-12)) * scale, 1e-12)
+        w2 = np.ones(len(y)) if sw is None else sw ** 2  # sw is None with em_iterations=0
+        sig = max(np.sqrt(np.mean(_radial(x, y, best_r0) ** 2 * w2) / max(np.mean(w2), 1e-12)) * scale, 1e-12)
         inl = d_all <= 3.0 * sig
         d_stat = d_all[inl] if np.count_nonzero(inl) >= MIN_POINTS else d_all
     else:
         d_stat = d_all
     rms = float(np.sqrt(np.mean(d_stat ** 2)))
-    p95 = float(np.percentile(d_stat, 95))
+    p95 = _percentile(d_stat, 95.0)
 
+    cov, rank = _covariance(x, y, best_r0, cost, sw, scale)
     result = FitResult(shape=shape, center=center, rotation=rotation, quaternion=quat, centroid=centroid,
                        principal_rotation=prot, principal_quaternion=matrix_to_quaternion(prot),
                        cost=float(best_res.cost), rms=rms, p95=p95, converged=bool(best_res.converged),
                        termination=best_res.termination, iterations=int(best_res.iterations), time=0.0,
                        n_points=n_input, n_used=len(p), cost_name=cost, preset=preset, backend=best_res.backend,
                        robust=bool(robust), inlier_fraction=inlier_fraction, n_candidates=n_cand,
-                       source=opts["source"], grain_id=opts["grain_id"])
+                       source=opts["source"], grain_id=opts["grain_id"], covariance=cov,
+                       shape_std=np.sqrt(np.diagonal(cov)[:8]))
+    result.extra["covariance_rank"] = rank
     if opts["reference"] is not None:
         result.volume_error, result.iou = compare_to_reference(result, opts["reference"])
     if not result.converged:
