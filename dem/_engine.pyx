@@ -253,6 +253,44 @@ cdef void rot_drift(double* q, const double* Lw, const double* I, double dt) noe
     q[3] /= nrm
 
 
+cdef void sphere_drift(double* q, const double* Lw, double I, double dt) noexcept nogil:
+    """Free rotation of an isotropic body (sphere) over dt: the exact rotation about the fixed world angular
+    momentum by |L| dt / I (one sincos instead of the five of the principal-axis splitting, which is exact only to
+    O(dt^3) for an isotropic body), applied on the left (world frame), then renormalised."""
+    cdef double l2 = Lw[0] * Lw[0] + Lw[1] * Lw[1] + Lw[2] * Lw[2]
+    cdef double ln, th, c, sn, w0, x0, y0, z0, ax, ay, az, nrm
+    if l2 == 0.0:
+        return
+    ln = sqrt(l2)
+    th = 0.5 * ln * dt / I
+    if th < 0.05:
+        # cos and sin(th)/th by their Taylor series: the first omitted terms (th^10/10!, th^10/11!) are below
+        # 3e-20 at th = 0.05, far under an ulp of the unit terms; a grain spins this slowly in all practical steps
+        l2 = th * th
+        c = 1.0 - l2 * (0.5 - l2 * (1.0 / 24.0 - l2 * (1.0 / 720.0 - l2 * (1.0 / 40320.0))))
+        sn = (1.0 - l2 * (1.0 / 6.0 - l2 * (1.0 / 120.0 - l2 * (1.0 / 5040.0 - l2 * (1.0 / 362880.0))))) * (
+            0.5 * dt / I)
+    else:
+        c = cos(th)
+        sn = sin(th) / ln
+    ax = sn * Lw[0]
+    ay = sn * Lw[1]
+    az = sn * Lw[2]
+    w0 = q[0]
+    x0 = q[1]
+    y0 = q[2]
+    z0 = q[3]
+    q[0] = c * w0 - ax * x0 - ay * y0 - az * z0
+    q[1] = c * x0 + ax * w0 + ay * z0 - az * y0
+    q[2] = c * y0 - ax * z0 + ay * w0 + az * x0
+    q[3] = c * z0 + ax * y0 - ay * x0 + az * w0
+    nrm = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    q[0] /= nrm
+    q[1] /= nrm
+    q[2] /= nrm
+    q[3] /= nrm
+
+
 cdef inline void _omega(const double* q, const double* Lw, const double* I, double* w) noexcept nogil:
     cdef double Lb[3]
     quat_rotate_inv(q, Lw, Lb)
@@ -584,6 +622,108 @@ cdef inline double _set(double* dst, double v) noexcept nogil:
     return v
 
 
+cdef void sphere_pair_one(Sys* s, int k, int i, int j) noexcept nogil:
+    """Sphere-sphere candidate ``k`` = (i, j): the path of :func:`contact_one` for a pair of spheres without the
+    generic contact record (same stages, same arithmetic: the forces are those of the general path bit for bit)."""
+    cdef int a, pid
+    cdef double d[3]
+    cdef double c[3]
+    cdef double xi[3]
+    cdef double xj[3]
+    cdef double p[3]
+    cdef double ra[3]
+    cdef double rb[3]
+    cdef double va[3]
+    cdef double vrel[3]
+    cdef double f[3]
+    cdef double d2, rr, dist, dsum, gap, r_i, r_j, ovl, meff, rstar, fnm, eel, dis
+    cdef const double* wa
+    cdef const double* wb
+    s.act[k] = 0
+    dsum = s.mv[i] + s.mv[j]
+    if (s.reuse & REUSE_GAPS) and s.prefilter and dsum < s.gsk[k]:
+        s.stg[k] = ST_GAP
+        s.ft[3 * k] = 0.0
+        s.ft[3 * k + 1] = 0.0
+        s.ft[3 * k + 2] = 0.0
+        s.ov[k] = 0.0
+        return
+    for a in range(3):
+        xi[a] = s.x[3 * i + a]
+        xj[a] = s.x[3 * j + a]
+        d[a] = xj[a] - xi[a]
+    d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    rr = s.rad[i] + s.rad[j]
+    gap = -1.0
+    ovl = 0.0
+    if d2 >= rr * rr:
+        s.stg[k] = ST_SPHERE
+        gap = sqrt(d2) - rr
+    else:
+        # contact_sphere_sphere of dem._contact, inline (xg = x for spheres)
+        r_i = s.shape[8 * i]
+        r_j = s.shape[8 * j]
+        dist = sqrt(d2)
+        if not (dist > 0.0):
+            c[0] = 1.0
+            c[1] = 0.0
+            c[2] = 0.0
+        else:
+            c[0] = d[0] / dist
+            c[1] = d[1] / dist
+            c[2] = d[2] / dist
+        ovl = r_i + r_j - dist
+        s.nsc[k] = 0
+        if ovl > 0.0:
+            s.stg[k] = ST_NARROW_HIT
+        else:
+            s.stg[k] = ST_NARROW_SEP
+            gap = -ovl
+    if gap > 0.0 and (s.reuse & REUSE_GAPS):
+        s.gsk[k] = dsum + gap * (1.0 - 1e-9) - 1e-10 * rr
+    else:
+        s.gsk[k] = -1.0
+    if not (ovl > 0.0):
+        s.ft[3 * k] = 0.0
+        s.ft[3 * k + 1] = 0.0
+        s.ft[3 * k + 2] = 0.0
+        s.ov[k] = 0.0
+        return
+    pid = s.mat[i] * s.nmat + s.mat[j]
+    meff = s.m[i] * s.m[j] / (s.m[i] + s.m[j])
+    wa = &s.w[3 * i]
+    wb = &s.w[3 * j]
+    for a in range(3):
+        p[a] = 0.5 * ((xi[a] + r_i * c[a]) + (xj[a] - r_j * c[a]))
+        ra[a] = p[a] - xi[a]
+        rb[a] = p[a] - xj[a]
+    _cross(wa, ra, va)
+    _cross(wb, rb, vrel)
+    for a in range(3):
+        va[a] += s.v[3 * i + a]
+        vrel[a] += s.v[3 * j + a] - va[a]
+    rstar = 0.0
+    if s.model == 1:
+        rstar = r_i * r_j / (r_i + r_j)
+    if s.friction:
+        rotate_spring(&s.ft[3 * k], c, wa, wb, s.dt, s.twist)
+    contact_law(s.model, s.friction, s.dt, ovl, c, vrel, meff, rstar, s.p_kn[pid], s.p_kt[pid],
+                s.p_mu[pid], s.p_damp[pid], s.p_estar[pid], s.p_gstar[pid], &s.ft[3 * k], f, &fnm, &eel, &dis)
+    s.act[k] = 1
+    s.ov[k] = ovl
+    s.fnm[k] = fnm
+    s.eel[k] = eel
+    s.cdis[k] = dis
+    for a in range(3):
+        s.cf[3 * k + a] = f[a]
+        s.cp[3 * k + a] = p[a]
+        s.cn[3 * k + a] = c[a]
+    _cross(ra, f, &s.ta[3 * k])
+    for a in range(3):
+        s.ta[3 * k + a] = -s.ta[3 * k + a]
+    _cross(rb, f, &s.tb[3 * k])
+
+
 cdef void contact_one(Sys* s, int k) noexcept nogil:
     cdef int i = s.ci[k]
     cdef int j = s.cj[k]
@@ -605,6 +745,9 @@ cdef void contact_one(Sys* s, int k) noexcept nogil:
     cdef const double* wb
     cdef ContactResult res
     cdef WarmInfo warm
+    if kind == KIND_PAIR and s.sph[i] and s.sph[j]:
+        sphere_pair_one(s, k, i, j)
+        return
     wz[0] = 0.0
     wz[1] = 0.0
     wz[2] = 0.0
@@ -1161,8 +1304,16 @@ cdef int need_rebuild(Sys* s) noexcept nogil:
 # ----------------------------------------------------------------------------------------------- step pieces
 cdef void update_omega(Sys* s) noexcept nogil:
     cdef int i
+    cdef double ii
     for i in range(s.n):
-        _omega(&s.q[4 * i], &s.L[3 * i], &s.Imom[3 * i], &s.w[3 * i])
+        if s.sph[i]:
+            # isotropic inertia: w = L / I without the two quaternion rotations
+            ii = 1.0 / s.Imom[3 * i]
+            s.w[3 * i] = s.L[3 * i] * ii
+            s.w[3 * i + 1] = s.L[3 * i + 1] * ii
+            s.w[3 * i + 2] = s.L[3 * i + 2] * ii
+        else:
+            _omega(&s.q[4 * i], &s.L[3 * i], &s.Imom[3 * i], &s.w[3 * i])
 
 
 cdef void update_geometry(Sys* s) noexcept nogil:
@@ -1172,10 +1323,14 @@ cdef void update_geometry(Sys* s) noexcept nogil:
     cdef double o[3]
     cdef double* R
     cdef const double* sh
+    cdef double ii
     for i in range(s.n):
-        _omega(&s.q[4 * i], &s.L[3 * i], &s.Imom[3 * i], &s.w[3 * i])
         R = &s.rot[9 * i]
         if s.sph[i]:
+            ii = 1.0 / s.Imom[3 * i]
+            s.w[3 * i] = s.L[3 * i] * ii
+            s.w[3 * i + 1] = s.L[3 * i + 1] * ii
+            s.w[3 * i + 2] = s.L[3 * i + 2] * ii
             # spheres: the orientation is irrelevant to every geometric test (cube box, isotropic support), so the
             # frame stays the identity set at engine creation and the body (prepared there) only moves
             for a in range(3):
@@ -1188,6 +1343,7 @@ cdef void update_geometry(Sys* s) noexcept nogil:
             s.qs[4 * i + 3] = s.q[4 * i + 3]
             continue
         else:
+            _omega(&s.q[4 * i], &s.L[3 * i], &s.Imom[3 * i], &s.w[3 * i])
             quat_rotate(&s.q[4 * i], &s.offp[3 * i], o)
             for a in range(3):
                 s.xg[3 * i + a] = s.x[3 * i + a] + o[a]
@@ -1333,11 +1489,14 @@ cdef void drift(Sys* s) noexcept nogil:
     for i in range(s.n):
         for a in range(3):
             s.x[3 * i + a] += s.v[3 * i + a] * dt
-        q0[0] = s.q[4 * i]
-        q0[1] = s.q[4 * i + 1]
-        q0[2] = s.q[4 * i + 2]
-        q0[3] = s.q[4 * i + 3]
-        rot_drift(&s.q[4 * i], &s.L[3 * i], &s.Imom[3 * i], dt)
+        if s.sph[i]:
+            sphere_drift(&s.q[4 * i], &s.L[3 * i], s.Imom[3 * i], dt)
+        else:
+            q0[0] = s.q[4 * i]
+            q0[1] = s.q[4 * i + 1]
+            q0[2] = s.q[4 * i + 2]
+            q0[3] = s.q[4 * i + 3]
+            rot_drift(&s.q[4 * i], &s.L[3 * i], &s.Imom[3 * i], dt)
         if s.reuse:
             # motion bound of every point of the body: |v| dt for the mass centre, plus the chord 2 R sin(theta/2)
             # of the rotation (theta/2 from the vector part of conj(q0) q, R the bounding radius about the mass
@@ -1847,6 +2006,19 @@ def _rot_drift(q, L, I, double dt):
         LL[a] = L[a]
         II[a] = I[a]
     rot_drift(qq, LL, II, dt)
+    return np.array([qq[0], qq[1], qq[2], qq[3]])
+
+
+def _sphere_drift(q, L, double I, double dt):
+    """One free-rotation drift of a sphere (isotropic inertia ``I``; for tests): returns the new quaternion."""
+    cdef double qq[4]
+    cdef double LL[3]
+    cdef int a
+    for a in range(4):
+        qq[a] = q[a]
+    for a in range(3):
+        LL[a] = L[a]
+    sphere_drift(qq, LL, I, dt)
     return np.array([qq[0], qq[1], qq[2], qq[3]])
 
 
