@@ -25,7 +25,8 @@ the attractive dashpot force. Mapping of the damping (``Fd = -c vn``):
 
 Timing: ``dem`` times ``Simulation.run`` of each half (engine built before); LAMMPS from its own ``Loop time`` of two
 ``run`` commands (start-up and input excluded), also its Pair/Neigh/Comm/Modify breakdown; YADE ``O.run(n, True)``
-timed inside the YADE script. Each code gets the same skin (Verlet distance) of 0.3 x the median radius, dem's
+timed inside the YADE script. Each is reported in wall time and in the process's CPU time (``time.process_time``;
+LAMMPS: loop time x its reported "% CPU use"), the figure to compare on a shared machine. Each code gets the same skin (Verlet distance) of 0.3 x the median radius, dem's
 default. ``threads`` > 1 runs dem with that many threads and LAMMPS with ``-sf omp -pk omp N`` (the single-thread
 LAMMPS figure never uses the OMP styles; a ``lammps_omp1`` entry is the OMP styles on one thread).
 
@@ -128,10 +129,13 @@ def run_dem(scene, threads=1):
     for phase, ns in (("dilute", half), ("dense", steps - half)):
         sim.reset_timings()
         t0 = time.perf_counter()
+        c0 = time.process_time()
         sim.run(ns, progress=False)
+        cpu_s = time.process_time() - c0
         wall_s = time.perf_counter() - t0
         tm = sim.timings()
-        out[phase] = {"seconds": wall_s, "particle_steps_per_s": n * ns / wall_s,
+        out[phase] = {"seconds": wall_s, "particle_steps_per_s": n * ns / wall_s, "cpu_seconds": cpu_s,
+                      "particle_steps_per_cpu_s": n * ns / cpu_s,
                       "split_s": {"broad": tm["t_broad"], "contact": tm["t_contact"],
                                   "integration": tm["t_integrate"],
                                   "python_and_other": wall_s - tm["t_broad"] - tm["t_contact"] - tm["t_integrate"]},
@@ -215,6 +219,7 @@ run {scene['steps'] - half}
 
 def _parse_lammps(log):
     loops = [float(m.group(1)) for m in re.finditer(r"Loop time of ([0-9.eE+-]+) on", log)]
+    cpu_pct = [float(m.group(1)) for m in re.finditer(r"([0-9.]+)% CPU use with", log)]
     breakdowns = []
     for block in re.split(r"Loop time of", log)[1:]:
         bd = {}
@@ -229,7 +234,7 @@ def _parse_lammps(log):
         breakdowns.append(bd)
     # thermo rows: step atoms ke c_csum
     rows = re.findall(r"^\s*(\d+)\s+(\d+)\s+([0-9.eE+-]+)\s+([0-9.eE+-]+)\s*$", log, re.M)
-    return loops, breakdowns, rows
+    return loops, breakdowns, rows, cpu_pct
 
 
 def run_lammps(scene, threads=1, omp=False):
@@ -247,15 +252,21 @@ def run_lammps(scene, threads=1, omp=False):
         log = open(os.path.join(d, "log.lammps")).read() if os.path.exists(os.path.join(d, "log.lammps")) else ""
         if res.returncode != 0:
             raise RuntimeError(f"lmp failed ({res.returncode}): {res.stderr[-2000:]} {log[-2000:]}")
-    loops, bds, rows = _parse_lammps(log)
+    loops, bds, rows, cpu_pct = _parse_lammps(log)
+    if len(cpu_pct) != len(loops):
+        cpu_pct = [100.0] * len(loops)
     if len(loops) != 2 or not rows:
         raise RuntimeError("could not parse the LAMMPS log:\n" + log[-3000:])
     version = re.search(r"LAMMPS \(([^)]*)\)", log)
     n, steps = scene["n"], scene["steps"]
     half = steps // 2
     out = {}
-    for phase, ns, t, bd in (("dilute", half, loops[0], bds[0]), ("dense", steps - half, loops[1], bds[1])):
-        out[phase] = {"seconds": t, "particle_steps_per_s": n * ns / t, "split_s": bd,
+    for phase, ns, t, bd, pc in (("dilute", half, loops[0], bds[0], cpu_pct[0]),
+                                 ("dense", steps - half, loops[1], bds[1], cpu_pct[1])):
+        # LAMMPS reports the CPU use of its loop (percent of the loop time): CPU seconds = loop time x that
+        cpu = t * pc / 100.0
+        out[phase] = {"seconds": t, "particle_steps_per_s": n * ns / t, "cpu_seconds": cpu,
+                      "particle_steps_per_cpu_s": n * ns / cpu, "cpu_use_percent": pc, "split_s": bd,
                       "list_builds": bd.get("list_builds")}
     out["contacts_per_grain"] = float(rows[-1][3]) / n
     out["code"] = "LAMMPS %s, 1 rank%s" % (version.group(1) if version else "?",
@@ -290,12 +301,14 @@ O.engines = [ForceResetter(),
                              [Ip2_ViscElMat_ViscElMat_ViscElPhys()], [Law2_ScGeom_ViscElPhys_Basic()]),
              NewtonIntegrator(damping=0.0, gravity=(0, 0, -d["g"]))]
 O.step()  # build the collider once (not timed); the timed halves then run steps - 1 in total
-t0 = time.time(); O.run(d["half"] - 1, True); t1 = time.time(); O.run(d["steps"] - d["half"], True); t2 = time.time()
+c0 = time.process_time(); t0 = time.time(); O.run(d["half"] - 1, True)
+c1 = time.process_time(); t1 = time.time(); O.run(d["steps"] - d["half"], True)
+c2 = time.process_time(); t2 = time.time()
 npair = 0
 for i in O.interactions:
     if i.isReal and i.id1 not in wid and i.id2 not in wid and i.geom.penetrationDepth > 0:
         npair += 1
-json.dump({"dilute_s": t1 - t0, "dense_s": t2 - t1, "npair": npair, "version": version,
+json.dump({"dilute_s": t1 - t0, "dense_s": t2 - t1, "dilute_cpu": c1 - c0, "dense_cpu": c2 - c1, "npair": npair, "version": version,
            "threads": O.numThreads}, open("result.json", "w"))
 """
 
@@ -324,8 +337,10 @@ def run_yade(scene, threads=1):
         r = json.load(open(os.path.join(tmp, "result.json")))
     n, steps = scene["n"], scene["steps"]
     half = steps // 2
-    return {"dilute": {"seconds": r["dilute_s"], "particle_steps_per_s": n * (half - 1) / r["dilute_s"]},
-            "dense": {"seconds": r["dense_s"], "particle_steps_per_s": n * (steps - half) / r["dense_s"]},
+    return {"dilute": {"seconds": r["dilute_s"], "particle_steps_per_s": n * (half - 1) / r["dilute_s"],
+                       "cpu_seconds": r["dilute_cpu"], "particle_steps_per_cpu_s": n * (half - 1) / r["dilute_cpu"]},
+            "dense": {"seconds": r["dense_s"], "particle_steps_per_s": n * (steps - half) / r["dense_s"],
+                      "cpu_seconds": r["dense_cpu"], "particle_steps_per_cpu_s": n * (steps - half) / r["dense_cpu"]},
             "contacts_per_grain": 2.0 * r["npair"] / n, "code": "YADE %s, %d thread(s)" % (r["version"], r["threads"]),
             "command": " ".join(cmd)}
 
@@ -391,6 +406,9 @@ def run_sphere_peers(n=4000, steps=20000, threads=1, codes=("dem", "lammps", "ya
         out["ratios"] = {code: {ph: d[ph]["particle_steps_per_s"] / r[ph]["particle_steps_per_s"]
                                 for ph in ("dilute", "dense")}
                          for code, r in out["results"].items() if code != "dem"}
+        out["ratios_cpu"] = {code: {ph: d[ph]["particle_steps_per_cpu_s"] / r[ph]["particle_steps_per_cpu_s"]
+                                    for ph in ("dilute", "dense")}
+                             for code, r in out["results"].items() if code != "dem"}
     return out
 
 
@@ -405,14 +423,19 @@ def markdown(res):
              f"(impact and bed). Machine calibration {cal:.3f} s (scripts/_common.machine_calibration).", ""]
     rows = []
     for code, r in res["results"].items():
-        rows.append([r["code"], "%.3g" % r["dilute"]["particle_steps_per_s"],
+        rows.append([r["code"], "%.3g" % r["dilute"]["particle_steps_per_cpu_s"],
+                     "%.3g" % r["dense"]["particle_steps_per_cpu_s"], "%.3g" % r["dilute"]["particle_steps_per_s"],
                      "%.3g" % r["dense"]["particle_steps_per_s"], "%.2f" % r["contacts_per_grain"],
                      "%.1f" % (r["dilute"]["seconds"] + r["dense"]["seconds"])])
-    lines.append(md_table(["code", "particle-steps/s dilute", "particle-steps/s dense", "contacts / grain at end",
-                           "loop s"], rows))
+    lines.append(md_table(["code", "particle-steps per CPU s, dilute", "per CPU s, dense",
+                           "per wall s, dilute", "per wall s, dense", "contacts / grain at end", "loop wall s"],
+                          rows))
+    lines.append("CPU time (the process's own, robust to the other jobs on a shared machine) is the figure to "
+                 "compare at one thread; wall time is also given.\n")
     if res.get("ratios"):
-        lines.append(md_table(["dem / peer", "dilute", "dense"],
-                              [[c, "%.2fx" % v["dilute"], "%.2fx" % v["dense"]] for c, v in res["ratios"].items()]))
+        lines.append(md_table(["dem / peer", "dilute (CPU)", "dense (CPU)", "dilute (wall)", "dense (wall)"],
+                              [[c, "%.2fx" % res["ratios_cpu"][c]["dilute"], "%.2fx" % res["ratios_cpu"][c]["dense"],
+                                "%.2fx" % v["dilute"], "%.2fx" % v["dense"]] for c, v in res["ratios"].items()]))
     split = []
     for code, r in res["results"].items():
         for ph in ("dilute", "dense"):
