@@ -225,7 +225,14 @@ def markdown(res):
                  "slot of the candidate list (per-pair history and scratch):\n" % SLOT_BYTES)
     lines.append(md_table(["grains", "RSS / grain", "engine particle arrays / grain", "candidates / grain",
                            "candidate slots / grain", "engine total / grain", "contacts / grain"], mrows))
-    return "\n".join(lines)
+    lines.append("Notes. Single-thread figures and the exponent are best read on CPU time (the process's own; the "
+                 "machine was shared with other jobs, calibration %.2f s in this run against 1.7 s measured earlier in the session at lower load); the 2-thread "
+                 "wall times and speed-ups are only meaningful on an idle machine. The tiled packings come from one "
+                 "settled 500-grain packing whose tiles met at removed walls: after %d relaxation steps the grains at "
+                 "the seams still move (max speed column) while the bulk is nearly at rest (median); the seam "
+                 "fraction grows slowly with N (1, 31 and 370 tile edges for 2, 20 and 200 tiles)."
+                 % (cal, res["relax"]))
+    return "\n".join(lines) + "\n"
 
 
 def main(argv=None):
@@ -236,7 +243,12 @@ def main(argv=None):
     ap.add_argument("--work", type=float, default=2e6)
     ap.add_argument("--relax", type=int, default=600)
     ap.add_argument("--out", default=os.path.join(BENCH, "scaling"))
+    ap.add_argument("--markdown-only", action="store_true", help="rewrite the .md from an existing .json")
     a = ap.parse_args(argv)
+    if a.markdown_only:
+        with open(a.out + ".json") as fh:
+            atomic_write_text(a.out + ".md", markdown(json.load(fh)))
+        return 0
     bad = [n for n in a.sizes if n not in LAYOUTS]
     if bad:
         ap.error(f"sizes must be among {sorted(LAYOUTS)}")
