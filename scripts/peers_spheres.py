@@ -86,8 +86,8 @@ def make_scene(n=4000, steps=20000, seed=12):
     nxy = int(math.ceil(math.sqrt(n / nz)))
     rmax = R_MEAN * (1 + R_SPREAD)
     s = 1.2 * 2.0 * rmax
-    # the lowest layer falls onto the floor at mid-run
-    z0 = rmax + 0.5 * G * (0.5 * steps * DT) ** 2
+    # the lowest layer falls onto the floor at mid-run (and starts clear of it whatever the jitter of 5% of s)
+    z0 = rmax + max(0.5 * G * (0.5 * steps * DT) ** 2, 0.06 * s)
     idx = np.array([(ix, iy, iz) for iz in range(nz) for iy in range(nxy) for ix in range(nxy)][:n], dtype=float)
     x = np.empty((n, 3))
     x[:, 0] = (idx[:, 0] + 0.5) * s
