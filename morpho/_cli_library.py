@@ -8,8 +8,8 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 
-EXPORT_FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "sudodem", "stl", "ply", "obj", "vtp",
-                  "csv", "json")
+EXPORT_FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "lammps", "sudodem", "stl", "ply", "obj",
+                  "vtp", "csv", "json")
 
 
 def register(subparsers):
@@ -52,15 +52,19 @@ def register(subparsers):
     p.add_argument("library", help="library file (.json/.parquet) or fit results (.json)")
     p.add_argument("--format", required=True, choices=EXPORT_FORMATS)
     p.add_argument("-o", "--output", required=True, help="output file or folder")
-    p.add_argument("--n-spheres", type=int, default=10, help="spheres per clump (yade, liggghts-multisphere)")
+    p.add_argument("--n-spheres", type=int, default=10, help="spheres per clump (yade, liggghts-multisphere, lammps)")
     p.add_argument("--clump", choices=("inscribed", "protruding", "greedy"), default="inscribed",
-                   help="clump mode (yade, liggghts-multisphere): inscribed (default, spheres inside the grain), "
+                   help="clump mode (yade, liggghts-multisphere, lammps): inscribed (default, spheres inside the grain), "
                    "protruding (higher IoU, unbounded protrusion; see benchmarks/clump.md) or greedy")
     p.add_argument("--workers", type=int, default=0,
                    help="worker processes for the clumps (0 = one per CPU core; results do not depend on it)")
     p.add_argument("--no-progress", action="store_true", help="do not show the clump progress bar")
     p.add_argument("--steps", type=int, default=300, help="time steps of the generated DEM run")
     p.add_argument("--young", type=float, default=1e7, help="Young's modulus (Pa) of the generated DEM run")
+    p.add_argument("--lammps-shape", choices=("multisphere", "superellipsoid"), default="multisphere",
+                   help="lammps: rigid multisphere bodies (default) or symmetric superellipsoids (needs a LAMMPS "
+                   "with pair style granular/superellipsoid, 30Mar2026 or later; refused otherwise)")
+    p.add_argument("--restitution", type=float, default=0.5, help="restitution coefficient (lammps)")
     p.add_argument("--resolution", type=int, default=24, help="mesh resolution (stl/ply/obj/vtp)")
     p.add_argument("--seed", type=int, default=0, help="seed of clumps and of grid poses for unposed libraries")
     p.set_defaults(func=_export)
@@ -192,11 +196,13 @@ def _export(args):
 
     lib = _load_library(args.library)
     opts = {}
-    if args.format in ("yade", "liggghts-multisphere"):
+    if args.format in ("yade", "liggghts-multisphere", "lammps"):
         if args.workers < 0:
             raise ValueError("--workers must be >= 0 (0 = one per CPU core)")
         opts = {"n_spheres": args.n_spheres, "steps": args.steps, "young": args.young, "seed": args.seed,
                 "clump": args.clump, "workers": args.workers, "progress": not args.no_progress}
+        if args.format == "lammps":
+            opts.update(shape=args.lammps_shape, restitution=args.restitution)
     elif args.format in ("liggghts-superquadric",):
         opts = {"steps": args.steps, "young": args.young, "seed": args.seed}
     elif args.format == "sudodem":
@@ -209,6 +215,8 @@ def _export(args):
     if "clump" in info:
         print(f"clumps: {info['n_spheres_total']} spheres, settings {info['clump']}, max protrusion "
               f"{100 * info['max_protrusion_rel']:.2f} % of the equivalent diameter")
+    if "run_script" in info:
+        print(f"run it: {info['run_script']} [NPROCS]   (mpirun -np NPROCS lmp -in in.lammps; dt {info['dt']:.4g} s)")
     if info.get("n_clamped"):
         print(f"note: eps > 1 clamped to 1 for {info['n_clamped']} grains (LIGGGHTS superquadric limit)")
     logger.debug("export info: %s", json.dumps({k: v for k, v in info.items() if k != "files"}))

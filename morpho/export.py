@@ -20,13 +20,28 @@ LIGGGHTS multisphere   one ``fix particletemplate/multisphere`` per grain; the s
                        ``insert/pack ... orientation template`` keeps the library orientation. Each grain is
                        inserted alone in a small box region around its mass centre (position within
                        ``insert_tolerance`` x its bounding radius). LIGGGHTS re-centres the spheres on their
-                       Monte-Carlo centroid, which differs slightly from the exact mass centre.
+                       Monte-Carlo centroid, which differs slightly from the exact mass centre. LIGGGHTS refuses
+                       regions below ``volume_limit`` (default 1e-10 m^3) and templates below 1e-12 m^3, i.e.
+                       every sub-millimetre grain: both limits are written explicitly, 1e-3 x the smallest
+                       insertion box and 1e-3 x the smallest sphere, so the export works at any grain size.
 LIGGGHTS superquadric  (needs a LIGGGHTS build with SUPERQUADRIC_ACTIVE_FLAG; not the Debian one) symmetric
                        superquadric ``(|x/a|^n2 + |y/b|^n2)^(n1/n2) + |z/c|^n1 = 1``: a, b, c = the *mean*
                        half-lengths ``(r+ + r-)/2``, n2 = 2/eps1 (xy), n1 = 2/eps2 (z); LIGGGHTS requires
                        n >= 2, so eps > 1 is clamped to 1 (count and list reported in the file header and
                        the returned info). Placed at our mass centre with ``quat_direct w x y z`` of the shape
                        frame; the centroid offset and the +/- asymmetry are lost (use multisphere for those).
+LAMMPS (folder)        rigid multisphere bodies: one molecule template per grain (``grain_XXXX.mol``: sphere
+                       centres in *world-oriented axes about our exact mass centre*, diameters, per-sphere
+                       masses summing to our exact mass, header ``mass``/``com``/``inertia`` = our exact values),
+                       placed with ``create_atoms ... mol`` (LAMMPS puts the template's mean sphere centre at the
+                       insertion point, so the point is written as mass centre + that mean) and integrated by
+                       ``fix rigid/small molecule infile bodies.rigid``: the infile sets each body's mass, mass
+                       centre and *full* world-axis inertia tensor from our exact PSE values (LAMMPS would
+                       otherwise sum the overlapping spheres). Gravity acts on the body mass through the
+                       fix's ``gravity`` keyword. ``pair_style granular`` and ``fix wall/gran granular``
+                       (floor + 4 side walls); see :func:`export_lammps` for the material conversion. Runs
+                       with ``./run.sh [NPROCS]`` (``mpirun -np NPROCS lmp -in in.lammps``, library path of
+                       the ``mpich`` wheel set). LAMMPS with MPI is the way past one machine.
 SudoDEM (script)       ``NewPolySuperellipsoid([eps1, eps2], [rx+, rx-, ry+, ry-, rz+, rz-], mat, False, False)``
                        with ``state.pos`` = mass centre and ``state.ori`` = shape-frame quaternion (SudoDEM's
                        body axes are the shape axes; it uses a diagonal inertia, i.e. no products of inertia).
@@ -66,10 +81,10 @@ from .transforms import quaternion_to_matrix
 logger = logging.getLogger(__name__)
 
 __all__ = ["FORMATS", "CLUMP_MODES", "clump_settings", "export_library", "export_yade", "export_liggghts_multisphere",
-           "export_liggghts_superquadric", "export_sudodem", "export_meshes", "export_vtp", "export_csv",
+           "export_liggghts_superquadric", "export_lammps", "lammps_command", "lammps_styles", "export_sudodem", "export_meshes", "export_vtp", "export_csv",
            "export_json", "write_vtp"]
 
-FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "sudodem", "stl", "ply", "obj", "vtp", "csv",
+FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "lammps", "sudodem", "stl", "ply", "obj", "vtp", "csv",
            "json")
 
 
@@ -408,6 +423,10 @@ def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=
     lines += ["pair_style gran model hertz tangential history", "pair_coeff * *", "",
               f"timestep {_f(dt)}", "", f"fix gravi all gravity {_f(gravity)} vector 0.0 0.0 -1.0",
               f"fix floor all wall/gran model hertz tangential history primitive type 1 zplane {_f(fz)}", ""]
+    # LIGGGHTS' absolute volume limits (template 1e-12 m^3, region 1e-10 m^3) reject sub-millimetre grains: set
+    # both from the grains' own sizes
+    template_limit = 1e-3 * 4.0 / 3.0 * np.pi * rmin ** 3
+    region_limit = 1e-3 * float(np.min(2.0 * float(insert_tolerance) * rb)) ** 3
     for i, (centers, radii, Iw) in enumerate(clumps):
         rel = centers - lib.positions[i]
         name = f"clump_{i + 1:04d}.txt"
@@ -418,7 +437,8 @@ def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=
         total += len(radii)
         I = Iw
         lines.append(
-            f"fix pts{i + 1} all particletemplate/multisphere {seeds[3 * i]} atom_type 1 density constant "
+            f"fix pts{i + 1} all particletemplate/multisphere {seeds[3 * i]} atom_type 1 "
+            f"volume_limit {template_limit:.6e} density constant "
             f"{_f(lib.density)} nspheres {len(radii)} ntry {int(ntry)} spheres file {name} scale 1.0 "
             f"type {i + 1} mass {_f(mp['mass'][i])} use_volume inertia_tensor {_f(I[0, 0])} {_f(I[0, 1])} "
             f"{_f(I[0, 2])} {_f(I[1, 1])} {_f(I[1, 2])} {_f(I[2, 2])}")
@@ -428,7 +448,7 @@ def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=
         p = lib.positions[i]
         h = float(insert_tolerance) * rb[i]
         lines.append(f"region ins{i + 1} block {_f(p[0] - h)} {_f(p[0] + h)} {_f(p[1] - h)} {_f(p[1] + h)} "
-                     f"{_f(p[2] - h)} {_f(p[2] + h)} units box")
+                     f"{_f(p[2] - h)} {_f(p[2] + h)} units box volume_limit {region_limit:.6e}")
         lines.append(f"fix ins{i + 1} all insert/pack seed {seeds[3 * i + 2]} distributiontemplate pdd{i + 1} "
                      f"insert_every once overlapcheck yes orientation template all_in no "
                      f"particles_in_region 1 region ins{i + 1} ntry_mc 1000")
@@ -512,6 +532,392 @@ def export_liggghts_superquadric(library, output, steps=300, young=1e7, poisson=
         logger.warning("liggghts-superquadric: eps > 1 clamped to 1 for %d of %d grains", len(clamped), len(lib))
     return {"files": [path], "input": path, "n_grains": len(lib), "clamped": clamped.tolist(),
             "n_clamped": int(len(clamped)), "max_asymmetry": float(asym.max())}
+
+
+# ------------------------------------------------------------------------------------------------ LAMMPS
+# Locates the PyPI ``lammps`` binary, the ``mpich`` wheel's mpirun and the directory holding its libmpi.so.12 (the
+# wheel's lmp links it but nothing puts it on the library path). The same source runs in this process
+# (lammps_command) and in the exported run.sh, so both find the programs the same way. Prints shell assignments.
+_LAMMPS_LOCATE = r'''
+import importlib.metadata as _m, importlib.util as _u, os as _os, shlex as _q, shutil as _s
+def _files(dist):
+    try:
+        return list(_m.files(dist) or [])
+    except _m.PackageNotFoundError:
+        return []
+_lmp = _mpirun = _libdir = ""
+try:
+    _spec = _u.find_spec("lammps")
+except (ImportError, ValueError):
+    _spec = None
+if _spec is not None and _spec.origin:
+    _cand = _os.path.join(_os.path.dirname(_spec.origin), "lmp")
+    if _os.access(_cand, _os.X_OK):
+        _lmp = _cand
+for _p in _files("mpich"):
+    _full = str(_p.locate())
+    if _os.path.basename(_full) == "libmpi.so.12" and not _libdir:
+        _libdir = _os.path.dirname(_os.path.realpath(_full))
+    if _os.path.basename(_full) == "mpirun" and not _mpirun and _os.access(_full, _os.X_OK):
+        _mpirun = _os.path.realpath(_full)
+_lmp = _lmp or (_s.which("lmp") or "")
+_mpirun = _mpirun or (_s.which("mpirun") or "")
+print("LMP_FOUND=%s MPIRUN_FOUND=%s MPI_LIBDIR=%s" % (_q.quote(_lmp), _q.quote(_mpirun), _q.quote(_libdir)))
+'''
+
+_RUN_SH = '''#!/usr/bin/env bash
+# LAMMPS run generated by morpho:  ./run.sh [NPROCS] [extra lmp arguments]   (default 1 MPI rank)
+# = mpirun -np NPROCS lmp -in in.lammps, from this folder. With more ranks LAMMPS decomposes the box
+# (domain decomposition), which is how a run goes past one machine (start it under your cluster's launcher).
+# The PyPI lmp (wheel "lammps") links libmpi.so.12 of the "mpich" wheel: its directory is put on
+# LD_LIBRARY_PATH here. Override the programs with LMP=... and MPIRUN=..., the Python that finds them with
+# MORPHO_PYTHON=...
+set -euo pipefail
+cd "$(dirname "$0")"
+NP="${{1:-1}}"
+PY="${{MORPHO_PYTHON:-{python}}}"
+LMP_FOUND=""; MPIRUN_FOUND=""; MPI_LIBDIR=""
+if command -v "$PY" >/dev/null 2>&1; then
+    eval "$("$PY" - <<'LOCATE_EOF'
+{locate}
+LOCATE_EOF
+)" || true
+fi
+LMP="${{LMP:-${{LMP_FOUND:-lmp}}}}"
+MPIRUN="${{MPIRUN:-${{MPIRUN_FOUND:-mpirun}}}}"
+if [ -n "$MPI_LIBDIR" ]; then
+    export LD_LIBRARY_PATH="$MPI_LIBDIR${{LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}}"
+fi
+export OMP_NUM_THREADS="${{OMP_NUM_THREADS:-1}}"
+shift || true
+if [ "$NP" = 1 ]; then
+    exec "$LMP" -in {input} "$@"
+fi
+exec "$MPIRUN" -np "$NP" "$LMP" -in {input} "$@"
+'''
+
+
+def _lammps_paths():
+    import contextlib
+    import io
+    import shlex
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        exec(compile(_LAMMPS_LOCATE, "<lammps-locate>", "exec"), {})
+    return dict(kv.split("=", 1) for kv in shlex.split(buf.getvalue()))
+
+
+def lammps_command(n_procs=1, input_file="in.lammps", lmp=None, mpirun=None):
+    """Command line and environment that run LAMMPS on ``n_procs`` MPI ranks (as the exported ``run.sh`` does).
+
+    Parameters
+    ----------
+    n_procs : int
+        MPI ranks (1: ``lmp`` alone, no launcher).
+    input_file : str
+    lmp, mpirun : str, optional
+        Programs; by default the PyPI ``lammps`` wheel's ``lmp`` and the ``mpich`` wheel's ``mpirun`` (else the
+        ones on ``PATH``).
+
+    Returns
+    -------
+    argv : list of str
+    env : dict
+        ``os.environ`` with the ``mpich`` wheel's library directory (``libmpi.so.12``) prepended to
+        ``LD_LIBRARY_PATH`` and ``OMP_NUM_THREADS=1`` unless set.
+
+    Raises
+    ------
+    ValueError
+        For ``n_procs < 1``.
+    FileNotFoundError
+        When ``lmp`` (or, for ``n_procs > 1``, ``mpirun``) cannot be found.
+    """
+    if isinstance(n_procs, bool) or not isinstance(n_procs, (int, np.integer)) or n_procs < 1:
+        raise ValueError(f"n_procs must be a positive integer, got {n_procs!r}")
+    found = _lammps_paths()
+    lmp = lmp or found["LMP_FOUND"]
+    mpirun = mpirun or found["MPIRUN_FOUND"]
+    if not lmp:
+        raise FileNotFoundError("LAMMPS 'lmp' not found: pip install lammps mpich (the 'peers' extra), "
+                                "or put lmp on PATH")
+    if n_procs > 1 and not mpirun:
+        raise FileNotFoundError("'mpirun' not found: pip install mpich (the 'peers' extra), or put mpirun on PATH")
+    env = dict(os.environ)
+    if found["MPI_LIBDIR"]:
+        old = env.get("LD_LIBRARY_PATH", "")
+        env["LD_LIBRARY_PATH"] = found["MPI_LIBDIR"] + (":" + old if old else "")
+    env.setdefault("OMP_NUM_THREADS", "1")
+    argv = [lmp, "-in", input_file] if n_procs == 1 else [mpirun, "-np", str(int(n_procs)), lmp, "-in", input_file]
+    return argv, env
+
+
+_LAMMPS_STYLES = {}
+
+
+def lammps_styles(lmp=None):
+    """Version and style names of the installed LAMMPS (parsed from ``lmp -h``; cached per binary).
+
+    Returns
+    -------
+    dict
+        ``version`` (e.g. ``"22 Jul 2025 - Update 4"``), ``styles`` (set of every style name listed: pair, fix,
+        compute, atom styles ...) and ``lmp`` (the binary).
+
+    Raises
+    ------
+    FileNotFoundError
+        When no ``lmp`` is found.
+    RuntimeError
+        When ``lmp -h`` fails.
+    """
+    import re
+    import subprocess
+
+    argv, env = lammps_command(1, lmp=lmp)
+    key = argv[0]
+    if key not in _LAMMPS_STYLES:
+        res = subprocess.run([key, "-h"], capture_output=True, text=True, env=env, timeout=60)
+        if res.returncode != 0:
+            raise RuntimeError(f"'{key} -h' failed ({res.returncode}): {res.stderr[-500:]}")
+        m = re.search(r"Simulator - (.+)", res.stdout)
+        _LAMMPS_STYLES[key] = {"version": m.group(1).strip() if m else "unknown", "lmp": key,
+                               "styles": set(res.stdout.split())}
+    return _LAMMPS_STYLES[key]
+
+
+def _lammps_granular(young, poisson, restitution, friction):
+    """The ``pair_coeff`` / ``fix wall/gran granular`` model string of the material (see export_lammps)."""
+    return (f"hertz/material {_f(young)} {_f(restitution)} {_f(poisson)} damping coeff_restitution "
+            f"tangential mindlin NULL 1.0 {_f(friction)}")
+
+
+def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=0.3, restitution=0.5, friction=0.5,
+                  dt=None, dt_factor=0.2, gravity=9.81, side_walls=True, dump_every=None, thermo_every=None,
+                  shape="multisphere", seed=0, clump="inscribed", workers=1, progress=False):
+    """Write a LAMMPS input folder: rigid multisphere grains with our exact mass properties, walls, a run script.
+
+    Conversions (LAMMPS 22Jul2025, ``units si``):
+
+    * **bodies**: each grain's clump (:func:`morpho.clump.sphere_clump`, mode ``clump``) is a molecule template
+      ``grain_XXXX.mol`` (sphere centres in world-oriented axes about our exact mass centre; header ``mass``,
+      ``com``, ``inertia`` = our exact values, so ``fix pour``/``deposit ... mol`` would use them too) created with
+      ``create_atoms 0 single ... mol`` (LAMMPS places a template's *mean sphere centre* at the given point, so the
+      point written is mass centre + that mean). ``fix rigid/small molecule infile bodies.rigid`` then replaces
+      what LAMMPS would compute from the overlapping spheres with our exact mass, mass centre and full inertia
+      tensor (world axes, products of inertia included); LAMMPS diagonalises it itself. Spheres of one body do
+      not interact (``neigh_modify exclude molecule/intra all``). Gravity acts on the body mass at the mass
+      centre (``fix rigid/small ... gravity``; a per-sphere ``fix gravity`` would use the sphere masses).
+      Per-sphere masses are our mass shared in proportion to the sphere volumes.
+    * **contacts** (``pair_style granular``; the same model for the walls, ``fix wall/gran granular``):
+      ``hertz/material E e nu`` = Hertz normal force ``(4/3) E* sqrt(R*) d^1.5`` with
+      ``1/E* = 2 (1 - nu^2) / E`` for two grains of Young's modulus ``young`` and Poisson ratio ``poisson``;
+      ``damping coeff_restitution`` turns the restitution coefficient ``restitution`` into the normal damping
+      coefficient that gives exactly that restitution for a Hertz contact; ``tangential mindlin NULL 1.0 mu`` =
+      Mindlin tangential stiffness ``8 G* a`` from E and nu (``NULL``), tangential damping 1.0 x the normal
+      damping, Coulomb friction ``mu = friction``. Walls have the grains' E, nu, e and mu.
+    * **time step**: ``dt_factor`` x the Rayleigh time ``pi r sqrt(rho / G) / (0.1631 nu + 0.8766)`` of the
+      smallest sphere (``G = E / (2 (1 + nu))``) unless ``dt`` is given (the LIGGGHTS export's rule). Every length
+      (box, walls, neighbour skin, ghost cutoff) is derived from the grains' own extent, so the export works at
+      any grain size; keep ``rho g d / E`` small (stiffness proportional to size keeps the settling overlap and
+      the number of steps to settle size-independent).
+    * **box**: a floor wall below the lowest grain and, with ``side_walls``, walls at the four sides of the grains'
+      extent plus one largest bounding radius; boundary ``f f fm`` (the top follows the grains). The ghost cutoff
+      (``comm_modify cutoff``) is the largest body diameter plus two sphere radii plus the skin, so every rank
+      sees all spheres of the bodies it owns (needed by ``rigid/small`` under MPI).
+
+    Parameters
+    ----------
+    library : GrainLibrary
+    output : str
+        Folder (created): ``in.lammps``, ``bodies.rigid``, ``grain_XXXX.mol``, ``run.sh``; a run writes
+        ``log.lammps``, ``thermo_ke.txt`` (translational and rotational kinetic energy of the bodies, J) and
+        ``bodies.dump`` (per body: id, mol, mass, mass centre, principal moments; at step 0 and every
+        ``dump_every`` steps).
+    n_spheres : int
+        Spheres per clump (at most).
+    steps : int
+    young, poisson, restitution, friction : float
+        Material (see above).
+    dt : float, optional
+    dt_factor : float
+        Fraction of the Rayleigh time used when ``dt`` is None.
+    gravity : float
+        m/s^2, along -z.
+    side_walls : bool
+    dump_every, thermo_every : int, optional
+        Default ``steps`` and ``max(1, steps // 20)``.
+    shape : {"multisphere", "superellipsoid"}
+        ``"superellipsoid"`` (symmetric superellipsoids, ``pair_style granular/superellipsoid``) needs LAMMPS
+        30Mar2026 or later; it is refused with a ValueError naming the installed version when the installed LAMMPS
+        lacks the style (the PyPI 22Jul2025 build does), and refused as unvalidated otherwise.
+    seed, clump, workers, progress
+        As in :func:`export_yade`.
+
+    Returns
+    -------
+    dict
+        ``files``, ``input``, ``run_script``, ``bodies``, ``n_grains``, ``n_spheres_total``, ``dt``, ``clump``,
+        ``max_protrusion_rel``, ``masses`` (exact, in molecule-ID order) and ``principal_moments`` (exact, sorted
+        ascending, molecule-ID order).
+
+    Raises
+    ------
+    ValueError
+        For a bad ``shape``, bad material constants or step count, or ``shape="superellipsoid"``.
+    """
+    import sys
+
+    if shape not in ("multisphere", "superellipsoid"):
+        raise ValueError(f"shape must be 'multisphere' or 'superellipsoid', got {shape!r}")
+    if shape == "superellipsoid":
+        try:
+            info = lammps_styles()
+        except (FileNotFoundError, RuntimeError) as exc:
+            raise ValueError("shape='superellipsoid' needs LAMMPS with pair style granular/superellipsoid; "
+                             f"LAMMPS could not be queried: {exc}") from exc
+        if "granular/superellipsoid" not in info["styles"]:
+            raise ValueError(f"shape='superellipsoid' is not offered: the installed LAMMPS ({info['version']}, "
+                             f"{info['lmp']}) has no pair style granular/superellipsoid (LAMMPS 30Mar2026 or "
+                             "later); use shape='multisphere' (rigid sphere clumps)")
+        raise ValueError(f"shape='superellipsoid': LAMMPS {info['version']} has granular/superellipsoid, but this "
+                         "exporter is validated against LAMMPS 22Jul2025 only and writes rigid multisphere "
+                         "bodies; use shape='multisphere'")
+    for name, v in (("young", young), ("restitution", restitution), ("dt_factor", dt_factor), ("gravity", gravity)):
+        if not np.isfinite(v) or v < 0 or (v == 0 and name != "gravity"):
+            raise ValueError(f"{name} must be positive, got {v!r}")
+    if not (0 <= poisson < 0.5) or friction < 0 or restitution > 1:
+        raise ValueError("need 0 <= poisson < 0.5, friction >= 0 and 0 < restitution <= 1; got "
+                         f"poisson {poisson}, friction {friction}, restitution {restitution}")
+    if dt is not None and not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be positive, got {dt!r}")
+    if isinstance(steps, bool) or int(steps) != steps or int(steps) < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    lib = _posed(library, seed)
+    folder = os.fspath(output)
+    if os.path.splitext(folder)[1]:
+        raise ValueError(f"the LAMMPS export writes a folder of files; give a folder, not {folder!r}")
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, "in.lammps")
+    mp = lib.mass_properties()
+    clumps, kw = _world_clumps(lib, n_spheres, seed, clump, workers, progress)
+    prot = _max_protrusion(lib, clumps, kw)
+    rb = lib.bounding_radii()
+    rmin = min(float(r.min()) for _, r, _ in clumps)
+    rmax_sphere = max(float(r.max()) for _, r, _ in clumps)
+    G = young / (2 * (1 + poisson))
+    t_rayleigh = np.pi * rmin * np.sqrt(lib.density / G) / (0.1631 * poisson + 0.8766)
+    auto_dt = dt is None
+    dt = float(dt_factor) * t_rayleigh if auto_dt else float(dt)
+    fz = _floor_z(lib)
+    pad = float(rb.max())
+    wlo = np.array([(lib.positions[:, 0] - rb).min() - pad, (lib.positions[:, 1] - rb).min() - pad, fz])
+    whi = np.array([(lib.positions[:, 0] + rb).max() + pad, (lib.positions[:, 1] + rb).max() + pad,
+                    (lib.positions[:, 2] + rb).max() + pad])
+    margin = 0.25 * pad
+    lo, hi = wlo - margin, whi + margin
+    skin = 0.2 * rmin
+    comm_cut = 2.0 * float(rb.max()) + 2.0 * rmax_sphere + skin
+    n = len(lib)
+    steps = int(steps)
+    every = int(dump_every or steps)
+    thermo = int(thermo_every or max(1, steps // 20))
+    model = _lammps_granular(young, poisson, restitution, friction)
+    files = []
+    total = 0
+    body_lines = []
+    create = []
+    for i, (centers, radii, Iw) in enumerate(clumps):
+        rel = centers - lib.positions[i]
+        m = float(mp["mass"][i])
+        w = radii ** 3 / np.sum(radii ** 3)
+        name = f"grain_{i + 1:04d}.mol"
+        mol = [f"# grain {lib.grain_ids[i]}: {len(radii)} spheres in world-oriented axes about the exact mass centre "
+               "(m, kg, kg m^2)", "",
+               f"{len(radii)} atoms", f"{_f(m)} mass", "0.0 0.0 0.0 com",
+               f"{_f(Iw[0, 0])} {_f(Iw[1, 1])} {_f(Iw[2, 2])} {_f(Iw[0, 1])} {_f(Iw[0, 2])} {_f(Iw[1, 2])} inertia",
+               "", "Coords", ""]
+        mol += [f"{k + 1} {_f(x)} {_f(y)} {_f(z)}" for k, (x, y, z) in enumerate(rel)]
+        mol += ["", "Types", ""] + [f"{k + 1} 1" for k in range(len(radii))]
+        mol += ["", "Diameters", ""] + [f"{k + 1} {_f(2 * r)}" for k, r in enumerate(radii)]
+        mol += ["", "Masses", ""] + [f"{k + 1} {_f(m * wk)}" for k, wk in enumerate(w)]
+        atomic_write_text(os.path.join(folder, name), "\n".join(mol) + "\n")
+        files.append(os.path.join(folder, name))
+        total += len(radii)
+        x0 = lib.positions[i] + rel.mean(axis=0)
+        create += [f"molecule        g{i + 1} {name}",
+                   f"create_atoms    0 single {_f(x0[0])} {_f(x0[1])} {_f(x0[2])} mol g{i + 1} {1000003 + i} "
+                   "rotate 0.0 0.0 0.0 1.0 units box"]
+        p = lib.positions[i]
+        body_lines.append(f"{i + 1} {_f(m)} {_f(p[0])} {_f(p[1])} {_f(p[2])} {_f(Iw[0, 0])} {_f(Iw[1, 1])} "
+                          f"{_f(Iw[2, 2])} {_f(Iw[0, 1])} {_f(Iw[0, 2])} {_f(Iw[1, 2])} 0 0 0 0 0 0 0 0 0")
+    bodies = os.path.join(folder, "bodies.rigid")
+    atomic_write_text(bodies, "# morpho: exact PSE mass, mass centre, world-axis inertia (ixx iyy izz ixy ixz iyz), "
+                              "zero velocity, angular momentum and image flags, by molecule ID\n"
+                      + f"{n}\n" + "\n".join(body_lines) + "\n")
+    files.append(bodies)
+    walls = [f"fix             floor all wall/gran granular {model} zplane {_f(wlo[2])} NULL"]
+    if side_walls:
+        walls += [f"fix             wallx all wall/gran granular {model} xplane {_f(wlo[0])} {_f(whi[0])}",
+                  f"fix             wally all wall/gran granular {model} yplane {_f(wlo[1])} {_f(whi[1])}"]
+    dt_note = (f"{dt_factor:g} x the Rayleigh time of the smallest sphere (r {rmin:.4g} m)" if auto_dt else "given")
+    lines = [f"# LAMMPS input generated by morpho: {n} poly-superellipsoid grains as rigid multisphere bodies.",
+             "# Run from this folder:  ./run.sh [NPROCS]   (= mpirun -np NPROCS lmp -in in.lammps)",
+             "# Bodies: molecule templates grain_XXXX.mol (world-oriented axes about the exact mass centre);",
+             "# bodies.rigid sets the exact PSE mass, mass centre and full inertia tensor (fix rigid/small infile).",
+             f"# Clumps: at most {n_spheres} spheres per grain, morpho.clump.sphere_clump mode \"{clump}\":",
+             f"# {_clump_label(kw)}; max protrusion {100 * prot:.2f} % of the equivalent diameter.",
+             f"# Material: E {young:g} Pa, nu {poisson:g}, restitution {restitution:g}, friction {friction:g}.",
+             f"# dt {dt:.6g} s: {dt_note}.", "",
+             "units           si",
+             "atom_style      hybrid sphere bond",
+             "atom_modify     map array",
+             "boundary        f f fm",
+             "newton          off",
+             f"comm_modify     vel yes cutoff {_f(comm_cut)}",
+             f"region          domain block {_f(lo[0])} {_f(hi[0])} {_f(lo[1])} {_f(hi[1])} {_f(lo[2])} {_f(hi[2])} "
+             "units box",
+             "create_box      1 domain bond/types 1 extra/bond/per/atom 0",
+             "mass            * 1.0",
+             ""] + create + [
+             "",
+             f"neighbor        {_f(skin)} bin",
+             "neigh_modify    delay 0 every 1 check yes exclude molecule/intra all",
+             "pair_style      granular",
+             f"pair_coeff      * * {model}",
+             "",
+             "group           nogravity empty",
+             f"fix             gravi nogravity gravity {_f(gravity)} vector 0.0 0.0 -1.0",
+             "fix             bodies all rigid/small molecule infile bodies.rigid gravity gravi"] + walls + [
+             "",
+             f"timestep        {_f(dt)}",
+             "compute         ket all ke/rigid bodies",
+             "compute         ker all erotate/rigid bodies",
+             "compute         rl all rigid/local bodies id mol mass x y z inertiax inertiay inertiaz",
+             "variable        stp equal step",
+             "variable        ket equal c_ket",
+             "variable        ker equal c_ker",
+             f"fix             kelog all print {thermo} \"${{stp}} ${{ket}} ${{ker}}\" file thermo_ke.txt screen no "
+             "title \"# step ke_translational ke_rotational (J)\"",
+             "thermo_style    custom step atoms c_ket c_ker",
+             "thermo_modify   norm no lost error",
+             f"thermo          {thermo}",
+             f"dump            bodies all local {every} bodies.dump c_rl[*]",
+             "dump_modify     bodies format float %.16g",
+             f"run             {steps}",
+             ""]
+    atomic_write_text(path, "\n".join(lines))
+    files.insert(0, path)
+    run = os.path.join(folder, "run.sh")
+    atomic_write_text(run, _RUN_SH.format(python=sys.executable, locate=_LAMMPS_LOCATE.strip("\n"), input="in.lammps"))
+    os.chmod(run, 0o755)
+    files.append(run)
+    logger.info("lammps: %d grains, %d spheres (%s), dt %.3g s", n, total, _clump_label(kw), dt)
+    return {"files": files, "input": path, "run_script": run, "bodies": bodies, "n_grains": n,
+            "n_spheres_total": total, "dt": dt, "clump": kw, "max_protrusion_rel": prot,
+            "masses": [float(x) for x in mp["mass"]],
+            "principal_moments": [sorted(map(float, x)) for x in mp["principal_moments"]]}
 
 
 # ------------------------------------------------------------------------------------------------ SudoDEM
@@ -707,6 +1113,8 @@ def export_library(library, fmt, output, **options):
         return export_liggghts_multisphere(library, output, **options)
     if fmt == "liggghts-superquadric":
         return export_liggghts_superquadric(library, output, **options)
+    if fmt == "lammps":
+        return export_lammps(library, output, **options)
     if fmt == "sudodem":
         return export_sudodem(library, output, **options)
     if fmt in ("stl", "ply", "obj"):
