@@ -127,6 +127,8 @@ def clump_settings(clump, n_spheres):
 
 
 def _clump_label(kw):
+    if kw["method"] == "given":
+        return "clumps given by the caller"
     if kw["method"] == "greedy":
         return "greedy maximum coverage, inscribed spheres"
     if kw["allow_protrusion"]:
@@ -134,12 +136,26 @@ def _clump_label(kw):
     return "optimised centres, inscribed spheres"
 
 
-def _world_clumps(library, n_spheres, seed, clump="inscribed", workers=1, progress=False):
-    """Clumps in world coordinates, per-grain world inertia tensors, and the sphere_clump settings used."""
+def _world_clumps(library, n_spheres, seed, clump="inscribed", workers=1, progress=False, clumps=None):
+    """Clumps in world coordinates, per-grain world inertia tensors, and the sphere_clump settings used.
+
+    ``clumps`` (one :class:`morpho.clump.SphereClump` per grain, shape frame) skips the clump computation, e.g. to
+    export the same clumps to several codes or sizes; the settings are then ``{"method": "given"}``.
+    """
     kw = clump_settings(clump, n_spheres)
     mp = library.mass_properties()
     R = quaternion_to_matrix(library.quaternions)
-    clumps = clump_shapes(library.shapes, n_spheres=n_spheres, seed=seed, workers=workers, progress=progress, **kw)
+    if clumps is not None:
+        clumps = list(clumps)
+        if len(clumps) != len(library):
+            raise ValueError(f"clumps: need one clump per grain ({len(library)}), got {len(clumps)}")
+        for c in clumps:
+            if not (hasattr(c, "centers") and hasattr(c, "radii")):
+                raise TypeError(f"clumps must be morpho.clump.SphereClump objects, got {type(c).__name__}")
+        kw = {"method": "given"}
+    else:
+        clumps = clump_shapes(library.shapes, n_spheres=n_spheres, seed=seed, workers=workers, progress=progress,
+                              **kw)
     out = []
     for i, c in enumerate(clumps):
         centers = (c.centers - mp["centroid"][i]) @ R[i].T + library.positions[i]
@@ -150,7 +166,7 @@ def _world_clumps(library, n_spheres, seed, clump="inscribed", workers=1, progre
 
 def _max_protrusion(library, clumps, kw):
     """Largest sphere protrusion over the equivalent diameter (0 for inscribed clumps, by construction)."""
-    if not kw.get("allow_protrusion", False):
+    if kw["method"] != "given" and not kw.get("allow_protrusion", False):
         return 0.0
     from .clump import SphereClump, clump_protrusion
 
@@ -253,7 +269,7 @@ print("morpho-yade: %d clumps after %d steps" % (len(alive), O.iter))
 
 def export_yade(library, output, n_spheres=10, steps=300, young=1e7, poisson=0.3, friction=0.5, damping=0.3,
                 gravity=(0.0, 0.0, -9.81), dt_safety=0.5, result="yade_result.json", seed=0, clump="inscribed", workers=1,
-                progress=False):
+                progress=False, clumps=None):
     """Write a self-contained YADE script (clumps of spheres, exact mass/inertia, a floor, gravity).
 
     Parameters
@@ -275,6 +291,9 @@ def export_yade(library, output, n_spheres=10, steps=300, young=1e7, poisson=0.3
         Worker processes for the clumps (0 = one per CPU core); the output does not depend on it.
     progress : bool
         Show a tqdm progress bar while the clumps are computed.
+    clumps : sequence of SphereClump, optional
+        Precomputed clumps, one per grain in its shape frame (e.g. :func:`morpho.clump.clump_shapes`), used instead
+        of computing them (``n_spheres``, ``clump``, ``workers`` are then ignored; settings ``{"method": "given"}``).
 
     Returns
     -------
@@ -289,7 +308,7 @@ def export_yade(library, output, n_spheres=10, steps=300, young=1e7, poisson=0.3
     mp = lib.mass_properties()
     grains = []
     total = 0
-    clumps, kw = _world_clumps(lib, n_spheres, seed, clump, workers, progress)
+    clumps, kw = _world_clumps(lib, n_spheres, seed, clump, workers, progress, clumps)
     prot = _max_protrusion(lib, clumps, kw)
     for i, (centers, radii, Iw) in enumerate(clumps):
         total += len(radii)
@@ -361,7 +380,7 @@ def _liggghts_common(lines, lo, hi, young, poisson, restitution, friction, skin)
 
 def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=1e7, poisson=0.3, restitution=0.5,
                                 friction=0.5, dt=None, gravity=9.81, insert_tolerance=0.1, ntry=200000,
-                                dump_every=None, seed=0, clump="inscribed", workers=1, progress=False):
+                                dump_every=None, seed=0, clump="inscribed", workers=1, progress=False, clumps=None):
     """Write a LIGGGHTS 3.8 input with one multisphere template per grain, a floor and gravity.
 
     Parameters
@@ -385,6 +404,8 @@ def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=
         Worker processes for the clumps (0 = one per CPU core); the output does not depend on it.
     progress : bool
         Show a tqdm progress bar while the clumps are computed.
+    clumps : sequence of SphereClump, optional
+        Precomputed clumps (see :func:`export_yade`).
 
     Returns
     -------
@@ -396,7 +417,7 @@ def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=
     path = _resolve(output, "in.liggghts")
     folder = os.path.dirname(os.path.abspath(path))
     mp = lib.mass_properties()
-    clumps, kw = _world_clumps(lib, n_spheres, seed, clump, workers, progress)
+    clumps, kw = _world_clumps(lib, n_spheres, seed, clump, workers, progress, clumps)
     prot = _max_protrusion(lib, clumps, kw)
     rb = lib.bounding_radii()
     rmin = min(float(r.min()) for _, r, _ in clumps)
@@ -694,8 +715,8 @@ def _lammps_granular(young, poisson, restitution, friction):
 
 
 def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=0.3, restitution=0.5, friction=0.5,
-                  dt=None, dt_factor=0.2, gravity=9.81, side_walls=True, dump_every=None, thermo_every=None,
-                  shape="multisphere", seed=0, clump="inscribed", workers=1, progress=False):
+                  dt=None, dt_factor=0.2, gravity=9.81, side_walls=True, damping_time=None, dump_every=None,
+                  thermo_every=None, shape="multisphere", seed=0, clump="inscribed", workers=1, progress=False, clumps=None):
     """Write a LAMMPS input folder: rigid multisphere grains with our exact mass properties, walls, a run script.
 
     Conversions (LAMMPS 22Jul2025, ``units si``):
@@ -746,13 +767,18 @@ def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=
     gravity : float
         m/s^2, along -z.
     side_walls : bool
+    damping_time : float, optional
+        Background viscous drag on every body (``fix rigid/small ... langevin 0 0 damping_time seed``: force
+        ``-m v / damping_time`` and the matching torque, no thermal noise), a global damping like YADE's
+        ``NewtonIntegrator(damping=...)``; None (default) = no drag, contacts dissipate only by restitution and
+        friction (rigid clumps can then roll on a flat floor for a long time).
     dump_every, thermo_every : int, optional
         Default ``steps`` and ``max(1, steps // 20)``.
     shape : {"multisphere", "superellipsoid"}
         ``"superellipsoid"`` (symmetric superellipsoids, ``pair_style granular/superellipsoid``) needs LAMMPS
         30Mar2026 or later; it is refused with a ValueError naming the installed version when the installed LAMMPS
         lacks the style (the PyPI 22Jul2025 build does), and refused as unvalidated otherwise.
-    seed, clump, workers, progress
+    seed, clump, workers, progress, clumps
         As in :func:`export_yade`.
 
     Returns
@@ -790,18 +816,20 @@ def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=
     if not (0 <= poisson < 0.5) or friction < 0 or restitution > 1:
         raise ValueError("need 0 <= poisson < 0.5, friction >= 0 and 0 < restitution <= 1; got "
                          f"poisson {poisson}, friction {friction}, restitution {restitution}")
+    if damping_time is not None and not (np.isfinite(damping_time) and damping_time > 0):
+        raise ValueError(f"damping_time must be positive or None, got {damping_time!r}")
     if dt is not None and not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be positive, got {dt!r}")
     if isinstance(steps, bool) or int(steps) != steps or int(steps) < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     lib = _posed(library, seed)
     folder = os.fspath(output)
-    if os.path.splitext(folder)[1]:
-        raise ValueError(f"the LAMMPS export writes a folder of files; give a folder, not {folder!r}")
+    if os.path.isfile(folder):
+        raise ValueError(f"the LAMMPS export writes a folder of files; {folder!r} is a file")
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, "in.lammps")
     mp = lib.mass_properties()
-    clumps, kw = _world_clumps(lib, n_spheres, seed, clump, workers, progress)
+    clumps, kw = _world_clumps(lib, n_spheres, seed, clump, workers, progress, clumps)
     prot = _max_protrusion(lib, clumps, kw)
     rb = lib.bounding_radii()
     rmin = min(float(r.min()) for _, r, _ in clumps)
@@ -889,7 +917,9 @@ def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=
              "",
              "group           nogravity empty",
              f"fix             gravi nogravity gravity {_f(gravity)} vector 0.0 0.0 -1.0",
-             "fix             bodies all rigid/small molecule infile bodies.rigid gravity gravi"] + walls + [
+             "fix             bodies all rigid/small molecule infile bodies.rigid gravity gravi"
+             + (f" langevin 0.0 0.0 {_f(damping_time)} {7919 + int(seed)}" if damping_time is not None else "")
+             ] + walls + [
              "",
              f"timestep        {_f(dt)}",
              "compute         ket all ke/rigid bodies",
