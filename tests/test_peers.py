@@ -215,9 +215,10 @@ def test_exports_run_at_every_size(tmp_path, sized, code, d):
         assert np.all(np.isfinite(atoms)) and np.all(atoms[:, 4] - atoms[:, 8] > floor - 0.2 * rb.min())
         assert "ERROR" not in res.stdout
     else:
-        _lammps_or_skip(2)
+        # one rank here (the MPI run is test_lammps_export_runs_on_two_mpi_ranks): on a loaded 2-core machine
+        # busy-polling MPI ranks can slow a short run down 50x
         folder = tmp_path / "m"
         info = export_library(lib, "lammps", folder, clumps=clumps, steps=4000, young=young, restitution=0.3,
                               damping_time=0.05 * np.sqrt(d / REF_SIZE))
-        _run_lammps(folder, 2)
+        _run_lammps(folder, 1)
         _check_lammps_bed(folder, info, lib, d)
