@@ -51,7 +51,7 @@ CSV / JSON             neutral tables: params, mass centre, shape quaternion, ge
                        quaternion (world), mass and principal moments.
 =====================  ====================================================================================
 
-Sphere clumps (YADE, LIGGGHTS multisphere) come from :func:`morpho.clump.sphere_clump`, chosen by ``clump``:
+Sphere clumps (YADE, LIGGGHTS multisphere, LAMMPS) come from :func:`morpho.clump.sphere_clump`, chosen by ``clump``:
 ``"inscribed"`` (default) = optimised clumps whose spheres stay inside the PSE; ``"protruding"`` = optimised clumps
 with free radii (``allow_protrusion=True``); ``"greedy"`` = the greedy inscribed set. The default follows the
 benchmark in ``benchmarks/clump.md``: free radii give a higher IoU and a union volume error near zero from about
@@ -65,8 +65,23 @@ optionally in ``workers`` processes and with a tqdm bar (``progress=True``; the 
 depend on the worker count.
 
 A library without poses is given grid poses (:meth:`GrainLibrary.with_grid_poses`, seeded) before a DEM export.
-All files are written atomically. The YADE script runs as ``yade -n -x script.py`` and the LIGGGHTS input as
-``liggghts -in in.liggghts`` from the output folder, with no edits.
+All files are written atomically. The YADE script runs as ``yade -n -x script.py``, the LIGGGHTS input as
+``liggghts -in in.liggghts`` and the LAMMPS folder as ``./run.sh [NPROCS]`` from the output folder, with no edits.
+Precomputed clumps (``clumps=``) let one clump computation serve several exports (codes, sizes).
+
+Grain size. No exporter assumes a grain size: boxes, walls, insertion regions, LIGGGHTS' volume limits, neighbour
+skins and ghost cutoffs are derived from the grains' extent, and the default time steps from the smallest sphere
+(Rayleigh time, or YADE's ``PWaveTimeStep``). The peer tests run 0.1 mm, 1 mm, 1 cm and 1 m libraries in YADE,
+LIGGGHTS and LAMMPS with the stiffness scaled with the size (``E = 1 MPa x d / 1 cm``): ``rho g d / E`` and hence
+the relative settling overlap are then size-independent, and since the time step (~ ``d sqrt(rho / E)``) and the
+time to fall one grain size both scale as ``sqrt(d)``, the same number of steps settles every size. At a fixed E
+the time step scales as ``d`` instead and small grains need ``1 / sqrt(d)`` times more steps.
+
+LAMMPS with MPI is the way past one machine: ``dem`` is shared-memory only, while the LAMMPS export runs unchanged on
+any number of MPI ranks (domain decomposition; ``mpirun -np N lmp -in in.lammps``, e.g. under a cluster scheduler).
+The symmetric-superellipsoid LAMMPS export (``pair_style granular/superellipsoid``, LAMMPS 30Mar2026 or later) is
+not offered: the PyPI LAMMPS (22Jul2025) lacks the style, and :func:`export_lammps` refuses ``shape="superellipsoid"``
+with a message naming the installed version.
 """
 import json
 import logging
@@ -81,11 +96,12 @@ from .transforms import quaternion_to_matrix
 logger = logging.getLogger(__name__)
 
 __all__ = ["FORMATS", "CLUMP_MODES", "clump_settings", "export_library", "export_yade", "export_liggghts_multisphere",
-           "export_liggghts_superquadric", "export_lammps", "lammps_command", "lammps_styles", "export_sudodem", "export_meshes", "export_vtp", "export_csv",
+           "export_liggghts_superquadric", "export_lammps", "lammps_command", "lammps_styles", "export_sudodem",
+           "export_meshes", "export_vtp", "export_csv",
            "export_json", "write_vtp"]
 
-FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "lammps", "sudodem", "stl", "ply", "obj", "vtp", "csv",
-           "json")
+FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "lammps", "sudodem", "stl", "ply", "obj", "vtp",
+           "csv", "json")
 
 
 def _posed(library, seed=0):
@@ -180,6 +196,16 @@ def _max_protrusion(library, clumps, kw):
     return worst
 
 
+def _velocities(v, n):
+    """(n, 3) initial velocities from one (3,) vector or an (n, 3) array."""
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape == (3,):
+        a = np.tile(a, (n, 1))
+    if a.shape != (n, 3) or not np.all(np.isfinite(a)):
+        raise ValueError(f"initial_velocity must be (3,) or ({n}, 3) finite values, got shape {np.shape(v)}")
+    return a
+
+
 def _floor_z(library):
     return float(np.min(library.positions[:, 2] - library.bounding_radii()))
 
@@ -232,6 +258,7 @@ for g in GRAINS:
     diag = Vector3(Il[0, 0], Il[1, 1], Il[2, 2])
     b.state.mass = g["mass"]
     b.state.inertia = diag
+    b.state.vel = Vector3(*g["velocity"])
     offdiag.append(max(abs(Il[0, 1]), abs(Il[0, 2]), abs(Il[1, 2])) / max(diag))
     offsets.append((b.state.pos - Vector3(*g["mass_centre"])).norm())
     clump_ids.append(cid)
@@ -244,8 +271,28 @@ O.engines = [
                     [Law2_ScGeom_FrictPhys_CundallStrack()]),
     NewtonIntegrator(gravity=tuple(SETTINGS["gravity"]), damping=SETTINGS["damping"]),
 ]
-O.dt = SETTINGS["dt_safety"] * PWaveTimeStep()
+O.dt = SETTINGS["dt"] if SETTINGS["dt"] else SETTINGS["dt_safety"] * PWaveTimeStep()
+import time
+_t0 = time.time()
 O.run(SETTINGS["steps"], True)
+run_wall_s = time.time() - _t0
+# contacts at the end: sphere-sphere interactions between different clumps, and distinct grain pairs touching
+_clump_of = {{}}
+for cid in clump_ids:
+    for m in O.bodies[cid].shape.members.keys():
+        _clump_of[m] = cid
+sphere_contacts = 0
+grain_pairs = set()
+wall_contacts = 0
+for it in O.interactions:
+    if not it.isReal:
+        continue
+    a, b = _clump_of.get(it.id1), _clump_of.get(it.id2)
+    if a is None or b is None:
+        wall_contacts += 1
+    elif a != b:
+        sphere_contacts += 1
+        grain_pairs.add((min(a, b), max(a, b)))
 
 alive = [i for i in clump_ids if O.bodies[i] is not None]
 members_min_z = min(O.bodies[m].state.pos[2] - O.bodies[m].shape.radius
@@ -258,7 +305,8 @@ result = {{
     "masses": [O.bodies[i].state.mass for i in alive],
     "initial_positions": [g["mass_centre"] for g in GRAINS],
     "max_reference_offset": max(offsets), "max_dropped_offdiagonal_ratio": max(offdiag),
-    "members_min_z": members_min_z, "floor_z": fz,
+    "members_min_z": members_min_z, "floor_z": fz, "run_wall_s": run_wall_s,
+    "sphere_contacts": sphere_contacts, "grain_contacts": len(grain_pairs), "wall_contacts": wall_contacts,
 }}
 with open(os.path.join(_here, SETTINGS["result"] + ".tmp"), "w") as fh:
     json.dump(result, fh)
@@ -269,7 +317,7 @@ print("morpho-yade: %d clumps after %d steps" % (len(alive), O.iter))
 
 def export_yade(library, output, n_spheres=10, steps=300, young=1e7, poisson=0.3, friction=0.5, damping=0.3,
                 gravity=(0.0, 0.0, -9.81), dt_safety=0.5, result="yade_result.json", seed=0, clump="inscribed", workers=1,
-                progress=False, clumps=None):
+                progress=False, clumps=None, dt=None, initial_velocity=(0.0, 0.0, 0.0)):
     """Write a self-contained YADE script (clumps of spheres, exact mass/inertia, a floor, gravity).
 
     Parameters
@@ -280,7 +328,11 @@ def export_yade(library, output, n_spheres=10, steps=300, young=1e7, poisson=0.3
     n_spheres : int
         Spheres per clump (at most).
     steps : int
-        Time steps the script runs (``O.run(steps, True)``); ``dt = dt_safety * PWaveTimeStep()``.
+        Time steps the script runs (``O.run(steps, True)``); ``dt = dt_safety * PWaveTimeStep()`` unless ``dt``
+        (s) is given. The result JSON also holds the wall time of ``O.run`` (``run_wall_s``) and the contacts at the
+        end (``sphere_contacts`` and ``grain_contacts`` between different clumps, ``wall_contacts``).
+    initial_velocity : (3,) or (n, 3) float
+        Velocity (m/s) of every clump, or of each, at the start.
     young, poisson, friction, damping : float
         FrictMat and NewtonIntegrator parameters.
     result : str
@@ -310,11 +362,12 @@ def export_yade(library, output, n_spheres=10, steps=300, young=1e7, poisson=0.3
     total = 0
     clumps, kw = _world_clumps(lib, n_spheres, seed, clump, workers, progress, clumps)
     prot = _max_protrusion(lib, clumps, kw)
+    v0 = _velocities(initial_velocity, len(lib))
     for i, (centers, radii, Iw) in enumerate(clumps):
         total += len(radii)
         grains.append({"grain_id": lib.grain_ids[i], "centers": centers.tolist(), "radii": radii.tolist(),
                        "mass": float(mp["mass"][i]), "inertia_world": Iw.ravel().tolist(),
-                       "mass_centre": lib.positions[i].tolist()})
+                       "mass_centre": lib.positions[i].tolist(), "velocity": v0[i].tolist()})
     rb = lib.bounding_radii()
     lo = (lib.positions[:, :2] - rb[:, None]).min(axis=0)
     hi = (lib.positions[:, :2] + rb[:, None]).max(axis=0)
@@ -322,6 +375,8 @@ def export_yade(library, output, n_spheres=10, steps=300, young=1e7, poisson=0.3
     settings = {"young": float(young), "poisson": float(poisson), "friction": float(friction),
                 "damping": float(damping), "density": lib.density, "gravity": [float(g) for g in gravity],
                 "steps": int(steps), "dt_safety": float(dt_safety), "result": str(result),
+                "dt": None if dt is None else float(dt),
+
                 "floor_z": _floor_z(lib), "floor_thickness": float(rb.max()),
                 "floor_xy": [float(lo[0] - pad), float(lo[1] - pad), float(hi[0] + pad), float(hi[1] + pad)]}
     text = _YADE_TEMPLATE.format(version=__version__, n=len(lib), script=os.path.basename(path),
@@ -716,7 +771,8 @@ def _lammps_granular(young, poisson, restitution, friction):
 
 def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=0.3, restitution=0.5, friction=0.5,
                   dt=None, dt_factor=0.2, gravity=9.81, side_walls=True, damping_time=None, dump_every=None,
-                  thermo_every=None, shape="multisphere", seed=0, clump="inscribed", workers=1, progress=False, clumps=None):
+                  thermo_every=None, pre_run=(), initial_velocity=(0.0, 0.0, 0.0), shape="multisphere", seed=0,
+                  clump="inscribed", workers=1, progress=False, clumps=None):
     """Write a LAMMPS input folder: rigid multisphere grains with our exact mass properties, walls, a run script.
 
     Conversions (LAMMPS 22Jul2025, ``units si``):
@@ -774,6 +830,10 @@ def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=
         friction (rigid clumps can then roll on a flat floor for a long time).
     dump_every, thermo_every : int, optional
         Default ``steps`` and ``max(1, steps // 20)``.
+    pre_run : sequence of str
+        Extra LAMMPS commands written just before ``run`` (e.g. more computes and dumps).
+    initial_velocity : (3,) or (n, 3) float
+        Mass-centre velocity (m/s) of every body, or of each, at the start (written to ``bodies.rigid``).
     shape : {"multisphere", "superellipsoid"}
         ``"superellipsoid"`` (symmetric superellipsoids, ``pair_style granular/superellipsoid``) needs LAMMPS
         30Mar2026 or later; it is refused with a ValueError naming the installed version when the installed LAMMPS
@@ -823,6 +883,7 @@ def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=
     if isinstance(steps, bool) or int(steps) != steps or int(steps) < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     lib = _posed(library, seed)
+    v0 = _velocities(initial_velocity, len(lib))
     folder = os.fspath(output)
     if os.path.isfile(folder):
         raise ValueError(f"the LAMMPS export writes a folder of files; {folder!r} is a file")
@@ -845,7 +906,7 @@ def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=
                     (lib.positions[:, 2] + rb).max() + pad])
     margin = 0.25 * pad
     lo, hi = wlo - margin, whi + margin
-    skin = 0.2 * rmin
+    skin = 0.5 * rmin  # as YADE's default verletDist (half the smallest sphere radius)
     comm_cut = 2.0 * float(rb.max()) + 2.0 * rmax_sphere + skin
     n = len(lib)
     steps = int(steps)
@@ -879,10 +940,11 @@ def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=
                    "rotate 0.0 0.0 0.0 1.0 units box"]
         p = lib.positions[i]
         body_lines.append(f"{i + 1} {_f(m)} {_f(p[0])} {_f(p[1])} {_f(p[2])} {_f(Iw[0, 0])} {_f(Iw[1, 1])} "
-                          f"{_f(Iw[2, 2])} {_f(Iw[0, 1])} {_f(Iw[0, 2])} {_f(Iw[1, 2])} 0 0 0 0 0 0 0 0 0")
+                          f"{_f(Iw[2, 2])} {_f(Iw[0, 1])} {_f(Iw[0, 2])} {_f(Iw[1, 2])} "
+                          f"{_f(v0[i, 0])} {_f(v0[i, 1])} {_f(v0[i, 2])} 0 0 0 0 0 0")
     bodies = os.path.join(folder, "bodies.rigid")
     atomic_write_text(bodies, "# morpho: exact PSE mass, mass centre, world-axis inertia (ixx iyy izz ixy ixz iyz), "
-                              "zero velocity, angular momentum and image flags, by molecule ID\n"
+                              "mass-centre velocity, zero angular momentum and image flags, by molecule ID\n"
                       + f"{n}\n" + "\n".join(body_lines) + "\n")
     files.append(bodies)
     walls = [f"fix             floor all wall/gran granular {model} zplane {_f(wlo[2])} NULL"]
@@ -934,7 +996,7 @@ def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=
              "thermo_modify   norm no lost error",
              f"thermo          {thermo}",
              f"dump            bodies all local {every} bodies.dump c_rl[*]",
-             "dump_modify     bodies format float %.16g",
+             "dump_modify     bodies format float %.16g"] + [str(c) for c in pre_run] + [
              f"run             {steps}",
              ""]
     atomic_write_text(path, "\n".join(lines))
