@@ -1051,10 +1051,20 @@ O.run(SETTINGS["steps"], True)
 '''
 
 
-def export_sudodem(library, output, steps=1000, kn=1e5, ks=7e4, friction=0.3, damping=0.3, dt=5e-5, seed=0):
-    """Write a SudoDEM script creating its PolySuperellipsoid bodies (mass centre, shape-frame orientation)."""
+def export_sudodem(library, output, steps=1000, kn=1e5, ks=7e4, friction=0.3, damping=0.3, dt=None, seed=0):
+    """Write a SudoDEM script creating its PolySuperellipsoid bodies (mass centre, shape-frame orientation).
+
+    ``kn``, ``ks`` (N/m), ``friction`` and ``damping`` are the paper's section 6.1 values. ``dt`` defaults to
+    ``0.07 sqrt(m_min / kn)`` (``m_min`` = the lightest grain; 0.07 of the linear spring's natural time, which gives
+    the paper's 5e-5 s for its 2-10 cm grains): a fixed step would be unstable for sand-sized grains (0.1 mm grains
+    of 1.4e-9 kg have ``sqrt(m / kn)`` = 1.2e-7 s). Returns ``files``, ``script``, ``n_grains`` and ``dt``.
+    """
     lib = _posed(library, seed)
     path = _resolve(output, "sudodem_script.py")
+    if dt is None:
+        dt = 0.07 * float(np.sqrt(lib.mass_properties()["mass"].min() / float(kn)))
+    elif not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be positive, got {dt!r}")
     grains = [{"grain_id": lib.grain_ids[i], "radii": lib.params[i, :6].tolist(), "eps1": float(lib.params[i, 6]),
                "eps2": float(lib.params[i, 7]), "mass_centre": lib.positions[i].tolist(),
                "quaternion": lib.quaternions[i].tolist()} for i in range(len(lib))]
@@ -1062,7 +1072,7 @@ def export_sudodem(library, output, steps=1000, kn=1e5, ks=7e4, friction=0.3, da
                 "density": lib.density, "dt": float(dt), "steps": int(steps), "floor_z": _floor_z(lib)}
     atomic_write_text(path, _SUDODEM_TEMPLATE.format(n=len(lib), grains=json.dumps(grains),
                                                      settings=json.dumps(settings)))
-    return {"files": [path], "script": path, "n_grains": len(lib)}
+    return {"files": [path], "script": path, "n_grains": len(lib), "dt": float(dt)}
 
 
 # ------------------------------------------------------------------------------------------------ meshes

@@ -182,7 +182,7 @@ def main(argv=None):
         args.grains, args.unique, args.steps = 100, 3, 1000
     os.environ["OMP_NUM_THREADS"] = "1"
     t_start = time.time()
-    doc = {"machine": machine(), "calibration": machine_calibration(),
+    doc = {"machine": machine(), "load_average_start": list(os.getloadavg()), "calibration": machine_calibration(),
            "settings": {"grains": args.grains, "unique_shapes": args.unique, "steps": args.steps,
                         "size_m": SIZE, "material": MATERIAL, "quick": args.quick}}
     have_yade = shutil.which("yade") is not None
@@ -238,6 +238,7 @@ def main(argv=None):
         shutil.rmtree(work, ignore_errors=True)
     doc["spheres"] = {"skipped": "--no-spheres"} if args.no_spheres else sphere_section(args.quick)
     doc["total_wall_s"] = time.time() - t_start
+    doc["load_average_end"] = list(os.getloadavg())
     write_json(args.out + ".json", doc)
     atomic_write_text(args.out + ".md", markdown(doc))
     print(f"wrote {args.out}.json and {args.out}.md ({doc['total_wall_s']:.0f} s)")
@@ -254,7 +255,9 @@ def markdown(doc):
            f"({s['dt']:.3g} s), {s['steps']} steps, E {s['material']['young']:g} Pa, nu {s['material']['poisson']}, "
            f"friction {s['material']['friction']}, restitution {s['material']['restitution']} in every code. "
            f"Machine calibration {cal:.3f} s (`machine_calibration()`, same run); LAMMPS "
-           f"{doc['lammps'].get('version', doc['lammps'].get('missing'))}. Shared 2-core machine: timings are noisy.",
+           f"{doc['lammps'].get('version', doc['lammps'].get('missing'))}. Shared 2-core machine: timings are noisy"
+           + (f" (1-minute load average {doc['load_average_start'][0]:.1f} at the start, "
+              f"{doc['load_average_end'][0]:.1f} at the end)." if "load_average_end" in doc else "."),
            "", "## Shaped grains: exact PSEs in dem vs sphere clumps in YADE and LAMMPS", "",
            "| code | grains | s / 1000 steps | vs dem PSE | grain contacts / grain | shape IoU vs PSE |",
            "|---|---|---:|---:|---:|---:|"]
@@ -271,8 +274,12 @@ def markdown(doc):
                 "| ranks | s / 1000 steps | speedup |", "|---:|---:|---:|"]
         for r in doc["mpi"]:
             out.append(f"| {r['ranks']} | {r['s_per_1000_steps']:.3f} | {r.get('speedup', 1.0):.2f}x |")
-        out += ["", "Domain decomposition (`mpirun -np N lmp -in in.lammps`); on this shared 2-core machine the second "
-                "rank competes with other jobs, so the speedup is a lower bound of what a free machine gives."]
+        out += ["", "Domain decomposition (`mpirun -np N lmp -in in.lammps`). Two things work against 2 ranks here: "
+                "the machine is shared (the second rank competes with other jobs, and MPICH ranks busy-wait), and "
+                "`fix rigid/small` needs every sphere of a body on its owner's rank, so the ghost cutoff is one body "
+                "diameter plus the contact cutoff, a large share of a box only a few grains wide. This table is a "
+                "lower bound of the speedup on a free machine and a larger box; MPI is how a run goes past one "
+                "machine, not a way to speed up a small scene."]
     out += ["", "## Spheres: dem vs LAMMPS vs YADE (4000-sphere drop)", ""]
     sp = doc["spheres"]
     if "skipped" in sp:

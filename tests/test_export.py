@@ -322,3 +322,17 @@ def test_cli_export_lammps(tmp_path, lib, capsys):
                          "superellipsoid"])
     with pytest.raises(ValueError, match="granular/superellipsoid"):
         args.func(args)
+
+
+def test_sudodem_time_step_follows_the_grain_mass(tmp_path):
+    a = GrainLibrary.from_distribution(3, seed=1, size=(1e-2, 1.2e-2)).with_grid_poses(seed=0)
+    b = GrainLibrary.from_distribution(3, seed=1, size=(1e-4, 1.2e-4)).with_grid_poses(seed=0)
+    da = export_library(a, "sudodem", tmp_path / "a")
+    db = export_library(b, "sudodem", tmp_path / "b")
+    assert da["dt"] == pytest.approx(0.07 * np.sqrt(a.mass_properties()["mass"].min() / 1e5))
+    assert db["dt"] / da["dt"] == pytest.approx(1e-3, rel=1e-9)  # sqrt(m / kn): mass ~ d^3 -> dt ~ d^1.5
+    text = open(db["script"]).read()
+    assert json.loads(text.split('SETTINGS = json.loads(r"""')[1].split('""")')[0])["dt"] == db["dt"]
+    assert export_library(a, "sudodem", tmp_path / "c", dt=1e-5)["dt"] == 1e-5
+    with pytest.raises(ValueError):
+        export_library(a, "sudodem", tmp_path / "d", dt=-1.0)

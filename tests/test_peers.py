@@ -121,7 +121,14 @@ def sized():
     return at
 
 
-def _run_lammps(folder, n_procs, timeout=240):
+def _mpi_grid(log):
+    """Number of ranks of the LAMMPS processor grid ("a by b by c MPI processor grid")."""
+    m = re.search(r"(\d+) by (\d+) by (\d+) MPI processor grid", log)
+    assert m, "no MPI processor grid in the LAMMPS log"
+    return int(m.group(1)) * int(m.group(2)) * int(m.group(3))
+
+
+def _run_lammps(folder, n_procs, timeout=600):
     argv, env = _lammps_or_skip(n_procs)
     res = subprocess.run(argv, cwd=folder, env=env, capture_output=True, text=True, timeout=timeout)
     assert res.returncode == 0, f"lmp failed ({res.returncode}):\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
@@ -158,18 +165,17 @@ def test_lammps_export_runs_on_two_mpi_ranks(tmp_path, sized):
     assert argv[:3] == [argv[0], "-np", "2"]
     res = _run_lammps(folder, 2)
     log = (folder / "log.lammps").read_text()
-    assert "2 by 1 by 1 MPI processor grid" in log or "1 by 2 by 1 MPI processor grid" in log
-    assert "with 2 MPI tasks" in log
+    assert _mpi_grid(log) == 2 and "with 2 MPI tasks" in log
     assert f"{len(lib)} rigid bodies with {info['n_spheres_total']} atoms" in log
     assert f"Reading rigid body data for {len(lib)} bodies" in log  # the exact values were read in
     assert "ERROR" not in res.stdout
     _check_lammps_bed(folder, info, lib, d)
     # the run script does the same from a shell (library path of the mpich wheel set by run.sh itself)
     env = {k: v for k, v in os.environ.items() if k != "LD_LIBRARY_PATH"}
-    res = subprocess.run(["./run.sh", "2", "-log", "log_sh.lammps"], cwd=folder, env=env, capture_output=True,
-                         text=True, timeout=240)
+    res = subprocess.run(["./run.sh", "2", "-log", "log_sh.lammps", "-skiprun"], cwd=folder, env=env,
+                         capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
-    assert "with 2 MPI tasks" in (folder / "log_sh.lammps").read_text()
+    assert _mpi_grid((folder / "log_sh.lammps").read_text()) == 2  # -skiprun: set up on 2 ranks, no time steps
 
 
 SIZES = (1e-4, 1e-3, 1e-2, 1.0)
