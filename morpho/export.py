@@ -579,7 +579,10 @@ def export_liggghts_superquadric(library, output, steps=300, young=1e7, poisson=
              "newton          off", "communicate     single vel yes", "units           si", "",
              f"region          domain block {_f(lo[0])} {_f(hi[0])} {_f(lo[1])} {_f(hi[1])} {_f(lo[2])} "
              f"{_f(hi[2])} units box",
-             "create_box      1 domain", f"neighbor        {_f(0.1 * rmin)} bin", "neigh_modify    delay 0", "",
+             "create_box      1 domain", f"neighbor        {_f(0.1 * rmin)} bin", "neigh_modify    delay 0", ""]
+    if young < 5e6:  # LIGGGHTS refuses softer SI materials unless told (as in the multisphere export)
+        lines.append("soft_particles  yes")
+    lines += [
              f"fix m1 all property/global youngsModulus peratomtype {_f(young)}",
              f"fix m2 all property/global poissonsRatio peratomtype {_f(poisson)}",
              f"fix m3 all property/global coefficientRestitution peratomtypepair 1 {_f(restitution)}",
