@@ -8,8 +8,8 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 
-EXPORT_FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "sudodem", "stl", "ply", "obj", "vtp",
-                  "csv", "json")
+EXPORT_FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "lammps", "sudodem", "stl", "ply", "obj",
+                  "vtp", "csv", "json")
 
 
 def register(subparsers):
@@ -58,15 +58,19 @@ def register(subparsers):
     p.add_argument("library", help="library file (.json/.parquet) or fit results (.json)")
     p.add_argument("--format", required=True, choices=EXPORT_FORMATS)
     p.add_argument("-o", "--output", required=True, help="output file or folder")
-    p.add_argument("--n-spheres", type=int, default=10, help="spheres per clump (yade, liggghts-multisphere)")
+    p.add_argument("--n-spheres", type=int, default=10, help="spheres per clump (yade, liggghts-multisphere, lammps)")
     p.add_argument("--clump", choices=("inscribed", "protruding", "greedy"), default="inscribed",
-                   help="clump mode (yade, liggghts-multisphere): inscribed (default, spheres inside the grain), "
+                   help="clump mode (yade, liggghts-multisphere, lammps): inscribed (default, spheres inside the grain), "
                    "protruding (higher IoU, unbounded protrusion; see benchmarks/clump.md) or greedy")
     p.add_argument("--workers", type=int, default=0,
                    help="worker processes for the clumps (0 = one per CPU core; results do not depend on it)")
     p.add_argument("--no-progress", action="store_true", help="do not show the clump progress bar")
     p.add_argument("--steps", type=int, default=300, help="time steps of the generated DEM run")
     p.add_argument("--young", type=float, default=1e7, help="Young's modulus (Pa) of the generated DEM run")
+    p.add_argument("--lammps-shape", choices=("multisphere", "superellipsoid"), default="multisphere",
+                   help="lammps: rigid multisphere bodies (default) or symmetric superellipsoids (needs a LAMMPS "
+                   "with pair style granular/superellipsoid, 30Mar2026 or later; refused otherwise)")
+    p.add_argument("--restitution", type=float, default=0.5, help="restitution coefficient (lammps)")
     p.add_argument("--resolution", type=int, default=24, help="mesh resolution (stl/ply/obj/vtp)")
     p.add_argument("--seed", type=int, default=0, help="seed of clumps and of grid poses for unposed libraries")
     p.add_argument("--force", action="store_true", help="overwrite existing output files (never the input); "
@@ -245,6 +249,13 @@ def export_targets(lib, fmt, output):
             raise FileExistsError(f"--format {fmt} writes one file per grain into a folder, and {out} is an "
                                   f"existing file; choose a folder")
         return [os.path.join(out, E.mesh_file_name(g, fmt)) for g in lib.grain_ids], []
+    if fmt == "lammps":
+        if os.path.exists(out) and not os.path.isdir(out):
+            raise FileExistsError(f"--format lammps writes a folder (input deck, body file, run script, one template "
+                                  f"a grain), and {out} is an existing file; choose a folder")
+        # always a folder of its own: the input deck, the rigid-body infile, the run script and one template a grain
+        names = ["in.lammps", "bodies.rigid", "run.sh"] + [f"grain_{i + 1:04d}.mol" for i in range(len(lib))]
+        return [os.path.join(out, n) for n in names], []
     if fmt not in _EXPORT_NAMES:
         return ([], [out]) if E._is_folder_output(out) else ([out], [])
     main = os.path.join(out, _EXPORT_NAMES[fmt]) if E._is_folder_output(out) else out
@@ -271,9 +282,11 @@ def _export_run(args, lib):
     from .export import export_library
 
     opts = {}
-    if args.format in ("yade", "liggghts-multisphere"):
+    if args.format in ("yade", "liggghts-multisphere", "lammps"):
         opts = {"n_spheres": args.n_spheres, "steps": args.steps, "young": args.young, "seed": args.seed,
                 "clump": args.clump, "workers": args.workers, "progress": not args.no_progress}
+        if args.format == "lammps":
+            opts.update(shape=args.lammps_shape, restitution=args.restitution)
     elif args.format in ("liggghts-superquadric",):
         opts = {"steps": args.steps, "young": args.young, "seed": args.seed}
     elif args.format == "sudodem":
@@ -286,6 +299,8 @@ def _export_run(args, lib):
     if "clump" in info:
         print(f"clumps: {info['n_spheres_total']} spheres, settings {info['clump']}, max protrusion "
               f"{100 * info['max_protrusion_rel']:.2f} % of the equivalent diameter")
+    if "run_script" in info:
+        print(f"run it: {info['run_script']} [NPROCS]   (mpirun -np NPROCS lmp -in in.lammps; dt {info['dt']:.4g} s)")
     if info.get("n_clamped"):
         print(f"note: eps > 1 clamped to 1 for {info['n_clamped']} grains (LIGGGHTS superquadric limit)")
     logger.debug("export info: %s", json.dumps({k: v for k, v in info.items() if k != "files"}))

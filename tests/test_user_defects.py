@@ -21,7 +21,7 @@ from morpho.io import write_points
 from morpho.library import GrainLibrary
 
 EXPORTS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "sudodem", "stl", "ply", "obj", "vtp", "csv",
-           "json")
+           "json", "lammps")
 
 
 @pytest.fixture
@@ -239,10 +239,10 @@ def test_planned_export_files_match_what_is_written(lib_path, tmp_path):
     lib = GrainLibrary.load(lib_path)
     for fmt in EXPORTS:
         for out in (tmp_path / f"f_{fmt}", tmp_path / "files" / f"o_{fmt}.out"):
-            if fmt in ("stl", "ply", "obj") and out.suffix:
+            if fmt in ("stl", "ply", "obj", "lammps") and out.suffix:
                 continue
             files, folders = export_targets(lib, fmt, out)
-            info = export_library(lib, fmt, out, **({"n_spheres": 3} if fmt in ("yade", "liggghts-multisphere")
+            info = export_library(lib, fmt, out, **({"n_spheres": 3} if fmt in ("yade", "liggghts-multisphere", "lammps")
                                                    else {}))
             assert sorted(map(os.path.abspath, files)) == sorted(map(os.path.abspath, info["files"])), fmt
             assert folders == []
