@@ -1,6 +1,6 @@
-"""Build the Cython extensions of the ``dem`` package.
+"""Build the Cython extensions of the ``dem`` and ``morpho`` packages.
 
-Every ``dem/*.pyx`` file becomes an extension ``dem.<name>``. Extensions are compiled with -O3, and with OpenMP
+Every ``dem/*.pyx`` file becomes an extension ``dem.<name>``, every ``morpho/*.pyx`` one ``morpho.<name>``. Extensions are compiled with -O3, and with OpenMP
 when the compiler accepts ``-fopenmp`` (serial otherwise; the sources never ``cimport openmp`` directly).
 """
 import glob
@@ -45,22 +45,25 @@ if OPENMP:
 # DEM_EXTENSIONS=_contact,_engine restricts an in-place developer build to the named modules
 _only = {s.strip() for s in os.environ.get("DEM_EXTENSIONS", "").split(",") if s.strip()}
 extensions = []
-for pyx in sorted(glob.glob(os.path.join("dem", "*.pyx"))):
-    stem = os.path.splitext(os.path.basename(pyx))[0]
-    if _only and stem not in _only:
-        continue
-    name = "dem." + stem
-    extensions.append(Extension(
-        name, [pyx],
-        include_dirs=["dem", np.get_include()],
-        # the inline math kernels (dem/_fastmath.h and its generated tables) are included by the C sources
-        depends=sorted(glob.glob(os.path.join("dem", "*.h"))),
-        define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
-        extra_compile_args=compile_args,
-        extra_link_args=link_args,
-        # link libm explicitly so the kernels bind to the current versioned libm symbols (measured: <1% faster)
-        libraries=["m"] if sys.platform.startswith("linux") else [],
-    ))
+# every dem/*.pyx -> dem.<stem> and every morpho/*.pyx -> morpho.<stem> (optional compiled kernels of morpho,
+# which falls back to NumPy without them), same flags
+for pkg in ("dem", "morpho"):
+    for pyx in sorted(glob.glob(os.path.join(pkg, "*.pyx"))):
+        stem = os.path.splitext(os.path.basename(pyx))[0]
+        if _only and stem not in _only:
+            continue
+        name = pkg + "." + stem
+        extensions.append(Extension(
+            name, [pyx],
+            include_dirs=[pkg, np.get_include()],
+            # the inline math kernels (dem/_fastmath.h and its generated tables) are included by the C sources
+            depends=sorted(glob.glob(os.path.join(pkg, "*.h"))),
+            define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
+            extra_compile_args=compile_args,
+            extra_link_args=link_args,
+            # link libm explicitly so the kernels bind to the current versioned libm symbols (measured: <1% faster)
+            libraries=["m"] if sys.platform.startswith("linux") else [],
+        ))
 
 setup(
     ext_modules=cythonize(

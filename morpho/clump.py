@@ -142,7 +142,7 @@ class SphereClump:
         return {"centers": self.centers.tolist(), "radii": self.radii.tolist()}
 
 
-METHODS = ("optimized", "greedy")
+METHODS = ("optimized", "optimized-sobol", "greedy")
 
 #: Soft-min cut-off: sphere-point pairs with ``z = (r - |x - c|) / h < -_ZCUT`` are dropped (``exp(-6) = 0.25 %``).
 _ZCUT = 6.0
@@ -535,11 +535,342 @@ def _top_up(c, r, n, X, t, poly, allow_protrusion):
     return c, r
 
 
+# --------------------------------------------------------------------------------------------------------------
+# grid method (method="optimized", the default): compiled objective on regular grids, no trust boxes
+# --------------------------------------------------------------------------------------------------------------
+
+try:  # the compiled kernels (setup.py builds morpho/*.pyx); NumPy references below otherwise
+    from . import _clump_cy as _cy
+except ImportError:  # pragma: no cover - exercised only without the build
+    _cy = None
+
+#: Grid method defaults per radius mode (inscribed / free): nodes of the coarse and the fine grid (in the padded
+#: box), smoothing widths in units of each grid's spacing and L-BFGS-B iterations per stage. Free radii need the
+#: finer last grid to grow the small corner spheres (measured in ``benchmarks/clump.md``).
+GRID_DEFAULTS = {
+    "inscribed": {"n_points": (2 ** 12, 2 ** 14), "smoothing": (0.5, 0.25), "maxiter": (40, 20)},
+    "free": {"n_points": (2 ** 12, 2 ** 15), "smoothing": (0.5, 0.25), "maxiter": (30, 40)},
+}
+#: Inner polytope resolution of the grid method (12 resolution^2 planes) and the greedy warm start sizes.
+_GRID_CANDIDATES = 600
+#: Grid method: soft-union cut-off ``z > -_GRID_ZCUT``; soft-depth plane window ``_GRID_PLANE_CUT tau`` and the
+#: centre move (in units of h) after which a sphere's plane list is rebuilt.
+_GRID_ZCUT = 4.0
+_GRID_ZDEEP = 4.0
+_GRID_TAU = 0.25
+_GRID_PLANE_CUT = 8.0
+_GRID_MOVE = 0.5
+_GRID_RESOLUTION = 24
+_GRID_OPT_RESOLUTION = 8
+_GRID_FTOL = 1e-7
+_GRID_REDO_ITERS = (20, 15)
+
+
+def _planes(shape, resolution):
+    """Face planes ``(normals (F, 3), offsets (F,))`` of the inner mesh polytope, built without trimesh.
+
+    The same triangles as :meth:`PolySuperellipsoid.mesh` (graded cube grid projected radially onto the surface,
+    quads split along the shorter diagonal); each plane is oriented so that the origin (inside the PSE) is on its
+    inner side. The intersection of the half-spaces is inside the star-shaped mesh, hence inside the grain.
+    """
+    from . import geometry as _g
+
+    cube, quads = shape._cube_surface(int(resolution))
+    radii, e1, e2 = np.asarray(shape.radii, dtype=np.float64), float(shape.eps1), float(shape.eps2)
+    verts = _g.radial_projection(cube * _g.octant_radii(radii, cube >= 0.0), radii, e1, e2)
+    v = verts[quads]  # (q, 4, 3)
+    use02 = np.linalg.norm(v[:, 0] - v[:, 2], axis=1) <= np.linalg.norm(v[:, 1] - v[:, 3], axis=1)
+    t1 = np.where(use02[:, None, None], v[:, [0, 1, 2]], v[:, [0, 1, 3]])
+    t2 = np.where(use02[:, None, None], v[:, [0, 2, 3]], v[:, [1, 2, 3]])
+    tri = np.concatenate([t1, t2])
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    scale = float(np.max(np.abs(verts)))
+    ok = norm > 1e-14 * scale * scale
+    n = n[ok] / norm[ok, None]
+    d = np.einsum("ij,ij->i", n, tri[ok].mean(axis=1))
+    flip = d < 0.0
+    n[flip] *= -1.0
+    d[flip] *= -1.0
+    return np.ascontiguousarray(n), np.ascontiguousarray(d)
+
+
+def _np_plane_depth(normals, offsets, points):
+    """NumPy reference of :func:`morpho._clump_cy.plane_depth`: (n,) ``min_f (offsets_f - normals_f . p)``."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.empty(len(p))
+    for s in range(0, len(p), 1024):
+        out[s:s + 1024] = np.min(offsets[None, :] - p[s:s + 1024] @ normals.T, axis=1)
+    return out
+
+
+def _np_soft_depth(normals, offsets, c, tau):
+    """NumPy reference of :class:`morpho._clump_cy.SoftDepth` over every plane: ``D`` (k,) and ``dD`` (k, 3)."""
+    dep = offsets[None, :] - c @ normals.T
+    dmin = dep.min(axis=1, keepdims=True)
+    e = np.exp((dmin - dep) / tau)
+    s = e.sum(axis=1)
+    return dmin[:, 0] - tau * np.log(s), -(e @ normals) / s[:, None]
+
+
+def _np_grid_objective(t, origin, spacing, c, r, h, zcut, zdeep=np.inf):
+    """NumPy reference of :class:`morpho._clump_cy.GridObjective`: objective, ``gc`` (k, 3) and ``gr`` (k,)."""
+    t = np.asarray(t, dtype=np.float64)
+    axes = [origin[a] + spacing * np.arange(t.shape[a]) for a in range(3)]
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    tt = t.reshape(-1)
+    d = X[None, :, :] - c[:, None, :]  # (k, N, 3)
+    rho = np.sqrt(np.einsum("kni,kni->kn", d, d)) + 1e-12
+    z = (r[:, None] - rho) / h
+    near = rho < (r + zcut * h)[:, None]
+    sat = np.any(near & (z > zdeep), axis=0)  # saturated nodes: u = 1, no gradient
+    e = np.where(near & ~sat[None, :], np.exp(np.minimum(z, 40.0)), 0.0)
+    S = e.sum(axis=0)
+    u = np.where(sat, 1.0, S / (1.0 + S))
+    nin = tt.sum()
+    val = 1.0 + float(np.sum(u * (1.0 - 2.0 * tt))) / nin
+    g = e * ((1.0 - 2.0 * tt) / ((1.0 + S) ** 2 * h * nin))[None, :]
+    gr = g.sum(axis=1)
+    gc = np.einsum("kn,kni->ki", g / rho, d)
+    return val, gc, gr
+
+
+def _np_greedy_cover(cand, rc, cover, n_pick, first, min_count):
+    """NumPy reference of :func:`morpho._clump_cy.greedy_cover` (plain greedy, ties to the lowest index)."""
+    A = np.sum((cover[None, :, :] - cand[:, None, :]) ** 2, axis=2) <= (rc * rc)[:, None]
+    covered = np.zeros(len(cover), dtype=bool)
+    out = []
+    used = np.zeros(len(cand), dtype=bool)
+    for step in range(int(n_pick)):
+        gains = np.where(used, -1, np.count_nonzero(A & ~covered[None, :], axis=1))
+        i = int(first) if step == 0 and first >= 0 else int(np.argmax(gains))
+        if not (step == 0 and first >= 0) and gains[i] <= min_count:
+            break
+        out.append(i)
+        used[i] = True
+        covered |= A[i]
+    return np.asarray(out, dtype=np.int64)
+
+
+class _NpSoftDepth:
+    """Fallback of :class:`morpho._clump_cy.SoftDepth` (every plane at every call)."""
+
+    def __init__(self, normals, offsets, k):
+        self.N, self.o, self.tau, self.rebuilds = normals, offsets, 1.0, 0
+
+    def reset(self, tau, move, cut):
+        self.tau = float(tau)
+
+    def __call__(self, c, D, dD):
+        D[:], dD[:] = _np_soft_depth(self.N, self.o, c, self.tau)
+
+
+class _NpGridObjective:
+    """Fallback of :class:`morpho._clump_cy.GridObjective` (dense NumPy; slow, for builds without the kernels)."""
+
+    def __init__(self, t, origin, spacing):
+        self.t, self.origin, self.sp = np.asarray(t, dtype=np.uint8), np.asarray(origin, dtype=np.float64), spacing
+        self.nin = float(self.t.sum())
+
+    def __call__(self, c, r, h, zcut, gc, gr, zdeep=np.inf):
+        val, gc[:], gr[:] = _np_grid_objective(self.t, self.origin, self.sp, c, r, h, zcut, zdeep)
+        return val
+
+    def coverage(self, c, r):
+        axes = [self.origin[a] + self.sp * np.arange(self.t.shape[a]) for a in range(3)]
+        X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        cnt, owner = _union_counts(X, c, np.maximum(r, 0.0))
+        return cnt.astype(np.int32), owner.astype(np.int32)
+
+
+def _kernels():
+    """``(plane_depth, SoftDepth, GridObjective, greedy_cover)``: compiled, or the NumPy references."""
+    if _cy is not None:
+        return _cy.plane_depth, _cy.SoftDepth, _cy.GridObjective, _cy.greedy_cover
+    logger.warning("morpho._clump_cy is not built (python setup.py build_ext --inplace): sphere clumps use the "
+                   "NumPy reference kernels, which are much slower")
+    return _np_plane_depth, _NpSoftDepth, _NpGridObjective, _np_greedy_cover
+
+
+def _grid(shape, blo, bhi, n, L, mid):
+    """Regular grid of about ``n`` nodes covering the scaled box: ``(t (nx, ny, nz) uint8, origin (3,), spacing)``."""
+    ext = bhi - blo
+    sp = (float(np.prod(ext)) / float(n)) ** (1.0 / 3.0)
+    dims = np.maximum(np.ceil(ext / sp).astype(np.int64) + 1, 2)
+    origin = 0.5 * (blo + bhi) - 0.5 * (dims - 1) * sp
+    axes = [origin[a] + sp * np.arange(dims[a]) for a in range(3)]
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    t = shape.contains(X * L + mid).reshape(tuple(int(d) for d in dims)).astype(np.uint8)
+    return t, origin, sp, X
+
+
+def _grid_clump(shape, n_spheres, free, stages, maxiter, resolution, n_candidates, rng):
+    """The grid method (``method="optimized"``): centres (k, 3) and radii (k,) in the shape frame."""
+    from scipy.optimize import minimize
+
+    plane_depth, SoftDepth, GridObjective, greedy_cover = _kernels()
+    lo, hi = shape.aabb
+    mid = 0.5 * (lo + hi)
+    L = float(np.max(hi - lo))
+    N, o = _planes(shape, resolution)
+    o = (o - N @ mid) / L  # scaled polytope: n . (x L + mid) <= d  <=>  n . x <= (d - n . mid) / L
+    # the optimiser's soft depth uses a coarser inner polytope (cheaper; its depth is a little smaller), the final
+    # radii the exact depth in the fine one (so the spheres end inscribed and a little larger)
+    if _GRID_OPT_RESOLUTION and _GRID_OPT_RESOLUTION < resolution:
+        Nq, oq = _planes(shape, _GRID_OPT_RESOLUTION)
+        oq = (oq - Nq @ mid) / L
+    else:
+        Nq, oq = N, o
+    pad = 0.05 if free else 0.02
+    blo, bhi = (lo - mid) / L - pad * (hi - lo) / L, (hi - mid) / L + pad * (hi - lo) / L
+    grids = []
+    for n, s in stages:
+        t, origin, sp, X = _grid(shape, blo, bhi, n, L, mid)
+        grids.append((GridObjective(t, origin, sp), float(s) * sp, t, X))
+    # greedy warm start on the coarse grid: candidates = inside nodes (a seeded subset), cover = all inside nodes
+    F0, h0, t0, X0 = grids[0]
+    inside = X0[t0.reshape(-1) > 0]
+    if len(inside) == 0:
+        raise ValueError("the grain is smaller than the clump grid spacing (no grid node inside)")
+    m = min(len(inside), int(n_candidates))
+    cand = np.ascontiguousarray(inside[np.sort(rng.choice(len(inside), m, replace=False))])
+    rc = plane_depth(Nq, oq, cand)
+    keep = rc > 0
+    cand, rc = cand[keep], rc[keep]
+    if len(rc) == 0:
+        cand, rc = np.zeros((1, 3)), np.maximum(plane_depth(N, o, np.zeros((1, 3))), 1e-3)
+    # the largest inscribed sphere: a pattern search from the deepest candidate
+    b = int(np.argmax(rc))
+    c0, r0, step = cand[b].copy(), float(rc[b]), 0.25 * float(rc[b])
+    dirs = np.vstack([np.eye(3), -np.eye(3)])
+    for _ in range(40):
+        rt = plane_depth(Nq, oq, np.ascontiguousarray(c0 + step * dirs))
+        j = int(np.argmax(rt))
+        if rt[j] > r0:
+            c0, r0 = c0 + step * dirs[j], float(rt[j])
+        else:
+            step *= 0.5
+    cand = np.ascontiguousarray(np.vstack([c0[None, :], cand]))
+    rc = np.concatenate([[r0], rc])
+    pick = greedy_cover(cand, rc, np.ascontiguousarray(inside), int(n_spheres), 0, 0)
+    c, r = cand[pick], rc[pick]
+    if len(r) < n_spheres:  # everything is covered: top up at the deepest nodes left
+        d2 = np.min(np.sum((inside[:, None, :] - c[None, :, :]) ** 2, axis=2) - (r ** 2)[None, :], axis=1)
+        c, r = _grid_top_up(c, r, n_spheres, inside[d2 > 0], inside, Nq, oq, plane_depth, free)
+    if n_spheres == 1 and not free:
+        return c * L + mid, plane_depth(N, o, c) * L
+    k = len(r)
+    depth = None if free else SoftDepth(Nq, oq, k)
+    D, dD = np.empty(k), np.empty((k, 3))
+    gc, gr = np.empty((k, 3)), np.empty(k)
+    rmin = 1e-3
+    nfev = [0]
+
+    def run(c, r, F, h, iters):
+        if free:
+            p0 = np.concatenate([c.ravel(), r])
+            bounds = list(zip(np.concatenate([np.tile(blo, k), np.full(k, rmin)]),
+                              np.concatenate([np.tile(bhi, k), np.full(k, np.inf)])))
+
+            def fun(p):
+                v = F(np.ascontiguousarray(p[:3 * k].reshape(k, 3)), np.ascontiguousarray(p[3 * k:]), h, _GRID_ZCUT,
+                      gc, gr, _GRID_ZDEEP)
+                nfev[0] += 1
+                return v, np.concatenate([gc.ravel(), gr])
+        else:
+            depth.reset(_GRID_TAU * h, _GRID_MOVE * h, _GRID_PLANE_CUT)
+            p0 = c.ravel().copy()
+            bounds = list(zip(np.tile(blo, k), np.tile(bhi, k)))
+
+            def fun(p):
+                cc = np.ascontiguousarray(p.reshape(k, 3))
+                depth(cc, D, dD)
+                v = F(cc, D, h, _GRID_ZCUT, gc, gr, _GRID_ZDEEP)
+                nfev[0] += 1
+                return v, (gc + gr[:, None] * dD).ravel()
+        p0 = np.clip(p0, [b[0] for b in bounds], [b[1] for b in bounds])
+        res = minimize(fun, p0, jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": int(iters), "ftol": _GRID_FTOL, "gtol": 1e-9})
+        c = res.x[:3 * k].reshape(k, 3).copy()
+        if free:
+            r = res.x[3 * k:].copy()
+        else:
+            depth(np.ascontiguousarray(c), D, dD)
+            r = D.copy()
+        logger.debug("grid clump stage h=%.4g: %d evaluations, objective %.5f", h, res.nfev, res.fun)
+        return c, r, float(res.fun)
+
+    if not free:
+        depth.reset(_GRID_TAU * h0, _GRID_MOVE * h0, _GRID_PLANE_CUT)
+        depth(np.ascontiguousarray(c), D, dD)
+        r = D.copy()
+    def redundant(c, r, F, t):
+        """Spheres that cover no grain node alone (or have no radius), and the hard coverage count per node."""
+        rr = np.ascontiguousarray(plane_depth(N, o, np.ascontiguousarray(c)) if not free else r)
+        cnt, owner = F.coverage(np.ascontiguousarray(c), np.maximum(rr, 0.0))
+        unique = np.bincount(owner[(cnt == 1) & t], minlength=len(rr))
+        return np.flatnonzero((unique < max(1.0, 1e-4 * F.nin)) | (rr <= 0.0)), cnt
+
+    last = len(grids) - 1
+    for j, ((F, h, t, X), iters) in enumerate(zip(grids, maxiter)):
+        c, r, fval = run(c, r, F, h, iters)
+        tin = t.reshape(-1) > 0
+        bad, cnt = redundant(c, r, F, tin)
+        redo = _GRID_REDO_ITERS[min(j, len(_GRID_REDO_ITERS) - 1)] if j < last else _GRID_REDO_ITERS[-1]
+        if len(bad) and redo > 0:
+            # move the spheres that add nothing to the deepest uncovered grain nodes and re-run the stage briefly;
+            # keep that if it has fewer such spheres or a lower objective
+            keep = np.setdiff1d(np.arange(k), bad)
+            c2, r2 = _grid_top_up(c[keep], r[keep], k, X[tin & (cnt == 0)], X[tin], Nq, oq, plane_depth, free)
+            if not free:
+                depth.reset(_GRID_TAU * h, _GRID_MOVE * h, _GRID_PLANE_CUT)
+                depth(np.ascontiguousarray(c2), D, dD)
+                r2 = D.copy()
+            c2, r2, f2 = run(c2, r2, F, h, redo)
+            bad2, _ = redundant(c2, r2, F, tin)
+            if len(bad2) < len(bad) or f2 < fval:
+                c, r, fval, bad = c2, r2, f2, bad2
+        if len(bad) and j == last:
+            logger.info("sphere_clump: %d of %d spheres add nothing after optimisation and are dropped", len(bad), k)
+            keep = np.setdiff1d(np.arange(k), bad)
+            c, r = c[keep], r[keep]
+    logger.debug("grid clump: %d spheres, %d objective evaluations", len(c), nfev[0])
+    if not free:
+        r = plane_depth(N, o, np.ascontiguousarray(c))  # exact depth in the fine polytope: inscribed
+    return c * L + mid, r * L
+
+
+def _grid_top_up(c, r, n, free_pts, inside, N, o, plane_depth, free):
+    """Add spheres at the deepest of the uncovered grain nodes ``free_pts`` until there are ``n`` (scaled
+    coordinates); each new sphere removes the nodes it covers from ``free_pts``."""
+    c = np.asarray(c, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(r, dtype=np.float64)
+    dep = plane_depth(N, o, np.ascontiguousarray(free_pts)) if len(free_pts) else np.zeros(0)
+    cs, rs = [c], [r]
+    count = len(r)
+    while count < n:
+        if len(free_pts) and np.max(dep) > 0:
+            j = int(np.argmax(dep))
+            cj, rj = free_pts[j], dep[j]
+            far = np.sum((free_pts - cj) ** 2, axis=1) > rj ** 2
+            free_pts, dep = free_pts[far], dep[far]
+        else:  # everything coverable is covered: a small sphere at the deepest grain node (the optimiser moves it)
+            dall = plane_depth(N, o, np.ascontiguousarray(inside[:4096]))
+            j = int(np.argmax(dall))
+            cj, rj = inside[j], 0.25 * max(dall[j], 1e-3)
+        cs.append(cj[None, :])
+        rs.append(np.array([rj]))
+        count += 1
+    c, r = np.vstack(cs), np.concatenate(rs)
+    if free:
+        r = np.maximum(r, 1e-3)
+    return c, r
+
 #: Default Sobol points of the optimisation stages (coarse to fine) and their smoothing widths (see _optimize).
 DEFAULT_POINTS = (2 ** 12, 2 ** 14)
 DEFAULT_SMOOTHING = (0.5, 0.25)
 #: Greedy candidate centres and coverage points: for ``method="greedy"`` and for the optimiser's warm start.
-_GREEDY_SETS = {"greedy": (2500, 16384), "optimized": (600, 2048)}
+_GREEDY_SETS = {"greedy": (2500, 16384), "optimized-sobol": (600, 2048), "optimized": (_GRID_CANDIDATES, 0)}
 
 
 def _stages(n_points, smoothing):
@@ -562,45 +893,50 @@ def _stages(n_points, smoothing):
 
 
 def sphere_clump(shape, n_spheres=10, n_candidates=None, n_cover=None, resolution=24, seed=0, min_gain=1e-3,
-                 method="optimized", allow_protrusion=False, n_points=DEFAULT_POINTS, smoothing=DEFAULT_SMOOTHING,
-                 maxiter=40):
-    """Clump of ``n_spheres`` spheres approximating a PSE (see the module docstring for both methods).
+                 method="optimized", allow_protrusion=False, n_points=None, smoothing=None, maxiter=None):
+    """Clump of ``n_spheres`` spheres approximating a PSE (see the module docstring for the methods).
 
     Parameters
     ----------
     shape : PolySuperellipsoid
     n_spheres : int
-        Number of spheres (>= 1). ``method="optimized"`` returns exactly this many unless some spheres add nothing
+        Number of spheres (>= 1). The optimised methods return exactly this many unless some spheres add nothing
         (then they are dropped and the reason is logged); ``method="greedy"`` stops early by ``min_gain``.
     n_candidates : int, optional
         Approximate number of greedy candidate centres inside the grain (default 2500 for ``method="greedy"``,
-        600 for the warm start of ``method="optimized"``).
+        600 for the warm start of the optimised methods).
     n_cover : int, optional
         Approximate number of greedy coverage points inside the grain (default 16384 for ``"greedy"``, 2048 for
-        the warm start of ``"optimized"``).
+        the warm start of ``"optimized-sobol"``; ``"optimized"`` covers the inside nodes of its coarse grid and
+        ignores it).
     resolution : int
         Mesh resolution of the inner polytope (``12 resolution^2`` faces) that bounds the inscribed radii.
     seed : int or None
-        Seed of all Sobol scramblings (the result is deterministic for a given seed).
+        Seed of all random choices (the result is deterministic for a given seed).
     min_gain : float
         Greedy only: stop early when the best new sphere would cover less than this fraction of the grain volume.
-    method : {"optimized", "greedy"}
-        ``"optimized"`` (default): the greedy set refined by minimising the symmetric-difference volume.
-        ``"greedy"``: the greedy inscribed set alone (faster, lower IoU).
+    method : {"optimized", "optimized-sobol", "greedy"}
+        ``"optimized"`` (default): the greedy set refined by minimising the smoothed symmetric-difference volume on
+        a coarse then a fine regular grid with a compiled objective (the grid method). ``"optimized-sobol"``: the
+        previous optimiser (the same objective on scrambled-Sobol sets with KD-tree pair lists and trust-box
+        L-BFGS-B runs; 10-100 times slower at about the same IoU, kept for comparison). ``"greedy"``: the greedy
+        inscribed set alone.
     allow_protrusion : bool
-        Optimized only. ``False`` (default): every sphere stays inscribed in the grain (union volume below the PSE
-        volume). ``True``: free radii, spheres may stick out of the grain where that lowers the symmetric
+        Optimised methods only. ``False`` (default): every sphere stays inscribed in the grain (union volume below
+        the PSE volume). ``True``: free radii, spheres may stick out of the grain where that lowers the symmetric
         difference: a clearly higher IoU and a union volume error near zero, but the protrusion is not bounded
         (a few % of the equivalent diameter from 20 spheres up, much more with 1-10 spheres on flat grains; see
         :func:`clump_protrusion` and ``benchmarks/clump.md``).
-    n_points : int or sequence of int
-        Optimized only: Sobol points of the objective per stage (rounded up to powers of two), one per
-        ``smoothing`` entry (an integer: the same count for every stage). The default ``(2**12, 2**14)`` runs a
-        cheap coarse stage first and the sharp stage on the fine set.
-    smoothing : sequence of float
-        Optimized only: smoothing widths of the successive stages, in units of the stage's mean point spacing.
-    maxiter : int
-        Optimized only: L-BFGS-B iterations per trust-box run.
+    n_points : int or sequence of int, optional
+        Optimised methods: points of the objective per stage (``"optimized"``: grid nodes in the box, default
+        ``(2**12, 2**15)``; ``"optimized-sobol"``: Sobol points rounded up to powers of two, default
+        ``(2**12, 2**14)``), one per ``smoothing`` entry (an integer: the same count for every stage).
+    smoothing : sequence of float, optional
+        Optimised methods: smoothing widths of the successive stages, in units of the stage's point spacing
+        (default ``(0.5, 0.35)`` for ``"optimized"``, ``(0.5, 0.25)`` for ``"optimized-sobol"``).
+    maxiter : int or sequence of int, optional
+        Optimised methods: L-BFGS-B iterations per stage (``"optimized"``, default ``(60, 40)``) or per trust-box
+        run (``"optimized-sobol"``, an integer, default 40).
 
     Returns
     -------
@@ -618,13 +954,32 @@ def sphere_clump(shape, n_spheres=10, n_candidates=None, n_cover=None, resolutio
     if not isinstance(allow_protrusion, (bool, np.bool_)):
         raise TypeError(f"allow_protrusion must be a bool, got {type(allow_protrusion).__name__}")
     free = bool(allow_protrusion)
+    grid = method == "optimized"
+    gdef = GRID_DEFAULTS["free" if free else "inscribed"]
+    if n_points is None:
+        n_points = gdef["n_points"] if grid else DEFAULT_POINTS
+    if smoothing is None:
+        smoothing = gdef["smoothing"] if grid else DEFAULT_SMOOTHING
     stages = _stages(n_points, smoothing)
+    if maxiter is None:
+        maxiter = gdef["maxiter"] if grid else 40
+    if grid:
+        iters = (maxiter,) * len(stages) if isinstance(maxiter, (int, np.integer)) else tuple(maxiter)
+        if len(iters) != len(stages) or any(isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1
+                                            for m in iters):
+            raise ValueError(f"maxiter must be a positive integer or one per stage ({len(stages)}), got {maxiter!r}")
+    elif isinstance(maxiter, bool) or not isinstance(maxiter, (int, np.integer)) or maxiter < 1:
+        raise ValueError(f"maxiter must be a positive integer for method {method!r}, got {maxiter!r}")
     nc_default, ncov_default = _GREEDY_SETS[method]
     n_candidates = nc_default if n_candidates is None else int(n_candidates)
     n_cover = ncov_default if n_cover is None else int(n_cover)
-    if n_candidates < 1 or n_cover < 1:
+    if n_candidates < 1 or (n_cover < 1 and not grid):
         raise ValueError("n_candidates and n_cover must be positive")
     rng_greedy, rng_opt = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    if grid:
+        with _single_thread_blas():
+            c, r = _grid_clump(shape, int(n_spheres), free, stages, iters, resolution, n_candidates, rng_greedy)
+        return SphereClump(c, r)
     if method == "greedy":
         # the historical stream (seed -> default_rng) keeps greedy clumps identical to earlier versions
         rng_greedy = np.random.default_rng(seed)
