@@ -348,6 +348,40 @@ class _SoftDepth:
         return D, dD
 
 
+_BLAS_CONTROLS = {}
+
+
+def _blas_thread_controls():
+    """``[(get_num_threads, set_num_threads)]`` of the OpenBLAS copies of numpy and scipy (found once in
+    ``/proc/self/maps`` after scipy's BLAS is loaded, then cached: reading the map costs about a millisecond)."""
+    if "all" in _BLAS_CONTROLS:
+        return _BLAS_CONTROLS["all"]
+    import scipy.linalg  # noqa: F401  (loads scipy's BLAS copy)
+
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = tuple(sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower() and ".so" in ln.split()[-1]}))
+    except OSError:
+        paths = ()
+    out = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for suffix in ("64_", "", "_64"):
+            for prefix in ("scipy_openblas", "openblas"):
+                get, put = f"{prefix}_get_num_threads{suffix}", f"{prefix}_set_num_threads{suffix}"
+                if hasattr(lib, get) and hasattr(lib, put):
+                    out.append((getattr(lib, get), getattr(lib, put)))
+                    break
+            else:
+                continue
+            break
+    _BLAS_CONTROLS["all"] = out
+    return out
+
+
 @contextlib.contextmanager
 def _single_thread_blas():
     """Best-effort: run the block with one OpenBLAS thread (numpy's and scipy's copies), then restore.
@@ -357,27 +391,10 @@ def _single_thread_blas():
     handled; elsewhere this does nothing.
     """
     restore = []
-    try:
-        with open("/proc/self/maps") as fh:
-            paths = {ln.split()[-1] for ln in fh if "openblas" in ln.lower() and ".so" in ln.split()[-1]}
-    except OSError:
-        paths = set()
-    for path in sorted(paths):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for suffix in ("64_", "", "_64"):
-            for prefix in ("scipy_openblas", "openblas"):
-                get, put = f"{prefix}_get_num_threads{suffix}", f"{prefix}_set_num_threads{suffix}"
-                if hasattr(lib, get) and hasattr(lib, put):
-                    n = int(getattr(lib, get)())
-                    getattr(lib, put)(1)
-                    restore.append((getattr(lib, put), n))
-                    break
-            else:
-                continue
-            break
+    for get, put in _blas_thread_controls():
+        n = int(get())
+        put(1)
+        restore.append((put, n))
     try:
         yield
     finally:
@@ -563,6 +580,7 @@ _GRID_MOVE = 0.5
 _GRID_RESOLUTION = 24
 _GRID_OPT_RESOLUTION = 8
 _GRID_FTOL = 1e-7
+_GRID_OPTIMIZER = "lbfgs"
 _GRID_REDO_ITERS = (20, 15)
 
 
@@ -704,6 +722,66 @@ def _grid(shape, blo, bhi, n, L, mid):
     return t, origin, sp, X
 
 
+def _lbfgs_box(fun, x0, lo, hi, maxiter, step0, ftol, m=8):
+    """Minimise ``fun`` (returning value and gradient) in the box ``[lo, hi]`` by a projected L-BFGS.
+
+    A lean replacement of scipy's L-BFGS-B for the grid method (whose per-evaluation overhead in Python was as large as
+    the compiled objective): the two-loop recursion on the free variables (those not held at a bound by the gradient),
+    a projected backtracking (Armijo) line search, ``step0`` the largest move of the first step. Stops after
+    ``maxiter`` iterations, when an iteration improves the value by less than ``ftol`` (relative), or when the line
+    search fails. Returns ``(x, f, n_evaluations)``.
+    """
+    x = np.clip(np.asarray(x0, dtype=np.float64), lo, hi)
+    f, g = fun(x)
+    nfev = 1
+    S, Y, RHO = [], [], []
+    for _ in range(int(maxiter)):
+        free = ~(((x <= lo) & (g > 0.0)) | ((x >= hi) & (g < 0.0)))
+        q = np.where(free, g, 0.0)
+        if not np.any(q):
+            break
+        alpha = []
+        for s_, y_, rho in zip(reversed(S), reversed(Y), reversed(RHO)):
+            a = rho * float(s_ @ q)
+            alpha.append(a)
+            q = q - a * y_
+        if S:
+            q = q * (float(S[-1] @ Y[-1]) / float(Y[-1] @ Y[-1]))
+        else:
+            q = q * (step0 / float(np.max(np.abs(q))))
+        for (s_, y_, rho), a in zip(zip(S, Y, RHO), reversed(alpha)):
+            b = rho * float(y_ @ q)
+            q = q + (a - b) * s_
+        d = -np.where(free, q, 0.0)
+        if float(g @ d) >= 0.0:  # not a descent direction: restart from the scaled gradient
+            S, Y, RHO = [], [], []
+            d = -np.where(free, g, 0.0)
+            d *= step0 / float(np.max(np.abs(d)))
+        t = 1.0
+        for _ls in range(20):
+            xn = np.clip(x + t * d, lo, hi)
+            fn, gn = fun(xn)
+            nfev += 1
+            if fn <= f + 1e-4 * float(g @ (xn - x)):
+                break
+            t *= 0.3
+        else:
+            break
+        s_, y_ = xn - x, gn - g
+        sy = float(s_ @ y_)
+        if sy > 1e-12 * float(y_ @ y_):
+            S.append(s_)
+            Y.append(y_)
+            RHO.append(1.0 / sy)
+            if len(S) > m:
+                del S[0], Y[0], RHO[0]
+        done = f - fn < ftol * max(abs(f), abs(fn), 1e-12)
+        x, f, g = xn, fn, gn
+        if done:
+            break
+    return x, f, nfev
+
+
 def _grid_clump(shape, n_spheres, free, stages, maxiter, resolution, n_candidates, rng):
     """The grid method (``method="optimized"``): centres (k, 3) and radii (k,) in the shape frame."""
     from scipy.optimize import minimize
@@ -788,17 +866,21 @@ def _grid_clump(shape, n_spheres, free, stages, maxiter, resolution, n_candidate
                 v = F(cc, D, h, _GRID_ZCUT, gc, gr, _GRID_ZDEEP)
                 nfev[0] += 1
                 return v, (gc + gr[:, None] * dD).ravel()
-        p0 = np.clip(p0, [b[0] for b in bounds], [b[1] for b in bounds])
-        res = minimize(fun, p0, jac=True, method="L-BFGS-B", bounds=bounds,
-                       options={"maxiter": int(iters), "ftol": _GRID_FTOL, "gtol": 1e-9})
-        c = res.x[:3 * k].reshape(k, 3).copy()
+        blo_, bhi_ = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+        if _GRID_OPTIMIZER == "scipy":
+            res = minimize(fun, np.clip(p0, blo_, bhi_), jac=True, method="L-BFGS-B", bounds=bounds,
+                           options={"maxiter": int(iters), "ftol": _GRID_FTOL, "gtol": 1e-9})
+            x, fx, ne = res.x, float(res.fun), res.nfev
+        else:
+            x, fx, ne = _lbfgs_box(fun, p0, blo_, bhi_, iters, h, _GRID_FTOL)
+        c = x[:3 * k].reshape(k, 3).copy()
         if free:
-            r = res.x[3 * k:].copy()
+            r = x[3 * k:].copy()
         else:
             depth(np.ascontiguousarray(c), D, dD)
             r = D.copy()
-        logger.debug("grid clump stage h=%.4g: %d evaluations, objective %.5f", h, res.nfev, res.fun)
-        return c, r, float(res.fun)
+        logger.debug("grid clump stage h=%.4g: %d evaluations, objective %.5f", h, ne, fx)
+        return c, r, fx
 
     if not free:
         depth.reset(_GRID_TAU * h0, _GRID_MOVE * h0, _GRID_PLANE_CUT)

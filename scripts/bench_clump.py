@@ -1,183 +1,187 @@
-"""Clump quality vs cost: IoU, union volume error and build time of sphere clumps against their PSE.
+"""Sphere clumps, new grid method vs the previous optimiser, side by side in one run: IoU and cost per grain.
 
-Compares, in one run and on the same grains, the greedy inscribed-sphere clumps (``method="greedy"``), the
-optimised inscribed clumps (``method="optimized"``, the default) and the optimised clumps with free radii
-(``method="optimized", allow_protrusion=True``). Quality is measured by :func:`morpho.clump.clump_quality` on an
-independent scrambled-Sobol set (seed ``10000 + i``; the clumps are built with seed ``i``, whose point sets are
-derived by ``SeedSequence.spawn``).
+For every grain of two sets and every sphere count, the new default ``sphere_clump(method="optimized")`` (grid
+method) and the previous optimiser ``method="optimized-sobol"`` are run back to back (same grain, same seed, so both
+see the same machine load), for inscribed spheres (the export default) and for free radii
+(``allow_protrusion=True``). Quality is measured by :func:`morpho.clump.clump_quality` on an independent
+scrambled-Sobol set (seed ``10000 + i``; the clumps are built with seed ``i``), the same metric and points as before.
+Times are per grain: wall clock and process CPU time (the machine is shared; CPU time is less sensitive to the load),
+medians over the grains; the speedup is the ratio of the medians measured in this run.
 
-Writes benchmarks/clump.json, benchmarks/clump.md and benchmarks/clump.png. Shapes: random PSEs from the paper's
-packing ranges (eps in [0.4, 1.6], aspect ratios in [0.2, 1], eccentricities in [0.2, 0.8]), seeded.
-With ``--baseline REV`` the optimised methods of ``morpho/clump.py`` at git revision REV are run on the same grains
-in the same process (side by side, rows marked ``REV``). ``--export-grains N`` times ``export_yade`` of an N-grain
-library (``--export-runs``, SPHERES:MODE) with 1 and 2 worker processes and checks that both scripts are byte-identical.
-Usage: python scripts/bench_clump.py [--shapes 8] [--counts 1 5 10 20 50] [--points 17] [--baseline ed7c4ec]
+Grain sets: ``packing`` = the 8 random PSEs of the previous benchmark (paper packing ranges, seed 2024, 0.1 m
+grains); ``triaxial`` = 8 PSEs of the paper's triaxial preset (Table 2 / Ottawa 20-30 sand sizes, seed 2025).
+
+A batch timing clumps a 1000-grain library with :func:`morpho.clump.clump_library` (new method, inscribed, 10 spheres)
+with 1 and 2 worker processes and checks that the clumps are identical.
+
+Writes benchmarks/clump.json, benchmarks/clump.md and benchmarks/clump.png, with ``machine_calibration()``.
+Usage: python scripts/bench_clump.py [--shapes 8] [--counts 10 20 50] [--points 17] [--batch 1000]
 """
 import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
-import tempfile
 import time
-import types
 
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from morpho.clump import SphereClump, clump_quality, sphere_clump  # noqa: E402
-from morpho.descriptors import atomic_write_text  # noqa: E402
+from morpho.clump import clump_library, clump_quality, sphere_clump  # noqa: E402
 from morpho.library import GrainLibrary  # noqa: E402
+from _common import machine, machine_calibration, write_json  # noqa: E402
+from morpho._atomic import atomic_write_text  # noqa: E402
 
-METHODS = {
-    "greedy": {"method": "greedy"},
-    "optimized": {"method": "optimized", "allow_protrusion": False},
-    "optimized+protrusion": {"method": "optimized", "allow_protrusion": True},
-}
-
-
-def _baseline_module(rev):
-    """The ``morpho.clump`` module of git revision ``rev`` (self-contained: numpy and scipy only)."""
-    root = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
-    text = subprocess.run(["git", "show", f"{rev}:morpho/clump.py"], cwd=root, check=True, capture_output=True,
-                          text=True).stdout
-    mod = types.ModuleType(f"clump_{rev}")
-    exec(compile(text, f"{rev}:morpho/clump.py", "exec"), mod.__dict__)
-    return mod
+NEW, OLD = "optimized", "optimized-sobol"
+MODES = {"inscribed": False, "free": True}
+SETS = {"packing": {"seed": 2024, "preset": "packing"}, "triaxial": {"seed": 2025, "preset": "triaxial"}}
 
 
-def _time_export(n, workers, n_spheres, seed, clump):
-    from morpho.export import export_yade
+def _timed(fn):
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w0, time.process_time() - c0
 
-    lib = GrainLibrary.from_distribution(n, seed=seed, preset="packing").with_grid_poses(seed=1)
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        info = export_yade(lib, os.path.join(tmp, "y.py"), n_spheres=n_spheres, workers=workers, clump=clump)
-        dt = time.perf_counter() - t0
-        text = open(info["script"]).read()
-    return dt, text, info
+
+def _summary(recs):
+    iou = np.array([r["iou"] for r in recs])
+    verr = np.array([r["volume_error"] for r in recs])
+    return {"iou_median": float(np.median(iou)), "iou_p10": float(np.percentile(iou, 10)),
+            "iou_mean": float(np.mean(iou)), "iou_min": float(np.min(iou)),
+            "volume_error_mean": float(np.mean(verr)),
+            "max_protrusion_rel_max": float(max(r["max_protrusion_rel"] for r in recs)),
+            "spheres_used_mean": float(np.mean([r["n_used"] for r in recs])),
+            "spheres_used_min": int(min(r["n_used"] for r in recs)),
+            "ms_wall_median": 1e3 * float(np.median([r["wall"] for r in recs])),
+            "ms_cpu_median": 1e3 * float(np.median([r["cpu"] for r in recs])),
+            "ms_wall_max": 1e3 * float(np.max([r["wall"] for r in recs]))}
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--shapes", type=int, default=8)
-    ap.add_argument("--counts", type=int, nargs="+", default=[1, 2, 5, 10, 20, 50, 100])
-    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--shapes", type=int, default=8, help="grains per set")
+    ap.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
+    ap.add_argument("--counts", type=int, nargs="+", default=[10, 20, 50])
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
     ap.add_argument("--points", type=int, default=17, help="log2 of the QMC points per IoU")
-    ap.add_argument("--seed", type=int, default=2024)
-    ap.add_argument("--baseline", help="git revision whose optimised methods run side by side")
-    ap.add_argument("--baseline-counts", type=int, nargs="+", default=[10, 20, 50])
-    ap.add_argument("--export-grains", type=int, default=100)
-    ap.add_argument("--export-runs", nargs="+", default=["10:inscribed", "20:protruding"],
-                    help="SPHERES:MODE pairs timed for the export (clump modes of morpho.export)")
+    ap.add_argument("--batch", type=int, default=1000, help="grains of the batch timing (0: skip)")
+    ap.add_argument("--batch-spheres", type=int, default=10)
     ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "benchmarks"))
     a = ap.parse_args(argv)
-    lib = GrainLibrary.from_distribution(a.shapes, seed=a.seed, preset="packing")
-    rows = []
-    runs = [(name, k, sphere_clump, name) for name in a.methods for k in a.counts]
-    if a.baseline:
-        old = _baseline_module(a.baseline)
-        runs += [(name, k, old.sphere_clump, f"{name} ({a.baseline})") for name in a.methods if name != "greedy"
-                 for k in a.baseline_counts]
-    for name, k, build, label in runs:
-        iou, verr, serr, times, nsph, prot = [], [], [], [], [], []
-        for i, s in enumerate(lib.shapes):
-            t0 = time.perf_counter()
-            c = build(s, k, seed=i, **METHODS[name])
-            times.append(time.perf_counter() - t0)
-            c = SphereClump(c.centers, c.radii)
-            q = clump_quality(s, c, n_points=2 ** a.points, seed=10000 + i)
-            iou.append(q["iou"])
-            verr.append(q["volume_error"])
-            serr.append(q["sum_volume_error"])
-            nsph.append(len(c))
-            prot.append(q["max_protrusion_rel"])
-        verr = np.asarray(verr)
-        rows.append({"method": label, "n_spheres": k, "mean_spheres_used": float(np.mean(nsph)),
-                     "min_spheres_used": int(np.min(nsph)), "iou_mean": float(np.mean(iou)),
-                     "iou_min": float(np.min(iou)), "volume_error_mean": float(np.mean(verr)),
-                     "volume_error_worst": float(verr[np.argmax(np.abs(verr))]),
-                     "sum_volume_error_mean": float(np.mean(serr)),
-                     "max_protrusion_rel_max": float(np.max(prot)),
-                     "build_seconds_mean": float(np.mean(times)), "build_seconds_max": float(np.max(times))})
-        print(rows[-1], flush=True)
-    export_rows = []
-    for spec in a.export_runs if a.export_grains > 0 else []:
-        k, mode = int(spec.split(":")[0]), spec.split(":")[1]
-        texts = {}
+    calib_before = machine_calibration()
+    sphere_clump(GrainLibrary.from_distribution(1, seed=0).shapes[0], 3)  # warm the lazy imports
+    rows, per_grain = [], []
+    for set_name in a.sets:
+        lib = GrainLibrary.from_distribution(a.shapes, seed=SETS[set_name]["seed"], preset=SETS[set_name]["preset"])
+        for mode in a.modes:
+            for k in a.counts:
+                recs = {NEW: [], OLD: []}
+                for i, s in enumerate(lib.shapes):
+                    for method in (NEW, OLD):  # back to back on the same grain
+                        c, wall, cpu = _timed(lambda: sphere_clump(s, k, seed=i, method=method,
+                                                                   allow_protrusion=MODES[mode]))
+                        q = clump_quality(s, c, n_points=2 ** a.points, seed=10000 + i)
+                        rec = {"set": set_name, "mode": mode, "n_spheres": k, "method": method, "grain": i,
+                               "iou": q["iou"], "volume_error": q["volume_error"],
+                               "max_protrusion_rel": q["max_protrusion_rel"], "n_used": len(c), "wall": wall,
+                               "cpu": cpu}
+                        recs[method].append(rec)
+                        per_grain.append(rec)
+                for method in (NEW, OLD):
+                    rows.append({"set": set_name, "mode": mode, "n_spheres": k, "method": method,
+                                 **_summary(recs[method])})
+                new, old = rows[-2], rows[-1]
+                for r in (new, old):
+                    r["speedup_wall"] = old["ms_wall_median"] / new["ms_wall_median"]
+                    r["speedup_cpu"] = old["ms_cpu_median"] / new["ms_cpu_median"]
+                    r["delta_iou_median"] = new["iou_median"] - old["iou_median"]
+                print(f"{set_name} {mode} k={k}: new IoU med {new['iou_median']:.4f} p10 {new['iou_p10']:.4f} "
+                      f"{new['ms_wall_median']:.0f} ms | old {old['iou_median']:.4f} p10 {old['iou_p10']:.4f} "
+                      f"{old['ms_wall_median']:.0f} ms | speedup {new['speedup_wall']:.1f}x wall "
+                      f"{new['speedup_cpu']:.1f}x cpu", flush=True)
+    batch = []
+    if a.batch > 0:
+        blib = GrainLibrary.from_distribution(a.batch, seed=7, preset="packing")
+        results = {}
         for w in (1, 2):
-            dt, texts[w], info = _time_export(a.export_grains, w, k, a.seed, mode)
-            export_rows.append({"n_grains": a.export_grains, "n_spheres": k, "workers": w, "seconds": dt,
-                                "clump": info["clump"], "max_protrusion_rel": info["max_protrusion_rel"]})
-            print(export_rows[-1], flush=True)
-        for r in export_rows[-2:]:
-            r["identical_scripts"] = texts[1] == texts[2]
-    meta = {"shapes": a.shapes, "seed": a.seed, "qmc_points": 2 ** a.points, "python": platform.python_version(),
-            "machine": platform.machine(), "methods": {k: METHODS[k] for k in a.methods},
-            "quality_seed": "10000 + grain index (clumps built with seed = grain index)"}
+            res, wall, cpu = _timed(lambda: clump_library(blib, n_spheres=a.batch_spheres, seed=0, workers=w))
+            results[w] = res
+            batch.append({"n_grains": a.batch, "n_spheres": a.batch_spheres, "mode": "inscribed", "method": NEW,
+                          "workers": w, "seconds": wall, "grains_per_s": a.batch / wall})
+            print(batch[-1], flush=True)
+        same = all(x.centers.tobytes() == y.centers.tobytes() and x.radii.tobytes() == y.radii.tobytes()
+                   for x, y in zip(results[1], results[2]))
+        for b in batch:
+            b["identical"] = same
+    calib_after = machine_calibration()
+    meta = {"machine": machine(), "platform": platform.platform(), "calibration_before": calib_before,
+            "calibration_after": calib_after, "shapes_per_set": a.shapes,
+            "sets": {k: SETS[k] for k in a.sets}, "qmc_points": 2 ** a.points,
+            "quality_seed": "10000 + grain index (clumps built with seed = grain index)",
+            "command": "python scripts/bench_clump.py " + " ".join(argv if argv is not None else sys.argv[1:])}
     os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "clump.json"), json.dumps({"meta": meta, "rows": rows, "export": export_rows},
-                                                                      indent=1))
-    lines = ["# Sphere-clump quality vs sphere count", "",
-             f"{a.shapes} random PSEs (paper packing ranges, seed {a.seed}). IoU and union volume by scrambled "
-             f"Sobol QMC with {2 ** a.points} points in the common bounding box, on a point set independent of the "
-             "ones the clumps were optimised on (`clump_quality(seed=10000 + i)`, clumps built with `seed=i`). "
-             "Methods of `morpho.clump.sphere_clump`: `greedy` = greedy maximum coverage with inscribed spheres "
-             "; `optimized` = the greedy set refined by L-BFGS-B on the smoothed "
-             "symmetric-difference volume, spheres kept inscribed (the `sphere_clump` default; the union never "
-             "protrudes, so its volume error is negative); `optimized+protrusion` = free radii "
-             "(`allow_protrusion=True`). Rows marked with a git revision are the previous implementation run in "
-             "the same process on the same grains (`--baseline`). "
-             "`max protrusion` is the largest distance of a sphere point outside the PSE "
-             "over all grains (`clump_protrusion`), in % of the equivalent diameter. `sum-of-spheres error` is the "
-             "error of a code that adds the sphere volumes (overlaps counted repeatedly); our DEM exports set the "
-             "exact mass and inertia instead. `worst` volume error is the one of largest magnitude. Build time is "
-             f"per clump (mean / max over the grains) on {meta['machine']} (shared 2-core machine, other jobs "
-             "running, so times are indicative).", "",
-             "| method | spheres | used (mean / min) | IoU mean | IoU min | union volume error mean | worst | "
-             "max protrusion [% d_eq] | sum-of-spheres error mean | build time mean / max [s] |",
+    write_json(os.path.join(a.out, "clump.json"), {"meta": meta, "rows": rows, "batch": batch, "grains": per_grain})
+    cal = calib_before["calibration_s"], calib_after["calibration_s"]
+    lines = ["# Sphere clumps: grid method vs the previous optimiser (one run, side by side)", "",
+             f"`{meta['command']}` on {meta['machine']['cpu']} ({meta['machine']['cores']} cores, shared with other "
+             f"jobs), Python {meta['machine']['python']}, NumPy {meta['machine']['numpy']}. Machine calibration "
+             f"(`scripts/_common.machine_calibration`): {cal[0]:.3f} s before, {cal[1]:.3f} s after the run.", "",
+             f"Grains: `packing` = {a.shapes} random PSEs of the paper packing ranges (seed 2024, the grains of the "
+             f"previous table); `triaxial` = {a.shapes} PSEs of the triaxial preset (Table 2, Ottawa 20-30 sand sizes, "
+             "seed 2025). `new` = `sphere_clump(method=\"optimized\")` (grid method, the default), `old` = "
+             "`method=\"optimized-sobol\"` (the previous default), run back to back on every grain with the same "
+             "seed. `inscribed` = spheres inside the PSE (the export default), `free` = `allow_protrusion=True`. "
+             f"IoU by scrambled-Sobol QMC with {2 ** a.points} points on a set independent of the optimisation "
+             "(`clump_quality(seed=10000 + i)`, clumps built with `seed=i`); median and 10th percentile over the "
+             "grains. Times per grain are medians (wall clock and process CPU time); `speedup` = old median / new "
+             "median in this run.", "",
+             "| set | mode | spheres | IoU median new / old | IoU p10 new / old | IoU mean new / old | "
+             "used (mean) new / old | ms per grain new / old (wall) | CPU ms new / old | speedup wall / CPU |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['method']} | {r['n_spheres']} | {r['mean_spheres_used']:.1f} / {r['min_spheres_used']} | "
-                     f"{r['iou_mean']:.4f} | {r['iou_min']:.4f} | {100 * r['volume_error_mean']:+.2f} % | "
-                     f"{100 * r['volume_error_worst']:+.2f} % | {100 * r['max_protrusion_rel_max']:.2f} | "
-                     f"{100 * r['sum_volume_error_mean']:+.1f} % | "
-                     f"{r['build_seconds_mean']:.2f} / {r['build_seconds_max']:.2f} |")
-    if export_rows:
-        lines += ["", f"## Export of {a.export_grains} grains (`export_yade`)", "",
-                  "Wall time of the whole export (clumps, exact mass properties, script) with 1 and 2 worker "
-                  "processes on the shared 2-core machine; `identical` = the two scripts are byte-identical. "
-                  "`max protrusion` is the largest over the library's grains.", "",
-                  "| spheres | clump settings | workers | time [s] | per grain [s] | max protrusion [% d_eq] | "
-                  "identical |", "|---|---|---|---|---|---|---|"]
-        for r in export_rows:
-            lines.append(f"| {r['n_spheres']} | {r['clump']} | {r['workers']} | {r['seconds']:.1f} | "
-                         f"{r['seconds'] / r['n_grains']:.2f} | {100 * r['max_protrusion_rel']:.2f} | "
-                         f"{r['identical_scripts']} |")
+    for j in range(0, len(rows), 2):
+        n, o = rows[j], rows[j + 1]
+        lines.append(f"| {n['set']} | {n['mode']} | {n['n_spheres']} | {n['iou_median']:.4f} / {o['iou_median']:.4f} "
+                     f"| {n['iou_p10']:.4f} / {o['iou_p10']:.4f} | {n['iou_mean']:.4f} / {o['iou_mean']:.4f} | "
+                     f"{n['spheres_used_mean']:.1f} / {o['spheres_used_mean']:.1f} | "
+                     f"{n['ms_wall_median']:.0f} / {o['ms_wall_median']:.0f} | "
+                     f"{n['ms_cpu_median']:.0f} / {o['ms_cpu_median']:.0f} | "
+                     f"{n['speedup_wall']:.1f}x / {n['speedup_cpu']:.1f}x |")
+    lines += ["", "Union volume error (mean) and largest protrusion (% of the equivalent diameter):", "",
+              "| set | mode | spheres | volume error new / old | max protrusion new / old |", "|---|---|---|---|---|"]
+    for j in range(0, len(rows), 2):
+        n, o = rows[j], rows[j + 1]
+        lines.append(f"| {n['set']} | {n['mode']} | {n['n_spheres']} | {100 * n['volume_error_mean']:+.2f} % / "
+                     f"{100 * o['volume_error_mean']:+.2f} % | {100 * n['max_protrusion_rel_max']:.2f} / "
+                     f"{100 * o['max_protrusion_rel_max']:.2f} |")
+    if batch:
+        lines += ["", f"## Batch: {a.batch}-grain library (`clump_library`, new method, inscribed, "
+                  f"{a.batch_spheres} spheres)", "", "| workers | seconds | grains/s | identical to 1 worker |",
+                  "|---|---|---|---|"]
+        for b in batch:
+            lines.append(f"| {b['workers']} | {b['seconds']:.1f} | {b['grains_per_s']:.1f} | {b['identical']} |")
     atomic_write_text(os.path.join(a.out, "clump.md"), "\n".join(lines) + "\n")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
-    for name in sorted({r["method"] for r in rows}, key=lambda m: [r["method"] for r in rows].index(m)):
-        rr = [r for r in rows if r["method"] == name]
-        k = [r["n_spheres"] for r in rr]
-        line = ax[0].semilogx(k, [r["iou_mean"] for r in rr], "o-", label=f"{name} (mean)")[0]
-        ax[0].semilogx(k, [r["iou_min"] for r in rr], "s--", color=line.get_color(), alpha=0.6)
-        ax[1].semilogx(k, [100 * r["volume_error_mean"] for r in rr], "o-", color=line.get_color(), label=name)
-        ax[2].loglog(k, [r["build_seconds_mean"] for r in rr], "o-", color=line.get_color(), label=name)
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    styles = {NEW: "-", OLD: "--"}
+    for set_name in a.sets:
+        for mode in a.modes:
+            for method in (NEW, OLD):
+                rr = [r for r in rows if r["set"] == set_name and r["mode"] == mode and r["method"] == method]
+                kk = [r["n_spheres"] for r in rr]
+                lab = f"{set_name} {mode} {'new' if method == NEW else 'old'}"
+                ax[0].semilogx(kk, [r["iou_median"] for r in rr], "o" + styles[method], label=lab)
+                ax[1].loglog(kk, [r["ms_wall_median"] for r in rr], "o" + styles[method], label=lab)
+    ax[1].axhline(50.0, color="k", lw=0.6)
     ax[0].set_xlabel("spheres per clump")
-    ax[0].set_ylabel("IoU with the PSE (dashed: worst grain)")
-    ax[0].legend(fontsize=8)
-    ax[1].axhline(0.0, color="k", lw=0.6)
+    ax[0].set_ylabel("IoU with the PSE (median over grains)")
     ax[1].set_xlabel("spheres per clump")
-    ax[1].set_ylabel("union volume error, mean [%]")
-    ax[2].set_xlabel("spheres per clump")
-    ax[2].set_ylabel("build time per clump [s]")
+    ax[1].set_ylabel("build time per grain, median wall [ms]")
+    ax[0].legend(fontsize=6)
     fig.tight_layout()
     tmp = os.path.join(a.out, ".tmp_clump.png")
     fig.savefig(tmp, dpi=130)
