@@ -1,7 +1,32 @@
 """Sphere clumps that approximate a poly-superellipsoid (for DEM codes that only collide spheres).
 
-Two methods are available through :func:`sphere_clump`; ``method="optimized"`` (the default) refines the result of
-``method="greedy"``.
+Three methods are available through :func:`sphere_clump`: ``method="optimized"`` (the default, the grid method)
+and ``method="optimized-sobol"`` (the previous optimiser, kept for comparison) both refine a greedy set of inscribed
+spheres (``method="greedy"``) by minimising the same smoothed symmetric-difference volume.
+
+Grid method (``method="optimized"``, default)
+---------------------------------------------
+The objective of the optimiser below, evaluated by compiled kernels (:mod:`morpho._clump_cy`, NumPy references in
+this module used as a fallback and in the tests) on the nodes of regular grids instead of Sobol sets:
+
+* Grids: about ``2**12`` then ``2**14`` nodes (``2**15`` with free radii) in the slightly padded bounding box, with
+  the exact PSE indicator at the nodes. The nodes near a sphere are the sub-block of the grid in its bounding box, so
+  no KD-tree, pair lists or trust boxes are needed: one L-BFGS run per grid (40 then 20 iterations for inscribed
+  spheres, 30 then 40 for free radii), smoothing ``h`` = 0.5 then 0.25 grid spacings, soft-union pairs cut at
+  ``z > -4`` and nodes with some ``z > 4`` saturated (``u = 1``, no gradient through them).
+* Inscribed spheres: radius = soft depth in a coarse inner polytope (resolution 8) while optimising, with per-sphere
+  lists of the nearby planes rebuilt only when a centre has moved by ``h / 2``; the final radius is the exact depth
+  in the fine polytope (``resolution``, default 24), which is at least the soft one: every sphere stays inscribed.
+* Warm start: lazy greedy maximum coverage (:func:`morpho._clump_cy.greedy_cover`) of the coarse grid's inside
+  nodes by 600 candidate spheres centred on a seeded subset of them.
+* Spheres that cover no grain node alone after a stage are moved to the deepest uncovered nodes and the stage is
+  re-run briefly (kept if better); the ones still redundant at the end are dropped (logged).
+* The optimiser is a lean projected L-BFGS (:func:`_lbfgs_box`): scipy's L-BFGS-B wrapper cost as much per
+  evaluation as the compiled objective.
+
+At the same IoU metric and points as before it is 10-40 times faster than ``"optimized-sobol"`` at about the same
+IoU (``benchmarks/clump.md``, side by side in one run). The planes of the inner polytope are built directly from the
+surface grid of :meth:`PolySuperellipsoid.mesh` (same triangles, without trimesh).
 
 Greedy maximum coverage with inscribed spheres (``method="greedy"``)
 --------------------------------------------------------------------
@@ -18,8 +43,8 @@ Greedy maximum coverage with inscribed spheres (``method="greedy"``)
 The greedy set plateaus (mean IoU about 0.81 at 20 spheres and 0.89 at 50 on the benchmark grains): the radii are
 tied to a fixed candidate set and the corners and edges stay empty.
 
-Joint optimisation of centres and radii (``method="optimized"``)
-----------------------------------------------------------------
+Joint optimisation of centres and radii on Sobol sets (``method="optimized-sobol"``, the previous default)
+--------------------------------------------------------------------------------------------------------
 Starting from a greedy set (warm start: a smaller candidate and coverage set than ``method="greedy"``, 600 and
 2048 points, run without early stop and topped up to exactly ``n_spheres`` spheres at the deepest uncovered
 points), all centres and radii are optimised together to minimise the symmetric-difference volume
@@ -57,10 +82,8 @@ because the protrusion of free radii is unbounded (up to 40 % of the equivalent 
 :func:`clump_library` build many clumps once per unique shape, optionally in worker processes and with a progress
 bar, with results independent of the worker count.
 
-Cost: the objective and its gradient cost about one pass over the active sphere-point pairs; the coarse-to-fine
-point sets, the smaller warm start and the freezing of points deep in the union made the optimised clumps about 2-4 times
-cheaper than the single 2**15-point set used before, at a mean IoU 0.1-0.7 points lower (``benchmarks/clump.md``
-has both side by side).
+Cost of ``"optimized-sobol"``: the objective and its gradient cost about one pass over the active sphere-point
+pairs, 0.4-5 s per grain at 10-50 spheres; the grid method replaces it as the default (see above).
 
 Coordinates of :class:`SphereClump` are in the shape's geometric frame (origin at the octant centre).
 """
@@ -1011,14 +1034,15 @@ def sphere_clump(shape, n_spheres=10, n_candidates=None, n_cover=None, resolutio
         :func:`clump_protrusion` and ``benchmarks/clump.md``).
     n_points : int or sequence of int, optional
         Optimised methods: points of the objective per stage (``"optimized"``: grid nodes in the box, default
-        ``(2**12, 2**15)``; ``"optimized-sobol"``: Sobol points rounded up to powers of two, default
-        ``(2**12, 2**14)``), one per ``smoothing`` entry (an integer: the same count for every stage).
+        ``(2**12, 2**14)``, ``(2**12, 2**15)`` with free radii, :data:`GRID_DEFAULTS`; ``"optimized-sobol"``: Sobol
+        points rounded up to powers of two, default ``(2**12, 2**14)``), one per ``smoothing`` entry (an integer:
+        the same count for every stage).
     smoothing : sequence of float, optional
         Optimised methods: smoothing widths of the successive stages, in units of the stage's point spacing
-        (default ``(0.5, 0.35)`` for ``"optimized"``, ``(0.5, 0.25)`` for ``"optimized-sobol"``).
+        (default ``(0.5, 0.25)`` for both).
     maxiter : int or sequence of int, optional
-        Optimised methods: L-BFGS-B iterations per stage (``"optimized"``, default ``(60, 40)``) or per trust-box
-        run (``"optimized-sobol"``, an integer, default 40).
+        Optimised methods: L-BFGS iterations per stage (``"optimized"``, default ``(40, 20)``, ``(30, 40)`` with
+        free radii) or per trust-box run (``"optimized-sobol"``, an integer, default 40).
 
     Returns
     -------
