@@ -690,6 +690,7 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j) noexcept nogil:
         s.ft[3 * k + 1] = 0.0
         s.ft[3 * k + 2] = 0.0
         s.ov[k] = 0.0
+        s.rst[k] = 0.0
         return
     pid = s.mat[i] * s.nmat + s.mat[j]
     meff = s.m[i] * s.m[j] / (s.m[i] + s.m[j])
@@ -706,7 +707,9 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j) noexcept nogil:
         vrel[a] += s.v[3 * j + a] - va[a]
     rstar = 0.0
     if s.model == 1:
+        # the same history as the general path keeps (R* of the contact; exact and constant for two spheres)
         rstar = r_i * r_j / (r_i + r_j)
+        s.rst[k] = rstar
     if s.friction:
         rotate_spring(&s.ft[3 * k], c, wa, wb, s.dt, s.twist)
     contact_law(s.model, s.friction, s.dt, ovl, c, vrel, meff, rstar, s.p_kn[pid], s.p_kt[pid],
