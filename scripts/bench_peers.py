@@ -285,10 +285,9 @@ def markdown(doc):
     if "skipped" in sp:
         out.append(f"Not run: {sp['skipped']}.")
     else:
-        rows = sp["rows"]
-        out.append("```json")
-        out.append(json.dumps(rows, indent=1, default=float))
-        out.append("```")
+        from peers_spheres import markdown as sphere_markdown
+        # the sphere module's own table (its title dropped: this section has one)
+        out.append(sphere_markdown(sp["rows"]).split("\n", 2)[2])
     out += ["", f"Total wall time {doc['total_wall_s']:.0f} s.", ""]
     return "\n".join(out)
 
