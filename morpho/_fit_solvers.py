@@ -63,6 +63,9 @@ def solve_scipy(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_sca
                        termination=str(res.message), iterations=int(res.njev or res.nfev), backend="scipy")
 
 
+_CERES_LINEAR_SOLVER = "DENSE_NORMAL_CHOLESKY"
+
+
 def _make_ceres_cost(pyceres, model):
     class _PSECost(pyceres.CostFunction):
         """All N point residuals in one cost function with one 14-parameter block.
@@ -107,7 +110,7 @@ def solve_ceres(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_sca
         if np.isfinite(upper[k]):
             problem.set_parameter_upper_bound(x, k, float(upper[k]))
     options = pyceres.SolverOptions()
-    options.linear_solver_type = pyceres.LinearSolverType.DENSE_QR
+    options.linear_solver_type = getattr(pyceres.LinearSolverType, _CERES_LINEAR_SOLVER)
     options.minimizer_progress_to_stdout = False
     options.logging_type = pyceres.LoggingType.SILENT
     options.max_num_iterations = int(max_iterations)

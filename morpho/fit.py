@@ -14,7 +14,9 @@ statistics and the solver diagnostics. The pipeline:
    with an analytic Jacobian (:mod:`morpho._fit_model`);
 4. multi-start over the axis assignment (which principal axis is the shape's z axis) and the EMS-style duality
    switch (a superellipse of exponent eps rotated by 45 degrees resembles one of exponent 2 - eps); candidates
-   are compared by the radial distance;
+   are compared by the radial distance. Coarse-to-fine (presets "balanced" and "accurate", plain mode): the starts
+   and the duality candidates are solved on a random subset of ``coarse_points`` points, and only the competitive
+   ones (distinct surfaces within 5% of the best subset score) are refined on all points;
 5. ``robust=True``: EM weights of every point against a uniform outlier component, re-solved until stable;
 6. the covariance of the 14 parameters at the solution (:attr:`FitResult.covariance`, see there).
 
@@ -51,18 +53,28 @@ COSTS = _m.COSTS
 COVARIANCE_PARAMETERS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2", "cx", "cy", "cz",
                          "phix", "phiy", "phiz")
 
-#: presets: point budget, cost, number of axis-assignment starts, duality switch, solver iterations, tolerance.
+#: presets: point budget, cost, number of axis-assignment starts, duality switch, solver iterations, tolerance,
+#: size of the coarse subset of the multi-start (0: every start on all points).
 #: The backend is the compiled LM: with the same compiled model, pyceres' per-iteration overhead (Python callback,
 #: bound handling with extra Jacobian evaluations, dense QR) makes ``backend="ceres"`` about 2x slower at the same
 #: IoU, above the per-grain time goals (benchmarks/fit.md measures both side by side)
 PRESETS = {
     "fast": dict(max_points=250, cost="radial", starts=3, duality=False, max_iterations=25, tolerance=1e-6,
-                 backend="lm", em_iterations=3),
+                 backend="lm", em_iterations=3, coarse_points=0),
     "balanced": dict(max_points=800, cost="radial", starts=3, duality=True, max_iterations=60, tolerance=1e-8,
-                     backend="lm", em_iterations=5),
+                     backend="lm", em_iterations=5, coarse_points=250),
     "accurate": dict(max_points=2000, cost="radial", starts=3, duality=True, max_iterations=100, tolerance=1e-10,
-                     backend="lm", em_iterations=8),
+                     backend="lm", em_iterations=8, coarse_points=250),
 }
+
+#: tolerance of the coarse stage (the starts and duality candidates on the ``coarse_points`` subset)
+COARSE_TOLERANCE = 1e-6
+#: a duality candidate is refined on all points when its coarse score is below this factor times the coarse
+#: score of the current best (margin for the ranking noise of the subset)
+COARSE_MARGIN = 1.05
+#: two coarse solutions are the same surface when the radial distances of the subset points differ by less
+#: than this (normalised units: the cloud has unit RMS radius)
+COARSE_SAME = 1e-3
 
 MIN_POINTS = 20
 
@@ -425,21 +437,38 @@ def mask_iou(shape, rotation, center, mask, origin, voxel_size, supersample=2):
 
 
 # ---------------------------------------------------------------------------------------------- preprocessing
+def _cols(a):
+    """``(n, 3)`` -> C-contiguous ``(3, n)``: NumPy's reductions over axis 0 of an ``(n, 3)`` array are about 10x
+    slower than over the rows of its transpose (a copy of a few thousand points costs less than the difference)."""
+    return np.ascontiguousarray(a.T)
+
+
 def _voxel_downsample(p, target, rng):
     """Voxel-grid downsampling to about ``target`` points (centroid of each occupied cell), then a random cut."""
     if len(p) <= target:
         return p
-    pmin = p.min(axis=0)
-    ext = p.max(axis=0) - pmin
+    pt = _cols(p)
+    pmin = pt.min(axis=1)
+    ext = pt.max(axis=1) - pmin
     # a closed surface of extent L has area ~ 2 (Lx Ly + Ly Lz + Lz Lx); cells of side h hold ~ area / h^2
     area = 2.0 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[2] * ext[0])
     h = np.sqrt(area / target) * 0.9
+    rel = p - pmin
     for _ in range(4):
-        ijk = np.floor((p - pmin) / h).astype(np.int64)
-        dims = ijk.max(axis=0) + 1
-        key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]  # one int64 per cell (1-D unique is fast)
-        _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
-        inv = inv.ravel()
+        ijk = np.floor(rel / h).astype(np.int64)
+        # floor is monotonic: the largest cell index of each axis is that of the largest coordinate
+        dims = np.floor(ext / h).astype(np.int64) + 1
+        key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]  # one int64 per cell
+        n_cells = int(dims[0]) * int(dims[1]) * int(dims[2])
+        if n_cells <= 8 * len(p) + 100_000:
+            # dense occupancy count instead of a sort (np.unique): the same cells in the same (key) order
+            occ = np.bincount(key, minlength=n_cells)
+            full = occ > 0
+            counts = occ[full]
+            inv = (np.cumsum(full) - 1)[key]
+        else:
+            _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+            inv = inv.ravel()
         if len(counts) >= target or h < 1e-12:
             break
         h *= np.sqrt(len(counts) / target) * 0.9
@@ -506,17 +535,22 @@ def prepare_points(points, min_points=MIN_POINTS):
     b = q.view(np.uint64)
     h = (b[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (b[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) \
         ^ (b[:, 2] * np.uint64(0x165667B19E3779F9))
-    order = np.argsort(h)
-    sp = q[order]
-    keep = np.ones(len(sp), dtype=bool)
-    keep[1:] = np.any(sp[1:] != sp[:-1], axis=1)
-    uniq = sp[keep]
+    hs = np.sort(h)
+    if np.any(hs[1:] == hs[:-1]):
+        # equal hashes: possible duplicates (the input order is kept only for a cloud without them)
+        order = np.argsort(h)
+        sp = q[order]
+        keep = np.ones(len(sp), dtype=bool)
+        keep[1:] = np.any(sp[1:] != sp[:-1], axis=1)
+        uniq = sp[keep]
+    else:
+        uniq = q
     if len(uniq) < len(p):
         logger.debug("dropped %d duplicate points", len(p) - len(uniq))
     if len(uniq) < min_points:
         raise ValueError(f"points has {len(uniq)} distinct points (of {len(p)}); a 14-parameter PSE fit needs "
                          f"at least {min_points}")
-    c = uniq - uniq.mean(axis=0)
+    c = uniq - _cols(uniq).mean(axis=1)
     # singular values of the centred cloud from its 3 x 3 scatter (einsum: no BLAS/LAPACK thread pool on a
     # tiny problem); sqrt(eigenvalue) resolves ratios down to ~1e-8, far below the 1e-6 thresholds
     sv = np.sqrt(np.clip(np.linalg.eigvalsh(np.einsum("ni,nj->ij", c, c)), 0.0, None))[::-1]
@@ -530,10 +564,15 @@ def prepare_points(points, min_points=MIN_POINTS):
 
 
 def _pca(p, weights=None):
-    w = np.ones(len(p)) if weights is None else weights
-    mean = (w[:, None] * p).sum(0) / w.sum()
-    c = p - mean
-    cov = np.einsum("n,ni,nj->ij", w, c, c) / w.sum()
+    if weights is None:
+        mean = _cols(p).mean(axis=1)
+        c = p - mean
+        cov = np.einsum("ni,nj->ij", c, c) / len(p)
+    else:
+        w = weights
+        mean = (w[:, None] * p).sum(0) / w.sum()
+        c = p - mean
+        cov = np.einsum("n,ni,nj->ij", w, c, c) / w.sum()
     evals, evecs = np.linalg.eigh(cov)
     if np.linalg.det(evecs) < 0:
         evecs[:, 2] *= -1
@@ -543,10 +582,10 @@ def _pca(p, weights=None):
 # ---------------------------------------------------------------------------------------------- the fit
 def _initial_x(y, r0, quantile, eps0=(1.0, 1.0)):
     """Start vector: centre at the origin of the normalised cloud, radii from the +/- extents along ``r0``."""
-    loc = y @ r0
+    loc = np.einsum("ik,in->kn", r0, _cols(y))  # (3, n): the coordinates along the axes of r0 (no BLAS)
     x = np.zeros(_m.N_PARAMS)
     for k in range(3):
-        col = loc[:, k]
+        col = loc[k]
         hi = np.quantile(col, quantile) if quantile < 1 else col.max()
         lo = np.quantile(col, 1 - quantile) if quantile < 1 else col.min()
         x[2 * k] = max(hi, 1e-2)
@@ -719,7 +758,8 @@ def fit_points(points, preset="balanced", robust=False, **options):
     **options
         Override preset entries: ``max_points``, ``cost`` ("radial", "solina", "inside_outside"), ``starts``
         (1-3 axis assignments), ``duality`` (bool), ``max_iterations``, ``tolerance``, ``backend`` ("lm", "ceres"
-        or "scipy"), ``em_iterations``; ``kernel`` ("compiled", or "numpy" for the slow NumPy reference model,
+        or "scipy"), ``em_iterations``, ``coarse_points`` (subset size of the coarse multi-start stage, 0 = off;
+        not used in robust mode); ``kernel`` ("compiled", or "numpy" for the slow NumPy reference model,
         Ceres/scipy backends only); and ``eps_bounds`` (default (0.1, 1.9)), ``loss`` ("huber", "cauchy",
         "soft_l1"; applies to the plain mode), ``loss_scale`` (in units of the cloud's RMS radius),
         ``outlier_removal`` (bool; default = ``robust``), ``quantile`` of the initial extents, ``seed``,
@@ -752,8 +792,10 @@ def fit_points(points, preset="balanced", robust=False, **options):
         raise ValueError(f"only {len(p)} points remain after preprocessing; at least {MIN_POINTS} are needed")
 
     # normalise: centre at the (robust) mean, unit RMS radius
-    mean = np.median(p, axis=0) if robust else p.mean(axis=0)
-    scale = float(np.sqrt(np.mean(np.sum((p - mean) ** 2, axis=1))))
+    pt = _cols(p)
+    mean = np.median(pt, axis=1) if robust else pt.mean(axis=1)
+    dp = p - mean
+    scale = float(np.sqrt(np.mean(np.einsum("ni,ni->n", dp, dp))))
     y = np.ascontiguousarray((p - mean) / scale)
     _, _, evecs = _pca(y)
 
@@ -770,26 +812,56 @@ def fit_points(points, preset="balanced", robust=False, **options):
     else:
         loss, loss_scale = opts["loss"], (0.05 if opts["loss_scale"] is None else opts["loss_scale"])
 
+    # coarse-to-fine: the starts (and the duality candidates) are solved on a random subset of the points, only
+    # the winner is refined on all of them (the ranking of the starts needs far fewer points than the final
+    # accuracy; this saves most of the solver time of the larger presets)
+    # (not in robust mode: with outliers and partial views the subset's ranking of the starts is not reliable,
+    # measured on the benchmark's partial views: a runaway half-axis of an unobserved side wins on the subset)
+    n_coarse = int(opts["coarse_points"] or 0)
+    if not robust and n_coarse >= MIN_POINTS and len(y) > 1.5 * n_coarse:
+        ci = np.sort(rng.choice(len(y), n_coarse, replace=False))
+        yc = np.ascontiguousarray(y[ci])
+        kw_c = dict(kw, tolerance=max(float(opts["tolerance"]), COARSE_TOLERANCE))
+    else:
+        ci, yc, kw_c = None, y, kw
+
     candidates = []
     for r0 in _frames(evecs, opts["starts"]):
         x0 = _initial_x(y, r0, quantile)
-        res = _s.solve(backend, x0, y, r0, cost, lower, upper, loss=loss, loss_scale=loss_scale, **kw)
+        res = _s.solve(backend, x0, yc, r0, cost, lower, upper, loss=loss, loss_scale=loss_scale, **kw_c)
         candidates.append((res, r0))
 
-    def robust_score(res, r0, sw=None):
+    def robust_score(d):
         if not robust:
-            return _score(res.x, y, r0, sw)
-        d = _radial(res.x, y, r0)
+            return float(np.mean(d * d))
         return float(np.mean(np.log1p((d / loss_scale) ** 2)))
 
-    best_res, best_r0 = min(candidates, key=lambda c: robust_score(*c))
+    ranked = sorted(((robust_score(d), d, res, r0) for res, r0 in candidates
+                     for d in (_radial(res.x, yc, r0),)), key=lambda c: c[0])
+    if ci is None:
+        _, _, best_res, best_r0 = ranked[0]
+    else:
+        # refine on all points every start that is competitive on the subset and is not the same surface as one
+        # refined already (equal radial distances of the subset points: the starts of a clean cloud mostly
+        # converge to one solid in different axis labellings)
+        refined = []
+        for sc_c, d_c, res, r0 in ranked:
+            if sc_c > ranked[0][0] * COARSE_MARGIN + 1e-300 and refined:
+                break
+            if any(np.max(np.abs(d_c - d_o)) < COARSE_SAME for d_o in refined):
+                continue
+            refined.append(d_c)
+            res = _s.solve(backend, res.x, y, r0, cost, lower, upper, loss=loss, loss_scale=loss_scale, **kw)
+            sc = robust_score(_radial(res.x, y, r0))
+            if len(refined) == 1 or sc < best_sc:
+                best_res, best_r0, best_sc = res, r0, sc
     n_cand = len(candidates)
 
     sw = None
     inlier_fraction = 1.0
     if robust:
         d = _radial(best_res.x, y, best_r0)
-        spread = 2.0 * float(np.max(np.linalg.norm(y, axis=1)))
+        spread = 2.0 * float(np.sqrt(np.max(np.einsum("ni,ni->n", y, y))))
         sigma = max(1.4826 * float(np.median(np.abs(d))), 1e-3)
         w0 = 0.7
         for _ in range(int(opts["em_iterations"])):
@@ -806,13 +878,22 @@ def fit_points(points, preset="balanced", robust=False, **options):
 
     if opts["duality"]:
         base = _score(best_res.x, y, best_r0, sw)
+        swc = sw if (ci is None or sw is None) else np.ascontiguousarray(sw[ci])
+        base_c = base if ci is None else _score(best_res.x, yc, best_r0, swc)
         for xn, rn in _dual_candidates(best_res.x, best_r0, lower, upper):
-            res = _s.solve(backend, xn, y, rn, cost, lower, upper, sw=sw, **kw)
+            res = _s.solve(backend, xn, yc, rn, cost, lower, upper, sw=swc, **kw_c)
             n_cand += 1
+            if ci is not None:
+                # refine on all points only a candidate that is competitive on the subset
+                if not _score(res.x, yc, rn, swc) < base_c * COARSE_MARGIN:
+                    continue
+                res = _s.solve(backend, res.x, y, rn, cost, lower, upper, sw=sw, **kw)
             sc = _score(res.x, y, rn, sw)
             if sc < base * (1 - 1e-6):
                 logger.debug("duality switch improved the score %.3g -> %.3g", base, sc)
                 best_res, best_r0, base = res, rn, sc
+                if ci is not None:
+                    base_c = _score(res.x, yc, rn, swc)
 
     x = best_res.x
     shape = PolySuperellipsoid(x[:6] * scale, float(x[6]), float(x[7]))

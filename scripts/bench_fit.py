@@ -132,13 +132,18 @@ def run_timing(cases, sizes=(2000, 3000, 5000)):
             cpu = {v: [] for v, _ in TIMING_VARIANTS}
             wall = {v: [] for v, _ in TIMING_VARIANTS}
             iou = {v: [] for v, _ in TIMING_VARIANTS}
-            for cloud, case in zip(clouds, cases):
+            fits = {v: [] for v, _ in TIMING_VARIANTS}
+            for cloud in clouds:
                 for v, opts in TIMING_VARIANTS:
                     t0, w0 = time.process_time(), time.perf_counter()
                     r = fit_points(cloud, preset, **opts)
                     cpu[v].append(time.process_time() - t0)
                     wall[v].append(time.perf_counter() - w0)
-                    iou[v].append(solid_iou(r, case["truth"], n_points=2 ** 14))
+                    fits[v].append(r)
+            # scored after the timed loop: the IoU's large array operations would otherwise leave BLAS worker
+            # threads spinning into the next timed fit (their CPU time counts in process_time)
+            for v, _ in TIMING_VARIANTS:
+                iou[v] = [solid_iou(r, case["truth"], n_points=2 ** 14) for r, case in zip(fits[v], cases)]
             for v, _ in TIMING_VARIANTS:
                 key = f"{preset}/{v}/{n_pts}"
                 out[key] = {"preset": preset, "variant": v, "n_points": n_pts, "n": len(cases),
@@ -148,6 +153,111 @@ def run_timing(cases, sizes=(2000, 3000, 5000)):
                 print(f"timing {key:28s} cpu {out[key]['cpu_median_ms']:7.2f} ms wall {out[key]['wall_median_ms']:7.2f} ms "
                       f"IoU {out[key]['iou_median']:.4f}", flush=True)
     return out
+
+
+PROFILE_STAGES = [  # (label, attribute of morpho.fit wrapped by a timer)
+    ("validation + dedup (prepare_points)", "prepare_points"),
+    ("outlier removal", "_density_filter"),
+    ("outlier removal", "_statistical_outlier_removal"),
+    ("voxel downsampling", "_voxel_downsample"),
+    ("PCA", "_pca"),
+    ("initial guesses", "_initial_x"),
+    ("duality candidates (setup)", "_dual_candidates"),
+    ("radial distances (ranking, scores, rms/p95)", "_radial"),
+    ("mass properties (principal pose)", "_principal_pose"),
+    ("covariance", "_covariance"),
+    ("quaternions", "matrix_to_quaternion"),
+]
+
+
+def run_profile(cases, n_pts=3000, reps=3):
+    """Median ms per fit of each stage of fit_points (timers around the module's helpers), per preset and backend.
+
+    The solver calls are split into the solves on the coarse subset (starts, duality candidates) and the solves
+    on all points (refinement); "other" is the rest of fit_points (normalisation, bounds, Python glue)."""
+    import morpho.fit as F
+    from morpho import _fit_solvers as S
+
+    clouds = [case["truth"][0].sample_surface(n_pts, seed=1000 + k) @ case["truth"][1].T + case["truth"][2]
+              for k, case in enumerate(cases)]
+    acc = {}
+    originals = {}
+
+    def wrap(label, fn):
+        def inner(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[label] = acc.get(label, 0.0) + time.perf_counter() - t0
+        return inner
+
+    for label, attr in PROFILE_STAGES:
+        originals[attr] = getattr(F, attr)
+        setattr(F, attr, wrap(label, originals[attr]))
+    solve0 = S.solve
+
+    def solve(backend, x0, pts, *a, **k):
+        t0 = time.perf_counter()
+        try:
+            return solve0(backend, x0, pts, *a, **k)
+        finally:
+            label = "solver: coarse subset" if len(pts) < solve.n_full else "solver: all points"
+            acc[label] = acc.get(label, 0.0) + time.perf_counter() - t0
+            acc["solver calls"] = acc.get("solver calls", 0.0) + 1.0
+    S.solve = solve
+    out = {}
+    try:
+        for v, opts in (("lm", {}), ("ceres", {"backend": "ceres"})):
+            for preset in PRESET_NAMES:
+                solve.n_full = min(F.PRESETS[preset]["max_points"], n_pts)
+                per = []
+                for _ in range(reps):
+                    for cloud in clouds:
+                        acc.clear()
+                        t0 = time.perf_counter()
+                        fit_points(cloud, preset, **opts)
+                        total = time.perf_counter() - t0
+                        st = dict(acc)
+                        calls = st.pop("solver calls", 0.0)
+                        st["other"] = total - sum(st.values())
+                        st["total"] = total
+                        st["solver calls"] = calls * 1e-3  # x 1e3 below: a count
+                        per.append(st)
+                labels = sorted({k for st in per for k in st})
+                out[f"{preset}/{v}"] = {k: 1e3 * float(np.median([st.get(k, 0.0) for st in per])) for k in labels}
+                print(f"profile {preset}/{v}: " + ", ".join(f"{k} {val:.2f}" for k, val in out[f"{preset}/{v}"].items()),
+                      flush=True)
+    finally:
+        for attr, fn in originals.items():
+            setattr(F, attr, fn)
+        S.solve = solve0
+    return out
+
+
+def write_profile_md(prof, path, n_grains, n_pts=3000):
+    cols = [f"{p}/{v}" for v in ("lm", "ceres") for p in PRESET_NAMES]
+    order = ["validation + dedup (prepare_points)", "outlier removal", "voxel downsampling", "PCA",
+             "initial guesses", "solver: coarse subset", "solver: all points", "duality candidates (setup)",
+             "radial distances (ranking, scores, rms/p95)", "covariance", "mass properties (principal pose)",
+             "quaternions", "other", "total", "solver calls"]
+    L = ["# Where the time of a fit goes (`scripts/bench_fit.py --profile`)", "",
+         f"Median ms per stage of one `fit_points` call at {n_pts} clean points ({n_grains} synthetic grains of "
+         "the benchmark, 3 repetitions, one process, `OMP_NUM_THREADS` not set; timers around the helpers of "
+         "`morpho/fit.py`, so the stage medians need not add up to the median total). `solver calls` is the "
+         "median number of local solves per fit.", "",
+         "| stage | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for k in order:
+        vals = [prof[c].get(k, 0.0) for c in cols]
+        if k == "solver calls":
+            L.append(f"| {k} | " + " | ".join(f"{v:.0f}" for v in vals) + " |")
+        else:
+            L.append(f"| {k} | " + " | ".join(f"{v:.2f}" for v in vals) + " |")
+    L.append("")
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write("\n".join(L))
+    os.replace(tmp, path)
 
 
 def run_snow(path):
@@ -331,7 +441,13 @@ def main(argv=None):
     ap.add_argument("--timing-only", action="store_true",
                     help="re-measure the calibration figure and the timing table only, keeping the accuracy and "
                          "snow sections of an existing fit.json")
+    ap.add_argument("--profile", action="store_true",
+                    help="time the stages of fit_points per preset and backend -> benchmarks/fit_profile.md")
     args = ap.parse_args(argv)
+    if args.profile:
+        prof = run_profile(make_cases(args.timing_grains))
+        write_profile_md(prof, os.path.join(args.out, "fit_profile.md"), args.timing_grains)
+        return 0
     if args.timing_only:
         return _timing_only(args)
     n = 3 if args.quick else args.grains
