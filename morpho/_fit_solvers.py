@@ -66,23 +66,52 @@ def solve_scipy(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_sca
 _CERES_LINEAR_SOLVER = "DENSE_NORMAL_CHOLESKY"
 
 
-def _make_ceres_cost(pyceres, model):
+_CERES_COST_CLASS = None
+
+
+def _ceres_cost_class(pyceres):
+    """The pyceres cost function class (defined once: a class statement per solve costs a visible fraction of a
+    small solve)."""
+    global _CERES_COST_CLASS
+    if _CERES_COST_CLASS is not None:
+        return _CERES_COST_CLASS
+
     class _PSECost(pyceres.CostFunction):
         """All N point residuals in one cost function with one 14-parameter block.
 
-        The model writes straight into the buffers Ceres passes (row-major (n, 14) Jacobian)."""
+        The model writes straight into the buffers Ceres passes (row-major (n, 14) Jacobian). Ceres evaluates a
+        trial point without the Jacobian and, when it accepts the step, the same point again with it: the
+        residual-only call therefore computes the Jacobian too (into a cache), and the second call copies it."""
 
-        def __init__(self):
+        def __init__(self, model):
             super().__init__()
+            self.model = model
             self.set_num_residuals(model.n)
             self.set_parameter_block_sizes([_m.N_PARAMS])
+            self._key = None
+            self._r = np.empty(model.n)
+            self._j = np.empty(model.n * _m.N_PARAMS)
+            self._ok = False
 
         def Evaluate(self, parameters, residuals, jacobians):  # noqa: N802 (ceres API name)
+            x = parameters[0]
             if jacobians is not None and jacobians[0] is not None:
-                return model.residuals_jacobian(parameters[0], residuals, jacobians[0])[2]
-            return model.residuals(parameters[0], residuals)[1]
+                if self._key is not None and self._key == x.tobytes():
+                    residuals[:] = self._r
+                    jacobians[0][:] = self._j
+                    return self._ok
+                return self.model.residuals_jacobian(x, residuals, jacobians[0])[2]
+            _, _, ok = self.model.residuals_jacobian(x, self._r, self._j)
+            self._key, self._ok = x.tobytes(), ok
+            residuals[:] = self._r
+            return ok
 
-    return _PSECost()
+    _CERES_COST_CLASS = _PSECost
+    return _PSECost
+
+
+def _make_ceres_cost(pyceres, model):
+    return _ceres_cost_class(pyceres)(model)
 
 
 def solve_ceres(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_scale=1.0, max_iterations=50,

@@ -582,10 +582,10 @@ def _pca(p, weights=None):
 # ---------------------------------------------------------------------------------------------- the fit
 def _initial_x(y, r0, quantile, eps0=(1.0, 1.0)):
     """Start vector: centre at the origin of the normalised cloud, radii from the +/- extents along ``r0``."""
-    loc = np.einsum("ik,in->kn", r0, _cols(y))  # (3, n): the coordinates along the axes of r0 (no BLAS)
+    loc = y @ r0
     x = np.zeros(_m.N_PARAMS)
     for k in range(3):
-        col = loc[k]
+        col = loc[:, k]
         hi = np.quantile(col, quantile) if quantile < 1 else col.max()
         lo = np.quantile(col, 1 - quantile) if quantile < 1 else col.min()
         x[2 * k] = max(hi, 1e-2)
