@@ -63,6 +63,7 @@ def solve_scipy(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_sca
                        termination=str(res.message), iterations=int(res.njev or res.nfev), backend="scipy")
 
 
+#: Ceres linear solver of :func:`solve_ceres`
 _CERES_LINEAR_SOLVER = "DENSE_NORMAL_CHOLESKY"
 
 
@@ -116,7 +117,12 @@ def _make_ceres_cost(pyceres, model):
 
 def solve_ceres(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_scale=1.0, max_iterations=50,
                 tolerance=1e-8, kernel="compiled"):
-    """Solve with pyceres (Levenberg-Marquardt, dense QR) and the same bounds."""
+    """Solve with pyceres (Levenberg-Marquardt, dense normal-equation Cholesky) and the same bounds.
+
+    Dense normal Cholesky rather than dense QR: the 14 x 14 normal matrix of a few hundred to a few thousand
+    residuals is formed in one pass and factorised in microseconds (about 1.5x faster per iteration than QR at
+    250 points, the same IoU in ``scripts/bench_fit.py``); Ceres' Jacobi scaling keeps it well conditioned.
+    """
     import pyceres
 
     pyceres.logging.minloglevel = 3

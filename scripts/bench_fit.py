@@ -10,13 +10,15 @@ of the fitted and the true solid.
 Timing: whole fits incl. preprocessing, one process, run as a user runs them: the script does NOT set
 ``OMP_NUM_THREADS`` (the fit itself must not spin up thread pools). CPU time of the process
 (``time.process_time``, robust to other jobs sharing the machine) and wall time (``FitResult.time``), medians per
-preset at 2000 / 3000 / 5000 clean points, for the compiled LM backend (default), the Ceres backend with the
+preset at 2000 / 3000 / 5000 clean points (the IoUs are computed after the timed fits: the large array operations
+of the IoU leave OpenBLAS worker threads spinning for a while, which a timed fit right after would be charged
+for), for the compiled LM backend (default), the Ceres backend with the
 compiled model, and -- measured in the same run -- the Ceres backend with the NumPy reference model
 (``kernel="numpy"``, the model of the previous version), so the speed-up is a ratio from one run. The machine's
 calibration figure (``scripts/_common.machine_calibration``: a fixed single-threaded NumPy/SciPy workload) is
 recorded in the JSON and the Markdown, so tables from different machines compare.
 
-Usage: python scripts/bench_fit.py [--grains 20] [--timing-grains 15] [--snow PATH] [--quick]
+Usage: python scripts/bench_fit.py [--grains 20] [--timing-grains 15] [--snow PATH] [--quick] [--timing-only] [--profile]
 """
 import argparse
 import json
@@ -94,11 +96,14 @@ def run_synthetic(cases, configs, conditions):
             if conds is not None:
                 modes = [False]
             for robust in modes:
-                ious, times, verr, conv, cpu = [], [], [], [], []
+                ious, times, verr, conv, cpu, fits = [], [], [], [], [], []
                 for case in cases:
                     t0 = time.process_time()
                     r = fit_points(case["clouds"][cond], preset, robust=robust, **opts)
                     cpu.append(time.process_time() - t0)
+                    fits.append(r)
+                # scored after the timed fits (see run_timing: no BLAS threads spinning into a timed fit)
+                for r, case in zip(fits, cases):
                     ious.append(solid_iou(r, case["truth"]))
                     times.append(r.time)
                     verr.append((r.shape.volume - case["truth"][0].volume) / case["truth"][0].volume)
@@ -254,6 +259,13 @@ def write_profile_md(prof, path, n_grains, n_pts=3000):
         else:
             L.append(f"| {k} | " + " | ".join(f"{v:.2f}" for v in vals) + " |")
     L.append("")
+    # notes below the marker (e.g. the same table of an earlier version) survive a re-run
+    marker = "<!-- kept on re-run -->"
+    if os.path.exists(path):
+        with open(path, encoding="utf-8") as fh:
+            old = fh.read()
+        if marker in old:
+            L.append(old[old.index(marker):])
     tmp = path + ".tmp"
     with open(tmp, "w") as fh:
         fh.write("\n".join(L))
