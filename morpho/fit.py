@@ -55,9 +55,10 @@ COVARIANCE_PARAMETERS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2
 
 #: presets: point budget, cost, number of axis-assignment starts, duality switch, solver iterations, tolerance,
 #: size of the coarse subset of the multi-start (0: every start on all points).
-#: The backend is the compiled LM: with the same compiled model, pyceres' per-iteration overhead (Python callback,
-#: bound handling with extra Jacobian evaluations, dense QR) makes ``backend="ceres"`` about 2x slower at the same
-#: IoU, above the per-grain time goals (benchmarks/fit.md measures both side by side)
+#: The backend is the compiled LM: with the same compiled model and the same coarse-to-fine search, pyceres' fixed
+#: cost per solve (problem set-up, about 0.3 ms) and per iteration (Python callback, about 0.15 ms) make
+#: ``backend="ceres"`` about 1.5-1.8x slower at the same IoU (benchmarks/fit.md measures both side by side, and
+#: benchmarks/fit_profile.md splits a fit into its stages)
 PRESETS = {
     "fast": dict(max_points=250, cost="radial", starts=3, duality=False, max_iterations=25, tolerance=1e-6,
                  backend="lm", em_iterations=3, coarse_points=0),

@@ -10,9 +10,8 @@ of the fitted and the true solid.
 Timing: whole fits incl. preprocessing, one process, run as a user runs them: the script does NOT set
 ``OMP_NUM_THREADS`` (the fit itself must not spin up thread pools). CPU time of the process
 (``time.process_time``, robust to other jobs sharing the machine) and wall time (``FitResult.time``), medians per
-preset at 2000 / 3000 / 5000 clean points (the IoUs are computed after the timed fits: the large array operations
-of the IoU leave OpenBLAS worker threads spinning for a while, which a timed fit right after would be charged
-for), for the compiled LM backend (default), the Ceres backend with the
+preset at 2000 / 3000 / 5000 clean points (per grain the fastest of 3 runs of the deterministic fit; the IoUs are
+computed after the timed fits, so the timed loop holds fits only), for the compiled LM backend (default), the Ceres backend with the
 compiled model, and -- measured in the same run -- the Ceres backend with the NumPy reference model
 (``kernel="numpy"``, the model of the previous version), so the speed-up is a ratio from one run. The machine's
 calibration figure (``scripts/_common.machine_calibration``: a fixed single-threaded NumPy/SciPy workload) is
@@ -102,7 +101,7 @@ def run_synthetic(cases, configs, conditions):
                     r = fit_points(case["clouds"][cond], preset, robust=robust, **opts)
                     cpu.append(time.process_time() - t0)
                     fits.append(r)
-                # scored after the timed fits (see run_timing: no BLAS threads spinning into a timed fit)
+                # scored after the timed fits (see run_timing)
                 for r, case in zip(fits, cases):
                     ious.append(solid_iou(r, case["truth"]))
                     times.append(r.time)
@@ -123,10 +122,13 @@ def run_synthetic(cases, configs, conditions):
     return rows
 
 
-def run_timing(cases, sizes=(2000, 3000, 5000)):
-    """Median CPU and wall ms per grain on clean clouds of each size, per preset and timing variant.
+def run_timing(cases, sizes=(2000, 3000, 5000), repeats=3):
+    """Median over the grains of the fastest of ``repeats`` runs, CPU and wall ms per grain on clean clouds of each
+    size, per preset and timing variant.
 
-    The variants run interleaved grain by grain, so a change of the machine's load hits all of them alike."""
+    The variants run interleaved grain by grain, so a change of the machine's load hits all of them alike; the
+    fastest of a few runs of the same (deterministic) fit removes transient slowdowns of the shared VM, which
+    moved the medians of whole runs by up to 50%."""
     out = {}
     for n_pts in sizes:
         clouds = []
@@ -139,14 +141,21 @@ def run_timing(cases, sizes=(2000, 3000, 5000)):
             iou = {v: [] for v, _ in TIMING_VARIANTS}
             fits = {v: [] for v, _ in TIMING_VARIANTS}
             for cloud in clouds:
-                for v, opts in TIMING_VARIANTS:
-                    t0, w0 = time.process_time(), time.perf_counter()
-                    r = fit_points(cloud, preset, **opts)
-                    cpu[v].append(time.process_time() - t0)
-                    wall[v].append(time.perf_counter() - w0)
-                    fits[v].append(r)
-            # scored after the timed loop: the IoU's large array operations would otherwise leave BLAS worker
-            # threads spinning into the next timed fit (their CPU time counts in process_time)
+                best_c = {v: np.inf for v, _ in TIMING_VARIANTS}
+                best_w = dict(best_c)
+                last = {}
+                for _ in range(repeats):  # the fastest of a few runs: a transient slowdown of the VM is not the fit
+                    for v, opts in TIMING_VARIANTS:
+                        t0, w0 = time.process_time(), time.perf_counter()
+                        last[v] = fit_points(cloud, preset, **opts)
+                        best_c[v] = min(best_c[v], time.process_time() - t0)
+                        best_w[v] = min(best_w[v], time.perf_counter() - w0)
+                for v, _ in TIMING_VARIANTS:
+                    cpu[v].append(best_c[v])
+                    wall[v].append(best_w[v])
+                    fits[v].append(last[v])
+            # scored after the timed loop, so that it holds fits only (the IoU's large array operations, possibly
+            # multi-threaded BLAS, would otherwise run between the timed fits and could be charged to them)
             for v, _ in TIMING_VARIANTS:
                 iou[v] = [solid_iou(r, case["truth"], n_points=2 ** 14) for r, case in zip(fits[v], cases)]
             for v, _ in TIMING_VARIANTS:
@@ -375,7 +384,8 @@ def write_md(doc, path):
          f"its CPU time in this run **{doc['calibration_cpu_s']:.3f} s** (the column `CPU / calibration CPU` "
          "divides CPU times by this). Divide a timing by the calibration figure to compare machines; on a "
          "loaded machine compare the CPU figures.", "",
-         f"## Time per grain (clean clouds, {doc['n_timing']} grains, medians; whole fits incl. preprocessing)", "",
+         f"## Time per grain (clean clouds, {doc['n_timing']} grains, medians over the grains of the fastest of "
+         f"{doc.get('timing_repeats', 1)} runs of each fit; whole fits incl. preprocessing)", "",
          "Variants: `lm` = default (compiled Levenberg-Marquardt, compiled model), `ceres` = pyceres with the "
          "compiled model (`backend=\"ceres\"`), `ceres+numpy` = pyceres with the NumPy reference model "
          "(`kernel=\"numpy\"`: the previous version's configuration), measured interleaved in the same run.", ""]
@@ -430,8 +440,9 @@ def _timing_only(args):
     doc["calibration_cpu_s"] = (time.process_time() - c0) / (len(doc["calibration"]["calibration_runs_s"]) + 1)
     doc["omp_num_threads"] = os.environ.get("OMP_NUM_THREADS")
     cases = make_cases(max(doc["n_grains"], args.timing_grains))
-    doc["timing"] = run_timing(cases[:args.timing_grains])
+    doc["timing"] = run_timing(cases[:args.timing_grains], repeats=args.repeats)
     doc["n_timing"] = args.timing_grains
+    doc["timing_repeats"] = args.repeats
     doc["loadavg_end"] = _loadavg()
     doc["timing_wall_time_s"] = time.perf_counter() - t0
     with open(jp + ".tmp", "w") as fh:
@@ -449,6 +460,7 @@ def main(argv=None):
     ap.add_argument("--snow", default=os.path.join(HERE, "..", "..", "shared", "data", "ct", "snow.tif"))
     ap.add_argument("--no-snow", action="store_true")
     ap.add_argument("--quick", action="store_true", help="few grains and configs (smoke run)")
+    ap.add_argument("--repeats", type=int, default=3, help="timing: runs per fit, the fastest counts")
     ap.add_argument("--out", default=OUT)
     ap.add_argument("--timing-only", action="store_true",
                     help="re-measure the calibration figure and the timing table only, keeping the accuracy and "
@@ -472,12 +484,13 @@ def main(argv=None):
     cal_cpu = (time.process_time() - c0) / (len(cal["calibration_runs_s"]) + 1)
     print(f"calibration {cal['calibration_s']:.3f} s (cpu {cal_cpu:.3f} s)", flush=True)
     cases = make_cases(max(n, nt))
-    timing = run_timing(cases[:nt], (2000, 3000) if args.quick else (2000, 3000, 5000))
+    timing = run_timing(cases[:nt], (2000, 3000) if args.quick else (2000, 3000, 5000), repeats=args.repeats)
     rows = run_synthetic(cases[:n], configs, CONDITIONS)
     m = machine()
     doc = {"machine": f"{m['cpu']}, {m['cores']} cores, Python {m['python']}, NumPy {m['numpy']}",
            "calibration": cal, "calibration_cpu_s": cal_cpu, "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
-           "loadavg_start": load0, "n_grains": n, "n_timing": nt, "goals_ms_3000": GOALS_MS,
+           "loadavg_start": load0, "n_grains": n, "n_timing": nt, "timing_repeats": args.repeats,
+           "goals_ms_3000": GOALS_MS,
            "timing": timing, "synthetic": rows}
     if os.path.exists(args.snow) and not args.no_snow and not args.quick:
         doc["snow"] = run_snow(args.snow)
