@@ -212,3 +212,60 @@ def test_robust_without_em_iterations():
     shape, rot, c, pts = _posed_cloud(4, n=600)
     res = fit_points(pts, "fast", robust=True, em_iterations=0, reference=(shape, rot, c))
     assert res.iou > 0.9 and np.isfinite(res.rms)
+
+
+@pytest.mark.parametrize("seed", [21, 22, 23])
+@pytest.mark.parametrize("preset", ["balanced", "accurate"])
+def test_coarse_to_fine_multistart_finds_the_full_multistart_fit(seed, preset):
+    # the starts and duality candidates on a 250-point subset, the winner refined on all points, against every
+    # start solved on all points (coarse_points=0): the same solid on clean clouds
+    shape, rot, c, pts = _posed_cloud(seed, n=3000)
+    assert PRESETS[preset]["coarse_points"] > 0
+    a = fit_points(pts, preset)
+    b = fit_points(pts, preset, coarse_points=0)
+    assert a.converged and b.converged
+    assert solid_iou(a, b, n_points=2 ** 14) > 0.999
+    assert solid_iou(a, (shape, rot, c), n_points=2 ** 14) >= solid_iou(b, (shape, rot, c), n_points=2 ** 14) - 1e-3
+    assert a.rms <= 1.05 * b.rms + 1e-9
+
+
+def test_coarse_stage_is_not_used_in_robust_mode():
+    shape, rot, c, pts = _posed_cloud(24, n=2000)
+    a = fit_points(pts, "balanced", robust=True)
+    b = fit_points(pts, "balanced", robust=True, coarse_points=0)
+    np.testing.assert_array_equal(a.shape.radii, b.shape.radii)
+    np.testing.assert_array_equal(a.rotation, b.rotation)
+
+
+def _voxel_downsample_reference(p, target, rng):
+    """The sort-based version (np.unique) of morpho.fit._voxel_downsample."""
+    if len(p) <= target:
+        return p
+    pmin = p.min(axis=0)
+    ext = p.max(axis=0) - pmin
+    area = 2.0 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[2] * ext[0])
+    h = np.sqrt(area / target) * 0.9
+    for _ in range(4):
+        ijk = np.floor((p - pmin) / h).astype(np.int64)
+        dims = ijk.max(axis=0) + 1
+        key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+        _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+        inv = inv.ravel()
+        if len(counts) >= target or h < 1e-12:
+            break
+        h *= np.sqrt(len(counts) / target) * 0.9
+    out = np.stack([np.bincount(inv, p[:, k], len(counts)) for k in range(3)], axis=1) / counts[:, None]
+    if len(out) > target:
+        out = out[rng.choice(len(out), target, replace=False)]
+    return out
+
+
+@pytest.mark.parametrize("target", [250, 800, 2000])
+def test_voxel_downsample_dense_count_matches_the_sort_based_version(target):
+    from morpho.fit import _voxel_downsample
+
+    shape, rot, c, pts = _posed_cloud(25, n=3000)
+    got = _voxel_downsample(pts, target, np.random.default_rng(0))
+    ref = _voxel_downsample_reference(pts, target, np.random.default_rng(0))
+    assert got.shape == ref.shape == (target, 3)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(pts).max())
