@@ -176,11 +176,11 @@ class FitResult:
 
     def to_local(self, points):
         """World points (n, 3) -> geometric-frame coordinates (n, 3)."""
-        return (as_points(points) - self.center) @ self.rotation
+        return _rowmat(as_points(points) - self.center, self.rotation)
 
     def to_world(self, points):
         """Geometric-frame points (n, 3) -> world coordinates (n, 3)."""
-        return as_points(points) @ self.rotation.T + self.center
+        return _rowmat(as_points(points), self.rotation.T) + self.center
 
     def residuals(self, points):
         """Signed radial distance (n,) of world points to the fitted surface (< 0 inside)."""
@@ -244,6 +244,13 @@ class FitResult:
                    grain_id=data.get("grain_id"), extra=dict(data.get("extra") or {}),
                    covariance=_covariance_from_json(data.get("covariance")),
                    shape_std=_std_from_json(data.get("shape_std")))
+
+
+def _rowmat(p, m):
+    """``p @ m`` for points (n, 3) and a 3 x 3 matrix without BLAS: OpenBLAS runs a product of this size on all
+    cores from about 30000 points on, and its worker threads keep spinning after it (CPU time charged to whatever
+    runs next); a 3-term ``einsum`` is one serial pass."""
+    return np.einsum("ni,ij->nj", p, m)
 
 
 def _std_from_json(v):
@@ -394,8 +401,8 @@ def solid_iou(a, b, n_points=2 ** 16, seed=0):
     m = int(np.round(np.log2(n_points)))
     u = qmc.Sobol(3, scramble=True, seed=seed).random_base2(m)
     p = lo + u * (hi - lo)
-    ina = sa.contains((p - ca) @ ra)
-    inb = sb.contains((p - cb) @ rb)
+    ina = sa.contains(_rowmat(p - ca, ra))
+    inb = sb.contains(_rowmat(p - cb, rb))
     union = np.count_nonzero(ina | inb)
     return float(np.count_nonzero(ina & inb) / union) if union else 0.0
 
@@ -432,7 +439,7 @@ def mask_iou(shape, rotation, center, mask, origin, voxel_size, supersample=2):
     valid = np.all((idx >= 0) & (idx < np.array(mask.shape)), axis=1)
     inm = np.zeros(len(g), dtype=bool)
     inm[valid] = mask[idx[valid, 0], idx[valid, 1], idx[valid, 2]]
-    ins = shape.contains((g - center) @ np.asarray(rotation, dtype=np.float64))
+    ins = shape.contains(_rowmat(g - center, np.asarray(rotation, dtype=np.float64)))
     union = np.count_nonzero(inm | ins)
     return float(np.count_nonzero(inm & ins) / union) if union else 0.0
 
