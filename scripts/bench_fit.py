@@ -10,13 +10,14 @@ of the fitted and the true solid.
 Timing: whole fits incl. preprocessing, one process, run as a user runs them: the script does NOT set
 ``OMP_NUM_THREADS`` (the fit itself must not spin up thread pools). CPU time of the process
 (``time.process_time``, robust to other jobs sharing the machine) and wall time (``FitResult.time``), medians per
-preset at 2000 / 3000 / 5000 clean points, for the compiled LM backend (default), the Ceres backend with the
+preset at 2000 / 3000 / 5000 clean points (per grain the fastest of 3 runs of the deterministic fit; the IoUs are
+computed after the timed fits, so the timed loop holds fits only), for the compiled LM backend (default), the Ceres backend with the
 compiled model, and -- measured in the same run -- the Ceres backend with the NumPy reference model
 (``kernel="numpy"``, the model of the previous version), so the speed-up is a ratio from one run. The machine's
 calibration figure (``scripts/_common.machine_calibration``: a fixed single-threaded NumPy/SciPy workload) is
 recorded in the JSON and the Markdown, so tables from different machines compare.
 
-Usage: python scripts/bench_fit.py [--grains 20] [--timing-grains 15] [--snow PATH] [--quick]
+Usage: python scripts/bench_fit.py [--grains 20] [--timing-grains 15] [--snow PATH] [--quick] [--timing-only] [--profile]
 """
 import argparse
 import json
@@ -94,11 +95,14 @@ def run_synthetic(cases, configs, conditions):
             if conds is not None:
                 modes = [False]
             for robust in modes:
-                ious, times, verr, conv, cpu = [], [], [], [], []
+                ious, times, verr, conv, cpu, fits = [], [], [], [], [], []
                 for case in cases:
                     t0 = time.process_time()
                     r = fit_points(case["clouds"][cond], preset, robust=robust, **opts)
                     cpu.append(time.process_time() - t0)
+                    fits.append(r)
+                # scored after the timed fits (see run_timing)
+                for r, case in zip(fits, cases):
                     ious.append(solid_iou(r, case["truth"]))
                     times.append(r.time)
                     verr.append((r.shape.volume - case["truth"][0].volume) / case["truth"][0].volume)
@@ -118,10 +122,13 @@ def run_synthetic(cases, configs, conditions):
     return rows
 
 
-def run_timing(cases, sizes=(2000, 3000, 5000)):
-    """Median CPU and wall ms per grain on clean clouds of each size, per preset and timing variant.
+def run_timing(cases, sizes=(2000, 3000, 5000), repeats=3):
+    """Median over the grains of the fastest of ``repeats`` runs, CPU and wall ms per grain on clean clouds of each
+    size, per preset and timing variant.
 
-    The variants run interleaved grain by grain, so a change of the machine's load hits all of them alike."""
+    The variants run interleaved grain by grain, so a change of the machine's load hits all of them alike; the
+    fastest of a few runs of the same (deterministic) fit removes transient slowdowns of the shared VM, which
+    moved the medians of whole runs by up to 50%."""
     out = {}
     for n_pts in sizes:
         clouds = []
@@ -132,13 +139,25 @@ def run_timing(cases, sizes=(2000, 3000, 5000)):
             cpu = {v: [] for v, _ in TIMING_VARIANTS}
             wall = {v: [] for v, _ in TIMING_VARIANTS}
             iou = {v: [] for v, _ in TIMING_VARIANTS}
-            for cloud, case in zip(clouds, cases):
-                for v, opts in TIMING_VARIANTS:
-                    t0, w0 = time.process_time(), time.perf_counter()
-                    r = fit_points(cloud, preset, **opts)
-                    cpu[v].append(time.process_time() - t0)
-                    wall[v].append(time.perf_counter() - w0)
-                    iou[v].append(solid_iou(r, case["truth"], n_points=2 ** 14))
+            fits = {v: [] for v, _ in TIMING_VARIANTS}
+            for cloud in clouds:
+                best_c = {v: np.inf for v, _ in TIMING_VARIANTS}
+                best_w = dict(best_c)
+                last = {}
+                for _ in range(repeats):  # the fastest of a few runs: a transient slowdown of the VM is not the fit
+                    for v, opts in TIMING_VARIANTS:
+                        t0, w0 = time.process_time(), time.perf_counter()
+                        last[v] = fit_points(cloud, preset, **opts)
+                        best_c[v] = min(best_c[v], time.process_time() - t0)
+                        best_w[v] = min(best_w[v], time.perf_counter() - w0)
+                for v, _ in TIMING_VARIANTS:
+                    cpu[v].append(best_c[v])
+                    wall[v].append(best_w[v])
+                    fits[v].append(last[v])
+            # scored after the timed loop, so that it holds fits only (the IoU's large array operations, possibly
+            # multi-threaded BLAS, would otherwise run between the timed fits and could be charged to them)
+            for v, _ in TIMING_VARIANTS:
+                iou[v] = [solid_iou(r, case["truth"], n_points=2 ** 14) for r, case in zip(fits[v], cases)]
             for v, _ in TIMING_VARIANTS:
                 key = f"{preset}/{v}/{n_pts}"
                 out[key] = {"preset": preset, "variant": v, "n_points": n_pts, "n": len(cases),
@@ -148,6 +167,118 @@ def run_timing(cases, sizes=(2000, 3000, 5000)):
                 print(f"timing {key:28s} cpu {out[key]['cpu_median_ms']:7.2f} ms wall {out[key]['wall_median_ms']:7.2f} ms "
                       f"IoU {out[key]['iou_median']:.4f}", flush=True)
     return out
+
+
+PROFILE_STAGES = [  # (label, attribute of morpho.fit wrapped by a timer)
+    ("validation + dedup (prepare_points)", "prepare_points"),
+    ("outlier removal", "_density_filter"),
+    ("outlier removal", "_statistical_outlier_removal"),
+    ("voxel downsampling", "_voxel_downsample"),
+    ("PCA", "_pca"),
+    ("initial guesses", "_initial_x"),
+    ("duality candidates (setup)", "_dual_candidates"),
+    ("radial distances (ranking, scores, rms/p95)", "_radial"),
+    ("mass properties (principal pose)", "_principal_pose"),
+    ("covariance", "_covariance"),
+    ("quaternions", "matrix_to_quaternion"),
+]
+
+
+def run_profile(cases, n_pts=3000, reps=3):
+    """Median ms per fit of each stage of fit_points (timers around the module's helpers), per preset and backend.
+
+    The solver calls are split into the solves on the coarse subset (starts, duality candidates) and the solves
+    on all points (refinement); "other" is the rest of fit_points (normalisation, bounds, Python glue)."""
+    import morpho.fit as F
+    from morpho import _fit_solvers as S
+
+    clouds = [case["truth"][0].sample_surface(n_pts, seed=1000 + k) @ case["truth"][1].T + case["truth"][2]
+              for k, case in enumerate(cases)]
+    acc = {}
+    originals = {}
+
+    def wrap(label, fn):
+        def inner(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[label] = acc.get(label, 0.0) + time.perf_counter() - t0
+        return inner
+
+    for label, attr in PROFILE_STAGES:
+        originals[attr] = getattr(F, attr)
+        setattr(F, attr, wrap(label, originals[attr]))
+    solve0 = S.solve
+
+    def solve(backend, x0, pts, *a, **k):
+        t0 = time.perf_counter()
+        try:
+            return solve0(backend, x0, pts, *a, **k)
+        finally:
+            label = "solver: coarse subset" if len(pts) < solve.n_full else "solver: all points"
+            acc[label] = acc.get(label, 0.0) + time.perf_counter() - t0
+            acc["solver calls"] = acc.get("solver calls", 0.0) + 1.0
+    S.solve = solve
+    out = {}
+    try:
+        for v, opts in (("lm", {}), ("ceres", {"backend": "ceres"})):
+            for preset in PRESET_NAMES:
+                solve.n_full = min(F.PRESETS[preset]["max_points"], n_pts)
+                per = []
+                for _ in range(reps):
+                    for cloud in clouds:
+                        acc.clear()
+                        t0 = time.perf_counter()
+                        fit_points(cloud, preset, **opts)
+                        total = time.perf_counter() - t0
+                        st = dict(acc)
+                        calls = st.pop("solver calls", 0.0)
+                        st["other"] = total - sum(st.values())
+                        st["total"] = total
+                        st["solver calls"] = calls * 1e-3  # x 1e3 below: a count
+                        per.append(st)
+                labels = sorted({k for st in per for k in st})
+                out[f"{preset}/{v}"] = {k: 1e3 * float(np.median([st.get(k, 0.0) for st in per])) for k in labels}
+                print(f"profile {preset}/{v}: " + ", ".join(f"{k} {val:.2f}" for k, val in out[f"{preset}/{v}"].items()),
+                      flush=True)
+    finally:
+        for attr, fn in originals.items():
+            setattr(F, attr, fn)
+        S.solve = solve0
+    return out
+
+
+def write_profile_md(prof, path, n_grains, n_pts=3000):
+    cols = [f"{p}/{v}" for v in ("lm", "ceres") for p in PRESET_NAMES]
+    order = ["validation + dedup (prepare_points)", "outlier removal", "voxel downsampling", "PCA",
+             "initial guesses", "solver: coarse subset", "solver: all points", "duality candidates (setup)",
+             "radial distances (ranking, scores, rms/p95)", "covariance", "mass properties (principal pose)",
+             "quaternions", "other", "total", "solver calls"]
+    L = ["# Where the time of a fit goes (`scripts/bench_fit.py --profile`)", "",
+         f"Median ms per stage of one `fit_points` call at {n_pts} clean points ({n_grains} synthetic grains of "
+         "the benchmark, 3 repetitions, one process, `OMP_NUM_THREADS` not set; timers around the helpers of "
+         "`morpho/fit.py`, so the stage medians need not add up to the median total). `solver calls` is the "
+         "median number of local solves per fit.", "",
+         "| stage | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for k in order:
+        vals = [prof[c].get(k, 0.0) for c in cols]
+        if k == "solver calls":
+            L.append(f"| {k} | " + " | ".join(f"{v:.0f}" for v in vals) + " |")
+        else:
+            L.append(f"| {k} | " + " | ".join(f"{v:.2f}" for v in vals) + " |")
+    L.append("")
+    # notes below the marker (e.g. the same table of an earlier version) survive a re-run
+    marker = "<!-- kept on re-run -->"
+    if os.path.exists(path):
+        with open(path, encoding="utf-8") as fh:
+            old = fh.read()
+        if marker in old:
+            L.append(old[old.index(marker):])
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write("\n".join(L))
+    os.replace(tmp, path)
 
 
 def run_snow(path):
@@ -253,7 +384,8 @@ def write_md(doc, path):
          f"its CPU time in this run **{doc['calibration_cpu_s']:.3f} s** (the column `CPU / calibration CPU` "
          "divides CPU times by this). Divide a timing by the calibration figure to compare machines; on a "
          "loaded machine compare the CPU figures.", "",
-         f"## Time per grain (clean clouds, {doc['n_timing']} grains, medians; whole fits incl. preprocessing)", "",
+         f"## Time per grain (clean clouds, {doc['n_timing']} grains, medians over the grains of the fastest of "
+         f"{doc.get('timing_repeats', 1)} runs of each fit; whole fits incl. preprocessing)", "",
          "Variants: `lm` = default (compiled Levenberg-Marquardt, compiled model), `ceres` = pyceres with the "
          "compiled model (`backend=\"ceres\"`), `ceres+numpy` = pyceres with the NumPy reference model "
          "(`kernel=\"numpy\"`: the previous version's configuration), measured interleaved in the same run.", ""]
@@ -308,8 +440,9 @@ def _timing_only(args):
     doc["calibration_cpu_s"] = (time.process_time() - c0) / (len(doc["calibration"]["calibration_runs_s"]) + 1)
     doc["omp_num_threads"] = os.environ.get("OMP_NUM_THREADS")
     cases = make_cases(max(doc["n_grains"], args.timing_grains))
-    doc["timing"] = run_timing(cases[:args.timing_grains])
+    doc["timing"] = run_timing(cases[:args.timing_grains], repeats=args.repeats)
     doc["n_timing"] = args.timing_grains
+    doc["timing_repeats"] = args.repeats
     doc["loadavg_end"] = _loadavg()
     doc["timing_wall_time_s"] = time.perf_counter() - t0
     with open(jp + ".tmp", "w") as fh:
@@ -327,11 +460,18 @@ def main(argv=None):
     ap.add_argument("--snow", default=os.path.join(HERE, "..", "..", "shared", "data", "ct", "snow.tif"))
     ap.add_argument("--no-snow", action="store_true")
     ap.add_argument("--quick", action="store_true", help="few grains and configs (smoke run)")
+    ap.add_argument("--repeats", type=int, default=3, help="timing: runs per fit, the fastest counts")
     ap.add_argument("--out", default=OUT)
     ap.add_argument("--timing-only", action="store_true",
                     help="re-measure the calibration figure and the timing table only, keeping the accuracy and "
                          "snow sections of an existing fit.json")
+    ap.add_argument("--profile", action="store_true",
+                    help="time the stages of fit_points per preset and backend -> benchmarks/fit_profile.md")
     args = ap.parse_args(argv)
+    if args.profile:
+        prof = run_profile(make_cases(args.timing_grains))
+        write_profile_md(prof, os.path.join(args.out, "fit_profile.md"), args.timing_grains)
+        return 0
     if args.timing_only:
         return _timing_only(args)
     n = 3 if args.quick else args.grains
@@ -344,12 +484,13 @@ def main(argv=None):
     cal_cpu = (time.process_time() - c0) / (len(cal["calibration_runs_s"]) + 1)
     print(f"calibration {cal['calibration_s']:.3f} s (cpu {cal_cpu:.3f} s)", flush=True)
     cases = make_cases(max(n, nt))
-    timing = run_timing(cases[:nt], (2000, 3000) if args.quick else (2000, 3000, 5000))
+    timing = run_timing(cases[:nt], (2000, 3000) if args.quick else (2000, 3000, 5000), repeats=args.repeats)
     rows = run_synthetic(cases[:n], configs, CONDITIONS)
     m = machine()
     doc = {"machine": f"{m['cpu']}, {m['cores']} cores, Python {m['python']}, NumPy {m['numpy']}",
            "calibration": cal, "calibration_cpu_s": cal_cpu, "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
-           "loadavg_start": load0, "n_grains": n, "n_timing": nt, "goals_ms_3000": GOALS_MS,
+           "loadavg_start": load0, "n_grains": n, "n_timing": nt, "timing_repeats": args.repeats,
+           "goals_ms_3000": GOALS_MS,
            "timing": timing, "synthetic": rows}
     if os.path.exists(args.snow) and not args.no_snow and not args.quick:
         doc["snow"] = run_snow(args.snow)
