@@ -23,7 +23,8 @@ def register(subparsers):
     p.add_argument("--preset", default="balanced", choices=sorted(PRESETS))
     p.add_argument("--robust", action="store_true", help="outlier-robust mode (EM inlier weights)")
     p.add_argument("--cost", choices=COSTS, default=None, help="override the preset's cost")
-    p.add_argument("--backend", choices=("lm", "ceres", "scipy"), default=None)
+    p.add_argument("--backend", choices=("lm", "ceres", "scipy"), default=None,
+                   help="solver: lm (default, compiled Levenberg-Marquardt), ceres (pyceres, the reference) or scipy")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
     p.add_argument("--plots", default=None, metavar="DIR", help="write per-grain and summary figures here")
