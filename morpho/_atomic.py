@@ -177,17 +177,22 @@ class OutputPolicy:
                 return p
         return None
 
-    def check_file(self, path):
-        """Raise unless ``path`` may be written now; record it as written by this command."""
+    def _refuse_file(self, path, written_here=False):
+        """Raise unless the output file ``path`` may be written: never an input, never over a folder, over an
+        existing file only with ``force`` (or when this command wrote it itself, ``written_here``)."""
         inp = self.input_of(path)
         if inp is not None:
             raise ValueError(f"refusing to write {os.fspath(path)}: it is an input of this command ({inp}); "
                              f"choose another output (--force never overwrites an input)")
         if os.path.isdir(path):
             raise IsADirectoryError(f"output {os.fspath(path)} is an existing folder, not a file")
-        k = _key(path)
-        if not self.force and k not in self.written and os.path.lexists(path):
+        if not self.force and not written_here and os.path.lexists(path):
             raise FileExistsError(f"output {os.fspath(path)} exists; pass --force to overwrite it")
+
+    def check_file(self, path):
+        """Raise unless ``path`` may be written now; record it as written by this command."""
+        k = _key(path)
+        self._refuse_file(path, written_here=k in self.written)
         self.written.add(k)
 
     def claim(self, files=(), folders=()):
@@ -213,14 +218,7 @@ class OutputPolicy:
                 raise FileExistsError(f"output folder {d} exists and is not empty; pass --force to write into it "
                                       f"(files of the same names are replaced, other files are left alone)")
         for f in files:
-            inp = self.input_of(f)
-            if inp is not None:
-                raise ValueError(f"refusing to write {f}: it is an input of this command ({inp}); choose another "
-                                 f"output (--force never overwrites an input)")
-            if os.path.isdir(f):
-                raise IsADirectoryError(f"output {f} is an existing folder, not a file")
-            if os.path.lexists(f) and not self.force:
-                raise FileExistsError(f"output {f} exists; pass --force to overwrite it")
+            self._refuse_file(f)
         return self
 
 
