@@ -28,6 +28,21 @@ cdef inline double _dmin(double a, double b) noexcept nogil:
     return a if a < b else b
 
 
+cdef inline double _lse2(double a, double b, double *wa, double *wb) noexcept nogil:
+    # log(e^a + e^b) = max + log1p(u), u = exp(-|a - b|), with the weights of its two terms from the same exponential:
+    # 1 / (1 + u) for the larger term and u / (1 + u) for the other
+    cdef double u
+    if a >= b:
+        u = exp(b - a)
+        wa[0] = 1.0 / (1.0 + u)
+        wb[0] = u * wa[0]
+        return a + log1p(u)
+    u = exp(a - b)
+    wb[0] = 1.0 / (1.0 + u)
+    wa[0] = u * wb[0]
+    return b + log1p(u)
+
+
 cdef void _so3(const double *w, double *e, double *jl) noexcept nogil:
     """Exp(w) (row-major 3x3) and the left Jacobian Jl(w), with the oracle's series cut-offs."""
     cdef double th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
@@ -74,7 +89,7 @@ cdef int _evaluate(const double *x, const double *pts, Py_ssize_t n, const doubl
     cdef double bb[9]   # e^T @ jl: dr/dw = (dr_q x q) @ bb
     cdef double lr[6]
     cdef double q[3]
-    cdef double u, hg, aq, lq, lx, ly, lz, ax, ay, log_a, t1, t2, g, nq, rho, gc, f, sq, fe, r
+    cdef double hg, aq, lq, lx, ly, lz, ax, ay, log_a, t1, t2, g, nq, rho, gc, f, sq, fe, r
     cdef double vx, vy, w1, w2, dlx, dly, dlz, de1, de2, a, e2x, xlr, s, drx, dry, drz, inv
     cdef double dq0, dq1, dq2, cx0, cx1, cx2, lrx, lry, lrz, rx, ry, rz, gmax_s
     cdef double e1 = x[6]
@@ -122,30 +137,11 @@ cdef int _evaluate(const double *x, const double *pts, Py_ssize_t n, const doubl
         lz = _dmax(lq - lrz, LMIN)
         ax = c2e1 * lx
         ay = c2e1 * ly
-        # log-sum-exp with the weights of its two terms from the same exponential: u = exp(-|a - b|),
-        # log(e^a + e^b) = max + log1p(u), weights 1 / (1 + u) (larger term) and u / (1 + u)
-        if ax >= ay:
-            u = exp(ay - ax)
-            log_a = ax + log1p(u)
-            vx = 1.0 / (1.0 + u)
-            vy = u * vx
-        else:
-            u = exp(ax - ay)
-            log_a = ay + log1p(u)
-            vy = 1.0 / (1.0 + u)
-            vx = u * vy
+        # log-sum-exp with the weights of its two terms (see _lse2)
+        log_a = _lse2(ax, ay, &vx, &vy)
         t1 = e12 * log_a
         t2 = c2e2 * lz
-        if t1 >= t2:
-            u = exp(t2 - t1)
-            g = t1 + log1p(u)
-            w1 = 1.0 / (1.0 + u)
-            w2 = u * w1
-        else:
-            u = exp(t1 - t2)
-            g = t2 + log1p(u)
-            w2 = 1.0 / (1.0 + u)
-            w1 = u * w2
+        g = _lse2(t1, t2, &w1, &w2)
         nq = 0.0
         rho = 0.0
         f = 0.0
