@@ -248,7 +248,7 @@ cdef inline void _contact_block(Sys* s, int b) noexcept nogil:
         if s.cell.periodic:
             contact_one_periodic(s, k)
         else:
-            contact_one(s, k, NULL, <PBC_PLAIN> 0)
+            contact_slot(s, k)
         _count_slot(s, k, cnt)
 
 
@@ -289,19 +289,29 @@ cdef int compute_forces(Sys* s) noexcept nogil:
         s.wl.F[k] = 0.0
         s.wl.M[k] = 0.0
     if s.nthreads <= 1:
-        # one thread: the ordered pass also adds each slot to its particles (the same order as the gather)
+        # one thread: each slot is added to its particles in list order (the order of the gather)
         for i in range(s.n):
             for a in range(3):
                 s.p.F[3 * i + a] = s.p.m[i] * s.g[a]
                 s.p.T[3 * i + a] = 0.0
-        if s.cell.periodic:
-            for k in range(s.c.n):
-                contact_one_periodic(s, k)     # dem/_cell.pxi: the pair path with the periodic image
-        else:
-            for k in range(s.c.n):
-                contact_one(s, k, NULL, <PBC_PLAIN> 0)
         memset(cnt, 0, NCOUNT * sizeof(long))
-        for k in range(s.c.n):
+        # the pair slots (the list starts with them): evaluated and added to their particles in one pass
+        s.fuse = 1
+        s.fdiss = 0.0
+        if s.cell.periodic:
+            for k in range(s.c_wall0):
+                contact_one_periodic(s, k)     # dem/_cell.pxi: the pair path with the periodic image
+                _count_slot(s, k, cnt)
+        else:
+            for k in range(s.c_wall0):
+                contact_slot(s, k)
+                _count_slot(s, k, cnt)
+        s.fuse = 0
+        diss = s.fdiss
+        # the wall and facet slots: evaluated, then the ordered pass (facet duplicates, walls' own sums)
+        for k in range(s.c_wall0, s.c.n):
+            contact_one(s, k, NULL, <PBC_PLAIN> 0)   # (walls and a periodic cell exclude each other)
+        for k in range(s.c_wall0, s.c.n):
             _count_slot(s, k, cnt)
             if not s.c.act[k]:
                 continue

@@ -49,27 +49,46 @@ cdef inline void law_eval(Sys* s, int k, int pid, double overlap, const double* 
 cdef inline void record_contact(Sys* s, int k, int pair, const LawOut* o, double overlap, const double* p,
                                 const double* n, const double* ra, const double* rb) noexcept nogil:
     """Outputs of slot k (force on the partner, torques about the mass centres: on i from -f at p, on the partner
-    from f at p, plus the rolling torque)."""
-    cdef int a
+    from f at p, plus the rolling torque). In the one-thread pair pass (``s.fuse``) a pair is added to its two
+    particles here, in slot order -- the additions and their order are those of the ordered scatter, so the bits
+    are the same -- and its scratch torques and dissipation are not stored."""
+    cdef int a, i, j
+    cdef double ta[3]
+    cdef double tb[3]
     s.c.act[k] = 1
     s.c.ov[k] = overlap
     s.c.fnm[k] = o.fn
     s.c.eel[k] = o.e_el
-    s.c.cdis[k] = o.diss
     for a in range(3):
         s.c.cf[3 * k + a] = o.force[a]
         s.c.cp[3 * k + a] = p[a]
         s.c.cn[3 * k + a] = n[a]
-    v_cross(ra, o.force, &s.c.ta[3 * k])
+    v_cross(ra, o.force, ta)
     for a in range(3):
-        s.c.ta[3 * k + a] = -s.c.ta[3 * k + a]
+        ta[a] = -ta[a]
     if pair:
-        v_cross(rb, o.force, &s.c.tb[3 * k])
+        v_cross(rb, o.force, tb)
     if o.has_torque:
         for a in range(3):
-            s.c.ta[3 * k + a] += o.torque[a]
+            ta[a] += o.torque[a]
             if pair:
-                s.c.tb[3 * k + a] -= o.torque[a]
+                tb[a] -= o.torque[a]
+    if pair and s.fuse:
+        s.fdiss += o.diss
+        i = s.c.ci[k]
+        j = s.c.cj[k]
+        for a in range(3):
+            s.p.F[3 * i + a] -= o.force[a]
+            s.p.T[3 * i + a] += ta[a]
+        for a in range(3):
+            s.p.F[3 * j + a] += o.force[a]
+            s.p.T[3 * j + a] += tb[a]
+        return
+    s.c.cdis[k] = o.diss
+    for a in range(3):
+        s.c.ta[3 * k + a] = ta[a]
+        if pair:
+            s.c.tb[3 * k + a] = tb[a]
 
 
 # ----------------------------------------------------------------------------------------------- curvature radius
@@ -304,13 +323,13 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
     cdef LawOut o
     cdef const double* wa
     cdef const double* wb
-    s.c.act[k] = 0
     dsum = s.p.mv[i] + s.p.mv[j]
     if (s.reuse & REUSE_GAPS) and s.prefilter and dsum < s.c.gsk[k]:
+        # (nothing else to write: the evaluation that proved the gap ended the history and cleared the flag and
+        # the overlap, and a list rebuild resets the proof; writing the same zeros again costs a store stream)
         s.c.stg[k] = ST_GAP
-        contacts_clear_history(&s.c, k)
-        s.c.ov[k] = 0.0
         return
+    s.c.act[k] = 0
     for a in range(3):
         xi[a] = s.p.x[3 * i + a]
         if pbc_t is PBC_IMAGE:
@@ -407,6 +426,17 @@ cdef inline const Body* _bod_of(Sys* s, int j, const Body* bimg, pbc_t img) noex
         return &s.p.bod[j]
 
 
+cdef inline void contact_slot(Sys* s, int k) noexcept nogil:
+    """Slot ``k`` without a periodic cell: a pair of spheres goes straight to :func:`sphere_pair_one` (the big
+    general function is not entered for it), everything else to :func:`contact_one`."""
+    cdef int i = s.c.ci[k]
+    cdef int j = s.c.cj[k]
+    if s.c.ck[k] == KIND_PAIR and s.p.sph[i] and s.p.sph[j]:
+        sphere_pair_one(s, k, i, j, NULL, <PBC_PLAIN> 0)
+    else:
+        contact_one(s, k, NULL, <PBC_PLAIN> 0)
+
+
 cdef void contact_one_periodic(Sys* s, int k) noexcept nogil:
     """Candidate ``k`` in a periodic cell (dem/_cell.pxi): the image path when the partner is a shifted image."""
     cdef double sh[3]
@@ -459,9 +489,8 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
         gap = -1.0
         if (s.reuse & REUSE_GAPS) and s.prefilter and dsum < s.c.gsk[k]:
             # separated at an earlier evaluation by a proved gap larger than the motion of both bodies since
+            # (that evaluation ended the history and cleared the overlap: see sphere_pair_one)
             s.c.stg[k] = ST_GAP
-            contacts_clear_history(&s.c, k)
-            s.c.ov[k] = 0.0
             return
         if pbc_t is PBC_IMAGE:
             bimg = s.p.bod[j]

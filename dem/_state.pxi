@@ -144,6 +144,9 @@ cdef struct Sys:
     int c_tri0          # first facet slot, c.n when none
     long* bcnt          # NCOUNT counters per block of the parallel contact loop
     int bcap            # blocks allocated
+    int fuse            # 1 in the one-thread pass over the pair slots: record_contact adds each pair straight to its two
+                        # particles (and its dissipation to fdiss) instead of storing the scratch torques for a second pass
+    double fdiss
     double* ldis        # 6 per particle: local damping dissipation of the last evaluation (ordered sum)
     ContactTol tol
     int prefilter
