@@ -84,6 +84,7 @@ cdef object _view_i(int* ptr, int n, int width):
 
 
 include "_walls.pxi"
+include "_measure.pxi"
 include "_updaters.pxi"
 include "_integrate.pxi"
 include "_cell.pxi"
@@ -808,6 +809,15 @@ cdef class Engine:
         """Copy of the contact list: dict of arrays (see :meth:`dem.Simulation.contacts`); the fields are those
         of the registry ``dem/laws.py``."""
         return self._export(active_only, False)
+
+    def measure_sums(self, bint pairs=False):
+        """Contact and particle sums of :mod:`dem.measure` over the engine's own arrays (``dem/_measure.pxi``):
+        ``stress_sum`` (3, 3) = sum f (x) l over the active contacts (:func:`contact_stress_sum`, not divided by the
+        volume; ``pair_stress_sum`` + ``wall_stress_sum``), ``fabric_sum`` (3, 3), normal and contact force sums,
+        per-particle ``coordination`` (n,) and ``net_force`` (n, 3), kinetic energies; ``pairs`` adds the (m, 2)
+        particle indices of the active pairs. Evaluates the forces first when they are not valid."""
+        self.prepare()
+        return measure_sums_py(&self.s, pairs)
 
     def elastic_energy(self):
         cdef double e = 0.0
