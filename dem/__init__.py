@@ -13,6 +13,8 @@ Main entry points (imported lazily, so ``import dem`` stays light):
   operations container ``sim.operations``;
 * :mod:`dem.updaters` -- compiled updaters run inside the step loop (:class:`dem.WallServo`,
   :class:`dem.StrainRate`, :class:`dem.RadiusGrowth`, :class:`dem.VelocityReset`);
+* :mod:`dem.measure` -- stress (Love-Weber and boundary), fabric, coordination, porosity, unbalanced force
+  (:func:`dem.measure.measure`);
 * :mod:`dem.scene` -- TOML scenes (``dem run scene.toml``);
 * :mod:`dem.demo` -- :func:`dem.demo.pack_library`, gravity packing of a grain library.
 """
@@ -54,7 +56,10 @@ _LAZY = {
     "run_scene": ("dem.scene", "run_scene"),
 }
 
-__all__ = list(_LAZY) + ["__version__"]
+# submodules exposed as attributes on first access (``dem.measure.measure(sim)``)
+_LAZY_MODULES = ("measure",)
+
+__all__ = list(_LAZY) + list(_LAZY_MODULES) + ["__version__"]
 
 
 def __getattr__(name):
@@ -63,8 +68,10 @@ def __getattr__(name):
         value = getattr(importlib.import_module(mod), attr)
         globals()[name] = value
         return value
+    if name in _LAZY_MODULES:
+        return importlib.import_module(f"dem.{name}")
     raise AttributeError(f"module 'dem' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(list(globals()) + list(_LAZY))
+    return sorted(list(globals()) + list(_LAZY) + list(_LAZY_MODULES))
