@@ -234,12 +234,12 @@ def _rattler_mask(n, pairs, min_contacts):
         alive &= ~drop
 
 
-def _coordination_from(n, counts, pairs, rattlers, min_contacts):
+def _coordination_from(n, counts, pairs, rattlers, min_contacts, mask=None):
+    """The :func:`coordination` dict; ``mask`` = a precomputed :func:`_rattler_mask`."""
+    rat, cnt = _rattler_mask(n, pairs, min_contacts) if mask is None else mask
     if rattlers:
-        rat, _ = _rattler_mask(n, pairs, min_contacts)
         return {"mean": float(2.0 * len(pairs) / n) if n else math.nan,
                 "histogram": np.bincount(counts, minlength=1).astype(np.int64), "n_rattlers": int(rat.sum())}
-    rat, cnt = _rattler_mask(n, pairs, min_contacts)
     keep = ~rat
     m = int(keep.sum())
     # contacts among non-rattlers: each counted at both ends
@@ -329,8 +329,9 @@ def measure(sim, volume=None, strain_rate=None, mean_diameter=None, min_contacts
     npair, nwall = d["n_pair"], d["n_wall"]
     vi = _grain_volumes(sim, eng)
     vs = float(vi.sum())
-    with_r = _coordination_from(n, d["coordination"], d["pairs"], True, min_contacts)
-    no_r = _coordination_from(n, d["coordination"], d["pairs"], False, min_contacts)
+    mask = _rattler_mask(n, d["pairs"], min_contacts)
+    with_r = _coordination_from(n, d["coordination"], d["pairs"], True, min_contacts, mask)
+    no_r = _coordination_from(n, d["coordination"], d["pairs"], False, min_contacts, mask)
     nall = npair + nwall
     mean_f = d["sum_force_all"] / nall if nall else 0.0
     unb = (d["sum_net_force"] / n) / mean_f if (n and mean_f > 0) else math.nan
