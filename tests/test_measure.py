@@ -370,3 +370,14 @@ def test_bad_input():
     m = dem.measure.measure(sim, volume=1e-3)
     assert m["n_contacts"] == 0 and np.isnan(m["fabric"]).all() and np.isnan(m["unbalanced_force"])
     assert np.isnan(m["mean_normal_force"]) and m["coordination"] == 0.0
+
+
+def test_measure_makes_no_python_call_per_contact(python_calls):
+    """The Python calls of measure() do not grow with the number of contacts (81 vs 375 in the lattices)."""
+    counts = []
+    for n in (3, 5):
+        sim, _ = _lattice_sim(n=n)
+        m = dem.measure.measure(sim)
+        assert m["n_contacts"] == 3 * n ** 3
+        counts.append(python_calls(lambda: dem.measure.measure(sim, strain_rate=0.01)))
+    assert counts[0] == counts[1]
