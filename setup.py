@@ -62,8 +62,10 @@ for pkg in ("dem", "morpho"):
         extensions.append(Extension(
             name, [pyx],
             include_dirs=[pkg, np.get_include()],
-            # the inline math kernels (dem/_fastmath.h and its generated tables) are included by the C sources
-            depends=sorted(glob.glob(os.path.join(pkg, "*.h"))),
+            # the inline math kernels (dem/_fastmath.h and its generated tables) are included by the C sources; the
+            # engine's .pxi parts and the laws' .pxd headers are included by the .pyx (a change to one rebuilds)
+            depends=sorted(glob.glob(os.path.join(pkg, "*.h")) + glob.glob(os.path.join(pkg, "*.pxi"))
+                           + glob.glob(os.path.join(pkg, "*.pxd"))),
             define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
             extra_compile_args=compile_args + _EXTRA_ARGS.get(name, []),
             extra_link_args=link_args,
