@@ -1,0 +1,189 @@
+"""Paper section 6.2 (Figs. 24-26): triaxial compression of four specimens -- spheres, ellipsoids, superellipsoids
+and poly-superellipsoids -- with the Ottawa 20-30 grading, side by side.
+
+Each specimen runs the whole pipeline of :func:`dem.triaxial.run_triaxial` (expansion packing, consolidation to
+the confining stress, shear with a lateral servo) in its own folder under ``--work`` (default
+``build/triaxial_paper``). The runs checkpoint themselves: this script, killed at any moment and started again with
+the same arguments, resumes each specimen where it stopped (a finished one is only read back). Hours at the
+paper's size, so it is not part of CI::
+
+    python scripts/triaxial_paper.py                        # paper: 5000 grains, dt 1e-5 s, to 40 % axial strain
+    python scripts/triaxial_paper.py --n 500 --strain 0.05  # a smaller run of the same pipeline
+
+Shapes (``morpho.GrainLibrary.from_distribution``, preset "triaxial": Ottawa 20-30 sieve curve, the section 6.1
+shape ranges; the paper's Table 2 gives the grading, the shape ranges are the 6.1 ones):
+
+* ``sphere`` -- eps1 = eps2 = 1, aspect ratios 1, symmetric;
+* ``ellipsoid`` -- eps1 = eps2 = 1, aspect ratios and symmetric half-axes;
+* ``superellipsoid`` -- eps1, eps2 in [0.4, 1.6], symmetric half-axes;
+* ``pse`` -- eps1, eps2 in [0.4, 1.6], eccentricities in [0.2, 0.8] (poly-superellipsoids).
+
+Friction 0 during the preparation (0.2 for the PSEs, as in the paper), 0.3 in shear; kn / r = kt / r = 100 MPa,
+density x 1e6, dt 1e-5 s, confining 100 kPa, axial strain rate 0.01 / s.
+
+Writes ``benchmarks/triaxial_paper.json`` and ``.md`` (void ratio and coordination after consolidation, peak and
+final q/p, final eps_v, wall time, threads and particle-steps per second of each specimen) and the figures
+``benchmarks/triaxial_fig24_stress_ratio.png`` (q/p vs eps_z), ``triaxial_fig25_volumetric.png`` (eps_v vs eps_z)
+and ``triaxial_fig26_fabric.png`` (mean normal force and coordination vs eps_z), all four shapes on each.
+"""
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+SHAPES = {
+    "sphere": dict(eps1=1.0, eps2=1.0, aspect_y=1.0, aspect_z=1.0, eccentricity=0.5),
+    "ellipsoid": dict(eps1=1.0, eps2=1.0, eccentricity=0.5),
+    "superellipsoid": dict(eccentricity=0.5),
+    "pse": dict(),
+}
+LABELS = {"sphere": "spheres", "ellipsoid": "ellipsoids", "superellipsoid": "superellipsoids", "pse": "PSEs"}
+PREP_FRICTION = {"sphere": 0.0, "ellipsoid": 0.0, "superellipsoid": 0.0, "pse": 0.2}
+
+
+def library(shape, n, seed):
+    from morpho.library import GrainLibrary
+
+    return GrainLibrary.from_distribution(n, seed=seed, preset="triaxial", **SHAPES[shape])
+
+
+def run_one(shape, args):
+    from dem.triaxial import TriaxialConfig, run_triaxial
+
+    cfg = TriaxialConfig(n=args.n, confining=args.confining, strain=args.strain, strain_rate=args.strain_rate,
+                         dt=args.dt, friction_consolidation=PREP_FRICTION[shape], friction_shear=0.3,
+                         boundary=args.boundary, seed=args.seed, threads=args.threads, log_every=args.log_every,
+                         checkpoint_every=args.checkpoint_every)
+    out = os.path.join(args.work, f"{shape}_{args.boundary}_n{args.n}")
+    t0 = time.time()
+    summary = run_triaxial(library(shape, args.n, args.seed), out, cfg, progress=_progress(shape, args))
+    summary.pop("simulation", None)
+    summary["wall_s_this_call"] = time.time() - t0
+    summary["folder"] = os.path.relpath(out, REPO)
+    return summary
+
+
+def _progress(shape, args):
+    if args.quiet:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:   # (tqdm is a dependency; a bare environment just prints nothing)
+        return None
+    bars = {}
+
+    def cb(ev):
+        st = ev["stage"]
+        if st not in bars:
+            for b in bars.values():
+                b.close()
+            bars.clear()
+            bars[st] = tqdm(total=None if st == "consolidation" else ev["end"], desc=f"{shape}:{st}", unit="step",
+                            initial=ev["step"], leave=False)
+        b = bars[st]
+        b.update(ev["step"] - b.n)
+    return cb
+
+
+
+def figures(results, out_dir, log_paths):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from dem.triaxial import read_log
+
+    logs = {s: read_log(p) for s, p in log_paths.items()}
+    paths = {}
+    for name, cols, ylab in (("fig24_stress_ratio", [("q/p", None)], "q / p"),
+                             ("fig25_volumetric", [("eps_v", None)], "volumetric strain eps_v"),
+                             ("fig26_fabric", [("mean_normal_force", "mean normal force (N)"),
+                                               ("coordination", "mean coordination number")], None)):
+        fig, axes = plt.subplots(1, len(cols), figsize=(5.2 * len(cols), 4.0), squeeze=False)
+        for ax, (col, lab) in zip(axes[0], cols):
+            for s, lg in logs.items():
+                sh = lg["stage"] == "shear"
+                x = lg["eps_z"][sh]
+                y = lg["q"][sh] / lg["p"][sh] if col == "q/p" else lg[col][sh]
+                ax.plot(x, y, label=LABELS[s])
+            ax.set_xlabel("axial strain eps_z")
+            ax.set_ylabel(lab or ylab)
+            ax.grid(alpha=0.3)
+            ax.legend()
+        fig.tight_layout()
+        p = os.path.join(out_dir, f"triaxial_{name}.png")
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        paths[name] = os.path.relpath(p, REPO)
+    return paths
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=5000)
+    ap.add_argument("--strain", type=float, default=0.4)
+    ap.add_argument("--strain-rate", type=float, default=0.01)
+    ap.add_argument("--confining", type=float, default=100e3)
+    ap.add_argument("--dt", type=float, default=1e-5)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--boundary", choices=("walls", "periodic"), default="walls")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--log-every", type=int, default=2000)
+    ap.add_argument("--checkpoint-every", type=int, default=50000)
+    ap.add_argument("--shapes", nargs="+", default=list(SHAPES), choices=list(SHAPES))
+    ap.add_argument("--work", default=os.path.join(REPO, "build", "triaxial_paper"))
+    ap.add_argument("--out", default=os.path.join(REPO, "benchmarks"))
+    ap.add_argument("--tag", default="triaxial_paper", help="basename of the JSON / Markdown outputs")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    results = {}
+    for shape in args.shapes:
+        results[shape] = run_one(shape, args)
+        print(f"{shape}: {json.dumps({k: v for k, v in results[shape].items() if not isinstance(v, dict)})}",
+              flush=True)
+    logs = {s: os.path.join(REPO, r["folder"], "log.csv") for s, r in results.items()}
+    figs = figures(results, args.out, logs)
+    meta = {"n": args.n, "strain": args.strain, "strain_rate": args.strain_rate, "dt": args.dt,
+            "confining": args.confining, "boundary": args.boundary, "threads": args.threads,
+            "cpu_count": os.cpu_count(), "figures": figs}
+    from morpho.atomic import atomic_open
+
+    with atomic_open(os.path.join(args.out, f"{args.tag}.json"), "w") as fh:
+        json.dump({"meta": meta, "results": results}, fh, indent=1, default=float)
+    with atomic_open(os.path.join(args.out, f"{args.tag}.md"), "w") as fh:
+        fh.write(markdown(meta, results))
+    print(markdown(meta, results))
+
+
+def markdown(meta, results):
+    lines = [f"# Triaxial compression of four shapes (paper section 6.2, `scripts/triaxial_paper.py`)", "",
+             f"{meta['n']} grains per specimen (Ottawa 20-30 grading), {meta['boundary']} boundary, confining "
+             f"{meta['confining']:.4g} Pa, axial strain rate {meta['strain_rate']:g}/s to eps_z = {meta['strain']:g}, "
+             f"dt {meta['dt']:g} s, kn/r = kt/r = 100 MPa, density x 1e6, friction 0.3 in shear (0 in preparation, "
+             f"0.2 for PSEs); {meta['threads']} thread(s) on a {meta['cpu_count']}-core machine. Figures: "
+             + ", ".join(f"`{p}`" for p in meta["figures"].values()) + ".", "",
+             "| shape | void ratio after consolidation | coordination | peak q/p (at eps_z) | final q/p | final eps_v | "
+             "max inertial number | shear particle-steps/s | threads |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for s, r in results.items():
+        c = r.get("stages", {}).get("consolidation", {})
+        tim = r.get("timing_this_call", {}).get("shear", {})
+        pss = tim.get("particle_steps_per_s")
+        lines.append(f"| {LABELS[s]} | {c.get('void_ratio', float('nan')):.3f} | {c.get('coordination', float('nan')):.2f} "
+                     f"| {r.get('peak_q_over_p', float('nan')):.3f} ({r.get('peak_eps_z', float('nan')):.3f}) "
+                     f"| {r.get('final_q_over_p', float('nan')):.3f} | {r.get('final_eps_v', float('nan')):.4f} "
+                     f"| {r.get('max_inertial_number', float('nan')):.2e} "
+                     f"| {('%.3g' % pss) if pss else 'resumed'} | {tim.get('threads', meta['threads'])} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
