@@ -50,6 +50,7 @@ _LAZY = {
     "RadiusGrowth": ("dem.updaters", "RadiusGrowth"),
     "VelocityReset": ("dem.updaters", "VelocityReset"),
     "CellStrainRate": ("dem.updaters", "CellStrainRate"),
+    "CellServo": ("dem.updaters", "CellServo"),
     "load_scene": ("dem.scene", "load_scene"),
     "run_scene": ("dem.scene", "run_scene"),
 }

@@ -92,7 +92,7 @@ include "_broad.pxi"
 
 # compiled ids of the updater kinds (dem/updaters.py KINDS must match)
 UPDATER_KINDS = {"servo": UPD_SERVO, "strain_rate": UPD_STRAIN, "radius_growth": UPD_GROWTH, "cell_strain": UPD_CELL,
-                 "velocity_reset": UPD_VRESET}
+                 "velocity_reset": UPD_VRESET, "cell_servo": UPD_CELLSERVO}
 UPDATER_WIDTHS = {"ipar": UPD_IPAR, "dpar": UPD_DPAR, "state": UPD_STATE}
 
 
@@ -715,10 +715,12 @@ cdef class Engine:
                                  "mutated in place)")
         for u in range(nu):
             k = int(kind[u])
-            if k not in (UPD_SERVO, UPD_STRAIN, UPD_GROWTH, UPD_VRESET, UPD_CELL):
+            if k not in (UPD_SERVO, UPD_STRAIN, UPD_GROWTH, UPD_VRESET, UPD_CELL, UPD_CELLSERVO):
                 raise ValueError(f"unknown updater kind {k}")
             if k == UPD_CELL and not self.s.cell.periodic:
                 raise ValueError(f"updater row {u}: a cell strain rate needs a periodic cell")
+            if k == UPD_CELLSERVO and not self.s.cell.periodic:
+                raise ValueError(f"updater row {u}: a cell servo needs a periodic cell")
             nw = 1 if k == UPD_SERVO else (2 if k == UPD_STRAIN else 0)
             walls = list(ipar[u, :nw]) + (list(ipar[u, 1:5]) if k == UPD_SERVO and ipar[u, 1] >= 0 else [])
             for w in walls:

@@ -21,6 +21,15 @@
 #               L_aa = expm1(r_a dt) / dt, so the cell edge grows by exactly exp(r_a dt) per step), shear
 #               entries L_xy, L_xz, L_yz from dpar[3:6]; the particle velocities get the jump (L_new - L_old)(x - o)
 #               of the mean field (YADE's PeriTriaxController / homoDeform), set back to L = 0 at the stop step
+#   UPD_CELLSERVO the periodic cell's velocity gradient from stress and strain-rate goals per component
+#               (c = xx, yy, zz, xy, xz, yz): ipar[c] = 0 stress goal dpar[c] (Pa, compression > 0), 1 rate goal
+#               dpar[c] (diagonal: true strain rate, compression > 0; shear: the entry L_ab, 1/s); dpar[6] gain
+#               (1/(Pa s)), dpar[7] max strain rate (1/s), dpar[8] tolerance of the done flag. Stress = Love-Weber
+#               contact_stress_sum / det(h) (dem/_measure.pxi). Stress components: true strain rate
+#               e_c = clip(gain (sigma_c - goal_c), +-max) (expands where the stress is above its goal),
+#               L_aa = expm1(e dt) / dt, L_ab = e. State: st[0] done (1: every stress component within
+#               tol |goal| -- tol max|goal| for a zero goal -- at the last firing), st[1] cell volume, st[3]
+#               released, st[4:10] the stress it read (xx, yy, zz, xy, xz, yz). Set back to L = 0 at the stop step.
 # Servo and strain rows stop their walls (velocity 0) once when the trigger's stop step is reached.
 
 from libc.math cimport expm1
@@ -31,9 +40,10 @@ cdef enum:
     UPD_GROWTH = 3
     UPD_VRESET = 4
     UPD_CELL = 5
+    UPD_CELLSERVO = 6
     UPD_IPAR = 8        # ints of parameters per row
-    UPD_DPAR = 8        # doubles of parameters per row
-    UPD_STATE = 4       # doubles of state per row
+    UPD_DPAR = 12       # doubles of parameters per row
+    UPD_STATE = 12      # doubles of state per row
 
 
 cdef inline int trigger_fires(const long* tr, long t) noexcept nogil:
@@ -204,11 +214,63 @@ cdef void _cell_strain(Sys* s, const double* dp) noexcept nogil:
     set_cell_gradient(s, L)
 
 
+cdef inline double _m3_det(const double* h) noexcept nogil:
+    return (h[0] * (h[4] * h[8] - h[5] * h[7]) - h[1] * (h[3] * h[8] - h[5] * h[6])
+            + h[2] * (h[3] * h[7] - h[4] * h[6]))
+
+
+cdef void _cell_servo(Sys* s, const int* ip, const double* dp, double* st) noexcept nogil:
+    """One firing of a cell servo row: read the Love-Weber stress, set the velocity gradient."""
+    cdef double sums[9]
+    cdef double sig[6]
+    cdef double L[9]
+    cdef double vol = _m3_det(s.cell.h)
+    cdef double gain = dp[6], emax = dp[7], tol = dp[8], e, ref = 0.0
+    cdef int c, a, done = 1
+    # the entry of L and the symmetric stress component of each controlled component c
+    cdef int row[6]
+    cdef int col[6]
+    row[0] = 0; col[0] = 0
+    row[1] = 1; col[1] = 1
+    row[2] = 2; col[2] = 2
+    row[3] = 0; col[3] = 1
+    row[4] = 0; col[4] = 2
+    row[5] = 1; col[5] = 2
+    contact_stress_sum(s, sums)
+    for c in range(6):
+        sig[c] = 0.5 * (sums[3 * row[c] + col[c]] + sums[3 * col[c] + row[c]]) / vol
+        st[4 + c] = sig[c]
+        if ip[c] == 0 and fabs(dp[c]) > ref:
+            ref = fabs(dp[c])
+    for a in range(9):
+        L[a] = 0.0
+    for c in range(6):
+        if ip[c] == 0:
+            e = gain * (sig[c] - dp[c])
+            if e > emax:
+                e = emax
+            elif e < -emax:
+                e = -emax
+            if fabs(sig[c] - dp[c]) > tol * (fabs(dp[c]) if dp[c] != 0.0 else ref):
+                done = 0
+        elif c < 3:
+            e = -dp[c]
+        else:
+            e = dp[c]
+        if c < 3:
+            L[4 * c] = expm1(e * s.dt) / s.dt
+        else:
+            L[3 * row[c] + col[c]] = e
+    st[0] = done
+    st[1] = vol
+    set_cell_gradient(s, L)
+
+
 cdef void _release(Sys* s, int kind, const int* ip) noexcept nogil:
     """Stop the walls of a servo or strain row (its trigger window has ended)."""
     cdef int a
     cdef double Lz[9]
-    if kind == UPD_CELL:
+    if kind == UPD_CELL or kind == UPD_CELLSERVO:
         for a in range(9):
             Lz[a] = 0.0
         set_cell_gradient(s, Lz)
@@ -233,7 +295,8 @@ cdef void updaters_run(Sys* s) noexcept nogil:
         ip = &s.up.ipar[UPD_IPAR * u]
         dp = &s.up.dpar[UPD_DPAR * u]
         st = &s.up.state[UPD_STATE * u]
-        if (kind == UPD_SERVO or kind == UPD_STRAIN or kind == UPD_CELL) and tr[3] >= 0 and t >= tr[3]:
+        if (kind == UPD_SERVO or kind == UPD_STRAIN or kind == UPD_CELL or kind == UPD_CELLSERVO) and tr[3] >= 0 \
+                and t >= tr[3]:
             if st[3] == 0.0:
                 _release(s, kind, ip)
                 st[3] = 1.0
@@ -251,4 +314,6 @@ cdef void updaters_run(Sys* s) noexcept nogil:
             reset_velocities(s)
         elif kind == UPD_CELL:
             _cell_strain(s, dp)
+        elif kind == UPD_CELLSERVO:
+            _cell_servo(s, ip, dp, st)
         s.up.fired[u] += 1

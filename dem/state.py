@@ -197,7 +197,16 @@ def restore(snapshot, source="snapshot"):
     if meta.get("updaters"):
         from .updaters import updater_from_dict
 
+        from .updaters import DPAR, IPAR, STATE
+
         sim._upd = {k[4:]: d[k].copy() for k in d if k.startswith("upd_")}
+        # checkpoints written before the table widths grew (8 ints, 8 doubles, 4 states): zero-padded rows
+        for k, width, fill in (("ipar", IPAR, -1), ("dpar", DPAR, 0.0), ("state", STATE, 0.0)):
+            a = sim._upd[k]
+            if a.ndim == 2 and a.shape[1] < width:
+                pad = np.full((a.shape[0], width), fill, dtype=a.dtype)
+                pad[:, :a.shape[1]] = a
+                sim._upd[k] = pad
         for ud in meta["updaters"]:
             u = updater_from_dict(ud)
             u._sim = sim

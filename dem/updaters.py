@@ -16,7 +16,10 @@ recomputed before the kick, reset velocities are kicked from zero.
 * :class:`WallServo` -- stress-controlled planes (as YADE's ``TriaxialStressController``, with a user gain);
 * :class:`StrainRate` -- two opposite planes moved apart (or together) at a true strain rate ``d ln L / dt``;
 * :class:`RadiusGrowth` -- every grain scaled about its mass centre at fixed density (expansion packing);
-* :class:`VelocityReset` -- linear and angular velocities set to zero.
+* :class:`VelocityReset` -- linear and angular velocities set to zero;
+* :class:`CellStrainRate` -- prescribed deformation of the periodic cell;
+* :class:`CellServo` -- the periodic cell driven by stress or strain-rate goals per component (as YADE's
+  ``PeriTriaxController``).
 
 :attr:`Updater.fired` counts the firings in compiled code (a test that the loop never returned to Python).
 """
@@ -24,11 +27,12 @@ import math
 
 import numpy as np
 
-__all__ = ["Updater", "WallServo", "StrainRate", "RadiusGrowth", "VelocityReset", "updater_from_dict"]
+__all__ = ["Updater", "WallServo", "StrainRate", "RadiusGrowth", "VelocityReset", "CellStrainRate", "CellServo",
+           "updater_from_dict"]
 
 # compiled ids and row widths (dem/_updaters.pxi; tests check them against dem._engine)
-KINDS = {"servo": 1, "strain_rate": 2, "radius_growth": 3, "velocity_reset": 4, "cell_strain": 5}
-IPAR, DPAR, STATE = 8, 8, 4
+KINDS = {"servo": 1, "strain_rate": 2, "radius_growth": 3, "velocity_reset": 4, "cell_strain": 5, "cell_servo": 6}
+IPAR, DPAR, STATE = 8, 12, 12
 
 
 def _int(v, name, lo=None):
@@ -440,7 +444,216 @@ class CellStrainRate(Updater):
         return {"rates": self.rates.tolist(), "shear": self.shear.tolist()}
 
 
-_TYPES = {c.__name__: c for c in (WallServo, StrainRate, RadiusGrowth, VelocityReset, CellStrainRate)}
+#: stress / strain-rate components of :class:`CellServo`, in its table order
+CELL_COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
+
+
+def _goals(v, n, name):
+    """``n`` goals (float or None) from a number (all) or a sequence of ``n`` numbers / None; None -> n Nones."""
+    if v is None:
+        return [None] * n
+    if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool):
+        return [_real(v, name)] * n
+    if isinstance(v, (str, bytes)) or not hasattr(v, "__len__"):
+        raise TypeError(f"{name} must be a number or a sequence of {n} numbers / None, got {v!r}")
+    v = list(v)
+    if len(v) != n:
+        raise ValueError(f"{name} must have {n} entries (one per component, None where not prescribed), got "
+                         f"{len(v)}")
+    return [None if g is None else _real(g, f"{name}[{k}]") for k, g in enumerate(v)]
+
+
+class CellServo(Updater):
+    """The periodic cell (:class:`dem.PeriodicCell`) driven by a stress or a strain-rate goal per component
+    (YADE's ``PeriTriaxController``), inside the step loop.
+
+    At each firing the updater reads the Love-Weber stress of the contacts,
+    ``sigma = (1/V) sum_c f_c (x) l_c`` (``V = det h`` the cell volume, ``l_c`` the branch vector through the
+    periodic image; compression positive, :mod:`dem.measure`), and sets the cell's velocity gradient ``L``
+    component by component (``xx, yy, zz``; optionally the shear entries ``xy, xz, yz`` of the upper-triangular
+    cell):
+
+    * **stress goal** ``g`` (Pa, compression positive): the true strain rate (extension positive)
+      ``e = clip(gain (sigma - g), -max_strain_rate, max_strain_rate)`` -- the cell contracts while the stress is
+      below its goal and expands above it; on the diagonal ``L_aa = expm1(e dt) / dt`` (the edge is multiplied
+      by ``exp(e dt)`` per step), on a shear entry ``L_ab = e`` with ``sigma_ab`` the symmetric part;
+    * **strain-rate goal** ``r`` (diagonal: true strain rate ``-d ln H_a / dt``, 1/s, compression positive =
+      shrinking, so ``ln(H0 / H) = r t`` exactly to rounding; shear: the entry ``L_ab`` itself, 1/s);
+    * shear entries not given stay 0 (the cell keeps its shape).
+
+    The particle velocities get the jump ``(L_new - L_old)(x - origin)`` of the mean field at each change (as
+    YADE's ``homoDeform``), so the stress responds to a change of ``L`` within a step.
+
+    Control law and stability: this is a first-order (proportional) law on the strain rate, capped, instead of
+    YADE's second-order one (a cell "mass" with ``growDamping``). Per firing (period ``p`` steps) the stress moves
+    by about ``M e p dt`` (``M`` the tangent modulus of the packing along the component, Pa) and the error
+    ``sigma - g`` is multiplied by ``1 - gain M p dt``: the loop converges monotonically for
+    ``gain < 1 / (M p dt)`` and is unstable beyond ``gain = 2 / (M p dt)``. For linear springs an upper bound of
+    ``M`` is the affine (isotropic) estimate ``M ~ Z phi k_n / (pi d)`` (coordination ``Z``, solid fraction
+    ``phi``, normal stiffness ``k_n``, grain diameter ``d``); e.g. ``k_n = 1e5 N/m``, ``d = 0.02 m``, ``Z = 6``,
+    ``phi = 0.64``: ``M ~ 6e6 Pa``, and with ``dt = 1e-5 s``, ``p = 1``: ``gain < 0.016 /(Pa s)``. Away from the
+    goal the rate saturates at ``max_strain_rate``; keep it low enough for a quasi-static approach (inertial
+    number ``max_strain_rate d sqrt(rho / p)`` small). Under a prescribed strain rate on another axis the
+    stress components lag their goals by about ``(M_cross / M) r / gain`` Pa (``M_cross / M ~ 1/3``).
+
+    Parameters
+    ----------
+    stress : float or (3,) float / None, optional
+        Stress goals ``(xx, yy, zz)`` (Pa, compression positive); a number: all three (isotropic); ``None``
+        entries: strain-rate controlled.
+    strain_rate : (3,) float / None, optional
+        Strain-rate goals ``(xx, yy, zz)`` (1/s, compression positive); each diagonal component needs exactly one
+        of ``stress`` and ``strain_rate``.
+    gain : float
+        1/(Pa s), > 0 (see the stability bound above).
+    max_strain_rate : float
+        Cap of the strain rate of the stress-controlled components (1/s), > 0.
+    shear_stress, shear_rate : (3,) float / None, optional
+        Goals of the shear components ``(xy, xz, yz)``: stress (Pa) or velocity-gradient entry (1/s), at most one
+        per component; neither: ``L_ab = 0``. ``shear_stress=0.0`` holds all three shear stresses at zero.
+    tol : float, optional
+        Relative tolerance of the compiled :attr:`done` flag (default 0.01).
+    trigger, every, start, stop
+        See :mod:`dem.updaters` (at ``stop`` the velocity gradient returns to 0).
+
+    Examples
+    --------
+    Isotropic compression to 10 kPa, then a strain-controlled axial compression at 0.1/s with the lateral
+    stresses held at 10 kPa::
+
+        servo = sim.add_updater(dem.CellServo(stress=10e3, gain=5e-3, max_strain_rate=1.0, stop=20000))
+        shear = sim.add_updater(dem.CellServo(stress=(10e3, 10e3, None), strain_rate=(None, None, 0.1),
+                                              gain=5e-3, max_strain_rate=1.0, start=20000))
+    """
+
+    kind = "cell_servo"
+
+    def __init__(self, stress=None, strain_rate=None, gain=None, max_strain_rate=None, shear_stress=None,
+                 shear_rate=None, tol=0.01, trigger=None, every=None, start=None, stop=None):
+        super().__init__(trigger, every, start, stop)
+        if gain is None or max_strain_rate is None:
+            raise TypeError("CellServo needs gain= (1/(Pa s)) and max_strain_rate= (1/s)")
+        self.gain = _real(gain, "gain", positive=True)
+        self.max_strain_rate = _real(max_strain_rate, "max_strain_rate", positive=True)
+        self.tol = _real(tol, "tol", positive=True)
+        st = _goals(stress, 3, "stress")
+        sr = _goals(strain_rate, 3, "strain_rate")
+        ss = _goals(shear_stress, 3, "shear_stress")
+        sg = _goals(shear_rate, 3, "shear_rate")
+        for k in range(3):
+            if (st[k] is None) == (sr[k] is None):
+                raise ValueError(f"component {CELL_COMPONENTS[k]} needs exactly one of stress and strain_rate "
+                                 f"(got stress={st[k]!r}, strain_rate={sr[k]!r})")
+            if ss[k] is not None and sg[k] is not None:
+                raise ValueError(f"shear component {CELL_COMPONENTS[3 + k]} has both shear_stress and shear_rate")
+        self.stress_goal = st
+        self.strain_rate_goal = sr
+        self.shear_stress_goal = ss
+        self.shear_rate_goal = sg
+
+    # one mode (0 stress, 1 rate) and one goal per component (xx, yy, zz, xy, xz, yz)
+    def _modes_goals(self):
+        modes, goals = [], []
+        for g_s, g_r in zip(self.stress_goal + self.shear_stress_goal, self.strain_rate_goal + self.shear_rate_goal):
+            if g_s is not None:
+                modes.append(0)
+                goals.append(g_s)
+            else:
+                modes.append(1)
+                goals.append(0.0 if g_r is None else g_r)
+        return modes, goals
+
+    def _compile(self, sim):
+        if sim._cell is None:
+            raise ValueError("CellServo needs a periodic cell (Simulation(cell=dem.PeriodicCell(...)))")
+        if not any(m == 0 for m in self._modes_goals()[0]):
+            raise ValueError("CellServo without a stress goal: use CellStrainRate for a prescribed deformation")
+        if any(g != 0.0 for g in self.shear_stress_goal + self.shear_rate_goal if g is not None):
+            h = sim._cell.matrix
+            if np.any(np.tril(h, -1) != 0.0):
+                raise ValueError("shear control needs an upper-triangular cell matrix (PeriodicCell(lo, hi, tilt))")
+        # the engine is rebuilt with the proofs off (the cell will deform)
+        sim._cell_strain = True
+        sim._dirty = True
+        modes, goals = self._modes_goals()
+        return _rows("cell_servo", self._trig, [modes], [goals + [self.gain, self.max_strain_rate, self.tol]])
+
+    def _state(self):
+        return self._table("state")[0]
+
+    @property
+    def stress(self):
+        """(3, 3) float: the Love-Weber stress (Pa, compression positive, symmetric part) the servo read at its
+        last firing (zeros before the first)."""
+        st = self._state()
+        s = np.empty((3, 3))
+        s[0, 0], s[1, 1], s[2, 2], s[0, 1], s[0, 2], s[1, 2] = st[4:10]
+        s[1, 0], s[2, 0], s[2, 1] = s[0, 1], s[0, 2], s[1, 2]
+        return s
+
+    @property
+    def volume(self):
+        """float: the cell volume (m^3) at the last firing (0 before the first)."""
+        return float(self._state()[1])
+
+    @property
+    def done(self):
+        """bool: the compiled flag: every stress-controlled component was within ``tol`` of its goal at the last
+        firing (``tol |goal|``; ``tol max|goal|`` for a zero goal)."""
+        return bool(self._state()[0] == 1.0)
+
+    @property
+    def strain_rates(self):
+        """(3,) float: the current true strain rates of the cell edges, ``-d ln H_a / dt`` (1/s, compression
+        positive), from the diagonal of the velocity gradient (``-log1p(L_aa dt) / dt``)."""
+        if self._sim is None:
+            raise RuntimeError(f"{self!r} is not registered (Simulation.add_updater)")
+        L = self._sim.cell.velocity_gradient
+        dt = self._sim.dt
+        return -np.log1p(np.diag(L) * dt) / dt
+
+    def errors(self):
+        """(6,) float: ``sigma - goal`` (Pa) of the components ``xx, yy, zz, xy, xz, yz`` at the last firing (NaN
+        where strain-rate controlled)."""
+        modes, goals = self._modes_goals()
+        st = self._state()[4:10]
+        return np.array([st[c] - goals[c] if modes[c] == 0 else np.nan for c in range(6)])
+
+    def converged(self, tol=0.01, atol=0.0):
+        """True when every stress-controlled component is within ``tol |goal| + atol`` of its goal at the last
+        firing (``tol max|goal|`` for a zero goal, the largest stress goal of the servo).
+
+        Parameters
+        ----------
+        tol : float
+            Relative tolerance, >= 0.
+        atol : float
+            Absolute tolerance (Pa), >= 0.
+
+        Returns
+        -------
+        bool
+            False before the first firing.
+        """
+        tol = _real(tol, "tol")
+        atol = _real(atol, "atol")
+        if tol < 0 or atol < 0:
+            raise ValueError(f"tol and atol must be >= 0, got {tol}, {atol}")
+        if self.fired == 0:
+            return False
+        modes, goals = self._modes_goals()
+        ref = max(abs(g) for m, g in zip(modes, goals) if m == 0)
+        err = self.errors()
+        return all(abs(err[c]) <= tol * (abs(goals[c]) if goals[c] != 0.0 else ref) + atol
+                   for c in range(6) if modes[c] == 0)
+
+    def _params(self):
+        return {"stress": self.stress_goal, "strain_rate": self.strain_rate_goal, "gain": self.gain,
+                "max_strain_rate": self.max_strain_rate, "shear_stress": self.shear_stress_goal,
+                "shear_rate": self.shear_rate_goal, "tol": self.tol}
+
+
+_TYPES = {c.__name__: c for c in (WallServo, StrainRate, RadiusGrowth, VelocityReset, CellStrainRate, CellServo)}
 
 
 def updater_from_dict(d):
@@ -469,4 +682,12 @@ def updater_from_dict(d):
     elif cls is CellStrainRate:
         u.rates = np.asarray(d["rates"], dtype=np.float64)
         u.shear = np.asarray(d["shear"], dtype=np.float64)
+    elif cls is CellServo:
+        u.gain = float(d["gain"])
+        u.max_strain_rate = float(d["max_strain_rate"])
+        u.tol = float(d["tol"])
+        u.stress_goal = [None if g is None else float(g) for g in d["stress"]]
+        u.strain_rate_goal = [None if g is None else float(g) for g in d["strain_rate"]]
+        u.shear_stress_goal = [None if g is None else float(g) for g in d["shear_stress"]]
+        u.shear_rate_goal = [None if g is None else float(g) for g in d["shear_rate"]]
     return u
