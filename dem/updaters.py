@@ -485,16 +485,21 @@ class CellServo(Updater):
     YADE's ``homoDeform``), so the stress responds to a change of ``L`` within a step.
 
     Control law and stability: this is a first-order (proportional) law on the strain rate, capped, instead of
-    YADE's second-order one (a cell "mass" with ``growDamping``). Per firing (period ``p`` steps) the stress moves
-    by about ``M e p dt`` (``M`` the tangent modulus of the packing along the component, Pa) and the error
-    ``sigma - g`` is multiplied by ``1 - gain M p dt``: the loop converges monotonically for
-    ``gain < 1 / (M p dt)`` and is unstable beyond ``gain = 2 / (M p dt)``. For linear springs an upper bound of
-    ``M`` is the affine (isotropic) estimate ``M ~ Z phi k_n / (pi d)`` (coordination ``Z``, solid fraction
-    ``phi``, normal stiffness ``k_n``, grain diameter ``d``); e.g. ``k_n = 1e5 N/m``, ``d = 0.02 m``, ``Z = 6``,
-    ``phi = 0.64``: ``M ~ 6e6 Pa``, and with ``dt = 1e-5 s``, ``p = 1``: ``gain < 0.016 /(Pa s)``. Away from the
-    goal the rate saturates at ``max_strain_rate``; keep it low enough for a quasi-static approach (inertial
-    number ``max_strain_rate d sqrt(rho / p)`` small). Under a prescribed strain rate on another axis the
-    stress components lag their goals by about ``(M_cross / M) r / gain`` Pa (``M_cross / M ~ 1/3``).
+    YADE's second-order one (a cell "mass" with ``growDamping``); it is the law of :class:`WallServo` on the cell.
+    Near the goal the stress of a component responds to its rate ``e`` as ``sigma = sigma_el - eta e`` (the contact
+    dashpots see the velocity jump at once; ``eta`` the viscous modulus, Pa s) with ``d sigma_el = -M e dt`` per
+    step (``M`` the tangent modulus, Pa). With ``a = gain eta`` and ``b = gain M p dt`` (trigger period ``p``
+    steps) the error obeys ``z^2 + (a + b - 1) z - a = 0``, stable (Jury) iff ``a < 1`` and ``b < 2 (1 - a)``,
+    i.e. ``gain < 2 / (M p dt + 2 eta)``; monotone for ``gain < 1 / (M p dt)`` without dashpots. Linear springs,
+    affine (isotropic) estimates: ``M ~ Z phi k_n / (pi d)`` and ``eta ~ Z phi c_n / (pi d)``, ``c_n`` the normal
+    dashpot coefficient ``2 xi sqrt(m_eff k_n)`` (0 for restitution 1), coordination ``Z``, solid fraction
+    ``phi``, diameter ``d``: :meth:`max_stable_gain`. Measured on 300 spheres (``k_n = 1e5 N/m``, ``d = 2 cm``,
+    ``dt = 2e-5 s``, ``Z ~ 4.5``): restitution 1 stable at gain 0.015, unstable at 0.025 (bound 0.023 with the
+    measured ``Z``, 0.016 with the default ``Z = 6``, ``phi = 0.64``); restitution 0.5 stable at 1.5e-3, unstable
+    at 2.5e-3 (bound 2.1e-3). Away from the goal the rate saturates at ``max_strain_rate``; keep it low enough for
+    a quasi-static approach (inertial number ``max_strain_rate d sqrt(rho / p)`` small). A stress component
+    whose specimen needs a steady rate ``e`` (e.g. the lateral expansion under an axial strain rate) lags its goal
+    by ``|e| / gain`` Pa (proportional law).
 
     Parameters
     ----------
@@ -550,6 +555,55 @@ class CellServo(Updater):
         self.strain_rate_goal = sr
         self.shear_stress_goal = ss
         self.shear_rate_goal = sg
+
+    @staticmethod
+    def max_stable_gain(kn, diameter, dt, restitution=1.0, mass=None, period=1, coordination=6.0,
+                        solid_fraction=0.64):
+        """Largest stable gain of the proportional law (linear springs): ``2 / (M p dt + 2 eta)``.
+
+        ``M = Z phi k_n / (pi d)`` and ``eta = Z phi c_n / (pi d)`` are the affine estimates of the tangent and
+        viscous moduli (class docstring), ``c_n = 2 xi(e) sqrt(m_eff k_n)``, ``m_eff = mass / 2``. The defaults
+        ``Z = 6``, ``phi = 0.64`` bound a dense sphere packing from above (a conservative gain); use about half of
+        the result.
+
+        Parameters
+        ----------
+        kn : float
+            Normal contact stiffness (N/m), > 0.
+        diameter : float
+            Mean grain diameter (m), > 0.
+        dt : float
+            Time step (s), > 0.
+        restitution : float, optional
+            Normal restitution of the linear dashpot in [0, 1] (1: no dashpot).
+        mass : float, optional
+            Mean grain mass (kg); required when ``restitution < 1``.
+        period : int, optional
+            Steps between firings.
+        coordination, solid_fraction : float, optional
+            ``Z`` and ``phi`` of the estimate, > 0.
+
+        Returns
+        -------
+        float
+            Gain (1/(Pa s)).
+        """
+        from .materials import linear_damping_ratio
+
+        kn = _real(kn, "kn", positive=True)
+        d = _real(diameter, "diameter", positive=True)
+        dt = _real(dt, "dt", positive=True)
+        p = _int(period, "period", 1)
+        z = _real(coordination, "coordination", positive=True)
+        phi = _real(solid_fraction, "solid_fraction", positive=True)
+        xi = linear_damping_ratio(restitution)
+        cn = 0.0
+        if xi > 0.0:
+            if mass is None:
+                raise ValueError("restitution < 1 needs mass= (the dashpot coefficient 2 xi sqrt(m_eff kn))")
+            cn = 2.0 * xi * math.sqrt(0.5 * _real(mass, "mass", positive=True) * kn)
+        geo = z * phi / (math.pi * d)
+        return 2.0 / (geo * kn * p * dt + 2.0 * geo * cn)
 
     # one mode (0 stress, 1 rate) and one goal per component (xx, yy, zz, xy, xz, yz)
     def _modes_goals(self):

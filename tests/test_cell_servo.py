@@ -159,6 +159,43 @@ def test_servo_restart_is_bit_exact_and_threads_agree(tmp_path, python_calls):
     assert python_calls(lambda: c.run(10, progress=False)) == python_calls(lambda: c.run(1000, progress=False))
 
 
+@pytest.mark.parametrize("restitution", [1.0, 0.5])
+def test_stability_bound_of_the_docstring(restitution):
+    """Below the bound of CellServo.max_stable_gain (defaults Z = 6, phi = 0.64) the servo settles on the goal;
+    at 1.7 times it (beyond the bound with the packing's own Z ~ 4.5, phi ~ 0.6) it oscillates between the caps."""
+    mass = 2600.0 * 4.0 / 3.0 * np.pi * 0.01 ** 3
+    bound = CellServo.max_stable_gain(1e5, 0.02, DT, restitution=restitution, mass=mass)
+    for factor, stable in ((0.7, True), (1.7, False)):
+        sim = _gas(restitution=restitution)
+        u = sim.add_updater(CellServo(stress=GOAL, gain=factor * bound, max_strain_rate=EMAX))
+        sim.run(10000, progress=False)
+        err, rate = [], []
+        for _ in range(10):
+            sim.run(50, progress=False)
+            err.append(np.max(np.abs(u.errors()[:3])))
+            rate.append(np.max(np.abs(u.strain_rates)))
+        if stable:
+            assert max(err) < 0.01 * GOAL and max(rate) < 0.01 * EMAX
+        else:
+            assert max(err) > 0.05 * GOAL and max(rate) > 0.5 * EMAX
+
+
+def test_max_stable_gain_formula():
+    # no dashpot: 2 / (M dt), M = Z phi kn / (pi d)
+    m = 6.0 * 0.64 * 1e5 / (np.pi * 0.02)
+    assert CellServo.max_stable_gain(1e5, 0.02, 2e-5) == pytest.approx(2.0 / (m * 2e-5), rel=1e-12)
+    assert CellServo.max_stable_gain(1e5, 0.02, 2e-5, period=4) == pytest.approx(0.5 / (m * 2e-5), rel=1e-12)
+    # the dashpot lowers it: 2 / (M dt + 2 eta)
+    xi = dem.materials.linear_damping_ratio(0.5)
+    eta = 6.0 * 0.64 * 2.0 * xi * np.sqrt(0.5 * 0.01 * 1e5) / (np.pi * 0.02)
+    assert CellServo.max_stable_gain(1e5, 0.02, 2e-5, restitution=0.5, mass=0.01) == \
+        pytest.approx(2.0 / (m * 2e-5 + 2.0 * eta), rel=1e-12)
+    with pytest.raises(ValueError, match="mass"):
+        CellServo.max_stable_gain(1e5, 0.02, 2e-5, restitution=0.5)
+    with pytest.raises(ValueError, match="kn"):
+        CellServo.max_stable_gain(0.0, 0.02, 2e-5)
+
+
 def test_to_dict_round_trip():
     u = CellServo(stress=(1e5, 2e5, None), strain_rate=(None, None, 0.01), shear_stress=(0.0, None, None),
                   shear_rate=(None, 0.2, None), gain=1e-6, max_strain_rate=0.1, tol=0.005, every=2, start=10,
