@@ -163,6 +163,9 @@ def restore(snapshot, source="snapshot"):
 
         sim._cell = PeriodicCell.from_matrix(d["cell_matrix"], d["cell_origin"], d["cell_velocity_gradient"])
         sim._cell_href = d["cell_href"].copy()
+        # a compiled updater deforms the cell: the engine is built with the proofs off, as it was when saved
+        if any(ud.get("type") in ("CellStrainRate", "CellServo") for ud in meta.get("updaters") or []):
+            sim._cell_strain = True
     sim._materials = [Material.from_dict(m) for m in meta["materials"]]
     sim._p = {k[2:]: d[k].copy() for k in d if k.startswith("p_")}
     sim._p["xref"] = d["c_xref"].copy()

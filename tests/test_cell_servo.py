@@ -245,3 +245,26 @@ def test_bad_input():
     assert not u.converged()        # before its first firing
     with pytest.raises(ValueError, match=">= 0"):
         u.converged(tol=-0.1)
+
+
+def test_checkpoint_of_the_older_table_widths_loads(tmp_path):
+    """A checkpoint whose updater table has the widths before CellServo (8 ints, 8 doubles, 4 states) restores with
+    zero-padded rows and continues as the current one does."""
+    sim = _gas(n=60)
+    sim.add_updater(dem.CellStrainRate(rates=(-0.5, -0.5, -0.5), every=1))
+    sim.run(300, progress=False)
+    path = tmp_path / "new.npz"
+    sim.save_checkpoint(path)
+    with np.load(path) as z:
+        d = dict(z)
+    d["upd_dpar"] = d["upd_dpar"][:, :8].copy()
+    d["upd_state"] = d["upd_state"][:, :4].copy()
+    old = tmp_path / "old.npz"
+    np.savez(old, **d)
+    a = dem.Simulation.load_checkpoint(path)
+    b = dem.Simulation.load_checkpoint(old)
+    assert b._upd["dpar"].shape == (1, 12) and b._upd["state"].shape == (1, 12)
+    a.run(200, progress=False)
+    b.run(200, progress=False)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.cell.matrix, b.cell.matrix)
