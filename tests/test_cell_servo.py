@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import dem
+import dem.measure
 from dem.updaters import CellServo, updater_from_dict
 
 DT = 2e-5
@@ -65,9 +66,11 @@ def test_isotropic_compression_reaches_the_love_weber_stress():
     # the stress it reads at a firing is the Love-Weber stress of the state left by the last step (the forces of
     # contacts() now, read by the firing at the start of the next step)
     lw = _love_weber(sim)
+    public = dem.measure.stress_tensor(sim)
     sim.run(1, progress=False)
     assert servo.fired == 12001
     np.testing.assert_allclose(servo.stress, lw, rtol=1e-12, atol=1e-12 * GOAL)
+    np.testing.assert_allclose(servo.stress, 0.5 * (public + public.T), rtol=1e-12, atol=1e-12 * GOAL)
     p = np.trace(lw) / 3.0
     assert abs(p - GOAL) < 0.01 * GOAL
     np.testing.assert_allclose(np.diag(lw), GOAL, rtol=0.01)
