@@ -12,7 +12,8 @@ Main entry points (imported lazily, so ``import dem`` stays light):
   :class:`dem.LogSpaced`, :class:`dem.When`, ...); :mod:`dem.operations` -- :class:`dem.PythonUpdater` and the
   operations container ``sim.operations``;
 * :mod:`dem.updaters` -- compiled updaters run inside the step loop (:class:`dem.WallServo`,
-  :class:`dem.StrainRate`, :class:`dem.RadiusGrowth`, :class:`dem.VelocityReset`);
+  :class:`dem.StrainRate`, :class:`dem.RadiusGrowth`, :class:`dem.VelocityReset`, :class:`dem.CellStrainRate`,
+  :class:`dem.CellServo`);
 * :mod:`dem.measure` -- stress (Love-Weber and boundary), fabric, coordination, porosity, unbalanced force
   (:func:`dem.measure.measure`);
 * :mod:`dem.scene` -- TOML scenes (``dem run scene.toml``);

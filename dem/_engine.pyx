@@ -21,7 +21,7 @@ by ``scripts/gen_engine.py``) and the pair parameters. A step is Fig. 22 of the 
 * **walls** -- planes and facets in one table, each with a motion mode (fixed, prescribed velocity, driven by an
   updater), carrying force and moment;
 * **updaters** (``dem/_updaters.pxi``) -- compiled operations with step triggers (wall servo, strain rate, radius
-  growth, velocity reset) run at the start of a step, after the forces of the current state are valid;
+  growth, velocity reset, cell strain rate, cell stress servo) run at the start of a step, after the forces of the current state are valid;
 * **integration** (``dem/_integrate.pxi``) -- kick-drift-kick (velocity Verlet) for translation; for rotation the
   world angular momentum is kicked by the torque and the orientation (quaternion of the *principal* frame) drifts
   by the symmetric splitting of the free-rigid-body Hamiltonian into exact rotations about the principal axes

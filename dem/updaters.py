@@ -666,6 +666,38 @@ class CellServo(Updater):
         dt = self._sim.dt
         return -np.log1p(np.diag(L) * dt) / dt
 
+    def gradient(self, stress, dt):
+        """NumPy reference of the compiled law: the velocity gradient a firing sets for the stress ``stress``.
+
+        Parameters
+        ----------
+        stress : (3, 3) float
+            Love-Weber stress (Pa, compression positive); its symmetric part is used.
+        dt : float
+            Time step (s).
+
+        Returns
+        -------
+        (3, 3) float
+            ``L`` (1/s): ``L_aa = expm1(e_a dt) / dt`` and ``L_ab = e_ab`` (upper triangle), with
+            ``e = clip(gain (sigma - goal), -max_strain_rate, max_strain_rate)`` on the stress-controlled
+            components, ``e_aa = -rate`` and ``e_ab = rate`` on the rate-controlled ones.
+        """
+        sig = np.asarray(stress, dtype=np.float64)
+        if sig.shape != (3, 3) or not np.all(np.isfinite(sig)):
+            raise ValueError("stress must be a finite (3, 3) array")
+        dt = _real(dt, "dt", positive=True)
+        sig = 0.5 * (sig + sig.T)
+        modes, goals = self._modes_goals()
+        L = np.zeros((3, 3))
+        for c, (a, b) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+            if modes[c] == 0:
+                e = min(max(self.gain * (sig[a, b] - goals[c]), -self.max_strain_rate), self.max_strain_rate)
+            else:
+                e = -goals[c] if c < 3 else goals[c]
+            L[a, b] = np.expm1(e * dt) / dt if c < 3 else e
+        return L
+
     def errors(self):
         """(6,) float: ``sigma - goal`` (Pa) of the components ``xx, yy, zz, xy, xz, yz`` at the last firing (NaN
         where strain-rate controlled)."""

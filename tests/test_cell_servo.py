@@ -104,6 +104,9 @@ def test_mixed_control_axial_strain_rate_with_lateral_stress():
         lateral.append(st[:2])
         axial.append(st[2])
         np.testing.assert_allclose(shear.strain_rates[2], rate, rtol=1e-9)
+        # the compiled law against its NumPy reference, for the stress it read
+        np.testing.assert_allclose(sim.cell.velocity_gradient, shear.gradient(shear.stress, DT), rtol=1e-13,
+                                   atol=1e-15)
     lateral = np.array(lateral)
     # the lateral stresses stay at the goal (proportional law: lag ~ lateral rate / gain ~ 0.1 / 5e-3 = 20 Pa)
     assert np.max(np.abs(lateral - GOAL)) < 0.02 * GOAL
@@ -120,6 +123,8 @@ def test_shear_components_held_at_zero_stress_or_given_rate():
                                       gain=GAIN, max_strain_rate=EMAX, stop=12000))
     sim.run(12000, progress=False)
     assert sim.cell.velocity_gradient[1, 2] == 0.5
+    np.testing.assert_allclose(sim.cell.velocity_gradient, servo.gradient(servo.stress, DT), rtol=1e-13,
+                               atol=1e-15)
     err = servo.errors()
     assert np.isnan(err[5])
     # without shear control this packing carries shear stresses of ~ 20-140 Pa (the isotropic test: the cell
