@@ -21,7 +21,7 @@ by ``scripts/gen_engine.py``) and the pair parameters. A step is Fig. 22 of the 
 * **walls** -- planes and facets in one table, each with a motion mode (fixed, prescribed velocity, driven by an
   updater), carrying force and moment;
 * **updaters** (``dem/_updaters.pxi``) -- compiled operations with step triggers (wall servo, strain rate, radius
-  growth, velocity reset) run at the start of a step, after the forces of the current state are valid;
+  growth, velocity reset, cell strain rate, cell stress servo) run at the start of a step, after the forces of the current state are valid;
 * **integration** (``dem/_integrate.pxi``) -- kick-drift-kick (velocity Verlet) for translation; for rotation the
   world angular momentum is kicked by the torque and the orientation (quaternion of the *principal* frame) drifts
   by the symmetric splitting of the free-rigid-body Hamiltonian into exact rotations about the principal axes
@@ -93,7 +93,7 @@ include "_broad.pxi"
 
 # compiled ids of the updater kinds (dem/updaters.py KINDS must match)
 UPDATER_KINDS = {"servo": UPD_SERVO, "strain_rate": UPD_STRAIN, "radius_growth": UPD_GROWTH, "cell_strain": UPD_CELL,
-                 "velocity_reset": UPD_VRESET}
+                 "velocity_reset": UPD_VRESET, "cell_servo": UPD_CELLSERVO}
 UPDATER_WIDTHS = {"ipar": UPD_IPAR, "dpar": UPD_DPAR, "state": UPD_STATE}
 
 
@@ -726,10 +726,12 @@ cdef class Engine:
                                  "mutated in place)")
         for u in range(nu):
             k = int(kind[u])
-            if k not in (UPD_SERVO, UPD_STRAIN, UPD_GROWTH, UPD_VRESET, UPD_CELL):
+            if k not in (UPD_SERVO, UPD_STRAIN, UPD_GROWTH, UPD_VRESET, UPD_CELL, UPD_CELLSERVO):
                 raise ValueError(f"unknown updater kind {k}")
             if k == UPD_CELL and not self.s.cell.periodic:
                 raise ValueError(f"updater row {u}: a cell strain rate needs a periodic cell")
+            if k == UPD_CELLSERVO and not self.s.cell.periodic:
+                raise ValueError(f"updater row {u}: a cell servo needs a periodic cell")
             nw = 1 if k == UPD_SERVO else (2 if k == UPD_STRAIN else 0)
             walls = list(ipar[u, :nw]) + (list(ipar[u, 1:5]) if k == UPD_SERVO and ipar[u, 1] >= 0 else [])
             for w in walls:
