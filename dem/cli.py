@@ -1,4 +1,4 @@
-"""``dem`` command line: ``dem run scene.toml`` and ``dem demo {pack,paper}``.
+"""``dem`` command line: ``dem run scene.toml``, ``dem demo {pack,paper}`` and ``dem triaxial``.
 
 Overwrite rule (shared with ``morpho``): a command never writes over one of its inputs (the scene file, the files
 it references, the grain library), whatever the flags; it refuses to replace existing outputs unless ``--force``.
@@ -162,6 +162,93 @@ def _demo(args):
     return 0
 
 
+class _TriaxialBar:
+    """tqdm progress bar of :func:`dem.triaxial.run_triaxial`: one bar per stage (the consolidation's total is its
+    step cap; it ends at the stop criterion)."""
+
+    def __init__(self, config, enabled=True):
+        self.config = config
+        self.enabled = enabled
+        self.bar = None
+        self.stage = None
+
+    def __call__(self, ev):
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+        if ev["stage"] != self.stage:
+            self.close()
+            self.stage = ev["stage"]
+            start = ev["step"] - ev["done"]
+            self.bar = tqdm(total=ev["end"] - start, unit="step", desc=ev["stage"], leave=True,
+                            dynamic_ncols=True)
+            self.base = start
+        self.bar.update(ev["done"])
+        row = ev.get("row")
+        if row is not None:
+            post = {"p": f"{row['p']:.4g}", "q/p": f"{row['q'] / row['p']:.3f}" if row["p"] > 0 else "nan",
+                    "e": f"{row['void_ratio']:.3f}", "Z": f"{row['coordination']:.2f}"}
+            if ev["stage"] == "consolidation":
+                post["unb"] = f"{row['unbalanced_force']:.2g}"
+            else:
+                post["eps_z"] = f"{row['eps_z']:.4f}"
+            self.bar.set_postfix(post, refresh=False)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _parse_set(items):
+    """``KEY=VALUE`` pairs of --set (values parsed as JSON, else kept as strings)."""
+    out = {}
+    for item in items or ():
+        if "=" not in item:
+            raise ValueError(f"--set needs KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip().replace("-", "_")] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k.strip().replace("-", "_")] = v
+    return out
+
+
+def run_triaxial_command(library, out_dir, config, force=False, quiet=False):
+    """What ``dem triaxial`` (and ``dem run`` of a scene with a ``[triaxial]`` table) does: check the paths, run
+    (or resume) :func:`dem.triaxial.run_triaxial` with a progress bar, print the summary."""
+    from .triaxial import _PRODUCTS, run_triaxial
+    if library is None:
+        raise ValueError("--library is required (a grain library file: morpho library, fit results, .npy/.csv rows)")
+    if not os.path.exists(library):
+        raise FileNotFoundError(f"grain library not found: {library}")
+    # never write over the library; existing outputs are the run to resume (or, with --force, to replace)
+    check_outputs(out_dir, _PRODUCTS, [library], force=True)
+    bar = _TriaxialBar(config, enabled=not quiet)
+    try:
+        s = run_triaxial(library, out_dir, config, progress=bar, force=force)
+    finally:
+        bar.close()
+    s.pop("simulation", None)
+    print(json.dumps(s, indent=1, default=float))
+    return 0
+
+
+def _triaxial(args):
+    from .triaxial import TriaxialConfig
+    if args.n is None or args.n < 1:
+        raise ValueError(f"--n must be a positive number of grains, got {args.n}")
+    opts = {"n": args.n, "confining": args.confining, "strain": args.strain}
+    for name in ("strain_rate", "dt", "boundary", "threads", "seed", "friction_consolidation", "friction_shear",
+                 "log_every", "checkpoint_every", "scale"):
+        v = getattr(args, name)
+        if v is not None:
+            opts[name] = v
+    opts.update(_parse_set(args.set))
+    config = TriaxialConfig.from_dict(opts)
+    return run_triaxial_command(args.library, args.out, config, force=args.force, quiet=args.quiet)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="dem", description="Poly-superellipsoid DEM engine")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -186,6 +273,29 @@ def main(argv=None):
     d.add_argument("--scale", type=float, default=1.0)
     d.add_argument("-q", "--quiet", action="store_true")
     d.set_defaults(fn=_demo)
+    t = sub.add_parser("triaxial", help="expansion packing, consolidation and triaxial compression of a grain "
+                                        "library (resumes an interrupted run in --out)")
+    t.add_argument("--library", required=True, help="grain library (morpho library / fit results .json or "
+                                                    ".parquet, .npy/.csv of (n, 8) rows)")
+    t.add_argument("--n", type=int, required=True, help="number of grains")
+    t.add_argument("--confining", type=float, required=True, help="confining stress (Pa)")
+    t.add_argument("--strain", type=float, required=True, help="final axial strain ln(H0/H)")
+    t.add_argument("--out", required=True, help="output folder (rerun the command on it to resume)")
+    t.add_argument("--strain-rate", type=float, default=None, help="axial strain rate (1/s, default 0.01)")
+    t.add_argument("--dt", type=float, default=None, help="time step (s, default 1e-5)")
+    t.add_argument("--boundary", choices=["walls", "periodic"], default=None)
+    t.add_argument("--threads", type=int, default=None)
+    t.add_argument("--seed", type=int, default=None)
+    t.add_argument("--friction-consolidation", type=float, default=None, help="default 0 (0.2 for the paper's PSEs)")
+    t.add_argument("--friction-shear", type=float, default=None, help="default 0.3")
+    t.add_argument("--log-every", type=int, default=None, help="steps between rows of log.csv (default 1000)")
+    t.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints (default 50000)")
+    t.add_argument("--scale", type=float, default=None, help="multiply the library radii (e.g. voxels to m)")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="any other field of dem.triaxial.TriaxialConfig (repeatable), e.g. --set damping=0.2")
+    t.add_argument("--force", action="store_true", help="start over in --out even if it holds another run")
+    t.add_argument("-q", "--quiet", action="store_true")
+    t.set_defaults(fn=_triaxial)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     try:

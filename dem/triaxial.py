@@ -1,0 +1,1033 @@
+"""Element tests on grain assemblies: expansion packing, isotropic consolidation and triaxial compression.
+
+The pipeline of Zhao & Zhao (2019) sections 6.1-6.2, on any grain library (fitted from CT with
+``morpho library --from-fits``, matched to a Sand Atlas table, or generated):
+
+1. :func:`expansion_packing` -- ``n`` grains (random orientations) on a cubic lattice inside a rigid box, shrunk to
+   ``expansion_initial_scale`` (half size by default), grown back to full size in ``expansion_stages`` stages by the
+   compiled :class:`dem.updaters.RadiusGrowth`; each stage is a growth phase followed by a relaxation phase, and
+   the velocities are zeroed every ``expansion_reset_every`` steps throughout (:class:`dem.updaters.VelocityReset`).
+   The lattice spacing is the larger of ``(V_mean / expansion_solid_fraction)^(1/3)`` (the full-size solid
+   fraction of the lattice) and the bounding diameter of the largest grain at its initial scale (no overlap at the
+   start).
+2. :func:`consolidate` -- the six walls servo-controlled (:class:`dem.updaters.WallServo`) to the confining stress,
+   grain friction ``friction_consolidation``; it stops at the first logged step where every axis carries the
+   confining stress within ``stress_tolerance`` (relative) and the unbalanced force ratio is below
+   ``unbalanced_tolerance`` (defaults 1% and 1e-3, the issue's criterion).
+3. :func:`shear` -- grain friction ``friction_shear``; the z walls move at the true axial strain rate
+   ``-strain_rate`` (:class:`dem.updaters.StrainRate`, compression) while the x and y walls keep the confining
+   stress (:class:`dem.updaters.WallServo`), to the axial strain ``strain``. ``eps_z = ln(H0 / H)`` and
+   ``eps_v = ln(V0 / V)`` (compression / contraction positive) from the state at the start of the stage.
+
+:func:`run_triaxial` runs the three stages into a folder with a live ``log.csv``, checkpoints, the consolidated
+specimen (:func:`save_specimen`, for the YADE side-by-side) and plots; killed at any moment, the same call resumes
+from the last checkpoint and produces the same log and final state, bit for bit.
+
+Contact law and units (paper Table 2, all configurable in :class:`TriaxialConfig`): linear law with
+``kn = kn_over_r * r_mean`` and ``kt = kt_over_r * r_mean`` (``r_mean`` the mean volume-equivalent radius of the
+specimen's grains; 100 MPa each), no viscous damping (restitution 1) and local (Cundall) damping ``damping``, grain
+density = library density x ``density_scale`` (1e6), no gravity, frictionless walls with the grains' stiffness
+(a grain-wall contact has ``kn`` and ``kt``).
+
+Servo gain (documented default, :func:`servo_gain`): a stress-controlled wall is a dashpot of coefficient
+``area / gain`` pressing on the grains; the explicit update ``dsigma = -gain dt (k_wall / area) dsigma`` converges
+monotonically while ``gain dt k_wall / area < 1`` (the :class:`dem.updaters.WallServo` docstring). The stiffest the
+wall can get is one contact of stiffness ``kn`` per ``0.8 d_min^2`` of its area (a dense layer of the smallest
+grains, ``d_min`` the smallest volume-equivalent diameter), so ``gain = servo_gain_factor * 0.8 d_min^2 / (dt kn)``
+with ``servo_gain_factor = 0.5`` by default. The wall speed is capped so that a wall pair never strains the
+specimen faster than ``consolidation_max_strain_rate`` (consolidation) or ``lateral_max_strain_rate`` (the lateral
+walls in shear; default twice ``strain_rate``, which keeps the inertial number of the lateral motion within a
+factor 2 of the axial one, ``I = strain_rate d_mean sqrt(rho / p)``).
+"""
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import shutil
+
+import numpy as np
+
+from morpho.atomic import atomic_open, atomic_path
+
+from .materials import Material
+from .simulation import Simulation
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["TriaxialConfig", "expansion_packing", "consolidate", "shear", "run_triaxial", "save_specimen",
+           "load_specimen", "servo_gain", "LOG_COLUMNS", "read_log", "plot_triaxial"]
+
+#: columns of ``log.csv`` (stresses in Pa, forces in N, energies in J)
+LOG_COLUMNS = ("stage", "step", "time", "eps_z", "eps_v", "p", "q", "coordination", "mean_normal_force",
+               "void_ratio", "porosity", "unbalanced_force", "inertial_number", "n_contacts", "kinetic_energy",
+               "sigma_xx", "sigma_yy", "sigma_zz", "lx", "ly", "lz")
+
+STAGES = ("expansion", "consolidation", "shear", "done")
+
+#: config fields that do not change the results (a resumed run may change them)
+_RESULT_NEUTRAL = ("threads", "checkpoint_every")
+
+# files run_triaxial writes in its folder (removed by force=True)
+_PRODUCTS = ("config.json", "log.csv", "checkpoint.npz", "specimen.npz", "final.npz", "summary.json",
+             "stress_strain.png", "fabric.png")
+
+
+def _number(v, name, lo=None, lo_open=True, hi=None, integer=False, allow_none=False):
+    if v is None and allow_none:
+        return None
+    if integer:
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise TypeError(f"{name} must be an integer, got {v!r}")
+        v = int(v)
+    else:
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise TypeError(f"{name} must be a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {v!r}")
+    if hi is not None and v > hi:
+        raise ValueError(f"{name} must be <= {hi}, got {v!r}")
+    return v
+
+
+@dataclasses.dataclass
+class TriaxialConfig:
+    """Parameters of the triaxial pipeline (SI units; JSON round trip with :meth:`to_dict` / :meth:`from_dict`).
+
+    Parameters
+    ----------
+    n : int
+        Number of grains (library rows are subsampled or cycled, seeded).
+    confining : float
+        Confining stress (Pa, > 0).
+    strain : float
+        Axial strain ``ln(H0 / H)`` at which the shear stops (in (0, 1)).
+    strain_rate : float
+        True axial strain rate of the shear (1/s, > 0).
+    dt : float
+        Time step (s).
+    kn_over_r, kt_over_r : float
+        Contact stiffnesses over the mean grain radius (Pa): ``kn = kn_over_r * r_mean``.
+    friction_consolidation, friction_shear : float
+        Grain friction in the preparation stages (expansion and consolidation) and in the shear.
+    friction_wall : float
+        Wall friction (all stages).
+    density_scale : float
+        The grain density is the library's times this (mass scaling of the paper, 1e6).
+    damping : float
+        Local (Cundall) damping in [0, 1).
+    boundary : {"walls", "periodic"}
+        Rigid-wall box (servo walls) or periodic cell (cell servo).
+    seed : int
+        Grain selection, orientations and lattice jitter.
+    log_every, checkpoint_every : int
+        Steps between rows of ``log.csv`` (and checks of the consolidation criterion) and between checkpoints.
+    threads : int
+        Threads of the contact loop (results do not depend on it).
+    scale : float
+        Multiplies the library radii (e.g. voxels to metres).
+    expansion_initial_scale : float
+        Initial grain size relative to the final one, in (0, 1].
+    expansion_solid_fraction : float
+        Full-size solid fraction of the lattice, in (0, 0.74].
+    expansion_stages : int
+        Growth stages.
+    expansion_growth_steps, expansion_relax_steps : int
+        Steps of growth and of relaxation per stage.
+    expansion_reset_every : int
+        Steps between velocity resets during the expansion.
+    stress_tolerance, unbalanced_tolerance : float
+        Consolidation stop criterion (relative stress error of every axis, unbalanced force ratio).
+    consolidation_max_steps : int
+        The consolidation stops there even when the criterion is not met (reported; a warning is logged).
+    consolidation_max_strain_rate : float
+        Largest strain rate (1/s) of a servoed wall pair during the consolidation.
+    lateral_max_strain_rate : float, optional
+        Largest strain rate of the lateral wall pairs in shear (default ``2 strain_rate``).
+    servo_gain_factor : float
+        Fraction of the monotone-convergence gain bound (see the module docstring).
+    servo_gain : float, optional
+        Explicit servo gain (m/s per Pa); overrides ``servo_gain_factor``.
+    """
+
+    n: int = 2000
+    confining: float = 100e3
+    strain: float = 0.4
+    strain_rate: float = 0.01
+    dt: float = 1e-5
+    kn_over_r: float = 100e6
+    kt_over_r: float = 100e6
+    friction_consolidation: float = 0.0
+    friction_shear: float = 0.3
+    friction_wall: float = 0.0
+    density_scale: float = 1e6
+    damping: float = 0.3
+    boundary: str = "walls"
+    seed: int = 0
+    log_every: int = 1000
+    checkpoint_every: int = 50000
+    threads: int = 1
+    scale: float = 1.0
+    expansion_initial_scale: float = 0.5
+    expansion_solid_fraction: float = 0.45
+    expansion_stages: int = 4
+    expansion_growth_steps: int = 2000
+    expansion_relax_steps: int = 2000
+    expansion_reset_every: int = 100
+    stress_tolerance: float = 0.01
+    unbalanced_tolerance: float = 1e-3
+    consolidation_max_steps: int = 2_000_000
+    consolidation_max_strain_rate: float = 1.0
+    lateral_max_strain_rate: float = None
+    servo_gain_factor: float = 0.5
+    servo_gain: float = None
+
+    def __post_init__(self):
+        self.n = _number(self.n, "n", lo=1, lo_open=False, integer=True)
+        self.confining = _number(self.confining, "confining", lo=0.0)
+        self.strain = _number(self.strain, "strain", lo=0.0, hi=0.99)
+        self.strain_rate = _number(self.strain_rate, "strain_rate", lo=0.0)
+        self.dt = _number(self.dt, "dt", lo=0.0)
+        self.kn_over_r = _number(self.kn_over_r, "kn_over_r", lo=0.0)
+        self.kt_over_r = _number(self.kt_over_r, "kt_over_r", lo=0.0, lo_open=False)
+        for k in ("friction_consolidation", "friction_shear", "friction_wall"):
+            setattr(self, k, _number(getattr(self, k), k, lo=0.0, lo_open=False))
+        self.density_scale = _number(self.density_scale, "density_scale", lo=0.0)
+        self.damping = _number(self.damping, "damping", lo=0.0, lo_open=False)
+        if self.damping >= 1.0:
+            raise ValueError(f"damping must lie in [0, 1), got {self.damping!r}")
+        if self.boundary not in ("walls", "periodic"):
+            raise ValueError(f"boundary must be 'walls' or 'periodic', got {self.boundary!r}")
+        self.seed = _number(self.seed, "seed", lo=0, lo_open=False, integer=True)
+        for k in ("log_every", "checkpoint_every", "threads", "expansion_stages", "expansion_reset_every"):
+            setattr(self, k, _number(getattr(self, k), k, lo=1, lo_open=False, integer=True))
+        for k in ("expansion_growth_steps", "expansion_relax_steps"):
+            setattr(self, k, _number(getattr(self, k), k, lo=0, lo_open=False, integer=True))
+        if self.expansion_growth_steps + self.expansion_relax_steps < 1:
+            raise ValueError("expansion_growth_steps + expansion_relax_steps must be >= 1")
+        self.consolidation_max_steps = _number(self.consolidation_max_steps, "consolidation_max_steps", lo=1,
+                                               lo_open=False, integer=True)
+        self.scale = _number(self.scale, "scale", lo=0.0)
+        self.expansion_initial_scale = _number(self.expansion_initial_scale, "expansion_initial_scale", lo=0.0,
+                                               hi=1.0)
+        self.expansion_solid_fraction = _number(self.expansion_solid_fraction, "expansion_solid_fraction", lo=0.0,
+                                                hi=0.74)
+        self.stress_tolerance = _number(self.stress_tolerance, "stress_tolerance", lo=0.0)
+        self.unbalanced_tolerance = _number(self.unbalanced_tolerance, "unbalanced_tolerance", lo=0.0)
+        self.consolidation_max_strain_rate = _number(self.consolidation_max_strain_rate,
+                                                     "consolidation_max_strain_rate", lo=0.0)
+        self.lateral_max_strain_rate = _number(self.lateral_max_strain_rate, "lateral_max_strain_rate", lo=0.0,
+                                               allow_none=True)
+        self.servo_gain_factor = _number(self.servo_gain_factor, "servo_gain_factor", lo=0.0)
+        self.servo_gain = _number(self.servo_gain, "servo_gain", lo=0.0, allow_none=True)
+
+    def to_dict(self):
+        """dict: JSON-ready copy of the fields."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d):
+        """A config from :meth:`to_dict` output (unknown keys are a ValueError naming them)."""
+        if not isinstance(d, dict):
+            raise TypeError(f"a triaxial config must be a dict, got {type(d).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        extra = sorted(set(d) - known)
+        if extra:
+            raise ValueError(f"unknown triaxial config keys {extra}; known: {sorted(known)}")
+        return cls(**d)
+
+    def to_json(self):
+        """str: the config as JSON."""
+        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text):
+        """A config from :meth:`to_json` output."""
+        return cls.from_dict(json.loads(text))
+
+    @property
+    def shear_steps(self):
+        """int: steps of the shear stage, ``round(strain / (strain_rate dt))`` (at least 1)."""
+        return max(1, int(round(self.strain / (self.strain_rate * self.dt))))
+
+    @property
+    def expansion_steps(self):
+        """int: steps of the expansion stage."""
+        return self.expansion_stages * (self.expansion_growth_steps + self.expansion_relax_steps)
+
+
+# ---------------------------------------------------------------------------------------------------- library
+def load_grains(library, n, seed=0, scale=1.0):
+    """Shape rows of ``n`` grains drawn from a library, and the library density.
+
+    Parameters
+    ----------
+    library : GrainLibrary, object with ``.params``, (m, 8) array, or a path (``.json`` / ``.parquet`` grain
+        library, ``morpho-fit-results`` JSON, ``.npy`` / ``.csv`` of rows)
+    n : int
+        Grains wanted: a seeded subset of the rows when the library has at least ``n``, else the rows cycled.
+    seed : int
+    scale : float
+        Multiplies the radii.
+
+    Returns
+    -------
+    rows : (n, 8) float
+    density : float
+        The library density (2650 when it has none).
+    """
+    from .demo import _load_params
+
+    if isinstance(library, (str, os.PathLike)) and not os.path.exists(library):
+        raise FileNotFoundError(f"grain library not found: {os.fspath(library)}")
+    n = _number(n, "n", lo=1, lo_open=False, integer=True)
+    rows, density = _load_params(library)
+    if len(rows) == 0:
+        raise ValueError("the grain library has no grains")
+    rng = np.random.default_rng(seed)
+    idx = rng.permutation(np.resize(np.arange(len(rows)), max(n, len(rows))))[:n]
+    rows = rows[idx].copy()
+    rows[:, :6] *= float(scale)
+    return rows, float(density or 2650.0)
+
+
+def _fingerprint(rows, density):
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(rows, dtype=np.float64).tobytes())
+    h.update(repr(float(density)).encode())
+    return h.hexdigest()
+
+
+def _equivalent_radii(rows):
+    from morpho.mass import mass_properties_batch
+
+    vol = mass_properties_batch(rows, 1.0)["volume"]
+    return (3.0 * vol / (4.0 * math.pi)) ** (1.0 / 3.0), vol
+
+
+def servo_gain(config, kn, d_min):
+    """Default servo gain (m/s per Pa): ``servo_gain_factor * 0.8 d_min^2 / (dt kn)`` (module docstring), or
+    ``config.servo_gain`` when given.
+
+    Parameters
+    ----------
+    config : TriaxialConfig
+    kn : float
+        Grain-wall normal stiffness (N/m).
+    d_min : float
+        Smallest volume-equivalent grain diameter (m).
+    """
+    if config.servo_gain is not None:
+        return float(config.servo_gain)
+    return config.servo_gain_factor * 0.8 * d_min ** 2 / (config.dt * kn)
+
+
+# ---------------------------------------------------------------------------------------------------- boundary
+class _Walls:
+    """The rigid-wall box: its lengths, volume, stresses and servo updaters."""
+
+    name = "walls"
+
+    def __init__(self, sim):
+        if not sim._boxes:
+            raise ValueError("the simulation has no box (Simulation.add_box)")
+        self.box = list(sim._boxes[0])
+        self.sim = sim
+
+    def lengths(self):
+        p = self.sim.wall_points
+        return np.array([p[self.box[2 * a + 1]][a] - p[self.box[2 * a]][a] for a in range(3)])
+
+    def bounds(self):
+        p = self.sim.wall_points
+        lo = np.array([p[self.box[2 * a]][a] for a in range(3)])
+        hi = np.array([p[self.box[2 * a + 1]][a] for a in range(3)])
+        return lo, hi
+
+    def volume(self):
+        return float(np.prod(self.lengths()))
+
+    def stresses(self):
+        """(3,): mean normal stress of the two faces of each axis (Pa, compression > 0)."""
+        w = self.sim.walls
+        return np.array([0.5 * (w.plane(self.box[2 * a]).stress + w.plane(self.box[2 * a + 1]).stress)
+                         for a in range(3)])
+
+    def consolidation(self, config, gain):
+        from .updaters import WallServo
+
+        vmax = 0.5 * config.consolidation_max_strain_rate * float(np.mean(self.lengths()))
+        return [WallServo(self.box, config.confining, gain, vmax, every=1)]
+
+    def wall_contacts(self):
+        """(6,) int: grain contacts on each face of the box at the last force evaluation."""
+        c = self.sim.contacts()
+        w = c["j"][c["kind"] == 1]
+        return np.array([int(np.sum(w == p)) for p in self.box])
+
+    def shear_gain(self, config, kn_wall):
+        """Servo gain of the lateral walls in shear from the measured wall stiffness (module docstring)."""
+        if config.servo_gain is not None:
+            return float(config.servo_gain)
+        nc = self.wall_contacts()[:4]
+        L = self.lengths()
+        area = np.array([L[1] * L[2], L[1] * L[2], L[0] * L[2], L[0] * L[2]])
+        k_over_a = np.maximum(nc, 1) * kn_wall / area
+        return config.servo_gain_factor / (config.dt * float(np.max(k_over_a)))
+
+    def shear(self, config, gain, start, stop):
+        from .updaters import StrainRate, WallServo
+
+        rate = config.lateral_max_strain_rate or 2.0 * config.strain_rate
+        vmax = 0.5 * rate * float(np.mean(self.lengths()[:2]))
+        lateral = self.box[:4]
+        return [StrainRate(self.box, -config.strain_rate, axis=2, every=1, start=start, stop=stop),
+                WallServo(lateral, config.confining, gain, vmax, every=1, start=start, stop=stop)]
+
+
+def _boundary(sim, config):
+    if config.boundary == "walls":
+        return _Walls(sim)
+    raise ValueError("boundary='periodic' needs the cell servo (dem.updaters.CellServo), which this build does "
+                     "not have yet; use boundary='walls'")
+
+
+def _restage(sim, friction):
+    """A copy of ``sim`` continuing from its exact state with grain friction ``friction``, every compiled updater
+    removed and every wall fixed at rest (the next stage then registers its own updaters). Deterministic: the
+    copy is restored from a snapshot of ``sim`` (bit-exact) with these edits only."""
+    from .state import restore
+    from .walls import MOTION_MODES
+
+    d = sim.state.snapshot()
+    meta = json.loads(str(d["meta"]))
+    for m in meta["materials"]:
+        if m.get("name") == "grains":
+            m["friction"] = float(friction)
+    meta["updaters"] = []
+    for k in [k for k in d if k.startswith("upd_")]:
+        del d[k]
+    d["wall_mode"] = np.full_like(d["wall_mode"], MOTION_MODES["fixed"])
+    d["wall_v"] = np.zeros_like(d["wall_v"])
+    d["pl_v"] = np.zeros_like(d["pl_v"])
+    meta["scalars"]["forces_valid"] = 0
+    d["meta"] = np.array(json.dumps(meta))
+    return restore(d, source="stage transition")
+
+
+# ---------------------------------------------------------------------------------------------------- measures
+def _measure(sim, boundary, config, ref):
+    """One log row of the current state (dict over :data:`LOG_COLUMNS` except ``stage``)."""
+    c = sim.contacts()
+    n = sim.n_particles
+    pp = c["kind"] == 0
+    nc = int(np.sum(pp))
+    sig = boundary.stresses()
+    p = float(np.mean(sig))
+    # axisymmetric deviator from the principal (axis) stresses: q = sqrt(3/2 s:s)
+    s = sig - p
+    q = float(math.sqrt(1.5 * float(s @ s)))
+    lengths = boundary.lengths()
+    vol = float(np.prod(lengths))
+    solid = ref["solid_volume"]
+    fc = np.linalg.norm(c["force"], axis=1)
+    fnet = np.linalg.norm(sim.forces, axis=1)
+    unb = float(np.mean(fnet) / np.mean(fc)) if len(fc) and np.mean(fc) > 0 else math.nan
+    e = sim.energies()
+    rate = config.strain_rate if ref.get("stage") == "shear" else None
+    inertial = (rate * ref["d_mean"] * math.sqrt(ref["density"] / p)) if rate is not None and p > 0 else math.nan
+    return {"step": int(sim.step), "time": float(sim.time),
+            "eps_z": float(math.log(ref["L0"][2] / lengths[2])), "eps_v": float(math.log(ref["V0"] / vol)),
+            "p": p, "q": q, "coordination": 2.0 * nc / n,
+            "mean_normal_force": float(np.mean(np.abs(c["normal_force"][pp]))) if nc else 0.0,
+            "void_ratio": vol / solid - 1.0, "porosity": 1.0 - solid / vol, "unbalanced_force": unb,
+            "inertial_number": inertial, "n_contacts": nc,
+            "kinetic_energy": e["kinetic_translational"] + e["kinetic_rotational"],
+            "sigma_xx": float(sig[0]), "sigma_yy": float(sig[1]), "sigma_zz": float(sig[2]),
+            "lx": float(lengths[0]), "ly": float(lengths[1]), "lz": float(lengths[2])}
+
+
+def _fmt(v):
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+        return str(int(v))
+    return repr(float(v))
+
+
+class _Log:
+    """``log.csv``: one row per logged step, appended and flushed (a live log)."""
+
+    def __init__(self, path):
+        self.path = path
+        self.fh = None
+
+    def truncate(self, last_step):
+        """Keep the header and the rows with ``step <= last_step`` (complete lines only); rewrite atomically."""
+        rows = []
+        if os.path.exists(self.path):
+            with open(self.path, encoding="utf-8", newline="") as fh:
+                text = fh.read()
+            lines = text.split("\n")
+            if lines and lines[0].split(",") == list(LOG_COLUMNS):
+                for line in lines[1:-1]:   # the last piece has no newline: incomplete or empty
+                    parts = line.split(",")
+                    if len(parts) == len(LOG_COLUMNS) and int(parts[1]) <= last_step:
+                        rows.append(line)
+        with atomic_open(self.path, "w", newline="") as fh:
+            fh.write(",".join(LOG_COLUMNS) + "\n")
+            for line in rows:
+                fh.write(line + "\n")
+
+    def append(self, row):
+        if self.fh is None:
+            self.fh = open(self.path, "a", encoding="utf-8", newline="")
+        self.fh.write(",".join(_fmt(row[k]) for k in LOG_COLUMNS) + "\n")
+        self.fh.flush()
+
+    def close(self):
+        if self.fh is not None:
+            self.fh.close()
+            self.fh = None
+
+
+def read_log(path):
+    """``log.csv`` as a dict of arrays (``stage`` as an array of str, the rest float; ``step`` int)."""
+    with open(path, encoding="utf-8", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out = {"stage": np.array([r["stage"] for r in rows], dtype=str)}
+    for k in LOG_COLUMNS[1:]:
+        out[k] = np.array([float(r[k]) for r in rows])
+    out["step"] = out["step"].astype(np.int64)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------- driver
+class _Driver:
+    """Runs a stage in pieces between log and checkpoint steps (library: no printing)."""
+
+    def __init__(self, config, log=None, checkpoint=None, progress=None):
+        self.config = config
+        self.log = log
+        self.checkpoint = checkpoint    # fn(sim, meta) or None
+        self.progress = progress
+
+    def row(self, sim, boundary, ref, stage):
+        row = _measure(sim, boundary, self.config, dict(ref, stage=stage))
+        row["stage"] = stage
+        if self.log is not None:
+            self.log.append(row)
+        return row
+
+    def advance(self, sim, boundary, ref, stage, end, stop=None, meta=None):
+        """Run ``sim`` to step ``end`` (logging every ``log_every`` steps, checkpointing every
+        ``checkpoint_every``) or until ``stop(row)`` is true at a logged step; returns the last row (or None)."""
+        cfg = self.config
+        last = None
+        while sim.step < end:
+            cur = sim.step
+            nxt = min(end, (cur // cfg.log_every + 1) * cfg.log_every,
+                      (cur // cfg.checkpoint_every + 1) * cfg.checkpoint_every)
+            sim.run(nxt - cur, progress=False)
+            logged = sim.step % cfg.log_every == 0 or sim.step == end
+            if logged:
+                last = self.row(sim, boundary, ref, stage)
+            if self.progress is not None:
+                self.progress({"stage": stage, "step": int(sim.step), "done": int(nxt - cur), "end": int(end),
+                               "row": last if logged else None})
+            if logged and stop is not None and stop(last):
+                return last
+            if self.checkpoint is not None and sim.step % cfg.checkpoint_every == 0 and sim.step < end:
+                self.checkpoint(sim, dict(meta or {}, stage=stage))
+        return last
+
+
+def _reference(boundary, sim, solid_volume, d_mean, density):
+    return {"L0": boundary.lengths().tolist(), "V0": boundary.volume(), "solid_volume": solid_volume,
+            "d_mean": d_mean, "density": density}
+
+
+def _materials(config, rows, density):
+    r_eq, vol = _equivalent_radii(rows)
+    r_mean = float(np.mean(r_eq))
+    kn = config.kn_over_r * r_mean
+    kt = config.kt_over_r * r_mean
+    grains = Material(density=density * config.density_scale, kn=kn, kt=kt,
+                      friction=config.friction_consolidation, restitution=1.0, name="grains")
+    walls = Material(density=density * config.density_scale, kn=kn, kt=kt, friction=config.friction_wall,
+                     restitution=1.0, name="walls")
+    return grains, walls, r_eq, vol
+
+
+def _pair_kn(a, b):
+    from .materials import pair_tables
+    return float(pair_tables([a, b], "linear")["kn"][0, 1])
+
+
+def _build_expansion(rows, density, config):
+    """The expansion-packing simulation with its compiled schedule (not yet run)."""
+    from morpho.transforms import random_quaternions
+
+    from .contact import bounding_radius
+    from .updaters import RadiusGrowth, VelocityReset
+    from morpho.mass import mass_properties_batch
+
+    n = len(rows)
+    grains, walls, r_eq, vol = _materials(config, rows, density)
+    s0 = config.expansion_initial_scale
+    small = rows.copy()
+    small[:, :6] *= s0
+    mp = mass_properties_batch(rows, 1.0)
+    rb = bounding_radius(rows, about=mp["centroid"])
+    spacing = max((float(np.mean(vol)) / config.expansion_solid_fraction) ** (1.0 / 3.0),
+                  2.0 * float(rb.max()) * s0 * 1.02)
+    k = max(1, int(math.ceil(n ** (1.0 / 3.0))))
+    nx = ny = k
+    nz = int(math.ceil(n / (nx * ny)))
+    rng = np.random.default_rng(config.seed)
+    ii, jj, kk = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    idx = np.column_stack([ii.ravel(), jj.ravel(), kk.ravel()])
+    idx = idx[np.lexsort((idx[:, 0], idx[:, 1], idx[:, 2]))][:n]
+    slack = spacing - 2.0 * rb * s0
+    pos = (idx + 0.5) * spacing + rng.uniform(-0.5, 0.5, (n, 3)) * slack[:, None] * 0.9
+    quats = random_quaternions(n, seed=int(rng.integers(2 ** 31)))
+    # the small grains' mass centres: the scaling is about the mass centre, so the lattice site is the centre
+    lo = np.zeros(3)
+    hi = np.array([nx, ny, nz], float) * spacing
+    # an explicit Verlet skin (the default follows the current radii, which grow): every stage and every
+    # checkpoint of the run then uses the same one
+    skin = 0.3 * float(np.median(rb))
+    sim = Simulation(dt=config.dt, gravity=(0.0, 0.0, 0.0), contact_model="linear", damping=config.damping,
+                     threads=config.threads, skin=skin)
+    sim.add_particles(small, pos, quats, material=grains)
+    sim.add_box(lo, hi, material=walls)
+    g = (1.0 / s0) ** (1.0 / config.expansion_stages)
+    per = config.expansion_growth_steps + config.expansion_relax_steps
+    if s0 < 1.0:
+        for st in range(config.expansion_stages):
+            a = st * per
+            gs = max(1, config.expansion_growth_steps)
+            sim.add_updater(RadiusGrowth(g ** (1.0 / gs), every=1, start=a, until=a + gs, total=g))
+    sim.add_updater(VelocityReset(every=config.expansion_reset_every, start=config.expansion_reset_every,
+                                  stop=config.expansion_steps))
+    info = {"spacing": spacing, "lattice": [nx, ny, nz], "box_lo": lo.tolist(), "box_hi": hi.tolist(),
+            "kn": grains.kn, "kt": grains.kt, "kn_wall": _pair_kn(grains, walls), "r_mean": float(np.mean(r_eq)), "d_mean": float(2 * np.mean(r_eq)),
+            "d_min": float(2 * np.min(r_eq)), "solid_volume": float(np.sum(vol)),
+            "density": grains.density}
+    return sim, info
+
+
+def expansion_packing(library, n, config=None, progress=None, _driver=None):
+    """Expansion packing (paper section 6.1): lattice at ``expansion_initial_scale``, grown back in stages with
+    velocity resets inside a fixed box (module docstring).
+
+    Parameters
+    ----------
+    library : GrainLibrary, (m, 8) array or path
+        See :func:`load_grains`.
+    n : int
+        Number of grains.
+    config : TriaxialConfig, optional
+        Its ``n`` is replaced by ``n``.
+    progress : callable, optional
+        ``progress(event)`` after every piece of the run: a dict with ``stage``, ``step`` (the global step),
+        ``done`` (steps of this piece), ``end`` (the stage's last step; for the consolidation the cap
+        ``consolidation_max_steps``) and ``row`` (the log row of this step, or None).
+
+    Returns
+    -------
+    Simulation
+        At the end of the expansion; ``sim.triaxial_info`` holds the lattice, stiffnesses and grain sizes.
+    """
+    config = dataclasses.replace(config or TriaxialConfig(), n=n)
+    rows, density = load_grains(library, config.n, config.seed, config.scale)
+    sim, info = _build_expansion(rows, density, config)
+    driver = _driver or _Driver(config, progress=progress)
+    b = _Walls(sim)
+    driver.advance(sim, b, _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"]),
+                   "expansion", config.expansion_steps)
+    sim.triaxial_info = info
+    return sim
+
+
+def _converged(config):
+    def stop(row):
+        sig = np.array([row["sigma_xx"], row["sigma_yy"], row["sigma_zz"]])
+        return bool(np.all(np.abs(sig / config.confining - 1.0) <= config.stress_tolerance)
+                    and row["unbalanced_force"] < config.unbalanced_tolerance)
+    return stop
+
+
+def _gain(sim, config, info):
+    return servo_gain(config, info["kn_wall"], info["d_min"])
+
+
+def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, _start=None):
+    """Isotropic consolidation by servo walls to ``config.confining`` (module docstring).
+
+    Parameters
+    ----------
+    sim : Simulation
+        A packing in a box (e.g. :func:`expansion_packing`); the grain friction is set to
+        ``friction_consolidation`` and the walls are servoed (a new :class:`Simulation` continuing from ``sim``'s
+        state is returned; ``sim`` itself is not changed).
+    config : TriaxialConfig
+    info : dict, optional
+        Grain sizes and stiffnesses (``sim.triaxial_info`` of :func:`expansion_packing`).
+    progress : callable, optional
+
+    Returns
+    -------
+    sim : Simulation
+        The consolidated simulation.
+    result : dict
+        ``converged`` (bool), ``steps``, the last log row ``row``.
+    """
+    info = info or getattr(sim, "triaxial_info", None)
+    if info is None:
+        raise ValueError("consolidate needs the grain sizes and stiffnesses: pass info= (expansion_packing sets "
+                         "sim.triaxial_info)")
+    if _start is None:
+        sim = _restage(sim, config.friction_consolidation)
+        b = _boundary(sim, config)
+        for u in b.consolidation(config, _gain(sim, config, info)):
+            sim.add_updater(u)
+    else:
+        b = _boundary(sim, config)
+    sim.triaxial_info = info
+    driver = _driver or _Driver(config, progress=progress)
+    start = sim.step if _start is None else _start
+    ref = _ref or _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
+    if _start is None and driver.log is not None:
+        driver.row(sim, b, ref, "consolidation")
+    row = driver.advance(sim, b, ref, "consolidation", start + config.consolidation_max_steps,
+                         stop=_converged(config), meta={"ref": ref, "stage_start": start})
+    ok = row is not None and _converged(config)(row)
+    if not ok:
+        logger.warning("consolidation stopped after %d steps without meeting the criterion (stresses within "
+                       "%.3g of %.6g Pa, unbalanced force < %.3g): last row %s", sim.step - start,
+                       config.stress_tolerance, config.confining, config.unbalanced_tolerance, row)
+    return sim, {"converged": bool(ok), "steps": int(sim.step - start), "row": row}
+
+
+def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start=None):
+    """Triaxial compression: z walls at the axial strain rate, x and y walls servoed at the confining stress, grain
+    friction ``friction_shear``, to the axial strain ``config.strain`` (module docstring).
+
+    Returns
+    -------
+    sim : Simulation
+        A new simulation continuing from ``sim`` (``sim`` is not changed), at the end of the shear.
+    result : dict
+        ``steps``, ``row`` (the last log row), ``ref`` (``L0``, ``V0``: lengths and volume at the start).
+    """
+    info = info or getattr(sim, "triaxial_info", None)
+    if info is None:
+        raise ValueError("shear needs the grain sizes and stiffnesses: pass info= (sim.triaxial_info)")
+    if _start is None:
+        sim = _restage(sim, config.friction_shear)
+        start = sim.step
+        b = _boundary(sim, config)
+        for u in b.shear(config, b.shear_gain(config, info["kn_wall"]), start, start + config.shear_steps):
+            sim.add_updater(u)
+    else:
+        start = _start
+        b = _boundary(sim, config)
+    sim.triaxial_info = info
+    driver = _driver or _Driver(config, progress=progress)
+    ref = _ref or _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
+    if _start is None and driver.log is not None:
+        driver.row(sim, b, ref, "shear")
+    row = driver.advance(sim, b, ref, "shear", start + config.shear_steps, meta={"ref": ref, "stage_start": start})
+    return sim, {"steps": int(sim.step - start), "row": row, "ref": ref}
+
+
+# ---------------------------------------------------------------------------------------------------- specimen
+def save_specimen(sim, path, confining, strain_rate, max_strain, friction=None):
+    """Write the specimen of ``sim`` (grains in a box) for the peer codes (``.npz``, atomically).
+
+    Keys: ``positions (n, 3)`` mass centres, ``quaternions (n, 4)`` shape frames (w, x, y, z), ``shapes (n, 8)``
+    (eps1, eps2, rx+, rx-, ry+, ry-, rz+, rz-), ``radii (n,)`` (sphere radius, NaN for non-spheres), ``box_lo``,
+    ``box_hi`` (3,) the inner wall planes, ``density``, ``kn``, ``kt`` (grain-grain, N/m), ``kn_wall``, ``kt_wall``
+    (grain-wall, as the engine combines them), ``friction`` (grain-grain, ``friction`` if given else the current
+    one), ``friction_wall``, ``damping`` (local), ``restitution``, ``dt``, ``confining`` (Pa), ``strain_rate``
+    (1/s), ``max_strain``, ``gravity (3,)``.
+    """
+    from .materials import pair_tables
+
+    b = _Walls(sim)
+    lo, hi = b.bounds()
+    mats = sim.materials
+    mi = sim.material_indices
+    if len(set(mi.tolist())) != 1:
+        raise ValueError("save_specimen needs a single grain material")
+    g = int(mi[0])
+    wm = int(sim._planes["mat"][b.box[0]])
+    t = pair_tables(mats, sim.contact_model)
+    sh = sim.shapes
+    sph = sim.is_sphere
+    data = {"positions": sim.positions, "quaternions": sim.quaternions,
+            "shapes": np.column_stack([sh[:, 6:8], sh[:, :6]]),
+            "radii": np.where(sph, sh[:, 0], np.nan),
+            "box_lo": lo, "box_hi": hi, "density": np.float64(mats[g].density),
+            "kn": np.float64(t["kn"][g, g]), "kt": np.float64(t["kt"][g, g]),
+            "kn_wall": np.float64(t["kn"][g, wm]), "kt_wall": np.float64(t["kt"][g, wm]),
+            "friction": np.float64(mats[g].friction if friction is None else friction),
+            "friction_wall": np.float64(t["mu"][g, wm]), "damping": np.float64(sim.damping),
+            "restitution": np.float64(t["restitution"][g, g]), "dt": np.float64(sim.dt),
+            "confining": np.float64(confining), "strain_rate": np.float64(strain_rate),
+            "max_strain": np.float64(max_strain), "gravity": np.asarray(sim.gravity, float)}
+    from .simulation import _atomic_savez
+    _atomic_savez(path, **data)
+
+
+def load_specimen(path, threads=1):
+    """A :class:`Simulation` of the specimen written by :func:`save_specimen` (grains at rest in the fixed box,
+    grain material named ``grains`` with the specimen's friction, walls ``walls``)."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"specimen file not found: {path}")
+    with np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
+    need = ("positions", "quaternions", "shapes", "box_lo", "box_hi", "density", "kn", "kt", "kn_wall", "kt_wall",
+            "friction", "friction_wall", "damping", "restitution", "dt", "gravity")
+    miss = [k for k in need if k not in d]
+    if miss:
+        raise ValueError(f"{path} is not a specimen file (missing {miss})")
+    kn, kt = float(d["kn"]), float(d["kt"])
+    grains = Material(density=float(d["density"]), kn=kn, kt=kt, friction=float(d["friction"]),
+                      restitution=float(d["restitution"]), name="grains")
+    # the wall material whose harmonic combination with the grains gives kn_wall, kt_wall
+    def partner(k, kw):
+        if kw >= 2.0 * k * (1 - 1e-12):
+            return math.inf
+        return kw * k / (2.0 * k - kw)
+    walls = Material(density=float(d["density"]), kn=partner(kn, float(d["kn_wall"])),
+                     kt=partner(kt, float(d["kt_wall"])), friction=float(d["friction_wall"]),
+                     restitution=float(d["restitution"]), name="walls")
+    sh = d["shapes"]
+    rows = np.column_stack([sh[:, 2:8], sh[:, 0:2]])
+    sim = Simulation(dt=float(d["dt"]), gravity=d["gravity"], contact_model="linear", damping=float(d["damping"]),
+                     threads=threads)
+    sim.add_particles(rows, d["positions"], d["quaternions"], material=grains)
+    sim.add_box(d["box_lo"], d["box_hi"], material=walls)
+    return sim
+
+
+# ---------------------------------------------------------------------------------------------------- pipeline
+def _save_ckpt(path, sim, meta):
+    data = sim.state.snapshot()
+    data["triaxial_meta"] = np.array(json.dumps(meta))
+    from .simulation import _atomic_savez
+    _atomic_savez(path, **data)
+
+
+def _load_ckpt(path):
+    from .state import restore
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read the checkpoint {path}: {exc}") from exc
+    if "triaxial_meta" not in d:
+        raise ValueError(f"{path} is not a triaxial checkpoint")
+    meta = json.loads(str(d.pop("triaxial_meta")))
+    return restore(d, source=path), meta
+
+
+def plot_triaxial(log, path_stress, path_fabric, title=""):
+    """The shear curves of a log (:func:`read_log`): ``q/p`` and ``eps_v`` against ``eps_z`` (``path_stress``),
+    coordination and mean normal force against ``eps_z`` (``path_fabric``); PNG files written atomically."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sel = log["stage"] == "shear"
+    ez = log["eps_z"][sel]
+    for path, panels in ((path_stress, (("q/p", log["q"][sel] / log["p"][sel]), ("eps_v", log["eps_v"][sel]))),
+                         (path_fabric, (("coordination", log["coordination"][sel]),
+                                        ("mean normal force (N)", log["mean_normal_force"][sel])))):
+        fig, axes = plt.subplots(2, 1, figsize=(5, 6), sharex=True)
+        for ax, (lab, y) in zip(axes, panels):
+            ax.plot(ez, y, "-", lw=1.2)
+            ax.set_ylabel(lab)
+            ax.grid(alpha=0.3)
+        axes[-1].set_xlabel("eps_z = ln(H0/H)")
+        axes[0].set_title(title, fontsize=9)
+        fig.tight_layout()
+        try:
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=110, format="png")
+        finally:
+            plt.close(fig)
+
+
+def run_triaxial(library, out_dir, config, progress=None, force=False):
+    """The whole pipeline into ``out_dir``: expansion packing, consolidation, shear, plots (module docstring).
+
+    Files: ``config.json`` (the config and the grain fingerprint), ``log.csv`` (:data:`LOG_COLUMNS`, one row per
+    ``log_every`` steps and at every stage start and end), ``checkpoint.npz`` (the latest; every
+    ``checkpoint_every`` steps and at each stage end), ``specimen.npz`` (the consolidated specimen,
+    :func:`save_specimen`), ``final.npz`` (checkpoint of the end state), ``summary.json``, ``stress_strain.png``
+    and ``fabric.png``.
+
+    Resume: when ``out_dir`` holds a run of the same config and grains, it continues from its checkpoint (rows of
+    ``log.csv`` after the checkpoint are dropped and recomputed: the log and the final state equal those of an
+    uninterrupted run). A different config (apart from ``threads`` and ``checkpoint_every``, which do not change
+    the results) is a ValueError unless ``force=True``, which starts over.
+
+    Parameters
+    ----------
+    library : GrainLibrary, (m, 8) array or path
+    out_dir : str or Path
+    config : TriaxialConfig
+    progress : callable, optional
+        ``progress(event)`` after every piece of the run (see :func:`expansion_packing`).
+    force : bool
+
+    Returns
+    -------
+    dict
+        The summary (also in ``summary.json``): void ratio and coordination after consolidation, peak and final
+        ``q/p``, final ``eps_v``, step counts, wall times and particle-steps per second; ``simulation``: the final
+        :class:`Simulation`.
+    """
+    import time
+
+    if not isinstance(config, TriaxialConfig):
+        raise TypeError(f"config must be a TriaxialConfig, got {type(config).__name__}")
+    rows, density = load_grains(library, config.n, config.seed, config.scale)
+    out_dir = os.fspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    cfg_path = os.path.join(out_dir, "config.json")
+    ckpt = os.path.join(out_dir, "checkpoint.npz")
+    record = {"config": config.to_dict(), "grains": _fingerprint(rows, density), "format": "dem-triaxial-1"}
+    if os.path.exists(cfg_path):
+        with open(cfg_path, encoding="utf-8") as fh:
+            try:
+                old = json.load(fh)
+            except json.JSONDecodeError:
+                old = {}
+        diff = sorted(k for k in set(record["config"]) | set(old.get("config", {}))
+                      if k not in _RESULT_NEUTRAL and record["config"].get(k) != old.get("config", {}).get(k))
+        if old.get("grains") != record["grains"]:
+            diff.append("grains (library or selection)")
+        if diff and not force:
+            raise ValueError(f"{out_dir} holds a triaxial run with a different configuration (differs in: "
+                             f"{', '.join(diff)}); use another folder, or force=True (--force) to start over")
+        if diff or force:
+            _clear(out_dir)
+    elif force:
+        _clear(out_dir)
+    with atomic_open(cfg_path, "w") as fh:
+        json.dump(record, fh, indent=1, sort_keys=True)
+    log = _Log(os.path.join(out_dir, "log.csv"))
+
+    def save(sim, meta):
+        _save_ckpt(ckpt, sim, meta)
+
+    driver = _Driver(config, log=log, checkpoint=save, progress=progress)
+    t0 = time.time()
+    try:
+        if os.path.exists(ckpt):
+            sim, meta = _load_ckpt(ckpt)
+            log.truncate(sim.step)
+            info = meta["info"]
+            if sim.threads != config.threads:
+                sim.threads = config.threads
+                sim._dirty = True
+            logger.info("resuming %s at step %d (stage %s)", out_dir, sim.step, meta["stage"])
+        else:
+            log.truncate(-1)
+            sim, info = _build_expansion(rows, density, config)
+            meta = {"stage": "expansion", "info": info, "stage_start": 0}
+            b = _Walls(sim)
+            meta["ref"] = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
+            driver.row(sim, b, meta["ref"], "expansion")
+        sim.triaxial_info = info
+        results = meta.get("results", {})
+
+        def base(stage, **extra):
+            return dict({"info": info, "results": results, "stage": stage}, **extra)
+
+        driver.checkpoint = lambda s, m: save(s, base(m["stage"], ref=m["ref"], stage_start=m["stage_start"]))
+        if meta["stage"] == "expansion":
+            b = _Walls(sim)
+            driver.advance(sim, b, meta["ref"], "expansion", config.expansion_steps,
+                           meta={"ref": meta["ref"], "stage_start": 0})
+            results["expansion"] = {"steps": int(sim.step)}
+            sim = _restage(sim, config.friction_consolidation)
+            b = _boundary(sim, config)
+            for u in b.consolidation(config, _gain(sim, config, info)):
+                sim.add_updater(u)
+            ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
+            driver.row(sim, b, ref, "consolidation")
+            meta = base("consolidation", ref=ref, stage_start=sim.step)
+            save(sim, meta)
+        if meta["stage"] == "consolidation":
+            sim, res = consolidate(sim, config, info, _driver=driver, _ref=meta["ref"], _start=meta["stage_start"])
+            row = res["row"]
+            results["consolidation"] = {"converged": res["converged"], "steps": int(sim.step - meta["stage_start"]),
+                                        "void_ratio": row["void_ratio"], "porosity": row["porosity"],
+                                        "coordination": row["coordination"], "p": row["p"],
+                                        "unbalanced_force": row["unbalanced_force"]}
+            save_specimen(sim, os.path.join(out_dir, "specimen.npz"), config.confining, config.strain_rate,
+                          config.strain, friction=config.friction_shear)
+            sim = _restage(sim, config.friction_shear)
+            start = sim.step
+            b = _boundary(sim, config)
+            for u in b.shear(config, b.shear_gain(config, info["kn_wall"]), start, start + config.shear_steps):
+                sim.add_updater(u)
+            ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
+            driver.row(sim, b, ref, "shear")
+            meta = base("shear", ref=ref, stage_start=start)
+            save(sim, meta)
+        if meta["stage"] == "shear":
+            sim, res = shear(sim, config, info, _driver=driver, _ref=meta["ref"], _start=meta["stage_start"])
+            results["shear"] = {"steps": int(config.shear_steps)}
+            meta = base("done", ref=meta["ref"], stage_start=meta["stage_start"])
+            save(sim, meta)
+            sim.save_checkpoint(os.path.join(out_dir, "final.npz"))
+    finally:
+        log.close()
+    wall = time.time() - t0
+    data = read_log(os.path.join(out_dir, "log.csv"))
+    plot_triaxial(data, os.path.join(out_dir, "stress_strain.png"), os.path.join(out_dir, "fabric.png"),
+                  title=f"{config.n} grains, confining {config.confining:.4g} Pa")
+    summary = _summary(data, config, results, info)
+    summary["wall_clock_s_this_call"] = wall
+    with atomic_open(os.path.join(out_dir, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=1, default=float)
+    summary["simulation"] = sim
+    return summary
+
+
+def _summary(log, config, results, info):
+    sh = log["stage"] == "shear"
+    out = {"n": config.n, "boundary": config.boundary, "confining": config.confining, "strain": config.strain,
+           "strain_rate": config.strain_rate, "dt": config.dt, "kn": info["kn"], "kt": info["kt"],
+           "r_mean": info["r_mean"], "stages": results}
+    if np.any(sh):
+        qp = log["q"][sh] / log["p"][sh]
+        k = int(np.argmax(qp))
+        out.update(peak_q_over_p=float(qp[k]), peak_eps_z=float(log["eps_z"][sh][k]),
+                   final_q_over_p=float(qp[-1]), final_eps_v=float(log["eps_v"][sh][-1]),
+                   final_eps_z=float(log["eps_z"][sh][-1]),
+                   max_inertial_number=float(np.nanmax(log["inertial_number"][sh])))
+    return out
+
+
+def _clear(out_dir):
+    for name in _PRODUCTS:
+        p = os.path.join(out_dir, name)
+        if os.path.isdir(p):
+            shutil.rmtree(p)
+        elif os.path.exists(p):
+            os.remove(p)
