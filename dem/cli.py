@@ -119,9 +119,19 @@ def _stability(sim):
 def _run(args):
     from morpho.atomic import atomic_open
 
-    from .scene import run_scene
+    from .scene import load_triaxial_scene, run_scene
     if not os.path.isfile(args.scene):
         raise FileNotFoundError(f"scene file not found: {args.scene}")
+    tri = load_triaxial_scene(args.scene)
+    if tri is not None:
+        lib, out, config = tri
+        if args.steps is not None:
+            raise ValueError("--steps does not apply to a [triaxial] scene (its stages set the steps)")
+        if os.path.realpath(lib) == os.path.realpath(args.scene):
+            raise ValueError("the library of the [triaxial] scene is the scene file itself")
+        from .triaxial import _PRODUCTS
+        check_outputs(args.out or out, _PRODUCTS, [args.scene], force=True)
+        return run_triaxial_command(lib, args.out or out, config, force=args.force, quiet=args.quiet)
     inputs, scene_dir = _scene_inputs(args.scene)
     out_dir = args.out if args.out is not None else scene_dir
     if out_dir:

@@ -46,6 +46,21 @@ Layout (all tables optional except ``[simulation]`` and at least one particle so
     checkpoint_every = 0
 
 Relative paths are resolved against the scene file's folder.
+
+A **triaxial scene** has a ``[triaxial]`` table instead (and no other table but ``[output]``): ``dem run scene.toml``
+then does what ``dem triaxial`` does (:func:`dem.triaxial.run_triaxial`: expansion packing, consolidation, shear;
+rerunning it resumes)::
+
+    [triaxial]
+    library = "grains.json"           # grain library (morpho library, fit results, .npy/.csv rows)
+    n = 2000
+    confining = 100e3                 # Pa
+    strain = 0.4
+    strain_rate = 0.01                # and any other field of dem.triaxial.TriaxialConfig
+    dt = 1e-5
+
+    [output]
+    dir = "triax"                     # or out = "..." in [triaxial]
 """
 import logging
 import os
@@ -57,7 +72,7 @@ from .simulation import Simulation
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["load_scene", "run_scene", "build_scene"]
+__all__ = ["load_scene", "run_scene", "build_scene", "load_triaxial_scene"]
 
 
 def _toml_load(path):
@@ -90,8 +105,54 @@ def load_scene(path, allow_unstable_dt=None):
     return build_scene(cfg, base=os.path.dirname(os.path.abspath(path)))
 
 
+def load_triaxial_scene(path):
+    """The ``[triaxial]`` table of a scene file: ``(library, out_dir, config)`` with the library path and the
+    output folder resolved against the scene's folder and a :class:`dem.triaxial.TriaxialConfig`; ``None`` when
+    the scene has no ``[triaxial]`` table."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"scene file not found: {path}")
+    try:
+        cfg = _toml_load(path)
+    except Exception as exc:  # tomllib.TOMLDecodeError
+        raise ValueError(f"{path}: invalid TOML: {exc}") from None
+    if "triaxial" not in cfg:
+        return None
+    return triaxial_from_dict(cfg, base=os.path.dirname(os.path.abspath(path)))
+
+
+def triaxial_from_dict(cfg, base="."):
+    """``(library, out_dir, TriaxialConfig)`` of a parsed triaxial scene (see the module docstring)."""
+    from .triaxial import TriaxialConfig
+
+    _check_keys(cfg, {"triaxial", "output"}, "a triaxial scene")
+    t = dict(cfg["triaxial"])
+    if not isinstance(t, dict):
+        raise ValueError("[triaxial] must be a table")
+    lib = t.pop("library", None)
+    if not isinstance(lib, str):
+        raise ValueError("[triaxial] needs library = \"path of a grain library\"")
+    out = t.pop("out", None)
+    o = cfg.get("output", {})
+    _check_keys(o, {"dir"}, "[output] of a triaxial scene")
+    out = out if out is not None else o.get("dir")
+    if not isinstance(out, str):
+        raise ValueError("a triaxial scene needs the output folder: [triaxial] out = \"...\" or [output] dir")
+
+    def p(rel):
+        return rel if os.path.isabs(rel) else os.path.join(base, rel)
+    try:
+        config = TriaxialConfig.from_dict(t)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"[triaxial]: {exc}") from None
+    return p(lib), p(out), config
+
+
 def build_scene(cfg, base="."):
     """Build a :class:`Simulation` from a parsed scene dict (see the module docstring)."""
+    if isinstance(cfg, dict) and "triaxial" in cfg:
+        raise ValueError("a [triaxial] scene runs the triaxial pipeline: use run_scene or dem run (or "
+                         "dem.triaxial.run_triaxial)")
     if not isinstance(cfg, dict) or "simulation" not in cfg:
         raise ValueError("a scene needs a [simulation] table")
     _check_keys(cfg, {"simulation", "materials", "walls", "particles", "grids", "output"}, "scene")
@@ -191,9 +252,17 @@ def build_scene(cfg, base="."):
 
 def run_scene(path, steps=None, out_dir=None, progress=None, allow_unstable_dt=False):
     """Load and run a scene file; returns the :class:`Simulation` (outputs as configured in ``[output]``).
-    ``allow_unstable_dt=True`` runs even above the estimated critical time step."""
+    ``allow_unstable_dt=True`` runs even above the estimated critical time step. A triaxial scene (a
+    ``[triaxial]`` table) runs :func:`dem.triaxial.run_triaxial` (resuming a run in its folder) and returns the
+    final simulation; ``steps`` does not apply to it and ``progress`` is its event callback."""
     from .writers import CheckpointWriter, EnergyWriter, VTPWriter
 
+    tri = load_triaxial_scene(path)
+    if tri is not None:
+        from .triaxial import run_triaxial
+        lib, out, config = tri
+        return run_triaxial(lib, out_dir if out_dir is not None else out, config,
+                            progress=progress if callable(progress) else None)["simulation"]
     sim, opts = load_scene(path, allow_unstable_dt=allow_unstable_dt or None)
     out = opts["output"]
     if out_dir is not None:

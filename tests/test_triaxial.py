@@ -248,3 +248,32 @@ def test_stage_functions_pse():
     assert sim3.materials[0].friction == cfg.friction_shear
     assert res3["steps"] == cfg.shear_steps
     assert res3["row"]["eps_z"] == pytest.approx(cfg.strain, rel=1e-9)
+
+
+def test_toml_scene_same_as_command(sphere_lib, tmp_path, capsys):
+    """``dem run scene.toml`` with a ``[triaxial]`` table does what ``dem triaxial`` does (same log)."""
+    scene = tmp_path / "tri.toml"
+    fast = dict(FAST, strain=0.004)
+    lines = ["[triaxial]", f'library = "{sphere_lib}"', "n = 20", "confining = 1e5"]
+    lines += [f"{k} = {v!r}" for k, v in fast.items()]
+    lines += ["", "[output]", 'dir = "scene_out"']
+    scene.write_text("\n".join(lines) + "\n")
+    assert cli.main(["run", str(scene), "-q"]) == 0
+    args = ["triaxial", "--library", sphere_lib, "--n", "20", "--confining", "1e5", "--strain", "0.004",
+            "--out", str(tmp_path / "cmd_out"), "-q"]
+    for k, v in fast.items():
+        if k != "strain":
+            args += ["--set", f"{k}={v!r}"]
+    assert cli.main(args) == 0
+    capsys.readouterr()
+    a = (tmp_path / "scene_out" / "log.csv").read_text()
+    assert a == (tmp_path / "cmd_out" / "log.csv").read_text()
+    assert "\nshear," in a
+    # bad [triaxial] tables: clear errors
+    scene.write_text('[triaxial]\nn = 5\nconfining = 1e5\nstrain = 0.1\n[output]\ndir = "x"\n')
+    assert cli.main(["run", str(scene)]) == 2
+    assert "needs library" in capsys.readouterr().err
+    scene.write_text(f'[triaxial]\nlibrary = "{sphere_lib}"\nn = 5\nconfining = -1\nstrain = 0.1\n'
+                     '[output]\ndir = "x"\n')
+    assert cli.main(["run", str(scene)]) == 2
+    assert "confining must be > 0" in capsys.readouterr().err
