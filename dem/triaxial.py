@@ -61,10 +61,16 @@ logger = logging.getLogger(__name__)
 __all__ = ["TriaxialConfig", "expansion_packing", "consolidate", "shear", "run_triaxial", "save_specimen",
            "load_specimen", "servo_gain", "LOG_COLUMNS", "read_log", "plot_triaxial"]
 
-#: columns of ``log.csv`` (stresses in Pa, forces in N, energies in J)
-LOG_COLUMNS = ("stage", "step", "time", "eps_z", "eps_v", "p", "q", "coordination", "mean_normal_force",
-               "void_ratio", "porosity", "unbalanced_force", "inertial_number", "n_contacts", "kinetic_energy",
-               "sigma_xx", "sigma_yy", "sigma_zz", "lx", "ly", "lz")
+#: columns of ``log.csv`` (stresses in Pa, compression positive; forces in N; energies in J; lengths in m):
+#: ``p``, ``q`` and ``sigma_xx/yy/zz`` from the Love-Weber stress (:func:`dem.measure.measure`), ``wall_xx/yy/zz``
+#: the mean normal stress of each wall pair (NaN with a periodic cell), ``lx, ly, lz`` the box / cell lengths,
+#: ``eps_z = ln(L0_z / L_z)`` and ``eps_v = ln(V0 / V)`` from the start of the row's stage; ``coordination`` is
+#: ``2 Nc / N`` over the particle-particle contacts, ``coordination_no_rattlers`` without the rattlers (fewer
+#: than 2 contacts, removed iteratively); ``inertial_number`` in shear only (NaN before)
+LOG_COLUMNS = ("stage", "step", "time", "eps_z", "eps_v", "p", "q", "coordination", "coordination_no_rattlers",
+               "n_rattlers", "mean_normal_force", "void_ratio", "porosity", "unbalanced_force", "inertial_number",
+               "n_contacts", "n_wall_contacts", "kinetic_energy", "sigma_xx", "sigma_yy", "sigma_zz", "wall_xx",
+               "wall_yy", "wall_zz", "lx", "ly", "lz")
 
 STAGES = ("expansion", "consolidation", "shear", "done")
 
@@ -353,7 +359,7 @@ class _Walls:
     def volume(self):
         return float(np.prod(self.lengths()))
 
-    def stresses(self):
+    def wall_stresses(self):
         """(3,): mean normal stress of the two faces of each axis (Pa, compression > 0)."""
         w = self.sim.walls
         return np.array([0.5 * (w.plane(self.box[2 * a]).stress + w.plane(self.box[2 * a + 1]).stress)
@@ -371,7 +377,7 @@ class _Walls:
         w = c["j"][c["kind"] == 1]
         return np.array([int(np.sum(w == p)) for p in self.box])
 
-    def shear_gain(self, config, kn_wall):
+    def shear_gain(self, config, kn_wall, d_mean=None):
         """Servo gain of the lateral walls in shear from the measured wall stiffness (module docstring)."""
         if config.servo_gain is not None:
             return float(config.servo_gain)
@@ -391,11 +397,61 @@ class _Walls:
                 WallServo(lateral, config.confining, gain, vmax, every=1, start=start, stop=stop)]
 
 
+class _Cell:
+    """The periodic cell (orthorhombic): its lengths, volume and the cell servo (:class:`dem.updaters.CellServo`,
+    Love-Weber stress of the contacts)."""
+
+    name = "periodic"
+
+    def __init__(self, sim):
+        if sim._cell is None:
+            raise ValueError("the simulation has no periodic cell")
+        self.sim = sim
+
+    def lengths(self):
+        return np.diag(self.sim.cell.matrix).copy()
+
+    def bounds(self):
+        c = self.sim.cell
+        return np.asarray(c.origin, float).copy(), np.asarray(c.origin, float) + np.diag(c.matrix)
+
+    def volume(self):
+        return float(self.sim.cell.volume)
+
+    def wall_stresses(self):
+        return np.full(3, math.nan)
+
+    def wall_contacts(self):
+        return np.zeros(6, int)
+
+    @staticmethod
+    def gain(config, kn, d_mean):
+        """Cell-servo gain (1/(Pa s)): ``servo_gain_factor`` x :meth:`dem.updaters.CellServo.max_stable_gain` of a
+        dense packing (``Z = 6``, ``phi = 0.64``: an upper bound of the moduli, so a conservative gain), or
+        ``config.servo_gain``."""
+        from .updaters import CellServo
+        if config.servo_gain is not None:
+            return float(config.servo_gain)
+        return config.servo_gain_factor * CellServo.max_stable_gain(kn, d_mean, config.dt)
+
+    def consolidation(self, config, gain):
+        from .updaters import CellServo
+        return [CellServo(stress=config.confining, gain=gain, max_strain_rate=config.consolidation_max_strain_rate,
+                          every=1)]
+
+    def shear_gain(self, config, kn, d_mean):
+        return self.gain(config, kn, d_mean)
+
+    def shear(self, config, gain, start, stop):
+        from .updaters import CellServo
+        rate = config.lateral_max_strain_rate or 2.0 * config.strain_rate
+        c = config.confining
+        return [CellServo(stress=(c, c, None), strain_rate=(None, None, config.strain_rate), gain=gain,
+                          max_strain_rate=rate, every=1, start=start, stop=stop)]
+
+
 def _boundary(sim, config):
-    if config.boundary == "walls":
-        return _Walls(sim)
-    raise ValueError("boundary='periodic' needs the cell servo (dem.updaters.CellServo), which this build does "
-                     "not have yet; use boundary='walls'")
+    return _Walls(sim) if config.boundary == "walls" else _Cell(sim)
 
 
 def _restage(sim, friction):
@@ -423,33 +479,27 @@ def _restage(sim, friction):
 
 # ---------------------------------------------------------------------------------------------------- measures
 def _measure(sim, boundary, config, ref):
-    """One log row of the current state (dict over :data:`LOG_COLUMNS` except ``stage``)."""
-    c = sim.contacts()
-    n = sim.n_particles
-    pp = c["kind"] == 0
-    nc = int(np.sum(pp))
-    sig = boundary.stresses()
-    p = float(np.mean(sig))
-    # axisymmetric deviator from the principal (axis) stresses: q = sqrt(3/2 s:s)
-    s = sig - p
-    q = float(math.sqrt(1.5 * float(s @ s)))
-    lengths = boundary.lengths()
-    vol = float(np.prod(lengths))
-    solid = ref["solid_volume"]
-    fc = np.linalg.norm(c["force"], axis=1)
-    fnet = np.linalg.norm(sim.forces, axis=1)
-    unb = float(np.mean(fnet) / np.mean(fc)) if len(fc) and np.mean(fc) > 0 else math.nan
-    e = sim.energies()
+    """One log row of the current state (dict over :data:`LOG_COLUMNS` except ``stage``), from
+    :func:`dem.measure.measure` (Love-Weber stress over the specimen volume, coordination with and without
+    rattlers, void ratio from the exact grain volumes, unbalanced force, inertial number in shear) plus the wall
+    stresses and the specimen lengths."""
+    from .measure import measure
+
     rate = config.strain_rate if ref.get("stage") == "shear" else None
-    inertial = (rate * ref["d_mean"] * math.sqrt(ref["density"] / p)) if rate is not None and p > 0 else math.nan
+    m = measure(sim, strain_rate=rate, mean_diameter=ref["d_mean"])
+    lengths = boundary.lengths()
+    sig = m["stress"]
+    wall = boundary.wall_stresses()
     return {"step": int(sim.step), "time": float(sim.time),
-            "eps_z": float(math.log(ref["L0"][2] / lengths[2])), "eps_v": float(math.log(ref["V0"] / vol)),
-            "p": p, "q": q, "coordination": 2.0 * nc / n,
-            "mean_normal_force": float(np.mean(np.abs(c["normal_force"][pp]))) if nc else 0.0,
-            "void_ratio": vol / solid - 1.0, "porosity": 1.0 - solid / vol, "unbalanced_force": unb,
-            "inertial_number": inertial, "n_contacts": nc,
-            "kinetic_energy": e["kinetic_translational"] + e["kinetic_rotational"],
-            "sigma_xx": float(sig[0]), "sigma_yy": float(sig[1]), "sigma_zz": float(sig[2]),
+            "eps_z": float(math.log(ref["L0"][2] / lengths[2])), "eps_v": float(math.log(ref["V0"] / m["volume"])),
+            "p": float(m["p"]), "q": float(m["q"]), "coordination": float(m["coordination"]),
+            "coordination_no_rattlers": float(m["coordination_no_rattlers"]), "n_rattlers": int(m["n_rattlers"]),
+            "mean_normal_force": float(m["mean_normal_force"]), "void_ratio": float(m["void_ratio"]),
+            "porosity": float(m["porosity"]), "unbalanced_force": float(m["unbalanced_force"]),
+            "inertial_number": float(m["inertial_number"]), "n_contacts": int(m["n_contacts"]),
+            "n_wall_contacts": int(m["n_wall_contacts"]), "kinetic_energy": float(m["kinetic_energy"]),
+            "sigma_xx": float(sig[0, 0]), "sigma_yy": float(sig[1, 1]), "sigma_zz": float(sig[2, 2]),
+            "wall_xx": float(wall[0]), "wall_yy": float(wall[1]), "wall_zz": float(wall[2]),
             "lx": float(lengths[0]), "ly": float(lengths[1]), "lz": float(lengths[2])}
 
 
@@ -603,10 +653,15 @@ def _build_expansion(rows, density, config):
     # an explicit Verlet skin (the default follows the current radii, which grow): every stage and every
     # checkpoint of the run then uses the same one
     skin = 0.3 * float(np.median(rb))
+    cell = None
+    if config.boundary == "periodic":
+        from .cell import PeriodicCell
+        cell = PeriodicCell(lo, hi)
     sim = Simulation(dt=config.dt, gravity=(0.0, 0.0, 0.0), contact_model="linear", damping=config.damping,
-                     threads=config.threads, skin=skin)
+                     threads=config.threads, skin=skin, cell=cell)
     sim.add_particles(small, pos, quats, material=grains)
-    sim.add_box(lo, hi, material=walls)
+    if cell is None:
+        sim.add_box(lo, hi, material=walls)
     g = (1.0 / s0) ** (1.0 / config.expansion_stages)
     per = config.expansion_growth_steps + config.expansion_relax_steps
     if s0 < 1.0:
@@ -649,7 +704,7 @@ def expansion_packing(library, n, config=None, progress=None, _driver=None):
     rows, density = load_grains(library, config.n, config.seed, config.scale)
     sim, info = _build_expansion(rows, density, config)
     driver = _driver or _Driver(config, progress=progress)
-    b = _Walls(sim)
+    b = _boundary(sim, config)
     driver.advance(sim, b, _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"]),
                    "expansion", config.expansion_steps)
     sim.triaxial_info = info
@@ -658,13 +713,16 @@ def expansion_packing(library, n, config=None, progress=None, _driver=None):
 
 def _converged(config):
     def stop(row):
-        sig = np.array([row["sigma_xx"], row["sigma_yy"], row["sigma_zz"]])
+        sig = np.array([row["wall_xx"], row["wall_yy"], row["wall_zz"]]) if config.boundary == "walls" else \
+            np.array([row["sigma_xx"], row["sigma_yy"], row["sigma_zz"]])
         return bool(np.all(np.abs(sig / config.confining - 1.0) <= config.stress_tolerance)
                     and row["unbalanced_force"] < config.unbalanced_tolerance)
     return stop
 
 
 def _gain(sim, config, info):
+    if config.boundary == "periodic":
+        return _Cell.gain(config, info["kn"], info["d_mean"])
     return servo_gain(config, info["kn_wall"], info["d_min"])
 
 
@@ -734,7 +792,7 @@ def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start
         sim = _restage(sim, config.friction_shear)
         start = sim.step
         b = _boundary(sim, config)
-        for u in b.shear(config, b.shear_gain(config, info["kn_wall"]), start, start + config.shear_steps):
+        for u in b.shear(config, b.shear_gain(config, info["kn_wall"], info["d_mean"]), start, start + config.shear_steps):
             sim.add_updater(u)
     else:
         start = _start
@@ -757,18 +815,24 @@ def save_specimen(sim, path, confining, strain_rate, max_strain, friction=None):
     ``box_hi`` (3,) the inner wall planes, ``density``, ``kn``, ``kt`` (grain-grain, N/m), ``kn_wall``, ``kt_wall``
     (grain-wall, as the engine combines them), ``friction`` (grain-grain, ``friction`` if given else the current
     one), ``friction_wall``, ``damping`` (local), ``restitution``, ``dt``, ``confining`` (Pa), ``strain_rate``
-    (1/s), ``max_strain``, ``gravity (3,)``.
+    (1/s), ``max_strain``, ``gravity (3,)``, ``periodic`` (bool: ``box_lo``, ``box_hi`` are then the periodic cell,
+    orthorhombic, and the wall entries those of the wall material the pipeline defines).
     """
     from .materials import pair_tables
 
-    b = _Walls(sim)
+    periodic = sim._cell is not None
+    b = _Cell(sim) if periodic else _Walls(sim)
     lo, hi = b.bounds()
     mats = sim.materials
     mi = sim.material_indices
     if len(set(mi.tolist())) != 1:
         raise ValueError("save_specimen needs a single grain material")
     g = int(mi[0])
-    wm = int(sim._planes["mat"][b.box[0]])
+    if periodic:
+        names = [m.name for m in mats]
+        wm = names.index("walls") if "walls" in names else g
+    else:
+        wm = int(sim._planes["mat"][b.box[0]])
     t = pair_tables(mats, sim.contact_model)
     sh = sim.shapes
     sph = sim.is_sphere
@@ -782,14 +846,15 @@ def save_specimen(sim, path, confining, strain_rate, max_strain, friction=None):
             "friction_wall": np.float64(t["mu"][g, wm]), "damping": np.float64(sim.damping),
             "restitution": np.float64(t["restitution"][g, g]), "dt": np.float64(sim.dt),
             "confining": np.float64(confining), "strain_rate": np.float64(strain_rate),
-            "max_strain": np.float64(max_strain), "gravity": np.asarray(sim.gravity, float)}
+            "max_strain": np.float64(max_strain), "gravity": np.asarray(sim.gravity, float),
+            "periodic": np.bool_(periodic)}
     from .simulation import _atomic_savez
     _atomic_savez(path, **data)
 
 
 def load_specimen(path, threads=1):
-    """A :class:`Simulation` of the specimen written by :func:`save_specimen` (grains at rest in the fixed box,
-    grain material named ``grains`` with the specimen's friction, walls ``walls``)."""
+    """A :class:`Simulation` of the specimen written by :func:`save_specimen` (grains at rest in the fixed box or
+    the periodic cell, grain material named ``grains`` with the specimen's friction, walls ``walls``)."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"specimen file not found: {path}")
@@ -813,10 +878,18 @@ def load_specimen(path, threads=1):
                      restitution=float(d["restitution"]), name="walls")
     sh = d["shapes"]
     rows = np.column_stack([sh[:, 2:8], sh[:, 0:2]])
+    periodic = bool(d.get("periodic", False))
+    cell = None
+    if periodic:
+        from .cell import PeriodicCell
+        cell = PeriodicCell(d["box_lo"], d["box_hi"])
     sim = Simulation(dt=float(d["dt"]), gravity=d["gravity"], contact_model="linear", damping=float(d["damping"]),
-                     threads=threads)
+                     threads=threads, cell=cell)
     sim.add_particles(rows, d["positions"], d["quaternions"], material=grains)
-    sim.add_box(d["box_lo"], d["box_hi"], material=walls)
+    if periodic:
+        sim._material_index(walls)     # the wall material is part of the specimen (save_specimen round trip)
+    else:
+        sim.add_box(d["box_lo"], d["box_hi"], material=walls)
     return sim
 
 
@@ -948,7 +1021,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             log.truncate(-1)
             sim, info = _build_expansion(rows, density, config)
             meta = {"stage": "expansion", "info": info, "stage_start": 0}
-            b = _Walls(sim)
+            b = _boundary(sim, config)
             meta["ref"] = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
             driver.row(sim, b, meta["ref"], "expansion")
         sim.triaxial_info = info
@@ -959,7 +1032,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
 
         driver.checkpoint = lambda s, m: save(s, base(m["stage"], ref=m["ref"], stage_start=m["stage_start"]))
         if meta["stage"] == "expansion":
-            b = _Walls(sim)
+            b = _boundary(sim, config)
             driver.advance(sim, b, meta["ref"], "expansion", config.expansion_steps,
                            meta={"ref": meta["ref"], "stage_start": 0})
             results["expansion"] = {"steps": int(sim.step)}
@@ -983,7 +1056,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             sim = _restage(sim, config.friction_shear)
             start = sim.step
             b = _boundary(sim, config)
-            for u in b.shear(config, b.shear_gain(config, info["kn_wall"]), start, start + config.shear_steps):
+            for u in b.shear(config, b.shear_gain(config, info["kn_wall"], info["d_mean"]), start, start + config.shear_steps):
                 sim.add_updater(u)
             ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
             driver.row(sim, b, ref, "shear")

@@ -277,3 +277,27 @@ def test_toml_scene_same_as_command(sphere_lib, tmp_path, capsys):
                      '[output]\ndir = "x"\n')
     assert cli.main(["run", str(scene)]) == 2
     assert "confining must be > 0" in capsys.readouterr().err
+
+
+def test_periodic_cell_pipeline(sphere_lib, tmp_path):
+    """boundary='periodic': the cell servo (dem.updaters.CellServo) consolidates the Love-Weber stress to the
+    confining one and holds the lateral components in shear; the specimen file records the cell."""
+    cfg = TriaxialConfig(n=80, boundary="periodic", **dict(FAST, strain=0.006))
+    out = tmp_path / "peri"
+    s = run_triaxial(sphere_lib, out, cfg)
+    assert s["stages"]["consolidation"]["converged"]
+    log = read_log(out / "log.csv")
+    assert np.all(np.isnan(log["wall_xx"])) and np.all(log["n_wall_contacts"] == 0)
+    last = {k: v[log["stage"] == "consolidation"][-1] for k, v in log.items()}
+    for k in ("sigma_xx", "sigma_yy", "sigma_zz"):
+        assert abs(last[k] / cfg.confining - 1) <= cfg.stress_tolerance
+    sh = log["stage"] == "shear"
+    assert log["eps_z"][sh][-1] == pytest.approx(cfg.strain, rel=1e-9)
+    lateral = np.concatenate([log["sigma_xx"][sh][1:], log["sigma_yy"][sh][1:]])
+    assert np.all(np.abs(lateral / cfg.confining - 1) < 0.05)
+    assert log["sigma_zz"][sh][-1] > 1.2 * cfg.confining
+    with np.load(out / "specimen.npz") as z:
+        assert bool(z["periodic"])
+        lo, hi = z["box_lo"], z["box_hi"]
+    sim = load_specimen(out / "specimen.npz")
+    np.testing.assert_allclose(np.diag(sim.cell.matrix), hi - lo, rtol=1e-15)
