@@ -567,6 +567,7 @@ class _Driver:
         self.log = log
         self.checkpoint = checkpoint    # fn(sim, meta) or None
         self.progress = progress
+        self.timing = {}                # stage -> [steps, wall seconds, particles] run by this driver
 
     def row(self, sim, boundary, ref, stage):
         row = _measure(sim, boundary, self.config, dict(ref, stage=stage))
@@ -578,13 +579,19 @@ class _Driver:
     def advance(self, sim, boundary, ref, stage, end, stop=None, meta=None):
         """Run ``sim`` to step ``end`` (logging every ``log_every`` steps, checkpointing every
         ``checkpoint_every``) or until ``stop(row)`` is true at a logged step; returns the last row (or None)."""
+        import time
+
         cfg = self.config
         last = None
+        tim = self.timing.setdefault(stage, [0, 0.0, sim.n_particles])
         while sim.step < end:
             cur = sim.step
             nxt = min(end, (cur // cfg.log_every + 1) * cfg.log_every,
                       (cur // cfg.checkpoint_every + 1) * cfg.checkpoint_every)
+            t0 = time.perf_counter()
             sim.run(nxt - cur, progress=False)
+            tim[0] += nxt - cur
+            tim[1] += time.perf_counter() - t0
             logged = sim.step % cfg.log_every == 0 or sim.step == end
             if logged:
                 last = self.row(sim, boundary, ref, stage)
@@ -1076,6 +1083,10 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
                   title=f"{config.n} grains, confining {config.confining:.4g} Pa")
     summary = _summary(data, config, results, info)
     summary["wall_clock_s_this_call"] = wall
+    # time in the step loop of each stage run by this call (logging and checkpoints excluded)
+    summary["timing_this_call"] = {
+        k: {"steps": st, "run_s": w, "particle_steps_per_s": st * n / w if w > 0 else None, "threads": config.threads}
+        for k, (st, w, n) in driver.timing.items() if st > 0}
     with atomic_open(os.path.join(out_dir, "summary.json"), "w") as fh:
         json.dump(summary, fh, indent=1, default=float)
     summary["simulation"] = sim
