@@ -42,7 +42,6 @@ factor 2 of the axial one, ``I = strain_rate d_mean sqrt(rho / p)``).
 import csv
 import dataclasses
 import hashlib
-import io
 import json
 import logging
 import math
@@ -679,7 +678,8 @@ def _build_expansion(rows, density, config):
     sim.add_updater(VelocityReset(every=config.expansion_reset_every, start=config.expansion_reset_every,
                                   stop=config.expansion_steps))
     info = {"spacing": spacing, "lattice": [nx, ny, nz], "box_lo": lo.tolist(), "box_hi": hi.tolist(),
-            "kn": grains.kn, "kt": grains.kt, "kn_wall": _pair_kn(grains, walls), "r_mean": float(np.mean(r_eq)), "d_mean": float(2 * np.mean(r_eq)),
+            "kn": grains.kn, "kt": grains.kt, "kn_wall": _pair_kn(grains, walls), "r_mean": float(np.mean(r_eq)),
+            "d_mean": float(2 * np.mean(r_eq)),
             "d_min": float(2 * np.min(r_eq)), "solid_volume": float(np.sum(vol)),
             "density": grains.density}
     return sim, info
@@ -799,7 +799,8 @@ def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start
         sim = _restage(sim, config.friction_shear)
         start = sim.step
         b = _boundary(sim, config)
-        for u in b.shear(config, b.shear_gain(config, info["kn_wall"], info["d_mean"]), start, start + config.shear_steps):
+        gain = b.shear_gain(config, info["kn_wall"], info["d_mean"])
+        for u in b.shear(config, gain, start, start + config.shear_steps):
             sim.add_updater(u)
     else:
         start = _start
@@ -995,10 +996,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
                 old = json.load(fh)
             except json.JSONDecodeError:
                 old = {}
-        diff = sorted(k for k in set(record["config"]) | set(old.get("config", {}))
-                      if k not in _RESULT_NEUTRAL and record["config"].get(k) != old.get("config", {}).get(k))
-        if old.get("grains") != record["grains"]:
-            diff.append("grains (library or selection)")
+        diff = _differences(record, old)
         if diff and not force:
             raise ValueError(f"{out_dir} holds a triaxial run with a different configuration (differs in: "
                              f"{', '.join(diff)}); use another folder, or force=True (--force) to start over")
@@ -1018,6 +1016,10 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
     try:
         if os.path.exists(ckpt):
             sim, meta = _load_ckpt(ckpt)
+            bad = _differences(record, meta.get("record", {}))
+            if bad:
+                raise ValueError(f"the checkpoint in {out_dir} belongs to another run (differs in: {', '.join(bad)}); "
+                                 f"use force=True (--force) to start over")
             log.truncate(sim.step)
             info = meta["info"]
             if sim.threads != config.threads:
@@ -1027,7 +1029,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
         else:
             log.truncate(-1)
             sim, info = _build_expansion(rows, density, config)
-            meta = {"stage": "expansion", "info": info, "stage_start": 0}
+            meta = {"stage": "expansion", "info": info, "stage_start": 0, "record": record}
             b = _boundary(sim, config)
             meta["ref"] = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
             driver.row(sim, b, meta["ref"], "expansion")
@@ -1035,7 +1037,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
         results = meta.get("results", {})
 
         def base(stage, **extra):
-            return dict({"info": info, "results": results, "stage": stage}, **extra)
+            return dict({"info": info, "results": results, "stage": stage, "record": record}, **extra)
 
         driver.checkpoint = lambda s, m: save(s, base(m["stage"], ref=m["ref"], stage_start=m["stage_start"]))
         if meta["stage"] == "expansion":
@@ -1063,7 +1065,8 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             sim = _restage(sim, config.friction_shear)
             start = sim.step
             b = _boundary(sim, config)
-            for u in b.shear(config, b.shear_gain(config, info["kn_wall"], info["d_mean"]), start, start + config.shear_steps):
+            gain = b.shear_gain(config, info["kn_wall"], info["d_mean"])
+            for u in b.shear(config, gain, start, start + config.shear_steps):
                 sim.add_updater(u)
             ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
             driver.row(sim, b, ref, "shear")
@@ -1091,6 +1094,15 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
         json.dump(summary, fh, indent=1, default=float)
     summary["simulation"] = sim
     return summary
+
+
+def _differences(record, old):
+    """Names of the result-changing config fields (and the grains) in which two run records differ."""
+    a, b = record.get("config", {}), old.get("config", {})
+    diff = sorted(k for k in set(a) | set(b) if k not in _RESULT_NEUTRAL and a.get(k) != b.get(k))
+    if old.get("grains") != record.get("grains"):
+        diff.append("grains (library or selection)")
+    return diff
 
 
 def _summary(log, config, results, info):
