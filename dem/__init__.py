@@ -16,7 +16,9 @@ Main entry points (imported lazily, so ``import dem`` stays light):
 * :mod:`dem.measure` -- stress (Love-Weber and boundary), fabric, coordination, porosity, unbalanced force
   (:func:`dem.measure.measure`);
 * :mod:`dem.scene` -- TOML scenes (``dem run scene.toml``);
-* :mod:`dem.demo` -- :func:`dem.demo.pack_library`, gravity packing of a grain library.
+* :mod:`dem.demo` -- :func:`dem.demo.pack_library`, gravity packing of a grain library;
+* :mod:`dem.triaxial` -- :func:`dem.run_triaxial` (``dem triaxial``): expansion packing, consolidation and
+  triaxial compression of a grain library, with a live log, checkpoints and exact resume.
 """
 import importlib
 import logging
@@ -55,10 +57,12 @@ _LAZY = {
     "CellServo": ("dem.updaters", "CellServo"),
     "load_scene": ("dem.scene", "load_scene"),
     "run_scene": ("dem.scene", "run_scene"),
+    "TriaxialConfig": ("dem.triaxial", "TriaxialConfig"),
+    "run_triaxial": ("dem.triaxial", "run_triaxial"),
 }
 
 # submodules exposed as attributes on first access (``dem.measure.measure(sim)``)
-_LAZY_MODULES = ("measure",)
+_LAZY_MODULES = ("measure", "triaxial")
 
 __all__ = list(_LAZY) + list(_LAZY_MODULES) + ["__version__"]
 

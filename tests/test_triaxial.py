@@ -224,8 +224,14 @@ def test_force_restarts(sphere_lib, tmp_path):
     cfg2 = TriaxialConfig(n=20, **dict(FAST, strain=0.004))
     with pytest.raises(ValueError, match="different configuration"):
         run_triaxial(sphere_lib, out, cfg2)
-    s = run_triaxial(sphere_lib, out, cfg2, force=True)
+    events = []
+    s = run_triaxial(sphere_lib, out, cfg2, force=True, progress=events.append)
     assert s["final_eps_z"] == pytest.approx(0.004, rel=1e-9)
+    # progress events: every stage in order, steps increasing, the shear ending at its last step
+    assert list(dict.fromkeys(e["stage"] for e in events)) == ["expansion", "consolidation", "shear"]
+    assert all(b["step"] > a["step"] for a, b in zip(events, events[1:]))
+    assert events[-1]["step"] == events[-1]["end"] and events[-1]["row"]["eps_z"] == s["final_eps_z"]
+    assert s["timing_this_call"]["shear"]["steps"] == cfg2.shear_steps
 
 
 def test_stage_functions_pse():
