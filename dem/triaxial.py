@@ -158,7 +158,13 @@ class TriaxialConfig:
     servo_gain_factor : float
         Fraction of the monotone-convergence gain bound (see the module docstring).
     servo_gain : float, optional
-        Explicit servo gain (m/s per Pa); overrides ``servo_gain_factor``.
+        Explicit servo gain (m/s per Pa for walls, 1/(Pa s) for the cell servo); overrides ``servo_gain_factor``.
+    accuracy : {"fast", "balanced", "precise"}
+        Narrow-phase preset of :class:`dem.Simulation` (collinearity tolerance of the PSE contact normals).
+        Default ``"precise"``: the normal errors of the looser presets leave an unbalanced-force floor above 1e-3
+        in a static frictional PSE packing (measured: 150 snow grains fitted from CT, friction 0.2, 100 kPa:
+        ``"balanced"`` stalled at 1.3-2.3e-3 for 35000 steps, ``"precise"`` met the 1e-3 criterion after 15000);
+        it costs about 3% more per step (``benchmarks/dem.md``).
     """
 
     n: int = 2000
@@ -192,8 +198,12 @@ class TriaxialConfig:
     lateral_max_strain_rate: float = None
     servo_gain_factor: float = 0.5
     servo_gain: float = None
+    accuracy: str = "precise"
 
     def __post_init__(self):
+        from .simulation import ACCURACY_PRESETS
+        if self.accuracy not in ACCURACY_PRESETS:
+            raise ValueError(f"accuracy must be one of {sorted(ACCURACY_PRESETS)}, got {self.accuracy!r}")
         self.n = _number(self.n, "n", lo=1, lo_open=False, integer=True)
         self.confining = _number(self.confining, "confining", lo=0.0)
         self.strain = _number(self.strain, "strain", lo=0.0, hi=0.99)
@@ -664,7 +674,7 @@ def _build_expansion(rows, density, config):
         from .cell import PeriodicCell
         cell = PeriodicCell(lo, hi)
     sim = Simulation(dt=config.dt, gravity=(0.0, 0.0, 0.0), contact_model="linear", damping=config.damping,
-                     threads=config.threads, skin=skin, cell=cell)
+                     threads=config.threads, skin=skin, cell=cell, accuracy=config.accuracy)
     sim.add_particles(small, pos, quats, material=grains)
     if cell is None:
         sim.add_box(lo, hi, material=walls)
