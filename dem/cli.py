@@ -186,7 +186,7 @@ class _TriaxialBar:
         if not self.enabled:
             return
         from tqdm import tqdm
-        if ev["stage"] != self.stage:
+        if ev["stage"] != self.stage or self.bar is None:
             self.close()
             self.stage = ev["stage"]
             start = ev["step"] - ev["done"]
@@ -203,6 +203,8 @@ class _TriaxialBar:
             else:
                 post["eps_z"] = f"{row['eps_z']:.4f}"
             self.bar.set_postfix(post, refresh=False)
+        if ev["step"] >= ev["end"]:
+            self.close()
 
     def close(self):
         if self.bar is not None:

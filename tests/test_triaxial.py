@@ -51,7 +51,7 @@ def test_config_json_round_trip_and_validation():
                      ({"strain": -0.1}, "strain must be > 0"), ({"confining": 0.0}, "confining must be > 0"),
                      ({"confining": -1e3}, "confining must be > 0"), ({"strain_rate": 0.0}, "strain_rate"),
                      ({"boundary": "box"}, "boundary must be"), ({"damping": 1.0}, "damping"),
-                     ({"dt": float("nan")}, "dt must be finite")):
+                     ({"dt": float("nan")}, "dt must be finite"), ({"accuracy": "best"}, "accuracy must be one of")):
         with pytest.raises(ValueError, match=msg):
             TriaxialConfig(**bad)
     with pytest.raises(TypeError, match="n must be an integer"):
