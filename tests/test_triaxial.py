@@ -307,3 +307,24 @@ def test_periodic_cell_pipeline(sphere_lib, tmp_path):
         lo, hi = z["box_lo"], z["box_hi"]
     sim = load_specimen(out / "specimen.npz")
     np.testing.assert_allclose(np.diag(sim.cell.matrix), hi - lo, rtol=1e-15)
+
+
+def test_library_matched_to_sand_atlas(shared_data, tmp_path, capsys):
+    """The one command on a library matched to a real Sand Atlas table (morpho library --match)."""
+    from morpho.cli import main as morpho_main
+    lib = str(tmp_path / "ottawa.json")
+    assert morpho_main(["library", "--match", str(shared_data / "sand_atlas" / "ottawa-0000009.csv"), "--n", "40",
+                        "--seed", "0", "-o", lib]) == 0
+    out = str(tmp_path / "tri")
+    args = ["triaxial", "--library", lib, "--n", "40", "--confining", "1e5", "--strain", "0.002", "--out", out,
+            "--dt", "2e-4", "--strain-rate", "0.05", "--log-every", "100", "-q",
+            "--set", "expansion_growth_steps=300", "--set", "expansion_relax_steps=200",
+            "--set", "consolidation_max_steps=4000"]
+    assert cli.main(args) == 0
+    capsys.readouterr()
+    log = read_log(os.path.join(out, "log.csv"))
+    sh = log["stage"] == "shear"
+    assert log["eps_z"][sh][-1] == pytest.approx(0.002, rel=1e-9)
+    assert np.all(log["p"][sh] > 0.5e5)
+    with np.load(os.path.join(out, "specimen.npz")) as z:
+        assert np.all(np.isnan(z["radii"]))       # PSEs
