@@ -212,6 +212,15 @@ class _TriaxialBar:
             self.bar = None
 
 
+def _dt_arg(text):
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--dt must be a number (s) or 'auto', got {text!r}") from None
+
+
 def _parse_set(items):
     """``KEY=VALUE`` pairs of --set (values parsed as JSON, else kept as strings)."""
     out = {}
@@ -294,7 +303,8 @@ def main(argv=None):
     t.add_argument("--strain", type=float, required=True, help="final axial strain ln(H0/H)")
     t.add_argument("--out", required=True, help="output folder (rerun the command on it to resume)")
     t.add_argument("--strain-rate", type=float, default=None, help="axial strain rate (1/s, default 0.01)")
-    t.add_argument("--dt", type=float, default=None, help="time step (s, default 1e-5)")
+    t.add_argument("--dt", type=_dt_arg, default=None,
+                   help="time step (s, default 1e-5 as the paper), or 'auto' (0.2 x the critical step estimate)")
     t.add_argument("--boundary", choices=["walls", "periodic"], default=None)
     t.add_argument("--threads", type=int, default=None)
     t.add_argument("--seed", type=int, default=None)

@@ -57,7 +57,7 @@ from .simulation import Simulation
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["TriaxialConfig", "expansion_packing", "consolidate", "shear", "run_triaxial", "save_specimen",
+__all__ = ["TriaxialConfig", "resolve_dt", "AUTO_DT_FRACTION", "expansion_packing", "consolidate", "shear", "run_triaxial", "save_specimen",
            "load_specimen", "servo_gain", "LOG_COLUMNS", "read_log", "plot_triaxial"]
 
 #: columns of ``log.csv`` (stresses in Pa, compression positive; forces in N; energies in J; lengths in m):
@@ -115,8 +115,9 @@ class TriaxialConfig:
         Axial strain ``ln(H0 / H)`` at which the shear stops (in (0, 1)).
     strain_rate : float
         True axial strain rate of the shear (1/s, > 0).
-    dt : float
-        Time step (s).
+    dt : float or "auto"
+        Time step (s); ``"auto"``: :data:`AUTO_DT_FRACTION` x the engine's critical-step estimate of the specimen's
+        grains (:func:`resolve_dt`; the paper's 1e-5 s is about 1/150 of it for its spheres).
     kn_over_r, kt_over_r : float
         Contact stiffnesses over the mean grain radius (Pa): ``kn = kn_over_r * r_mean``.
     friction_consolidation, friction_shear : float
@@ -208,7 +209,8 @@ class TriaxialConfig:
         self.confining = _number(self.confining, "confining", lo=0.0)
         self.strain = _number(self.strain, "strain", lo=0.0, hi=0.99)
         self.strain_rate = _number(self.strain_rate, "strain_rate", lo=0.0)
-        self.dt = _number(self.dt, "dt", lo=0.0)
+        if not (isinstance(self.dt, str) and self.dt == "auto"):
+            self.dt = _number(self.dt, "dt", lo=0.0)
         self.kn_over_r = _number(self.kn_over_r, "kn_over_r", lo=0.0)
         self.kt_over_r = _number(self.kt_over_r, "kt_over_r", lo=0.0, lo_open=False)
         for k in ("friction_consolidation", "friction_shear", "friction_wall"):
@@ -269,6 +271,8 @@ class TriaxialConfig:
     @property
     def shear_steps(self):
         """int: steps of the shear stage, ``round(strain / (strain_rate dt))`` (at least 1)."""
+        if self.dt == "auto":
+            raise ValueError("dt = 'auto' is resolved from the grains (resolve_dt) before the steps are known")
         return max(1, int(round(self.strain / (self.strain_rate * self.dt))))
 
     @property
@@ -324,6 +328,27 @@ def _equivalent_radii(rows):
 
     vol = mass_properties_batch(rows, 1.0)["volume"]
     return (3.0 * vol / (4.0 * math.pi)) ** (1.0 / 3.0), vol
+
+
+#: dt = "auto" is this fraction of the critical time step estimate (:meth:`dem.Simulation.critical_time_step`)
+AUTO_DT_FRACTION = 0.2
+
+
+def resolve_dt(config, rows, density):
+    """``config`` with a numeric ``dt``: unchanged when it is a number; for ``dt = "auto"``,
+    :data:`AUTO_DT_FRACTION` x :meth:`dem.Simulation.critical_time_step` of the 64 lightest grains of ``rows``
+    (full size, the shear materials: friction on, so the tangential stiffness and the rotational mobility
+    count)."""
+    if config.dt != "auto":
+        return config
+    grains, walls, _, vol = _materials(dataclasses.replace(config, dt=1.0), rows, density)
+    grains = dataclasses.replace(grains, friction=max(config.friction_shear, config.friction_consolidation, 0.1))
+    k = min(len(rows), 64)
+    light = np.argsort(vol)[:k]
+    sim = Simulation(dt=1e-12, gravity=(0.0, 0.0, 0.0), damping=config.damping)
+    sim.add_particles(rows[light], np.arange(k)[:, None] * np.array([1e3, 0.0, 0.0]), material=grains)
+    est = sim.critical_time_step()
+    return dataclasses.replace(config, dt=AUTO_DT_FRACTION * est["dt_critical"])
 
 
 def servo_gain(config, kn, d_min):
@@ -719,6 +744,7 @@ def expansion_packing(library, n, config=None, progress=None, _driver=None):
     """
     config = dataclasses.replace(config or TriaxialConfig(), n=n)
     rows, density = load_grains(library, config.n, config.seed, config.scale)
+    config = resolve_dt(config, rows, density)
     sim, info = _build_expansion(rows, density, config)
     driver = _driver or _Driver(config, progress=progress)
     b = _boundary(sim, config)
@@ -764,6 +790,8 @@ def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, 
     result : dict
         ``converged`` (bool), ``steps``, the last log row ``row``.
     """
+    if config.dt == "auto":
+        config = dataclasses.replace(config, dt=sim.dt)
     info = info or getattr(sim, "triaxial_info", None)
     if info is None:
         raise ValueError("consolidate needs the grain sizes and stiffnesses: pass info= (expansion_packing sets "
@@ -802,6 +830,8 @@ def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start
     result : dict
         ``steps``, ``row`` (the last log row), ``ref`` (``L0``, ``V0``: lengths and volume at the start).
     """
+    if config.dt == "auto":
+        config = dataclasses.replace(config, dt=sim.dt)
     info = info or getattr(sim, "triaxial_info", None)
     if info is None:
         raise ValueError("shear needs the grain sizes and stiffnesses: pass info= (sim.triaxial_info)")
@@ -995,11 +1025,14 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
     if not isinstance(config, TriaxialConfig):
         raise TypeError(f"config must be a TriaxialConfig, got {type(config).__name__}")
     rows, density = load_grains(library, config.n, config.seed, config.scale)
+    given = config
+    config = resolve_dt(config, rows, density)
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     cfg_path = os.path.join(out_dir, "config.json")
     ckpt = os.path.join(out_dir, "checkpoint.npz")
-    record = {"config": config.to_dict(), "grains": _fingerprint(rows, density), "format": "dem-triaxial-1"}
+    record = {"config": given.to_dict(), "grains": _fingerprint(rows, density), "format": "dem-triaxial-1",
+              "dt": config.dt}
     if os.path.exists(cfg_path):
         with open(cfg_path, encoding="utf-8") as fh:
             try:

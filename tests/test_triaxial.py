@@ -328,3 +328,20 @@ def test_library_matched_to_sand_atlas(shared_data, tmp_path, capsys):
     assert np.all(log["p"][sh] > 0.5e5)
     with np.load(os.path.join(out, "specimen.npz")) as z:
         assert np.all(np.isnan(z["radii"]))       # PSEs
+
+
+def test_dt_auto(sphere_lib):
+    """dt = "auto": a fifth of the critical-step estimate of the lightest grains; resolved before the steps."""
+    from dem.triaxial import AUTO_DT_FRACTION, load_grains, resolve_dt
+    cfg = TriaxialConfig(n=50, dt="auto")
+    with pytest.raises(ValueError, match="resolved from the grains"):
+        cfg.shear_steps
+    rows, density = load_grains(sphere_lib, 50)
+    got = resolve_dt(cfg, rows, density)
+    # mass-scaled Ottawa spheres: sqrt(m / kn) of the lightest grain bounds the critical step
+    from dem.triaxial import _materials
+    grains, _, _, vol = _materials(cfg, rows, density)
+    m = grains.density * vol.min()
+    assert 0.0 < got.dt < AUTO_DT_FRACTION * 2.0 * np.sqrt(m / grains.kn)
+    assert TriaxialConfig.from_json(cfg.to_json()).dt == "auto"
+    assert resolve_dt(got, rows, density) is got
