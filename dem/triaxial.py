@@ -23,18 +23,36 @@ The pipeline of Zhao & Zhao (2019) sections 6.1-6.2, on any grain library (fitte
 specimen (:func:`save_specimen`, for the YADE side-by-side) and plots; killed at any moment, the same call resumes
 from the last checkpoint and produces the same log and final state, bit for bit.
 
+``boundary="periodic"`` replaces the box by a periodic cell (:class:`dem.PeriodicCell`) driven by the compiled
+:class:`dem.updaters.CellServo` (Love-Weber stress of the contacts): isotropic stress goal in the consolidation,
+then the axial strain rate on z with the lateral stresses held at the confining one.
+
+The pipeline drives :meth:`dem.Simulation.run` in pieces between log and checkpoint steps (rather than through
+writers) because a resume must drop the log rows written after the checkpoint and the checkpoint carries the stage
+(its reference lengths, start step, results) with the engine state in one atomic file. A stage transition (new
+friction, new updaters) is a restore of the exact snapshot with those edits only, so the run is the same whether
+or not it was interrupted.
+
 Contact law and units (paper Table 2, all configurable in :class:`TriaxialConfig`): linear law with
 ``kn = kn_over_r * r_mean`` and ``kt = kt_over_r * r_mean`` (``r_mean`` the mean volume-equivalent radius of the
 specimen's grains; 100 MPa each), no viscous damping (restitution 1) and local (Cundall) damping ``damping``, grain
 density = library density x ``density_scale`` (1e6), no gravity, frictionless walls with the grains' stiffness
-(a grain-wall contact has ``kn`` and ``kt``).
+(a grain-wall contact has ``kn`` and ``kt``), narrow-phase preset ``"precise"`` (see ``accuracy``). The paper's
+``dt = 1e-5 s`` is the default; with the mass scaling the stable step is about 150 times larger for its grains,
+and ``dt="auto"`` (:func:`resolve_dt`) takes a fifth of the engine's estimate: the same quasi-static test for far
+fewer steps when the logged inertial number stays small.
 
 Servo gain (documented default, :func:`servo_gain`): a stress-controlled wall is a dashpot of coefficient
 ``area / gain`` pressing on the grains; the explicit update ``dsigma = -gain dt (k_wall / area) dsigma`` converges
 monotonically while ``gain dt k_wall / area < 1`` (the :class:`dem.updaters.WallServo` docstring). The stiffest the
 wall can get is one contact of stiffness ``kn`` per ``0.8 d_min^2`` of its area (a dense layer of the smallest
 grains, ``d_min`` the smallest volume-equivalent diameter), so ``gain = servo_gain_factor * 0.8 d_min^2 / (dt kn)``
-with ``servo_gain_factor = 0.5`` by default. The wall speed is capped so that a wall pair never strains the
+with ``servo_gain_factor = 0.5`` by default (the consolidation, which starts from a loose packing). In shear the
+lateral walls use the stiffness measured at its start: ``gain = servo_gain_factor * area / (dt n_c kn)`` with
+``n_c`` the grain contacts of the most loaded lateral wall (a proportional servo lags its goal by
+``v_wall / gain`` while the specimen dilates, so the larger, measured gain tracks the confining stress closer).
+The cell servo uses ``servo_gain_factor`` x :meth:`dem.updaters.CellServo.max_stable_gain` of a dense packing.
+The wall speed is capped so that a wall pair never strains the
 specimen faster than ``consolidation_max_strain_rate`` (consolidation) or ``lateral_max_strain_rate`` (the lateral
 walls in shear; default twice ``strain_rate``, which keeps the inertial number of the lateral motion within a
 factor 2 of the axial one, ``I = strain_rate d_mean sqrt(rho / p)``).
@@ -57,8 +75,9 @@ from .simulation import Simulation
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["TriaxialConfig", "resolve_dt", "AUTO_DT_FRACTION", "expansion_packing", "consolidate", "shear", "run_triaxial", "save_specimen",
-           "load_specimen", "servo_gain", "LOG_COLUMNS", "read_log", "plot_triaxial"]
+__all__ = ["TriaxialConfig", "resolve_dt", "AUTO_DT_FRACTION", "expansion_packing", "consolidate", "shear",
+           "run_triaxial", "save_specimen", "load_specimen", "load_grains", "servo_gain", "LOG_COLUMNS", "read_log",
+           "plot_triaxial"]
 
 #: columns of ``log.csv`` (stresses in Pa, compression positive; forces in N; energies in J; lengths in m):
 #: ``p``, ``q`` and ``sigma_xx/yy/zz`` from the Love-Weber stress (:func:`dem.measure.measure`), ``wall_xx/yy/zz``
