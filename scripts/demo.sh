@@ -10,7 +10,8 @@ OUT=${1:-report}
 # a small triaxial test of the same grains: expansion packing, consolidation to 100 kPa, 5% axial strain
 # (rerunning the command resumes an interrupted run; about 1.5 min on one core)
 .venv/bin/dem triaxial --library "$OUT/library/resampled_200.parquet" --n 200 --confining 100e3 --strain 0.05 \
-    --dt 5e-5 --strain-rate 0.05 --log-every 500 --out "$OUT/triaxial" -q > /dev/null
+    --dt 5e-5 --strain-rate 0.05 --log-every 500 --set consolidation_max_steps=200000 --out "$OUT/triaxial" -q \
+    > /dev/null
 .venv/bin/python - "$OUT" <<'PY'
 import json, sys
 from pathlib import Path
@@ -22,7 +23,8 @@ line = (f"4. [Gravity packing](packing/) of {s['n_grains']} grains in the dem en
 t = json.loads((out / "triaxial" / "summary.json").read_text())
 c = t["stages"]["consolidation"]
 line += (f"5. [Triaxial test](triaxial/) of {t['n']} grains (dem triaxial): consolidated to {c['p'] / 1e3:.0f} kPa "
-         f"(void ratio {c['void_ratio']:.3f}, coordination {c['coordination']:.2f}), sheared to "
+         f"(void ratio {c['void_ratio']:.3f}, coordination {c['coordination']:.2f}"
+         f"{'' if c['converged'] else '; step cap reached before the unbalanced-force criterion'}), sheared to "
          f"{100 * t['final_eps_z']:.0f}% axial strain: peak q/p {t['peak_q_over_p']:.3f}, final eps_v "
          f"{t['final_eps_v']:.4f}; log.csv, stress_strain.png, fabric.png.\n")
 with open(out / "index.md", "a") as fh:
