@@ -8,7 +8,7 @@ OUT=${1:-report}
 # gravity packing of the 200 grains resampled from the fitted ones (dem builds on morpho's library)
 .venv/bin/dem demo pack --library "$OUT/library/resampled_200.parquet" --out "$OUT/packing" -q
 # a small triaxial test of the same grains: expansion packing, consolidation to 100 kPa, 5% axial strain
-# (rerunning the command resumes an interrupted run; about 1.5 min on one core)
+# (rerunning the command resumes an interrupted run; 1.5-3 min on one core)
 .venv/bin/dem triaxial --library "$OUT/library/resampled_200.parquet" --n 200 --confining 100e3 --strain 0.05 \
     --dt 5e-5 --strain-rate 0.05 --log-every 500 --set consolidation_max_steps=200000 --out "$OUT/triaxial" -q \
     > /dev/null
