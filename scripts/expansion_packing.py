@@ -10,8 +10,8 @@ Paper (5000 PSEs with the section 6.1 shape ranges): void ratio 0.501, mean coor
 The contact law is the triaxial one of :mod:`dem.triaxial` (kn / r = kt / r = 100 MPa, no gravity, local damping
 0.3, frictionless walls); only the dimensionless stiffness ``kn / (p d)`` matters for the packing, not the grain
 size. The time step is a quarter of the engine's critical-step estimate of the full-size grains (the packing is
-static: the step only sets the cost). Writes ``<out>/<shapes>_<n>.json`` (+ ``.md`` table row, histogram PNG and
-snapshot PNG) and prints the JSON.
+static: the step only sets the cost). Writes ``<out>/<shapes>_<n>[_mu<friction>].json`` (+ ``.md`` table row,
+histogram PNG and snapshot PNG) and prints the JSON.
 """
 import argparse
 import dataclasses
@@ -80,7 +80,7 @@ def main(argv=None):
     hist = m["coordination_histogram"]
     hist_nr = m["coordination_histogram_no_rattlers"]
     os.makedirs(args.out, exist_ok=True)
-    tag = f"{args.shapes}_{args.n}"
+    tag = f"{args.shapes}_{args.n}" + (f"_mu{args.friction:g}" if args.friction else "")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
