@@ -778,7 +778,7 @@ cdef class Engine:
         """dict of the scalar state (time, step, accumulators, timers)."""
         return {"time": self.s.time, "step": int(self.s.step), "dissipated": self.s.diss,
                 "wall_work": self.s.wall_work, "nbuild": int(self.s.nbuild),
-                "forces_valid": int(self.s.forces_valid), "t_broad": self.s.t_broad,
+                "forces_valid": int(self.s.forces_valid), "skin": self.s.skin, "t_broad": self.s.t_broad,
                 "t_contact": self.s.t_contact, "t_integrate": self.s.t_integrate, "n_candidates": int(self.s.c.n)}
 
     def stage_counts(self):

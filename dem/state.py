@@ -118,7 +118,9 @@ class State:
                 data["cell_" + k] = v
         sc = eng.scalars()
         meta = {"dt": sim.dt, "gravity": sim.gravity.tolist(), "contact_model": sim.contact_model,
-                "damping": sim.damping, "skin": sim._config()["skin"], "threads": sim.threads,
+                # the skin the engine runs with (a default skin derived from the radii at the engine's build stays
+                # that value after the radii change, e.g. under RadiusGrowth: a restart must use the same one)
+                "damping": sim.damping, "skin": sc["skin"] if sim.skin is None else sim.skin, "threads": sim.threads,
                 "tolerances": sim.tolerances, "twist": sim.twist, "prefilter": sim.prefilter,
                 "reuse": sim.reuse if isinstance(sim.reuse, bool) else list(sim.reuse),
                 "allow_unstable_dt": sim.allow_unstable_dt, "rolling_model": sim.rolling_model,

@@ -62,3 +62,24 @@ def test_restore_rejects_non_snapshots(tmp_path):
     bad.write_bytes(b"not a zip file")
     with pytest.raises(ValueError, match="cannot read the checkpoint"):
         dem.Simulation.load_checkpoint(bad)
+
+
+def test_restore_after_radius_growth_keeps_the_running_skin():
+    """A default skin (derived from the radii at the engine's build) is what a snapshot records, not one derived
+    again from the grown radii: the restarted run has the same candidate list and the same bits."""
+    a = _scene()
+    assert a.skin is None
+    a.run(200)
+    skin0 = a._engine.scalars()["skin"]
+    a.add_updater(dem.RadiusGrowth(1.002, every=5, until=400, start=200))
+    a.run(300)
+    snap = a.state.snapshot()
+    b = restore(snap)
+    assert b.skin == pytest.approx(skin0, rel=0, abs=0)
+    a.run(300)
+    b.run(300)
+    for key in ("positions", "velocities", "angular_momenta", "quaternions", "forces", "torques", "shapes"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
+    ca, cb = a.contacts(), b.contacts()
+    for k in ca:
+        np.testing.assert_array_equal(ca[k], cb[k], err_msg=k)
