@@ -60,7 +60,7 @@ def run_one(shape, args):
                          dt=args.dt, friction_consolidation=PREP_FRICTION[shape], friction_shear=0.3,
                          boundary=args.boundary, seed=args.seed, threads=args.threads, log_every=args.log_every,
                          checkpoint_every=args.checkpoint_every)
-    out = os.path.join(args.work, f"{shape}_{args.boundary}_n{args.n}")
+    out = os.path.join(args.work, f"{shape}_{args.boundary}_n{args.n}_dt{args.dt}_rate{args.strain_rate:g}")
     t0 = time.time()
     summary = run_triaxial(library(shape, args.n, args.seed), out, cfg, progress=_progress(shape, args))
     summary.pop("simulation", None)
@@ -130,7 +130,8 @@ def main(argv=None):
     ap.add_argument("--strain", type=float, default=0.4)
     ap.add_argument("--strain-rate", type=float, default=0.01)
     ap.add_argument("--confining", type=float, default=100e3)
-    ap.add_argument("--dt", type=float, default=1e-5)
+    ap.add_argument("--dt", type=lambda s: s if s == "auto" else float(s), default=1e-5,
+                    help="time step (s), or 'auto': 0.2 x the engine's critical-step estimate (default: the paper's)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--boundary", choices=("walls", "periodic"), default="walls")
     ap.add_argument("--seed", type=int, default=0)
@@ -166,17 +167,17 @@ def markdown(meta, results):
     lines = [f"# Triaxial compression of four shapes (paper section 6.2, `scripts/triaxial_paper.py`)", "",
              f"{meta['n']} grains per specimen (Ottawa 20-30 grading), {meta['boundary']} boundary, confining "
              f"{meta['confining']:.4g} Pa, axial strain rate {meta['strain_rate']:g}/s to eps_z = {meta['strain']:g}, "
-             f"dt {meta['dt']:g} s, kn/r = kt/r = 100 MPa, density x 1e6, friction 0.3 in shear (0 in preparation, "
+             f"dt {meta['dt']} s, kn/r = kt/r = 100 MPa, density x 1e6, friction 0.3 in shear (0 in preparation, "
              f"0.2 for PSEs); {meta['threads']} thread(s) on a {meta['cpu_count']}-core machine. Figures: "
              + ", ".join(f"`{p}`" for p in meta["figures"].values()) + ".", "",
-             "| shape | void ratio after consolidation | coordination | peak q/p (at eps_z) | final q/p | final eps_v | "
-             "max inertial number | shear particle-steps/s | threads |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| shape | dt (s) | void ratio after consolidation | coordination | peak q/p (at eps_z) | final q/p | "
+             "final eps_v | max inertial number | shear particle-steps/s | threads |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s, r in results.items():
         c = r.get("stages", {}).get("consolidation", {})
         tim = r.get("timing_this_call", {}).get("shear", {})
         pss = tim.get("particle_steps_per_s")
-        lines.append(f"| {LABELS[s]} | {c.get('void_ratio', float('nan')):.3f} | {c.get('coordination', float('nan')):.2f} "
+        lines.append(f"| {LABELS[s]} | {r.get('dt', float('nan')):.3g} | {c.get('void_ratio', float('nan')):.3f} | {c.get('coordination', float('nan')):.2f} "
                      f"| {r.get('peak_q_over_p', float('nan')):.3f} ({r.get('peak_eps_z', float('nan')):.3f}) "
                      f"| {r.get('final_q_over_p', float('nan')):.3f} | {r.get('final_eps_v', float('nan')):.4f} "
                      f"| {r.get('max_inertial_number', float('nan')):.2e} "
