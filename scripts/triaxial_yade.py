@@ -60,11 +60,12 @@ COLUMNS = ["stage", "step", "time", "eps_z", "eps_v", "p", "q", "coordination", 
 
 
 def default_servo(spec, servo_every=1):
-    """(gain m/(s Pa), vmax m/s) of the servo for a specimen dict: ``gain = 0.02 d^2 / (kn_wall dt every)``
-    (relaxation of a face carrying about one contact per d^2 in ~50 firings) and ``vmax`` = the lateral speed of
-    a face at 20 x the strain rate (at least 1e-3 d / dt / 100)."""
+    """(gain m/(s Pa), vmax m/s) of the servo for a specimen dict: ``gain = d^2 / (kn_wall dt every)``
+    (a face with about one wall contact per d^2 relaxes its stress error by a fraction ~0.5-1 per firing, the
+    stiffness-based step of YADE's TriaxialStressController with stressDamping 0.25) and ``vmax = max(20 rate L,
+    1e-5 d / dt)`` (L the largest box side)."""
     d = 2.0 * float(np.mean(spec["radii"]))
-    gain = 0.02 * d * d / (float(spec["kn_wall"]) * float(spec["dt"]) * servo_every)
+    gain = d * d / (float(spec["kn_wall"]) * float(spec["dt"]) * servo_every)
     length = float(np.max(np.asarray(spec["box_hi"]) - np.asarray(spec["box_lo"])))
     vmax = max(20.0 * abs(float(spec["strain_rate"])) * length, 1e-5 * d / float(spec["dt"]))
     return gain, vmax

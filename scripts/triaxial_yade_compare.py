@@ -208,7 +208,7 @@ def make_sphere_specimen(path, n=1000, seed=1, r_mean=0.36e-3, spread=0.2, confi
               "friction": friction, "friction_wall": 0.0, "damping": damping, "restitution": 1.0,
               "confining": confining, "max_strain": max_strain,
               "strain_rate": inertial / (d * math.sqrt(density / confining))}
-    spec = dict(params, positions=x, box_lo=lo, box_hi=hi, gravity=np.zeros(3), dt=1.0)
+    spec = dict(params, positions=x, box_lo=lo, box_hi=hi, gravity=np.zeros(3), dt=1e-12)
     spec["friction"] = friction_consolidation
     sim, box = build_sim(spec, threads)
     dtc = sim.critical_time_step()["dt_critical"]
@@ -261,9 +261,9 @@ def make_sphere_specimen(path, n=1000, seed=1, r_mean=0.36e-3, spread=0.2, confi
 
 def servo_defaults(spec, every=1):
     """(gain, vmax) of the servo, the formula of ``default_servo`` in ``scripts/triaxial_yade.py`` (both codes are
-    given these values): ``gain = 0.02 d^2 / (kn_wall dt every)``, ``vmax = max(20 rate L, 1e-5 d / dt)``."""
+    given these values): ``gain = d^2 / (kn_wall dt every)``, ``vmax = max(20 rate L, 1e-5 d / dt)``."""
     d = 2.0 * float(np.mean(spec["radii"]))
-    gain = 0.02 * d * d / (float(spec["kn_wall"]) * float(spec["dt"]) * every)
+    gain = d * d / (float(spec["kn_wall"]) * float(spec["dt"]) * every)
     length = float(np.max(np.asarray(spec["box_hi"]) - np.asarray(spec["box_lo"])))
     vmax = max(20.0 * abs(float(spec["strain_rate"])) * length, 1e-5 * d / float(spec["dt"]))
     return gain, vmax
