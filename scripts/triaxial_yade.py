@@ -28,7 +28,8 @@ Stages: ``hold`` -- the six walls servoed at the confining stress until the thre
 ``hold_min`` and at most ``hold_max`` steps); ``shear`` -- z walls at the true strain rate, the four lateral walls
 servoed at the confining stress, to ``max_strain`` (``eps_z = ln(H0 / H)``, H0 the height at the start of shear).
 
-The log (CSV, one row every ``log_every`` steps and at each stage end) has the columns ``stage, step, time, eps_z,
+The log (CSV, one row every ``log_every`` steps -- every ``log_dense`` steps over the first ``log_every`` steps
+of shear when given -- and at each stage end) has the columns ``stage, step, time, eps_z,
 eps_v, p, q, coordination, mean_normal_force, void_ratio`` (compression positive, Pa; ``eps_z, eps_v`` relative to
 the loaded specimen in ``hold`` rows, to the start of shear in ``shear`` rows; ``p, q`` from the boundary stresses)
 and the extra columns ``sxx, syy, szz`` (boundary normal stresses), ``p_lw, q_lw`` (Love-Weber over the
@@ -38,7 +39,7 @@ wall branch vectors go to the wall body's reference point), ``unbalanced``, ``n_
 seconds since the start).
 
     yade -n -x [-j THREADS] scripts/triaxial_yade.py SPECIMEN.npz OUT_DIR [--gain G] [--vmax V] [--servo-every K]
-        [--log-every N] [--check-every N] [--hold-min N] [--hold-max N] [--tol 0.01] [--unbalanced 1e-3]
+        [--log-every N] [--log-dense N] [--check-every N] [--hold-min N] [--hold-max N] [--tol 0.01] [--unbalanced 1e-3]
         [--strain EPS] [--strain-rate R] [--strain-every P]
 
 Writes ``OUT_DIR/log.csv`` and ``OUT_DIR/result.json`` (parameters, stage lengths, convergence, wall and CPU
@@ -101,6 +102,8 @@ def main(argv):
     ap.add_argument("--servo-every", type=int, default=1)
     ap.add_argument("--strain-every", type=int, default=1)
     ap.add_argument("--log-every", type=int, default=500)
+    ap.add_argument("--log-dense", type=int, default=0,
+                    help="log every N steps during the first log-every steps of shear (first-loading stiffness)")
     ap.add_argument("--check-every", type=int, default=200)
     ap.add_argument("--hold-min", type=int, default=0)
     ap.add_argument("--hold-max", type=int, default=50000)
@@ -122,9 +125,10 @@ def main(argv):
     c_start = time.process_time()
 
     O.reset()  # noqa: F821 (YADE globals)
-    sm = O.materials.append(FrictMat(young=1e9, poisson=0.3, frictionAngle=math.atan(float(spec["friction"])),  # noqa
+    # young / poisson / frictionAngle of the materials are not used: the match makers below set every pair
+    sm = O.materials.append(FrictMat(young=1e9, poisson=0.3, frictionAngle=0.0,  # noqa: F821
                                      density=float(spec["density"]), label="spheres"))
-    wm = O.materials.append(FrictMat(young=1e9, poisson=0.3, frictionAngle=math.atan(float(spec["friction_wall"])),  # noqa
+    wm = O.materials.append(FrictMat(young=1e9, poisson=0.3, frictionAngle=0.0,  # noqa: F821
                                      density=float(spec["density"]), label="walls"))
     lo = [float(v) for v in spec["box_lo"]]
     hi = [float(v) for v in spec["box_hi"]]
@@ -281,7 +285,8 @@ def main(argv):
     steps_total = int(math.ceil(max_strain / (abs(rate) * dt)))
     done = 0
     while done < steps_total:
-        n = min(a.log_every - (int(O.iter) - step0) % a.log_every, steps_total - done)  # noqa: F821
+        every = a.log_dense if 0 < a.log_dense < a.log_every and done < a.log_every else a.log_every
+        n = min(every - (int(O.iter) - step0) % every, steps_total - done)  # noqa: F821
         run(n)
         done += n
         log("shear")
@@ -299,7 +304,8 @@ def main(argv):
            "strain_rate": rate, "max_strain": max_strain, "confining": confining, "dt": dt,
            "hold": hold, "shear": shear, "wall_seconds": time.time() - t_start,
            "cpu_seconds": time.process_time() - c_start,
-           "law": "Ip2_FrictMat_FrictMat_FrictPhys (MatchMaker kn, ks, frictAngle) + Law2_ScGeom_FrictPhys_CundallStrack"}
+           "law": "Ip2_FrictMat_FrictMat_FrictPhys (MatchMaker kn, ks, frictAngle) + "
+                  "Law2_ScGeom_FrictPhys_CundallStrack"}
     tmp = os.path.join(a.out, "result.json.part")
     with open(tmp, "w") as f:
         json.dump(res, f, indent=1, default=float)

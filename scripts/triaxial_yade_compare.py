@@ -16,15 +16,18 @@ The contact law is the linear spring with an incremental Coulomb-capped tangenti
 contact (YADE: ``Ip2_FrictMat_FrictMat_FrictPhys`` with ``MatchMaker`` stiffnesses, see
 ``scripts/triaxial_yade.py``), local (Cundall) damping, no gravity. Each code logs ``stage, step, time, eps_z,
 eps_v, p, q, coordination, mean_normal_force, void_ratio`` (boundary-stress p and q, compression positive, Pa; eps
-from the start of shear). Compared: peak q/p, q/p at the end (critical state: the mean over the last 10% of the
+from the start of shear). Compared: peak q/p, q/p at the end (critical state: the mean over the last 25% of the
 strain range), eps_v at the end and the largest eps_v difference over the strain range, against the issue's
 targets (q/p within 5%, eps_v within 10% of the final value); the first-loading stiffness (slope of q against
-eps_z to 0.1% strain); wall time of each code (one thread each, the same machine, run one after the other).
+eps_z to 0.1% strain, logged every ``log_every / 20`` steps there); wall time of each code (one thread each, the
+same machine, run one after the other). A third run, ``dem`` on the specimen with every position moved by a random
+1e-9 d, measures how far two runs of one code drift apart after the peak (the test is chaotic there): the
+dem-YADE difference is read against that spread.
 
 When ``dem.triaxial`` (``save_specimen`` / ``load_specimen``) is available, the specimen goes through it;
 otherwise a plain engine-API version of the same file format is used (:func:`save_specimen_plain`).
 
-    python scripts/triaxial_yade_compare.py [--n 1000] [--strain 0.15] [--inertial 4e-4] [--quick]
+    python scripts/triaxial_yade_compare.py [--n 1000] [--strain 0.4] [--inertial 4e-4] [--quick]
         [--out benchmarks/triaxial_yade]
 
 Writes ``benchmarks/triaxial_yade.json``, ``.md`` and ``.png`` (q/p and eps_v against eps_z for both codes).
@@ -279,7 +282,7 @@ def _end_updater(sim, upd, step):
         sim._driven_by.pop(w, None)
 
 
-def run_dem(spec_path, out_dir, gain, vmax, servo_every=1, log_every=500, check_every=200, hold_min=0,
+def run_dem(spec_path, out_dir, gain, vmax, servo_every=1, log_every=500, log_dense=0, check_every=200, hold_min=0,
             hold_max=50000, tol=0.01, unbalanced=1e-3, strain=None, strain_rate=None, threads=1):
     """The test in ``dem`` on the specimen file: log rows (list of dict) and timings (dict)."""
     import dem
@@ -350,7 +353,8 @@ def run_dem(spec_path, out_dir, gain, vmax, servo_every=1, log_every=500, check_
     total = int(math.ceil(max_strain / (abs(rate) * dt)))
     done = 0
     while done < total:
-        nsteps = min(log_every - (int(sim.step) - step0) % log_every, total - done)
+        every = log_dense if 0 < log_dense < log_every and done < log_every else log_every
+        nsteps = min(every - (int(sim.step) - step0) % every, total - done)
         run(nsteps)
         done += nsteps
         log("shear")
@@ -376,8 +380,9 @@ def yade_exe():
     return shutil.which("yade")
 
 
-def run_yade(spec_path, out_dir, gain, vmax, servo_every=1, log_every=500, check_every=200, hold_min=0,
-             hold_max=50000, tol=0.01, unbalanced=1e-3, strain=None, strain_rate=None, threads=1, timeout=7200):
+def run_yade(spec_path, out_dir, gain, vmax, servo_every=1, log_every=500, log_dense=0, check_every=200,
+             hold_min=0, hold_max=50000, tol=0.01, unbalanced=1e-3, strain=None, strain_rate=None, threads=1,
+             timeout=7200):
     """The test in YADE (``scripts/triaxial_yade.py`` in a subprocess): log rows and its result dict."""
     exe = yade_exe()
     if exe is None:
@@ -385,8 +390,9 @@ def run_yade(spec_path, out_dir, gain, vmax, servo_every=1, log_every=500, check
     os.makedirs(out_dir, exist_ok=True)
     cmd = [exe, "-n", "-x", "-j", str(threads), YADE_SCRIPT, os.path.abspath(spec_path), os.path.abspath(out_dir),
            "--gain", repr(float(gain)), "--vmax", repr(float(vmax)), "--servo-every", str(servo_every),
-           "--log-every", str(log_every), "--check-every", str(check_every), "--hold-min", str(hold_min),
-           "--hold-max", str(hold_max), "--tol", repr(tol), "--unbalanced", repr(unbalanced)]
+           "--log-every", str(log_every), "--log-dense", str(log_dense), "--check-every", str(check_every),
+           "--hold-min", str(hold_min), "--hold-max", str(hold_max), "--tol", repr(tol),
+           "--unbalanced", repr(unbalanced)]
     if strain is not None:
         cmd += ["--strain", repr(float(strain))]
     if strain_rate is not None:
@@ -432,7 +438,7 @@ def stiffness(c, eps_max=1e-3):
     return float(np.polyfit(c["eps_z"][sel], c["q"][sel], 1)[0])
 
 
-def summary(rows, end_window=0.1, eps_stiff=1e-3):
+def summary(rows, end_window=0.25, eps_stiff=1e-3):
     """Peak q/p, end (critical-state) q/p, final eps_v and the first-loading stiffness of one code's log."""
     c = curves(rows)
     emax = float(c["eps_z"].max())
@@ -445,7 +451,7 @@ def summary(rows, end_window=0.1, eps_stiff=1e-3):
             "mean_normal_force_end": float(np.mean(c["mean_normal_force"][end])), "end_window": end_window}
 
 
-def compare(rows_dem, rows_yade, end_window=0.1, eps_stiff=1e-3):
+def compare(rows_dem, rows_yade, end_window=0.25, eps_stiff=1e-3):
     """Summaries of both codes, their relative differences and the issue's pass/fail per quantity."""
     a, b = summary(rows_dem, end_window, eps_stiff), summary(rows_yade, end_window, eps_stiff)
     ca, cb = curves(rows_dem), curves(rows_yade)
@@ -468,14 +474,16 @@ def compare(rows_dem, rows_yade, end_window=0.1, eps_stiff=1e-3):
             "within_target": passed}
 
 
-def plot(rows_dem, rows_yade, path, title=""):
+def plot(rows_dem, rows_yade, path, title="", rows_perturbed=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ca, cb = curves(rows_dem), curves(rows_yade)
+    runs = [(curves(rows_dem), "dem", "-"), (curves(rows_yade), "YADE", "--")]
+    if rows_perturbed:
+        runs.append((curves(rows_perturbed), "dem, positions moved by 1e-9 d", ":"))
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for c, lab, st in ((ca, "dem", "-"), (cb, "YADE", "--")):
+    for c, lab, st in runs:
         ax[0].plot(c["eps_z"], c["qp"], st, label=lab)
         ax[1].plot(c["eps_z"], c["eps_v"], st, label=lab)
     ax[0].set_xlabel("eps_z = ln(H0/H)")
@@ -527,7 +535,20 @@ def markdown(res):
             ["coordination at the end", fmt(a["coordination_end"]), fmt(b["coordination_end"]), "", "", ""],
             ["mean normal force at the end (N)", fmt(a["mean_normal_force_end"]),
              fmt(b["mean_normal_force_end"]), "", "", ""]]
-    lines.append(md_table(["quantity", "dem", "YADE", "dem vs YADE", "target", "within"], rows))
+    pert = res.get("perturbed")
+    header = ["quantity", "dem", "YADE", "dem vs YADE", "target", "within"]
+    if pert:
+        pd_, pa = pert["comparison"]["relative_difference"], pert["comparison"]["dem"]
+        header += ["dem, moved 1e-9 d", "moved vs dem"]
+        extra = [[fmt(pa["peak_qp"]), "%+.2f%%" % (100 * pd_["peak_qp"])],
+                 [fmt(pa["end_qp"]), "%+.2f%%" % (100 * pd_["end_qp"])],
+                 [fmt(pa["eps_v_end"]), "%+.2f%% of final" % (100 * pd_["eps_v_end"])],
+                 ["", "%.2f%% of final" % (100 * pd_["eps_v_curve_max"])],
+                 [fmt(pa["eps_z_at_peak"]), ""],
+                 [fmt(pa["stiffness_q"] / 1e6), "%+.2f%%" % (100 * pd_["stiffness_q"])],
+                 [fmt(pa["coordination_end"]), ""], [fmt(pa["mean_normal_force_end"]), ""]]
+        rows = [r + e for r, e in zip(rows, extra)]
+    lines.append(md_table(header, rows))
     t = res["timing"]
     lines.append(md_table(["code", "hold steps", "hold converged", "hold wall s", "shear steps", "shear wall s",
                            "shear engine s", "particle-steps / s (shear engine)"],
@@ -536,13 +557,31 @@ def markdown(res):
                             "%.1f" % t[k]["shear"]["seconds"], "%.1f" % t[k]["shear"]["engine_seconds"],
                             "%.3g" % (sp["n"] * t[k]["shear"]["steps"] / t[k]["shear"]["engine_seconds"])]
                            for k in ("dem", "yade")]))
+    if pert:
+        lines.append("The control run (dem, every grain moved by a random 1e-9 d before the test) shows how far two "
+                     "runs of one code drift apart: up to the peak the curves coincide, after it the test is "
+                     "chaotic (stick-slip events and strain localisation in a small specimen), so the post-peak "
+                     "dem-YADE differences are to be read against the control's.\n")
     lines.append("Engine seconds exclude the logging (a Python pass over the contacts every "
                  f"{res['log_every']} steps in both codes). Curves: `triaxial_yade.png`.\n")
     return "\n".join(lines)
 
 
-def run_compare(n=1000, strain=0.15, inertial=4e-4, seed=1, log_every=500, threads=1, work=None, keep=None,
-                specimen=None, **spec_kw):
+def perturb_specimen(src, dst, amount, seed=0):
+    """Copy the specimen ``src`` to ``dst`` with every position moved by a random vector of length ``amount`` x
+    the mean diameter (the sensitivity control run)."""
+    sp = load_spec(src)
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=sp["positions"].shape)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    sp["positions"] = sp["positions"] + amount * 2.0 * float(np.mean(sp["radii"])) * u
+    tmp = str(dst) + ".part.npz"
+    np.savez(tmp, **sp)
+    os.replace(tmp, dst)
+
+
+def run_compare(n=1000, strain=0.4, inertial=4e-4, seed=1, log_every=500, threads=1, work=None, keep=None,
+                specimen=None, perturb=1e-9, **spec_kw):
     """Make (or read) the specimen, run both codes, compare. Returns the result dict (JSON-ready)."""
     tmp = tempfile.mkdtemp(prefix="triax_yade_") if work is None else work
     os.makedirs(tmp, exist_ok=True)
@@ -559,13 +598,21 @@ def run_compare(n=1000, strain=0.15, inertial=4e-4, seed=1, log_every=500, threa
             rec.update({"n": len(sp["radii"]), "writer": specimen})
         spec = load_spec(spath)
         gain, vmax = servo_defaults(spec)
-        kw = dict(gain=gain, vmax=vmax, log_every=log_every, strain=strain, threads=threads)
+        kw = dict(gain=gain, vmax=vmax, log_every=log_every, log_dense=max(1, log_every // 20), strain=strain,
+                  threads=threads)
         rows_d, t_d = run_dem(spath, os.path.join(tmp, "dem"), **kw)
         rows_y, t_y = run_yade(spath, os.path.join(tmp, "yade"), **kw)
         out = {"specimen": rec, "max_strain": strain, "gain": gain, "vmax": vmax, "servo_every": 1,
                "log_every": log_every, "timing": {"dem": t_d, "yade": t_y},
                "comparison": compare(rows_d, rows_y), "machine": machine(),
                "logs": {"dem": rows_d, "yade": rows_y}}
+        if perturb:
+            ppath = os.path.join(tmp, "specimen_perturbed.npz")
+            perturb_specimen(spath, ppath, perturb, seed=seed + 1000)
+            rows_p, t_p = run_dem(ppath, os.path.join(tmp, "dem_perturbed"), **kw)
+            out["perturbed"] = {"displacement_over_d": perturb, "timing": t_p,
+                                "comparison": compare(rows_p, rows_d)}
+            out["logs"]["dem_perturbed"] = rows_p
         if keep:
             os.makedirs(keep, exist_ok=True)
             shutil.copy(spath, os.path.join(keep, "specimen.npz"))
@@ -578,11 +625,13 @@ def run_compare(n=1000, strain=0.15, inertial=4e-4, seed=1, log_every=500, threa
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=1000)
-    ap.add_argument("--strain", type=float, default=0.15)
+    ap.add_argument("--strain", type=float, default=0.4)
     ap.add_argument("--inertial", type=float, default=4e-4)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--log-every", type=int, default=500)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--perturb", type=float, default=1e-9,
+                    help="also run dem with positions moved by this fraction of d (0: skip)")
     ap.add_argument("--specimen", help="use this specimen .npz instead of building one")
     ap.add_argument("--work", help="keep the work directory (specimen, both logs) here")
     ap.add_argument("--quick", action="store_true", help="200 spheres to 2%% strain")
@@ -591,9 +640,9 @@ def main(argv=None):
     logging.basicConfig(level=logging.INFO)
     n, strain = (200, 0.02) if a.quick else (a.n, a.strain)
     res = run_compare(n=n, strain=strain, inertial=a.inertial, seed=a.seed, log_every=a.log_every,
-                      threads=a.threads, work=a.work, specimen=a.specimen)
-    plot(res["logs"]["dem"], res["logs"]["yade"], a.out + ".png",
-         f"{res['specimen']['n']} spheres, dem vs YADE")
+                      threads=a.threads, work=a.work, specimen=a.specimen, perturb=a.perturb)
+    plot(res["logs"]["dem"], res["logs"]["yade"], a.out + ".png", f"{res['specimen']['n']} spheres, dem vs YADE",
+         res["logs"].get("dem_perturbed"))
     write_json(a.out + ".json", res)
     atomic_write_text(a.out + ".md", markdown(res))
     print(markdown(res))
