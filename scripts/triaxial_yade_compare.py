@@ -178,7 +178,7 @@ def load_spec(path):
 
 def make_sphere_specimen(path, n=1000, seed=1, r_mean=0.36e-3, spread=0.2, confining=100e3, kn_over_r=100e6,
                          kt_over_r=100e6, density=2650e6, friction=0.3, friction_consolidation=0.0, damping=0.2,
-                         dt_fraction=0.2, inertial=4e-4, max_strain=0.15, threads=1, max_steps=400000):
+                         dt_fraction=0.35, inertial=4e-4, max_strain=0.15, threads=1, max_steps=400000):
     """Build, consolidate and save a sphere specimen (plain engine API, the spec's ``.npz`` format).
 
     Spheres of radius uniform in ``r_mean [1 - spread, 1 + spread]`` on a jittered cubic lattice (spacing 1.05 x
@@ -187,8 +187,8 @@ def make_sphere_specimen(path, n=1000, seed=1, r_mean=0.36e-3, spread=0.2, confi
     with a fast gain (the specimen closes up), then -- a new simulation from the same positions and velocities, the
     frictionless contacts have no history -- with the test's gain until the boundary stresses are within 1% and the
     unbalanced force ratio below 1e-3. kn = kn_over_r r_mean, kt = kt_over_r r_mean; walls rigid (kn_wall = 2 kn);
-    dt = ``dt_fraction`` x the engine's critical step; strain rate from the target inertial number
-    ``I = rate d sqrt(rho / p)``.
+    dt = ``dt_fraction`` x the engine's critical step with the shear friction; strain rate from the target
+    inertial number ``I = rate d sqrt(rho / p)``.
 
     Returns
     -------
@@ -212,10 +212,11 @@ def make_sphere_specimen(path, n=1000, seed=1, r_mean=0.36e-3, spread=0.2, confi
               "confining": confining, "max_strain": max_strain,
               "strain_rate": inertial / (d * math.sqrt(density / confining))}
     spec = dict(params, positions=x, box_lo=lo, box_hi=hi, gravity=np.zeros(3), dt=1e-12)
-    spec["friction"] = friction_consolidation
+    # the critical step of the shear (frictional: the tangential springs and the rotations count)
     sim, box = build_sim(spec, threads)
     dtc = sim.critical_time_step()["dt_critical"]
     dt = float("%.2g" % (dt_fraction * dtc))
+    spec["friction"] = friction_consolidation
     params["dt"] = spec["dt"] = dt
     sim, box = build_sim(spec, threads)
     gain, vmax = servo_defaults(spec)
@@ -501,24 +502,40 @@ def plot(rows_dem, rows_yade, path, title="", rows_perturbed=None):
     os.replace(tmp, path)
 
 
+def inertial_numbers(res):
+    """Largest inertial number ``I = rate d_mean sqrt(rho / p)`` over the shear rows of each code's log."""
+    sp = res["specimen"]
+    d = 2.0 * sp["r_mean"]
+    out = {}
+    for k, rows in res["logs"].items():
+        pmin = min(r["p"] for r in rows if r["stage"] == "shear")
+        out[k] = sp["strain_rate"] * d * math.sqrt(sp["density"] / pmin)
+    return out
+
+
 def markdown(res):
     sp = res["specimen"]
+    inum = inertial_numbers(res)
+    prep = "" if sp.get("friction_consolidation") is None else (
+        f" uniform, lattice closed by servo walls with friction {sp['friction_consolidation']:g}")
     cmp_ = res["comparison"]
     a, b, d = cmp_["dem"], cmp_["yade"], cmp_["relative_difference"]
     ok = cmp_["within_target"]
     lines = ["# Triaxial compression side by side: dem and YADE", "",
              f"`scripts/triaxial_yade_compare.py`: one specimen of {sp['n']} spheres (radius "
-             f"{sp['r_mean'] * 1e3:.3g} mm +-{sp['spread'] * 100:.0f}% uniform, consolidated frictionless to "
-             f"{sp['confining'] / 1e3:g} kPa between rigid frictionless walls: e = {sp['void_ratio']:.3f}, Z = "
-             f"{sp['coordination']:.2f}; written by {sp['writer']}), read by both codes. Linear law kn = "
+             f"{sp['r_mean'] * 1e3:.3g} mm +-{sp['spread'] * 100:.0f}%{prep}, consolidated to "
+             f"{sp['confining'] / 1e3:g} kPa: e = {sp['void_ratio']:.3f}, Z = {sp['coordination']:.2f}; written by "
+             f"{sp['writer']}), read by both codes. Linear law kn = "
              f"{sp['kn']:.4g} N/m (kn/r = {sp['kn_over_r'] / 1e6:g} MPa), kt = {sp['kt']:.4g} N/m, walls "
              f"{sp['kn_wall']:.4g} / {sp['kt_wall']:.4g} N/m, friction {sp['friction']} (walls "
              f"{sp['friction_wall']}), local damping {sp['damping']}, density {sp['density']:.4g} kg/m^3, dt "
-             f"{sp['dt']:.3g} s ({sp['dt'] / sp['dt_critical']:.2f} x dem's critical step), no gravity. Hold at "
+             f"{sp['dt']:.3g} s ({sp['dt'] / sp['dt_critical']:.2f} x dem's critical step with friction), no "
+             f"gravity. Hold at "
              f"the confining stress (1% and unbalanced < 1e-3), then shear at {sp['strain_rate']:.3g} 1/s (inertial "
              f"number {sp['inertial_target']:.1e}) to eps_z = {res['max_strain']:g} with the lateral walls "
              f"servoed (the same servo law, gain {res['gain']:.3g} m/(s Pa), vmax {res['vmax']:.3g} m/s, every "
-             f"{res['servo_every']} step(s), in both codes). Boundary-stress p and q. One thread each, one run "
+             f"{res['servo_every']} step(s), in both codes); largest inertial number in shear "
+             f"{max(inum.values()):.1e}. Boundary-stress p and q. One thread each, one run "
              f"each on a shared 2-core machine.", ""]
     fmt = lambda v: "%.4g" % v  # noqa: E731
     rows = [["peak q/p", fmt(a["peak_qp"]), fmt(b["peak_qp"]), "%+.2f%%" % (100 * d["peak_qp"]), "5%",
@@ -567,6 +584,25 @@ def markdown(res):
     return "\n".join(lines)
 
 
+def describe_specimen(path, writer):
+    """The record of a specimen file made elsewhere (sizes, constants, void ratio and coordination as read)."""
+    sp = load_spec(path)
+    r = np.asarray(sp["radii"], float)
+    rec = {k: float(sp[k]) for k in sp if sp[k].ndim == 0}
+    rm = float(np.mean(r))
+    sim, box = build_sim(sp)
+    dtc = sim.critical_time_step()["dt_critical"]
+    sim.run(1, progress=False)    # one force evaluation: the wall stresses
+    row = measure_row(sim, box, {"H": 1.0, "V": 1.0}, float(np.sum(4.0 / 3.0 * np.pi * r ** 3)))
+    rec.update({"n": len(r), "writer": writer, "r_mean": rm, "spread": float((r.max() - r.min()) / (2 * rm)),
+                "kn_over_r": rec["kn"] / rm, "kt_over_r": rec["kt"] / rm, "friction_consolidation": None,
+                "dt_critical": dtc,
+                "inertial_target": rec["strain_rate"] * 2 * rm * math.sqrt(rec["density"] / rec["confining"]),
+                "void_ratio": row["void_ratio"], "coordination": row["coordination"],
+                "boundary_stress": [row["sxx"], row["syy"], row["szz"]]})
+    return rec
+
+
 def perturb_specimen(src, dst, amount, seed=0):
     """Copy the specimen ``src`` to ``dst`` with every position moved by a random vector of length ``amount`` x
     the mean diameter (the sensitivity control run)."""
@@ -592,10 +628,7 @@ def run_compare(n=1000, strain=0.4, inertial=4e-4, seed=1, log_every=500, thread
                                        **spec_kw)
         else:
             shutil.copy(specimen, spath)
-            sp = load_spec(spath)
-            rec = {k: (sp[k].tolist() if sp[k].ndim else float(sp[k])) for k in sp if sp[k].ndim <= 1 and
-                   k not in ("radii", "positions")}
-            rec.update({"n": len(sp["radii"]), "writer": specimen})
+            rec = describe_specimen(spath, writer=os.path.abspath(specimen))
         spec = load_spec(spath)
         gain, vmax = servo_defaults(spec)
         kw = dict(gain=gain, vmax=vmax, log_every=log_every, log_dense=max(1, log_every // 20), strain=strain,
@@ -636,8 +669,17 @@ def main(argv=None):
     ap.add_argument("--work", help="keep the work directory (specimen, both logs) here")
     ap.add_argument("--quick", action="store_true", help="200 spheres to 2%% strain")
     ap.add_argument("--out", default=os.path.join(BENCH, "triaxial_yade"))
+    ap.add_argument("--render", metavar="JSON", help="only rewrite the .md and .png of a result JSON")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
+    if a.render:
+        with open(a.render) as fh:
+            res = json.load(fh)
+        plot(res["logs"]["dem"], res["logs"]["yade"], a.out + ".png", f"{res['specimen']['n']} spheres, dem vs YADE",
+             res["logs"].get("dem_perturbed"))
+        atomic_write_text(a.out + ".md", markdown(res))
+        print(markdown(res))
+        return 0
     n, strain = (200, 0.02) if a.quick else (a.n, a.strain)
     res = run_compare(n=n, strain=strain, inertial=a.inertial, seed=a.seed, log_every=a.log_every,
                       threads=a.threads, work=a.work, specimen=a.specimen, perturb=a.perturb)
