@@ -252,14 +252,21 @@ def make_sphere_specimen(path, n=1000, seed=1, r_mean=0.36e-3, spread=0.2, confi
                            f"{unbalanced_force(sim):.3g})")
     vs = float(np.sum(4.0 / 3.0 * np.pi * r ** 3))
     row = measure_row(sim, box, {"H": 1.0, "V": 1.0}, vs)
-    save_specimen_plain(path, sim, box, params)
+    tri = _triaxial_module()
+    if tri is not None:
+        tri.save_specimen(sim, path, confining, params["strain_rate"], max_strain, friction=friction)
+        writer = "dem.triaxial.save_specimen"
+    else:
+        save_specimen_plain(path, sim, box, params)
+        writer = "save_specimen_plain"
+
     rec = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in params.items() if k != "radii"}
     rec.update({"n": n, "seed": seed, "r_mean": r_mean, "spread": spread, "kn_over_r": kn_over_r,
                 "kt_over_r": kt_over_r, "friction_consolidation": friction_consolidation, "dt_critical": dtc,
                 "inertial_target": inertial, "consolidation_steps": steps_a + steps_b,
                 "void_ratio": row["void_ratio"], "coordination": row["coordination"],
                 "boundary_stress": [row["sxx"], row["syy"], row["szz"]],
-                "seconds": time.perf_counter() - t0, "writer": "save_specimen_plain"})
+                "seconds": time.perf_counter() - t0, "writer": writer})
     return rec
 
 
@@ -285,20 +292,15 @@ def _end_updater(sim, upd, step):
 
 def run_dem(spec_path, out_dir, gain, vmax, servo_every=1, log_every=500, log_dense=0, check_every=200, hold_min=0,
             hold_max=50000, tol=0.01, unbalanced=1e-3, strain=None, strain_rate=None, threads=1):
-    """The test in ``dem`` on the specimen file: log rows (list of dict) and timings (dict)."""
+    """The test in ``dem`` on the specimen file with the plain engine API (the same stages as
+    :func:`run_dem_triaxial` and as the YADE script, step for step: the hold checked every ``check_every`` steps):
+    log rows (list of dict) and timings (dict)."""
     import dem
 
     t_start = time.perf_counter()
     spec = load_spec(spec_path)
-    tri = _triaxial_module()
-    if tri is not None:
-        sim = tri.load_specimen(spec_path)
-        sim.threads = threads
-        box = [w for w in sim.walls.boxes[0]["walls"]]
-        loader = "dem.triaxial.load_specimen"
-    else:
-        sim, box = build_sim(spec, threads)
-        loader = "plain engine API (build_sim)"
+    sim, box = build_sim(spec, threads)
+    loader = "plain engine API (build_sim, WallServo, StrainRate)"
     confining = float(spec["confining"])
     rate = float(spec["strain_rate"]) if strain_rate is None else float(strain_rate)
     max_strain = float(spec["max_strain"]) if strain is None else float(strain)
@@ -367,6 +369,83 @@ def run_dem(spec_path, out_dir, gain, vmax, servo_every=1, log_every=500, log_de
     return rows, {"code": f"dem (this repository), {threads} thread(s)", "loader": loader, "threads": threads,
                   "hold": hold, "shear": shear, "wall_seconds": time.perf_counter() - t_start, "gain": gain,
                   "vmax": vmax, "servo_every": servo_every, "strain_rate": rate, "max_strain": max_strain}
+
+
+def run_dem_triaxial(spec_path, out_dir, gain, vmax, log_every=100, strain=None, strain_rate=None, threads=1,
+                     tol=0.01, unbalanced=1e-3, hold_max=50000):
+    """The test in ``dem`` through ``dem.triaxial``: ``load_specimen``, ``consolidate`` (the hold: the six walls
+    servoed at the confining stress with the specimen's friction) and ``shear``, with the servo gain ``gain`` and
+    the wall speed caps set to ``vmax`` (``consolidation_max_strain_rate`` / ``lateral_max_strain_rate`` are the
+    pair strain rates ``2 vmax / L``). Rows are collected from the stages' progress callbacks (every
+    ``log_every`` steps; the hold's stop criterion is checked there too) and converted to :data:`COLUMNS`
+    (``p``, ``q`` from the wall stresses, ``p_lw``, ``q_lw`` the Love-Weber values of ``dem.measure``)."""
+    import dem.triaxial as tri
+
+    t_start = time.perf_counter()
+    spec = load_spec(spec_path)
+    sim = tri.load_specimen(spec_path, threads=threads)
+    box = list(sim.walls.boxes[0]["walls"])
+    gaps, _ = box_state(sim, box)
+    r = np.asarray(spec["radii"], float)
+    rate = float(spec["strain_rate"]) if strain_rate is None else float(strain_rate)
+    max_strain = float(spec["max_strain"]) if strain is None else float(strain)
+    cfg = tri.TriaxialConfig(
+        n=len(r), confining=float(spec["confining"]), strain=max_strain, strain_rate=rate, dt=float(spec["dt"]),
+        friction_consolidation=float(spec["friction"]), friction_shear=float(spec["friction"]),
+        friction_wall=float(spec["friction_wall"]), damping=float(spec["damping"]), log_every=int(log_every),
+        checkpoint_every=10 ** 9, threads=threads, stress_tolerance=tol, unbalanced_tolerance=unbalanced,
+        consolidation_max_steps=hold_max, consolidation_max_strain_rate=2.0 * vmax / float(np.mean(gaps)),
+        lateral_max_strain_rate=2.0 * vmax / float(np.mean(gaps[:2])), servo_gain=float(gain))
+    vs = float(np.sum(4.0 / 3.0 * np.pi * r ** 3))
+    info = {"solid_volume": vs, "d_mean": 2.0 * float(np.mean(r)), "d_min": 2.0 * float(np.min(r)),
+            "density": float(spec["density"]), "kn_wall": float(spec["kn_wall"]), "kn": float(spec["kn"])}
+    rows = []
+
+    def convert(row, stage):
+        wall = np.array([row["wall_xx"], row["wall_yy"], row["wall_zz"]])
+        return {"stage": stage, "step": int(row["step"]), "time": float(row["time"]), "eps_z": row["eps_z"],
+                "eps_v": row["eps_v"], "p": float(np.mean(wall)), "q": q_of(np.diag(wall)),
+                "coordination": row["coordination"], "mean_normal_force": row["mean_normal_force"],
+                "void_ratio": row["void_ratio"], "sxx": wall[0], "syy": wall[1], "szz": wall[2], "p_lw": row["p"],
+                "q_lw": row["q"], "unbalanced": row["unbalanced_force"], "n_contacts": int(row["n_contacts"]),
+                "wall_s": time.perf_counter() - t_start}
+
+    def collector(stage):
+        def cb(ev):
+            if ev.get("row") is not None:
+                rows.append(convert(ev["row"], stage))
+        return cb
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    sim, hres = tri.consolidate(sim, cfg, info, progress=collector("hold"))
+    hold = {"steps": int(hres["steps"]), "converged": bool(hres["converged"]), "seconds": time.perf_counter() - t0,
+            "cpu_seconds": time.process_time() - c0, "final": rows[-1] if rows else None}
+    t0, c0 = time.perf_counter(), time.process_time()
+    n_before = len(rows)
+    sim, sres = tri.shear(sim, cfg, info, progress=collector("shear"))
+    shear_s, shear_cpu = time.perf_counter() - t0, time.process_time() - c0
+    # the eps = 0 row of the shear (the stage logs from its first log step on): the hold stops at a logged step
+    # and the shear starts from that very state, so it is the hold's last row
+    if hold["final"] is not None:
+        z = dict(hold["final"], stage="shear", eps_z=0.0, eps_v=0.0)
+        rows.insert(n_before, z)
+    # the cost of the logging inside the stage: one dem.measure.measure call timed on the final state
+    from dem.measure import measure
+    tm = time.perf_counter()
+    for _ in range(5):
+        measure(sim, strain_rate=rate, mean_diameter=info["d_mean"])
+    per_row = (time.perf_counter() - tm) / 5
+    n_shear_rows = len(rows) - n_before - 1
+    shear = {"steps": int(sres["steps"]), "seconds": shear_s, "cpu_seconds": shear_cpu,
+             "engine_seconds": shear_s - n_shear_rows * per_row, "engine_seconds_note":
+             "stage wall time minus the logged rows x one dem.measure.measure call timed after the run",
+             "final": rows[-1]}
+    os.makedirs(out_dir, exist_ok=True)
+    _write_csv(os.path.join(out_dir, "log.csv"), rows)
+    return rows, {"code": f"dem (this repository), {threads} thread(s)", "loader": "dem.triaxial (load_specimen, "
+                  "consolidate, shear)", "threads": threads, "hold": hold, "shear": shear,
+                  "wall_seconds": time.perf_counter() - t_start, "gain": gain, "vmax": vmax, "servo_every": 1,
+                  "strain_rate": rate, "max_strain": max_strain, "log_every": log_every}
 
 
 def _write_csv(path, rows):
@@ -579,8 +658,16 @@ def markdown(res):
                      "runs of one code drift apart: up to the peak the curves coincide, after it the test is "
                      "chaotic (stick-slip events and strain localisation in a small specimen), so the post-peak "
                      "dem-YADE differences are to be read against the control's.\n")
-    lines.append("Engine seconds exclude the logging (a Python pass over the contacts every "
-                 f"{res['log_every']} steps in both codes). Curves: `triaxial_yade.png`.\n")
+    pipe = res.get("pipeline", "plain engine API")
+    if pipe == "dem.triaxial":
+        note = (f"dem side: `dem.triaxial` (`load_specimen`, `consolidate` as the hold, `shear`; rows of "
+                f"`dem.measure` every {res['timing']['dem'].get('log_every', '?')} steps, its engine seconds = "
+                f"stage time minus the rows x one timed `measure` call). YADE's engine seconds exclude its logging "
+                f"(a Python pass over the interactions every {res['log_every']} steps).")
+    else:
+        note = ("dem side: the plain engine API (`WallServo`, `StrainRate`). Engine seconds exclude the logging (a "
+                f"Python pass over the contacts every {res['log_every']} steps in both codes).")
+    lines.append(note + " Curves: `triaxial_yade.png`.\n")
     return "\n".join(lines)
 
 
@@ -617,7 +704,7 @@ def perturb_specimen(src, dst, amount, seed=0):
 
 
 def run_compare(n=1000, strain=0.4, inertial=4e-4, seed=1, log_every=500, threads=1, work=None, keep=None,
-                specimen=None, perturb=1e-9, **spec_kw):
+                specimen=None, perturb=1e-9, pipeline="auto", dem_log_every=100, **spec_kw):
     """Make (or read) the specimen, run both codes, compare. Returns the result dict (JSON-ready)."""
     tmp = tempfile.mkdtemp(prefix="triax_yade_") if work is None else work
     os.makedirs(tmp, exist_ok=True)
@@ -633,16 +720,28 @@ def run_compare(n=1000, strain=0.4, inertial=4e-4, seed=1, log_every=500, thread
         gain, vmax = servo_defaults(spec)
         kw = dict(gain=gain, vmax=vmax, log_every=log_every, log_dense=max(1, log_every // 20), strain=strain,
                   threads=threads)
-        rows_d, t_d = run_dem(spath, os.path.join(tmp, "dem"), **kw)
-        rows_y, t_y = run_yade(spath, os.path.join(tmp, "yade"), **kw)
+        use_tri = pipeline == "triaxial" or (pipeline == "auto" and _triaxial_module() is not None)
+        if use_tri:
+            # dem.triaxial logs (and checks the hold's criterion) every dem_log_every steps: YADE checks there too
+            def run_ours(path, out):
+                return run_dem_triaxial(path, out, gain, vmax, log_every=dem_log_every, strain=strain,
+                                        threads=threads)
+            ykw = dict(kw, check_every=dem_log_every)
+        else:
+            def run_ours(path, out):
+                return run_dem(path, out, **kw)
+            ykw = kw
+        rows_d, t_d = run_ours(spath, os.path.join(tmp, "dem"))
+        rows_y, t_y = run_yade(spath, os.path.join(tmp, "yade"), **ykw)
         out = {"specimen": rec, "max_strain": strain, "gain": gain, "vmax": vmax, "servo_every": 1,
+               "pipeline": "dem.triaxial" if use_tri else "plain engine API",
                "log_every": log_every, "timing": {"dem": t_d, "yade": t_y},
                "comparison": compare(rows_d, rows_y), "machine": machine(),
                "logs": {"dem": rows_d, "yade": rows_y}}
         if perturb:
             ppath = os.path.join(tmp, "specimen_perturbed.npz")
             perturb_specimen(spath, ppath, perturb, seed=seed + 1000)
-            rows_p, t_p = run_dem(ppath, os.path.join(tmp, "dem_perturbed"), **kw)
+            rows_p, t_p = run_ours(ppath, os.path.join(tmp, "dem_perturbed"))
             out["perturbed"] = {"displacement_over_d": perturb, "timing": t_p,
                                 "comparison": compare(rows_p, rows_d)}
             out["logs"]["dem_perturbed"] = rows_p
@@ -665,6 +764,8 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--perturb", type=float, default=1e-9,
                     help="also run dem with positions moved by this fraction of d (0: skip)")
+    ap.add_argument("--pipeline", choices=("auto", "triaxial", "plain"), default="auto",
+                    help="dem side through dem.triaxial (auto: when it exists) or the plain engine API")
     ap.add_argument("--specimen", help="use this specimen .npz instead of building one")
     ap.add_argument("--work", help="keep the work directory (specimen, both logs) here")
     ap.add_argument("--quick", action="store_true", help="200 spheres to 2%% strain")
@@ -682,7 +783,8 @@ def main(argv=None):
         return 0
     n, strain = (200, 0.02) if a.quick else (a.n, a.strain)
     res = run_compare(n=n, strain=strain, inertial=a.inertial, seed=a.seed, log_every=a.log_every,
-                      threads=a.threads, work=a.work, specimen=a.specimen, perturb=a.perturb)
+                      threads=a.threads, work=a.work, specimen=a.specimen, perturb=a.perturb,
+                      pipeline=a.pipeline)
     plot(res["logs"]["dem"], res["logs"]["yade"], a.out + ".png", f"{res['specimen']['n']} spheres, dem vs YADE",
          res["logs"].get("dem_perturbed"))
     write_json(a.out + ".json", res)
