@@ -84,6 +84,7 @@ cdef object _view_i(int* ptr, int n, int width):
 
 
 include "_walls.pxi"
+include "_measure.pxi"
 include "_updaters.pxi"
 include "_integrate.pxi"
 include "_cell.pxi"
@@ -92,7 +93,7 @@ include "_broad.pxi"
 
 # compiled ids of the updater kinds (dem/updaters.py KINDS must match)
 UPDATER_KINDS = {"servo": UPD_SERVO, "strain_rate": UPD_STRAIN, "radius_growth": UPD_GROWTH, "cell_strain": UPD_CELL,
-                 "velocity_reset": UPD_VRESET}
+                 "velocity_reset": UPD_VRESET, "cell_servo": UPD_CELLSERVO}
 UPDATER_WIDTHS = {"ipar": UPD_IPAR, "dpar": UPD_DPAR, "state": UPD_STATE}
 
 
@@ -715,10 +716,12 @@ cdef class Engine:
                                  "mutated in place)")
         for u in range(nu):
             k = int(kind[u])
-            if k not in (UPD_SERVO, UPD_STRAIN, UPD_GROWTH, UPD_VRESET, UPD_CELL):
+            if k not in (UPD_SERVO, UPD_STRAIN, UPD_GROWTH, UPD_VRESET, UPD_CELL, UPD_CELLSERVO):
                 raise ValueError(f"unknown updater kind {k}")
             if k == UPD_CELL and not self.s.cell.periodic:
                 raise ValueError(f"updater row {u}: a cell strain rate needs a periodic cell")
+            if k == UPD_CELLSERVO and not self.s.cell.periodic:
+                raise ValueError(f"updater row {u}: a cell servo needs a periodic cell")
             nw = 1 if k == UPD_SERVO else (2 if k == UPD_STRAIN else 0)
             walls = list(ipar[u, :nw]) + (list(ipar[u, 1:5]) if k == UPD_SERVO and ipar[u, 1] >= 0 else [])
             for w in walls:
@@ -808,6 +811,15 @@ cdef class Engine:
         """Copy of the contact list: dict of arrays (see :meth:`dem.Simulation.contacts`); the fields are those
         of the registry ``dem/laws.py``."""
         return self._export(active_only, False)
+
+    def measure_sums(self, bint pairs=False):
+        """Contact and particle sums of :mod:`dem.measure` over the engine's own arrays (``dem/_measure.pxi``):
+        ``stress_sum`` (3, 3) = sum f (x) l over the active contacts (:func:`contact_stress_sum`, not divided by the
+        volume; ``pair_stress_sum`` + ``wall_stress_sum``), ``fabric_sum`` (3, 3), normal and contact force sums,
+        per-particle ``coordination`` (n,) and ``net_force`` (n, 3), kinetic energies; ``pairs`` adds the (m, 2)
+        particle indices of the active pairs. Evaluates the forces first when they are not valid."""
+        self.prepare()
+        return measure_sums_py(&self.s, pairs)
 
     def elastic_energy(self):
         cdef double e = 0.0

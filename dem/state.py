@@ -163,6 +163,9 @@ def restore(snapshot, source="snapshot"):
 
         sim._cell = PeriodicCell.from_matrix(d["cell_matrix"], d["cell_origin"], d["cell_velocity_gradient"])
         sim._cell_href = d["cell_href"].copy()
+        # a compiled updater deforms the cell: the engine is built with the proofs off, as it was when saved
+        if any(ud.get("type") in ("CellStrainRate", "CellServo") for ud in meta.get("updaters") or []):
+            sim._cell_strain = True
     sim._materials = [Material.from_dict(m) for m in meta["materials"]]
     sim._p = {k[2:]: d[k].copy() for k in d if k.startswith("p_")}
     sim._p["xref"] = d["c_xref"].copy()
@@ -197,7 +200,16 @@ def restore(snapshot, source="snapshot"):
     if meta.get("updaters"):
         from .updaters import updater_from_dict
 
+        from .updaters import DPAR, IPAR, STATE
+
         sim._upd = {k[4:]: d[k].copy() for k in d if k.startswith("upd_")}
+        # checkpoints written before the table widths grew (8 ints, 8 doubles, 4 states): zero-padded rows
+        for k, width, fill in (("ipar", IPAR, -1), ("dpar", DPAR, 0.0), ("state", STATE, 0.0)):
+            a = sim._upd[k]
+            if a.ndim == 2 and a.shape[1] < width:
+                pad = np.full((a.shape[0], width), fill, dtype=a.dtype)
+                pad[:, :a.shape[1]] = a
+                sim._upd[k] = pad
         for ud in meta["updaters"]:
             u = updater_from_dict(ud)
             u._sim = sim
