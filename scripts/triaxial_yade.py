@@ -253,7 +253,8 @@ def main(argv):
     log("hold")
     converged = False
     while O.iter < a.hold_max:  # noqa: F821
-        n = min(a.check_every, a.hold_max - O.iter)  # noqa: F821
+        # checked at the multiples of check_every (as dem.triaxial checks at its logged steps)
+        n = min(a.check_every - O.iter % a.check_every, a.hold_max - O.iter)  # noqa: F821
         run(n)
         if O.iter % a.log_every < n:  # noqa: F821
             log("hold")

@@ -331,7 +331,7 @@ def run_dem(spec_path, out_dir, gain, vmax, servo_every=1, log_every=500, log_de
     log("hold")
     converged = False
     while sim.step < hold_max:
-        nsteps = min(check_every, hold_max - sim.step)
+        nsteps = min(check_every - sim.step % check_every, hold_max - sim.step)
         run(nsteps)
         if sim.step % log_every < nsteps:
             log("hold")
@@ -726,7 +726,7 @@ def run_compare(n=1000, strain=0.4, inertial=4e-4, seed=1, log_every=500, thread
             def run_ours(path, out):
                 return run_dem_triaxial(path, out, gain, vmax, log_every=dem_log_every, strain=strain,
                                         threads=threads)
-            ykw = dict(kw, check_every=dem_log_every)
+            ykw = dict(kw, check_every=dem_log_every, log_dense=dem_log_every)
         else:
             def run_ours(path, out):
                 return run_dem(path, out, **kw)
@@ -752,6 +752,17 @@ def run_compare(n=1000, strain=0.4, inertial=4e-4, seed=1, log_every=500, thread
     finally:
         if work is None:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def compact_log(rows, every):
+    """The rows at multiples of ``every`` steps (every row to eps_z = 0.002 and each stage's last), the columns
+    of :data:`COLUMNS` rounded to 7 significant digits (for the JSON)."""
+    out = []
+    for k, r in enumerate(rows):
+        last = k == len(rows) - 1 or rows[k + 1]["stage"] != r["stage"]
+        if int(r["step"]) % every == 0 or r["eps_z"] <= 0.002 or last or k == 0:
+            out.append({c: (r[c] if c == "stage" else float("%.7g" % r[c])) for c in COLUMNS if c in r})
+    return out
 
 
 def main(argv=None):
@@ -787,6 +798,9 @@ def main(argv=None):
                       pipeline=a.pipeline)
     plot(res["logs"]["dem"], res["logs"]["yade"], a.out + ".png", f"{res['specimen']['n']} spheres, dem vs YADE",
          res["logs"].get("dem_perturbed"))
+    res["logs"] = {k: compact_log(v, a.log_every) for k, v in res["logs"].items()}
+    res["logs_note"] = (f"rows thinned to every {a.log_every} steps (and every row to eps_z = 0.002), 7 significant "
+                        f"digits; the comparison above used every row")
     write_json(a.out + ".json", res)
     atomic_write_text(a.out + ".md", markdown(res))
     print(markdown(res))

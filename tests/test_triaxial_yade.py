@@ -35,6 +35,18 @@ def dem_run(specimen, tmp_path_factory):
     return rows, info, (gain, vmax)
 
 
+@pytest.fixture(scope="module")
+def ours(specimen, dem_run, tmp_path_factory):
+    """The dem side YADE is compared with: dem.triaxial (consolidate + shear) when it exists, else the plain run;
+    and the hold check cadence YADE must use to match it."""
+    if tyc._triaxial_module() is None:
+        return dem_run[0], 200
+    gain, vmax = dem_run[2]
+    rows, info = tyc.run_dem_triaxial(specimen[0], tmp_path_factory.mktemp("dem_tri"), gain, vmax, log_every=40)
+    assert info["hold"]["converged"]
+    return rows, 40
+
+
 def test_specimen_file_has_the_spec_fields(specimen):
     path, rec = specimen
     z = tyc.load_spec(path)
@@ -77,12 +89,14 @@ def test_dem_side_strain_history_and_lateral_servo(dem_run, specimen):
 
 @pytest.mark.peers
 @pytest.mark.slow
-def test_yade_script_runs_holds_stress_and_matches_dem(specimen, dem_run, tmp_path):
+def test_yade_script_runs_holds_stress_and_matches_dem(specimen, dem_run, ours, tmp_path):
     if shutil.which("yade") is None:
         pytest.skip("yade is not installed (Debian package 'yade'): the YADE side cannot run")
     path, _ = specimen
-    rows_d, _, (gain, vmax) = dem_run
-    rows_y, res = tyc.run_yade(path, tmp_path / "yade", gain, vmax, log_every=40, timeout=600)
+    gain, vmax = dem_run[2]
+    rows_d, check_every = ours
+    rows_y, res = tyc.run_yade(path, tmp_path / "yade", gain, vmax, log_every=40, check_every=check_every,
+                               timeout=600)
     assert (tmp_path / "yade" / "log.csv").exists()
     on_disk = json.load(open(tmp_path / "yade" / "result.json"))
     assert on_disk["n"] == N and on_disk["version"].startswith("20")
