@@ -11,8 +11,9 @@ the specimen file of ``dem.triaxial.save_specimen`` (``.npz``: ``positions``, ``
   ``Ip2_FrictMat_FrictMat_FrictPhys`` (``kn``, ``ks``, ``frictAngle``): ``kn, kt, atan(friction)`` for
   sphere-sphere and ``kn_wall, kt_wall, atan(friction_wall)`` for sphere-wall contacts, constant per contact and
   exactly the specimen's values. (The per-body route ``young_i = kn / R_i``, ``poisson = kt / kn`` also gives a
-  constant ``kn`` between two spheres through YADE's harmonic ``2 E1 R1 E2 R2 / (E1 R1 + E2 R2)``, but a wall
-  contact uses the sphere's radius on both sides (``refR1 = refR2 = R``, checked), so it gives ``kn_wall = 2 kn``
+  constant ``kn`` between two spheres through YADE's harmonic ``2 E1 R1 E2 R2 / (E1 R1 + E2 R2)``, but a
+  ``Wall`` or ``Box`` contact uses the sphere's radius on both sides (``refR1 = refR2 = R``) and a ``Facet`` contact
+  ``2R`` and ``R`` (checked in YADE 2023.02a), so with one wall material it gives the constant ``kn_wall = 2 kn``
   only in the rigid-wall limit; the match makers are exact for any wall stiffness.) No viscous damping (the
   specimen's ``restitution`` must be 1).
 * **Damping**: ``NewtonIntegrator(damping=damping)`` (Cundall local damping, the same as ``dem``'s ``damping``),
