@@ -554,7 +554,43 @@ def compare(rows_dem, rows_yade, end_window=0.25, eps_stiff=1e-3):
             "within_target": passed}
 
 
-def plot(rows_dem, rows_yade, path, title="", rows_perturbed=None):
+_KEYS = ("peak_qp", "end_qp", "eps_v_end", "stiffness_q", "coordination_end", "mean_normal_force_end")
+
+
+def ensemble(runs_dem, runs_yade, end_window=0.25, eps_stiff=1e-3):
+    """Replica statistics of both codes: per quantity the values, mean, SD and standard error of each code, the
+    relative difference of the means with its standard error, and the largest difference of the mean eps_v
+    curves over the mean final eps_v of YADE; ``within_target`` on the means (issue 11: q/p 5%, eps_v 10%)."""
+    sd = [summary(r, end_window, eps_stiff) for r in runs_dem]
+    sy = [summary(r, end_window, eps_stiff) for r in runs_yade]
+    out = {"n_replicas": len(sd), "quantities": {}}
+    for k in _KEYS:
+        a = np.array([x[k] for x in sd])
+        b = np.array([x[k] for x in sy])
+        ma, mb = float(np.mean(a)), float(np.mean(b))
+        sa = float(np.std(a, ddof=1)) if len(a) > 1 else math.nan
+        sb = float(np.std(b, ddof=1)) if len(b) > 1 else math.nan
+        ea, eb = sa / math.sqrt(len(a)), sb / math.sqrt(len(b))
+        out["quantities"][k] = {"dem": a.tolist(), "yade": b.tolist(), "dem_mean": ma, "yade_mean": mb,
+                                "dem_sd": sa, "yade_sd": sb, "dem_se": ea, "yade_se": eb,
+                                "relative_difference": (ma - mb) / abs(mb),
+                                "relative_difference_se": math.hypot(ea, eb) / abs(mb)}
+    emax = min(min(curves(r)["eps_z"].max() for r in runs_dem), min(curves(r)["eps_z"].max() for r in runs_yade))
+    grid = np.linspace(0.0, emax, 200)
+
+    def mean_curve(runs, key):
+        return np.mean([np.interp(grid, curves(r)["eps_z"], curves(r)[key]) for r in runs], axis=0)
+
+    eva, evb = mean_curve(runs_dem, "eps_v"), mean_curve(runs_yade, "eps_v")
+    out["eps_v_curve_max"] = float(np.max(np.abs(eva - evb)) / abs(evb[-1]))
+    q = out["quantities"]
+    out["within_target"] = {"peak_qp": abs(q["peak_qp"]["relative_difference"]) <= 0.05,
+                            "end_qp": abs(q["end_qp"]["relative_difference"]) <= 0.05,
+                            "eps_v": out["eps_v_curve_max"] <= 0.10}
+    return out
+
+
+def plot(rows_dem, rows_yade, path, title="", rows_perturbed=None, replicas=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -563,6 +599,19 @@ def plot(rows_dem, rows_yade, path, title="", rows_perturbed=None):
     if rows_perturbed:
         runs.append((curves(rows_perturbed), "dem, positions moved by 1e-9 d", ":"))
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    if replicas:
+        # every replica thin, the replica means thick
+        for code, col, st in (("dem", "C0", "-"), ("yade", "C1", "--")):
+            cs = [curves(r) for r in replicas[code]]
+            for c in cs:
+                ax[0].plot(c["eps_z"], c["qp"], st, color=col, lw=0.6, alpha=0.45)
+                ax[1].plot(c["eps_z"], c["eps_v"], st, color=col, lw=0.6, alpha=0.45)
+            grid = np.linspace(0.0, min(c["eps_z"].max() for c in cs), 300)
+            for j, key in enumerate(("qp", "eps_v")):
+                m = np.mean([np.interp(grid, c["eps_z"], c[key]) for c in cs], axis=0)
+                ax[j].plot(grid, m, st, color=col, lw=2.0,
+                           label=f"{'dem' if code == 'dem' else 'YADE'}, mean of {len(cs)} replicas")
+        runs = []
     for c, lab, st in runs:
         ax[0].plot(c["eps_z"], c["qp"], st, label=lab)
         ax[1].plot(c["eps_z"], c["eps_v"], st, label=lab)
@@ -617,6 +666,45 @@ def markdown(res):
              f"{max(inum.values()):.1e}. Boundary-stress p and q. One thread each, one run "
              f"each on a shared 2-core machine.", ""]
     fmt = lambda v: "%.4g" % v  # noqa: E731
+    ens = res.get("ensemble")
+    if ens:
+        nrep = ens["n_replicas"]
+        lines.append(f"**Replica means** ({nrep} replicas per code: the specimen and {nrep - 1} "
+                     f"cop{'y' if nrep == 2 else 'ies'} of it with every grain moved by a random {res['replicas'][1]['displacement_over_d']:g} d, the same files in "
+                     f"both codes; mean +- standard error, spread = SD / mean over the replicas of one code). After "
+                     f"the peak the test is chaotic (stick-slip events and strain localisation in a small "
+                     f"specimen): runs of one code on specimens 1e-9 d apart differ as much as the two codes do, "
+                     f"so the codes are compared on the replica means.\n")
+        names = {"peak_qp": "peak q/p", "end_qp": "q/p at the end (critical state, mean over the last 25% of "
+                 "strain)", "eps_v_end": "eps_v at the end", "stiffness_q": "first-loading stiffness dq/deps_z "
+                 "to 0.1% (MPa)", "coordination_end": "coordination at the end",
+                 "mean_normal_force_end": "mean normal force at the end (N)"}
+        target = {"peak_qp": ("5%", ens["within_target"]["peak_qp"]), "end_qp": ("5%", ens["within_target"]["end_qp"])}
+        erows = []
+        for k, q in ens["quantities"].items():
+            sc = 1e-6 if k == "stiffness_q" else 1.0
+            t_, w_ = target.get(k, ("", None))
+            erows.append([names[k], "%.4g +- %.2g" % (q["dem_mean"] * sc, q["dem_se"] * sc),
+                          "%.4g +- %.2g" % (q["yade_mean"] * sc, q["yade_se"] * sc),
+                          "%+.2f%% +- %.2f%%" % (100 * q["relative_difference"], 100 * q["relative_difference_se"]),
+                          "%.1f%% / %.1f%%" % (100 * q["dem_sd"] / abs(q["dem_mean"]),
+                                               100 * q["yade_sd"] / abs(q["yade_mean"])),
+                          t_, "" if w_ is None else ("yes" if w_ else "no")])
+        erows.append(["eps_v curves (means), largest difference", "", "",
+                      "%.2f%% of final" % (100 * ens["eps_v_curve_max"]), "", "10%",
+                      "yes" if ens["within_target"]["eps_v"] else "no"])
+        lines.append(md_table(["quantity", "dem", "YADE", "dem vs YADE", "spread dem / YADE", "target", "within"],
+                              erows))
+        lines.append(md_table(["replica", "peak q/p dem / YADE", "end q/p dem / YADE", "eps_v end dem / YADE",
+                               "dem shear s", "YADE shear s"],
+                              [[str(i), "%.4f / %.4f" % (r["comparison"]["dem"]["peak_qp"],
+                                                         r["comparison"]["yade"]["peak_qp"]),
+                                "%.4f / %.4f" % (r["comparison"]["dem"]["end_qp"], r["comparison"]["yade"]["end_qp"]),
+                                "%.4f / %.4f" % (r["comparison"]["dem"]["eps_v_end"],
+                                                 r["comparison"]["yade"]["eps_v_end"]),
+                                "%.1f" % r["dem_seconds"], "%.1f" % r["yade_seconds"]]
+                               for i, r in enumerate(res["replicas"])]))
+        lines.append("**Replica 0 alone** (the specimen as written):\n")
     rows = [["peak q/p", fmt(a["peak_qp"]), fmt(b["peak_qp"]), "%+.2f%%" % (100 * d["peak_qp"]), "5%",
              "yes" if ok["peak_qp"] else "no"],
             [f"q/p at the end (mean over the last {100 * a['end_window']:.0f}% of strain)", fmt(a["end_qp"]),
@@ -704,7 +792,7 @@ def perturb_specimen(src, dst, amount, seed=0):
 
 
 def run_compare(n=1000, strain=0.4, inertial=4e-4, seed=1, log_every=500, threads=1, work=None, keep=None,
-                specimen=None, perturb=1e-9, pipeline="auto", dem_log_every=100, **spec_kw):
+                specimen=None, perturb=1e-9, replicas=3, pipeline="auto", dem_log_every=100, **spec_kw):
     """Make (or read) the specimen, run both codes, compare. Returns the result dict (JSON-ready)."""
     tmp = tempfile.mkdtemp(prefix="triax_yade_") if work is None else work
     os.makedirs(tmp, exist_ok=True)
@@ -738,13 +826,27 @@ def run_compare(n=1000, strain=0.4, inertial=4e-4, seed=1, log_every=500, thread
                "log_every": log_every, "timing": {"dem": t_d, "yade": t_y},
                "comparison": compare(rows_d, rows_y), "machine": machine(),
                "logs": {"dem": rows_d, "yade": rows_y}}
-        if perturb:
-            ppath = os.path.join(tmp, "specimen_perturbed.npz")
-            perturb_specimen(spath, ppath, perturb, seed=seed + 1000)
-            rows_p, t_p = run_ours(ppath, os.path.join(tmp, "dem_perturbed"))
-            out["perturbed"] = {"displacement_over_d": perturb, "timing": t_p,
-                                "comparison": compare(rows_p, rows_d)}
-            out["logs"]["dem_perturbed"] = rows_p
+        # replicas: the same specimen with every position moved by a random perturb x d (other seeds), in both
+        # codes: the test is chaotic after the peak, so the codes are compared on replica means
+        all_d, all_y = [rows_d], [rows_y]
+        reps = [{"specimen": "specimen.npz", "displacement_over_d": 0.0, "seed": None,
+                 "comparison": out["comparison"], "dem_seconds": t_d["shear"]["seconds"],
+                 "yade_seconds": t_y["shear"]["seconds"]}]
+        for k in range(1, int(replicas) if perturb else 1):
+            ppath = os.path.join(tmp, f"specimen_r{k}.npz")
+            perturb_specimen(spath, ppath, perturb, seed=seed + 1000 + k)
+            rd, td = run_ours(ppath, os.path.join(tmp, f"dem_r{k}"))
+            ry, ty = run_yade(ppath, os.path.join(tmp, f"yade_r{k}"), **ykw)
+            all_d.append(rd)
+            all_y.append(ry)
+            reps.append({"specimen": os.path.basename(ppath), "displacement_over_d": perturb, "seed": seed + 1000 + k,
+                         "comparison": compare(rd, ry), "dem_seconds": td["shear"]["seconds"],
+                         "yade_seconds": ty["shear"]["seconds"]})
+            out["logs"][f"dem_r{k}"] = rd
+            out["logs"][f"yade_r{k}"] = ry
+        out["replicas"] = reps
+        if len(all_d) > 1:
+            out["ensemble"] = ensemble(all_d, all_y)
         if keep:
             os.makedirs(keep, exist_ok=True)
             shutil.copy(spath, os.path.join(keep, "specimen.npz"))
@@ -752,6 +854,14 @@ def run_compare(n=1000, strain=0.4, inertial=4e-4, seed=1, log_every=500, thread
     finally:
         if work is None:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def replica_logs(res):
+    """{"dem": [rows of each replica], "yade": [...]} of a result with replicas, else None."""
+    n = len(res.get("replicas", []))
+    if n < 2:
+        return None
+    return {c: [res["logs"][c]] + [res["logs"][f"{c}_r{k}"] for k in range(1, n)] for c in ("dem", "yade")}
 
 
 def compact_log(rows, every):
@@ -774,7 +884,8 @@ def main(argv=None):
     ap.add_argument("--log-every", type=int, default=500)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--perturb", type=float, default=1e-9,
-                    help="also run dem with positions moved by this fraction of d (0: skip)")
+                    help="replicas move every position by this fraction of d (0: no replicas)")
+    ap.add_argument("--replicas", type=int, default=3, help="runs per code (replica 0: the specimen as written)")
     ap.add_argument("--pipeline", choices=("auto", "triaxial", "plain"), default="auto",
                     help="dem side through dem.triaxial (auto: when it exists) or the plain engine API")
     ap.add_argument("--specimen", help="use this specimen .npz instead of building one")
@@ -788,16 +899,16 @@ def main(argv=None):
         with open(a.render) as fh:
             res = json.load(fh)
         plot(res["logs"]["dem"], res["logs"]["yade"], a.out + ".png", f"{res['specimen']['n']} spheres, dem vs YADE",
-             res["logs"].get("dem_perturbed"))
+             res["logs"].get("dem_perturbed"), replica_logs(res))
         atomic_write_text(a.out + ".md", markdown(res))
         print(markdown(res))
         return 0
     n, strain = (200, 0.02) if a.quick else (a.n, a.strain)
     res = run_compare(n=n, strain=strain, inertial=a.inertial, seed=a.seed, log_every=a.log_every,
                       threads=a.threads, work=a.work, specimen=a.specimen, perturb=a.perturb,
-                      pipeline=a.pipeline)
+                      replicas=a.replicas, pipeline=a.pipeline)
     plot(res["logs"]["dem"], res["logs"]["yade"], a.out + ".png", f"{res['specimen']['n']} spheres, dem vs YADE",
-         res["logs"].get("dem_perturbed"))
+         res["logs"].get("dem_perturbed"), replica_logs(res))
     res["logs"] = {k: compact_log(v, a.log_every) for k, v in res["logs"].items()}
     res["logs_note"] = (f"rows thinned to every {a.log_every} steps (and every row to eps_z = 0.002), 7 significant "
                         f"digits; the comparison above used every row")
