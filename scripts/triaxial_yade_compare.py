@@ -704,6 +704,12 @@ def markdown(res):
                                                  r["comparison"]["yade"]["eps_v_end"]),
                                 "%.1f" % r["dem_seconds"], "%.1f" % r["yade_seconds"]]
                                for i, r in enumerate(res["replicas"])]))
+        md_ = float(np.median([r["dem_seconds"] for r in res["replicas"]]))
+        my_ = float(np.median([r["yade_seconds"] for r in res["replicas"]]))
+        steps = res["timing"]["dem"]["shear"]["steps"]
+        lines.append(f"Shear wall time, median over the replicas (logging included, one thread each, the codes run "
+                     f"one after the other): dem {md_:.1f} s ({sp['n'] * steps / md_:.3g} particle-steps/s), YADE "
+                     f"{my_:.1f} s ({sp['n'] * steps / my_:.3g} particle-steps/s): YADE / dem = {my_ / md_:.2f}.\n")
         lines.append("**Replica 0 alone** (the specimen as written):\n")
     rows = [["peak q/p", fmt(a["peak_qp"]), fmt(b["peak_qp"]), "%+.2f%%" % (100 * d["peak_qp"]), "5%",
              "yes" if ok["peak_qp"] else "no"],
@@ -864,14 +870,19 @@ def replica_logs(res):
     return {c: [res["logs"][c]] + [res["logs"][f"{c}_r{k}"] for k in range(1, n)] for c in ("dem", "yade")}
 
 
+JSON_LOG_EVERY = 2000
+JSON_COLUMNS = ("stage", "step", "eps_z", "eps_v", "p", "q", "coordination", "mean_normal_force", "void_ratio",
+                "sxx", "syy", "szz")
+
+
 def compact_log(rows, every):
     """The rows at multiples of ``every`` steps (every row to eps_z = 0.002 and each stage's last), the columns
-    of :data:`COLUMNS` rounded to 7 significant digits (for the JSON)."""
+    :data:`JSON_COLUMNS` rounded to 7 significant digits (for the JSON)."""
     out = []
     for k, r in enumerate(rows):
         last = k == len(rows) - 1 or rows[k + 1]["stage"] != r["stage"]
         if int(r["step"]) % every == 0 or r["eps_z"] <= 0.002 or last or k == 0:
-            out.append({c: (r[c] if c == "stage" else float("%.7g" % r[c])) for c in COLUMNS if c in r})
+            out.append({c: (r[c] if c == "stage" else float("%.7g" % r[c])) for c in JSON_COLUMNS if c in r})
     return out
 
 
@@ -909,9 +920,9 @@ def main(argv=None):
                       replicas=a.replicas, pipeline=a.pipeline)
     plot(res["logs"]["dem"], res["logs"]["yade"], a.out + ".png", f"{res['specimen']['n']} spheres, dem vs YADE",
          res["logs"].get("dem_perturbed"), replica_logs(res))
-    res["logs"] = {k: compact_log(v, a.log_every) for k, v in res["logs"].items()}
-    res["logs_note"] = (f"rows thinned to every {a.log_every} steps (and every row to eps_z = 0.002), 7 significant "
-                        f"digits; the comparison above used every row")
+    res["logs"] = {k: compact_log(v, JSON_LOG_EVERY) for k, v in res["logs"].items()}
+    res["logs_note"] = (f"rows thinned to every {JSON_LOG_EVERY} steps (and every row to eps_z = 0.002), 7 "
+                        f"significant digits, columns {list(JSON_COLUMNS)}; the comparison used every row")
     write_json(a.out + ".json", res)
     atomic_write_text(a.out + ".md", markdown(res))
     print(markdown(res))
