@@ -20,14 +20,15 @@ from the start of shear). Compared: peak q/p, q/p at the end (critical state: th
 strain range), eps_v at the end and the largest eps_v difference over the strain range, against the issue's
 targets (q/p within 5%, eps_v within 10% of the final value); the first-loading stiffness (slope of q against
 eps_z to 0.1% strain, logged every ``log_every / 20`` steps there); wall time of each code (one thread each, the
-same machine, run one after the other). A third run, ``dem`` on the specimen with every position moved by a random
-1e-9 d, measures how far two runs of one code drift apart after the peak (the test is chaotic there): the
-dem-YADE difference is read against that spread.
+same machine, run one after the other). Replicas (``--replicas``, default 3): the specimen and copies of it with
+every position moved by a random 1e-9 d, each run in both codes. After the peak the test is chaotic (two runs of
+one code 1e-9 d apart drift as far apart as the two codes), so the codes are compared on the replica means, with
+standard errors.
 
 When ``dem.triaxial`` (``save_specimen`` / ``load_specimen``) is available, the specimen goes through it;
 otherwise a plain engine-API version of the same file format is used (:func:`save_specimen_plain`).
 
-    python scripts/triaxial_yade_compare.py [--n 1000] [--strain 0.4] [--inertial 4e-4] [--quick]
+    python scripts/triaxial_yade_compare.py [--n 1000] [--strain 0.4] [--inertial 4e-4] [--replicas 3] [--quick]
         [--out benchmarks/triaxial_yade]
 
 Writes ``benchmarks/triaxial_yade.json``, ``.md`` and ``.png`` (q/p and eps_v against eps_z for both codes).
@@ -670,11 +671,12 @@ def markdown(res):
     if ens:
         nrep = ens["n_replicas"]
         lines.append(f"**Replica means** ({nrep} replicas per code: the specimen and {nrep - 1} "
-                     f"cop{'y' if nrep == 2 else 'ies'} of it with every grain moved by a random {res['replicas'][1]['displacement_over_d']:g} d, the same files in "
-                     f"both codes; mean +- standard error, spread = SD / mean over the replicas of one code). After "
-                     f"the peak the test is chaotic (stick-slip events and strain localisation in a small "
-                     f"specimen): runs of one code on specimens 1e-9 d apart differ as much as the two codes do, "
-                     f"so the codes are compared on the replica means.\n")
+                     f"cop{'y' if nrep == 2 else 'ies'} of it with every grain moved by a random "
+                     f"{res['replicas'][1]['displacement_over_d']:g} d, the same files in both codes; mean +- "
+                     f"standard error, spread = SD / mean over the replicas of one code). After the peak the "
+                     f"test is chaotic (stick-slip events and strain localisation in a small specimen): runs "
+                     f"of one code on specimens 1e-9 d apart differ as much as the two codes do, so the codes "
+                     f"are compared on the replica means.\n")
         names = {"peak_qp": "peak q/p", "end_qp": "q/p at the end (critical state, mean over the last 25% of "
                  "strain)", "eps_v_end": "eps_v at the end", "stiffness_q": "first-loading stiffness dq/deps_z "
                  "to 0.1% (MPa)", "coordination_end": "coordination at the end",
