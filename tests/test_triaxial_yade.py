@@ -116,3 +116,43 @@ def test_yade_script_runs_holds_stress_and_matches_dem(specimen, dem_run, ours, 
     assert math.isfinite(cmp_["dem"]["stiffness_q"]) and cmp_["dem"]["stiffness_q"] > 0
     assert abs(cmp_["relative_difference"]["stiffness_q"]) < 0.05
     assert abs(cmp_["relative_difference"]["peak_qp"]) < 0.05
+
+
+def _synthetic_log(scale=1.0, ev_scale=1.0, n=801):
+    """Shear rows with q/p = scale * tanh(eps / 0.01) * (1 - eps) and eps_v = -ev_scale * eps^2, p = 1e5."""
+    eps = np.linspace(0.0, 0.4, n)
+    p = np.full(n, 1e5)
+    qp = scale * np.tanh(eps / 0.01) * (1.0 - eps)
+    rows = [{"stage": "hold", "step": 0, "eps_z": 0.0, "eps_v": 0.0, "p": 1e5, "q": 0.0, "coordination": 5.0,
+             "mean_normal_force": 0.05}]
+    for k, e in enumerate(eps):
+        rows.append({"stage": "shear", "step": k, "eps_z": e, "eps_v": -ev_scale * e * e, "p": p[k],
+                     "q": qp[k] * p[k], "coordination": 4.0, "mean_normal_force": 0.08})
+    return rows, eps, qp
+
+
+def test_compare_and_ensemble_on_synthetic_logs():
+    a, eps, qp = _synthetic_log()
+    b, _, _ = _synthetic_log(scale=1.02, ev_scale=1.05)
+    s = tyc.summary(a)
+    assert s["peak_qp"] == pytest.approx(qp.max()) and s["eps_z_at_peak"] == pytest.approx(eps[np.argmax(qp)])
+    assert s["end_qp"] == pytest.approx(np.mean(qp[eps >= (1 - 0.25) * eps.max()]))
+    assert s["eps_v_end"] == pytest.approx(-0.16)
+    # slope of q against eps_z to 0.1% strain: least squares of the logged points
+    sel = eps <= 1e-3 + 1e-12
+    assert np.count_nonzero(sel) == 3
+    assert s["stiffness_q"] == pytest.approx(np.polyfit(eps[sel], qp[sel] * 1e5, 1)[0])
+    assert math.isnan(tyc.summary(_synthetic_log(n=401)[0])["stiffness_q"])   # fewer than 3 points
+    c = tyc.compare(a, b)
+    assert c["relative_difference"]["peak_qp"] == pytest.approx(1 / 1.02 - 1)
+    assert c["relative_difference"]["end_qp"] == pytest.approx(1 / 1.02 - 1)
+    assert c["relative_difference"]["eps_v_end"] == pytest.approx((-0.16 + 0.168) / 0.168)
+    assert c["relative_difference"]["eps_v_curve_max"] == pytest.approx(0.008 / 0.168, rel=1e-6)
+    assert c["within_target"] == {"peak_qp": True, "end_qp": True, "eps_v": True}
+    assert tyc.compare(a, _synthetic_log(scale=1.1)[0])["within_target"]["peak_qp"] is False
+    e = tyc.ensemble([a, b], [b, b])
+    q = e["quantities"]["peak_qp"]
+    assert q["dem_mean"] == pytest.approx(0.5 * (qp.max() + 1.02 * qp.max()))
+    assert q["yade_sd"] == pytest.approx(0.0, abs=1e-12) and q["dem_sd"] == pytest.approx(0.02 * qp.max() / 2 ** 0.5)
+    assert q["relative_difference"] == pytest.approx((1.01 - 1.02) / 1.02)
+    assert e["n_replicas"] == 2 and e["within_target"]["end_qp"]
