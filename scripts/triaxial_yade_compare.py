@@ -664,8 +664,8 @@ def markdown(res):
              f"number {sp['inertial_target']:.1e}) to eps_z = {res['max_strain']:g} with the lateral walls "
              f"servoed (the same servo law, gain {res['gain']:.3g} m/(s Pa), vmax {res['vmax']:.3g} m/s, every "
              f"{res['servo_every']} step(s), in both codes); largest inertial number in shear "
-             f"{max(inum.values()):.1e}. Boundary-stress p and q. One thread each, one run "
-             f"each on a shared 2-core machine.", ""]
+             f"{max(inum.values()):.1e}. Boundary-stress p and q. One thread each, each run once "
+             f"on a shared 2-core machine.", ""]
     fmt = lambda v: "%.4g" % v  # noqa: E731
     ens = res.get("ensemble")
     if ens:
