@@ -61,9 +61,26 @@ def run_one(shape, args):
                          boundary=args.boundary, seed=args.seed, threads=args.threads, log_every=args.log_every,
                          checkpoint_every=args.checkpoint_every)
     out = os.path.join(args.work, f"{shape}_{args.boundary}_n{args.n}_dt{args.dt}_rate{args.strain_rate:g}")
+    old = {}
+    if os.path.exists(os.path.join(out, "summary.json")):
+        with open(os.path.join(out, "summary.json"), encoding="utf-8") as fh:
+            old = json.load(fh)
     t0 = time.time()
     summary = run_triaxial(library(shape, args.n, args.seed), out, cfg, progress=_progress(shape, args))
     summary.pop("simulation", None)
+    # a resumed or finished run reports the step-loop timing of this call only: keep the stages timed before
+    timing = dict(old.get("timing", {}))
+    for stage, tm in old.get("timing_this_call", {}).items():
+        timing.setdefault(stage, tm)
+    for stage, tm in summary.get("timing_this_call", {}).items():
+        if stage in timing and tm["steps"] < timing[stage]["steps"]:
+            continue        # (a partial stage of this call: the full one was timed before)
+        timing[stage] = tm
+    summary["timing"] = timing
+    from morpho.atomic import atomic_open
+
+    with atomic_open(os.path.join(out, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=1, default=float)
     summary["wall_s_this_call"] = time.time() - t0
     summary["folder"] = os.path.relpath(out, REPO)
     return summary
@@ -175,7 +192,7 @@ def markdown(meta, results):
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s, r in results.items():
         c = r.get("stages", {}).get("consolidation", {})
-        tim = r.get("timing_this_call", {}).get("shear", {})
+        tim = r.get("timing", {}).get("shear", {})
         pss = tim.get("particle_steps_per_s")
         lines.append(f"| {LABELS[s]} | {r.get('dt', float('nan')):.3g} | {c.get('void_ratio', float('nan')):.3f} | {c.get('coordination', float('nan')):.2f} "
                      f"| {r.get('peak_q_over_p', float('nan')):.3f} ({r.get('peak_eps_z', float('nan')):.3f}) "
