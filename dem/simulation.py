@@ -237,14 +237,13 @@ class Simulation:
             raise ValueError(f"damping must lie in [0, 1), got {damping!r}")
         if skin is not None and (not math.isfinite(float(skin)) or float(skin) <= 0):
             raise ValueError(f"skin must be > 0, got {skin!r}")
-        if int(threads) < 1:
-            raise ValueError("threads must be >= 1")
         self.dt = float(dt)
         self.gravity = _vec(gravity, "gravity")
         self.contact_model = contact_model
         self.damping = damping
         self.skin = None if skin is None else float(skin)
-        self.threads = int(threads)
+        self._engine = None
+        self.threads = threads
         if accuracy not in ACCURACY_PRESETS:
             raise ValueError(f"accuracy must be one of {sorted(ACCURACY_PRESETS)}, got {accuracy!r}")
         if tolerances is not None and not isinstance(tolerances, dict):
@@ -774,6 +773,22 @@ class Simulation:
         return np.array([f[a:b].sum(axis=0) for a, b in self._mesh_ranges]).reshape(-1, 3)
 
     # ------------------------------------------------------------------------------------------ engine
+    @property
+    def threads(self):
+        """int: threads of the parallel stages; may be changed at any time (the results do not depend on it, bit
+        for bit)."""
+        return self._threads
+
+    @threads.setter
+    def threads(self, value):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise TypeError(f"threads must be an integer, got {value!r}")
+        if int(value) < 1:
+            raise ValueError("threads must be >= 1")
+        self._threads = int(value)
+        if getattr(self, "_engine", None) is not None:
+            self._engine.set_threads(self._threads)
+
     @property
     def reuse(self):
         """True, False or a sorted tuple of ``"certificates"``, ``"gaps"``, ``"searches"``: the proofs reused across

@@ -83,3 +83,19 @@ def test_restore_after_radius_growth_keeps_the_running_skin():
     ca, cb = a.contacts(), b.contacts()
     for k in ca:
         np.testing.assert_array_equal(ca[k], cb[k], err_msg=k)
+
+
+def test_threads_can_change_on_a_running_simulation():
+    """sim.threads = k takes effect at once (no rebuild; the same bits for any thread count)."""
+    a, b = _scene(), _scene()
+    a.run(400)
+    b.run(400)
+    b.threads = 2
+    assert b._engine is not None and b.threads == 2
+    a.run(300)
+    b.run(300)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    with pytest.raises(ValueError, match="threads"):
+        b.threads = 0
+    with pytest.raises(TypeError, match="threads"):
+        b.threads = 1.5
