@@ -84,6 +84,16 @@ def _toml_load(path):
         return tomllib.load(fh)
 
 
+def _read_scene(path):
+    """The parsed TOML of the scene file ``path`` (FileNotFoundError / ValueError naming it)."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"scene file not found: {path}")
+    try:
+        return _toml_load(path)
+    except Exception as exc:  # tomllib.TOMLDecodeError
+        raise ValueError(f"{path}: invalid TOML: {exc}") from None
+
+
 def _check_keys(table, allowed, where):
     extra = set(table) - set(allowed)
     if extra:
@@ -94,12 +104,7 @@ def load_scene(path, allow_unstable_dt=None):
     """Parse a scene file; returns ``(simulation, run_options)`` where run_options holds steps and output.
     ``allow_unstable_dt`` (bool) overrides the scene's ``[simulation] allow_unstable_dt``."""
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"scene file not found: {path}")
-    try:
-        cfg = _toml_load(path)
-    except Exception as exc:  # tomllib.TOMLDecodeError
-        raise ValueError(f"{path}: invalid TOML: {exc}") from None
+    cfg = _read_scene(path)
     if allow_unstable_dt is not None and isinstance(cfg.get("simulation"), dict) and allow_unstable_dt:
         cfg["simulation"]["allow_unstable_dt"] = True
     return build_scene(cfg, base=os.path.dirname(os.path.abspath(path)))
@@ -110,12 +115,7 @@ def load_triaxial_scene(path):
     output folder resolved against the scene's folder and a :class:`dem.triaxial.TriaxialConfig`; ``None`` when
     the scene has no ``[triaxial]`` table."""
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"scene file not found: {path}")
-    try:
-        cfg = _toml_load(path)
-    except Exception as exc:  # tomllib.TOMLDecodeError
-        raise ValueError(f"{path}: invalid TOML: {exc}") from None
+    cfg = _read_scene(path)
     if "triaxial" not in cfg:
         return None
     return triaxial_from_dict(cfg, base=os.path.dirname(os.path.abspath(path)))
