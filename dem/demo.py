@@ -14,11 +14,10 @@ import time
 
 import numpy as np
 
-from morpho.atomic import atomic_path
 
 from .materials import Material
 from .simulation import Simulation
-from .writers import EnergyWriter, VTPWriter, _atomic_write, grain_meshes, plot_energies
+from .writers import EnergyWriter, VTPWriter, _atomic_write, grain_meshes, plot_energies, save_png
 
 logger = logging.getLogger(__name__)
 
@@ -113,11 +112,7 @@ def render_snapshot(sim, path, lo, hi, title="", resolution=4, elev=12, azim=-60
     ax.set_axis_off()
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=110, format="png")
-    finally:
-        plt.close(fig)
+    save_png(fig, path)
 
 
 def _grid_positions(n, nx, ny, spacing, lo, rng, jitter=0.05):

@@ -68,10 +68,11 @@ import shutil
 
 import numpy as np
 
-from morpho.atomic import atomic_open, atomic_path
+from morpho.atomic import atomic_open
 
 from .materials import Material
 from .simulation import Simulation
+from .writers import save_png
 
 logger = logging.getLogger(__name__)
 
@@ -1002,11 +1003,7 @@ def plot_triaxial(log, path_stress, path_fabric, title=""):
         axes[-1].set_xlabel("eps_z = ln(H0/H)")
         axes[0].set_title(title, fontsize=9)
         fig.tight_layout()
-        try:
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, dpi=110, format="png")
-        finally:
-            plt.close(fig)
+        save_png(fig, path)
 
 
 def run_triaxial(library, out_dir, config, progress=None, force=False):

@@ -211,9 +211,16 @@ def plot_energies(e, path, title="Energies", x="step"):
     ax.legend()
     ax.set_title("balance")
     fig.tight_layout()
+    save_png(fig, path, dpi=120)
+
+
+def save_png(fig, path, dpi=110):
+    """Write the matplotlib figure ``fig`` to ``path`` as PNG, atomically, and close it (also on failure)."""
+    import matplotlib.pyplot as plt
+
     try:
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=120, format="png")
+            fig.savefig(tmp, dpi=dpi, format="png")
     finally:
         plt.close(fig)
 
