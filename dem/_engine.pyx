@@ -253,6 +253,44 @@ cdef inline void _contact_block(Sys* s, int b) noexcept nogil:
         _count_slot(s, k, cnt)
 
 
+cdef void _partition_blocks(Sys* s, int nb) noexcept nogil:
+    """Split the nb blocks into s.nthreads contiguous ranges of about equal cost (``s.bpart``).
+
+    Contiguous ranges keep each thread on the grains it owns in the particle loops (the list is sorted by the first
+    grain, and those loops split the grains statically), so the bodies a thread reads were last written by its own
+    core; the dynamic schedule this replaces sent every other block to the other core (1.4x on 2 threads against
+    1.7x for the 5000-PSE packing). The cost of a block is its wall time at the last step (the list changes slowly
+    between rebuilds); without times for this list length the split is by slot count. The partition only decides
+    which thread evaluates a slot: every slot's result and every sum are independent of it."""
+    cdef int t, b, nt = s.nthreads
+    cdef double tot = 0.0, acc = 0.0, goal
+    s.bpart[0] = 0
+    s.bpart[nt] = nb
+    if s.bnb != nb:
+        for t in range(1, nt):
+            s.bpart[t] = (nb * t) // nt
+        return
+    for b in range(nb):
+        tot += s.btime[b]
+    b = 0
+    for t in range(1, nt):
+        goal = tot * t / nt
+        while b < nb and acc + 0.5 * s.btime[b] < goal:
+            acc += s.btime[b]
+            b += 1
+        s.bpart[t] = b
+
+
+cdef void _contact_range(Sys* s, int t) noexcept nogil:
+    """Evaluate thread t's blocks (``s.bpart``), timing each for the next partition."""
+    cdef int b
+    cdef double t0
+    for b in range(s.bpart[t], s.bpart[t + 1]):
+        t0 = _now()
+        _contact_block(s, b)
+        s.btime[b] = _now() - t0
+
+
 cdef inline void _add_counts(Sys* s, const long* cnt) noexcept nogil:
     cdef int t
     for t in range(2 * NSTAGE):
@@ -273,7 +311,7 @@ cdef int compute_forces(Sys* s) noexcept nogil:
     parallel (integer counters summed per block), the ordered serial parts reduced to what needs the list order
     (facet duplicates, the dissipation sum, the wall slots), then every particle's sum in parallel over a
     list-ordered index. Both give the same bits."""
-    cdef int i, k, a, b, nb
+    cdef int i, k, a, b, nb, t
     cdef double t0, t1, diss = 0.0
     cdef long cnt[NCOUNT]
     cdef double ld[6]
@@ -347,9 +385,20 @@ cdef int compute_forces(Sys* s) noexcept nogil:
             if tmp == NULL:
                 return -1
             s.bcnt = <long*> tmp
+            tmp = realloc(s.btime, (nb + 1) * sizeof(double))
+            if tmp == NULL:
+                return -1
+            s.btime = <double*> tmp
             s.bcap = nb
-        for b in prange(nb, nogil=True, num_threads=s.nthreads, schedule="dynamic", chunksize=1):
-            _contact_block(s, b)
+            s.bnb = 0
+        if s.bpart == NULL:
+            s.bpart = <int*> malloc((s.nthreads + 1) * sizeof(int))
+            if s.bpart == NULL:
+                return -1
+        _partition_blocks(s, nb)
+        for t in prange(s.nthreads, nogil=True, num_threads=s.nthreads, schedule="static", chunksize=1):
+            _contact_range(s, t)
+        s.bnb = nb
         for b in range(nb):
             _add_counts(s, &s.bcnt[NCOUNT * b])
         # facet slots (the list ends with them): duplicates in list order, before the sums read the flags
@@ -678,6 +727,8 @@ cdef class Engine:
         free(self.s.sc_off)
         free(self.s.sc_idx)
         free(self.s.bcnt)
+        free(self.s.btime)
+        free(self.s.bpart)
         free(self.s.cell.boff)
         contacts_free(&self.s.c)
 
@@ -757,6 +808,8 @@ cdef class Engine:
 
     def set_threads(self, int n):
         self.s.nthreads = max(1, n)
+        free(self.s.bpart)          # sized by the thread count: allocated again at the next parallel step
+        self.s.bpart = NULL
 
     def invalidate_forces(self):
         self.s.forces_valid = 0
