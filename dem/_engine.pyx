@@ -245,6 +245,18 @@ cdef inline void _contact_block(Sys* s, int b) noexcept nogil:
     if k1 > s.c.n:
         k1 = s.c.n
     memset(cnt, 0, NCOUNT * sizeof(long))
+    if s.allsph and not s.cell.periodic:
+        # only spheres: the pair slots (all before c_wall0) take the sphere path without the kind dispatch
+        k = b * CBLOCK
+        while k < k1 and k < s.c_wall0:
+            sphere_pair_one(s, k, s.c.ci[k], s.c.cj[k], NULL, <PBC_PLAIN> 0)
+            cnt[s.c.stg[k]] += 1
+            k += 1
+        while k < k1:
+            contact_one(s, k, NULL, <PBC_PLAIN> 0)
+            _count_slot(s, k, cnt)
+            k += 1
+        return
     for k in range(b * CBLOCK, k1):
         if s.cell.periodic:
             contact_one_periodic(s, k)
@@ -341,6 +353,11 @@ cdef int compute_forces(Sys* s) noexcept nogil:
             for k in range(s.c_wall0):
                 contact_one_periodic(s, k)     # dem/_cell.pxi: the pair path with the periodic image
                 _count_slot(s, k, cnt)
+        elif s.allsph:
+            # only spheres: no kind dispatch, and a sphere pair's only count is its stage (_count_slot)
+            for k in range(s.c_wall0):
+                sphere_pair_one(s, k, s.c.ci[k], s.c.cj[k], NULL, <PBC_PLAIN> 0)
+                cnt[s.c.stg[k]] += 1
         else:
             for k in range(s.c_wall0):
                 contact_slot(s, k)
@@ -712,10 +729,13 @@ cdef class Engine:
         qid[3] = 0.0
         if s.p.bod == NULL:
             raise MemoryError("cannot allocate the particle bodies")
+        s.allsph = 1
         for i in range(n):
             # every body is prepared once here (shape constants); update_geometry only poses it. Spheres keep the
             # identity frame (update_geometry only moves them)
             init_body(&s.p.bod[i], &s.p.shape[8 * i], &s.p.x[3 * i], qid)
+            if not s.p.sph[i]:
+                s.allsph = 0
             if s.p.sph[i]:
                 for a in range(9):
                     s.p.rot[9 * i + a] = 1.0 if a % 4 == 0 else 0.0

@@ -51,24 +51,30 @@ cdef void rot_drift(double* q, const double* Lw, const double* I, double dt) noe
     q[3] /= nrm
 
 
-cdef void sphere_drift(double* q, const double* Lw, double I, double dt) noexcept nogil:
+cdef inline void sphere_drift(double* q, const double* Lw, double I, double dt) noexcept nogil:
     """Free rotation of an isotropic body (sphere) over dt: the exact rotation about the fixed world angular
     momentum by |L| dt / I (one sincos instead of the five of the principal-axis splitting, which is exact only to
-    O(dt^3) for an isotropic body), applied on the left (world frame), then renormalised."""
+    O(dt^3) for an isotropic body), applied on the left (world frame).
+
+    The orientation of a sphere enters no force, so this is kept to its cheapest exact form: one division, no
+    square root while the half angle is below 0.05 (the series are in th^2 = |L|^2 (dt / 2I)^2), and the
+    quaternion is renormalised only when its squared norm has drifted from 1 by more than 1e-13 (a unit rotation
+    changes it by a few ulp per step), which keeps |q| = 1 to 5e-14 without a square root and four divisions
+    every step."""
     cdef double l2 = Lw[0] * Lw[0] + Lw[1] * Lw[1] + Lw[2] * Lw[2]
-    cdef double ln, th, c, sn, w0, x0, y0, z0, ax, ay, az, nrm
+    cdef double hw, t2, ln, th, c, sn, w0, x0, y0, z0, ax, ay, az, n2, nrm
     if l2 == 0.0:
         return
-    ln = sqrt(l2)
-    th = 0.5 * ln * dt / I
-    if th < 0.05:
+    hw = 0.5 * dt / I
+    t2 = l2 * hw * hw
+    if t2 < 0.0025:
         # cos and sin(th)/th by their Taylor series: the first omitted terms (th^10/10!, th^10/11!) are below
         # 3e-20 at th = 0.05, far under an ulp of the unit terms; a grain spins this slowly in all practical steps
-        l2 = th * th
-        c = 1.0 - l2 * (0.5 - l2 * (1.0 / 24.0 - l2 * (1.0 / 720.0 - l2 * (1.0 / 40320.0))))
-        sn = (1.0 - l2 * (1.0 / 6.0 - l2 * (1.0 / 120.0 - l2 * (1.0 / 5040.0 - l2 * (1.0 / 362880.0))))) * (
-            0.5 * dt / I)
+        c = 1.0 - t2 * (0.5 - t2 * (1.0 / 24.0 - t2 * (1.0 / 720.0 - t2 * (1.0 / 40320.0))))
+        sn = (1.0 - t2 * (1.0 / 6.0 - t2 * (1.0 / 120.0 - t2 * (1.0 / 5040.0 - t2 * (1.0 / 362880.0))))) * hw
     else:
+        ln = sqrt(l2)
+        th = ln * hw
         c = cos(th)
         sn = sin(th) / ln
     ax = sn * Lw[0]
@@ -82,11 +88,13 @@ cdef void sphere_drift(double* q, const double* Lw, double I, double dt) noexcep
     q[1] = c * x0 + ax * w0 + ay * z0 - az * y0
     q[2] = c * y0 - ax * z0 + ay * w0 + az * x0
     q[3] = c * z0 + ax * y0 - ay * x0 + az * w0
-    nrm = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    q[0] /= nrm
-    q[1] /= nrm
-    q[2] /= nrm
-    q[3] /= nrm
+    n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+    if fabs(n2 - 1.0) > 1e-13:
+        nrm = sqrt(n2)
+        q[0] /= nrm
+        q[1] /= nrm
+        q[2] /= nrm
+        q[3] /= nrm
 
 
 cdef inline void _omega(const double* q, const double* Lw, const double* I, double* w) noexcept nogil:

@@ -150,6 +150,7 @@ cdef struct Sys:
     int fuse            # 1 in the one-thread pass over the pair slots: record_contact adds each pair straight to its two
                         # particles (and its dissipation to fdiss) instead of storing the scratch torques for a second pass
     double fdiss
+    int allsph          # 1 when every particle is a sphere: the pair slots skip the kind dispatch
     double* ldis        # 6 per particle: local damping dissipation of the last evaluation (ordered sum)
     ContactTol tol
     int prefilter

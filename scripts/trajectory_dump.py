@@ -8,7 +8,9 @@ Record on each build (the tree under test first on PYTHONPATH, this folder after
     python scripts/trajectory_dump.py old.json new.json
 
 The digest covers positions, velocities, angular momenta, quaternions, forces, torques, time, dissipated energy and
-wall work; the record is test id -> list of digests, one per run call.
+wall work; the record is test id -> list of digests, one per run call. With ``DEM_TRAJ_SKIP_SPHERE_Q=1`` the
+quaternions of spheres are left out (a sphere's orientation enters no force: this compares the physics of two builds
+that integrate it differently).
 """
 import hashlib
 import json
@@ -26,8 +28,12 @@ def _digest(sim):
     if eng is None:
         return None
     h = hashlib.sha256()
+    skip_q = os.environ.get("DEM_TRAJ_SKIP_SPHERE_Q") == "1"
     for k in ("x", "v", "L", "q", "F", "T"):
-        h.update(np.ascontiguousarray(eng.arrays[k]).tobytes())
+        a = eng.arrays[k]
+        if k == "q" and skip_q:
+            a = a[np.asarray(eng.arrays["sph"]) == 0]
+        h.update(np.ascontiguousarray(a).tobytes())
     sc = eng.scalars()
     h.update(np.array([sc["time"], sc["dissipated"], sc["wall_work"]]).tobytes())
     return h.hexdigest()[:16]

@@ -33,6 +33,26 @@ def test_sphere_drift_matches_reference(rng, half_angle):
                                    sphere_drift_reference(q, L, inertia, dt), rtol=0, atol=2e-16 * 8)
 
 
+def test_sphere_drift_keeps_unit_norm_over_many_steps(rng):
+    # renormalised only when |q|^2 drifts by more than 1e-13: the norm stays within 5e-14 of 1 over 1e5 steps,
+    # and the orientation follows the exact rotation by the accumulated angle
+    q = random_quaternions(1, seed=3)[0]
+    L = rng.normal(size=3)
+    dt = 1e-3
+    q0 = q.copy()
+    for _ in range(100000):
+        q = _engine._sphere_drift(q, L, 1.0, dt)
+        assert abs(np.dot(q, q) - 1.0) <= 1.0000001e-13
+    expect = sphere_drift_reference(q0, L, 1.0, 1e5 * dt)
+    assert min(np.abs(q - expect).max(), np.abs(q + expect).max()) < 1e-9
+
+
+def test_sphere_drift_renormalises_a_drifted_quaternion():
+    q = random_quaternions(1, seed=4)[0] * (1.0 + 1e-9)
+    out = _engine._sphere_drift(q, np.array([0.0, 0.0, 1e-6]), 1.0, 1e-3)
+    assert abs(np.dot(out, out) - 1.0) < 1e-15
+
+
 def test_sphere_drift_zero_momentum_keeps_orientation():
     q = random_quaternions(1, seed=5)[0]
     np.testing.assert_array_equal(_engine._sphere_drift(q, np.zeros(3), 1.0, 1e-3), q)
