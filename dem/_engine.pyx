@@ -27,7 +27,13 @@ by ``scripts/gen_engine.py``) and the pair parameters. A step is Fig. 22 of the 
   by the symmetric splitting of the free-rigid-body Hamiltonian into exact rotations about the principal axes
   (Dullweber, Leimkuhler & McLachlan 1997); YADE-style local non-viscous damping.
 """
-from cython.parallel cimport prange
+from cython.parallel cimport prange, parallel, threadid
+
+cdef extern from *:
+    """
+    static inline int dem_claim(int* p) { return __atomic_fetch_add(p, 1, __ATOMIC_RELAXED); }
+    """
+    int dem_claim(int* p) noexcept nogil
 from libc.math cimport sqrt, fabs, cos, sin, floor, log, INFINITY
 from libc.stdlib cimport malloc, realloc, free
 from libc.string cimport memcpy, memset
@@ -293,14 +299,22 @@ cdef void _partition_blocks(Sys* s, int nb) noexcept nogil:
         s.bpart[t] = b
 
 
-cdef void _contact_range(Sys* s, int t) noexcept nogil:
-    """Evaluate thread t's blocks (``s.bpart``), timing each for the next partition."""
-    cdef int b
+cdef void _contact_worker(Sys* s, int t) noexcept nogil:
+    """Thread t's share of the parallel contact loop: the blocks of its own range first (``s.bpart``), claimed one
+    at a time from the range's front counter, then whatever is left of the other ranges, claimed the same way (a
+    thread the machine slows down does not hold up the step: the other takes over the rest of its range). Every
+    block is evaluated exactly once and timed for the next partition."""
+    cdef int r, u, b
     cdef double t0
-    for b in range(s.bpart[t], s.bpart[t + 1]):
-        t0 = _now()
-        _contact_block(s, b)
-        s.btime[b] = _now() - t0
+    for r in range(s.nthreads):
+        u = (t + r) % s.nthreads
+        while True:
+            b = dem_claim(&s.bfront[u])
+            if b >= s.bpart[u + 1]:
+                break
+            t0 = _now()
+            _contact_block(s, b)
+            s.btime[b] = _now() - t0
 
 
 cdef inline void _add_counts(Sys* s, const long* cnt) noexcept nogil:
@@ -409,12 +423,15 @@ cdef int compute_forces(Sys* s) noexcept nogil:
             s.bcap = nb
             s.bnb = 0
         if s.bpart == NULL:
-            s.bpart = <int*> malloc((s.nthreads + 1) * sizeof(int))
+            s.bpart = <int*> malloc((2 * s.nthreads + 1) * sizeof(int))
             if s.bpart == NULL:
                 return -1
+            s.bfront = s.bpart + s.nthreads + 1
         _partition_blocks(s, nb)
-        for t in prange(s.nthreads, nogil=True, num_threads=s.nthreads, schedule="static", chunksize=1):
-            _contact_range(s, t)
+        for t in range(s.nthreads):
+            s.bfront[t] = s.bpart[t]
+        with parallel(num_threads=s.nthreads):
+            _contact_worker(s, threadid())
         s.bnb = nb
         for b in range(nb):
             _add_counts(s, &s.bcnt[NCOUNT * b])
@@ -830,6 +847,7 @@ cdef class Engine:
         self.s.nthreads = max(1, n)
         free(self.s.bpart)          # sized by the thread count: allocated again at the next parallel step
         self.s.bpart = NULL
+        self.s.bfront = NULL
 
     def invalidate_forces(self):
         self.s.forces_valid = 0

@@ -146,7 +146,8 @@ cdef struct Sys:
     int bcap            # blocks allocated
     double* btime       # wall time of each block at its last evaluation (the cost model of the partition)
     int bnb             # number of blocks the times in btime belong to (0: none yet)
-    int* bpart          # nthreads + 1 block bounds: thread t evaluates blocks [bpart[t], bpart[t + 1])
+    int* bpart          # nthreads + 1 block bounds: thread t's own blocks are [bpart[t], bpart[t + 1])
+    int* bfront         # nthreads counters (in the bpart allocation): next unclaimed block of each range
     int fuse            # 1 in the one-thread pass over the pair slots: record_contact adds each pair straight to its two
                         # particles (and its dissipation to fdiss) instead of storing the scratch torques for a second pass
     double fdiss
