@@ -47,6 +47,18 @@ def run_one(tree, kind, n, steps, threads):
     return res
 
 
+def _cpu_pressure_us():
+    """Total microseconds some task waited for a CPU (Linux PSI), or None where it is not available."""
+    try:
+        with open("/proc/pressure/cpu") as fh:
+            for line in fh:
+                if line.startswith("some"):
+                    return float(line.split("total=")[1])
+    except (OSError, IndexError, ValueError):
+        return None
+    return None
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline", required=True, help="source tree of the baseline build (extensions built)")
@@ -63,6 +75,7 @@ def main(argv=None):
                                                   capture_output=True, text=True).stdout.strip() or base
     head = subprocess.run(["git", "-C", REPO, "rev-parse", "--short", "HEAD"], capture_output=True,
                           text=True).stdout.strip()
+    psi0 = _cpu_pressure_us()
     calib0 = machine_calibration()["calibration_s"]
     combos = [("new", REPO, t) for t in args.threads] + [("baseline", base, t) for t in args.threads]
     runs = {}
@@ -77,7 +90,9 @@ def main(argv=None):
                     print(json.dumps({"rep": rep, "build": name, "kind": kind, "n": n, "threads": thr,
                                       "us_per_particle_step": r["us"]}), flush=True)
     calib1 = machine_calibration()["calibration_s"]
+    psi1 = _cpu_pressure_us()
     med = {k: statistics.median(v) for k, v in runs.items()}
+    best = {k: min(v) for k, v in runs.items()}
     rows = []
     for n in args.sizes:
         for kind in args.kinds:
@@ -86,11 +101,20 @@ def main(argv=None):
                 old = med[f"baseline|{kind}|{n}|{thr}"]
                 one = med[f"new|{kind}|{n}|{args.threads[0]}"]
                 one_old = med[f"baseline|{kind}|{n}|{args.threads[0]}"]
+                bnew = best[f"new|{kind}|{n}|{thr}"]
+                bold = best[f"baseline|{kind}|{n}|{thr}"]
                 rows.append({"n": n, "kind": kind, "threads": thr, "new_us": new, "baseline_us": old,
                              "new_over_baseline": new / old, "speedup_new": one / new,
-                             "speedup_baseline": one_old / old})
+                             "speedup_baseline": one_old / old,
+                             "best_new_us": bnew, "best_baseline_us": bold,
+                             "best_speedup_new": best[f"new|{kind}|{n}|{args.threads[0]}"] / bnew,
+                             "best_speedup_baseline": best[f"baseline|{kind}|{n}|{args.threads[0]}"] / bold})
     out = {"head": head, "baseline": label, "repeats": args.repeats, "steps": args.steps, "rows": rows,
            "runs": runs, "calibration_s": [calib0, calib1], "wall_s": time.time() - t0, "cores": os.cpu_count()}
+    pressure = None
+    if psi0 is not None and psi1 is not None:
+        pressure = (psi1 - psi0) / (1e6 * out["wall_s"])
+    out["cpu_pressure_some"] = pressure
     os.makedirs(args.out, exist_ok=True)
     atomic_write_text(os.path.join(args.out, "dem_builds.json"), json.dumps(out, indent=1))
     md = [SECTION, "",
@@ -98,12 +122,20 @@ def main(argv=None):
           f"configuration in a fresh process, interleaved, median of {args.repeats}; settled packings of "
           f"`scripts/bench_dem.py` ({args.steps} timed PSE steps, {4 * args.steps} sphere steps after 20 untimed); "
           f"{os.cpu_count()} cores, shared machine (calibration workload {calib0:.3f} s before, {calib1:.3f} s after; "
-          "`scripts/_common.machine_calibration`). Speedup = 1-thread time / n-thread time of the same build.", "",
+          "`scripts/_common.machine_calibration`). Speedup = 1-thread time / n-thread time of the same build, of the "
+          "medians and of the best (fastest) repeats. "
+          + ("" if pressure is None else
+             f"CPU pressure during the run (`/proc/pressure/cpu`, share of time some task waited for a CPU): "
+             f"{100 * pressure:.0f}%; other jobs on the machine slow the 2-thread runs most (a step waits for "
+             "its slower thread). "), "",
           "| grains | kind | threads | this build (us / particle-step) | baseline | this / baseline | "
-          "speedup (this) | speedup (baseline) |", "|---|---|---|---|---|---|---|---|"]
+          "speedup (this) | speedup (baseline) | best of runs: this / baseline (us) | speedup of best: this / "
+          "baseline |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['n']} | {r['kind']} | {r['threads']} | {r['new_us']:.3g} | {r['baseline_us']:.3g} | "
-                  f"{r['new_over_baseline']:.3f} | {r['speedup_new']:.2f}x | {r['speedup_baseline']:.2f}x |")
+                  f"{r['new_over_baseline']:.3f} | {r['speedup_new']:.2f}x | {r['speedup_baseline']:.2f}x | "
+                  f"{r['best_new_us']:.3g} / {r['best_baseline_us']:.3g} | {r['best_speedup_new']:.2f}x / "
+                  f"{r['best_speedup_baseline']:.2f}x |")
     md.append("")
     text = "\n".join(md)
     atomic_write_text(os.path.join(args.out, "dem_builds.md"), "# DEM builds side by side\n\n" + text[len(SECTION):])
