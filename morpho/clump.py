@@ -165,7 +165,7 @@ class SphereClump:
         return {"centers": self.centers.tolist(), "radii": self.radii.tolist()}
 
 
-METHODS = ("optimized", "optimized-sobol", "greedy")
+METHODS = ("optimized", "optimized-grid", "optimized-sobol", "greedy")
 
 #: Soft-min cut-off: sphere-point pairs with ``z = (r - |x - c|) / h < -_ZCUT`` are dropped (``exp(-6) = 0.25 %``).
 _ZCUT = 6.0
@@ -805,6 +805,44 @@ def _lbfgs_box(fun, x0, lo, hi, maxiter, step0, ftol, m=8):
     return x, f, nfev
 
 
+def _warm_start(inside, n_spheres, N, o, Nq, oq, n_candidates, rng, plane_depth, cover, free):
+    """Greedy warm start of the grid and fast methods (scaled coordinates): centres (k, 3) and radii (k,).
+
+    Candidates: a seeded subset of ``n_candidates`` of the inside grid nodes ``inside`` (m, 3), each with its depth in
+    the coarse polytope ``(Nq, oq)``, plus the largest inscribed sphere (a pattern search from the deepest one); lazy
+    greedy maximum coverage of ``inside`` (``cover(cand, rc, n_pick)`` returns the picked candidate indices, the
+    largest sphere first), topped up to ``n_spheres`` at the deepest uncovered nodes.
+    """
+    if len(inside) == 0:
+        raise ValueError("the grain is smaller than the clump grid spacing (no grid node inside)")
+    m = min(len(inside), int(n_candidates))
+    cand = np.ascontiguousarray(inside[np.sort(rng.choice(len(inside), m, replace=False))])
+    rc = plane_depth(Nq, oq, cand)
+    keep = rc > 0
+    cand, rc = cand[keep], rc[keep]
+    if len(rc) == 0:
+        cand, rc = np.zeros((1, 3)), np.maximum(plane_depth(N, o, np.zeros((1, 3))), 1e-3)
+    # the largest inscribed sphere: a pattern search from the deepest candidate
+    b = int(np.argmax(rc))
+    c0, r0, step = cand[b].copy(), float(rc[b]), 0.25 * float(rc[b])
+    dirs = np.vstack([np.eye(3), -np.eye(3)])
+    for _ in range(40):
+        rt = plane_depth(Nq, oq, np.ascontiguousarray(c0 + step * dirs))
+        j = int(np.argmax(rt))
+        if rt[j] > r0:
+            c0, r0 = c0 + step * dirs[j], float(rt[j])
+        else:
+            step *= 0.5
+    cand = np.ascontiguousarray(np.vstack([c0[None, :], cand]))
+    rc = np.concatenate([[r0], rc])
+    pick = cover(cand, rc, int(n_spheres))
+    c, r = cand[pick], rc[pick]
+    if len(r) < n_spheres:  # everything is covered: top up at the deepest nodes left
+        d2 = np.min(np.sum((inside[:, None, :] - c[None, :, :]) ** 2, axis=2) - (r ** 2)[None, :], axis=1)
+        c, r = _grid_top_up(c, r, n_spheres, inside[d2 > 0], inside, Nq, oq, plane_depth, free)
+    return c, r
+
+
 def _grid_clump(shape, n_spheres, free, stages, maxiter, resolution, n_candidates, rng):
     """The grid method (``method="optimized"``): centres (k, 3) and radii (k,) in the shape frame."""
     from scipy.optimize import minimize
@@ -831,33 +869,8 @@ def _grid_clump(shape, n_spheres, free, stages, maxiter, resolution, n_candidate
     # greedy warm start on the coarse grid: candidates = inside nodes (a seeded subset), cover = all inside nodes
     F0, h0, t0, X0 = grids[0]
     inside = X0[t0.reshape(-1) > 0]
-    if len(inside) == 0:
-        raise ValueError("the grain is smaller than the clump grid spacing (no grid node inside)")
-    m = min(len(inside), int(n_candidates))
-    cand = np.ascontiguousarray(inside[np.sort(rng.choice(len(inside), m, replace=False))])
-    rc = plane_depth(Nq, oq, cand)
-    keep = rc > 0
-    cand, rc = cand[keep], rc[keep]
-    if len(rc) == 0:
-        cand, rc = np.zeros((1, 3)), np.maximum(plane_depth(N, o, np.zeros((1, 3))), 1e-3)
-    # the largest inscribed sphere: a pattern search from the deepest candidate
-    b = int(np.argmax(rc))
-    c0, r0, step = cand[b].copy(), float(rc[b]), 0.25 * float(rc[b])
-    dirs = np.vstack([np.eye(3), -np.eye(3)])
-    for _ in range(40):
-        rt = plane_depth(Nq, oq, np.ascontiguousarray(c0 + step * dirs))
-        j = int(np.argmax(rt))
-        if rt[j] > r0:
-            c0, r0 = c0 + step * dirs[j], float(rt[j])
-        else:
-            step *= 0.5
-    cand = np.ascontiguousarray(np.vstack([c0[None, :], cand]))
-    rc = np.concatenate([[r0], rc])
-    pick = greedy_cover(cand, rc, np.ascontiguousarray(inside), int(n_spheres), 0, 0)
-    c, r = cand[pick], rc[pick]
-    if len(r) < n_spheres:  # everything is covered: top up at the deepest nodes left
-        d2 = np.min(np.sum((inside[:, None, :] - c[None, :, :]) ** 2, axis=2) - (r ** 2)[None, :], axis=1)
-        c, r = _grid_top_up(c, r, n_spheres, inside[d2 > 0], inside, Nq, oq, plane_depth, free)
+    c, r = _warm_start(inside, n_spheres, N, o, Nq, oq, n_candidates, rng, plane_depth,
+                       lambda cand, rc, n: greedy_cover(cand, rc, np.ascontiguousarray(inside), n, 0, 0), free)
     if n_spheres == 1 and not free:
         return c * L + mid, plane_depth(N, o, c) * L
     k = len(r)
@@ -971,11 +984,205 @@ def _grid_top_up(c, r, n, free_pts, inside, N, o, plane_depth, free):
         r = np.maximum(r, 1e-3)
     return c, r
 
+# --------------------------------------------------------------------------------------------------------------
+# fast method (method="optimized", the default): the grid method's objective with column-run kernels, the whole
+# L-BFGS loop compiled, separable grid indicator
+# --------------------------------------------------------------------------------------------------------------
+
+#: Fast method defaults per radius mode: grid nodes and smoothing width (grid spacings) of each stage (one fine grid:
+#: the coarse stage of the grid method did not raise the IoU once the warm start has its own grid), L-BFGS
+#: iterations per stage and those of the re-run after moving redundant spheres (at most the stage's); ``*_few`` apply
+#: to clumps of at most :data:`_FAST_FEW` spheres (few large spheres travel farther). Free radii need the finer grid
+#: to grow the small corner spheres.
+FAST_DEFAULTS = {
+    "inscribed": {"n_points": (2 ** 14,), "smoothing": (0.25,), "maxiter": 40, "redo": 15, "maxiter_few": 60,
+                  "redo_few": 20},
+    "free": {"n_points": (2 ** 15,), "smoothing": (0.25,), "maxiter": 40, "redo": 15, "maxiter_few": 40,
+             "redo_few": 15},
+}
+_FAST_FEW = 12
+#: Fast method: relative objective change per iteration below which a stage stops (per stage, the last entry for the
+#: later ones), soft-depth polytope resolution, soft-depth width (units of h), plane window (units of tau) and
+#: list-rebuild move (units of h).
+_FAST_FTOL = (1e-7,)
+_FAST_OPT_RESOLUTION = 8
+_FAST_TAU = 0.25
+_FAST_PLANE_CUT = 8.0
+_FAST_MOVE = 0.5
+#: Fast method: nodes of the grid of the greedy warm start (its inside nodes are the points to cover).
+_FAST_WARM_POINTS = 2 ** 12
+
+
+def _grid_indicator(shape, axes):
+    """Exact PSE indicator on the grid with node coordinates ``axes`` (three 1-d arrays, shape frame), (nx, ny, nz) uint8.
+
+    The inside-outside function is separable per octant: ``log F = logaddexp((e1 / e2) log A(x, y), (2 / e2)
+    log|z / rz|)`` with ``log A = logaddexp((2 / e1) log|x / rx|, (2 / e1) log|y / ry|)``, so the per-axis logs are
+    computed once per grid line and combined by broadcasting: the same operations as
+    :meth:`PolySuperellipsoid.contains` on every node (identical values), at a fraction of the cost.
+    """
+    rxp, rxm, ryp, rym, rzp, rzm = (float(v) for v in shape.radii)
+    e1, e2 = float(shape.eps1), float(shape.eps2)
+    x, y, z = (np.asarray(a, dtype=np.float64) for a in axes)
+    with np.errstate(divide="ignore"):
+        lx = np.log(np.abs(x / np.where(x >= 0.0, rxp, rxm)))
+        ly = np.log(np.abs(y / np.where(y >= 0.0, ryp, rym)))
+        lz = np.log(np.abs(z / np.where(z >= 0.0, rzp, rzm)))
+    log_a = np.logaddexp(((2.0 / e1) * lx)[:, None], ((2.0 / e1) * ly)[None, :])
+    log_f = np.logaddexp(((e1 / e2) * log_a)[:, :, None], ((2.0 / e2) * lz)[None, None, :])
+    return (log_f <= 0.0).astype(np.uint8)
+
+
+def _fast_grid(shape, blo, bhi, n, L, mid):
+    """Like :func:`_grid` (same nodes), with the separable indicator: ``(t, origin, spacing, X (n, 3))``."""
+    ext = bhi - blo
+    sp = (float(np.prod(ext)) / float(n)) ** (1.0 / 3.0)
+    dims = np.maximum(np.ceil(ext / sp).astype(np.int64) + 1, 2)
+    origin = 0.5 * (blo + bhi) - 0.5 * (dims - 1) * sp
+    axes = [origin[a] + sp * np.arange(dims[a]) for a in range(3)]
+    t = _grid_indicator(shape, [axes[a] * L + mid[a] for a in range(3)])
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return t, origin, sp, X
+
+
+class _NpClumpProblem:
+    """NumPy reference of :class:`morpho._clump_cy.ClumpProblem` (objective of the optimisation vector)."""
+
+    def __init__(self, grid, depth, k, h, zcut, zdeep):
+        self.F, self.depth, self.k, self.h, self.zcut, self.zdeep, self.nfev = grid, depth, int(k), h, zcut, zdeep, 0
+        self.n = 3 * self.k if depth is not None else 4 * self.k
+
+    def __call__(self, x):
+        k = self.k
+        x = np.asarray(x, dtype=np.float64)
+        c = np.ascontiguousarray(x[:3 * k].reshape(k, 3))
+        gc, gr = np.empty((k, 3)), np.empty(k)
+        self.nfev += 1
+        if self.depth is None:
+            v = self.F(c, np.ascontiguousarray(x[3 * k:]), self.h, self.zcut, gc, gr, self.zdeep)
+            return v, np.concatenate([gc.ravel(), gr])
+        D, dD = np.empty(k), np.empty((k, 3))
+        self.depth(c, D, dD)
+        v = self.F(c, D, self.h, self.zcut, gc, gr, self.zdeep)
+        return v, (gc + gr[:, None] * dD).ravel()
+
+    def radii(self, x):
+        k = self.k
+        x = np.asarray(x, dtype=np.float64)
+        if self.depth is None:
+            return x[3 * k:].copy()
+        D, dD = np.empty(k), np.empty((k, 3))
+        self.depth(np.ascontiguousarray(x[:3 * k].reshape(k, 3)), D, dD)
+        return D
+
+
+def _np_lbfgs(problem, x0, lo, hi, maxiter, step0, ftol, m=8):
+    """NumPy reference of :func:`morpho._clump_cy.lbfgs_box`: :func:`_lbfgs_box` on ``problem``."""
+    return _lbfgs_box(problem, x0, lo, hi, maxiter, step0, ftol, m)
+
+
+def _fast_kernels():
+    """``(plane_depth, SoftDepth, FastGrid, ClumpProblem, lbfgs, greedy_cover_grid)``: compiled, or the NumPy
+    references."""
+    if _cy is not None:
+        return _cy.plane_depth, _cy.SoftDepth, _cy.FastGrid, _cy.ClumpProblem, _cy.lbfgs_box, _cy.greedy_cover_grid
+    logger.warning("morpho._clump_cy is not built (python setup.py build_ext --inplace): sphere clumps use the "
+                   "NumPy reference kernels, which are much slower")
+    return _np_plane_depth, _NpSoftDepth, _NpGridObjective, _NpClumpProblem, _np_lbfgs, _np_greedy_cover_grid
+
+
+def _np_greedy_cover_grid(cand, rc, t, origin, spacing, n_pick, first, min_count):
+    """NumPy reference of :func:`morpho._clump_cy.greedy_cover_grid`: :func:`_np_greedy_cover` on the grain nodes."""
+    axes = [origin[a] + spacing * np.arange(t.shape[a]) for a in range(3)]
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return _np_greedy_cover(cand, rc, X[np.asarray(t).reshape(-1) > 0], n_pick, first, min_count)
+
+
+def _fast_clump(shape, n_spheres, free, stages, maxiter, redo, resolution, n_candidates, rng):
+    """The fast method (``method="optimized"``): centres (k, 3) and radii (k,) in the shape frame."""
+    plane_depth, SoftDepth, Grid, Problem, lbfgs, greedy_grid = _fast_kernels()
+    lo, hi = shape.aabb
+    mid = 0.5 * (lo + hi)
+    L = float(np.max(hi - lo))
+    N, o = _planes(shape, resolution)
+    o = (o - N @ mid) / L
+    if _FAST_OPT_RESOLUTION and _FAST_OPT_RESOLUTION < resolution:
+        Nq, oq = _planes(shape, _FAST_OPT_RESOLUTION)
+        oq = (oq - Nq @ mid) / L
+    else:
+        Nq, oq = N, o
+    pad = 0.05 if free else 0.02
+    blo, bhi = (lo - mid) / L - pad * (hi - lo) / L, (hi - mid) / L + pad * (hi - lo) / L
+    grids = []
+    for n, s in stages:
+        t, origin, sp, X = _fast_grid(shape, blo, bhi, n, L, mid)
+        grids.append((Grid(t, origin, sp), float(s) * sp, t, X))
+    # greedy warm start on a coarse grid of its own (the optimisation grids may be finer)
+    tw, ow, spw, Xw = _fast_grid(shape, blo, bhi, _FAST_WARM_POINTS, L, mid)
+    c, r = _warm_start(Xw[tw.reshape(-1) > 0], n_spheres, N, o, Nq, oq, n_candidates, rng, plane_depth,
+                       lambda cand, rc, n: greedy_grid(cand, rc, tw, ow, spw, n, 0, 0), free)
+    if n_spheres == 1 and not free:
+        return c * L + mid, plane_depth(N, o, c) * L
+    k = len(r)
+    depth = None if free else SoftDepth(Nq, oq, k)
+    rmin = 1e-3
+    if free:
+        xlo = np.concatenate([np.tile(blo, k), np.full(k, rmin)])
+        xhi = np.concatenate([np.tile(bhi, k), np.full(k, np.inf)])
+    else:
+        xlo, xhi = np.tile(blo, k), np.tile(bhi, k)
+
+    def run(c, F, h, iters, ftol):
+        if depth is not None:
+            depth.reset(_FAST_TAU * h, _FAST_MOVE * h, _FAST_PLANE_CUT)
+        P = Problem(F, depth, k, h, _GRID_ZCUT, _GRID_ZDEEP)
+        x0 = np.concatenate([c[0].ravel(), c[1]]) if free else c.ravel()
+        x, fx, ne = lbfgs(P, x0, xlo, xhi, int(iters), h, ftol)
+        cc = np.ascontiguousarray(x[:3 * k].reshape(k, 3))
+        rr = P.radii(x)
+        logger.debug("fast clump stage h=%.4g: %d evaluations, objective %.5f", h, ne, fx)
+        return cc, rr, fx
+
+    def state(c, r):
+        return (c, r) if free else c
+
+    def redundant(c, r, F, t):
+        rr = np.ascontiguousarray(plane_depth(N, o, np.ascontiguousarray(c)) if not free else r)
+        cnt, owner = F.coverage(np.ascontiguousarray(c), np.maximum(rr, 0.0))
+        unique = np.bincount(owner[(cnt == 1) & t], minlength=len(rr))
+        return np.flatnonzero((unique < max(1.0, 1e-4 * F.nin)) | (rr <= 0.0)), cnt
+
+    last = len(grids) - 1
+    for j, ((F, h, t, X), iters) in enumerate(zip(grids, maxiter)):
+        ftol = _FAST_FTOL[min(j, len(_FAST_FTOL) - 1)]
+        c, r, fval = run(state(c, r), F, h, iters, ftol)
+        tin = t.reshape(-1) > 0
+        nredo = redo[min(j, len(redo) - 1)]
+        bad, cnt = redundant(c, r, F, tin)
+        if len(bad) and nredo > 0:
+            # move the spheres that add nothing to the deepest uncovered grain nodes and re-run the stage briefly;
+            # keep that if it has fewer such spheres or a lower objective
+            keep = np.setdiff1d(np.arange(k), bad)
+            c2, r2 = _grid_top_up(c[keep], r[keep], k, X[tin & (cnt == 0)], X[tin], Nq, oq, plane_depth, free)
+            c2, r2, f2 = run(state(c2, r2), F, h, nredo, ftol)
+            bad2, _ = redundant(c2, r2, F, tin)
+            if len(bad2) < len(bad) or f2 < fval:
+                c, r, fval, bad = c2, r2, f2, bad2
+        if len(bad) and j == last:
+            logger.info("sphere_clump: %d of %d spheres add nothing after optimisation and are dropped", len(bad), k)
+            keep = np.setdiff1d(np.arange(k), bad)
+            c, r = c[keep], r[keep]
+    if not free:
+        r = plane_depth(N, o, np.ascontiguousarray(c))  # exact depth in the fine polytope: inscribed
+    return c * L + mid, r * L
+
+
 #: Default Sobol points of the optimisation stages (coarse to fine) and their smoothing widths (see _optimize).
 DEFAULT_POINTS = (2 ** 12, 2 ** 14)
 DEFAULT_SMOOTHING = (0.5, 0.25)
 #: Greedy candidate centres and coverage points: for ``method="greedy"`` and for the optimiser's warm start.
-_GREEDY_SETS = {"greedy": (2500, 16384), "optimized-sobol": (600, 2048), "optimized": (_GRID_CANDIDATES, 0)}
+_GREEDY_SETS = {"greedy": (2500, 16384), "optimized-sobol": (600, 2048), "optimized-grid": (_GRID_CANDIDATES, 0),
+                "optimized": (_GRID_CANDIDATES, 0)}
 
 
 def _stages(n_points, smoothing):
@@ -986,14 +1193,14 @@ def _stages(n_points, smoothing):
     if len(sm) == 0 or any(not np.isfinite(s) or s <= 0 for s in sm):
         raise ValueError("smoothing must be a non-empty sequence of positive widths")
     pts = (n_points,) * len(sm) if isinstance(n_points, (int, np.integer)) else tuple(n_points)
-    if len(pts) != len(sm):
-        raise ValueError(f"n_points must be an integer or have one entry per smoothing stage ({len(sm)}), "
-                         f"got {n_points!r}")
     for n in pts:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
             raise TypeError(f"n_points entries must be integers, got {type(n).__name__}")
         if n < 64:
             raise ValueError(f"n_points entries must be >= 64, got {n}")
+    if len(pts) != len(sm):
+        raise ValueError(f"n_points must be an integer or have one entry per smoothing stage ({len(sm)}), "
+                         f"got {n_points!r}")
     return tuple(zip(pts, sm))
 
 
@@ -1060,15 +1267,17 @@ def sphere_clump(shape, n_spheres=10, n_candidates=None, n_cover=None, resolutio
     if not isinstance(allow_protrusion, (bool, np.bool_)):
         raise TypeError(f"allow_protrusion must be a bool, got {type(allow_protrusion).__name__}")
     free = bool(allow_protrusion)
-    grid = method == "optimized"
-    gdef = GRID_DEFAULTS["free" if free else "inscribed"]
+    fast = method == "optimized"
+    grid = fast or method == "optimized-grid"
+    gdef = (FAST_DEFAULTS if fast else GRID_DEFAULTS)["free" if free else "inscribed"]
     if n_points is None:
         n_points = gdef["n_points"] if grid else DEFAULT_POINTS
     if smoothing is None:
         smoothing = gdef["smoothing"] if grid else DEFAULT_SMOOTHING
     stages = _stages(n_points, smoothing)
+    few = fast and n_spheres <= _FAST_FEW
     if maxiter is None:
-        maxiter = gdef["maxiter"] if grid else 40
+        maxiter = gdef["maxiter_few" if few else "maxiter"] if grid else 40
     if grid:
         iters = (maxiter,) * len(stages) if isinstance(maxiter, (int, np.integer)) else tuple(maxiter)
         if len(iters) != len(stages) or any(isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1
@@ -1082,6 +1291,12 @@ def sphere_clump(shape, n_spheres=10, n_candidates=None, n_cover=None, resolutio
     if n_candidates < 1 or (n_cover < 1 and not grid):
         raise ValueError("n_candidates and n_cover must be positive")
     rng_greedy, rng_opt = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    if fast:
+        redo = tuple(min(int(m), int(gdef["redo_few" if few else "redo"])) for m in iters)
+        with _single_thread_blas():
+            c, r = _fast_clump(shape, int(n_spheres), free, stages, iters, redo, resolution, n_candidates,
+                               rng_greedy)
+        return SphereClump(c, r)
     if grid:
         with _single_thread_blas():
             c, r = _grid_clump(shape, int(n_spheres), free, stages, iters, resolution, n_candidates, rng_greedy)

@@ -139,8 +139,9 @@ def test_clump_shapes_cache_workers_and_progress(shape, capsys):
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# grid method (method="optimized", the default): compiled kernels against their NumPy references, quality against
-# the previous optimiser (method="optimized-sobol"), determinism, scale, fallback
+# grid method (method="optimized-grid", the previous default; its kernels are shared with the fast default
+# "optimized", tests/test_clump_fast.py): compiled kernels against their NumPy references, quality against the
+# Sobol optimiser (method="optimized-sobol"), determinism, scale, fallback
 # ---------------------------------------------------------------------------------------------------------------
 import morpho.clump as mc  # noqa: E402
 
@@ -312,7 +313,7 @@ def test_grid_method_deterministic_and_scale_free(grains):
 def test_grid_method_numpy_fallback(grains, monkeypatch, caplog):
     # without the compiled kernels the NumPy references run (slowly) and give a valid clump of similar quality
     s = grains[2]
-    kw = {"n_points": (512, 1024), "maxiter": (15, 10)}
+    kw = {"n_points": (512, 1024), "maxiter": (15, 10), "method": "optimized-grid"}
     ref = sphere_clump(s, 4, seed=0, **kw)
     monkeypatch.setattr(mc, "_cy", None)
     with caplog.at_level("WARNING", logger="morpho.clump"):
@@ -334,7 +335,7 @@ def test_grid_method_bad_settings(shape):
     with pytest.raises(ValueError):
         sphere_clump(shape, 3, method="optimized-sobol", maxiter=(10, 10))
     with pytest.raises(ValueError):
-        sphere_clump(shape, 3, n_points=(2 ** 12,))  # one entry, two smoothing stages
+        sphere_clump(shape, 3, n_points=(2 ** 12,), method="optimized-grid")  # one entry, two smoothing stages
     with pytest.raises(ValueError):
         sphere_clump(shape, 3, n_candidates=0)
     with pytest.raises(ValueError):
