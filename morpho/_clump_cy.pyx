@@ -460,33 +460,32 @@ def greedy_cover(const double[:, ::1] cand, const double[::1] rc, const double[:
 # fast method (method="optimized"): column-run objective, compiled objective composition and projected L-BFGS
 # ------------------------------------------------------------------------------------------------------------------
 
+cdef double _EXP2_TABLE[64]
+cdef int _t
+for _t in range(64):
+    _EXP2_TABLE[_t] = 2.0 ** (_t / 64.0)
+
+
 cdef inline double _fexp(double z) noexcept nogil:
-    # exp(z) for z in [-700, 700] (clamped): Cody-Waite reduction z = n ln2 + f, |f| <= ln2 / 2, degree-12 Taylor
-    # polynomial of exp(f) (truncation < 2e-16 relative), times 2^n built in the exponent bits; inlined and
-    # branch-free, unlike the libm call (a few ulp from exp, checked in the tests)
+    # exp(z) for z in [-700, 700] (clamped), inlined: z = (64 m + j) ln2 / 64 + f with |f| <= ln2 / 128, exp(f) by its
+    # degree-5 Taylor polynomial (truncation < 4e-17 relative), times the tabulated 2^(j / 64) and 2^m (exponent bits);
+    # within a few ulp of libm's exp (checked in the tests)
     cdef double x, f, p
     cdef long long n
     if z > 700.0:
         z = 700.0
     elif z < -700.0:
         z = -700.0
-    x = floor(z * 1.4426950408889634 + 0.5)
-    n = <long long>x
-    f = (z - x * 0.6931471803691238) - x * 1.9082149292705877e-10
-    p = 1.0 / 479001600.0
-    p = p * f + 1.0 / 39916800.0
-    p = p * f + 1.0 / 3628800.0
-    p = p * f + 1.0 / 362880.0
-    p = p * f + 1.0 / 40320.0
-    p = p * f + 1.0 / 5040.0
-    p = p * f + 1.0 / 720.0
-    p = p * f + 1.0 / 120.0
+    x = z * 92.33248261689366  # 64 / ln 2
+    n = <long long>(x + 0.5) if x >= 0.0 else -<long long>(0.5 - x)
+    f = (z - n * 0.010830424696223417) - n * 2.572804622327669e-14  # ln2 / 64 split in a head and a tail
+    p = 1.0 / 120.0
     p = p * f + 1.0 / 24.0
     p = p * f + 1.0 / 6.0
     p = p * f + 0.5
     p = p * f + 1.0
     p = p * f + 1.0
-    return p * _pow2(n)
+    return p * _EXP2_TABLE[n & 63] * _pow2(n >> 6)
 
 
 cdef inline double _pow2(long long n) noexcept nogil:
@@ -505,11 +504,17 @@ def fast_exp(const double[::1] z):
     return out
 
 
+cdef inline double _floor(double x) noexcept nogil:
+    # floor for |x| < 2^62 without the libm call (the build has no SSE4.1 rounding instruction)
+    cdef double t = <double>(<long long>x)
+    return t - 1.0 if t > x else t
+
+
 cdef inline void _z_range(double zlo, double zhi, double o, double inv_sp, Py_ssize_t n, Py_ssize_t* a,
                           Py_ssize_t* b) noexcept nogil:
-    # node indices i with zlo <= o + i sp <= zhi, widened by one node at both ends (the caller tests every node
-    # exactly), clipped to [0, n): the half-open range [a, b)
-    cdef double lo = ceil((zlo - o) * inv_sp) - 1.0, hi = floor((zhi - o) * inv_sp) + 1.0
+    # node indices i with zlo <= o + i sp <= zhi (up to rounding at the ends: the caller tests every node exactly),
+    # clipped to [0, n): the half-open range [a, b)
+    cdef double lo = -_floor(-(zlo - o) * inv_sp), hi = _floor((zhi - o) * inv_sp)
     if lo < 0:
         lo = 0
     if hi > n - 1:
@@ -656,8 +661,8 @@ cdef class FastGrid:
         cdef double* py = &self.py[0]
         cdef double* pz = &self.pz[0]
         cdef Py_ssize_t* st = &self.start[0]
-        # pass 1a: saturated nodes of every sphere (mark 2); per column only the z range of the ball (+- 1 node, exact
-        # test per node)
+        # pass 1a: saturated nodes of every sphere (mark 2); per column only the z range of the ball (exact test per
+        # node)
         for i in range(k):
             rd = r[i] - zdeep * h
             if not rd > 0:
@@ -712,14 +717,14 @@ cdef class FastGrid:
                         continue
                     zr = sqrt(R2 - dy2)
                     _z_range(cz - zr, cz + zr, oz, inv_sp, nz, &a2, &b2)
-                    # [i0, i1): nodes surely inside the saturated ball (one node of margin at both ends)
+                    # [i0, i1): nodes surely inside the saturated ball (one node of margin at both ends, flagged by 1a)
                     i0 = b2
                     i1 = b2
                     if dy2 < Rd2:
                         zr = sqrt(Rd2 - dy2)
                         _z_range(cz - zr, cz + zr, oz, inv_sp, nz, &i0, &i1)
-                        i0 += 2
-                        i1 -= 2
+                        i0 += 1
+                        i1 -= 1
                         if i1 <= i0:
                             i0 = b2
                             i1 = b2
@@ -743,7 +748,7 @@ cdef class FastGrid:
                         z = (ri - rho) * inv_h
                         if z > 40.0:
                             z = 40.0
-                        e = exp(z)
+                        e = _fexp(z)
                         S[q] += e
                         pp[m] = <int>q
                         pe[m] = e

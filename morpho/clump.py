@@ -1,11 +1,35 @@
 """Sphere clumps that approximate a poly-superellipsoid (for DEM codes that only collide spheres).
 
-Three methods are available through :func:`sphere_clump`: ``method="optimized"`` (the default, the grid method)
-and ``method="optimized-sobol"`` (the previous optimiser, kept for comparison) both refine a greedy set of inscribed
-spheres (``method="greedy"``) by minimising the same smoothed symmetric-difference volume.
+Four methods are available through :func:`sphere_clump`: ``method="optimized"`` (the default, the fast method),
+``method="optimized-grid"`` (the previous default, the grid method) and ``method="optimized-sobol"`` (the optimiser
+before it) all refine a greedy set of inscribed spheres (``method="greedy"``) by minimising the same smoothed
+symmetric-difference volume; the first two evaluate it on regular grids with compiled kernels.
 
-Grid method (``method="optimized"``, default)
+Fast method (``method="optimized"``, default)
 ---------------------------------------------
+The objective of the grid method below on one fine grid (``2**14`` nodes, ``2**15`` with free radii, smoothing
+``h`` = 0.25 spacings), with the time per grain cut 3-5 fold (``benchmarks/clump.md``, side by side with the grid
+method in one run) at the same IoU:
+
+* the whole L-BFGS loop is compiled (:func:`morpho._clump_cy.lbfgs_box` on :class:`morpho._clump_cy.ClumpProblem`,
+  which composes the soft depth and the objective): no Python per evaluation (that overhead was about a sixth of the
+  grid method's time at 10 spheres);
+* the objective kernel :class:`morpho._clump_cy.FastGrid` flags every sphere's saturated nodes first and skips them
+  for all spheres, walks only the z range of each sphere in each grid column and uses an inlined ``exp``;
+* the exact PSE indicator on the grid is separable per octant (:func:`_grid_indicator`, the same values as
+  :meth:`PolySuperellipsoid.contains`, 5-10 times cheaper);
+* the greedy warm start covers the inside nodes of a coarse grid of its own (``2**12`` nodes) with per-candidate
+  bounding blocks (:func:`morpho._clump_cy.greedy_cover_grid`) instead of all candidate-node distances;
+* one optimisation stage: the coarse stage of the grid method did not raise the IoU once the warm start has its own
+  grid; 60 L-BFGS iterations (+ 20 after moving redundant spheres) up to 24 spheres, 40 + 15 (free radii 35 + 10)
+  above, where an evaluation costs more and the IoU hardly moves with more iterations (:data:`FAST_DEFAULTS`).
+
+Every compiled kernel has a NumPy reference in this module (``_np_*``, ``_Np*``) used as a fallback without the
+build and in the tests. As in the grid method, inscribed spheres get the exact depth in the fine polytope at the end
+(every sphere stays inside the grain) and results are deterministic for a seed.
+
+Grid method (``method="optimized-grid"``, the previous default)
+---------------------------------------------------------------
 The objective of the optimiser below, evaluated by compiled kernels (:mod:`morpho._clump_cy`, NumPy references in
 this module used as a fallback and in the tests) on the nodes of regular grids instead of Sobol sets:
 
@@ -24,9 +48,9 @@ this module used as a fallback and in the tests) on the nodes of regular grids i
 * The optimiser is a lean projected L-BFGS (:func:`_lbfgs_box`): scipy's L-BFGS-B wrapper cost as much per
   evaluation as the compiled objective.
 
-At the same IoU metric and points as before it is 10-40 times faster than ``"optimized-sobol"`` at about the same
-IoU (``benchmarks/clump.md``, side by side in one run). The planes of the inner polytope are built directly from the
-surface grid of :meth:`PolySuperellipsoid.mesh` (same triangles, without trimesh).
+At the same IoU metric and points it was 10-40 times faster than ``"optimized-sobol"`` at about the same IoU. The
+planes of the inner polytope are built directly from the surface grid of :meth:`PolySuperellipsoid.mesh` (same
+triangles, without trimesh).
 
 Greedy maximum coverage with inscribed spheres (``method="greedy"``)
 --------------------------------------------------------------------
@@ -629,7 +653,8 @@ def _planes(shape, resolution):
     scale = float(np.max(np.abs(verts)))
     ok = norm > 1e-14 * scale * scale
     n = n[ok] / norm[ok, None]
-    d = np.einsum("ij,ij->i", n, tri[ok].mean(axis=1))
+    # triangle centroids ((a + b) + c) / 3: the values of tri.mean(axis=1), twenty times faster
+    d = np.einsum("ij,ij->i", n, ((tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0)[ok])
     flip = d < 0.0
     n[flip] *= -1.0
     d[flip] *= -1.0
@@ -992,15 +1017,15 @@ def _grid_top_up(c, r, n, free_pts, inside, N, o, plane_depth, free):
 #: Fast method defaults per radius mode: grid nodes and smoothing width (grid spacings) of each stage (one fine grid:
 #: the coarse stage of the grid method did not raise the IoU once the warm start has its own grid), L-BFGS
 #: iterations per stage and those of the re-run after moving redundant spheres (at most the stage's); ``*_few`` apply
-#: to clumps of at most :data:`_FAST_FEW` spheres (few large spheres travel farther). Free radii need the finer grid
-#: to grow the small corner spheres.
+#: to clumps of at most :data:`_FAST_FEW` spheres (their evaluations are cheaper and their IoU still rises with more
+#: iterations; at 50 spheres it hardly does). Free radii need the finer grid to grow the small corner spheres.
 FAST_DEFAULTS = {
     "inscribed": {"n_points": (2 ** 14,), "smoothing": (0.25,), "maxiter": 40, "redo": 15, "maxiter_few": 60,
                   "redo_few": 20},
-    "free": {"n_points": (2 ** 15,), "smoothing": (0.25,), "maxiter": 40, "redo": 15, "maxiter_few": 40,
-             "redo_few": 15},
+    "free": {"n_points": (2 ** 15,), "smoothing": (0.25,), "maxiter": 35, "redo": 10, "maxiter_few": 60,
+             "redo_few": 20},
 }
-_FAST_FEW = 12
+_FAST_FEW = 24
 #: Fast method: relative objective change per iteration below which a stage stops (per stage, the last entry for the
 #: later ones), soft-depth polytope resolution, soft-depth width (units of h), plane window (units of tau) and
 #: list-rebuild move (units of h).
@@ -1009,6 +1034,8 @@ _FAST_OPT_RESOLUTION = 8
 _FAST_TAU = 0.25
 _FAST_PLANE_CUT = 8.0
 _FAST_MOVE = 0.5
+#: Fast method: L-BFGS memory (correction pairs).
+_FAST_MEMORY = 8
 #: Fast method: nodes of the grid of the greedy warm start (its inside nodes are the points to cover).
 _FAST_WARM_POINTS = 2 ** 12
 
@@ -1137,7 +1164,7 @@ def _fast_clump(shape, n_spheres, free, stages, maxiter, redo, resolution, n_can
             depth.reset(_FAST_TAU * h, _FAST_MOVE * h, _FAST_PLANE_CUT)
         P = Problem(F, depth, k, h, _GRID_ZCUT, _GRID_ZDEEP)
         x0 = np.concatenate([c[0].ravel(), c[1]]) if free else c.ravel()
-        x, fx, ne = lbfgs(P, x0, xlo, xhi, int(iters), h, ftol)
+        x, fx, ne = lbfgs(P, x0, xlo, xhi, int(iters), h, ftol, _FAST_MEMORY)
         cc = np.ascontiguousarray(x[:3 * k].reshape(k, 3))
         rr = P.radii(x)
         logger.debug("fast clump stage h=%.4g: %d evaluations, objective %.5f", h, ne, fx)
@@ -1219,20 +1246,21 @@ def sphere_clump(shape, n_spheres=10, n_candidates=None, n_cover=None, resolutio
         600 for the warm start of the optimised methods).
     n_cover : int, optional
         Approximate number of greedy coverage points inside the grain (default 16384 for ``"greedy"``, 2048 for
-        the warm start of ``"optimized-sobol"``; ``"optimized"`` covers the inside nodes of its coarse grid and
-        ignores it).
+        the warm start of ``"optimized-sobol"``; ``"optimized"`` and ``"optimized-grid"`` cover the inside nodes
+        of a coarse grid and ignore it).
     resolution : int
         Mesh resolution of the inner polytope (``12 resolution^2`` faces) that bounds the inscribed radii.
     seed : int or None
         Seed of all random choices (the result is deterministic for a given seed).
     min_gain : float
         Greedy only: stop early when the best new sphere would cover less than this fraction of the grain volume.
-    method : {"optimized", "optimized-sobol", "greedy"}
-        ``"optimized"`` (default): the greedy set refined by minimising the smoothed symmetric-difference volume on
-        a coarse then a fine regular grid with a compiled objective (the grid method). ``"optimized-sobol"``: the
-        previous optimiser (the same objective on scrambled-Sobol sets with KD-tree pair lists and trust-box
-        L-BFGS-B runs; 10-100 times slower at about the same IoU, kept for comparison). ``"greedy"``: the greedy
-        inscribed set alone.
+    method : {"optimized", "optimized-grid", "optimized-sobol", "greedy"}
+        ``"optimized"`` (default, the fast method): the greedy set refined by minimising the smoothed
+        symmetric-difference volume on a fine regular grid, objective and L-BFGS loop compiled.
+        ``"optimized-grid"``: the previous default (the same objective on a coarse then a fine grid, the L-BFGS loop
+        in Python; 3-5 times slower at about the same IoU, kept for comparison). ``"optimized-sobol"``: the
+        optimiser before it (scrambled-Sobol sets with KD-tree pair lists and trust-box L-BFGS-B runs, 10-100 times
+        slower still). ``"greedy"``: the greedy inscribed set alone.
     allow_protrusion : bool
         Optimised methods only. ``False`` (default): every sphere stays inscribed in the grain (union volume below
         the PSE volume). ``True``: free radii, spheres may stick out of the grain where that lowers the symmetric
@@ -1240,16 +1268,19 @@ def sphere_clump(shape, n_spheres=10, n_candidates=None, n_cover=None, resolutio
         (a few % of the equivalent diameter from 20 spheres up, much more with 1-10 spheres on flat grains; see
         :func:`clump_protrusion` and ``benchmarks/clump.md``).
     n_points : int or sequence of int, optional
-        Optimised methods: points of the objective per stage (``"optimized"``: grid nodes in the box, default
-        ``(2**12, 2**14)``, ``(2**12, 2**15)`` with free radii, :data:`GRID_DEFAULTS`; ``"optimized-sobol"``: Sobol
-        points rounded up to powers of two, default ``(2**12, 2**14)``), one per ``smoothing`` entry (an integer:
-        the same count for every stage).
+        Optimised methods: points of the objective per stage, one per ``smoothing`` entry (an integer: the same
+        count for every stage). ``"optimized"``: grid nodes in the box, default ``(2**14,)``, ``(2**15,)`` with
+        free radii (:data:`FAST_DEFAULTS`); ``"optimized-grid"``: default ``(2**12, 2**14)``, ``(2**12, 2**15)``
+        with free radii (:data:`GRID_DEFAULTS`); ``"optimized-sobol"``: Sobol points rounded up to powers of two,
+        default ``(2**12, 2**14)``.
     smoothing : sequence of float, optional
         Optimised methods: smoothing widths of the successive stages, in units of the stage's point spacing
-        (default ``(0.5, 0.25)`` for both).
+        (default ``(0.25,)`` for ``"optimized"``, ``(0.5, 0.25)`` for the others).
     maxiter : int or sequence of int, optional
-        Optimised methods: L-BFGS iterations per stage (``"optimized"``, default ``(40, 20)``, ``(30, 40)`` with
-        free radii) or per trust-box run (``"optimized-sobol"``, an integer, default 40).
+        Optimised methods: L-BFGS iterations per stage (``"optimized"``: default 60 up to 24 spheres, else 40, 35
+        with free radii; the re-run after moving redundant spheres gets at most 20, 15 or 10 of them;
+        ``"optimized-grid"``: default ``(40, 20)``, ``(30, 40)`` with free radii) or per trust-box run
+        (``"optimized-sobol"``, an integer, default 40).
 
     Returns
     -------

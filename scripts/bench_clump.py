@@ -1,12 +1,13 @@
-"""Sphere clumps, new grid method vs the previous optimiser, side by side in one run: IoU and cost per grain.
+"""Sphere clumps, the fast default vs the grid method (the previous default), side by side in one run: IoU and cost.
 
-For every grain of two sets and every sphere count, the new default ``sphere_clump(method="optimized")`` (grid
-method) and the previous optimiser ``method="optimized-sobol"`` are run back to back (same grain, same seed, so both
-see the same machine load), for inscribed spheres (the export default) and for free radii
-(``allow_protrusion=True``). Quality is measured by :func:`morpho.clump.clump_quality` on an independent
-scrambled-Sobol set (seed ``10000 + i``; the clumps are built with seed ``i``), the same metric and points as before.
-Times are per grain: wall clock and process CPU time (the machine is shared; CPU time is less sensitive to the load),
-medians over the grains; the speedup is the ratio of the medians measured in this run.
+For every grain of two sets and every sphere count, the new default ``sphere_clump(method="optimized")`` (fast
+method: one fine grid, compiled objective and L-BFGS loop) and the previous default ``method="optimized-grid"`` (grid
+method) are run back to back (same grain, same seed, so both see the same machine load), for inscribed spheres (the
+export default) and for free radii (``allow_protrusion=True``). Quality is measured by
+:func:`morpho.clump.clump_quality` on an independent scrambled-Sobol set (seed ``10000 + i``; the clumps are built
+with seed ``i``), the same metric and points as before. Times are per grain: wall clock and process CPU time (the
+machine is shared; CPU time is less sensitive to the load), medians over the grains; the speedup is the ratio of the
+medians measured in this run. The target of the fast method is 50 ms of CPU time per grain or less.
 
 Grain sets: ``packing`` = the 8 random PSEs of the previous benchmark (paper packing ranges, seed 2024, 0.1 m
 grains); ``triaxial`` = 8 PSEs of the paper's triaxial preset (Table 2 / Ottawa 20-30 sand sizes, seed 2025).
@@ -33,7 +34,7 @@ from morpho.library import GrainLibrary  # noqa: E402
 from _common import machine, machine_calibration, write_json  # noqa: E402
 from morpho._atomic import atomic_write_text  # noqa: E402
 
-NEW, OLD = "optimized", "optimized-sobol"
+NEW, OLD = "optimized", "optimized-grid"
 MODES = {"inscribed": False, "free": True}
 SETS = {"packing": {"seed": 2024, "preset": "packing"}, "triaxial": {"seed": 2025, "preset": "triaxial"}}
 
@@ -123,19 +124,21 @@ def main(argv=None):
     os.makedirs(a.out, exist_ok=True)
     write_json(os.path.join(a.out, "clump.json"), {"meta": meta, "rows": rows, "batch": batch, "grains": per_grain})
     cal = calib_before["calibration_s"], calib_after["calibration_s"]
-    lines = ["# Sphere clumps: grid method vs the previous optimiser (one run, side by side)", "",
+    lines = ["# Sphere clumps: fast method vs the grid method (the previous default), one run, side by side", "",
              f"`{meta['command']}` on {meta['machine']['cpu']} ({meta['machine']['cores']} cores, shared with other "
              f"jobs), Python {meta['machine']['python']}, NumPy {meta['machine']['numpy']}. Machine calibration "
              f"(`scripts/_common.machine_calibration`): {cal[0]:.3f} s before, {cal[1]:.3f} s after the run.", "",
              f"Grains: `packing` = {a.shapes} random PSEs of the paper packing ranges (seed 2024, the grains of the "
              f"previous table); `triaxial` = {a.shapes} PSEs of the triaxial preset (Table 2, Ottawa 20-30 sand sizes, "
-             "seed 2025). `new` = `sphere_clump(method=\"optimized\")` (grid method, the default), `old` = "
-             "`method=\"optimized-sobol\"` (the previous default), run back to back on every grain with the same "
-             "seed. `inscribed` = spheres inside the PSE (the export default), `free` = `allow_protrusion=True`. "
+             "seed 2025). `new` = `sphere_clump(method=\"optimized\")` (the fast method, the default), `old` = "
+             "`method=\"optimized-grid\"` (the grid method, the previous default), run back to back on every grain "
+             "with the same seed. `inscribed` = spheres inside the PSE (the export default), `free` = "
+             "`allow_protrusion=True`. "
              f"IoU by scrambled-Sobol QMC with {2 ** a.points} points on a set independent of the optimisation "
              "(`clump_quality(seed=10000 + i)`, clumps built with `seed=i`); median and 10th percentile over the "
              "grains. Times per grain are medians (wall clock and process CPU time); `speedup` = old median / new "
-             "median in this run.", "",
+             "median in this run. Target of the fast method: 50 ms of CPU time per grain or less at the grid "
+             "method's IoU.", "",
              "| set | mode | spheres | IoU median new / old | IoU p10 new / old | IoU mean new / old | "
              "used (mean) new / old | ms per grain new / old (wall) | CPU ms new / old | speedup wall / CPU |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -175,12 +178,12 @@ def main(argv=None):
                 kk = [r["n_spheres"] for r in rr]
                 lab = f"{set_name} {mode} {'new' if method == NEW else 'old'}"
                 ax[0].semilogx(kk, [r["iou_median"] for r in rr], "o" + styles[method], label=lab)
-                ax[1].loglog(kk, [r["ms_wall_median"] for r in rr], "o" + styles[method], label=lab)
+                ax[1].loglog(kk, [r["ms_cpu_median"] for r in rr], "o" + styles[method], label=lab)
     ax[1].axhline(50.0, color="k", lw=0.6)
     ax[0].set_xlabel("spheres per clump")
     ax[0].set_ylabel("IoU with the PSE (median over grains)")
     ax[1].set_xlabel("spheres per clump")
-    ax[1].set_ylabel("build time per grain, median wall [ms]")
+    ax[1].set_ylabel("build time per grain, median CPU [ms]")
     ax[0].legend(fontsize=6)
     fig.tight_layout()
     tmp = os.path.join(a.out, ".tmp_clump.png")
