@@ -645,9 +645,11 @@ def _planes(shape, resolution):
     verts = _g.radial_projection(cube * _g.octant_radii(radii, cube >= 0.0), radii, e1, e2)
     v = verts[quads]  # (q, 4, 3)
     use02 = np.linalg.norm(v[:, 0] - v[:, 2], axis=1) <= np.linalg.norm(v[:, 1] - v[:, 3], axis=1)
-    t1 = np.where(use02[:, None, None], v[:, [0, 1, 2]], v[:, [0, 1, 3]])
-    t2 = np.where(use02[:, None, None], v[:, [0, 2, 3]], v[:, [1, 2, 3]])
-    tri = np.concatenate([t1, t2])
+    # the two triangles of each quad as vertex indices, then one gather (the same triangles as selecting vertices)
+    u = use02[:, None]
+    t1 = np.where(u, quads[:, [0, 1, 2]], quads[:, [0, 1, 3]])
+    t2 = np.where(u, quads[:, [0, 2, 3]], quads[:, [1, 2, 3]])
+    tri = verts[np.concatenate([t1, t2])]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(n, axis=1)
     scale = float(np.max(np.abs(verts)))
