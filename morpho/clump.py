@@ -21,7 +21,7 @@ method in one run) at the same IoU:
 * the greedy warm start covers the inside nodes of a coarse grid of its own (``2**12`` nodes) with per-candidate
   bounding blocks (:func:`morpho._clump_cy.greedy_cover_grid`) instead of all candidate-node distances;
 * one optimisation stage: the coarse stage of the grid method did not raise the IoU once the warm start has its own
-  grid; 60 L-BFGS iterations (+ 20 after moving redundant spheres) up to 24 spheres, 40 + 15 (free radii 35 + 10)
+  grid; 60 L-BFGS iterations (+ 20 after moving redundant spheres) up to 24 spheres, 40 + 15 (free radii 32 + 8)
   above, where an evaluation costs more and the IoU hardly moves with more iterations (:data:`FAST_DEFAULTS`).
 
 Every compiled kernel has a NumPy reference in this module (``_np_*``, ``_Np*``) used as a fallback without the
@@ -1024,7 +1024,7 @@ def _grid_top_up(c, r, n, free_pts, inside, N, o, plane_depth, free):
 FAST_DEFAULTS = {
     "inscribed": {"n_points": (2 ** 14,), "smoothing": (0.25,), "maxiter": 40, "redo": 15, "maxiter_few": 60,
                   "redo_few": 20},
-    "free": {"n_points": (2 ** 15,), "smoothing": (0.25,), "maxiter": 35, "redo": 10, "maxiter_few": 60,
+    "free": {"n_points": (2 ** 15,), "smoothing": (0.25,), "maxiter": 32, "redo": 8, "maxiter_few": 60,
              "redo_few": 20},
 }
 _FAST_FEW = 24
@@ -1279,8 +1279,8 @@ def sphere_clump(shape, n_spheres=10, n_candidates=None, n_cover=None, resolutio
         Optimised methods: smoothing widths of the successive stages, in units of the stage's point spacing
         (default ``(0.25,)`` for ``"optimized"``, ``(0.5, 0.25)`` for the others).
     maxiter : int or sequence of int, optional
-        Optimised methods: L-BFGS iterations per stage (``"optimized"``: default 60 up to 24 spheres, else 40, 35
-        with free radii; the re-run after moving redundant spheres gets at most 20, 15 or 10 of them;
+        Optimised methods: L-BFGS iterations per stage (``"optimized"``: default 60 up to 24 spheres, else 40, 32
+        with free radii; the re-run after moving redundant spheres gets at most 20, 15 or 8 of them;
         ``"optimized-grid"``: default ``(40, 20)``, ``(30, 40)`` with free radii) or per trust-box run
         (``"optimized-sobol"``, an integer, default 40).
 
