@@ -226,7 +226,7 @@ def markdown(res):
     lines.append(md_table(["grains", "RSS / grain", "engine particle arrays / grain", "candidates / grain",
                            "candidate slots / grain", "engine total / grain", "contacts / grain"], mrows))
     lines.append("Notes. Single-thread figures and the exponent are best read on CPU time (the process's own; the "
-                 "machine was shared with other jobs, calibration %.2f s in this run against 1.7 s measured earlier in the session at lower load); the 2-thread "
+                 "machine is shared with other jobs; calibration workload %.2f s in this run); the 2-thread "
                  "wall times and speed-ups are only meaningful on an idle machine. The tiled packings come from one "
                  "settled 500-grain packing whose tiles met at removed walls: after %d relaxation steps the grains at "
                  "the seams still move (max speed column) while the bulk is nearly at rest (median); the seam "
