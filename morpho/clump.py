@@ -870,25 +870,36 @@ def _warm_start(inside, n_spheres, N, o, Nq, oq, n_candidates, rng, plane_depth,
     return c, r
 
 
-def _grid_clump(shape, n_spheres, free, stages, maxiter, resolution, n_candidates, rng):
-    """The grid method (``method="optimized"``): centres (k, 3) and radii (k,) in the shape frame."""
-    from scipy.optimize import minimize
+def _scaled_frame(shape, resolution, opt_resolution, free):
+    """The normalised frame both grid methods optimise in: ``x = (p - mid) / L`` with ``mid`` the centre and ``L``
+    the largest side of the bounding box.
 
-    plane_depth, SoftDepth, GridObjective, greedy_cover = _kernels()
+    Returns ``mid`` (3,), ``L``, the fine inner polytope ``N`` (f, 3), ``o`` (f,) and the coarser one the optimiser's
+    soft depth uses, ``Nq``, ``oq`` (cheaper, its depth a little smaller; the final radii take the exact depth in
+    the fine one, so the spheres end inscribed and a little larger), both scaled
+    (``n . (x L + mid) <= d  <=>  n . x <= (d - n . mid) / L``), and the padded box ``blo``, ``bhi`` (3,) of the
+    grids (5% of the box with free radii, 2% otherwise)."""
     lo, hi = shape.aabb
     mid = 0.5 * (lo + hi)
     L = float(np.max(hi - lo))
     N, o = _planes(shape, resolution)
-    o = (o - N @ mid) / L  # scaled polytope: n . (x L + mid) <= d  <=>  n . x <= (d - n . mid) / L
-    # the optimiser's soft depth uses a coarser inner polytope (cheaper; its depth is a little smaller), the final
-    # radii the exact depth in the fine one (so the spheres end inscribed and a little larger)
-    if _GRID_OPT_RESOLUTION and _GRID_OPT_RESOLUTION < resolution:
-        Nq, oq = _planes(shape, _GRID_OPT_RESOLUTION)
+    o = (o - N @ mid) / L
+    if opt_resolution and opt_resolution < resolution:
+        Nq, oq = _planes(shape, opt_resolution)
         oq = (oq - Nq @ mid) / L
     else:
         Nq, oq = N, o
     pad = 0.05 if free else 0.02
     blo, bhi = (lo - mid) / L - pad * (hi - lo) / L, (hi - mid) / L + pad * (hi - lo) / L
+    return mid, L, N, o, Nq, oq, blo, bhi
+
+
+def _grid_clump(shape, n_spheres, free, stages, maxiter, resolution, n_candidates, rng):
+    """The grid method (``method="optimized"``): centres (k, 3) and radii (k,) in the shape frame."""
+    from scipy.optimize import minimize
+
+    plane_depth, SoftDepth, GridObjective, greedy_cover = _kernels()
+    mid, L, N, o, Nq, oq, blo, bhi = _scaled_frame(shape, resolution, _GRID_OPT_RESOLUTION, free)
     grids = []
     for n, s in stages:
         t, origin, sp, X = _grid(shape, blo, bhi, n, L, mid)
@@ -1130,18 +1141,7 @@ def _np_greedy_cover_grid(cand, rc, t, origin, spacing, n_pick, first, min_count
 def _fast_clump(shape, n_spheres, free, stages, maxiter, redo, resolution, n_candidates, rng):
     """The fast method (``method="optimized"``): centres (k, 3) and radii (k,) in the shape frame."""
     plane_depth, SoftDepth, Grid, Problem, lbfgs, greedy_grid = _fast_kernels()
-    lo, hi = shape.aabb
-    mid = 0.5 * (lo + hi)
-    L = float(np.max(hi - lo))
-    N, o = _planes(shape, resolution)
-    o = (o - N @ mid) / L
-    if _FAST_OPT_RESOLUTION and _FAST_OPT_RESOLUTION < resolution:
-        Nq, oq = _planes(shape, _FAST_OPT_RESOLUTION)
-        oq = (oq - Nq @ mid) / L
-    else:
-        Nq, oq = N, o
-    pad = 0.05 if free else 0.02
-    blo, bhi = (lo - mid) / L - pad * (hi - lo) / L, (hi - mid) / L + pad * (hi - lo) / L
+    mid, L, N, o, Nq, oq, blo, bhi = _scaled_frame(shape, resolution, _FAST_OPT_RESOLUTION, free)
     grids = []
     for n, s in stages:
         t, origin, sp, X = _fast_grid(shape, blo, bhi, n, L, mid)
