@@ -870,6 +870,17 @@ def _warm_start(inside, n_spheres, N, o, Nq, oq, n_candidates, rng, plane_depth,
     return c, r
 
 
+def _redundant_spheres(c, r, F, t, N, o, plane_depth, free):
+    """Spheres (indices) that cover no grain node alone or have no radius, and the hard coverage count per node.
+
+    ``c`` (k, 3) centres, ``r`` (k,) radii (inscribed mode: the exact depth in the fine polytope ``N``, ``o`` is used
+    instead), ``F`` the grid objective (its ``coverage`` and ``nin``), ``t`` (m,) bool grain nodes."""
+    rr = np.ascontiguousarray(plane_depth(N, o, np.ascontiguousarray(c)) if not free else r)
+    cnt, owner = F.coverage(np.ascontiguousarray(c), np.maximum(rr, 0.0))
+    unique = np.bincount(owner[(cnt == 1) & t], minlength=len(rr))
+    return np.flatnonzero((unique < max(1.0, 1e-4 * F.nin)) | (rr <= 0.0)), cnt
+
+
 def _scaled_frame(shape, resolution, opt_resolution, free):
     """The normalised frame both grid methods optimise in: ``x = (p - mid) / L`` with ``mid`` the centre and ``L``
     the largest side of the bounding box.
@@ -961,11 +972,7 @@ def _grid_clump(shape, n_spheres, free, stages, maxiter, resolution, n_candidate
         depth(np.ascontiguousarray(c), D, dD)
         r = D.copy()
     def redundant(c, r, F, t):
-        """Spheres that cover no grain node alone (or have no radius), and the hard coverage count per node."""
-        rr = np.ascontiguousarray(plane_depth(N, o, np.ascontiguousarray(c)) if not free else r)
-        cnt, owner = F.coverage(np.ascontiguousarray(c), np.maximum(rr, 0.0))
-        unique = np.bincount(owner[(cnt == 1) & t], minlength=len(rr))
-        return np.flatnonzero((unique < max(1.0, 1e-4 * F.nin)) | (rr <= 0.0)), cnt
+        return _redundant_spheres(c, r, F, t, N, o, plane_depth, free)
 
     last = len(grids) - 1
     for j, ((F, h, t, X), iters) in enumerate(zip(grids, maxiter)):
@@ -1176,10 +1183,7 @@ def _fast_clump(shape, n_spheres, free, stages, maxiter, redo, resolution, n_can
         return (c, r) if free else c
 
     def redundant(c, r, F, t):
-        rr = np.ascontiguousarray(plane_depth(N, o, np.ascontiguousarray(c)) if not free else r)
-        cnt, owner = F.coverage(np.ascontiguousarray(c), np.maximum(rr, 0.0))
-        unique = np.bincount(owner[(cnt == 1) & t], minlength=len(rr))
-        return np.flatnonzero((unique < max(1.0, 1e-4 * F.nin)) | (rr <= 0.0)), cnt
+        return _redundant_spheres(c, r, F, t, N, o, plane_depth, free)
 
     last = len(grids) - 1
     for j, ((F, h, t, X), iters) in enumerate(zip(grids, maxiter)):
