@@ -243,32 +243,39 @@ cdef inline void _count_slot(const Sys* s, int k, long* cnt) noexcept nogil:
                 cnt[2 * NSTAGE + 4] += 1
 
 
+cdef inline void _eval_slots(Sys* s, int k0, int k1, long* cnt) noexcept nogil:
+    """Evaluate slots [k0, k1) in list order and count their outcomes into ``cnt`` (layout of NCOUNT).
+
+    With a periodic cell every slot takes the image path. In a scene of spheres only (``s.allsph``) the pair slots
+    (all before ``c_wall0``) go straight to :func:`sphere_pair_one`, and their only count is the stage (all that
+    :func:`_count_slot` counts for a sphere pair); every other slot is dispatched by :func:`contact_slot`."""
+    cdef int k = k0
+    cdef int kp = k1 if k1 < s.c_wall0 else s.c_wall0
+    if s.cell.periodic:
+        while k < k1:
+            contact_one_periodic(s, k)     # dem/_cell.pxi: the pair path with the periodic image
+            _count_slot(s, k, cnt)
+            k += 1
+        return
+    if s.allsph:
+        while k < kp:
+            sphere_pair_one(s, k, s.c.ci[k], s.c.cj[k], NULL, <PBC_PLAIN> 0)
+            cnt[s.c.stg[k]] += 1
+            k += 1
+    while k < k1:
+        contact_slot(s, k)
+        _count_slot(s, k, cnt)
+        k += 1
+
+
 cdef inline void _contact_block(Sys* s, int b) noexcept nogil:
     """Evaluate the slots of block b and count their outcomes into the block's own counters."""
-    cdef int k
     cdef int k1 = (b + 1) * CBLOCK
     cdef long* cnt = &s.bcnt[NCOUNT * b]
     if k1 > s.c.n:
         k1 = s.c.n
     memset(cnt, 0, NCOUNT * sizeof(long))
-    if s.allsph and not s.cell.periodic:
-        # only spheres: the pair slots (all before c_wall0) take the sphere path without the kind dispatch
-        k = b * CBLOCK
-        while k < k1 and k < s.c_wall0:
-            sphere_pair_one(s, k, s.c.ci[k], s.c.cj[k], NULL, <PBC_PLAIN> 0)
-            cnt[s.c.stg[k]] += 1
-            k += 1
-        while k < k1:
-            contact_one(s, k, NULL, <PBC_PLAIN> 0)
-            _count_slot(s, k, cnt)
-            k += 1
-        return
-    for k in range(b * CBLOCK, k1):
-        if s.cell.periodic:
-            contact_one_periodic(s, k)
-        else:
-            contact_slot(s, k)
-        _count_slot(s, k, cnt)
+    _eval_slots(s, b * CBLOCK, k1, cnt)
 
 
 cdef void _partition_blocks(Sys* s, int nb) noexcept nogil:
@@ -363,19 +370,7 @@ cdef int compute_forces(Sys* s) noexcept nogil:
         # the pair slots (the list starts with them): evaluated and added to their particles in one pass
         s.fuse = 1
         s.fdiss = 0.0
-        if s.cell.periodic:
-            for k in range(s.c_wall0):
-                contact_one_periodic(s, k)     # dem/_cell.pxi: the pair path with the periodic image
-                _count_slot(s, k, cnt)
-        elif s.allsph:
-            # only spheres: no kind dispatch, and a sphere pair's only count is its stage (_count_slot)
-            for k in range(s.c_wall0):
-                sphere_pair_one(s, k, s.c.ci[k], s.c.cj[k], NULL, <PBC_PLAIN> 0)
-                cnt[s.c.stg[k]] += 1
-        else:
-            for k in range(s.c_wall0):
-                contact_slot(s, k)
-                _count_slot(s, k, cnt)
+        _eval_slots(s, 0, s.c_wall0, cnt)
         s.fuse = 0
         diss = s.fdiss
         # the wall and facet slots: evaluated, then the ordered pass (facet duplicates, walls' own sums)
@@ -421,7 +416,6 @@ cdef int compute_forces(Sys* s) noexcept nogil:
                 return -1
             s.btime = <double*> tmp
             s.bcap = nb
-            s.bnb = 0
         if s.bpart == NULL:
             s.bpart = <int*> malloc((2 * s.nthreads + 1) * sizeof(int))
             if s.bpart == NULL:
@@ -751,11 +745,11 @@ cdef class Engine:
             # every body is prepared once here (shape constants); update_geometry only poses it. Spheres keep the
             # identity frame (update_geometry only moves them)
             init_body(&s.p.bod[i], &s.p.shape[8 * i], &s.p.x[3 * i], qid)
-            if not s.p.sph[i]:
-                s.allsph = 0
             if s.p.sph[i]:
                 for a in range(9):
                     s.p.rot[9 * i + a] = 1.0 if a % 4 == 0 else 0.0
+            else:
+                s.allsph = 0
         with nogil:
             update_geometry(s)
 
