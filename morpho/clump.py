@@ -684,8 +684,7 @@ def _np_soft_depth(normals, offsets, c, tau):
 def _np_grid_objective(t, origin, spacing, c, r, h, zcut, zdeep=np.inf):
     """NumPy reference of :class:`morpho._clump_cy.GridObjective`: objective, ``gc`` (k, 3) and ``gr`` (k,)."""
     t = np.asarray(t, dtype=np.float64)
-    axes = [origin[a] + spacing * np.arange(t.shape[a]) for a in range(3)]
-    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    X = _nodes(_axes(origin, spacing, t.shape))
     tt = t.reshape(-1)
     d = X[None, :, :] - c[:, None, :]  # (k, N, 3)
     rho = np.sqrt(np.einsum("kni,kni->kn", d, d)) + 1e-12
@@ -745,8 +744,7 @@ class _NpGridObjective:
         return val
 
     def coverage(self, c, r):
-        axes = [self.origin[a] + self.sp * np.arange(self.t.shape[a]) for a in range(3)]
-        X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        X = _nodes(_axes(self.origin, self.sp, self.t.shape))
         cnt, owner = _union_counts(X, c, np.maximum(r, 0.0))
         return cnt.astype(np.int32), owner.astype(np.int32)
 
@@ -760,15 +758,31 @@ def _kernels():
     return _np_plane_depth, _NpSoftDepth, _NpGridObjective, _np_greedy_cover
 
 
-def _grid(shape, blo, bhi, n, L, mid):
-    """Regular grid of about ``n`` nodes covering the scaled box: ``(t (nx, ny, nz) uint8, origin (3,), spacing)``."""
+def _grid_nodes(blo, bhi, n):
+    """Regular grid of about ``n`` nodes covering the box ``[blo, bhi]`` (3,), centred on it: ``origin`` (3,),
+    ``spacing``, the node coordinates per axis (3 arrays) and the nodes ``X`` (m, 3) in C (ij) order."""
     ext = bhi - blo
     sp = (float(np.prod(ext)) / float(n)) ** (1.0 / 3.0)
     dims = np.maximum(np.ceil(ext / sp).astype(np.int64) + 1, 2)
     origin = 0.5 * (blo + bhi) - 0.5 * (dims - 1) * sp
-    axes = [origin[a] + sp * np.arange(dims[a]) for a in range(3)]
-    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    t = shape.contains(X * L + mid).reshape(tuple(int(d) for d in dims)).astype(np.uint8)
+    axes = _axes(origin, sp, dims)
+    return origin, sp, axes, _nodes(axes)
+
+
+def _axes(origin, spacing, dims):
+    """Node coordinates per axis (3 arrays) of the grid with corner ``origin`` (3,), ``spacing`` and ``dims`` (3,)."""
+    return [origin[a] + spacing * np.arange(dims[a]) for a in range(3)]
+
+
+def _nodes(axes):
+    """(m, 3) nodes of the grid with the per-axis coordinates ``axes``, in C (ij) order."""
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def _grid(shape, blo, bhi, n, L, mid):
+    """Regular grid of about ``n`` nodes covering the scaled box: ``(t (nx, ny, nz) uint8, origin (3,), spacing)``."""
+    origin, sp, axes, X = _grid_nodes(blo, bhi, n)
+    t = shape.contains(X * L + mid).reshape(tuple(len(a) for a in axes)).astype(np.uint8)
     return t, origin, sp, X
 
 
@@ -1082,13 +1096,8 @@ def _grid_indicator(shape, axes):
 
 def _fast_grid(shape, blo, bhi, n, L, mid):
     """Like :func:`_grid` (same nodes), with the separable indicator: ``(t, origin, spacing, X (n, 3))``."""
-    ext = bhi - blo
-    sp = (float(np.prod(ext)) / float(n)) ** (1.0 / 3.0)
-    dims = np.maximum(np.ceil(ext / sp).astype(np.int64) + 1, 2)
-    origin = 0.5 * (blo + bhi) - 0.5 * (dims - 1) * sp
-    axes = [origin[a] + sp * np.arange(dims[a]) for a in range(3)]
+    origin, sp, axes, X = _grid_nodes(blo, bhi, n)
     t = _grid_indicator(shape, [axes[a] * L + mid[a] for a in range(3)])
-    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     return t, origin, sp, X
 
 
@@ -1140,8 +1149,7 @@ def _fast_kernels():
 
 def _np_greedy_cover_grid(cand, rc, t, origin, spacing, n_pick, first, min_count):
     """NumPy reference of :func:`morpho._clump_cy.greedy_cover_grid`: :func:`_np_greedy_cover` on the grain nodes."""
-    axes = [origin[a] + spacing * np.arange(t.shape[a]) for a in range(3)]
-    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    X = _nodes(_axes(origin, spacing, t.shape))
     return _np_greedy_cover(cand, rc, X[np.asarray(t).reshape(-1) > 0], n_pick, first, min_count)
 
 
