@@ -199,19 +199,42 @@ cdef inline void _gather_one(Sys* s, int i) noexcept nogil:
 cdef inline void _local_damping_one(Sys* s, int i, double* dis) noexcept nogil:
     """YADE-style local non-viscous damping of particle i's force and torque components against their velocity
     signs; the dissipation of each component goes to ``dis`` (6: force x, torque x, force y, ...), which
-    compute_forces adds to the total in that order."""
+    compute_forces adds to the total in that order.
+
+    In a deforming periodic cell the signs are those of the fluctuation about the mean field (as YADE's
+    NewtonIntegrator): velocity ``v - L (x - o)`` and spin ``w - W``, ``W`` the vorticity of ``L``. The absolute
+    velocity of a grain in a cell compressed quasi-statically has the sign of its affine velocity, and damping it
+    would pull every grain against the deformation with 0.3 of its contact force (stresses off their goals by
+    several % with the unbalanced force ratio stuck near 0.1)."""
     cdef int a
     cdef double f, vv
+    cdef double vf[3]
+    cdef double wf[3]
+    if s.cell.deform:
+        for a in range(3):
+            vf[a] = s.p.x[3 * i + a] - s.cell.o[a]
+        for a in range(3):
+            wf[a] = s.p.v[3 * i + a] - (s.cell.L[3 * a] * vf[0] + s.cell.L[3 * a + 1] * vf[1]
+                                        + s.cell.L[3 * a + 2] * vf[2])
+        for a in range(3):
+            vf[a] = wf[a]
+        wf[0] = s.p.w[3 * i] - 0.5 * (s.cell.L[7] - s.cell.L[5])
+        wf[1] = s.p.w[3 * i + 1] - 0.5 * (s.cell.L[2] - s.cell.L[6])
+        wf[2] = s.p.w[3 * i + 2] - 0.5 * (s.cell.L[3] - s.cell.L[1])
+    else:
+        for a in range(3):
+            vf[a] = s.p.v[3 * i + a]
+            wf[a] = s.p.w[3 * i + a]
     for a in range(3):
         f = s.p.F[3 * i + a]
-        vv = s.p.v[3 * i + a]
+        vv = vf[a]
         if vv > 0.0:
             s.p.F[3 * i + a] = f - s.lam * fabs(f)
         elif vv < 0.0:
             s.p.F[3 * i + a] = f + s.lam * fabs(f)
         dis[2 * a] = s.lam * fabs(f) * fabs(vv) * s.dt
         f = s.p.T[3 * i + a]
-        vv = s.p.w[3 * i + a]
+        vv = wf[a]
         if vv > 0.0:
             s.p.T[3 * i + a] = f - s.lam * fabs(f)
         elif vv < 0.0:

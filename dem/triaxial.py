@@ -51,7 +51,8 @@ with ``servo_gain_factor = 0.5`` by default (the consolidation, which starts fro
 lateral walls use the stiffness measured at its start: ``gain = servo_gain_factor * area / (dt n_c kn)`` with
 ``n_c`` the grain contacts of the most loaded lateral wall (a proportional servo lags its goal by
 ``v_wall / gain`` while the specimen dilates, so the larger, measured gain tracks the confining stress closer).
-The cell servo uses ``servo_gain_factor`` x :meth:`dem.updaters.CellServo.max_stable_gain` of a dense packing.
+The cell servo uses ``CELL_GAIN_SCALE`` (0.5) x ``servo_gain_factor`` x
+:meth:`dem.updaters.CellServo.max_stable_gain` of a dense packing of spheres.
 The wall speed is capped so that a wall pair never strains the
 specimen faster than ``consolidation_max_strain_rate`` (consolidation) or ``lateral_max_strain_rate`` (the lateral
 walls in shear; default twice ``strain_rate``, which keeps the inertial number of the lateral motion within a
@@ -451,6 +452,13 @@ class _Walls:
                 WallServo(lateral, config.confining, gain, vmax, every=1, start=start, stop=stop)]
 
 
+#: extra factor of the default cell-servo gain: the estimate of :meth:`dem.updaters.CellServo.max_stable_gain` is
+#: for spheres (Z = 6, branch = diameter); on 800 PSEs (Z 7.1, friction 0.2, kt = kn) the gain at
+#: ``servo_gain_factor`` 0.5 reached 100 kPa and then diverged (stresses 5% apart, unbalanced force 0.05, kinetic
+#: energy 4e-8 -> 4e-4 J in 6000 steps), while 0.25 and 0.125 converged in 6000 steps
+CELL_GAIN_SCALE = 0.5
+
+
 class _Cell:
     """The periodic cell (orthorhombic): its lengths, volume and the cell servo (:class:`dem.updaters.CellServo`,
     Love-Weber stress of the contacts)."""
@@ -480,13 +488,13 @@ class _Cell:
 
     @staticmethod
     def gain(config, kn, d_mean):
-        """Cell-servo gain (1/(Pa s)): ``servo_gain_factor`` x :meth:`dem.updaters.CellServo.max_stable_gain` of a
-        dense packing (``Z = 6``, ``phi = 0.64``: an upper bound of the moduli, so a conservative gain), or
+        """Cell-servo gain (1/(Pa s)): ``CELL_GAIN_SCALE x servo_gain_factor`` x
+        :meth:`dem.updaters.CellServo.max_stable_gain` of a dense packing (``Z = 6``, ``phi = 0.64``: an upper bound of the moduli, so a conservative gain), or
         ``config.servo_gain``."""
         from .updaters import CellServo
         if config.servo_gain is not None:
             return float(config.servo_gain)
-        return config.servo_gain_factor * CellServo.max_stable_gain(kn, d_mean, config.dt)
+        return CELL_GAIN_SCALE * config.servo_gain_factor * CellServo.max_stable_gain(kn, d_mean, config.dt)
 
     def consolidation(self, config, gain):
         from .updaters import CellServo
