@@ -21,6 +21,16 @@ shape ranges; the paper's Table 2 gives the grading, the shape ranges are the 6.
 Friction 0 during the preparation (0.2 for the PSEs, as in the paper), 0.3 in shear; kn / r = kt / r = 100 MPa,
 density x 1e6, dt 1e-5 s, confining 100 kPa, axial strain rate 0.01 / s.
 
+A finished run leaves its measured record (``log.csv``, ``summary.json``) in ``--archive`` (default
+``OUT/runs``), which is kept in the repository for the paper-size runs: the four 5000-grain specimens take hours
+each, so they can run one shape per process or per session and be put together afterwards::
+
+    python scripts/triaxial_paper.py --n 5000 --dt auto --shapes pse --out build/pse --archive benchmarks/triaxial_n5000/runs
+    python scripts/triaxial_paper.py --n 5000 --dt auto --collect --out benchmarks/triaxial_n5000
+
+(``--collect`` runs nothing: it reads each shape's finished run from ``--work`` or ``--archive``, and leaves out,
+with a message, the shapes that have none.)
+
 Writes ``benchmarks/triaxial_paper.json`` and ``.md`` (void ratio and coordination after consolidation, peak and
 final q/p, final eps_v, wall time, threads and particle-steps per second of each specimen) and the figures
 ``benchmarks/triaxial_fig24_stress_ratio.png`` (q/p vs eps_z), ``triaxial_fig25_volumetric.png`` (eps_v vs eps_z)
@@ -60,7 +70,7 @@ def run_one(shape, args):
                          dt=args.dt, friction_consolidation=PREP_FRICTION[shape], friction_shear=0.3,
                          boundary=args.boundary, seed=args.seed, threads=args.threads, log_every=args.log_every,
                          checkpoint_every=args.checkpoint_every)
-    out = os.path.join(args.work, f"{shape}_{args.boundary}_n{args.n}_dt{args.dt}_rate{args.strain_rate:g}")
+    out = os.path.join(args.work, _folder_name(shape, args))
     old = {}
     if os.path.exists(os.path.join(out, "summary.json")):
         with open(os.path.join(out, "summary.json"), encoding="utf-8") as fh:
@@ -83,7 +93,48 @@ def run_one(shape, args):
         json.dump(summary, fh, indent=1, default=float)
     summary["wall_s_this_call"] = time.time() - t0
     summary["folder"] = os.path.relpath(out, REPO)
+    if _finished(summary, args.strain):
+        archive(out, args.archive)
     return summary
+
+
+def _folder_name(shape, args):
+    return f"{shape}_{args.boundary}_n{args.n}_dt{args.dt}_rate{args.strain_rate:g}"
+
+
+def _finished(summary, strain):
+    return "shear" in summary.get("stages", {}) and summary.get("final_eps_z", 0.0) >= strain * (1.0 - 1e-3)
+
+
+def archive(run_dir, archive_dir):
+    """Copy a finished run's measured record (``log.csv`` and ``summary.json``, a few tens of kB) into
+    ``archive_dir/<run folder name>/``: the figures and the table can then be rebuilt (``--collect``) from runs made
+    in other sessions or on other machines, whose work folders (checkpoints, specimens) are not kept."""
+    from morpho.atomic import atomic_open
+
+    dst = os.path.join(archive_dir, os.path.basename(os.path.normpath(run_dir)))
+    os.makedirs(dst, exist_ok=True)
+    for name in ("log.csv", "summary.json"):
+        with open(os.path.join(run_dir, name), "rb") as src, atomic_open(os.path.join(dst, name), "wb") as fh:
+            fh.write(src.read())
+    return dst
+
+
+def collect(shape, args):
+    """The record of a finished run of ``shape`` with these arguments: from the work folder if it holds one, else
+    from the archive; ``None`` when neither does (the shape is then left out of the table and the figures)."""
+    name = _folder_name(shape, args)
+    for base in (args.work, args.archive):
+        d = os.path.join(base, name)
+        try:
+            with open(os.path.join(d, "summary.json"), encoding="utf-8") as fh:
+                summary = json.load(fh)
+        except (OSError, ValueError):
+            continue
+        if _finished(summary, args.strain) and os.path.exists(os.path.join(d, "log.csv")):
+            summary["folder"] = os.path.relpath(d, REPO)
+            return summary
+    return None
 
 
 def _progress(shape, args):
@@ -158,14 +209,30 @@ def main(argv=None):
     ap.add_argument("--work", default=os.path.join(REPO, "build", "triaxial_paper"))
     ap.add_argument("--out", default=os.path.join(REPO, "benchmarks"))
     ap.add_argument("--tag", default="triaxial_paper", help="basename of the JSON / Markdown outputs")
+    ap.add_argument("--archive", default=None,
+                    help="where finished runs leave their log.csv and summary.json (default: OUT/runs)")
+    ap.add_argument("--collect", action="store_true",
+                    help="run nothing: build the table and figures from the finished runs of --shapes found in "
+                         "--work or --archive (runs made one shape at a time, in other sessions or processes)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
+    if args.archive is None:
+        args.archive = os.path.join(args.out, "runs")
     os.makedirs(args.out, exist_ok=True)
     results = {}
     for shape in args.shapes:
-        results[shape] = run_one(shape, args)
+        if args.collect:
+            r = collect(shape, args)
+            if r is None:
+                print(f"{shape}: no finished run in {args.work} or {args.archive}; left out", flush=True)
+                continue
+            results[shape] = r
+        else:
+            results[shape] = run_one(shape, args)
         print(f"{shape}: {json.dumps({k: v for k, v in results[shape].items() if not isinstance(v, dict)})}",
               flush=True)
+    if not results:
+        raise SystemExit("no finished run to report")
     logs = {s: os.path.join(REPO, r["folder"], "log.csv") for s, r in results.items()}
     figs = figures(results, args.out, logs)
     meta = {"n": args.n, "strain": args.strain, "strain_rate": args.strain_rate, "dt": args.dt,
