@@ -163,6 +163,11 @@ class TriaxialConfig:
         Initial grain size relative to the final one, in (0, 1].
     expansion_solid_fraction : float
         Full-size solid fraction of the lattice, in (0, 0.74].
+    aspect : float
+        Height over width of the lattice, hence of the specimen (``nz / nx`` grains, nx = ny). A periodic cell
+        has to stay wider than twice the interaction range of its largest grain in every direction (minimum
+        image), also at the end of the shear, when its height is ``exp(-strain)`` of the start: a taller
+        specimen (e.g. 1.5) lets 1000 elongated grains reach 40% (:func:`shear` checks this before it starts).
     expansion_stages : int
         Growth stages.
     expansion_growth_steps, expansion_relax_steps : int
@@ -209,6 +214,7 @@ class TriaxialConfig:
     scale: float = 1.0
     expansion_initial_scale: float = 0.5
     expansion_solid_fraction: float = 0.45
+    aspect: float = 1.0
     expansion_stages: int = 4
     expansion_growth_steps: int = 2000
     expansion_relax_steps: int = 2000
@@ -256,6 +262,9 @@ class TriaxialConfig:
                                                hi=1.0)
         self.expansion_solid_fraction = _number(self.expansion_solid_fraction, "expansion_solid_fraction", lo=0.0,
                                                 hi=0.74)
+        self.aspect = _number(self.aspect, "aspect", lo=0.0)
+        if not 0.1 <= self.aspect <= 10.0:
+            raise ValueError(f"aspect (specimen height / width) must lie in [0.1, 10], got {self.aspect!r}")
         self.stress_tolerance = _number(self.stress_tolerance, "stress_tolerance", lo=0.0)
         self.unbalanced_tolerance = _number(self.unbalanced_tolerance, "unbalanced_tolerance", lo=0.0)
         self.consolidation_max_strain_rate = _number(self.consolidation_max_strain_rate,
@@ -706,7 +715,7 @@ def _build_expansion(rows, density, config):
     rb = bounding_radius(rows, about=mp["centroid"])
     spacing = max((float(np.mean(vol)) / config.expansion_solid_fraction) ** (1.0 / 3.0),
                   2.0 * float(rb.max()) * s0 * 1.02)
-    k = max(1, int(math.ceil(n ** (1.0 / 3.0))))
+    k = max(1, int(math.ceil((n / config.aspect) ** (1.0 / 3.0))))
     nx = ny = k
     nz = int(math.ceil(n / (nx * ny)))
     rng = np.random.default_rng(config.seed)
@@ -864,6 +873,8 @@ def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start
     if info is None:
         raise ValueError("shear needs the grain sizes and stiffnesses: pass info= (sim.triaxial_info)")
     if _start is None:
+        if config.boundary == "periodic":
+            _check_final_cell(sim, config)
         sim = _restage(sim, config.friction_shear)
         start = sim.step
         b = _boundary(sim, config)
@@ -880,6 +891,21 @@ def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start
         driver.row(sim, b, ref, "shear")
     row = driver.advance(sim, b, ref, "shear", start + config.shear_steps, meta={"ref": ref, "stage_start": start})
     return sim, {"steps": int(sim.step - start), "row": row, "ref": ref}
+
+
+def _check_final_cell(sim, config):
+    """ValueError before a periodic shear that cannot reach ``config.strain``: the cell height shrinks to
+    ``exp(-strain)`` of the start and must stay above the minimum-image limit ``2 (2 r_max + skin)``."""
+    h = float(np.diag(sim.cell.matrix)[2])
+    final = h * math.exp(-config.strain)
+    need = 2.0 * (2.0 * float(np.max(sim.bounding_radii)) + float(sim._config()["skin"]))
+    if final <= need:
+        eps_max = math.log(h / need)
+        raise ValueError(
+            f"the periodic cell cannot be sheared to eps_z = {config.strain:g}: its height would shrink from "
+            f"{h:.6g} m to {final:.6g} m, below the minimum-image limit 2 x (2 x largest bounding radius + skin) = "
+            f"{need:.6g} m (this specimen reaches eps_z = {eps_max:.3g} at most); use more grains, a taller "
+            f"specimen (aspect, now {config.aspect:g}) or a smaller strain")
 
 
 # ---------------------------------------------------------------------------------------------------- specimen
@@ -1166,7 +1192,10 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
 def _differences(record, old):
     """Names of the result-changing config fields (and the grains) in which two run records differ."""
     a, b = record.get("config", {}), old.get("config", {})
-    diff = sorted(k for k in set(a) | set(b) if k not in _RESULT_NEUTRAL and a.get(k) != b.get(k))
+    # (a field added after a record was written has its default there)
+    dflt = {f.name: f.default for f in dataclasses.fields(TriaxialConfig)}
+    diff = sorted(k for k in set(a) | set(b)
+                  if k not in _RESULT_NEUTRAL and a.get(k, dflt.get(k)) != b.get(k, dflt.get(k)))
     if old.get("grains") != record.get("grains"):
         diff.append("grains (library or selection)")
     return diff

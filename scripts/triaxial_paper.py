@@ -69,7 +69,7 @@ def run_one(shape, args):
     cfg = TriaxialConfig(n=args.n, confining=args.confining, strain=args.strain, strain_rate=args.strain_rate,
                          dt=args.dt, friction_consolidation=PREP_FRICTION[shape], friction_shear=0.3,
                          boundary=args.boundary, seed=args.seed, threads=args.threads, log_every=args.log_every,
-                         checkpoint_every=args.checkpoint_every)
+                         checkpoint_every=args.checkpoint_every, aspect=args.aspect)
     out = os.path.join(args.work, _folder_name(shape, args))
     old = {}
     if os.path.exists(os.path.join(out, "summary.json")):
@@ -99,7 +99,8 @@ def run_one(shape, args):
 
 
 def _folder_name(shape, args):
-    return f"{shape}_{args.boundary}_n{args.n}_dt{args.dt}_rate{args.strain_rate:g}"
+    tail = "" if args.aspect == 1.0 else f"_aspect{args.aspect:g}"
+    return f"{shape}_{args.boundary}_n{args.n}_dt{args.dt}_rate{args.strain_rate:g}{tail}"
 
 
 def _finished(summary, strain):
@@ -202,6 +203,9 @@ def main(argv=None):
                     help="time step (s), or 'auto': 0.2 x the engine's critical-step estimate (default: the paper's)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--boundary", choices=("walls", "periodic"), default="walls")
+    ap.add_argument("--aspect", type=float, default=1.0,
+                    help="specimen height / width (TriaxialConfig.aspect; a periodic cell of 1000 elongated grains "
+                         "needs about 1.5 to reach 40%% within the minimum-image limit)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--log-every", type=int, default=2000)
     ap.add_argument("--checkpoint-every", type=int, default=50000)
@@ -236,7 +240,7 @@ def main(argv=None):
     logs = {s: os.path.join(REPO, r["folder"], "log.csv") for s, r in results.items()}
     figs = figures(results, args.out, logs)
     meta = {"n": args.n, "strain": args.strain, "strain_rate": args.strain_rate, "dt": args.dt,
-            "confining": args.confining, "boundary": args.boundary, "threads": args.threads,
+            "confining": args.confining, "boundary": args.boundary, "aspect": args.aspect, "threads": args.threads,
             "cpu_count": os.cpu_count(), "figures": figs}
     from morpho.atomic import atomic_open
 
@@ -249,7 +253,8 @@ def main(argv=None):
 
 def markdown(meta, results):
     lines = [f"# Triaxial compression of four shapes (paper section 6.2, `scripts/triaxial_paper.py`)", "",
-             f"{meta['n']} grains per specimen (Ottawa 20-30 grading), {meta['boundary']} boundary, confining "
+             f"{meta['n']} grains per specimen (Ottawa 20-30 grading), {meta['boundary']} boundary "
+             f"(height / width {meta.get('aspect', 1.0):g}), confining "
              f"{meta['confining']:.4g} Pa, axial strain rate {meta['strain_rate']:g}/s to eps_z = {meta['strain']:g}, "
              f"dt {meta['dt']} s, kn/r = kt/r = 100 MPa, density x 1e6, friction 0.3 in shear (0 in preparation, "
              f"0.2 for PSEs); {meta['threads']} thread(s) on a {meta['cpu_count']}-core machine. Figures: "

@@ -309,6 +309,38 @@ def test_periodic_cell_pipeline(sphere_lib, tmp_path):
     np.testing.assert_allclose(np.diag(sim.cell.matrix), hi - lo, rtol=1e-15)
 
 
+def test_aspect_lattice_and_periodic_strain_limit(sphere_lib):
+    """aspect sets the lattice (nz / nx); a periodic shear that would squeeze the cell below the minimum-image
+    limit stops with a ValueError before its first step, naming the reachable strain."""
+    import dataclasses
+
+    from dem.triaxial import _build_expansion, load_grains
+
+    rows, density = load_grains(sphere_lib, 100, 0, 1.0)
+    cfg = TriaxialConfig(n=100, aspect=2.0, **FAST)
+    _, info = _build_expansion(rows, density, cfg)
+    assert info["lattice"] == [4, 4, 7]
+    assert info["box_hi"][2] / info["box_hi"][0] == pytest.approx(7 / 4)
+    assert _build_expansion(rows, density, TriaxialConfig(n=100, **FAST))[1]["lattice"] == [5, 5, 4]
+    for bad in (0.0, -1.0, 20.0, float("nan")):
+        with pytest.raises(ValueError, match="aspect"):
+            TriaxialConfig(aspect=bad)
+    # an older run record without the field reads as the default (the run resumes, no spurious mismatch)
+    from dem.triaxial import _differences
+    rec = {"config": TriaxialConfig(n=100, **FAST).to_dict()}
+    old = {"config": {k: v for k, v in rec["config"].items() if k != "aspect"}}
+    assert _differences(rec, old) == []
+    assert _differences({"config": dict(rec["config"], aspect=1.5)}, old) == ["aspect"]
+
+    pcfg = TriaxialConfig(n=80, boundary="periodic", **FAST)
+    sim = expansion_packing(sphere_lib, 80, pcfg)
+    sim, _ = consolidate(sim, pcfg)
+    step = sim.step
+    with pytest.raises(ValueError, match=r"cannot be sheared to eps_z = 0.9: .* reaches eps_z = "):
+        shear(sim, dataclasses.replace(pcfg, strain=0.9))
+    assert sim.step == step
+
+
 def test_library_matched_to_sand_atlas(shared_data, tmp_path, capsys):
     """The one command on a library matched to a real Sand Atlas table (morpho library --match)."""
     from morpho.cli import main as morpho_main
