@@ -111,9 +111,11 @@ def main(argv=None):
            "paper": {"paper": {"void_ratio": 0.501, "coordination": 7.834},
                      "spheres": {"coordination": 7.788}}[args.shapes],
            "command": "python scripts/expansion_packing.py " + " ".join(argv if argv is not None else sys.argv[1:])}
-    with open(os.path.join(args.out, f"{tag}.json"), "w") as fh:
+    from morpho.atomic import atomic_open
+
+    with atomic_open(os.path.join(args.out, f"{tag}.json"), "w") as fh:
         json.dump(out, fh, indent=1, default=float)
-    with open(os.path.join(args.out, f"{tag}.md"), "w") as fh:
+    with atomic_open(os.path.join(args.out, f"{tag}.md"), "w") as fh:
         fh.write("| shapes | n | p (kPa) | friction | void ratio | Z | Z no rattlers | rattlers | unbalanced | "
                  "converged | steps | wall s | paper |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
         fh.write(f"| {args.shapes} | {args.n} | {m['p'] / 1e3:.2f} | {args.friction} | {m['void_ratio']:.3f} | "
