@@ -498,8 +498,8 @@ class _Cell:
     @staticmethod
     def gain(config, kn, d_mean):
         """Cell-servo gain (1/(Pa s)): ``CELL_GAIN_SCALE x servo_gain_factor`` x
-        :meth:`dem.updaters.CellServo.max_stable_gain` of a dense packing (``Z = 6``, ``phi = 0.64``: an upper bound of the moduli, so a conservative gain), or
-        ``config.servo_gain``."""
+        :meth:`dem.updaters.CellServo.max_stable_gain` of a dense packing (``Z = 6``, ``phi = 0.64``: an upper
+        bound of the moduli, so a conservative gain), or ``config.servo_gain``."""
         from .updaters import CellServo
         if config.servo_gain is not None:
             return float(config.servo_gain)

@@ -25,7 +25,8 @@ A finished run leaves its measured record (``log.csv``, ``summary.json``) in ``-
 ``OUT/runs``), which is kept in the repository for the paper-size runs: the four 5000-grain specimens take hours
 each, so they can run one shape per process or per session and be put together afterwards::
 
-    python scripts/triaxial_paper.py --n 5000 --dt auto --shapes pse --out build/pse --archive benchmarks/triaxial_n5000/runs
+    python scripts/triaxial_paper.py --n 5000 --dt auto --shapes pse --out build/pse \
+        --archive benchmarks/triaxial_n5000/runs
     python scripts/triaxial_paper.py --n 5000 --dt auto --collect --out benchmarks/triaxial_n5000
 
 (``--collect`` runs nothing: it reads each shape's finished run from ``--work`` or ``--archive``, and leaves out,
@@ -239,8 +240,13 @@ def main(argv=None):
         raise SystemExit("no finished run to report")
     logs = {s: os.path.join(REPO, r["folder"], "log.csv") for s, r in results.items()}
     figs = figures(results, args.out, logs)
+    threads = args.threads
+    if args.collect:    # (the runs' own thread counts, not this call's default)
+        used = sorted({int(t["threads"]) for r in results.values() for t in r.get("timing", {}).values()
+                       if "threads" in t})
+        threads = ", ".join(map(str, used)) or "?"
     meta = {"n": args.n, "strain": args.strain, "strain_rate": args.strain_rate, "dt": args.dt,
-            "confining": args.confining, "boundary": args.boundary, "aspect": args.aspect, "threads": args.threads,
+            "confining": args.confining, "boundary": args.boundary, "aspect": args.aspect, "threads": threads,
             "cpu_count": os.cpu_count(), "figures": figs}
     from morpho.atomic import atomic_open
 
@@ -249,6 +255,15 @@ def main(argv=None):
     with atomic_open(os.path.join(args.out, f"{args.tag}.md"), "w") as fh:
         fh.write(markdown(meta, results))
     print(markdown(meta, results))
+
+
+def _wall(r):
+    """Step-loop wall time of the three stages, ``total (a + b + c)`` in s, as far as they were timed."""
+    t = r.get("timing", {})
+    parts = [t.get(st, {}).get("run_s") for st in ("expansion", "consolidation", "shear")]
+    if any(v is None for v in parts):
+        return "n/a"
+    return f"{sum(parts):.0f} ({' + '.join('%.0f' % v for v in parts)})"
 
 
 def markdown(meta, results):
@@ -260,17 +275,20 @@ def markdown(meta, results):
              f"0.2 for PSEs); {meta['threads']} thread(s) on a {meta['cpu_count']}-core machine. Figures: "
              + ", ".join(f"`{p}`" for p in meta["figures"].values()) + ".", "",
              "| shape | dt (s) | void ratio after consolidation | coordination | peak q/p (at eps_z) | final q/p | "
-             "final eps_v | max inertial number | shear particle-steps/s | threads |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "final eps_v | max inertial number | shear particle-steps/s | wall s (expansion + consolidation + shear) "
+             "| threads |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s, r in results.items():
         c = r.get("stages", {}).get("consolidation", {})
         tim = r.get("timing", {}).get("shear", {})
         pss = tim.get("particle_steps_per_s")
-        lines.append(f"| {LABELS[s]} | {r.get('dt', float('nan')):.3g} | {c.get('void_ratio', float('nan')):.3f} | {c.get('coordination', float('nan')):.2f} "
+        lines.append(f"| {LABELS[s]} | {r.get('dt', float('nan')):.3g} | {c.get('void_ratio', float('nan')):.3f} "
+                     f"| {c.get('coordination', float('nan')):.2f} "
                      f"| {r.get('peak_q_over_p', float('nan')):.3f} ({r.get('peak_eps_z', float('nan')):.3f}) "
                      f"| {r.get('final_q_over_p', float('nan')):.3f} | {r.get('final_eps_v', float('nan')):.4f} "
                      f"| {r.get('max_inertial_number', float('nan')):.2e} "
-                     f"| {('%.3g' % pss) if pss else 'resumed'} | {tim.get('threads', meta['threads'])} |")
+                     f"| {('%.3g' % pss) if pss else 'resumed'} | {_wall(r)} "
+                     f"| {tim.get('threads', meta['threads'])} |")
     lines.append("")
     return "\n".join(lines)
 
