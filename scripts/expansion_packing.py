@@ -38,15 +38,13 @@ def shapes_of(kind, n, seed):
     raise ValueError(f"unknown shapes {kind!r}")
 
 
-def stable_dt(rows, config, fraction=0.25):
-    """``fraction`` x the critical time step of the full-size grains with the config's materials."""
-    from dem.simulation import Simulation
-    from dem.triaxial import _materials
-    grains, walls, _, _ = _materials(config, rows, 2650.0)
-    sim = Simulation(dt=1e-9, gravity=(0, 0, 0), damping=config.damping)
-    k = min(len(rows), 50)
-    sim.add_particles(rows[:k], np.arange(k)[:, None] * np.array([10.0, 0, 0]), material=grains)
-    return fraction * sim.critical_time_step()["dt_critical"]
+def stable_dt(rows, config):
+    """The pipeline's ``dt = "auto"`` (:func:`dem.triaxial.resolve_dt`: a fifth of the critical step of the 64
+    lightest full-size grains, friction on) for these grains."""
+    from dem.triaxial import load_grains, resolve_dt
+
+    grains, density = load_grains(rows, config.n, config.seed, config.scale)
+    return resolve_dt(dataclasses.replace(config, dt="auto"), grains, density).dt
 
 
 def main(argv=None):
