@@ -9,8 +9,8 @@ Paper (5000 PSEs with the section 6.1 shape ranges): void ratio 0.501, mean coor
 
 The contact law is the triaxial one of :mod:`dem.triaxial` (kn / r = kt / r = 100 MPa, no gravity, local damping
 0.3, frictionless walls); only the dimensionless stiffness ``kn / (p d)`` matters for the packing, not the grain
-size. The time step is a quarter of the engine's critical-step estimate of the full-size grains (the packing is
-static: the step only sets the cost). Writes ``<out>/<shapes>_<n>[_mu<friction>].json`` (+ ``.md`` table row,
+size. The time step is the triaxial pipeline's ``dt = "auto"``: a fifth of the engine's critical-step estimate of
+the 64 lightest full-size grains (the packing is static: the step only sets the cost). Writes ``<out>/<shapes>_<n>[_mu<friction>].json`` (+ ``.md`` table row,
 histogram PNG and snapshot PNG) and prints the JSON.
 """
 import argparse
