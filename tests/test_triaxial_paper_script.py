@@ -39,3 +39,23 @@ def test_archive_then_collect(tmp_path, capsys):
     # nothing finished anywhere: a clear stop, not an empty table
     with pytest.raises(SystemExit, match="no finished run"):
         tp.main(common + ["--collect", "--shapes", "pse", "--out", str(tmp_path / "none")])
+
+
+def test_expansion_packing_dt_follows_the_lightest_grain():
+    """scripts/expansion_packing.py: the step is a quarter of the critical step of the whole specimen (its lightest
+    grains set it), not of an arbitrary subset (the first 50 of 5000 gave a step 1.16x critical)."""
+    import numpy as np
+    from expansion_packing import shapes_of, stable_dt
+
+    from dem.simulation import Simulation
+    from dem.triaxial import TriaxialConfig, _materials
+
+    rows = shapes_of("paper", 300, 0)
+    order = np.argsort(rows[:, 0])[::-1]           # the smallest grains last: a prefix would miss them
+    rows = rows[order]
+    cfg = TriaxialConfig(n=300, friction_consolidation=0.2)
+    grains, _, _, _ = _materials(cfg, rows, 2650.0)
+    sim = Simulation(dt=1e-9, gravity=(0, 0, 0), damping=cfg.damping)
+    sim.add_particles(rows, np.arange(len(rows))[:, None] * np.array([10.0, 0, 0]), material=grains)
+    whole = sim.critical_time_step()["dt_critical"]
+    assert stable_dt(rows, cfg) == pytest.approx(0.25 * whole, rel=1e-9)
