@@ -38,7 +38,7 @@ import math
 import numpy as np
 
 __all__ = ["PeriodicCell", "perpendicular_widths", "wrap_positions", "minimum_image", "affine_step",
-           "check_cell", "brute_force_candidates"]
+           "check_cell", "minimum_image_width", "brute_force_candidates"]
 
 logger = logging.getLogger(__name__)
 
@@ -142,11 +142,16 @@ def affine_step(h, velocity_gradient, dt):
     return h + dt * (L @ h)
 
 
+def minimum_image_width(rmax, skin):
+    """The width every perpendicular width of a periodic cell must exceed: ``2 (2 rmax + skin)`` (minimum image:
+    each pair has at most one image within the interaction range)."""
+    return 2.0 * (2.0 * float(rmax) + float(skin))
+
+
 def check_cell(h, rmax, skin):
-    """Raise ValueError unless every perpendicular width exceeds ``2 (2 rmax + skin)`` (minimum image: each pair
-    has at most one image within the interaction range)."""
+    """Raise ValueError unless every perpendicular width exceeds :func:`minimum_image_width`."""
     w = perpendicular_widths(h)
-    need = 2.0 * (2.0 * float(rmax) + float(skin))
+    need = minimum_image_width(rmax, skin)
     if not np.all(w > need):
         a = int(np.argmin(w))
         raise ValueError(f"the periodic cell is too thin: perpendicular width {w[a]:.6g} m along cell vector {a} "

@@ -371,14 +371,20 @@ def resolve_dt(config, rows, density):
     count)."""
     if config.dt != "auto":
         return config
+    friction = max(config.friction_shear, config.friction_consolidation, 0.1)
+    return dataclasses.replace(config, dt=AUTO_DT_FRACTION * critical_step(config, rows, density, friction))
+
+
+def critical_step(config, rows, density, friction):
+    """:meth:`dem.Simulation.critical_time_step` (s) of the 64 lightest full-size grains of ``rows`` (the lightest
+    set it) with the pipeline's grain material of ``config`` at grain friction ``friction``."""
     grains, walls, _, vol = _materials(dataclasses.replace(config, dt=1.0), rows, density)
-    grains = dataclasses.replace(grains, friction=max(config.friction_shear, config.friction_consolidation, 0.1))
+    grains = dataclasses.replace(grains, friction=friction)
     k = min(len(rows), 64)
     light = np.argsort(vol)[:k]
     sim = Simulation(dt=1e-12, gravity=(0.0, 0.0, 0.0), damping=config.damping)
     sim.add_particles(rows[light], np.arange(k)[:, None] * np.array([1e3, 0.0, 0.0]), material=grains)
-    est = sim.critical_time_step()
-    return dataclasses.replace(config, dt=AUTO_DT_FRACTION * est["dt_critical"])
+    return sim.critical_time_step()["dt_critical"]
 
 
 def servo_gain(config, kn, d_min):
@@ -896,9 +902,11 @@ def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start
 def _check_final_cell(sim, config):
     """ValueError before a periodic shear that cannot reach ``config.strain``: the cell height shrinks to
     ``exp(-strain)`` of the start and must stay above the minimum-image limit ``2 (2 r_max + skin)``."""
+    from .cell import minimum_image_width
+
     h = float(np.diag(sim.cell.matrix)[2])
     final = h * math.exp(-config.strain)
-    need = 2.0 * (2.0 * float(np.max(sim.bounding_radii)) + float(sim._config()["skin"]))
+    need = minimum_image_width(np.max(sim.bounding_radii), sim._config()["skin"])
     if final <= need:
         eps_max = math.log(h / need)
         raise ValueError(

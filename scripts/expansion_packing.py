@@ -9,9 +9,10 @@ Paper (5000 PSEs with the section 6.1 shape ranges): void ratio 0.501, mean coor
 
 The contact law is the triaxial one of :mod:`dem.triaxial` (kn / r = kt / r = 100 MPa, no gravity, local damping
 0.3, frictionless walls); only the dimensionless stiffness ``kn / (p d)`` matters for the packing, not the grain
-size. The time step is a quarter of the engine's critical-step estimate of the 64 lightest full-size grains with the
-packing's friction (the packing is static: the step only sets the cost). Writes ``<out>/<shapes>_<n>[_mu<friction>].json`` (+ ``.md`` table row,
-histogram PNG and snapshot PNG) and prints the JSON.
+size. The time step is a quarter of the engine's critical-step estimate of the 64 lightest full-size grains with
+the packing's friction (the packing is static: the step only sets the cost). Writes
+``<out>/<shapes>_<n>[_mu<friction>].json`` (+ ``.md`` table row, histogram PNG and snapshot PNG) and prints the
+JSON.
 """
 import argparse
 import dataclasses
@@ -39,15 +40,10 @@ def shapes_of(kind, n, seed):
 
 
 def stable_dt(rows, config, fraction=0.25):
-    """``fraction`` x the critical time step of the 64 lightest full-size grains (the lightest sets it) with the
-    packing's materials (its friction: a frictionless packing has no tangential or rolling stiffness to resolve)."""
-    from dem.simulation import Simulation
-    from dem.triaxial import _materials
-    grains, walls, _, vol = _materials(config, rows, 2650.0)
-    light = np.argsort(vol)[:min(len(rows), 64)]
-    sim = Simulation(dt=1e-9, gravity=(0, 0, 0), damping=config.damping)
-    sim.add_particles(rows[light], np.arange(len(light))[:, None] * np.array([10.0, 0, 0]), material=grains)
-    return fraction * sim.critical_time_step()["dt_critical"]
+    """``fraction`` x :func:`dem.triaxial.critical_step` of these grains at the packing's friction (a frictionless
+    packing has no tangential or rolling stiffness to resolve)."""
+    from dem.triaxial import critical_step
+    return fraction * critical_step(config, rows, 2650.0, config.friction_consolidation)
 
 
 def main(argv=None):
