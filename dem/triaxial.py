@@ -13,7 +13,10 @@ The pipeline of Zhao & Zhao (2019) sections 6.1-6.2, on any grain library (fitte
 2. :func:`consolidate` -- the six walls servo-controlled (:class:`dem.updaters.WallServo`) to the confining stress,
    grain friction ``friction_consolidation``; it stops at the first logged step where every axis carries the
    confining stress within ``stress_tolerance`` (relative) and the unbalanced force ratio is below
-   ``unbalanced_tolerance`` (defaults 1% and 1e-3, the issue's criterion).
+   ``unbalanced_tolerance`` (defaults 1% and 1e-3, the issue's criterion). With ``plateau_window`` set, it also
+   stops where that criterion has stopped improving: the stresses have been within tolerance at every logged step
+   of the last window and the smallest unbalanced force ratio of that window is not below the smallest of the
+   window before (reported as not converged, ``stop_reason = "plateau"``; see :class:`TriaxialConfig`).
 3. :func:`shear` -- grain friction ``friction_shear``; the z walls move at the true axial strain rate
    ``-strain_rate`` (:class:`dem.updaters.StrainRate`, compression) while the x and y walls keep the confining
    stress (:class:`dem.updaters.WallServo`), to the axial strain ``strain``. ``eps_z = ln(H0 / H)`` and
@@ -176,6 +179,17 @@ class TriaxialConfig:
         Steps between velocity resets during the expansion.
     stress_tolerance, unbalanced_tolerance : float
         Consolidation stop criterion (relative stress error of every axis, unbalanced force ratio).
+    plateau_window : int, optional
+        Steps W of the consolidation's plateau rule (default None: off). At a logged step s at least 2 W steps into
+        the consolidation, it stops when every logged row of (s - W, s] has all stresses within
+        ``stress_tolerance`` and the smallest unbalanced force ratio logged in (s - W, s] is not below the smallest
+        of (s - 2 W, s - W]. The result is ``converged=False`` with ``stop_reason="plateau"`` and a warning. For
+        frictionless non-spherical specimens whose unbalanced force wanders above 1e-3 at the target stress
+        (measured: 5000 frictionless ellipsoids held 100 kPa within 0.08% from step 112000 while the ratio
+        wandered between 0.0024 and 0.012 up to step 244000 in sliding bursts). The stop rule (``stress_tolerance``,
+        ``unbalanced_tolerance``, ``plateau_window``, ``consolidation_max_steps``) may be changed on a run that is
+        still consolidating: :func:`run_triaxial` replays the new rule over the logged rows and resumes when it
+        would not have stopped before the checkpoint.
     consolidation_max_steps : int
         The consolidation stops there even when the criterion is not met (reported; a warning is logged).
     consolidation_max_strain_rate : float
@@ -221,6 +235,7 @@ class TriaxialConfig:
     expansion_reset_every: int = 100
     stress_tolerance: float = 0.01
     unbalanced_tolerance: float = 1e-3
+    plateau_window: int = None
     consolidation_max_steps: int = 2_000_000
     consolidation_max_strain_rate: float = 1.0
     lateral_max_strain_rate: float = None
@@ -267,6 +282,8 @@ class TriaxialConfig:
             raise ValueError(f"aspect (specimen height / width) must lie in [0.1, 10], got {self.aspect!r}")
         self.stress_tolerance = _number(self.stress_tolerance, "stress_tolerance", lo=0.0)
         self.unbalanced_tolerance = _number(self.unbalanced_tolerance, "unbalanced_tolerance", lo=0.0)
+        self.plateau_window = _number(self.plateau_window, "plateau_window", lo=1, lo_open=False, integer=True,
+                                      allow_none=True)
         self.consolidation_max_strain_rate = _number(self.consolidation_max_strain_rate,
                                                      "consolidation_max_strain_rate", lo=0.0)
         self.lateral_max_strain_rate = _number(self.lateral_max_strain_rate, "lateral_max_strain_rate", lo=0.0,
@@ -797,13 +814,75 @@ def expansion_packing(library, n, config=None, progress=None, _driver=None):
     return sim
 
 
-def _converged(config):
-    def stop(row):
-        sig = np.array([row["wall_xx"], row["wall_yy"], row["wall_zz"]]) if config.boundary == "walls" else \
-            np.array([row["sigma_xx"], row["sigma_yy"], row["sigma_zz"]])
-        return bool(np.all(np.abs(sig / config.confining - 1.0) <= config.stress_tolerance)
-                    and row["unbalanced_force"] < config.unbalanced_tolerance)
-    return stop
+#: config fields that only decide where the consolidation stops (see ``plateau_window``)
+_STOP_FIELDS = ("stress_tolerance", "unbalanced_tolerance", "plateau_window", "consolidation_max_steps")
+
+
+class _StopRule:
+    """The consolidation's stop rule, fed every logged row of the stage in order (the stage's first row too).
+
+    Values are compared as written to ``log.csv`` (``repr`` round trip, exact), so a rule fed from the log of a
+    resumed run decides exactly as in the uninterrupted run. ``reason`` is ``"converged"``, ``"plateau"`` or None.
+    """
+
+    def __init__(self, config):
+        self.config = config
+        self.steps, self.within, self.unb = [], [], []
+        self.reason = None
+
+    def _stresses_ok(self, row):
+        c = self.config
+        keys = ("wall_xx", "wall_yy", "wall_zz") if c.boundary == "walls" else ("sigma_xx", "sigma_yy", "sigma_zz")
+        sig = np.array([float(row[k]) for k in keys])
+        return bool(np.all(np.abs(sig / c.confining - 1.0) <= c.stress_tolerance))
+
+    def feed(self, row, check=True):
+        """Append ``row``; with ``check``, True when the rule stops at it (``reason`` set)."""
+        c = self.config
+        step = int(row["step"])
+        ok = self._stresses_ok(row)
+        unb = float(row["unbalanced_force"])
+        self.steps.append(step)
+        self.within.append(ok)
+        self.unb.append(unb)
+        if not check:
+            return False
+        if ok and unb < c.unbalanced_tolerance:
+            self.reason = "converged"
+            return True
+        w = c.plateau_window
+        if w is None or not ok or step - self.steps[0] < 2 * w:
+            return False
+        st = np.asarray(self.steps)
+        recent = st > step - w
+        before = (st > step - 2 * w) & ~recent
+        u = np.asarray(self.unb)
+        if not before.any() or not all(np.asarray(self.within)[recent]) or \
+                not np.all(np.isfinite(u[recent | before])):
+            return False
+        if u[recent].min() >= u[before].min():
+            self.reason = "plateau"
+            return True
+        return False
+
+    __call__ = feed
+
+
+def _replay(config, log_path, start, upto):
+    """The stop rule fed the consolidation rows of ``log_path`` logged at steps ``start .. upto`` (a resume).
+
+    Returns the rule; when it stopped at one of them, ``reason`` is set and ``steps[-1]`` is that step (the rows
+    after it are not fed)."""
+    rule = _StopRule(config)
+    if not os.path.exists(log_path):
+        return rule
+    data = read_log(log_path)
+    keep = (data["stage"] == "consolidation") & (data["step"] >= start) & (data["step"] <= upto)
+    for i in np.flatnonzero(keep):
+        row = {k: data[k][i] for k in data}
+        if rule.feed(row, check=int(row["step"]) > start):
+            break
+    return rule
 
 
 def _gain(sim, config, info):
@@ -812,7 +891,7 @@ def _gain(sim, config, info):
     return servo_gain(config, info["kn_wall"], info["d_min"])
 
 
-def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, _start=None):
+def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, _start=None, _rule=None):
     """Isotropic consolidation by servo walls to ``config.confining`` (module docstring).
 
     Parameters
@@ -831,7 +910,8 @@ def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, 
     sim : Simulation
         The consolidated simulation.
     result : dict
-        ``converged`` (bool), ``steps``, the last log row ``row``.
+        ``converged`` (bool: the stress and unbalanced-force criterion was met), ``stop_reason``
+        (``"converged"``, ``"plateau"`` or ``"max_steps"``), ``steps``, the last log row ``row``.
     """
     if config.dt == "auto":
         config = dataclasses.replace(config, dt=sim.dt)
@@ -850,16 +930,29 @@ def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, 
     driver = _driver or _Driver(config, progress=progress)
     start = sim.step if _start is None else _start
     ref = _ref or _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
-    if _start is None and driver.log is not None:
-        driver.row(sim, b, ref, "consolidation")
-    row = driver.advance(sim, b, ref, "consolidation", start + config.consolidation_max_steps,
-                         stop=_converged(config), meta={"ref": ref, "stage_start": start})
-    ok = row is not None and _converged(config)(row)
-    if not ok:
+    rule = _rule if _rule is not None else _StopRule(config)
+    if _start is None:
+        # the stage's first row: logged, and the start of the plateau rule's history
+        rule.feed(driver.row(sim, b, ref, "consolidation"), check=False)
+    row = None
+    if rule.reason is None:
+        row = driver.advance(sim, b, ref, "consolidation", start + config.consolidation_max_steps,
+                             stop=rule, meta={"ref": ref, "stage_start": start})
+    if row is None:     # (a resumed run stopping at its checkpoint's own, already logged, row)
+        row = _measure(sim, b, config, dict(ref, stage="consolidation"))
+        row["stage"] = "consolidation"
+    reason = rule.reason or "max_steps"
+    ok = reason == "converged"
+    if reason == "plateau":
+        logger.warning("consolidation stopped on the plateau rule after %d steps (stresses within %.3g of %.6g Pa "
+                       "for %d steps, unbalanced force %.3g not improving, above %.3g): not converged",
+                       sim.step - start, config.stress_tolerance, config.confining, config.plateau_window,
+                       row["unbalanced_force"], config.unbalanced_tolerance)
+    elif not ok:
         logger.warning("consolidation stopped after %d steps without meeting the criterion (stresses within "
                        "%.3g of %.6g Pa, unbalanced force < %.3g): last row %s", sim.step - start,
                        config.stress_tolerance, config.confining, config.unbalanced_tolerance, row)
-    return sim, {"converged": bool(ok), "steps": int(sim.step - start), "row": row}
+    return sim, {"converged": bool(ok), "stop_reason": reason, "steps": int(sim.step - start), "row": row}
 
 
 def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start=None):
@@ -1098,10 +1191,12 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             except json.JSONDecodeError:
                 old = {}
         diff = _differences(record, old)
-        if diff and not force:
+        # a changed stop rule alone is decided at the checkpoint (below): resumable while still consolidating
+        soft = bool(diff) and set(diff) <= set(_STOP_FIELDS) and not force
+        if diff and not force and not soft:
             raise ValueError(f"{out_dir} holds a triaxial run with a different configuration (differs in: "
                              f"{', '.join(diff)}); use another folder, or force=True (--force) to start over")
-        if diff or force:
+        if (diff and not soft) or force:
             _clear(out_dir)
     elif force:
         _clear(out_dir)
@@ -1114,14 +1209,31 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
 
     driver = _Driver(config, log=log, checkpoint=save, progress=progress)
     t0 = time.time()
+    rule = None         # the consolidation's stop rule (fed from the log on a resume)
     try:
         if os.path.exists(ckpt):
             sim, meta = _load_ckpt(ckpt)
             bad = _differences(record, meta.get("record", {}))
-            if bad:
+            if bad and not set(bad) <= set(_STOP_FIELDS):
                 raise ValueError(f"the checkpoint in {out_dir} belongs to another run (differs in: {', '.join(bad)}); "
                                  f"use force=True (--force) to start over")
+            if bad and meta["stage"] not in ("expansion", "consolidation"):
+                raise ValueError(f"the run in {out_dir} has finished its consolidation under another stop rule "
+                                 f"(differs in: {', '.join(bad)}); use force=True (--force) to start over")
             log.truncate(sim.step)
+            if meta["stage"] == "consolidation":
+                rule = _replay(config, log.path, meta["stage_start"], sim.step)
+                done = sim.step - meta["stage_start"]
+                if (rule.reason is not None and rule.steps[-1] < sim.step) or done > config.consolidation_max_steps:
+                    at = rule.steps[-1] if rule.reason is not None else meta["stage_start"] + \
+                        config.consolidation_max_steps
+                    raise ValueError(f"the consolidation stop rule (changed: {', '.join(bad) or 'nothing'}) stops at step "
+                                     f"{at}, before the checkpoint in {out_dir} (step {sim.step}): use "
+                                     f"force=True (--force) to start over")
+                if bad:
+                    logger.info("resuming %s with a changed consolidation stop rule (%s): it does not stop "
+                                "before the checkpoint", out_dir, ", ".join(bad))
+            meta["record"] = record
             info = meta["info"]
             if sim.threads != config.threads:
                 sim.threads = config.threads
@@ -1151,13 +1263,16 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             for u in b.consolidation(config, _gain(sim, config, info)):
                 sim.add_updater(u)
             ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
-            driver.row(sim, b, ref, "consolidation")
+            rule = _StopRule(config)
+            rule.feed(driver.row(sim, b, ref, "consolidation"), check=False)
             meta = base("consolidation", ref=ref, stage_start=sim.step)
             save(sim, meta)
         if meta["stage"] == "consolidation":
-            sim, res = consolidate(sim, config, info, _driver=driver, _ref=meta["ref"], _start=meta["stage_start"])
+            sim, res = consolidate(sim, config, info, _driver=driver, _ref=meta["ref"], _start=meta["stage_start"],
+                                   _rule=rule)
             row = res["row"]
-            results["consolidation"] = {"converged": res["converged"], "steps": int(sim.step - meta["stage_start"]),
+            results["consolidation"] = {"converged": res["converged"], "stop_reason": res["stop_reason"],
+                                        "steps": int(sim.step - meta["stage_start"]),
                                         "void_ratio": row["void_ratio"], "porosity": row["porosity"],
                                         "coordination": row["coordination"], "p": row["p"],
                                         "unbalanced_force": row["unbalanced_force"]}

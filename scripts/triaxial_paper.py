@@ -32,6 +32,12 @@ each, so they can run one shape per process or per session and be put together a
 (``--collect`` runs nothing: it reads each shape's finished run from ``--work`` or ``--archive``, and leaves out,
 with a message, the shapes that have none.)
 
+``--plateau-window STEPS`` adds the plateau rule of :class:`dem.triaxial.TriaxialConfig` to the consolidation
+(stresses on target and the unbalanced force ratio not improving over STEPS: the shear starts, the table reports
+the consolidation as stopped on the plateau with its last unbalanced force ratio). The 5000 frictionless
+ellipsoids need it: at 100 kPa within 0.08% their unbalanced ratio wandered between 0.0024 and 0.012 for 130000
+steps without meeting 1e-3. It may be added to a run still consolidating (the rule is replayed over its log).
+
 Writes ``benchmarks/triaxial_paper.json`` and ``.md`` (void ratio and coordination after consolidation, peak and
 final q/p, final eps_v, wall time, threads and particle-steps per second of each specimen) and the figures
 ``benchmarks/triaxial_fig24_stress_ratio.png`` (q/p vs eps_z), ``triaxial_fig25_volumetric.png`` (eps_v vs eps_z)
@@ -70,7 +76,8 @@ def run_one(shape, args):
     cfg = TriaxialConfig(n=args.n, confining=args.confining, strain=args.strain, strain_rate=args.strain_rate,
                          dt=args.dt, friction_consolidation=PREP_FRICTION[shape], friction_shear=0.3,
                          boundary=args.boundary, seed=args.seed, threads=args.threads, log_every=args.log_every,
-                         checkpoint_every=args.checkpoint_every, aspect=args.aspect)
+                         checkpoint_every=args.checkpoint_every, aspect=args.aspect,
+                         plateau_window=args.plateau_window)
     out = os.path.join(args.work, _folder_name(shape, args))
     old = {}
     if os.path.exists(os.path.join(out, "summary.json")):
@@ -207,6 +214,10 @@ def main(argv=None):
     ap.add_argument("--aspect", type=float, default=1.0,
                     help="specimen height / width (TriaxialConfig.aspect; a periodic cell of 1000 elongated grains "
                          "needs about 1.5 to reach 40%% within the minimum-image limit)")
+    ap.add_argument("--plateau-window", type=int, default=None, metavar="STEPS",
+                    help="stop the consolidation also on the plateau rule of dem.triaxial.TriaxialConfig."
+                         "plateau_window (stresses on target, unbalanced force not improving over STEPS; reported as "
+                         "not converged); may be added to a run still consolidating")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--log-every", type=int, default=2000)
     ap.add_argument("--checkpoint-every", type=int, default=50000)
@@ -266,6 +277,13 @@ def _wall(r):
     return f"{sum(parts):.0f} ({' + '.join('%.0f' % v for v in parts)})"
 
 
+def _consolidation(c):
+    """``steps (stop reason, unbalanced force ratio)``; records from before ``stop_reason`` existed have only
+    ``converged``."""
+    reason = c.get("stop_reason") or ("converged" if c.get("converged") else "max_steps")
+    return f"{c.get('steps', 0)} ({reason}, {c.get('unbalanced_force', float('nan')):.2g})"
+
+
 def markdown(meta, results):
     lines = [f"# Triaxial compression of four shapes (paper section 6.2, `scripts/triaxial_paper.py`)", "",
              f"{meta['n']} grains per specimen (Ottawa 20-30 grading), {meta['boundary']} boundary "
@@ -274,15 +292,17 @@ def markdown(meta, results):
              f"dt {meta['dt']} s, kn/r = kt/r = 100 MPa, density x 1e6, friction 0.3 in shear (0 in preparation, "
              f"0.2 for PSEs); {meta['threads']} thread(s) on a {meta['cpu_count']}-core machine. Figures: "
              + ", ".join(f"`{p}`" for p in meta["figures"].values()) + ".", "",
-             "| shape | dt (s) | void ratio after consolidation | coordination | peak q/p (at eps_z) | final q/p | "
+             "| shape | dt (s) | consolidation steps (stop, unbalanced force) | void ratio after consolidation "
+             "| coordination | peak q/p (at eps_z) | final q/p | "
              "final eps_v | max inertial number | shear particle-steps/s | wall s (expansion + consolidation + shear) "
              "| threads |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s, r in results.items():
         c = r.get("stages", {}).get("consolidation", {})
         tim = r.get("timing", {}).get("shear", {})
         pss = tim.get("particle_steps_per_s")
-        lines.append(f"| {LABELS[s]} | {r.get('dt', float('nan')):.3g} | {c.get('void_ratio', float('nan')):.3f} "
+        lines.append(f"| {LABELS[s]} | {r.get('dt', float('nan')):.3g} | {_consolidation(c)} "
+                     f"| {c.get('void_ratio', float('nan')):.3f} "
                      f"| {c.get('coordination', float('nan')):.2f} "
                      f"| {r.get('peak_q_over_p', float('nan')):.3f} ({r.get('peak_eps_z', float('nan')):.3f}) "
                      f"| {r.get('final_q_over_p', float('nan')):.3f} | {r.get('final_eps_v', float('nan')):.4f} "
