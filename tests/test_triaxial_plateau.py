@@ -155,3 +155,24 @@ def test_stop_rule_added_during_consolidation_resumes_exactly(plateau_case, tmp_
     with pytest.raises(ValueError, match="finished its consolidation under another stop rule"):
         run_triaxial(lib, out, cfg)
     assert plain.plateau_window is None
+
+
+def test_cli_set_plateau_window(plateau_case, tmp_path, capsys):
+    """``dem triaxial --set plateau_window=...`` on the same grains: the same stop as the API run."""
+    import json
+
+    from dem import cli
+
+    lib, base, cfg, ref, s = plateau_case
+    path = str(tmp_path / "lib.json")
+    lib.save(path)
+    out = str(tmp_path / "cli")
+    args = ["triaxial", "--library", path, "--n", "60", "--confining", "1e5", "--strain", "0.002", "--dt", "5e-4",
+            "--strain-rate", "0.02", "--log-every", "100", "--checkpoint-every", "700", "-q", "--out", out,
+            "--set", "expansion_growth_steps=300", "--set", "expansion_relax_steps=200",
+            "--set", "consolidation_max_steps=8000", "--set", "unbalanced_tolerance=1e-12",
+            "--set", "plateau_window=500"]
+    assert cli.main(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["stages"]["consolidation"]["stop_reason"] == "plateau"
+    _same_run(ref, out)
