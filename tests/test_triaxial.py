@@ -187,9 +187,14 @@ def test_resume_after_sigkill_is_exact(sphere_lib, sphere_run, tmp_path):
     assert not os.path.exists(os.path.join(out, "final.npz"))
     r = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    with open(os.path.join(ref, "log.csv")) as a, open(os.path.join(out, "log.csv")) as b:
-        assert a.read() == b.read()
-    with np.load(os.path.join(ref, "final.npz")) as za, np.load(os.path.join(out, "final.npz")) as zb:
+    same_run(ref, out)
+
+
+def same_run(a, b):
+    """The runs in folders ``a`` and ``b`` have the same log.csv and final state, bit for bit."""
+    with open(os.path.join(a, "log.csv")) as fa, open(os.path.join(b, "log.csv")) as fb:
+        assert fa.read() == fb.read()
+    with np.load(os.path.join(a, "final.npz")) as za, np.load(os.path.join(b, "final.npz")) as zb:
         assert set(za.files) == set(zb.files)
         for k in za.files:
             np.testing.assert_array_equal(za[k], zb[k], err_msg=k)

@@ -7,7 +7,7 @@ import pytest
 
 from dem.triaxial import TriaxialConfig, _StopRule, consolidate, expansion_packing, run_triaxial
 
-from test_triaxial import FAST, _spheres
+from test_triaxial import FAST, _spheres, same_run
 
 
 def _rows(unb, within=None, start=0, confining=1e5):
@@ -95,15 +95,6 @@ def _stop_after(step):
     return progress
 
 
-def _same_run(a, b):
-    with open(os.path.join(a, "log.csv")) as fa, open(os.path.join(b, "log.csv")) as fb:
-        assert fa.read() == fb.read()
-    with np.load(os.path.join(a, "final.npz")) as za, np.load(os.path.join(b, "final.npz")) as zb:
-        assert set(za.files) == set(zb.files)
-        for k in za.files:
-            np.testing.assert_array_equal(za[k], zb[k], err_msg=k)
-
-
 @pytest.fixture(scope="module")
 def plateau_case(tmp_path_factory):
     lib = _spheres(60)
@@ -141,7 +132,7 @@ def test_stop_rule_added_during_consolidation_resumes_exactly(plateau_case, tmp_
             run_triaxial(lib, out, TriaxialConfig(n=60, **dict(base, checkpoint_every=ck)), progress=_stop_after(at))
         r = run_triaxial(lib, out, cfg)
         assert r["stages"]["consolidation"]["stop_reason"] == "plateau"
-        _same_run(ref, out)
+        same_run(ref, out)
     # a rule that would have stopped before the checkpoint is refused, naming the step; so is a changed rule on a
     # run past its consolidation
     out = str(tmp_path / "late")
@@ -175,4 +166,4 @@ def test_cli_set_plateau_window(plateau_case, tmp_path, capsys):
     assert cli.main(args) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["stages"]["consolidation"]["stop_reason"] == "plateau"
-    _same_run(ref, out)
+    same_run(ref, out)
