@@ -272,8 +272,10 @@ def _wall(r):
     """Step-loop wall time of the three stages, ``total (a + b + c)`` in s, as far as they were timed."""
     t = r.get("timing", {})
     parts = [t.get(st, {}).get("run_s") for st in ("expansion", "consolidation", "shear")]
-    if any(v is None for v in parts):
+    if all(v is None for v in parts):
         return "n/a"
+    if any(v is None for v in parts):     # (stages run by a call whose record was lost: "?")
+        return "? (" + " + ".join("?" if v is None else "%.0f" % v for v in parts) + ")"
     return f"{sum(parts):.0f} ({' + '.join('%.0f' % v for v in parts)})"
 
 
