@@ -1227,8 +1227,8 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
                 if (rule.reason is not None and rule.steps[-1] < sim.step) or done > config.consolidation_max_steps:
                     at = rule.steps[-1] if rule.reason is not None else meta["stage_start"] + \
                         config.consolidation_max_steps
-                    raise ValueError(f"the consolidation stop rule (changed: {', '.join(bad) or 'nothing'}) stops at step "
-                                     f"{at}, before the checkpoint in {out_dir} (step {sim.step}): use "
+                    raise ValueError(f"the consolidation stop rule (changed: {', '.join(bad) or 'nothing'}) stops "
+                                     f"at step {at}, before the checkpoint in {out_dir} (step {sim.step}): use "
                                      f"force=True (--force) to start over")
                 if bad:
                     logger.info("resuming %s with a changed consolidation stop rule (%s): it does not stop "
