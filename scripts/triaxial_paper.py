@@ -269,14 +269,28 @@ def main(argv=None):
 
 
 def _wall(r):
-    """Step-loop wall time of the three stages, ``total (a + b + c)`` in s, as far as they were timed."""
+    """Step-loop wall time of the three stages, ``total (a + b + c)`` in s, as far as they were timed: ``?`` for a
+    stage run by a call whose record was lost, ``"t [k of m steps]"`` for a stage timed in part."""
     t = r.get("timing", {})
-    parts = [t.get(st, {}).get("run_s") for st in ("expansion", "consolidation", "shear")]
-    if all(v is None for v in parts):
+    stages = r.get("stages", {})
+    parts, whole = [], True
+    for st in ("expansion", "consolidation", "shear"):
+        tm = t.get(st, {})
+        if tm.get("run_s") is None:
+            parts.append("?")
+            whole = False
+            continue
+        done, total = tm.get("steps"), stages.get(st, {}).get("steps")
+        if done is not None and total is not None and done < total:
+            parts.append(f"{tm['run_s']:.0f} [{done} of {total} steps]")
+            whole = False
+        else:
+            parts.append(f"{tm['run_s']:.0f}")
+    if all(p == "?" for p in parts):
         return "n/a"
-    if any(v is None for v in parts):     # (stages run by a call whose record was lost: "?")
-        return "? (" + " + ".join("?" if v is None else "%.0f" % v for v in parts) + ")"
-    return f"{sum(parts):.0f} ({' + '.join('%.0f' % v for v in parts)})"
+    if not whole:
+        return "? (" + " + ".join(parts) + ")"
+    return f"{sum(t[st]['run_s'] for st in ('expansion', 'consolidation', 'shear')):.0f} ({' + '.join(parts)})"
 
 
 def _consolidation(c):
