@@ -1192,11 +1192,11 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
                 old = {}
         diff = _differences(record, old)
         # a changed stop rule alone is decided at the checkpoint (below): resumable while still consolidating
-        soft = bool(diff) and set(diff) <= set(_STOP_FIELDS) and not force
-        if diff and not force and not soft:
+        soft = set(diff) <= set(_STOP_FIELDS)
+        if not soft and not force:
             raise ValueError(f"{out_dir} holds a triaxial run with a different configuration (differs in: "
                              f"{', '.join(diff)}); use another folder, or force=True (--force) to start over")
-        if (diff and not soft) or force:
+        if force or not soft:
             _clear(out_dir)
     elif force:
         _clear(out_dir)
@@ -1209,7 +1209,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
 
     driver = _Driver(config, log=log, checkpoint=save, progress=progress)
     t0 = time.time()
-    rule = None         # the consolidation's stop rule (fed from the log on a resume)
+    bad = []            # stop-rule fields changed since the checkpoint
     try:
         if os.path.exists(ckpt):
             sim, meta = _load_ckpt(ckpt)
@@ -1221,19 +1221,6 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
                 raise ValueError(f"the run in {out_dir} has finished its consolidation under another stop rule "
                                  f"(differs in: {', '.join(bad)}); use force=True (--force) to start over")
             log.truncate(sim.step)
-            if meta["stage"] == "consolidation":
-                rule = _replay(config, log.path, meta["stage_start"], sim.step)
-                done = sim.step - meta["stage_start"]
-                if (rule.reason is not None and rule.steps[-1] < sim.step) or done > config.consolidation_max_steps:
-                    at = rule.steps[-1] if rule.reason is not None else meta["stage_start"] + \
-                        config.consolidation_max_steps
-                    raise ValueError(f"the consolidation stop rule (changed: {', '.join(bad) or 'nothing'}) stops "
-                                     f"at step {at}, before the checkpoint in {out_dir} (step {sim.step}): use "
-                                     f"force=True (--force) to start over")
-                if bad:
-                    logger.info("resuming %s with a changed consolidation stop rule (%s): it does not stop "
-                                "before the checkpoint", out_dir, ", ".join(bad))
-            meta["record"] = record
             info = meta["info"]
             if sim.threads != config.threads:
                 sim.threads = config.threads
@@ -1263,11 +1250,22 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             for u in b.consolidation(config, _gain(sim, config, info)):
                 sim.add_updater(u)
             ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
-            rule = _StopRule(config)
-            rule.feed(driver.row(sim, b, ref, "consolidation"), check=False)
+            driver.row(sim, b, ref, "consolidation")
             meta = base("consolidation", ref=ref, stage_start=sim.step)
             save(sim, meta)
         if meta["stage"] == "consolidation":
+            # the stop rule fed the stage's logged rows (its first row, and on a resume those up to the checkpoint)
+            rule = _replay(config, log.path, meta["stage_start"], sim.step)
+            done = sim.step - meta["stage_start"]
+            if (rule.reason is not None and rule.steps[-1] < sim.step) or done > config.consolidation_max_steps:
+                at = rule.steps[-1] if rule.reason is not None else meta["stage_start"] + \
+                    config.consolidation_max_steps
+                raise ValueError(f"the consolidation stop rule (changed: {', '.join(bad) or 'nothing'}) stops "
+                                 f"at step {at}, before the checkpoint in {out_dir} (step {sim.step}): use "
+                                 f"force=True (--force) to start over")
+            if bad:
+                logger.info("resuming %s with a changed consolidation stop rule (%s): it does not stop "
+                            "before the checkpoint", out_dir, ", ".join(bad))
             sim, res = consolidate(sim, config, info, _driver=driver, _ref=meta["ref"], _start=meta["stage_start"],
                                    _rule=rule)
             row = res["row"]
