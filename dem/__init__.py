@@ -24,7 +24,7 @@ Main entry points (imported lazily, so ``import dem`` stays light):
 import importlib
 import logging
 
-__version__ = "0.1.0"
+from morpho._version import __version__  # one version for the toolkit (morpho/_version.py)
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 

@@ -271,7 +271,9 @@ def _triaxial(args):
 
 
 def main(argv=None):
+    from morpho._version import distribution_version
     ap = argparse.ArgumentParser(prog="dem", description="Poly-superellipsoid DEM engine")
+    ap.add_argument("--version", action="version", version=f"dem {distribution_version()}")
     ap.add_argument("-v", "--verbose", action="store_true")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a TOML scene")

@@ -8,8 +8,8 @@ import logging
 
 from .shape import PolySuperellipsoid
 from .mass import MassProperties, mass_properties, quasi_monte_carlo
+from ._version import __version__  # the one place of the version (pyproject.toml reads it)
 
-__version__ = "0.1.0"
 __all__ = ["PolySuperellipsoid", "MassProperties", "mass_properties", "quasi_monte_carlo", "fit_points", "FitResult",
            "GrainLibrary", "__version__"]
 

@@ -8,7 +8,7 @@ import importlib
 import logging
 import sys
 
-from . import __version__
+from ._version import distribution_version
 
 logger = logging.getLogger(__name__)
 
@@ -19,7 +19,7 @@ SUBCOMMAND_MODULES = ("morpho._cli_fit", "morpho._cli_library", "morpho._cli_mas
 def build_parser():
     parser = argparse.ArgumentParser(prog="morpho", description="Poly-superellipsoid grains from micro-CT: "
                                      "fit, describe, generate libraries, export to DEM codes.")
-    parser.add_argument("--version", action="version", version=f"morpho {__version__}")
+    parser.add_argument("--version", action="version", version=f"morpho {distribution_version()}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
