@@ -24,8 +24,6 @@ Main entry points (imported lazily, so ``import dem`` stays light):
 import importlib
 import logging
 
-from morpho._version import __version__  # one version for the toolkit (morpho/_version.py)
-
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 _LAZY = {
@@ -69,6 +67,10 @@ __all__ = list(_LAZY) + list(_LAZY_MODULES) + ["__version__"]
 
 
 def __getattr__(name):
+    if name == "__version__":
+        # one version for the toolkit: morpho's (morpho/_version.py), looked up on access (``import dem`` stays light)
+        import morpho
+        return morpho.__version__
     if name in _LAZY:
         mod, attr = _LAZY[name]
         value = getattr(importlib.import_module(mod), attr)

@@ -270,10 +270,19 @@ def _triaxial(args):
     return run_triaxial_command(args.library, args.out, config, force=args.force, quiet=args.quiet)
 
 
+def _distribution_version():
+    """The installed ``pse-toolkit`` metadata version (as ``morpho --version``), else the package ``__version__``."""
+    from importlib import metadata
+    try:
+        return metadata.version("pse-toolkit")
+    except metadata.PackageNotFoundError:
+        import morpho
+        return morpho.__version__
+
+
 def main(argv=None):
-    from morpho._version import distribution_version
     ap = argparse.ArgumentParser(prog="dem", description="Poly-superellipsoid DEM engine")
-    ap.add_argument("--version", action="version", version=f"dem {distribution_version()}")
+    ap.add_argument("--version", action="version", version=f"dem {_distribution_version()}")
     ap.add_argument("-v", "--verbose", action="store_true")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a TOML scene")
