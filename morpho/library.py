@@ -34,6 +34,7 @@ import numpy as np
 
 from . import mass as _mass
 from ._atomic import atomic_path
+from ._validate import check_positive
 from .descriptors import (DescriptorTable, atomic_write_text, equivalent_diameter, inertia_equivalent_dimensions,
                           pse_descriptor_std, pse_descriptors, read_sand_atlas_csv)
 from .shape import PolySuperellipsoid
@@ -147,22 +148,49 @@ def ks_distance(a, b):
 
 
 def _fit_shape_covariance(g):
-    """8 x 8 shape covariance of one fit-result dict (from ``covariance``, else ``shape_std``), or None.
+    """8 x 8 shape covariance of one fit-result dict (from ``covariance`` and/or ``shape_std``), or None.
 
-    ``None`` entries (parameters the data did not determine) become ``inf`` on the diagonal, NaN elsewhere."""
+    ``None`` entries (parameters the data did not determine) become ``inf`` on the diagonal, NaN elsewhere. When a
+    fit has both and its ``shape_std`` differs from the square root of the covariance's diagonal (e.g. error bars
+    calibrated after the fit), the standard errors of ``shape_std`` are kept and the covariance is rescaled to them
+    (its correlations kept), so the library carries exactly the error bars the fit file gives.
+    """
+    def vec(v, what):
+        if not isinstance(v, (list, tuple)) or len(v) < 8:
+            raise ValueError(f"{what} must list at least 8 values (rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2), "
+                             f"got {v!r:.80}")
+        out = [np.inf if e is None else _number(e) for e in v[:8]]
+        if any(e is None for e in out):
+            raise TypeError(f"{what} must hold numbers or null, got {v!r:.80}")
+        return out
+
     cov = g.get("covariance")
+    std = g.get("shape_std")
+    s = None if std is None else np.abs(np.array(vec(std, "shape_std"), dtype=np.float64))
     if cov is not None:
-        c = np.array([[np.nan if e is None else float(e) for e in row[:8]] for row in cov[:8]], dtype=np.float64)
+        if not isinstance(cov, (list, tuple)) or len(cov) < 8:
+            raise ValueError(f"covariance must be an 8 x 8 (or larger) matrix, got {cov!r:.80}")
+        c = np.array([[np.nan if e == np.inf else e for e in vec(row, "covariance row")] for row in cov[:8]],
+                     dtype=np.float64)
         d = np.diagonal(c).copy()
         d[np.isnan(d)] = np.inf
         np.fill_diagonal(c, d)
+        if s is not None:
+            sc = np.sqrt(np.abs(d))
+            if not np.allclose(sc, s, rtol=1e-9, atol=0.0, equal_nan=True):
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    corr = c / np.outer(sc, sc)
+                    c = corr * np.outer(s, s)
+                np.fill_diagonal(c, s * s)
         return c
-    std = g.get("shape_std")
-    if std is not None:
-        s = np.array([np.inf if e is None else float(e) for e in std], dtype=np.float64)
-        c = np.diag(s * s)
-        return c
+    if s is not None:
+        return np.diag(s * s)
     return None
+
+
+def _reasons_text(counts):
+    """``"reason a" x 3, "reason b" x 1`` (most frequent first) for messages."""
+    return ", ".join(f"{k!r} x {v}" for k, v in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
 
 
 def _readonly(a):
@@ -196,7 +224,11 @@ class GrainLibrary:
 
     def __init__(self, params, density=2650.0, positions=None, quaternions=None, grain_ids=None, sources=None,
                  attributes=None, metadata=None):
-        arr = np.asarray(params, dtype=np.float64)
+        try:
+            arr = np.asarray(params, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"params must be an (n, 8) array of numbers (rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2): "
+                            f"{exc}") from None
         if arr.ndim != 2 or arr.shape[1] != 8:
             raise ValueError(f"params must have shape (n, 8) (rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2), got {arr.shape}")
         _check_grain_rows(arr, grain_ids)
@@ -236,11 +268,18 @@ class GrainLibrary:
             raise ValueError(f"grain_ids and sources must have {n} entries")
         self._ids, self._sources = ids, src
         self._attrs = {}
+        if attributes is not None and not hasattr(attributes, "items"):
+            raise TypeError(f"attributes must be a dict of name -> ({n},) float, got {type(attributes).__name__}")
         for k, v in (attributes or {}).items():
-            arr = np.asarray(v, dtype=np.float64)
+            try:
+                arr = np.asarray(v, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise TypeError(f"attribute {k!r} must be {n} numbers: {exc}") from None
             if arr.shape != (n,):
                 raise ValueError(f"attribute {k!r} must have shape ({n},), got {arr.shape}")
             self._attrs[str(k)] = _readonly(arr)
+        if metadata is not None and not hasattr(metadata, "items"):
+            raise TypeError(f"metadata must be a dict, got {type(metadata).__name__}")
         self._meta = json.loads(json.dumps(metadata or {}))
         self._cache = {}
 
@@ -451,15 +490,58 @@ class GrainLibrary:
         return d
 
     @classmethod
-    def from_dict(cls, d):
-        """Inverse of :meth:`to_dict`."""
+    def from_dict(cls, d, where=None):
+        """Inverse of :meth:`to_dict`.
+
+        Every field is checked before use: ``params`` must be a list of rows of exactly 8 numbers
+        ``(rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2)`` (a short, long, ragged or non-numeric row is refused with its
+        index, never reshaped), ``density`` must be present and > 0, ``n`` (when given) must equal the number of
+        rows, and poses, ids, sources, attributes and metadata must have the documented types and lengths.
+        ``where`` (e.g. the file name) prefixes the error messages.
+
+        Raises
+        ------
+        ValueError, TypeError
+            Naming the offending key, row and value.
+        """
+        w = f"{where}: " if where else ""
         if not isinstance(d, dict) or d.get("format") != FORMAT:
-            raise ValueError(f"not a {FORMAT} document")
-        if int(d.get("version", 0)) > VERSION:
-            raise ValueError(f"{FORMAT} version {d.get('version')} is newer than this reader ({VERSION})")
-        params = np.array(d["params"], dtype=np.float64).reshape(-1, 8)
-        return cls(params, d["density"], d.get("positions"), d.get("quaternions"), d.get("grain_ids"),
-                   d.get("sources"), d.get("attributes"), d.get("metadata"))
+            raise ValueError(f"{w}not a {FORMAT} document")
+        _check_version(d, FORMAT, VERSION, where)
+        for key in ("params", "density"):
+            if key not in d:
+                raise ValueError(f"{w}{FORMAT} document has no {key!r} "
+                                 + ("(rows of rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2)" if key == "params"
+                                    else "(grain density in kg/m^3)"))
+        names = d.get("param_names")
+        if names is not None and (not isinstance(names, list) or names != list(PARAM_NAMES)):
+            raise ValueError(f"{w}param_names must be {list(PARAM_NAMES)}, got {names!r}")
+        params = _numeric_rows(d["params"], "params", 8, _ROW_LABELS, where)
+        if "n" in d:
+            nd = d["n"]
+            if isinstance(nd, bool) or not isinstance(nd, numbers.Integral) or nd != len(params):
+                raise ValueError(f"{w}the document declares n = {nd!r} grains but has {len(params)} params rows")
+        density = _check_density(d["density"], where)
+        n = len(params)
+        pos = q = None
+        if d.get("positions") is not None or d.get("quaternions") is not None:
+            pos = _numeric_rows(d.get("positions"), "positions", 3, ("x", "y", "z"), where, n)
+            q = _numeric_rows(d.get("quaternions"), "quaternions", 4, ("w", "x", "y", "z"), where, n)
+        ids = _string_list(d.get("grain_ids"), "grain_ids", n, where)
+        src = _string_list(d.get("sources"), "sources", n, where)
+        attrs = d.get("attributes")
+        if attrs is not None:
+            if not isinstance(attrs, dict):
+                raise TypeError(f"{w}attributes must be an object of name -> list of {n} numbers, got "
+                                f"{type(attrs).__name__}")
+            attrs = {k: _numeric_column(v, f"attribute {k!r}", n, where) for k, v in attrs.items()}
+        meta = d.get("metadata")
+        if meta is not None and not isinstance(meta, dict):
+            raise TypeError(f"{w}metadata must be an object, got {type(meta).__name__}")
+        try:
+            return cls(params, density, pos, q, ids, src, attrs, meta)
+        except (ValueError, TypeError) as exc:
+            raise type(exc)(f"{w}{exc}") from None
 
     def save(self, path):
         """Save atomically as JSON (``.json``) or Parquet (``.parquet`` / ``.pq``), bit-exact."""
@@ -481,11 +563,7 @@ class GrainLibrary:
             raise FileNotFoundError(f"library file not found: {path}")
         ext = os.path.splitext(path)[1].lower()
         if ext == ".json":
-            with open(path, encoding="utf-8") as fh:
-                try:
-                    d = json.load(fh)
-                except json.JSONDecodeError as exc:
-                    raise ValueError(f"{path}: invalid JSON: {exc}") from None
+            d = _read_json(path)
             if isinstance(d, dict) and d.get("format") == "morpho-fit-results":
                 return cls.from_fit_results(path)
             if isinstance(d, dict) and d.get("format") == "morpho-grains":  # export --format json
@@ -494,7 +572,7 @@ class GrainLibrary:
                 fmt = d.get("format") if isinstance(d, dict) else type(d).__name__
                 raise ValueError(f"{path}: not a grain library (format {fmt!r}); readable formats: {FORMAT}, "
                                  f"morpho-grains (morpho export --format json), morpho-fit-results (morpho fit)")
-            return cls.from_dict(d)
+            return cls.from_dict(d, where=path)
         if ext in (".parquet", ".pq"):
             return cls._load_parquet(path)
         raise ValueError(f"unknown library format {ext!r}: use .json or .parquet")
@@ -522,25 +600,68 @@ class GrainLibrary:
 
     @classmethod
     def _load_parquet(cls, path):
+        """Read a library written by :meth:`_save_parquet`, checking every column it needs (ValueError/TypeError
+        naming the file and the missing or mistyped column otherwise)."""
+        import pyarrow as pa
         import pyarrow.parquet as pq
 
-        t = pq.read_table(path)
+        try:
+            t = pq.read_table(path)
+        except (pa.ArrowException, ValueError, OSError) as exc:
+            raise ValueError(f"{path}: not a readable Parquet file: {exc}") from None
         raw = (t.schema.metadata or {}).get(b"morpho")
         if raw is None:
             raise ValueError(f"{path}: not a {FORMAT} Parquet file (no 'morpho' schema metadata)")
-        meta = json.loads(raw)
-        if meta.get("format") != FORMAT:
+        try:
+            meta = json.loads(raw)
+        except (ValueError, RecursionError) as exc:
+            raise ValueError(f"{path}: unreadable 'morpho' schema metadata: {exc}") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise ValueError(f"{path}: not a {FORMAT} Parquet file")
-        col = {name: t.column(name).to_numpy() for name in t.column_names}
-        params = np.stack([col[n].astype(np.float64) for n in PARAM_NAMES], axis=1) if t.num_rows else \
-            np.zeros((0, 8))
+        _check_version(meta, FORMAT, VERSION, path)
+        if "density" not in meta:
+            raise ValueError(f"{path}: the 'morpho' schema metadata has no 'density' (grain density in kg/m^3)")
+        density = _check_density(meta["density"], path)
+        names = set(t.column_names)
+
+        def column(name, kind):
+            if name not in names:
+                raise ValueError(f"{path}: missing column {name!r} (a {FORMAT} Parquet file has the columns "
+                                 f"{', '.join(PARAM_NAMES)}, grain_id, source" + (", position_x/y/z, quaternion_w/x/y/z"
+                                                                                   if meta.get("has_poses") else "")
+                                 + ")")
+            typ = t.schema.field(name).type
+            if kind == "float":
+                if not (pa.types.is_floating(typ) or pa.types.is_integer(typ)):
+                    raise TypeError(f"{path}: column {name!r} must be numeric, got {typ}")
+                return t.column(name).to_numpy().astype(np.float64)
+            if not (pa.types.is_string(typ) or pa.types.is_large_string(typ) or pa.types.is_integer(typ)):
+                raise TypeError(f"{path}: column {name!r} must hold strings, got {typ}")
+            vals = t.column(name).to_pylist()
+            if any(v is None for v in vals):
+                raise ValueError(f"{path}: column {name!r} has null entries")
+            return [str(v) for v in vals]
+
+        params = np.stack([column(n, "float") for n in PARAM_NAMES], axis=1).reshape(t.num_rows, 8)
         pos = q = None
-        if meta.get("has_poses"):
-            pos = np.stack([col[f"position_{a}"] for a in "xyz"], axis=1)
-            q = np.stack([col[f"quaternion_{a}"] for a in "wxyz"], axis=1)
-        attrs = {k: col[f"attr:{k}"] for k in meta.get("attributes", [])}
-        return cls(params, meta["density"], pos, q, [str(x) for x in col["grain_id"]],
-                   [str(x) for x in col["source"]], attrs, meta.get("metadata"))
+        has_poses = meta.get("has_poses", False)
+        if not isinstance(has_poses, bool):
+            raise ValueError(f"{path}: 'has_poses' in the 'morpho' metadata must be true or false, got {has_poses!r}")
+        if has_poses:
+            pos = np.stack([column(f"position_{a}", "float") for a in "xyz"], axis=1).reshape(t.num_rows, 3)
+            q = np.stack([column(f"quaternion_{a}", "float") for a in "wxyz"], axis=1).reshape(t.num_rows, 4)
+        attr_names = meta.get("attributes", [])
+        if not isinstance(attr_names, list) or not all(isinstance(k, str) for k in attr_names):
+            raise ValueError(f"{path}: 'attributes' in the 'morpho' metadata must be a list of names, got "
+                             f"{attr_names!r:.80}")
+        attrs = {k: column(f"attr:{k}", "float") for k in attr_names}
+        md = meta.get("metadata")
+        if md is not None and not isinstance(md, dict):
+            raise TypeError(f"{path}: 'metadata' in the 'morpho' metadata must be an object, got {type(md).__name__}")
+        try:
+            return cls(params, density, pos, q, column("grain_id", "str"), column("source", "str"), attrs, md)
+        except (ValueError, TypeError) as exc:
+            raise type(exc)(f"{path}: {exc}") from None
 
     def to_csv(self, path=None):
         """CSV with parameters, poses, mass properties (principal frame) and main descriptors, one row per grain.
@@ -651,49 +772,82 @@ class GrainLibrary:
             src_name = os.fspath(data)
             if not os.path.isfile(src_name):
                 raise FileNotFoundError(f"fit results not found: {src_name}")
-            with open(src_name, encoding="utf-8") as fh:
-                data = json.load(fh)
+            data = _read_json(src_name)
+        w = f"{src_name}: " if src_name else ""
+        top = {}
         if isinstance(data, dict):
             if data.get("format") not in (None, "morpho-fit-results"):
-                raise ValueError(f"not a morpho-fit-results document: format={data.get('format')!r}")
+                raise ValueError(f"{w}not a morpho-fit-results document: format={data.get('format')!r}")
             grains = data.get("grains")
             if grains is None:
-                raise ValueError("fit results have no 'grains' list")
+                raise ValueError(f"{w}fit results have no 'grains' list")
+            if not isinstance(grains, list):
+                raise TypeError(f"{w}fit results 'grains' must be a list, got {type(grains).__name__}")
+            top = data
         elif isinstance(data, (list, tuple)):
             grains = data
         else:
             raise TypeError(f"expected a path, a fit-results dict or a list of grain dicts, got {type(data).__name__}")
+        density = _check_density(density, src_name or None)
         params, centers, quats, ids, sources, rms, conv, covs = [], [], [], [], [], [], [], []
-        skipped = 0
+        skipped = {}
         for k, g in enumerate(grains):
             if not isinstance(g, dict) or "shape" not in g:
-                raise ValueError(f"grain entry {k} has no 'shape'")
-            c = bool(g.get("converged", True))
+                raise ValueError(f"{w}grain entry {k} has no 'shape'")
+            c = g.get("converged", True)
+            if isinstance(c, numbers.Integral) and not isinstance(c, bool) and c in (0, 1):
+                c = bool(c)
+            if not isinstance(c, (bool, np.bool_)):
+                raise TypeError(f"{w}grain entry {k}: 'converged' must be true or false, got {c!r:.60}")
             if not c and not include_unconverged:
-                skipped += 1
+                why = g.get("termination") or "no termination reason recorded"
+                skipped[str(why)] = skipped.get(str(why), 0) + 1
                 continue
-            s = PolySuperellipsoid.from_dict(g["shape"])
+            try:
+                s = PolySuperellipsoid.from_dict(g["shape"])
+                rms_k = g.get("rms")
+                rms_k = np.nan if rms_k is None else _number(rms_k)
+                if rms_k is None:
+                    raise TypeError(f"'rms' must be a number or null, got {g.get('rms')!r:.60}")
+                covs.append(_fit_shape_covariance(g))
+            except (ValueError, TypeError) as exc:
+                raise type(exc)(f"{w}grain entry {k}: {exc}") from None
             params.append(s.params)
             centers.append(g.get("center"))
             quats.append(g.get("quaternion"))
             ids.append(str(g.get("grain_id", k)))
             sources.append(str(g.get("source", src_name)))
-            rms.append(float(g.get("rms", np.nan)) if g.get("rms") is not None else np.nan)
+            rms.append(rms_k)
             conv.append(1.0 if c else 0.0)
-            covs.append(_fit_shape_covariance(g))
+        n_skipped = sum(skipped.values())
         if not params:
-            raise ValueError("no usable grains in the fit results")
+            raise ValueError(f"{w}no usable grains in the fit results ({len(grains)} entries, {n_skipped} not "
+                             f"converged and skipped" + (f": {_reasons_text(skipped)})" if skipped else ")")
+                             + ("; include them with include_unconverged=True" if skipped else ""))
         P = np.array(params)
         pos = q = None
         if all(c is not None for c in centers) and all(x is not None for x in quats):
-            ctr = np.array(centers, dtype=np.float64)
-            q = np.array(quats, dtype=np.float64)
-            q = q / np.linalg.norm(q, axis=1, keepdims=True)
+            ctr = _numeric_rows(centers, "center", 3, ("x", "y", "z"), src_name or None)
+            q = _numeric_rows(quats, "quaternion", 4, ("w", "x", "y", "z"), src_name or None)
+            nq = np.linalg.norm(q, axis=1, keepdims=True)
+            bad = np.flatnonzero(~(np.isfinite(nq[:, 0]) & (nq[:, 0] > 0)))
+            if bad.size:
+                raise ValueError(f"{w}{_grain_name(bad[0], ids)}: quaternion {q[bad[0]].tolist()} cannot be "
+                                 f"normalised")
+            q = q / nq
+            _check_grain_rows(P, ids)
             cen = _mass.mass_properties_batch(P, density)["centroid"]
             pos = ctr + np.einsum("nij,nj->ni", quaternion_to_matrix(q), cen)
-        meta = {"generator": "from_fit_results", "source": src_name, "skipped_unconverged": skipped}
-        if skipped:
-            logger.info("from_fit_results: skipped %d unconverged fits", skipped)
+        meta = {"generator": "from_fit_results", "source": src_name, "n_fits": len(grains),
+                "skipped_unconverged": n_skipped, "skipped_unconverged_reasons": skipped,
+                "include_unconverged": bool(include_unconverged),
+                "n_unconverged_kept": int(len(conv) - sum(conv))}
+        for key in ("uncertainty", "uncertainty_method", "units", "voxel_size"):
+            if key in top and top[key] is not None:
+                meta[f"fits_{key}"] = top[key]
+        if n_skipped:
+            logger.warning("from_fit_results: %d of %d fits not converged and skipped (%s); include them with "
+                           "include_unconverged=True", n_skipped, len(grains), _reasons_text(skipped))
         attrs = {"rms": rms, "converged": conv}
         if any(c is not None for c in covs):
             cov = np.array([np.full((8, 8), np.nan) if c is None else c for c in covs])
@@ -701,7 +855,11 @@ class GrainLibrary:
             for j, name in enumerate(PARAM_NAMES):
                 attrs[f"shape_std_{name}"] = std[:, j]
             attrs.update(pse_descriptor_std(P, cov, density))
-        return cls(P, density, pos, q, ids, sources, attrs, meta)
+            meta["n_with_shape_std"] = int(sum(c is not None for c in covs))
+        try:
+            return cls(P, density, pos, q, ids, sources, attrs, meta)
+        except (ValueError, TypeError) as exc:
+            raise type(exc)(f"{w}{exc}") from None
 
     def resample_fitted(self, n, seed=None, canonicalize=True):
         """New grains drawn from the joint distribution of this library's parameters (correlations kept).
@@ -874,6 +1032,112 @@ class GrainLibrary:
         return lib
 
 
+_ROW_LABELS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2")
+
+
+def _check_version(d, fmt, newest, where=None):
+    """Refuse a missing-typed or newer ``version`` of a ``fmt`` document."""
+    w = f"{where}: " if where else ""
+    v = d.get("version", 0)
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+        raise ValueError(f"{w}{fmt} version must be an integer, got {v!r}")
+    if v > newest:
+        raise ValueError(f"{w}{fmt} version {v} is newer than this reader ({newest})")
+
+
+def _check_density(value, where=None):
+    """The grain density of a file as a float > 0 (ValueError/TypeError naming the file otherwise)."""
+    try:
+        return check_positive(value, "density (kg/m^3)")
+    except (ValueError, TypeError) as exc:
+        raise type(exc)(f"{where}: {exc}" if where else str(exc)) from None
+
+
+def _number(v):
+    """``v`` as a float if it is a real number (not a bool or a string), else None."""
+    if isinstance(v, bool) or not isinstance(v, (numbers.Real, np.floating, np.integer)):
+        return None
+    try:
+        return float(v)
+    except OverflowError:
+        return float("inf") if v > 0 else float("-inf")
+
+
+def _numeric_rows(rows, name, width, labels, where=None, n=None):
+    """A list of rows of ``width`` numbers as an ``(m, width)`` float64 array, or a clear error.
+
+    A row with another number of values is refused (never reshaped), so are non-numeric entries (strings,
+    booleans, null) and, with ``n``, a number of rows other than ``n``. NaN/inf pass here (the caller's range
+    checks name them).
+
+    Raises
+    ------
+    TypeError, ValueError
+        Naming ``where``, ``name``, the row index and the expected values ``labels``.
+    """
+    w = f"{where}: " if where else ""
+    expect = f"{width} values ({', '.join(labels)})"
+    if isinstance(rows, np.ndarray):
+        rows = rows.tolist()
+    if not isinstance(rows, (list, tuple)):
+        raise TypeError(f"{w}{name} must be a list of rows of {expect}, got {type(rows).__name__}")
+    if n is not None and len(rows) != n:
+        raise ValueError(f"{w}{name} has {len(rows)} rows, expected {n} (one per grain)")
+    try:  # fast path: a clean numeric table
+        arr = np.array(rows)
+        if arr.ndim == 2 and arr.shape[1] == width and arr.dtype.kind in "fiu" or len(rows) == 0:
+            return np.asarray(arr, dtype=np.float64).reshape(len(rows), width)
+    except (ValueError, TypeError, OverflowError):
+        pass
+    out = np.empty((len(rows), width))
+    for i, r in enumerate(rows):
+        if isinstance(r, np.ndarray):
+            r = r.tolist()
+        if not isinstance(r, (list, tuple)):
+            raise TypeError(f"{w}{name} row {i} must be a list of {expect}, got {type(r).__name__} {r!r:.60}")
+        if len(r) != width:
+            raise ValueError(f"{w}{name} row {i} has {len(r)} value(s), expected {expect}")
+        for j, v in enumerate(r):
+            f = _number(v)
+            if f is None:
+                raise TypeError(f"{w}{name} row {i}: {labels[j]} must be a number, got {v!r:.60}")
+            out[i, j] = f
+    return out
+
+
+def _numeric_column(values, name, n, where=None):
+    """A list of ``n`` numbers (null = NaN) as an ``(n,)`` float64 array, or a clear error."""
+    w = f"{where}: " if where else ""
+    if isinstance(values, np.ndarray):
+        values = values.tolist()
+    if not isinstance(values, (list, tuple)):
+        raise TypeError(f"{w}{name} must be a list of {n} numbers, got {type(values).__name__}")
+    if len(values) != n:
+        raise ValueError(f"{w}{name} has {len(values)} values, expected {n} (one per grain)")
+    out = np.empty(n)
+    for i, v in enumerate(values):
+        f = np.nan if v is None else _number(v)
+        if f is None:
+            raise TypeError(f"{w}{name}[{i}] must be a number or null, got {v!r:.60}")
+        out[i] = f
+    return out
+
+
+def _string_list(values, name, n, where=None):
+    """``None`` or a list of ``n`` strings (integers are accepted as ids), or a clear error."""
+    if values is None:
+        return None
+    w = f"{where}: " if where else ""
+    if not isinstance(values, (list, tuple)):
+        raise TypeError(f"{w}{name} must be a list of {n} strings, got {type(values).__name__}")
+    if len(values) != n:
+        raise ValueError(f"{w}{name} has {len(values)} entries, expected {n} (one per grain)")
+    for i, v in enumerate(values):
+        if isinstance(v, bool) or not isinstance(v, (str, numbers.Integral)):
+            raise TypeError(f"{w}{name}[{i}] must be a string, got {v!r:.60}")
+    return [str(v) for v in values]
+
+
 def _grain_name(i, grain_ids):
     """``grain <index> (id <id>)`` for error messages."""
     i = int(i)
@@ -909,28 +1173,54 @@ def _check_grain_rows(arr, grain_ids):
                                                                if len(rows) > 1 else ""))
 
 
+def _read_json(path):
+    """Parse a JSON file; undecodable bytes, bad syntax or absurd nesting are a ValueError naming the file."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a UTF-8 JSON text ({exc.reason} at byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: invalid JSON: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: invalid JSON: nested too deeply") from None
+
+
 def _from_neutral(d, path):
     """A library from the neutral ``morpho-grains`` JSON of :func:`morpho.export.export_json`."""
-    if int(d.get("version", 0)) > 1:
-        raise ValueError(f"{path}: morpho-grains version {d.get('version')} is newer than this reader (1)")
+    _check_version(d, "morpho-grains", 1, path)
     rows = d.get("grains")
     if not isinstance(rows, list) or not rows:
         raise ValueError(f"{path}: morpho-grains document without grains")
-    try:
-        params = [list(r["shape"]["radii"]) + [r["shape"]["eps1"], r["shape"]["eps2"]] for r in rows]
-        dens = {float(r["density"]) for r in rows}
-    except (KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: morpho-grains grain without {exc}") from None
+    params, dens = [], set()
+    for k, r in enumerate(rows):
+        try:
+            sh = r["shape"]
+            radii = sh["radii"]
+            if not isinstance(radii, list):
+                raise TypeError(f"radii must be a list of 6 numbers, got {type(radii).__name__}")
+            params.append(list(radii) + [sh["eps1"], sh["eps2"]])
+            dens.add(_check_density(r["density"]))
+        except KeyError as exc:
+            raise ValueError(f"{path}: morpho-grains grain {k} has no {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"{path}: morpho-grains grain {k}: {exc}") from None
+    params = _numeric_rows(params, "grain shapes", 8, _ROW_LABELS, path)
     if len(dens) != 1:
         raise ValueError(f"{path}: morpho-grains grains have different densities {sorted(dens)}")
     posed = ["mass_centre" in r and "quaternion" in r for r in rows]
     if any(posed) and not all(posed):
         raise ValueError(f"{path}: some morpho-grains grains have a pose and others not")
-    ids = [r.get("grain_id", str(k)) for k, r in enumerate(rows)]
-    return GrainLibrary(np.array(params, dtype=np.float64), dens.pop(),
-                        [r["mass_centre"] for r in rows] if all(posed) else None,
-                        [r["quaternion"] for r in rows] if all(posed) else None, ids,
-                        metadata={"generator": "morpho-grains", "source": os.fspath(path)})
+    pos = q = None
+    if all(posed):
+        pos = _numeric_rows([r["mass_centre"] for r in rows], "mass_centre", 3, ("x", "y", "z"), path)
+        q = _numeric_rows([r["quaternion"] for r in rows], "quaternion", 4, ("w", "x", "y", "z"), path)
+    ids = _string_list([r.get("grain_id", str(k)) for k, r in enumerate(rows)], "grain_id", len(rows), path)
+    try:
+        return GrainLibrary(params, dens.pop(), pos, q, ids,
+                            metadata={"generator": "morpho-grains", "source": os.fspath(path)})
+    except (ValueError, TypeError) as exc:
+        raise type(exc)(f"{path}: {exc}") from None
 
 
 def _as_table(table, units=None):
