@@ -4,8 +4,12 @@ Coordinates: array index ``(i, j, k)`` (the order of the array axes; for a TIFF 
 ``(slice, row, column)``) maps to the physical point ``voxel_size * (i, j, k)`` (the voxel centre), so the
 physical x axis is array axis 0. All lengths returned are in the unit of ``voxel_size``.
 
-Pipeline of :func:`segment` for a greyscale volume:
+A volume is taken as a label image (each positive integer one grain) when :func:`is_label_image` recognises one
+(integer dtype, piecewise-constant regions, no grey ramps) or when the caller says so (``labelled=True``); any
+other volume is greyscale. Pipeline of :func:`segment` for a greyscale volume:
 
+0. a field-of-view mask (a constant fill, usually 0, connected to the border and well below the grey values;
+   :func:`field_of_view_mask`) is excluded from the statistics below and its grains are dropped as cut;
 1. Gaussian denoising (``denoise_sigma`` voxels; 0 disables);
 2. threshold: half-way between the two phases found by Otsu's method (default), Otsu's or a given grey value; grains are brighter than pores (``invert=True`` otherwise);
 3. touching grains are split by a watershed of the negated Euclidean distance transform, seeded by its local
@@ -28,7 +32,8 @@ from ._atomic import atomic_path
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Grain", "load_volume", "save_volume", "segment", "extract_grain", "fit_ct", "otsu_threshold", "midpoint_threshold"]
+__all__ = ["Grain", "load_volume", "save_volume", "segment", "extract_grain", "fit_ct", "otsu_threshold", "midpoint_threshold",
+           "is_label_image", "field_of_view_mask"]
 
 
 @dataclass
@@ -95,6 +100,11 @@ def _check_voxel_size(voxel_size):
         raise TypeError(f"voxel_size must be a positive number, got {voxel_size!r}") from None
     if not np.isfinite(v) or v <= 0:
         raise ValueError(f"voxel_size must be finite and > 0, got {voxel_size!r}")
+    with np.errstate(over="ignore", under="ignore"):
+        cube = np.float64(v) ** 3
+    if not np.isfinite(cube) or cube == 0.0:
+        raise ValueError(f"voxel_size**3 (the voxel volume) {'overflows' if cube else 'underflows to 0'} for "
+                         f"voxel_size={v!r}: give the voxel size in a unit that keeps it within ~1e-100 - 1e100")
     return v
 
 
@@ -193,6 +203,137 @@ def midpoint_threshold(volume, reference=None):
     return float(0.5 * (_class_mode(lo) + _class_mode(hi)))
 
 
+#: label-image test of :func:`is_label_image`: at most this fraction of the value changes between neighbouring
+#: voxels may continue as a strictly monotonic run over three voxels (a grey ramp; greyscale scans: > 0.2) ...
+LABEL_MAX_RAMP_FRACTION = 0.1
+#: ... and at most this fraction of neighbouring pairs of non-zero voxels may differ (greyscale: > 0.5)
+LABEL_MAX_NONZERO_CHANGE = 0.4
+
+
+def is_label_image(volume, return_reason=False, max_slices=64):
+    """Whether a volume is a label image (integer grain ids, 0 = background) rather than grey values.
+
+    A label image is recognised by what it is, not by its count of zeros (a masked greyscale scan has many):
+
+    - an integer (not boolean) dtype with at least three distinct values, at most one per 8 voxels (a volume of
+      two values is a binary segmentation: it is thresholded and split by the watershed like a greyscale scan);
+    - piecewise-constant regions: of the pairs of neighbouring non-zero voxels at most
+      :data:`LABEL_MAX_NONZERO_CHANGE` differ (grains are regions of one value; noise makes neighbouring grey
+      values differ almost everywhere);
+    - no grey ramps: at most :data:`LABEL_MAX_RAMP_FRACTION` of the value changes between neighbours continue
+      as a strictly monotonic run of three voxels (partial-volume blur makes every grain boundary of a scan such
+      a ramp; in a label image it needs a one-voxel-thin grain between two others of ordered ids).
+
+    The statistics are taken along the three axes, on at most ``max_slices`` evenly spaced slices of a large
+    volume (axes 1 and 2 only there). Pass ``labelled=True``/``False`` to :func:`segment` to override.
+
+    Parameters
+    ----------
+    volume : (nx, ny, nz) array
+    return_reason : bool
+        Also return a sentence saying why.
+    max_slices : int
+
+    Returns
+    -------
+    bool, or (bool, str) with ``return_reason``
+    """
+    vol = np.asarray(volume)
+
+    def out(flag, why):
+        return (flag, why) if return_reason else flag
+
+    if vol.ndim != 3 or vol.size == 0:
+        raise ValueError(f"expected a non-empty 3-D volume, got shape {vol.shape}")
+    if vol.dtype == bool or not np.issubdtype(vol.dtype, np.integer):
+        return out(False, f"dtype {vol.dtype} holds grey values (a label image has an integer dtype)")
+    axes = (0, 1, 2)
+    if vol.shape[0] > max_slices:
+        vol = vol[np.unique(np.linspace(0, vol.shape[0] - 1, int(max_slices)).round().astype(np.int64))]
+        axes = (1, 2)
+    n_distinct = len(np.unique(vol))
+    if n_distinct < 3:
+        return out(False, f"{n_distinct} distinct value(s): a binary segmentation is thresholded and split by "
+                          "the watershed (labelled=True to take it as one grain)")
+    if n_distinct > max(vol.size // 8, 3):
+        return out(False, f"{n_distinct} distinct values in {vol.size} voxels: too many for grain labels")
+    changes = ramps = nonzero_pairs = nonzero_changes = 0
+    for ax in axes:
+        n = vol.shape[ax]
+        if n < 3:
+            continue
+        a, b = np.take(vol, np.arange(n - 1), axis=ax), np.take(vol, np.arange(1, n), axis=ax)
+        ne = a != b
+        nz = (a != 0) & (b != 0)
+        changes += int(np.count_nonzero(ne))
+        nonzero_pairs += int(np.count_nonzero(nz))
+        nonzero_changes += int(np.count_nonzero(ne & nz))
+        a, b, c = a[(slice(None),) * ax + (slice(0, n - 2),)], b[(slice(None),) * ax + (slice(0, n - 2),)], \
+            np.take(vol, np.arange(2, n), axis=ax)
+        ramps += int(np.count_nonzero(((a < b) & (b < c)) | ((a > b) & (b > c))))
+    ramp_fraction = ramps / max(changes, 1)
+    change_fraction = nonzero_changes / max(nonzero_pairs, 1)
+    stats = (f"{ramp_fraction:.0%} of the value changes are grey ramps, {change_fraction:.0%} of neighbouring "
+             f"non-zero voxels differ, {n_distinct} distinct values")
+    if ramp_fraction > LABEL_MAX_RAMP_FRACTION or change_fraction > LABEL_MAX_NONZERO_CHANGE:
+        return out(False, f"greyscale: {stats}")
+    return out(True, f"label image: {stats}")
+
+
+def field_of_view_mask(volume, min_fraction=0.01, min_gap=0.1):
+    """Voxels outside a reconstruction's field of view: a constant fill (usually 0) connected to the border.
+
+    The voxels equal to the volume's minimum that are connected (face neighbours) to its border are a mask when
+    they are at least ``min_fraction`` of the volume and the remaining grey values start well above the fill: the
+    0.5th percentile of the rest lies more than ``min_gap`` of the rest's 0.5-99.5 percentile range above it. A
+    fill that merely continues the darkest phase (pores clipped to 0 by a grey window) is a phase, not a mask.
+
+    Parameters
+    ----------
+    volume : (nx, ny, nz) array
+    min_fraction, min_gap : float
+
+    Returns
+    -------
+    (nx, ny, nz) bool or None
+        None when there is no such mask.
+    """
+    from scipy import ndimage as ndi
+
+    vol = np.asarray(volume)
+    fill = vol.min()
+    low = vol == fill
+    if np.count_nonzero(low) < min_fraction * vol.size:
+        return None
+    cc, _ = ndi.label(low)
+    faces = [cc[0], cc[-1], cc[:, 0], cc[:, -1], cc[:, :, 0], cc[:, :, -1]]
+    border = np.setdiff1d(np.unique(np.concatenate([f.ravel() for f in faces])), [0])
+    if border.size == 0:
+        return None
+    mask = np.isin(cc, border)
+    if np.count_nonzero(mask) < min_fraction * vol.size or np.count_nonzero(~mask) < 64:
+        return None
+    lo, hi = np.percentile(vol[~mask].astype(np.float64), [0.5, 99.5])
+    if not hi > lo or lo - float(fill) <= min_gap * (hi - lo):
+        return None
+    return mask
+
+
+def _compact_labels(vol):
+    """``(labels, ids)``: positive ids of an integer volume renumbered 1..n (others 0); ``ids[k - 1]`` is label k."""
+    ids, inverse = np.unique(vol, return_inverse=True)
+    inverse = inverse.reshape(vol.shape)
+    pos = ids > 0
+    if not pos.any():
+        return np.zeros(vol.shape, dtype=np.int32), ids[:0]
+    # ids are sorted: the positive ones are the last len(pos ids) of them
+    first = int(np.argmax(pos))
+    n = int(np.count_nonzero(pos))
+    labels = inverse.astype(np.int64) - (first - 1)
+    labels[labels < 1] = 0
+    return labels.astype(np.int32 if n < 2 ** 31 - 1 else np.int64), ids[pos]
+
+
 def _surface(field_, level, pad_offset, voxel_size):
     from skimage.measure import marching_cubes
     verts, faces, _, _ = marching_cubes(field_, level=level, spacing=(voxel_size,) * 3,
@@ -223,10 +364,16 @@ def extract_grain(labels, label, voxel_size=1.0, grey=None, level=None, pad=2, m
     -------
     Grain
     """
+    return _extract_grain(labels, label, _check_voxel_size(voxel_size), grey, level, pad, min_voxels, None)
+
+
+def _extract_grain(labels, label, vs, grey, level, pad, min_voxels, offset):
+    """:func:`extract_grain` on a crop of the volume whose first voxel is voxel ``offset`` of the volume (the crop
+    must reach ``pad`` voxels beyond the label, or the volume's edge): the same grain as on the whole volume."""
     from scipy import ndimage as ndi
 
-    vs = _check_voxel_size(voxel_size)
     labels = np.asarray(labels)
+    offset = np.zeros(3, dtype=np.int64) if offset is None else np.asarray(offset, dtype=np.int64)
     sel = labels == label
     n = int(np.count_nonzero(sel))
     if n == 0:
@@ -244,7 +391,7 @@ def extract_grain(labels, label, voxel_size=1.0, grey=None, level=None, pad=2, m
     before = pad - (lo - clo)
     after = pad - (chi - hi)
     sub = np.pad(sub, list(zip(before, after)))
-    origin = (clo - before) * vs
+    origin = (clo - before + offset) * vs
     if grey is not None and level is not None:
         g = np.asarray(grey, dtype=np.float64)[sl]
         other = (labels[sl] != label) & (labels[sl] != 0)
@@ -266,11 +413,12 @@ def extract_grain(labels, label, voxel_size=1.0, grey=None, level=None, pad=2, m
     verts, faces = _surface(fld, lev, origin, vs)
     n = int(np.count_nonzero(sub))
     return Grain(label=int(label), points=verts, faces=faces, voxel_volume=n * vs ** 3, n_voxels=n,
-                 bbox=np.array([lo, hi]), mask=sub, origin=origin, voxel_size=vs)
+                 bbox=np.array([lo + offset, hi + offset]), mask=sub, origin=origin, voxel_size=vs)
 
 
 def segment(volume, voxel_size=1.0, threshold=None, labelled=None, denoise_sigma=1.0, surface_sigma=0.5, invert=False,
-            min_distance=3, distance_sigma=1.0, min_voxels=200, drop_boundary=True, pad=2, return_labels=False):
+            min_distance=3, distance_sigma=1.0, min_voxels=200, drop_boundary=True, pad=2, return_labels=False,
+            mask="auto"):
     """Segment a greyscale (or labelled) CT volume into grains.
 
     Parameters
@@ -284,9 +432,10 @@ def segment(volume, voxel_size=1.0, threshold=None, labelled=None, denoise_sigma
         between the histogram modes of the two classes (:func:`midpoint_threshold`; unbiased for partial-volume
         boundaries); ``"otsu"`` is Otsu's threshold itself.
     labelled : bool, optional
-        Treat ``volume`` as labels (default: True for integer volumes with at most 2^16 distinct values whose
-        background is 0 and that are not plain greyscale, i.e. when ``threshold`` is None and the dtype is
-        a signed/unsigned integer with fewer than 65535 labels and mostly zeros). Pass it explicitly if unsure.
+        Treat ``volume`` as labels (each positive value one grain, 0 background; any integer ids, renumbered
+        internally) or as grey values. Default (None): labels when ``threshold`` is None and
+        :func:`is_label_image` recognises a label image (integer dtype, piecewise-constant regions, no grey
+        ramps), grey values otherwise. A count of zeros decides nothing (a masked scan has many).
     denoise_sigma : float
         Gaussian denoising (voxels) before thresholding; 0 disables.
     surface_sigma : float
@@ -306,11 +455,18 @@ def segment(volume, voxel_size=1.0, threshold=None, labelled=None, denoise_sigma
     pad : int
         Padding voxels for the per-grain surface extraction.
     return_labels : bool
-        Also return the label volume (after watershed, before dropping grains).
+        Also return the label volume (after watershed, before dropping grains; for a labelled input the ids as
+        given).
+    mask : "auto", None or (nx, ny, nz) bool
+        Greyscale volumes: voxels outside the field of view, excluded from the threshold statistics and from the
+        grains (grains touching them are cut by the field of view and dropped with ``drop_boundary``); they are
+        filled with the pore level before the denoising. ``"auto"``: :func:`field_of_view_mask` (a constant fill
+        connected to the border, well below the grey values); None: no mask.
 
     Returns
     -------
-    list of Grain, or (list of Grain, labels (nx, ny, nz) int32) with ``return_labels``
+    list of Grain, or (list of Grain, labels (nx, ny, nz) int32 (int64 for given ids beyond int32)) with
+    ``return_labels``
     """
     from scipy import ndimage as ndi
 
@@ -324,44 +480,87 @@ def segment(volume, voxel_size=1.0, threshold=None, labelled=None, denoise_sigma
         raise TypeError(f"volume must be real-valued, got dtype {vol.dtype}")
     if np.issubdtype(vol.dtype, np.floating) and not np.all(np.isfinite(vol)):
         raise ValueError("volume contains NaN or infinite values")
+    vs3 = vs ** 3
+    if not np.isfinite(vs3 * vol.size):
+        raise ValueError(f"voxel_size**3 * number of voxels (the volume of the scan) overflows for "
+                         f"voxel_size={vs!r} and {vol.size} voxels")
     if labelled is None:
-        labelled = bool(threshold is None and np.issubdtype(vol.dtype, np.integer)
-                        and np.mean(vol == 0) > 0.2 and len(np.unique(vol)) < min(65535, vol.size // 8))
+        labelled, why = (False, "a threshold was given") if threshold is not None else \
+            is_label_image(vol, return_reason=True)
+        logger.info("segment: volume taken as %s (%s)", "labels" if labelled else "grey values", why)
+    elif labelled and threshold is not None:
+        raise ValueError("threshold applies to greyscale volumes; a labelled volume is not thresholded "
+                         "(pass labelled=False or no threshold)")
     grey = None
     level = None
+    fov = None
+    ids_given = None
     if labelled:
-        if not np.issubdtype(vol.dtype, np.integer):
-            raise TypeError(f"a labelled volume must have an integer dtype, got {vol.dtype}")
-        labels = vol.astype(np.int64)
+        if vol.dtype == bool or not np.issubdtype(vol.dtype, np.integer):
+            if vol.dtype == bool or not np.all(vol == np.round(vol)):
+                raise TypeError(f"a labelled volume must hold integer ids, got dtype {vol.dtype}")
+            vol = vol.astype(np.int64)
+        labels, ids_given = _compact_labels(vol)
     else:
         g = vol.astype(np.float64)
+        if isinstance(mask, str):
+            if mask != "auto":
+                raise ValueError(f"mask must be 'auto', None or a boolean volume, got {mask!r}")
+            fov = field_of_view_mask(vol)
+        elif mask is not None and mask is not False:
+            fov = np.asarray(mask)
+            if fov.shape != vol.shape or fov.dtype != bool:
+                raise ValueError(f"mask must be a boolean volume of shape {vol.shape}, got {fov.dtype} {fov.shape}")
+            if not fov.any():
+                fov = None
+        inside = None if fov is None else ~fov
+        if inside is not None and np.count_nonzero(inside) < 64:
+            raise ValueError(f"only {np.count_nonzero(inside)} voxels lie inside the field of view")
         if invert:
-            g = g.max() + g.min() - g
+            gi = g if inside is None else g[inside]
+            g = gi.max() + gi.min() - g
+        if inside is not None:
+            # outside the field of view: the pore level, so that the denoising draws no rim at its edge
+            gi = g[inside]
+            t = otsu_threshold(gi)
+            pores = gi[gi <= t]
+            g[fov] = _class_mode(pores) if pores.size else float(gi.min())
+            logger.info("segment: %d voxels (%.0f%%) outside the field of view are excluded", int(fov.sum()),
+                        100.0 * fov.mean())
         raw = g
         if denoise_sigma and denoise_sigma > 0:
             g = ndi.gaussian_filter(g, float(denoise_sigma))
+        gs, rs = (g, raw) if inside is None else (g[inside], raw[inside])
         if threshold is None or (isinstance(threshold, str) and threshold.lower() == "midpoint"):
-            level = midpoint_threshold(g, reference=raw)
+            level = midpoint_threshold(gs, reference=rs)
         elif isinstance(threshold, str) and threshold.lower() == "otsu":
-            level = otsu_threshold(g)
+            level = otsu_threshold(gs)
         elif isinstance(threshold, str):
-            raise ValueError(f"threshold must be None, 'otsu' or a number, got {threshold!r}")
+            raise ValueError(f"threshold must be None, 'midpoint', 'otsu' or a number, got {threshold!r}")
         else:
             level = float(threshold)
             if not np.isfinite(level):
                 raise ValueError(f"threshold must be finite, got {threshold!r}")
         binary = g > level
+        if inside is not None:
+            binary &= inside
         if not binary.any():
             raise ValueError(f"no voxel is above the threshold {level:g}")
-        if binary.all():
+        if binary.all() or (inside is not None and binary[inside].all()):
             raise ValueError(f"every voxel is above the threshold {level:g}: no pores to separate grains")
         labels = _watershed(binary, min_distance, distance_sigma)
         grey = ndi.gaussian_filter(raw, float(surface_sigma)) if surface_sigma and surface_sigma > 0 else raw
     ids, counts = np.unique(labels[labels > 0], return_counts=True)
     boundary = set()
+    n_fov = 0
     if drop_boundary:
         faces = [labels[0], labels[-1], labels[:, 0], labels[:, -1], labels[:, :, 0], labels[:, :, -1]]
         boundary = set(np.unique(np.concatenate([f.ravel() for f in faces])).tolist()) - {0}
+        if fov is not None:
+            cut = set(np.unique(labels[ndi.binary_dilation(fov) & ~fov]).tolist()) - {0}
+            n_fov = len(cut - boundary)
+            boundary |= cut
+    slices = ndi.find_objects(labels)
     grains = []
     n_speck = 0
     for lab, cnt in zip(ids.tolist(), counts.tolist()):
@@ -370,13 +569,25 @@ def segment(volume, voxel_size=1.0, threshold=None, labelled=None, denoise_sigma
         if cnt < min_voxels:
             n_speck += 1
             continue
+        # the grain's neighbourhood only (pad voxels around its box): the same surface as on the whole volume
+        sl = slices[lab - 1]
+        lo = np.array([max(s_.start - pad, 0) for s_ in sl])
+        crop = tuple(slice(a, min(s_.stop + pad, n_)) for a, s_, n_ in zip(lo, sl, labels.shape))
         try:
-            grains.append(extract_grain(labels, lab, vs, grey=grey, level=level, pad=pad))
+            gr = _extract_grain(labels[crop], lab, vs, None if grey is None else grey[crop], level, pad, 2, lo)
         except ValueError as exc:
-            logger.warning("grain %d skipped: %s", lab, exc)
-    logger.info("segment: %d labels, %d on the boundary, %d specks, %d grains kept", len(ids), len(boundary),
-                n_speck, len(grains))
+            logger.warning("grain %d skipped: %s", lab if ids_given is None else int(ids_given[lab - 1]), exc)
+            continue
+        if ids_given is not None:
+            gr.label = int(ids_given[lab - 1])
+        grains.append(gr)
+    logger.info("segment: %d labels, %d on the boundary (%d cut by the field of view), %d specks, %d grains kept",
+                len(ids), len(boundary), n_fov, n_speck, len(grains))
     if return_labels:
+        if ids_given is not None:
+            big = ids_given.size and (ids_given.max() > np.iinfo(np.int32).max)
+            return grains, np.where(labels > 0, np.concatenate([[0], ids_given])[labels], 0).astype(
+                np.int64 if big else np.int32)
         return grains, labels.astype(np.int32)
     return grains
 
