@@ -17,17 +17,28 @@ def register(subparsers):
     p = subparsers.add_parser("describe", help="morphology descriptors of a library, fit results, mesh, point "
                               "cloud, label image or Sand Atlas table")
     p.add_argument("input", help="library (.json/.parquet), fit results (.json), mesh (.stl/.obj/.ply), point cloud "
-                   "(.ply without faces, .xyz/.txt), labels (.tif) or a Sand Atlas .csv")
+                   "(.ply without faces, .xyz/.txt), a CT volume (.tif, .npy, .npz: a label image as it is, a "
+                   "greyscale scan segmented as 'morpho fit --ct' does) or a Sand Atlas .csv")
     p.add_argument("-o", "--output", help="descriptor CSV to write")
     p.add_argument("--zingg", help="Zingg diagram image to write")
     p.add_argument("--hist", help="descriptor histogram image to write")
     p.add_argument("--reference", help="Sand Atlas CSV drawn underneath in the figures, with KS distances")
-    p.add_argument("--voxel-size", type=float, default=1.0, help="voxel edge (m) for label images")
+    from ._cli_fit import accept_negative_numbers, positive_float
+
+    p.add_argument("--voxel-size", type=positive_float("voxel size"), default=1.0,
+                   help="voxel edge of a CT volume, in --units (default m)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--labelled", action="store_true", help="the volume is a label image (default: recognised: "
+                   "integer dtype, piecewise-constant regions, no grey ramps)")
+    g.add_argument("--greyscale", action="store_true", help="the volume holds grey values: segment it first")
+    p.add_argument("--threshold", default=None, help="greyscale volume: 'midpoint' (default), 'otsu' or a grey value")
     p.add_argument("--density", type=float, default=2650.0)
     p.add_argument("--units", default=None, help="unit of Sand Atlas length columns whose header gives none "
-                   "(m, mm, um, ...); without it such sizes must be plausible in metres (1 um - 0.5 m)")
+                   "(m, mm, um, ...); without it such sizes must be plausible in metres (1 um - 0.5 m); for a CT "
+                   "volume the unit of --voxel-size")
     p.add_argument("--force", action="store_true", help="overwrite existing output files (never an input)")
     p.set_defaults(func=_describe)
+    accept_negative_numbers(p)
 
     p = subparsers.add_parser("library", help="generate a grain library (from distributions, fitted grains or a "
                               "real sand's descriptor table)")
@@ -39,6 +50,9 @@ def register(subparsers):
     p.add_argument("--from-fits", metavar="JSON", help="morpho-fit-results file; with --resample, draw new grains "
                    "from their joint distribution")
     p.add_argument("--resample", action="store_true", help="resample --from-fits grains (copula) to --n grains")
+    p.add_argument("--keep-unconverged", action="store_true", help="--from-fits: keep the fits that did not "
+                   "converge (attribute 'converged' = 0) instead of dropping them; the count dropped or kept, with "
+                   "the solvers' reasons, is printed and stored in the library metadata")
     p.add_argument("--preset", choices=("packing", "triaxial"), default="packing",
                    help="parameter ranges of the paper's examples (triaxial = Ottawa 20-30 grading)")
     for name in ("eps1", "eps2", "eccentricity", "aspect-y", "aspect-z"):
@@ -71,10 +85,15 @@ def register(subparsers):
                    help="lammps: rigid multisphere bodies (default) or symmetric superellipsoids (needs a LAMMPS "
                    "with pair style granular/superellipsoid, 30Mar2026 or later; refused otherwise)")
     p.add_argument("--restitution", type=float, default=0.5, help="restitution coefficient (lammps)")
-    p.add_argument("--resolution", type=int, default=24, help="mesh resolution (stl/ply/obj/vtp)")
+    p.add_argument("--resolution", type=int, default=24, help="mesh resolution (stl/ply/obj/vtp): intervals per "
+                   "cube edge, 12 x resolution^2 triangles per grain; 2 to 1024, and refused when the export would "
+                   "not fit in the available memory")
     p.add_argument("--seed", type=int, default=0, help="seed of clumps and of grid poses for unposed libraries")
-    p.add_argument("--force", action="store_true", help="overwrite existing output files (never the input); "
-                   "an existing output folder may hold other files, only files of the same names are refused")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files (never the input) and "
+                   "remove the files of a previous export of the same format to the same output that this one no "
+                   "longer writes (tracked in the .morpho-export-FORMAT.json manifest; other files are never "
+                   "removed); without it, an existing output folder may hold other files, only files of the same "
+                   "names are refused")
     p.set_defaults(func=_export)
 
 
@@ -126,10 +145,10 @@ def _describe_run(args):
         table = _load_library(path, args.density).descriptors()
     elif ext == ".csv":
         table = D.read_sand_atlas_csv(path, units=getattr(args, "units", None))
-    elif ext in (".tif", ".tiff"):
-        import tifffile
+    elif ext in (".tif", ".tiff", ".npy", ".npz"):
+        from ._cli_fit import describe_volume
 
-        table = D.voxel_descriptors(tifffile.imread(path), voxel_size=args.voxel_size)
+        table = describe_volume(path, args)
     elif ext == ".ply" and not _is_mesh_ply(path):
         from .io import read_points
 
@@ -210,7 +229,18 @@ def _library_run(args):
         print("KS distances vs " + os.path.basename(args.match) + ": "
               + ", ".join(f"{k} {v:.4f}" for k, v in ks.items()))
     elif args.from_fits:
-        lib = GrainLibrary.from_fit_results(args.from_fits, density=args.density)
+        keep = bool(getattr(args, "keep_unconverged", False))
+        lib = GrainLibrary.from_fit_results(args.from_fits, density=args.density, include_unconverged=keep)
+        m = lib.metadata
+        n_fits = m.get("n_fits", len(lib))
+        if m.get("skipped_unconverged"):
+            reasons = m.get("skipped_unconverged_reasons") or {}
+            print(f"dropped {m['skipped_unconverged']} of {n_fits} fitted grains that did not converge ("
+                  + "; ".join(f"{v} x {k}" for k, v in sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0])))
+                  + "); keep them with --keep-unconverged")
+        elif m.get("n_unconverged_kept"):
+            print(f"kept {m['n_unconverged_kept']} of {n_fits} fitted grains that did not converge "
+                  f"(attribute 'converged' = 0)")
         if args.resample:
             lib = lib.resample_fitted(args.n, seed=args.seed)
     else:
@@ -293,9 +323,12 @@ def _export_run(args, lib):
         opts = {"steps": args.steps, "seed": args.seed}
     elif args.format in ("stl", "ply", "obj", "vtp"):
         opts = {"resolution": args.resolution}
-    info = export_library(lib, args.format, args.output, **opts)
+    info = export_library(lib, args.format, args.output, replace=bool(getattr(args, "force", False)), **opts)
     print(f"exported {info.get('n_grains', len(lib))} grains as {args.format}: {len(info['files'])} file(s), first "
           f"{info['files'][0]}")
+    if info.get("removed_stale"):
+        print(f"removed {len(info['removed_stale'])} file(s) of the previous {args.format} export to this output "
+              f"that this export no longer writes (listed in {os.path.basename(info['manifest'])})")
     if "clump" in info:
         print(f"clumps: {info['n_spheres_total']} spheres, settings {info['clump']}, max protrusion "
               f"{100 * info['max_protrusion_rel']:.2f} % of the equivalent diameter")

@@ -9,9 +9,10 @@ def register(subparsers):
                               description="Closed-form volume, centroid and full inertia tensor of each grain in a "
                               "shape/fit/library JSON file, validated by scrambled Sobol QMC; writes CSV, JSON, "
                               "Markdown and a figure.")
-    p.add_argument("input", help="JSON file with shapes (morpho-shapes, morpho-fit-results or a library)")
+    p.add_argument("input", help="shapes file: morpho-shapes or morpho-fit-results JSON, or a grain library "
+                   "(.json, .parquet, or the morpho-grains JSON of 'morpho export --format json')")
     p.add_argument("-o", "--out", default="mass_report", help="output folder")
-    p.add_argument("--density", type=float, default=None, help="kg/m^3 (default: from the file, else 2650)")
+    p.add_argument("--density", type=float, default=None, help="kg/m^3, > 0 (default: from the file, else 2650)")
     p.add_argument("--qmc-points", type=int, default=2 ** 20, help="QMC points per grain (power of two)")
     p.add_argument("--scrambles", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
@@ -29,10 +30,13 @@ def run(args):
 
 
 def _run(args):
+    from ._validate import check_positive
     from .reports import load_shapes, mass_report
 
+    if args.density is not None:  # checked before the (possibly long) read; 0 is refused, never replaced
+        check_positive(args.density, "--density (kg/m^3)")
     shapes, density = load_shapes(args.input)
-    rho = args.density or density or 2650.0
+    rho = args.density if args.density is not None else (density if density is not None else 2650.0)
     summary = mass_report(shapes, args.out, density=rho, n_points=args.qmc_points, n_scrambles=args.scrambles,
                           seed=args.seed, progress=True)
     print(f"{summary['grains']} grains, largest |closed form - QMC| = {summary['max_abs_z']:.2f} standard errors; "

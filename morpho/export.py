@@ -106,7 +106,22 @@ FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "lammps", "s
            "csv", "json")
 
 
+def _nonempty(library):
+    """Refuse a library without grains (every export needs at least one)."""
+    if len(library) == 0:
+        raise ValueError("library has no grains: nothing to export")
+    return library
+
+
+def _comment_text(text):
+    """``text`` (e.g. a grain id) made safe inside one comment line of a text input file (LIGGGHTS, LAMMPS, YADE):
+    control characters (newlines, tabs, NUL ...), non-ASCII characters, quotes and backslashes are escaped as in a
+    JSON string, so ``"a\nb"`` is written ``a\\nb`` and a comment never spills onto the next line."""
+    return json.dumps(str(text), ensure_ascii=True)[1:-1]
+
+
 def _posed(library, seed=0):
+    _nonempty(library)
     if library.has_poses:
         return library
     logger.info("library has no poses: placing the grains on a grid with random orientations (seed %s)", seed)
@@ -535,7 +550,8 @@ def export_liggghts_multisphere(library, output, n_spheres=10, steps=300, young=
         name = os.path.relpath(file_path, folder).replace(os.sep, "/")  # relative to the input's folder
         body = "".join(f"{_f(x)} {_f(y)} {_f(z)} {_f(r)}\n" for (x, y, z), r in zip(rel, radii))
         atomic_write_text(file_path,
-                          f"# grain {lib.grain_ids[i]}: x y z r (m), world axes about the mass centre\n" + body)
+                          f"# grain {_comment_text(lib.grain_ids[i])}: x y z r (m), world axes about the mass "
+                          "centre\n" + body)
         files.append(file_path)
         total += len(radii)
         I = Iw
@@ -952,7 +968,8 @@ def export_lammps(library, output, n_spheres=10, steps=1000, young=1e7, poisson=
         m = float(mp["mass"][i])
         w = radii ** 3 / np.sum(radii ** 3)
         name = f"grain_{i + 1:04d}.mol"
-        mol = [f"# grain {lib.grain_ids[i]}: {len(radii)} spheres in world-oriented axes about the exact mass centre "
+        mol = [f"# grain {_comment_text(lib.grain_ids[i])}: {len(radii)} spheres in world-oriented axes about "
+               "the exact mass centre "
                "(m, kg, kg m^2)", "",
                f"{len(radii)} atoms", f"{_f(m)} mass", "0.0 0.0 0.0 com",
                f"{_f(Iw[0, 0])} {_f(Iw[1, 1])} {_f(Iw[2, 2])} {_f(Iw[0, 1])} {_f(Iw[0, 2])} {_f(Iw[1, 2])} inertia",
@@ -1106,6 +1123,57 @@ def export_sudodem(library, output, steps=1000, kn=1e5, ks=7e4, friction=0.3, da
 
 
 # ------------------------------------------------------------------------------------------------ meshes
+#: largest mesh resolution the exports accept (12 resolution^2 triangles per grain: 12.6 million at 1024)
+MAX_MESH_RESOLUTION = 1024
+
+#: bytes per resolution^2 of the mesh exports, measured (tracemalloc) at resolution 80: a transient part (one
+#: grain's mesh being built) and a part per grain (the meshes kept until written; for vtp also the merged copy and
+#: the ASCII text), rounded up
+_MESH_BYTES = {"vtp": (6144, 8192), "mesh": (5120, 4096)}
+
+
+def _available_memory():
+    """Bytes of memory available to this process (MemAvailable of /proc/meminfo, else the physical memory)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def mesh_memory_estimate(n_grains, resolution, fmt="stl"):
+    """Estimated peak memory (bytes) of a mesh export (``fmt`` stl/ply/obj or vtp) of ``n_grains`` grains."""
+    transient, per_grain = _MESH_BYTES["vtp" if fmt == "vtp" else "mesh"]
+    return (transient + per_grain * int(n_grains)) * int(resolution) ** 2
+
+
+def _check_mesh_resolution(library, resolution, fmt):
+    """Refuse a resolution that is not an integer in [2, MAX_MESH_RESOLUTION] or whose export cannot fit in the
+    available memory (the message names the estimated size)."""
+    if isinstance(resolution, bool) or not isinstance(resolution, (int, np.integer)):
+        raise TypeError(f"resolution must be an integer, got {resolution!r}")
+    r = int(resolution)
+    n = len(library)
+    est = mesh_memory_estimate(n, r, fmt)
+    what = (f"{fmt} export of {n} grains at resolution {r} ({12 * r * r:,} triangles per grain) would need about "
+            f"{est / 2 ** 30:.3g} GiB of memory")
+    if r < 2:
+        raise ValueError(f"resolution must be >= 2 (intervals per cube edge), got {r}")
+    if r > MAX_MESH_RESOLUTION:
+        raise ValueError(f"resolution must be <= {MAX_MESH_RESOLUTION}, got {r}: the {what}")
+    avail = _available_memory()
+    if avail is not None and est > avail:
+        raise ValueError(f"the {what}, more than the {avail / 2 ** 30:.3g} GiB available; lower the resolution "
+                         f"or export fewer grains")
+    return r
+
+
 def _grain_meshes(library, resolution, frame):
     """Per-grain ``(vertices, faces)`` of a library (world frame when it has poses), via :mod:`morpho.vtk`."""
     posed = library.has_poses and frame == "world"
@@ -1128,6 +1196,15 @@ def export_meshes(library, output, fmt="stl", resolution=24, frame="world"):
         raise ValueError(f"mesh format must be stl, ply or obj, got {fmt!r}")
     if frame not in ("world", "shape"):
         raise ValueError(f"frame must be 'world' or 'shape', got {frame!r}")
+    _nonempty(library)
+    resolution = _check_mesh_resolution(library, resolution, fmt)
+    names = {}
+    for gid in library.grain_ids:
+        names.setdefault(mesh_file_name(gid, fmt), []).append(gid)
+    clash = [ids for ids in names.values() if len(ids) > 1]
+    if clash:
+        raise ValueError(f"grain ids {', '.join(repr(g) for g in clash[0])} give the same mesh file name "
+                         f"{mesh_file_name(clash[0][0], fmt)!r} ({len(clash)} such clash(es)); make the ids unique")
     folder = os.fspath(output)
     os.makedirs(folder, exist_ok=True)
     files = []
@@ -1159,9 +1236,11 @@ def write_vtp(path, vertices, faces, cell_data=None, point_data=None, encoding="
 
 def export_vtp(library, output, resolution=16, frame="world"):
     """One merged ``.vtp`` of all grains with a ``grain_id`` cell array (index in the library) for ParaView."""
-    path = _resolve(output, "grains.vtp")
+    _nonempty(library)
     if frame not in ("world", "shape"):
         raise ValueError(f"frame must be 'world' or 'shape', got {frame!r}")
+    resolution = _check_mesh_resolution(library, resolution, "vtp")
+    path = _resolve(output, "grains.vtp")
     v, f, gid = merge_meshes(_grain_meshes(library, resolution, frame))
     write_vtp(path, v, f, {"grain_id": gid})
     return {"files": [path], "n_grains": len(library)}
@@ -1192,6 +1271,7 @@ def export_json(library, output):
 
     :meth:`morpho.library.GrainLibrary.load` (and so ``morpho export``) reads it back (shapes, density, poses, ids).
     """
+    _nonempty(library)
     path = _resolve(output, "grains.json")
     doc = {"format": "morpho-grains", "version": 1,
            "conventions": {"position": "world mass centre", "quaternion": "(w, x, y, z), shape frame -> world",
@@ -1205,29 +1285,121 @@ def export_json(library, output):
 
 def export_csv(library, output):
     """Neutral CSV (:meth:`GrainLibrary.to_csv`: params, poses, exact mass properties, main descriptors)."""
+    _nonempty(library)
     path = _resolve(output, "grains.csv")
     library.to_csv(path)
     return {"files": [path], "n_grains": len(library)}
 
 
-def export_library(library, fmt, output, **options):
-    """Dispatch to the exporter of ``fmt`` (one of :data:`FORMATS`); returns the exporter's info dict."""
+def export_library(library, fmt, output, replace=False, **options):
+    """Dispatch to the exporter of ``fmt`` (one of :data:`FORMATS`); returns the exporter's info dict.
+
+    Every export through this function also writes a manifest, ``.morpho-export-<fmt>.json`` in the output folder
+    (``.morpho-export-<fmt>-<name>.json`` beside an output file), listing the files written (relative paths).
+    With ``replace`` (``morpho export --force``), after a successful export the files that a previous export of
+    the same format to the same output wrote and this one did not (e.g. the meshes of grains no longer in the
+    library) are removed; only files listed in that manifest, inside its folder, are ever removed, never other
+    files and never an input of the running command. Without ``replace`` the earlier files are kept and stay
+    listed in the manifest. ``info["removed_stale"]`` lists what was removed, ``info["manifest"]`` the manifest.
+    """
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; choose from {', '.join(FORMATS)}")
+    _nonempty(library)
+    manifest = _manifest_path(fmt, output)
     if fmt == "yade":
-        return export_yade(library, output, **options)
-    if fmt == "liggghts-multisphere":
-        return export_liggghts_multisphere(library, output, **options)
-    if fmt == "liggghts-superquadric":
-        return export_liggghts_superquadric(library, output, **options)
-    if fmt == "lammps":
-        return export_lammps(library, output, **options)
-    if fmt == "sudodem":
-        return export_sudodem(library, output, **options)
-    if fmt in ("stl", "ply", "obj"):
-        return export_meshes(library, output, fmt=fmt, **options)
-    if fmt == "vtp":
-        return export_vtp(library, output, **options)
-    if fmt == "csv":
-        return export_csv(library, output)
-    return export_json(library, output)
+        info = export_yade(library, output, **options)
+    elif fmt == "liggghts-multisphere":
+        info = export_liggghts_multisphere(library, output, **options)
+    elif fmt == "liggghts-superquadric":
+        info = export_liggghts_superquadric(library, output, **options)
+    elif fmt == "lammps":
+        info = export_lammps(library, output, **options)
+    elif fmt == "sudodem":
+        info = export_sudodem(library, output, **options)
+    elif fmt in ("stl", "ply", "obj"):
+        info = export_meshes(library, output, fmt=fmt, **options)
+    elif fmt == "vtp":
+        info = export_vtp(library, output, **options)
+    elif fmt == "csv":
+        info = export_csv(library, output)
+    else:
+        info = export_json(library, output)
+    info["removed_stale"] = _update_manifest(manifest, fmt, info["files"], len(library), bool(replace))
+    info["manifest"] = manifest
+    return info
+
+
+MANIFEST_FORMAT = "morpho-export-manifest"
+
+
+def _manifest_path(fmt, output):
+    """Manifest of an export of ``fmt`` to ``output`` (see :func:`export_library`)."""
+    out = os.fspath(output)
+    if fmt in ("stl", "ply", "obj", "lammps") or _is_folder_output(out):
+        return os.path.join(os.path.abspath(out), f".morpho-export-{fmt}.json")
+    return os.path.join(os.path.dirname(os.path.abspath(out)), f".morpho-export-{fmt}-{os.path.basename(out)}.json")
+
+
+def _read_manifest(path, fmt):
+    """Relative file names listed by the manifest at ``path`` for ``fmt`` ([] when absent or unreadable)."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            doc = json.load(fh)
+    except (OSError, ValueError, RecursionError):
+        return []
+    if not isinstance(doc, dict) or doc.get("format") != MANIFEST_FORMAT or doc.get("export_format") != fmt:
+        return []
+    files = doc.get("files")
+    if not isinstance(files, list):
+        return []
+    return [f for f in files if isinstance(f, str) and f]
+
+
+def _inside(path, root):
+    """Whether ``path`` (not following a final link) lies strictly inside folder ``root``."""
+    parent = os.path.realpath(os.path.dirname(os.path.abspath(path)))
+    root = os.path.realpath(root)
+    return os.path.commonpath([parent, root]) == root and os.path.basename(path) not in ("", ".", "..")
+
+
+def _update_manifest(manifest, fmt, files, n_grains, replace):
+    """Write the manifest of this export; with ``replace`` remove the previous export's files not written now.
+
+    Returns the removed paths."""
+    from . import _atomic
+
+    root = os.path.dirname(manifest)
+    pol = _atomic._POLICY.get()
+    new = []
+    for f in files:
+        rel = os.path.relpath(os.path.abspath(f), root)
+        if rel not in new:
+            new.append(rel)
+    removed, kept = [], []
+    for rel in _read_manifest(manifest, fmt):
+        if rel in new:
+            continue
+        p = os.path.normpath(os.path.join(root, rel))
+        if os.path.isabs(rel) or not _inside(p, root) or os.path.basename(p) == os.path.basename(manifest):
+            logger.warning("export manifest %s lists %r outside its folder; ignored", manifest, rel)
+            continue
+        if not (os.path.isfile(p) or os.path.islink(p)):
+            continue  # gone, or a folder now: not ours to remove
+        if not replace or (pol is not None and pol.input_of(p) is not None):
+            kept.append(rel)
+            continue
+        os.remove(p)
+        removed.append(p)
+    if removed:
+        logger.info("export %s: removed %d file(s) of the previous export no longer written", fmt, len(removed))
+    if pol is not None and pol.input_of(manifest) is not None:
+        logger.warning("export manifest %s is an input of this command; not written", manifest)
+        return removed
+    doc = {"format": MANIFEST_FORMAT, "version": 1, "export_format": fmt, "n_grains": int(n_grains),
+           "files": new + kept}
+    token = _atomic._POLICY.set(None)  # the manifest is the export's own bookkeeping, replaced on every export
+    try:
+        atomic_write_text(manifest, json.dumps(doc, indent=1) + "\n")
+    finally:
+        _atomic._POLICY.reset(token)
+    return removed

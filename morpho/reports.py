@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write_text
+from ._validate import check_positive
 from .mass import quasi_monte_carlo
 from .shape import PolySuperellipsoid
 
@@ -26,31 +27,56 @@ def load_shapes(path):
     shapes : list of PolySuperellipsoid
     density : float or None
     """
+    from .library import FORMAT as LIBRARY_FORMAT, GrainLibrary
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
+    if path.suffix.lower() in (".parquet", ".pq"):  # a grain library saved as Parquet
+        return _library_shapes(GrainLibrary.load(path), path)
     try:
-        doc = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise ValueError(f"{path} is not a readable JSON shape file: {exc}") from None
     density = None
+    if isinstance(doc, dict) and doc.get("format") in (LIBRARY_FORMAT, "morpho-grains"):
+        # a grain library (morpho library) or the neutral JSON of morpho export: the library reader checks it
+        return _library_shapes(GrainLibrary.load(path), path)
     if isinstance(doc, list):
         items = doc
     elif isinstance(doc, dict) and "shapes" in doc:
         items, density = doc["shapes"], doc.get("density")
     elif isinstance(doc, dict) and "grains" in doc:
-        items = [g["shape"] if "shape" in g else g for g in doc["grains"]]
+        if not isinstance(doc["grains"], list):
+            raise ValueError(f"{path}: 'grains' must be a list")
+        items = [g["shape"] if isinstance(g, dict) and "shape" in g else g for g in doc["grains"]]
         density = doc.get("density")
-    elif isinstance(doc, dict) and doc.get("format", "").startswith("morpho-library"):
-        from .library import GrainLibrary
-        lib = GrainLibrary.load(path)
-        return list(lib.shapes), float(np.atleast_1d(lib.density)[0])
     else:
-        raise ValueError(f"{path}: unknown shape file format (expected 'shapes' or 'grains')")
+        fmt = doc.get("format") if isinstance(doc, dict) else None
+        raise ValueError(f"{path}: unknown shape file format {fmt!r} (expected 'shapes', 'grains' or a grain "
+                         f"library, format {LIBRARY_FORMAT!r})")
+    if not isinstance(items, list):
+        raise ValueError(f"{path}: the shapes must be a list")
     if not items:
         raise ValueError(f"{path} contains no shapes")
-    shapes = [PolySuperellipsoid.from_dict(s) for s in items]
-    return shapes, (float(density) if density is not None else None)
+    shapes = []
+    for k, s in enumerate(items):
+        try:
+            shapes.append(PolySuperellipsoid.from_dict(s))
+        except (ValueError, TypeError) as exc:
+            raise type(exc)(f"{path}: shape {k}: {exc}") from None
+    if density is not None:
+        try:
+            density = check_positive(density, "density (kg/m^3)")
+        except (ValueError, TypeError) as exc:
+            raise type(exc)(f"{path}: {exc}") from None
+    return shapes, density
+
+
+def _library_shapes(lib, path):
+    if len(lib) == 0:
+        raise ValueError(f"{path}: the grain library has no grains")
+    return list(lib.shapes), float(lib.density)
 
 
 def _z_scores(exact, estimate, std_error):
@@ -89,6 +115,7 @@ def mass_report(shapes, out_dir, density=2650.0, n_points=2 ** 20, n_scrambles=8
     dict
         Summary: number of grains, the largest |z| over all validated quantities, paths written.
     """
+    density = check_positive(density, "density (kg/m^3)")
     shapes = list(shapes)
     if not shapes:
         raise ValueError("no shapes given")
