@@ -2,12 +2,38 @@
 import argparse
 import logging
 import os
+import re
 
 import numpy as np
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["register", "run", "plot_grain", "plot_summary"]
+__all__ = ["register", "run", "plot_grain", "plot_summary", "positive_float", "accept_negative_numbers"]
+
+#: what argparse takes for a negative number (its own pattern misses exponents such as -1e-5, which it then reads
+#: as an unknown option and reports as a missing value of the option before it)
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+
+def positive_float(name):
+    """argparse ``type``: a finite number > 0 (else an argparse error naming ``name`` and the value)."""
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not np.isfinite(v) or v <= 0:
+            raise argparse.ArgumentTypeError(f"{name} must be finite and positive, got {text!r}")
+        return v
+    parse.__name__ = name
+    return parse
+
+
+def accept_negative_numbers(parser):
+    """Let ``parser`` read ``-1e-5`` (or ``-inf``) as an option's value, so that its type check can refuse it with
+    a clear message (argparse's own pattern stops at ``-1`` / ``-.5``)."""
+    parser._negative_number_matcher = _NEGATIVE_NUMBER
+    return parser
 
 
 def register(subparsers):
@@ -30,17 +56,28 @@ def register(subparsers):
     p.add_argument("--plots", default=None, metavar="DIR", help="write per-grain and summary figures here")
     p.add_argument("--max-plots", type=int, default=50, help="at most this many per-grain figures")
     p.add_argument("--ct", action="store_true", help="INPUTs are CT volumes (TIFF, NPY, NPZ)")
-    p.add_argument("--voxel-size", type=float, default=None, help="voxel edge length (required with --ct)")
-    p.add_argument("--threshold", default=None, help="CT threshold: 'midpoint' (default), 'otsu' or a number")
+    p.add_argument("--voxel-size", type=positive_float("voxel size"), default=None,
+                   help="voxel edge length, in --units (default metres) (required with --ct)")
+    p.add_argument("--threshold", default=None, help="CT threshold of a greyscale volume: 'midpoint' (default: "
+                   "half-way between the pore and grain grey levels), 'otsu' or a grey value; a label image is "
+                   "not thresholded")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--labelled", action="store_true", help="CT: the volume is a label image (each positive "
+                   "integer one grain); default: recognised (integer dtype, piecewise-constant regions, no grey ramps)")
+    g.add_argument("--greyscale", action="store_true", help="CT: the volume holds grey values even if it looks "
+                   "like a label image (it is thresholded and split by the watershed)")
     p.add_argument("--min-voxels", type=int, default=200, help="CT: drop grains with fewer voxels")
-    p.add_argument("--units", default=None, help="length unit of the input files (m, mm, um, ...)")
-    p.add_argument("--scale", type=float, default=1.0, help="extra factor applied to input coordinates")
+    p.add_argument("--units", default=None, help="length unit of the input files, or with --ct of --voxel-size "
+                   "(m, mm, um, ...; default m); the results are in metres")
+    p.add_argument("--scale", type=positive_float("scale"), default=1.0,
+                   help="extra factor applied to input coordinates (with --ct: to the voxel size)")
     p.add_argument("--sample", type=int, default=None, help="meshes: fit N surface samples instead of vertices")
     p.add_argument("--no-resume", action="store_true", help="start over instead of resuming an interrupted run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--force", action="store_true", help="overwrite an existing output (and write into a non-empty "
                    "--plots folder); never an input")
     p.set_defaults(func=run)
+    accept_negative_numbers(p)
     return p
 
 
@@ -53,6 +90,42 @@ def _threshold(text):
         raise ValueError(f"--threshold must be 'midpoint', 'otsu' or a number, got {text!r}") from None
 
 
+def _labelled(args):
+    """True (--labelled), False (--greyscale) or None (recognised)."""
+    if getattr(args, "labelled", False):
+        if args.threshold is not None:
+            raise ValueError("--threshold applies to greyscale volumes; a --labelled volume is not thresholded")
+        return True
+    return False if getattr(args, "greyscale", False) else None
+
+
+def ct_voxel_size(args):
+    """``(voxel size in metres, record)``: ``--voxel-size`` times the factor of ``--units`` and ``--scale``."""
+    from .io import unit_factor
+
+    factor = unit_factor(args.units, args.scale)
+    vs = float(args.voxel_size) * factor
+    if not (np.isfinite(vs) and vs > 0):
+        raise ValueError(f"--voxel-size {args.voxel_size:g} x {factor:g} (--units {args.units}, --scale "
+                         f"{args.scale:g}) is not a finite positive length in metres")
+    return vs, {"voxel_size_input": float(args.voxel_size), "units_input": args.units, "scale": float(args.scale),
+                "unit_factor": factor, "voxel_size_m": vs, "length_unit": "m"}
+
+
+def describe_volume(path, args):
+    """``morpho describe`` of a CT volume: the descriptor table (prints how the volume was read)."""
+    from .ct import load_volume
+    from .descriptors import volume_descriptors
+    from .io import unit_factor
+
+    vs = float(args.voxel_size) * unit_factor(getattr(args, "units", None))
+    table, info = volume_descriptors(load_volume(path), voxel_size=vs, labelled=_labelled(args),
+                                     threshold=_threshold(args.threshold), return_info=True)
+    how = "read as a label image" if info["labelled"] else "read as grey values, segmented (threshold, watershed)"
+    print(f"{os.path.basename(path)}: {how} ({info['reason']})")
+    return table
+
+
 def _items(args):
     """Batch items and a map grain_id -> points source for plotting."""
     items = []
@@ -60,9 +133,11 @@ def _items(args):
         from .ct import load_volume, segment
         if args.voxel_size is None:
             raise ValueError("--ct needs --voxel-size")
+        vs, _ = ct_voxel_size(args)
+        labelled = _labelled(args)
         for path in args.inputs:
             vol = load_volume(path)
-            grains = segment(vol, voxel_size=args.voxel_size, threshold=_threshold(args.threshold),
+            grains = segment(vol, voxel_size=vs, threshold=_threshold(args.threshold), labelled=labelled,
                              min_voxels=args.min_voxels)
             prefix = f"{os.path.basename(path)}:" if len(args.inputs) > 1 else ""
             items += [{"points": g.points, "grain_id": f"{prefix}{g.label}" if prefix else g.label,
@@ -82,8 +157,13 @@ def run(args):
     """Execute ``morpho fit``; returns the exit code (0 if at least one grain was fitted)."""
     from ._atomic import output_policy
 
+    from .io import unit_factor
+
     if args.ct and args.voxel_size is None:
         raise ValueError("--ct needs --voxel-size")
+    if not args.ct and (getattr(args, "labelled", False) or getattr(args, "greyscale", False)):
+        raise ValueError("--labelled and --greyscale apply to CT volumes (--ct)")
+    unit_factor(args.units, args.scale)  # a bad unit or scale is refused before anything is read or written
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1 (1 = in this process), got {args.workers}")
     with output_policy(args.inputs, force=getattr(args, "force", False)) as pol:
@@ -113,6 +193,9 @@ def _run(args):
     # everything that changes the results is recorded in the partial file and checked on resume
     settings = {"ct": bool(args.ct), "voxel_size": args.voxel_size, "threshold": args.threshold,
                 "min_voxels": args.min_voxels, "units": args.units, "scale": args.scale, "sample": args.sample}
+    if args.ct:
+        settings["labelled"] = _labelled(args)
+        settings["unit_conversion"] = ct_voxel_size(args)[1]
     doc = fit_batch(items, preset=args.preset, robust=args.robust, workers=args.workers,
                     scheduler=args.scheduler, output=args.output, resume=not args.no_resume,
                     progress=not args.no_progress, settings=settings,

@@ -450,6 +450,8 @@ def fit_batch(items, preset="balanced", robust=False, workers=1, scheduler=None,
     extra = {"preset": preset, "robust": bool(robust), "workers": int(workers or 1),
              "scheduler": None if scheduler is None else str(getattr(scheduler, "scheduler", scheduler)),
              "wall_time": time.perf_counter() - t0, "n_resumed": len(norm) - len(todo)}
+    if settings:
+        extra["settings"] = _jsonable(dict(settings))  # e.g. the CT voxel size and its unit conversion
     if output is not None:
         doc = write_results(output, grains, failures, extra)
         if partial is not None and os.path.exists(partial):

@@ -484,6 +484,10 @@ def segment(volume, voxel_size=1.0, threshold=None, labelled=None, denoise_sigma
     if not np.isfinite(vs3 * vol.size):
         raise ValueError(f"voxel_size**3 * number of voxels (the volume of the scan) overflows for "
                          f"voxel_size={vs!r} and {vol.size} voxels")
+    if not 1e-30 <= vs <= 1e30 / max(vol.shape):
+        # marching cubes removes degenerate triangles in float32: the physical coordinates must fit its range
+        raise ValueError(f"voxel_size * volume extent = {vs:g} * {max(vol.shape)} voxels is outside the float32 "
+                         f"range of the surface extraction (1e-30 - 1e30): give the voxel size in another unit")
     if labelled is None:
         labelled, why = (False, "a threshold was given") if threshold is not None else \
             is_label_image(vol, return_reason=True)
@@ -614,7 +618,8 @@ def _watershed(binary, min_distance, distance_sigma):
 
 
 def fit_ct(path_or_volume, voxel_size=1.0, preset="balanced", robust=False, workers=1, scheduler=None,
-           progress=False, output=None, segment_options=None, **fit_options):
+           progress=False, output=None, segment_options=None, uncertainty="asymptotic", reimage_k=32,
+           reimage_seed=0, **fit_options):
     """Segment a CT volume and fit every interior grain; each result carries the volume error and IoU.
 
     Parameters
@@ -634,6 +639,18 @@ def fit_ct(path_or_volume, voxel_size=1.0, preset="balanced", robust=False, work
         Write the batch JSON there (results stream to ``output + ".partial.jsonl"`` and a batch resumes).
     segment_options : dict, optional
         Keyword arguments of :func:`segment`.
+    uncertainty : {"asymptotic", "reimage"}
+        ``"asymptotic"`` (default): each result's own covariance (point scatter only; far too small for CT
+        grains). ``"reimage"``: calibrated error bars by re-imaging (:mod:`morpho._reimage`): the blur, noise and
+        grey levels are estimated from the scan around each grain, the fitted grain is re-rendered at random
+        sub-voxel offsets, segmented and refitted ``reimage_k`` times as here; the results are then
+        bias-corrected (``shape``, ``center``), ``covariance`` / ``shape_std`` are the spread of the refits, the
+        uncorrected fit and the imaging model are in ``extra["reimage"]`` and the cost in
+        ``summary["uncertainty"]`` (about ``reimage_k`` segmentations and fits of one grain per grain).
+    reimage_k : int
+        Re-imaged refits per grain (>= 4; default 32).
+    reimage_seed : int
+        Seed of the re-imaging draws.
     **fit_options
         Passed to :func:`morpho.fit.fit_points`.
 
@@ -642,6 +659,8 @@ def fit_ct(path_or_volume, voxel_size=1.0, preset="balanced", robust=False, work
     dict
         The batch document of :func:`morpho.batch.fit_batch` (``"grains"``, ``"failures"``, ``"summary"``).
     """
+    from ._reimage import check_uncertainty
+    uncertainty, reimage_k = check_uncertainty(uncertainty, reimage_k)
     from .batch import fit_batch
 
     vs = _check_voxel_size(voxel_size)
@@ -653,7 +672,13 @@ def fit_ct(path_or_volume, voxel_size=1.0, preset="balanced", robust=False, work
         src = "volume"
     grains = segment(vol, voxel_size=vs, **(segment_options or {}))
     items = [{"points": g.points, "grain_id": g.label, "source": src, "reference": g} for g in grains]
-    return fit_batch(items, preset=preset, robust=robust, workers=workers, scheduler=scheduler,
-                     progress=progress, output=output,
-                     settings={"voxel_size": vs, "segment_options": segment_options or {}},
-                     input_files=[src] if isinstance(path_or_volume, (str, os.PathLike)) else (), **fit_options)
+    doc = fit_batch(items, preset=preset, robust=robust, workers=workers, scheduler=scheduler,
+                    progress=progress, output=output,
+                    settings={"voxel_size": vs, "segment_options": segment_options or {}},
+                    input_files=[src] if isinstance(path_or_volume, (str, os.PathLike)) else (), **fit_options)
+    if uncertainty == "reimage":
+        from ._reimage import apply_reimage, store_reimage
+        summary = apply_reimage(doc, {str(g.label): g for g in grains}, vol, segment_options, preset, robust,
+                                fit_options, k=reimage_k, seed=reimage_seed, workers=workers, voxel_size=vs)
+        store_reimage(doc, summary, output)
+    return doc

@@ -52,7 +52,8 @@ __all__ = [
     "DescriptorTable", "ZINGG_THRESHOLD", "equivalent_diameter", "inertia_equivalent_dimensions", "shape_indices",
     "zingg_class", "wadell_sphericity", "surface_area_batch", "principal_box_dimensions", "pse_descriptors",
     "pse_descriptor_std",
-    "mesh_descriptors", "point_cloud_descriptors", "voxel_descriptors", "read_sand_atlas_csv", "zingg_diagram",
+    "mesh_descriptors", "point_cloud_descriptors", "voxel_descriptors", "volume_descriptors", "read_sand_atlas_csv",
+    "zingg_diagram",
     "descriptor_histograms", "atomic_write_text",
 ]
 
@@ -584,14 +585,19 @@ def voxel_descriptors(labels, voxel_size=1.0, min_voxels=27, labels_to_use=None)
     vs = np.broadcast_to(np.asarray(voxel_size, dtype=np.float64), (3,)).copy()
     if not np.all(vs > 0):
         raise ValueError("voxel_size must be > 0")
-    ids = np.unique(lab[lab > 0]) if labels_to_use is None else np.asarray(labels_to_use)
-    slices = ndimage.find_objects(lab)
+    # ids renumbered 1..n for find_objects (whose list is as long as the largest id: 2^31 would not fit)
+    given, inverse = np.unique(np.where(lab > 0, lab, 0), return_inverse=True)
+    compact = inverse.reshape(lab.shape).astype(np.int64) + (0 if given[0] == 0 else 1)
+    given = given[given > 0]
+    ids = given if labels_to_use is None else np.asarray(labels_to_use)
+    slices = ndimage.find_objects(compact)
     rows, kept = [], []
     for lid in ids:
-        sl = slices[int(lid) - 1] if int(lid) - 1 < len(slices) else None
+        k = int(np.searchsorted(given, lid))
+        sl = slices[k] if k < len(given) and given[k] == lid and k < len(slices) else None
         if sl is None:
             continue
-        mask = lab[sl] == lid
+        mask = compact[sl] == k + 1
         nvox = int(mask.sum())
         if nvox < min_voxels:
             continue
@@ -616,6 +622,65 @@ def voxel_descriptors(labels, voxel_size=1.0, min_voxels=27, labels_to_use=None)
     for k in rows[0]:
         cols[k] = np.array([r[k] for r in rows])
     return DescriptorTable(cols)
+
+
+def volume_descriptors(volume, voxel_size=1.0, labelled=None, threshold=None, min_voxels=None, return_info=False,
+                       **segment_options):
+    """Descriptor table of the grains of a CT volume: a label image as it is, a greyscale scan segmented first.
+
+    A volume is a label image when ``labelled`` is True, or when it is None, no ``threshold`` is given and
+    :func:`morpho.ct.is_label_image` recognises one (integer dtype, piecewise-constant regions, no grey ramps).
+    Otherwise it is segmented as ``morpho fit --ct`` does (:func:`morpho.ct.segment`: threshold, watershed,
+    field-of-view mask excluded, grains cut by the volume or the field of view and specks dropped) and the grains'
+    watershed regions are described.
+
+    Parameters
+    ----------
+    volume : (nx, ny, nz) array
+    voxel_size : float
+        Voxel edge in metres.
+    labelled : bool, optional
+    threshold : None, "midpoint", "otsu" or float
+        Greyscale volumes (see :func:`morpho.ct.segment`).
+    min_voxels : int, optional
+        Smaller grains are skipped (default 27 for a label image, :func:`morpho.ct.segment`'s 200 for a scan).
+    return_info : bool
+        Also return a dict saying how the volume was read (``"labelled"``, ``"reason"``, ``"n_grains"``).
+    **segment_options
+        Further keyword arguments of :func:`morpho.ct.segment` (greyscale volumes).
+
+    Returns
+    -------
+    DescriptorTable, or (DescriptorTable, dict) with ``return_info``
+    """
+    from .ct import _check_voxel_size, is_label_image, segment
+
+    vs = _check_voxel_size(voxel_size)
+    vol = np.asarray(volume)
+    if vol.ndim != 3:
+        raise ValueError(f"expected a 3-D volume, got shape {vol.shape}")
+    if labelled is None:
+        labelled, reason = (False, "a threshold was given") if threshold is not None else \
+            is_label_image(vol, return_reason=True)
+    else:
+        reason = "labelled=True" if labelled else "labelled=False"
+        if labelled and threshold is not None:
+            raise ValueError("threshold applies to greyscale volumes; a labelled volume is not thresholded")
+    if labelled:
+        if vol.dtype == bool or vol.dtype.kind not in "iu":
+            raise TypeError(f"a label image must have an integer dtype, got {vol.dtype}")
+        table = voxel_descriptors(vol, voxel_size=vs, min_voxels=27 if min_voxels is None else int(min_voxels))
+    else:
+        opts = dict(segment_options)
+        if min_voxels is not None:
+            opts["min_voxels"] = int(min_voxels)
+        grains, labels = segment(vol, voxel_size=vs, threshold=threshold, labelled=False, return_labels=True,
+                                 **opts)
+        kept = np.array(sorted(g.label for g in grains), dtype=np.int64)
+        table = voxel_descriptors(labels, voxel_size=vs, min_voxels=1, labels_to_use=kept) if kept.size else \
+            DescriptorTable({"label": np.array([], dtype=int)})
+    info = {"labelled": bool(labelled), "reason": reason, "n_grains": len(table)}
+    return (table, info) if return_info else table
 
 
 # ------------------------------------------------------------------------------------------ Sand Atlas tables
