@@ -265,6 +265,8 @@ def _triaxial(args):
         v = getattr(args, name)
         if v is not None:
             opts[name] = v
+    if args.allow_unconsolidated:
+        opts["allow_unconsolidated"] = True
     opts.update(_parse_set(args.set))
     config = TriaxialConfig.from_dict(opts)
     return run_triaxial_command(args.library, args.out, config, force=args.force, quiet=args.quiet)
@@ -326,6 +328,9 @@ def main(argv=None):
     t.add_argument("--scale", type=float, default=None, help="multiply the library radii (e.g. voxels to m)")
     t.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="any other field of dem.triaxial.TriaxialConfig (repeatable), e.g. --set damping=0.2")
+    t.add_argument("--allow-unconsolidated", action="store_true",
+                   help="shear even when the consolidation stopped at its step cap far from the confining stress "
+                        "(by default the run stops there with an error naming the stress reached)")
     t.add_argument("--force", action="store_true", help="start over in --out even if it holds another run")
     t.add_argument("-q", "--quiet", action="store_true")
     t.set_defaults(fn=_triaxial)

@@ -1571,11 +1571,6 @@ class Simulation:
     @classmethod
     def load_checkpoint(cls, path):
         """A :class:`Simulation` restored from :meth:`save_checkpoint` output."""
-        from .state import restore
+        from .state import read_checkpoint, restore
 
-        try:
-            with np.load(os.fspath(path), allow_pickle=False) as z:
-                d = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"cannot read the checkpoint {path}: {exc}") from exc
-        return restore(d, source=os.fspath(path))
+        return restore(read_checkpoint(path), source=os.fspath(path))

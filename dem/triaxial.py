@@ -95,14 +95,18 @@ LOG_COLUMNS = ("stage", "step", "time", "eps_z", "eps_v", "p", "q", "coordinatio
                "n_contacts", "n_wall_contacts", "kinetic_energy", "sigma_xx", "sigma_yy", "sigma_zz", "wall_xx",
                "wall_yy", "wall_zz", "lx", "ly", "lz")
 
-STAGES = ("expansion", "consolidation", "shear", "done")
+STAGES = ("expansion", "consolidation", "consolidated", "shear", "done")
 
-#: config fields that do not change the results (a resumed run may change them)
-_RESULT_NEUTRAL = ("threads", "checkpoint_every")
+#: config fields that do not change the results (a resumed run may change them; ``allow_unconsolidated`` and
+#: ``consolidation_failure_tolerance`` only decide whether a run whose consolidation failed goes on to the shear)
+_RESULT_NEUTRAL = ("threads", "checkpoint_every", "allow_unconsolidated", "consolidation_failure_tolerance")
 
 # files run_triaxial writes in its folder (removed by force=True)
-_PRODUCTS = ("config.json", "log.csv", "checkpoint.npz", "specimen.npz", "final.npz", "summary.json",
-             "stress_strain.png", "fabric.png")
+_PRODUCTS = ("config.json", "log.csv", "checkpoint.npz", "checkpoint.prev.npz", "specimen.npz", "final.npz",
+             "summary.json", "stress_strain.png", "fabric.png")
+
+#: format tag of config.json
+RECORD_FORMAT = "dem-triaxial-1"
 
 
 def _number(v, name, lo=None, lo_open=True, hi=None, integer=False, allow_none=False):
@@ -206,6 +210,14 @@ class TriaxialConfig:
         in a static frictional PSE packing (measured: 150 snow grains fitted from CT, friction 0.2, 100 kPa:
         ``"balanced"`` stalled at 1.3-2.3e-3 for 35000 steps, ``"precise"`` met the 1e-3 criterion after 15000);
         it costs about 3% more per step (``benchmarks/dem.md``).
+    consolidation_failure_tolerance : float
+        A consolidation that stopped at ``consolidation_max_steps`` has failed when an axis stress (the walls', or
+        the Love-Weber stress in a periodic cell) is off the confining stress by more than this (relative, default
+        0.1; a miss within it is reported as not converged and the shear goes on, as before).
+    allow_unconsolidated : bool
+        Shear a specimen whose consolidation failed (default False: :func:`run_triaxial` stops before the shear
+        with a ValueError naming the stress reached; ``summary.json`` records the stop). Neither field changes the
+        results of the stages run: a stopped run may be resumed with them changed.
     """
 
     n: int = 2000
@@ -242,6 +254,8 @@ class TriaxialConfig:
     servo_gain_factor: float = 0.5
     servo_gain: float = None
     accuracy: str = "precise"
+    consolidation_failure_tolerance: float = 0.1
+    allow_unconsolidated: bool = False
 
     def __post_init__(self):
         from .simulation import ACCURACY_PRESETS
@@ -290,6 +304,11 @@ class TriaxialConfig:
                                                allow_none=True)
         self.servo_gain_factor = _number(self.servo_gain_factor, "servo_gain_factor", lo=0.0)
         self.servo_gain = _number(self.servo_gain, "servo_gain", lo=0.0, allow_none=True)
+        self.consolidation_failure_tolerance = _number(self.consolidation_failure_tolerance,
+                                                       "consolidation_failure_tolerance", lo=0.0)
+        if not isinstance(self.allow_unconsolidated, (bool, np.bool_)):
+            raise TypeError(f"allow_unconsolidated must be True or False, got {self.allow_unconsolidated!r}")
+        self.allow_unconsolidated = bool(self.allow_unconsolidated)
 
     def to_dict(self):
         """dict: JSON-ready copy of the fields."""
@@ -612,8 +631,13 @@ class _Log:
         self.path = path
         self.fh = None
 
-    def truncate(self, last_step):
-        """Keep the header and the rows with ``step <= last_step`` (complete lines only); rewrite atomically."""
+    #: rank of the log's stages, and of a checkpoint's stage (which rows at its own step it has written)
+    _RANK = {"expansion": 0, "consolidation": 1, "consolidated": 1, "shear": 2, "done": 2}
+
+    def truncate(self, last_step, stage=None):
+        """Keep the header and the rows with ``step <= last_step`` (complete lines only), except, at ``last_step``
+        itself, rows of a stage after the checkpoint's ``stage`` (written after it); rewrite atomically."""
+        rank = self._RANK.get(stage, 2)
         rows = []
         if os.path.exists(self.path):
             with open(self.path, encoding="utf-8", newline="") as fh:
@@ -622,7 +646,10 @@ class _Log:
             if lines and lines[0].split(",") == list(LOG_COLUMNS):
                 for line in lines[1:-1]:   # the last piece has no newline: incomplete or empty
                     parts = line.split(",")
-                    if len(parts) == len(LOG_COLUMNS) and int(parts[1]) <= last_step:
+                    if len(parts) != len(LOG_COLUMNS) or not parts[1].lstrip("-").isdigit():
+                        continue
+                    step = int(parts[1])
+                    if step < last_step or (step == last_step and self._RANK.get(parts[0], 3) <= rank):
                         rows.append(line)
         with atomic_open(self.path, "w", newline="") as fh:
             fh.write(",".join(LOG_COLUMNS) + "\n")
@@ -830,10 +857,15 @@ class _StopRule:
         self.steps, self.within, self.unb = [], [], []
         self.reason = None
 
+    @staticmethod
+    def stress_keys(config):
+        """The log columns of the stresses the rule checks (the walls' with walls, Love-Weber in a cell)."""
+        return ("wall_xx", "wall_yy", "wall_zz") if config.boundary == "walls" else ("sigma_xx", "sigma_yy",
+                                                                                    "sigma_zz")
+
     def _stresses_ok(self, row):
         c = self.config
-        keys = ("wall_xx", "wall_yy", "wall_zz") if c.boundary == "walls" else ("sigma_xx", "sigma_yy", "sigma_zz")
-        sig = np.array([float(row[k]) for k in keys])
+        sig = np.array([float(row[k]) for k in self.stress_keys(c)])
         return bool(np.all(np.abs(sig / c.confining - 1.0) <= c.stress_tolerance))
 
     def feed(self, row, check=True):
@@ -1097,25 +1129,148 @@ def load_specimen(path, threads=1):
 
 
 # ---------------------------------------------------------------------------------------------------- pipeline
+def _json_tagged(obj):
+    """``obj`` with every non-finite float replaced by ``{"$float": "nan" | "inf" | "-inf"}`` (strict JSON, read
+    back exactly by :func:`_json_untag`)."""
+    if isinstance(obj, dict):
+        return {k: _json_tagged(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_tagged(v) for v in obj]
+    if isinstance(obj, (float, np.floating)) and not math.isfinite(obj):
+        return {"$float": repr(float(obj))}
+    return obj
+
+
+def _json_untag(d):
+    if len(d) == 1 and "$float" in d and d["$float"] in ("nan", "inf", "-inf"):
+        return float(d["$float"])
+    return d
+
+
+def _json_clean(obj, path="", notes=None):
+    """``obj`` made JSON-ready for a reader: NumPy scalars and arrays as Python values, every non-finite float as
+    None, its dotted path and value recorded in ``notes`` (a dict, returned second)."""
+    notes = {} if notes is None else notes
+    if isinstance(obj, dict):
+        return {k: _json_clean(v, f"{path}.{k}" if path else str(k), notes)[0] for k, v in obj.items()}, notes
+    if isinstance(obj, np.ndarray):
+        obj = obj.tolist()
+    if isinstance(obj, (list, tuple)):
+        return [_json_clean(v, f"{path}[{i}]", notes)[0] for i, v in enumerate(obj)], notes
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj), notes
+    if isinstance(obj, (int, np.integer)):
+        return int(obj), notes
+    if isinstance(obj, (float, np.floating)):
+        if not math.isfinite(obj):
+            notes[path] = repr(float(obj))
+            return None, notes
+        return float(obj), notes
+    return obj, notes
+
+
+def _write_json(path, obj, sort_keys=True):
+    """Write ``obj`` as strict JSON (no NaN / Infinity tokens), atomically."""
+    text = json.dumps(obj, indent=1, sort_keys=sort_keys, allow_nan=False)
+    with atomic_open(path, "w") as fh:
+        fh.write(text + "\n")
+
+
+def _write_summary(path, summary):
+    """``summary.json``: strict JSON; a value that is NaN or infinite is written as null and listed, with its
+    value, under ``non_finite`` (e.g. ``{"stages.consolidation.unbalanced_force": "nan"}``). Returns what was
+    written."""
+    clean, notes = _json_clean({k: v for k, v in summary.items() if k != "non_finite"})
+    if notes:
+        clean["non_finite"] = notes
+        logger.warning("summary values that are not finite (written as null): %s",
+                       ", ".join(f"{k} = {v}" for k, v in notes.items()))
+    _write_json(path, clean, sort_keys=False)
+    return clean
+
+
+def _prev_path(path):
+    return path[:-len(".npz")] + ".prev.npz" if path.endswith(".npz") else path + ".prev"
+
+
 def _save_ckpt(path, sim, meta):
+    """The checkpoint (snapshot + the pipeline's record ``meta``), atomically; the one it replaces is kept as
+    ``checkpoint.prev.npz`` (the fallback of :func:`_load_resume` when the latest is unreadable)."""
     data = sim.state.snapshot()
-    data["triaxial_meta"] = np.array(json.dumps(meta))
+    data["triaxial_meta"] = np.array(json.dumps(_json_tagged(meta), allow_nan=False))
     from .simulation import _atomic_savez
+    if os.path.exists(path):
+        os.replace(path, _prev_path(path))
     _atomic_savez(path, **data)
 
 
 def _load_ckpt(path):
-    from .state import restore
+    """(Simulation, meta) of a triaxial checkpoint; ValueError naming the file when it is unreadable, truncated or
+    not a triaxial checkpoint."""
+    from .state import read_checkpoint, restore
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"cannot read the checkpoint {path}: {exc}") from exc
+    d = read_checkpoint(path)
     if "triaxial_meta" not in d:
-        raise ValueError(f"{path} is not a triaxial checkpoint")
-    meta = json.loads(str(d.pop("triaxial_meta")))
+        raise ValueError(f"{path} is not a triaxial checkpoint (no 'triaxial_meta' record)")
+    raw = d.pop("triaxial_meta")
+    try:
+        if raw.dtype.kind != "U" or raw.ndim != 0:
+            raise ValueError("not a JSON text")
+        meta = json.loads(str(raw), object_hook=_json_untag)
+    except ValueError as exc:
+        raise ValueError(f"{path}: its 'triaxial_meta' record is unreadable ({exc})") from None
+    bad = _check_meta(meta)
+    if bad:
+        raise ValueError(f"{path}: its 'triaxial_meta' record is not a triaxial run record ({bad})")
     return restore(d, source=path), meta
+
+
+def _check_meta(meta):
+    """What is wrong with a checkpoint's pipeline record (str), or None."""
+    if not isinstance(meta, dict):
+        return "not a JSON object"
+    if meta.get("stage") not in STAGES:
+        return f"unknown stage {meta.get('stage')!r}"
+    for k, types in (("info", dict), ("ref", dict), ("stage_start", int), ("record", dict)):
+        if not isinstance(meta.get(k), types) or isinstance(meta.get(k), bool):
+            return f"no {k!r} of type {types.__name__}"
+    if not isinstance(meta.get("results", {}), dict):
+        return "'results' is not an object"
+    for k in ("kn", "kt", "kn_wall", "r_mean", "d_mean", "d_min", "solid_volume", "density"):
+        v = meta["info"].get(k)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            return f"info {k!r} is {v!r}, not a positive number"
+    ref = meta["ref"]
+    L0, V0 = ref.get("L0"), ref.get("V0")
+    if not (isinstance(L0, list) and len(L0) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                          and math.isfinite(v) and v > 0 for v in L0)):
+        return f"ref 'L0' is {L0!r}, not three positive lengths"
+    for k in ("V0", "solid_volume", "d_mean", "density"):
+        v = ref.get(k)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            return f"ref {k!r} is {v!r}, not a positive number"
+    return None
+
+
+def _load_resume(ckpt):
+    """(Simulation, meta, path) of the latest readable checkpoint of a run: ``ckpt``, else (warning) the previous
+    one kept beside it; ValueError naming the files and what to do when neither can be read."""
+    prev = _prev_path(ckpt)
+    errors = []
+    for path in (ckpt, prev):
+        if not os.path.exists(path):
+            continue
+        try:
+            sim, meta = _load_ckpt(path)
+        except (ValueError, TypeError, OSError) as exc:
+            errors.append(str(exc))
+            continue
+        if errors:
+            logger.warning("%s; resuming from the previous checkpoint %s instead", errors[0], path)
+        return sim, meta, path
+    folder = os.path.dirname(ckpt) or "."
+    raise ValueError(f"the run in {folder} cannot be resumed: {'; '.join(errors)}. Delete the unreadable "
+                     f"checkpoint file(s) to start the run over, or use force=True (--force)")
 
 
 def plot_triaxial(log, path_stress, path_fabric, title=""):
@@ -1144,16 +1299,26 @@ def plot_triaxial(log, path_stress, path_fabric, title=""):
 def run_triaxial(library, out_dir, config, progress=None, force=False):
     """The whole pipeline into ``out_dir``: expansion packing, consolidation, shear, plots (module docstring).
 
-    Files: ``config.json`` (the config and the grain fingerprint), ``log.csv`` (:data:`LOG_COLUMNS`, one row per
-    ``log_every`` steps and at every stage start and end), ``checkpoint.npz`` (the latest; every
-    ``checkpoint_every`` steps and at each stage end), ``specimen.npz`` (the consolidated specimen,
-    :func:`save_specimen`), ``final.npz`` (checkpoint of the end state), ``summary.json``, ``stress_strain.png``
-    and ``fabric.png``.
+    Files: ``config.json`` (the config and the grain fingerprint; ``"provisional": true`` until the first
+    checkpoint is written), ``log.csv`` (:data:`LOG_COLUMNS`, one row per ``log_every`` steps and at every stage
+    start and end), ``checkpoint.npz`` (the latest; every ``checkpoint_every`` steps and at each stage end) and
+    ``checkpoint.prev.npz`` (the one before), ``specimen.npz`` (the consolidated specimen, :func:`save_specimen`),
+    ``final.npz`` (checkpoint of the end state), ``summary.json`` (strict JSON: a non-finite value is null and
+    listed under ``non_finite``), ``stress_strain.png`` and ``fabric.png``.
 
     Resume: when ``out_dir`` holds a run of the same config and grains, it continues from its checkpoint (rows of
     ``log.csv`` after the checkpoint are dropped and recomputed: the log and the final state equal those of an
-    uninterrupted run). A different config (apart from ``threads`` and ``checkpoint_every``, which do not change
-    the results) is a ValueError unless ``force=True``, which starts over.
+    uninterrupted run, whatever the thread counts). A different config (apart from ``threads``,
+    ``checkpoint_every`` and ``allow_unconsolidated``, which do not change the results) is a ValueError unless
+    ``force=True``, which starts over. Without ``force``, a folder holding any of these files but no run record
+    (``config.json``) or checkpoint, or an unreadable ``config.json``, is a ValueError naming them (never
+    overwritten); a run that failed before its first checkpoint (provisional record) is started over. An
+    unreadable latest checkpoint falls back to the previous one (warning), else is a ValueError naming it.
+
+    Consolidation failure: when the consolidation ends at ``consolidation_max_steps`` with an axis stress off the
+    confining one by more than ``consolidation_failure_tolerance`` (10%), the run stops before the shear with a ValueError naming the
+    stress reached (``summary.json`` records ``status = "stopped"`` and the reason), unless
+    ``config.allow_unconsolidated`` (then a warning, also listed under ``warnings`` in the summary).
 
     Parameters
     ----------
@@ -1179,40 +1344,38 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
     given = config
     config = resolve_dt(config, rows, density)
     out_dir = os.fspath(out_dir)
-    os.makedirs(out_dir, exist_ok=True)
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+    except (NotADirectoryError, FileExistsError) as exc:
+        raise ValueError(f"cannot create the output folder {out_dir}: a part of its path is a file ({exc})") \
+            from None
     cfg_path = os.path.join(out_dir, "config.json")
     ckpt = os.path.join(out_dir, "checkpoint.npz")
-    record = {"config": given.to_dict(), "grains": _fingerprint(rows, density), "format": "dem-triaxial-1",
+    record = {"config": given.to_dict(), "grains": _fingerprint(rows, density), "format": RECORD_FORMAT,
               "dt": config.dt}
-    if os.path.exists(cfg_path):
-        with open(cfg_path, encoding="utf-8") as fh:
-            try:
-                old = json.load(fh)
-            except json.JSONDecodeError:
-                old = {}
-        diff = _differences(record, old)
-        # a changed stop rule alone is decided at the checkpoint (below): resumable while still consolidating
-        soft = set(diff) <= set(_STOP_FIELDS)
-        if not soft and not force:
-            raise ValueError(f"{out_dir} holds a triaxial run with a different configuration (differs in: "
-                             f"{', '.join(diff)}); use another folder, or force=True (--force) to start over")
-        if force or not soft:
-            _clear(out_dir)
-    elif force:
+    if force:
         _clear(out_dir)
-    with atomic_open(cfg_path, "w") as fh:
-        json.dump(record, fh, indent=1, sort_keys=True)
+    else:
+        _check_folder(out_dir, record)
+    have_ckpt = os.path.exists(ckpt) or os.path.exists(_prev_path(ckpt))
+    # provisional until the first checkpoint: a run that fails before it leaves nothing that blocks a rerun
+    provisional = [not have_ckpt]
+    _write_json(cfg_path, dict(record, provisional=True) if provisional[0] else record)
     log = _Log(os.path.join(out_dir, "log.csv"))
 
     def save(sim, meta):
         _save_ckpt(ckpt, sim, meta)
+        if provisional[0]:
+            _write_json(cfg_path, record)
+            provisional[0] = False
 
     driver = _Driver(config, log=log, checkpoint=save, progress=progress)
     t0 = time.time()
     bad = []            # stop-rule fields changed since the checkpoint
+    warnings = []
     try:
-        if os.path.exists(ckpt):
-            sim, meta = _load_ckpt(ckpt)
+        if have_ckpt:
+            sim, meta, _ = _load_resume(ckpt)
             bad = _differences(record, meta.get("record", {}))
             if bad and not set(bad) <= set(_STOP_FIELDS):
                 raise ValueError(f"the checkpoint in {out_dir} belongs to another run (differs in: {', '.join(bad)}); "
@@ -1220,11 +1383,11 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             if bad and meta["stage"] not in ("expansion", "consolidation"):
                 raise ValueError(f"the run in {out_dir} has finished its consolidation under another stop rule "
                                  f"(differs in: {', '.join(bad)}); use force=True (--force) to start over")
-            log.truncate(sim.step)
+            log.truncate(sim.step, meta["stage"])
             info = meta["info"]
-            if sim.threads != config.threads:
-                sim.threads = config.threads
-                sim._dirty = True
+            # the thread count only sizes the engine's work partition (Simulation.threads): set in place, never a
+            # rebuild (a rebuilt engine starts a new contact list and the run would leave the uninterrupted one)
+            sim.threads = config.threads
             logger.info("resuming %s at step %d (stage %s)", out_dir, sim.step, meta["stage"])
         else:
             log.truncate(-1)
@@ -1269,11 +1432,29 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             sim, res = consolidate(sim, config, info, _driver=driver, _ref=meta["ref"], _start=meta["stage_start"],
                                    _rule=rule)
             row = res["row"]
+            keys = _StopRule.stress_keys(config)
             results["consolidation"] = {"converged": res["converged"], "stop_reason": res["stop_reason"],
                                         "steps": int(sim.step - meta["stage_start"]),
                                         "void_ratio": row["void_ratio"], "porosity": row["porosity"],
                                         "coordination": row["coordination"], "p": row["p"],
-                                        "unbalanced_force": row["unbalanced_force"]}
+                                        "unbalanced_force": row["unbalanced_force"],
+                                        "stresses": {k: row[k] for k in keys}}
+            # the consolidated state (the shear starts from it; a stopped run resumes from it)
+            meta = base("consolidated", ref=meta["ref"], stage_start=meta["stage_start"])
+            save(sim, meta)
+        if meta["stage"] == "consolidated":
+            failure = _consolidation_failure(config, results["consolidation"])
+            if failure is not None:
+                if not config.allow_unconsolidated:
+                    log.close()
+                    stopped = _summary(read_log(log.path), config, results, info)
+                    stopped.update(status="stopped", stop_reason="consolidation did not reach the confining "
+                                   "stress", error=failure)
+                    _write_summary(os.path.join(out_dir, "summary.json"), stopped)
+                    raise ValueError(failure + "; or pass allow_unconsolidated=True (--allow-unconsolidated) to "
+                                     "shear it anyway")
+                logger.warning("%s; shearing it anyway (allow_unconsolidated)", failure)
+                warnings.append(failure + "; sheared anyway (allow_unconsolidated)")
             save_specimen(sim, os.path.join(out_dir, "specimen.npz"), config.confining, config.strain_rate,
                           config.strain, friction=config.friction_shear)
             sim = _restage(sim, config.friction_shear)
@@ -1292,6 +1473,10 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             meta = base("done", ref=meta["ref"], stage_start=meta["stage_start"])
             save(sim, meta)
             sim.save_checkpoint(os.path.join(out_dir, "final.npz"))
+        elif meta["stage"] == "done":
+            failure = _consolidation_failure(config, results.get("consolidation", {}))
+            if failure is not None:
+                warnings.append(failure + "; sheared anyway (allow_unconsolidated)")
     finally:
         log.close()
     wall = time.time() - t0
@@ -1299,15 +1484,84 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
     plot_triaxial(data, os.path.join(out_dir, "stress_strain.png"), os.path.join(out_dir, "fabric.png"),
                   title=f"{config.n} grains, confining {config.confining:.4g} Pa")
     summary = _summary(data, config, results, info)
+    summary["status"] = "complete"
+    if warnings:
+        summary["warnings"] = warnings
     summary["wall_clock_s_this_call"] = wall
     # time in the step loop of each stage run by this call (logging and checkpoints excluded)
     summary["timing_this_call"] = {
         k: {"steps": st, "run_s": w, "particle_steps_per_s": st * n / w if w > 0 else None, "threads": config.threads}
         for k, (st, w, n) in driver.timing.items() if st > 0}
-    with atomic_open(os.path.join(out_dir, "summary.json"), "w") as fh:
-        json.dump(summary, fh, indent=1, default=float)
+    summary = _write_summary(os.path.join(out_dir, "summary.json"), summary)
     summary["simulation"] = sim
     return summary
+
+
+def _read_record(path):
+    """The run record in ``config.json`` (dict), or ValueError naming the file when it is unreadable, corrupted
+    or not a dem triaxial record."""
+    folder = os.path.dirname(path) or "."
+    try:
+        with open(path, "rb") as fh:
+            old = json.loads(fh.read().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"the run record {path} is unreadable or corrupted ({type(exc).__name__}: {exc}); delete "
+                         f"it to resume from the run's checkpoint (which carries the record), or use force=True "
+                         f"(--force) to start over in {folder}") from None
+    if not isinstance(old, dict) or old.get("format", RECORD_FORMAT) != RECORD_FORMAT or \
+            not isinstance(old.get("config"), dict) or not isinstance(old.get("grains"), str):
+        raise ValueError(f"{path} is not a dem triaxial run record (format {RECORD_FORMAT!r}); use another folder, "
+                         f"or force=True (--force) to replace the files of {folder}")
+    return old
+
+
+def _check_folder(out_dir, record):
+    """Refuse (ValueError) what ``run_triaxial`` must not overwrite or resume in ``out_dir`` without ``force``:
+    a run of another configuration, an unreadable run record, files of the pipeline's names with neither a run
+    record nor a checkpoint. A provisional record with no checkpoint (a run that failed before its first
+    checkpoint) is removed with its log: the folder then starts afresh."""
+    cfg_path = os.path.join(out_dir, "config.json")
+    ckpt = os.path.join(out_dir, "checkpoint.npz")
+    have_ckpt = os.path.exists(ckpt) or os.path.exists(_prev_path(ckpt))
+    old = _read_record(cfg_path) if os.path.exists(cfg_path) else None
+    if old is not None and old.get("provisional") is True and not have_ckpt:
+        logger.info("%s holds a run that stopped before its first checkpoint: starting over", out_dir)
+        for name in ("config.json", "log.csv"):
+            if os.path.isfile(os.path.join(out_dir, name)):
+                os.remove(os.path.join(out_dir, name))
+        old = None
+    if old is not None:
+        diff = _differences(record, old)
+        # a changed stop rule alone is decided at the checkpoint (run_triaxial): resumable while consolidating
+        if not set(diff) <= set(_STOP_FIELDS):
+            raise ValueError(f"{out_dir} holds a triaxial run with a different configuration (differs in: "
+                             f"{', '.join(diff)}); use another folder, or force=True (--force) to start over")
+    elif not have_ckpt:
+        found = [name for name in _PRODUCTS if os.path.lexists(os.path.join(out_dir, name))]
+        if found:
+            raise ValueError(f"{out_dir} holds {', '.join(found)} but no triaxial run record (config.json) or "
+                             f"checkpoint: not a run to resume, and they would be overwritten; use another "
+                             f"folder, or force=True (--force) to replace them")
+
+
+def _consolidation_failure(config, cons):
+    """The error message of a consolidation (``results`` entry ``cons``) that stopped at its step cap with an
+    axis stress off the confining one by more than ``consolidation_failure_tolerance``, or None."""
+    st = cons.get("stresses")
+    if cons.get("stop_reason") != "max_steps" or not isinstance(st, dict):
+        return None
+    err = [abs(float(v) / config.confining - 1.0) if isinstance(v, (int, float)) else math.nan for v in st.values()]
+    if all(e <= config.consolidation_failure_tolerance for e in err):
+        return None
+    axes = ", ".join(f"{k} = {_fmt_stress(v)}" for k, v in st.items())
+    return (f"the consolidation did not reach the confining stress {config.confining:.6g} Pa: after "
+            f"{cons.get('steps')} steps (consolidation_max_steps) p = {_fmt_stress(cons.get('p'))} ({axes}; "
+            f"consolidation_failure_tolerance {config.consolidation_failure_tolerance:g}), so the shear was not "
+            f"started; check the grain library and its scale, or raise consolidation_max_steps")
+
+
+def _fmt_stress(v):
+    return f"{v:.4g} Pa" if isinstance(v, (int, float)) and v is not None else repr(v)
 
 
 def _differences(record, old):
