@@ -1083,9 +1083,10 @@ def _numeric_rows(rows, name, width, labels, where=None, n=None):
         raise TypeError(f"{w}{name} must be a list of rows of {expect}, got {type(rows).__name__}")
     if n is not None and len(rows) != n:
         raise ValueError(f"{w}{name} has {len(rows)} rows, expected {n} (one per grain)")
-    try:  # fast path: a clean numeric table
+    try:  # fast path: a clean numeric table (numpy would turn a true/false among numbers into 1.0/0.0)
         arr = np.array(rows)
-        if arr.ndim == 2 and arr.shape[1] == width and arr.dtype.kind in "fiu" or len(rows) == 0:
+        if len(rows) == 0 or (arr.ndim == 2 and arr.shape[1] == width and arr.dtype.kind in "fiu"
+                              and not any(type(v) is bool for r in rows for v in r)):
             return np.asarray(arr, dtype=np.float64).reshape(len(rows), width)
     except (ValueError, TypeError, OverflowError):
         pass
