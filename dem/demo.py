@@ -49,8 +49,9 @@ def packing_fraction(sim, lo, hi, margin=None, details=False):
 
     Returns
     -------
-    float, or (float, dict) with ``details=True``: ``{"window": (z0, z1), "method": "below_surface" | "whole_bed",
-    "n_grains": grains counted}``.
+    float or (float, dict)
+        The packing fraction; with ``details=True`` also ``{"window": (z0, z1), "method": "below_surface" |
+        "whole_bed", "n_grains": grains counted}``.
     """
     x = sim.positions
     mats = sim.materials

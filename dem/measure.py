@@ -301,7 +301,7 @@ def measure(sim, volume=None, strain_rate=None, mean_diameter=None, min_contacts
         ``coordination_histogram`` and ``coordination_histogram_no_rattlers`` (k,) int, ``n_rattlers``;
         ``n_contacts`` (particle pairs), ``n_wall_contacts``; ``mean_normal_force`` (N, mean of ``f.n`` over the
         particle pairs); ``porosity``, ``void_ratio``, ``volume`` (m^3), ``solid_volume`` (m^3);
-        ``unbalanced_force`` (mean |contact forces + gravity| over the particles / mean |contact force| over every
+        ``unbalanced_force`` (mean ``|contact forces + gravity|`` over the particles / mean ``|contact force|`` over every
         contact, YADE's ``unbalancedForce``; NaN without contacts); ``inertial_number``
         (``|strain_rate| d sqrt(rho / p)``, ``rho`` the grain density; NaN without ``strain_rate`` or with
         ``p <= 0``); ``kinetic_energy`` (J, translational + rotational), ``kinetic_translational``,

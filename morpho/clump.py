@@ -68,7 +68,7 @@ The greedy set plateaus (mean IoU about 0.81 at 20 spheres and 0.89 at 50 on the
 tied to a fixed candidate set and the corners and edges stay empty.
 
 Joint optimisation of centres and radii on Sobol sets (``method="optimized-sobol"``, the previous default)
---------------------------------------------------------------------------------------------------------
+----------------------------------------------------------------------------------------------------------
 Starting from a greedy set (warm start: a smaller candidate and coverage set than ``method="greedy"``, 600 and
 2048 points, run without early stop and topped up to exactly ``n_spheres`` spheres at the deepest uncovered
 points), all centres and radii are optimised together to minimise the symmetric-difference volume

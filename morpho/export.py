@@ -592,7 +592,7 @@ def export_liggghts_superquadric(library, output, steps=300, young=1e7, poisson=
     -------
     dict
         ``files``, ``input``, ``n_grains``, ``clamped`` (grain indices with an eps clamped), ``n_clamped``,
-        ``max_asymmetry`` (largest relative |r+ - r-| / (r+ + r-) dropped).
+        ``max_asymmetry`` (largest relative ``|r+ - r-| / (r+ + r-)`` dropped).
     """
     lib = _posed(library, seed)
     path = _resolve(output, "in.liggghts_superquadric")

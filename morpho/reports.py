@@ -113,7 +113,7 @@ def mass_report(shapes, out_dir, density=2650.0, n_points=2 ** 20, n_scrambles=8
     Returns
     -------
     dict
-        Summary: number of grains, the largest |z| over all validated quantities, paths written.
+        Summary: number of grains, the largest ``|z|`` over all validated quantities, paths written.
     """
     density = check_positive(density, "density (kg/m^3)")
     shapes = list(shapes)

@@ -1,0 +1,1 @@
+"""Build-time helpers of the documentation (not part of the packages)."""
