@@ -67,6 +67,12 @@ def register(subparsers):
     g.add_argument("--greyscale", action="store_true", help="CT: the volume holds grey values even if it looks "
                    "like a label image (it is thresholded and split by the watershed)")
     p.add_argument("--min-voxels", type=int, default=200, help="CT: drop grains with fewer voxels")
+    p.add_argument("--uncertainty", choices=("asymptotic", "reimage"), default="asymptotic",
+                   help="CT: error bars of the fits: 'asymptotic' (default; the fit's own covariance, far too small "
+                   "for CT grains) or 'reimage' (calibrated: each grain is re-rendered with the scan's blur and noise, "
+                   "segmented and refitted --reimage-k times; bias-corrected; costs about K fits per grain)")
+    p.add_argument("--reimage-k", type=int, default=32, metavar="K",
+                   help="CT with --uncertainty reimage: re-imaged refits per grain (default 32, >= 4)")
     p.add_argument("--units", default=None, help="length unit of the input files, or with --ct of --voxel-size "
                    "(m, mm, um, ...; default m); the results are in metres")
     p.add_argument("--scale", type=positive_float("scale"), default=1.0,
@@ -153,6 +159,26 @@ def _items(args):
     return items
 
 
+def _reimage(args, items, doc, opts):
+    """--uncertainty reimage: calibrated error bars of the CT fits (morpho._reimage), written into the output."""
+    import time
+    from ._reimage import apply_reimage, reimage_summary, store_reimage
+    from .ct import load_volume
+
+    t0 = time.perf_counter()
+    vs, _ = ct_voxel_size(args)
+    so = {"threshold": _threshold(args.threshold), "labelled": _labelled(args), "min_voxels": args.min_voxels}
+    for path in args.inputs:
+        grains = {str(it["grain_id"]): it["reference"] for it in items if it["source"] == path}
+        if grains:
+            apply_reimage(doc, grains, load_volume(path), so, args.preset, args.robust, opts, k=args.reimage_k,
+                          workers=args.workers, voxel_size=vs)
+    summary = reimage_summary(doc, args.reimage_k, time.perf_counter() - t0)
+    store_reimage(doc, summary, args.output)
+    print(f"  reimage uncertainty: {summary['n_ok']} of {summary['n_grains']} grains calibrated (K={args.reimage_k}), "
+          f"{summary['cpu_s_per_grain_median'] or 0.0:.2f} s CPU per grain (median), {summary['wall_s']:.0f} s")
+
+
 def run(args):
     """Execute ``morpho fit``; returns the exit code (0 if at least one grain was fitted)."""
     from ._atomic import output_policy
@@ -163,6 +189,11 @@ def run(args):
         raise ValueError("--ct needs --voxel-size")
     if not args.ct and (getattr(args, "labelled", False) or getattr(args, "greyscale", False)):
         raise ValueError("--labelled and --greyscale apply to CT volumes (--ct)")
+    if getattr(args, "uncertainty", "asymptotic") == "reimage":
+        from ._reimage import check_uncertainty
+        if not args.ct:
+            raise ValueError("--uncertainty reimage applies to CT volumes (--ct)")
+        check_uncertainty("reimage", args.reimage_k)
     unit_factor(args.units, args.scale)  # a bad unit or scale is refused before anything is read or written
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1 (1 = in this process), got {args.workers}")
@@ -200,6 +231,8 @@ def _run(args):
                     scheduler=args.scheduler, output=args.output, resume=not args.no_resume,
                     progress=not args.no_progress, settings=settings,
                     input_files=list(args.inputs) if args.ct else (), **opts)
+    if args.uncertainty == "reimage":
+        _reimage(args, items, doc, opts)
     s = doc["summary"]
     print(f"fitted {s['n_fitted']} of {s['n_total']} grains ({s['n_failed']} failed, "
           f"{s['n_not_converged']} not converged) -> {args.output}")
