@@ -57,7 +57,10 @@ def check_positive(value, name):
     """Return ``value`` as a finite positive float or raise ``ValueError``/``TypeError``."""
     if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.floating, np.integer)):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond the float range
+        raise ValueError(f"{name} must be finite and > 0, got {value!r:.60}") from None
     if not np.isfinite(v) or v <= 0.0:
         raise ValueError(f"{name} must be finite and > 0, got {value!r}")
     return v
@@ -67,7 +70,10 @@ def check_eps(value, name):
     """Return ``value`` as a float in the open interval (0, 2) or raise."""
     if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.floating, np.integer)):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond the float range
+        v = float("inf")
     if not np.isfinite(v) or not (0.0 < v < 2.0):
         raise ValueError(f"{name} must lie in the open interval (0, 2) for a convex shape, got {value!r}")
     return v
@@ -79,6 +85,8 @@ def check_radii(radii):
         raise TypeError("radii must be six numbers (rx+, rx-, ry+, ry-, rz+, rz-)")
     try:
         arr = np.asarray(radii, dtype=np.float64)
+    except OverflowError:  # an integer beyond the float range
+        raise ValueError(f"radii must be finite, got {radii!r:.120}") from None
     except (TypeError, ValueError):
         raise TypeError("radii must be six numbers (rx+, rx-, ry+, ry-, rz+, rz-)") from None
     if arr.shape != (6,):

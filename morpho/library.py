@@ -173,6 +173,8 @@ def _fit_shape_covariance(g):
         c = np.array([[np.nan if e == np.inf else e for e in vec(row, "covariance row")] for row in cov[:8]],
                      dtype=np.float64)
         d = np.diagonal(c).copy()
+        if np.any(d < 0):
+            raise ValueError(f"covariance has a negative variance on its diagonal: {d.tolist()}")
         d[np.isnan(d)] = np.inf
         np.fill_diagonal(c, d)
         if s is not None:
@@ -253,7 +255,8 @@ class GrainLibrary:
             if bad.size:
                 raise ValueError(f"{_grain_name(bad[0], grain_ids)}: position and quaternion must be finite, got "
                                  f"{pos[bad[0]].tolist()}, {q[bad[0]].tolist()} ({bad.size} such grain(s))")
-            nq = np.linalg.norm(q, axis=1)
+            with np.errstate(over="ignore"):
+                nq = np.linalg.norm(q, axis=1)
             bad = np.flatnonzero(np.abs(nq - 1.0) > 1e-6)
             if bad.size:
                 raise ValueError(f"{_grain_name(bad[0], grain_ids)}: quaternion must be a unit quaternion "
@@ -398,7 +401,19 @@ class GrainLibrary:
                                      "inertia": np.zeros((0, 3, 3)), "principal_moments": np.zeros((0, 3)),
                                      "rotation": np.zeros((0, 3, 3))}
             else:
-                self._cache["mp"] = _mass.mass_properties_batch(self._params, self._density)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    try:
+                        mp = _mass.mass_properties_batch(self._params, self._density)
+                    except np.linalg.LinAlgError:
+                        mp = None
+                bad = (np.arange(len(self)) if mp is None else
+                       np.flatnonzero(~(np.isfinite(mp["mass"]) & np.isfinite(mp["inertia"]).all(axis=(1, 2)))))
+                if bad.size:
+                    i = int(bad[0])
+                    raise ValueError(f"{_grain_name(i, self._ids)}: mass properties overflow the float range "
+                                     f"(radii up to {float(self._params[i, :6].max()):.3g} m, density "
+                                     f"{self._density:g} kg/m^3); check the units of the library")
+                self._cache["mp"] = mp
         return self._cache["mp"]
 
     def principal_quaternions(self):
