@@ -283,7 +283,7 @@ def _check_snapshot(d, source):
     nw = npl + nt
     for k, shape in (("pl_n", (npl, 3)), ("pl_v", (npl, 3)), ("pl_F", (npl, 3)), ("tri_v", (nt, 3)),
                      ("tri_F", (nt, 3))):
-        _array(d, k, source, shape, finite=k.endswith("n") or k.endswith("v"))
+        _array(d, k, source, shape, finite=True)
     for k, m in (("pl_mat", npl), ("tri_mat", nt)):
         _indices(_array(d, k, source, (m,), "i"), k, source, nmat, "material")
     if "wall_mode" in d:
@@ -302,17 +302,19 @@ def _check_snapshot(d, source):
         raise _bad(source, "'c_kind' holds unknown contact kinds (0 pair, 1 plane, 2 facet)")
     for kd, hi, what in ((0, n, "particle"), (1, npl, "plane"), (2, nt, "facet")):
         _indices(j[kind == kd], "c_j", source, hi, what)
-    _array(d, "c_xref", source, (n, 3))
-    _array(d, "c_pl_disp", source, (npl, 3))
-    _array(d, "c_tri_disp", source, (nt, 3))
+    _array(d, "c_xref", source, (n, 3), finite=True)
+    _array(d, "c_pl_disp", source, (npl, 3), finite=True)
+    _array(d, "c_tri_disp", source, (nt, 3), finite=True)
     if "c_motion" in d:
-        _array(d, "c_motion", source, (n,))
+        _array(d, "c_motion", source, (n,), finite=True)
     for k in d:
         if k.startswith("c_") and k not in ("c_xref", "c_pl_disp", "c_tri_disp", "c_motion"):
             a = d[k]
             if not isinstance(a, np.ndarray) or a.dtype.kind not in "biuf" or a.ndim not in (1, 2) or \
                     a.shape[0] != m or (a.ndim == 2 and a.shape[1] != 3):
                 raise _bad(source, f"the contact array {k!r} is not a numeric ({m},) or ({m}, 3) array")
+            if a.dtype.kind == "f" and np.isnan(a).any():
+                raise _bad(source, f"the contact array {k!r} holds NaN values")
     if "c_image" in d:
         _array(d, "c_image", source, (m, 3), "i")
     for r in meta["mesh_ranges"]:

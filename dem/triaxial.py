@@ -670,12 +670,25 @@ class _Log:
 
 def read_log(path):
     """``log.csv`` as a dict of arrays (``stage`` as an array of str, the rest float; ``step`` int)."""
-    with open(path, encoding="utf-8", newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    out = {"stage": np.array([r["stage"] for r in rows], dtype=str)}
-    for k in LOG_COLUMNS[1:]:
-        out[k] = np.array([float(r[k]) for r in rows])
-    out["step"] = out["step"].astype(np.int64)
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            table = list(csv.reader(fh))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{path} is not a triaxial log ({exc})") from None
+    if not table or table[0] != list(LOG_COLUMNS):
+        raise ValueError(f"{path} is not a triaxial log (its header is not the {len(LOG_COLUMNS)} columns "
+                         f"{','.join(LOG_COLUMNS[:3])},...)")
+    rows = table[1:]
+    for i, r in enumerate(rows):
+        if len(r) != len(LOG_COLUMNS) or r[0] not in STAGES:
+            raise ValueError(f"{path} line {i + 2}: not a row of {len(LOG_COLUMNS)} columns with a stage name")
+    out = {"stage": np.array([r[0] for r in rows], dtype=str)}
+    try:
+        for c, k in enumerate(LOG_COLUMNS[1:], start=1):
+            out[k] = np.array([float(r[c]) for r in rows])
+        out["step"] = np.array([int(r[1]) for r in rows], dtype=np.int64)
+    except ValueError as exc:
+        raise ValueError(f"{path}: a value of the log is not a number ({exc})") from None
     return out
 
 
@@ -797,8 +810,9 @@ def _build_expansion(rows, density, config):
             a = st * per
             gs = max(1, config.expansion_growth_steps)
             sim.add_updater(RadiusGrowth(g ** (1.0 / gs), every=1, start=a, until=a + gs, total=g))
-    sim.add_updater(VelocityReset(every=config.expansion_reset_every, start=config.expansion_reset_every,
-                                  stop=config.expansion_steps))
+    if config.expansion_reset_every <= config.expansion_steps:     # (else: no reset falls in the expansion)
+        sim.add_updater(VelocityReset(every=config.expansion_reset_every, start=config.expansion_reset_every,
+                                      stop=config.expansion_steps))
     info = {"spacing": spacing, "lattice": [nx, ny, nz], "box_lo": lo.tolist(), "box_hi": hi.tolist(),
             "kn": grains.kn, "kt": grains.kt, "kn_wall": _pair_kn(grains, walls), "r_mean": float(np.mean(r_eq)),
             "d_mean": float(2 * np.mean(r_eq)),
@@ -1282,7 +1296,9 @@ def plot_triaxial(log, path_stress, path_fabric, title=""):
 
     sel = log["stage"] == "shear"
     ez = log["eps_z"][sel]
-    for path, panels in ((path_stress, (("q/p", log["q"][sel] / log["p"][sel]), ("eps_v", log["eps_v"][sel]))),
+    with np.errstate(invalid="ignore", divide="ignore"):
+        qp = log["q"][sel] / log["p"][sel]
+    for path, panels in ((path_stress, (("q/p", qp), ("eps_v", log["eps_v"][sel]))),
                          (path_fabric, (("coordination", log["coordination"][sel]),
                                         ("mean normal force (N)", log["mean_normal_force"][sel])))):
         fig, axes = plt.subplots(2, 1, figsize=(5, 6), sharex=True)
@@ -1449,11 +1465,12 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
                     log.close()
                     stopped = _summary(read_log(log.path), config, results, info)
                     stopped.update(status="stopped", stop_reason="consolidation did not reach the confining "
-                                   "stress", error=failure)
+                                   "stress", error=failure + "; the shear was not started")
                     _write_summary(os.path.join(out_dir, "summary.json"), stopped)
-                    raise ValueError(failure + "; or pass allow_unconsolidated=True (--allow-unconsolidated) to "
-                                     "shear it anyway")
-                logger.warning("%s; shearing it anyway (allow_unconsolidated)", failure)
+                    raise ValueError(failure + "; the shear was not started: check the grain library and its "
+                                     "scale, raise consolidation_max_steps, or pass allow_unconsolidated=True "
+                                     "(--allow-unconsolidated) to shear it anyway")
+                logger.warning("%s; shearing anyway (allow_unconsolidated)", failure)
                 warnings.append(failure + "; sheared anyway (allow_unconsolidated)")
             save_specimen(sim, os.path.join(out_dir, "specimen.npz"), config.confining, config.strain_rate,
                           config.strain, friction=config.friction_shear)
@@ -1556,8 +1573,7 @@ def _consolidation_failure(config, cons):
     axes = ", ".join(f"{k} = {_fmt_stress(v)}" for k, v in st.items())
     return (f"the consolidation did not reach the confining stress {config.confining:.6g} Pa: after "
             f"{cons.get('steps')} steps (consolidation_max_steps) p = {_fmt_stress(cons.get('p'))} ({axes}; "
-            f"consolidation_failure_tolerance {config.consolidation_failure_tolerance:g}), so the shear was not "
-            f"started; check the grain library and its scale, or raise consolidation_max_steps")
+            f"consolidation_failure_tolerance {config.consolidation_failure_tolerance:g})")
 
 
 def _fmt_stress(v):
@@ -1582,12 +1598,15 @@ def _summary(log, config, results, info):
            "strain_rate": config.strain_rate, "dt": config.dt, "kn": info["kn"], "kt": info["kt"],
            "r_mean": info["r_mean"], "stages": results}
     if np.any(sh):
-        qp = log["q"][sh] / log["p"][sh]
+        # (p = 0 where no grain touches: q / p is NaN, written as null in summary.json and listed)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            qp = log["q"][sh] / log["p"][sh]
         k = int(np.argmax(qp))
+        inertial = log["inertial_number"][sh]
         out.update(peak_q_over_p=float(qp[k]), peak_eps_z=float(log["eps_z"][sh][k]),
                    final_q_over_p=float(qp[-1]), final_eps_v=float(log["eps_v"][sh][-1]),
                    final_eps_z=float(log["eps_z"][sh][-1]),
-                   max_inertial_number=float(np.nanmax(log["inertial_number"][sh])))
+                   max_inertial_number=float(np.nanmax(inertial)) if np.any(np.isfinite(inertial)) else math.nan)
     return out
 
 
