@@ -1,5 +1,12 @@
 # Broad phase (included by dem/_engine.pyx): cell list on bounding spheres with a Verlet skin, walls from the
 # wall table, and the rebuild that carries the contact history (dem/_contact_fields.pxi).
+#
+# The cell list is correct for any finite positions. A dense grid spans the occupied box (at most 4 n + 64 cells,
+# counted in floating point so that no size overflows; cells are coarsened while it has more); when the grid had to
+# be coarsened and its cells are crowded (far grains stretch the box: a stray grain at 1e20 m would put the rest
+# into one cell), the cells of the uncoarsened size are kept in a hash table keyed by their integer coordinates
+# instead (only the occupied cells exist). Either way the candidates are exactly the pairs whose bounding spheres
+# plus the skin overlap, so the choice changes no result. Non-finite positions stop the build (Sys.bad).
 
 # ----------------------------------------------------------------------------------------------- broad phase
 cdef struct Buf:
@@ -21,6 +28,22 @@ cdef struct Grid:
     long* cell_of
     long* head
     int* order
+    # hashed cells (hashed = 1, _grid_hash): cell c has the integer coordinates ccrd[3 c:3 c + 3] (clamped to
+    # [0, GRID_QMAX]); the open-addressing table of hmask + 1 slots holds their coordinates (hkey, 3 per slot) and
+    # the cell (hcell, -1: empty slot)
+    int hashed
+    long hmask
+    long* hkey
+    long* hcell
+    long* ccrd
+
+
+# cells are this much wider than 2 rmax + skin: a pair closer than that lies in adjacent cells whatever the rounding
+# of (x - lo) / cs (relative error < 2^-50 below GRID_QMAX cells)
+cdef double GRID_INFL = 1.0 + 1.0 / 1048576.0
+# hashed cell coordinates are clamped to [0, GRID_QMAX] (clamping keeps adjacent cells adjacent: far grains merge
+# into the border cells, still compared by their distances)
+cdef double GRID_QMAX = 1073741824.0
 
 
 cdef int _buf_reserve(Buf* b, int cap) noexcept nogil:
@@ -100,6 +123,59 @@ cdef int _pair_partners(const Sys* s, const Grid* g, int i, int* out) noexcept n
     return m
 
 
+cdef int _pair_partners_hashed(const Sys* s, const Grid* g, int i, int* out) noexcept nogil:
+    """:func:`_pair_partners` over the hashed cells (the same partners)."""
+    cdef long c = g.cell_of[i]
+    cdef long cx = g.ccrd[3 * c]
+    cdef long cy = g.ccrd[3 * c + 1]
+    cdef long cz = g.ccrd[3 * c + 2]
+    cdef long qmax = <long> GRID_QMAX
+    cdef long ix, iy, iz, cc, t, slot
+    cdef int j, m = 0, u, tmp, q
+    cdef double dx, dy, dz, d2, rr
+    for iz in range(cz - 1, cz + 2):
+        if iz < 0 or iz > qmax:
+            continue
+        for iy in range(cy - 1, cy + 2):
+            if iy < 0 or iy > qmax:
+                continue
+            for ix in range(cx - 1, cx + 2):
+                if ix < 0 or ix > qmax:
+                    continue
+                slot = _hash_slot(g, ix, iy, iz)
+                cc = g.hcell[slot]
+                if cc < 0:
+                    continue
+                for t in range(g.head[cc], g.head[cc + 1]):
+                    j = g.order[t]
+                    if j <= i:
+                        continue
+                    dx = s.p.x[3 * j] - s.p.x[3 * i]
+                    dy = s.p.x[3 * j + 1] - s.p.x[3 * i + 1]
+                    dz = s.p.x[3 * j + 2] - s.p.x[3 * i + 2]
+                    d2 = dx * dx + dy * dy + dz * dz
+                    rr = s.p.rad[i] + s.p.rad[j] + s.skin
+                    if d2 < rr * rr:
+                        if out != NULL:
+                            out[m] = j
+                        m += 1
+    if out != NULL:
+        for q in range(1, m):
+            tmp = out[q]
+            u = q - 1
+            while u >= 0 and out[u] > tmp:
+                out[u + 1] = out[u]
+                u -= 1
+            out[u + 1] = tmp
+    return m
+
+
+cdef inline int _partners(const Sys* s, const Grid* g, int i, int* out) noexcept nogil:
+    if g.hashed:
+        return _pair_partners_hashed(s, g, i, out)
+    return _pair_partners(s, g, i, out)
+
+
 cdef int _wall_partners(const Sys* s, int i, int w0, int w1, int* out) noexcept nogil:
     """Walls w in [w0, w1) that particle i may reach (in wall order); written to ``out`` when not NULL."""
     cdef int w, m = 0
@@ -111,12 +187,107 @@ cdef int _wall_partners(const Sys* s, int i, int w0, int w1, int* out) noexcept 
     return m
 
 
+cdef inline void _grid_free(Grid* g) noexcept nogil:
+    free(g.cell_of)
+    free(g.head)
+    free(g.order)
+    free(g.hkey)
+    free(g.hcell)
+    free(g.ccrd)
+    g.cell_of = NULL
+    g.head = NULL
+    g.order = NULL
+    g.hkey = NULL
+    g.hcell = NULL
+    g.ccrd = NULL
+
+
+cdef int _grid_sort(const Sys* s, Grid* g, long ncell) noexcept nogil:
+    """head and order of the cells in cell_of (a stable counting sort: particles of a cell in increasing index)."""
+    cdef int i
+    cdef long c
+    g.head = <long*> malloc((ncell + 1) * sizeof(long))
+    g.order = <int*> malloc(s.n * sizeof(int))
+    if g.head == NULL or g.order == NULL:
+        return -1
+    memset(g.head, 0, (ncell + 1) * sizeof(long))
+    for i in range(s.n):
+        g.head[g.cell_of[i] + 1] += 1
+    for c in range(ncell):
+        g.head[c + 1] += g.head[c]
+    for i in range(s.n):
+        g.order[g.head[g.cell_of[i]]] = i
+        g.head[g.cell_of[i]] += 1
+    for c in range(ncell, 0, -1):
+        g.head[c] = g.head[c - 1]
+    g.head[0] = 0
+    return 0
+
+
+cdef inline long _cell_coord(double x, double lo, double cs) noexcept nogil:
+    """floor((x - lo) / cs) clamped to [0, GRID_QMAX] before the cast (x - lo may overflow to +inf)."""
+    cdef double q = floor((x - lo) / cs)
+    if not (q >= 0.0):
+        q = 0.0
+    if q > GRID_QMAX:
+        q = GRID_QMAX
+    return <long> q
+
+
+cdef inline long _hash_slot(const Grid* g, long cx, long cy, long cz) noexcept nogil:
+    """The slot of cell (cx, cy, cz): where it is, or the empty slot where it goes (linear probing)."""
+    cdef unsigned long long h = (<unsigned long long> cx) * 0x9E3779B97F4A7C15ULL
+    h ^= (<unsigned long long> cy) * 0xC2B2AE3D27D4EB4FULL
+    h ^= (<unsigned long long> cz) * 0x165667B19E3779F9ULL
+    h ^= h >> 29
+    cdef long t = <long> (h & (<unsigned long long> g.hmask))
+    while g.hcell[t] >= 0 and not (g.hkey[3 * t] == cx and g.hkey[3 * t + 1] == cy and g.hkey[3 * t + 2] == cz):
+        t = (t + 1) & g.hmask
+    return t
+
+
+cdef int _grid_hash(const Sys* s, Grid* g, double cs) noexcept nogil:
+    """Cells of size ``cs`` over any spread of positions: only the occupied cells, found by their integer
+    coordinates in a hash table (at least twice as many slots as particles)."""
+    cdef int n = s.n
+    cdef int i, a
+    cdef long size = 1, t, ncell = 0
+    cdef long c[3]
+    g.hashed = 1
+    g.cs = cs
+    while size < 2 * n:
+        size *= 2
+    g.hmask = size - 1
+    g.cell_of = <long*> malloc(n * sizeof(long))
+    g.hkey = <long*> malloc(3 * size * sizeof(long))
+    g.hcell = <long*> malloc(size * sizeof(long))
+    g.ccrd = <long*> malloc(3 * n * sizeof(long))
+    if g.cell_of == NULL or g.hkey == NULL or g.hcell == NULL or g.ccrd == NULL:
+        return -1
+    for t in range(size):
+        g.hcell[t] = -1
+    for i in range(n):
+        for a in range(3):
+            c[a] = _cell_coord(s.p.x[3 * i + a], g.lo[a], cs)
+        t = _hash_slot(g, c[0], c[1], c[2])
+        if g.hcell[t] < 0:
+            g.hcell[t] = ncell
+            for a in range(3):
+                g.hkey[3 * t + a] = c[a]
+                g.ccrd[3 * ncell + a] = c[a]
+            ncell += 1
+        g.cell_of[i] = g.hcell[t]
+    return _grid_sort(s, g, ncell)
+
+
 cdef int _grid_build(const Sys* s, Grid* g) noexcept nogil:
     cdef int n = s.n
     cdef double hi[3]
-    cdef double rmax = 0.0
+    cdef double ext[3]
+    cdef double rmax = 0.0, cs0, cap, nxd, nyd, nzd, w = 0.0, occ
     cdef long c, cx, cy, cz, ncell
-    cdef int i, a
+    cdef int i, a, it = 0, dense = 1
+    g.hashed = 0
     for a in range(3):
         g.lo[a] = s.p.x[a]
         hi[a] = s.p.x[a]
@@ -128,21 +299,31 @@ cdef int _grid_build(const Sys* s, Grid* g) noexcept nogil:
                 g.lo[a] = s.p.x[3 * i + a]
             if s.p.x[3 * i + a] > hi[a]:
                 hi[a] = s.p.x[3 * i + a]
-    g.cs = 2.0 * rmax + s.skin
-    while True:
-        g.nx = <long> floor((hi[0] - g.lo[0]) / g.cs) + 1
-        g.ny = <long> floor((hi[1] - g.lo[1]) / g.cs) + 1
-        g.nz = <long> floor((hi[2] - g.lo[2]) / g.cs) + 1
-        if g.nx * g.ny * g.nz <= 4 * n + 64:
+    cs0 = (2.0 * rmax + s.skin) * GRID_INFL
+    g.cs = cs0
+    cap = 4.0 * n + 64.0
+    for a in range(3):
+        ext[a] = hi[a] - g.lo[a]
+        if not (ext[a] <= 1.0e300):        # an overflowing spread (+-1e308): hashed cells
+            dense = 0
+    # the dense grid: cell counts in floating point (no overflow), coarsened while more than 4 n + 64 cells
+    while dense:
+        nxd = floor(ext[0] / g.cs) + 1.0
+        nyd = floor(ext[1] / g.cs) + 1.0
+        nzd = floor(ext[2] / g.cs) + 1.0
+        if nxd * nyd * nzd <= cap:
             break
         g.cs *= 1.26
+        it += 1
+    if not dense:
+        return _grid_hash(s, g, cs0)
+    g.nx = <long> nxd
+    g.ny = <long> nyd
+    g.nz = <long> nzd
     ncell = g.nx * g.ny * g.nz
     g.cell_of = <long*> malloc(n * sizeof(long))
-    g.head = <long*> malloc((ncell + 1) * sizeof(long))
-    g.order = <int*> malloc(n * sizeof(int))
-    if g.cell_of == NULL or g.head == NULL or g.order == NULL:
+    if g.cell_of == NULL:
         return -1
-    memset(g.head, 0, (ncell + 1) * sizeof(long))
     for i in range(n):
         cx = <long> floor((s.p.x[3 * i] - g.lo[0]) / g.cs)
         cy = <long> floor((s.p.x[3 * i + 1] - g.lo[1]) / g.cs)
@@ -154,16 +335,17 @@ cdef int _grid_build(const Sys* s, Grid* g) noexcept nogil:
         if cz >= g.nz:
             cz = g.nz - 1
         g.cell_of[i] = (cz * g.ny + cy) * g.nx + cx
-        g.head[g.cell_of[i] + 1] += 1
-    for c in range(ncell):
-        g.head[c + 1] += g.head[c]
-    # stable counting sort (particles inside a cell in increasing index)
-    for i in range(n):
-        g.order[g.head[g.cell_of[i]]] = i
-        g.head[g.cell_of[i]] += 1
-    for c in range(ncell, 0, -1):
-        g.head[c] = g.head[c - 1]
-    g.head[0] = 0
+    if _grid_sort(s, g, ncell) < 0:
+        return -1
+    if it > 0:
+        # coarsened: crowded cells (sum of squared occupancies well above n) mean a few far grains stretched the
+        # box; the hashed cells of the uncoarsened size then hold the few neighbours of each grain
+        for c in range(ncell):
+            occ = <double> (g.head[c + 1] - g.head[c])
+            w += occ * occ
+        if w > 16.0 * n + 1024.0:
+            _grid_free(g)
+            return _grid_hash(s, g, cs0)
     return 0
 
 
@@ -178,6 +360,10 @@ cdef int _candidates(Sys* s, Buf* b) noexcept nogil:
     g.cell_of = NULL
     g.head = NULL
     g.order = NULL
+    g.hkey = NULL
+    g.hcell = NULL
+    g.ccrd = NULL
+    g.hashed = 0
     b.n = 0
     cnt = <int*> malloc((n + 1) * sizeof(int))
     if cnt == NULL:
@@ -205,10 +391,10 @@ cdef int _candidates(Sys* s, Buf* b) noexcept nogil:
         cnt[0] = 0
         if s.nthreads > 1:
             for i in prange(n, nogil=True, num_threads=s.nthreads, schedule="dynamic", chunksize=256):
-                cnt[i + 1] = _pair_partners(s, &g, i, NULL) if part == 0 else _wall_partners(s, i, w0, w1, NULL)
+                cnt[i + 1] = _partners(s, &g, i, NULL) if part == 0 else _wall_partners(s, i, w0, w1, NULL)
         else:
             for i in range(n):
-                cnt[i + 1] = _pair_partners(s, &g, i, NULL) if part == 0 else _wall_partners(s, i, w0, w1, NULL)
+                cnt[i + 1] = _partners(s, &g, i, NULL) if part == 0 else _wall_partners(s, i, w0, w1, NULL)
         for i in range(n):
             cnt[i + 1] += cnt[i]
         base = b.n
@@ -218,13 +404,13 @@ cdef int _candidates(Sys* s, Buf* b) noexcept nogil:
         if s.nthreads > 1:
             for i in prange(n, nogil=True, num_threads=s.nthreads, schedule="dynamic", chunksize=256):
                 if part == 0:
-                    _pair_partners(s, &g, i, &b.j[base + cnt[i]])
+                    _partners(s, &g, i, &b.j[base + cnt[i]])
                 else:
                     _wall_partners(s, i, w0, w1, &b.j[base + cnt[i]])
         else:
             for i in range(n):
                 if part == 0:
-                    _pair_partners(s, &g, i, &b.j[base + cnt[i]])
+                    _partners(s, &g, i, &b.j[base + cnt[i]])
                 else:
                     _wall_partners(s, i, w0, w1, &b.j[base + cnt[i]])
         for i in range(n):
@@ -233,9 +419,7 @@ cdef int _candidates(Sys* s, Buf* b) noexcept nogil:
                 b.k[t] = kind
         b.n = base + cnt[n]
     free(cnt)
-    free(g.cell_of)
-    free(g.head)
-    free(g.order)
+    _grid_free(&g)
     return -1 if err else 0
 
 
@@ -249,13 +433,47 @@ cdef inline int _cmp(int ka, int ia, int ja, int kb, int ib, int jb) noexcept no
     return 0
 
 
+cdef int positions_finite(Sys* s) noexcept nogil:
+    """0 (and Sys.bad = 1 + its index) when a particle's position is NaN or infinite, else 1."""
+    cdef int i
+    s.bad = 0
+    for i in range(3 * s.n):
+        if not (fabs(s.p.x[i]) <= 1.7976931348623157e308):
+            s.bad = i // 3 + 1
+            return 0
+    return 1
+
+
+cdef void domain_flag(Sys* s) noexcept nogil:
+    """Flag the grains outside the declared domain (Sys.dom); called at every list build and at the end of
+    Engine.run, so a grain that goes more than half the skin beyond the domain is always flagged (the list is
+    rebuilt before any grain moves that far from where the last build saw it)."""
+    cdef int i, a
+    cdef double v
+    if not s.dom.on:
+        return
+    for i in range(s.n):
+        if s.dom.left[i]:
+            continue
+        for a in range(3):
+            v = s.p.x[3 * i + a]
+            if not (v >= s.dom.lo[a] and v <= s.dom.hi[a]):
+                s.dom.left[i] = 1
+                s.dom.nleft += 1
+                break
+
+
 cdef int rebuild(Sys* s) noexcept nogil:
     """New candidate list merged with the old one: the history fields (dem/laws.py) of persisting pairs are
-    carried, new pairs start fresh. -1 when out of memory (every temporary is freed; the old list stays valid)."""
+    carried, new pairs start fresh. -1 when out of memory (every temporary is freed; the old list stays valid),
+    -3 when a position is not finite (Sys.bad names the particle; nothing changed)."""
     cdef Buf b
     cdef Contacts old
     cdef int nold = s.c.n
     cdef int t, u, err
+    if not positions_finite(s):
+        return -3
+    domain_flag(s)
     b.n = 0
     b.cap = 0
     b.i = NULL
@@ -320,6 +538,9 @@ cdef inline double _max_disp2(const Sys* s, int i0, int i1) noexcept nogil:
             d2 += dx * dx
         if d2 > m2:
             m2 = d2
+        elif d2 != d2:
+            # a NaN position: rebuild now (the build reports it)
+            m2 = INFINITY
     return m2
 
 

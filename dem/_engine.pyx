@@ -6,7 +6,8 @@ per-contact fields declared once in the registry ``dem/laws.py``, code generated
 by ``scripts/gen_engine.py``) and the pair parameters. A step is Fig. 22 of the paper:
 
 * **broad phase** (``dem/_broad.pxi``) -- a cell list on bounding spheres (about the mass centre, hence orientation
-  independent) with a Verlet skin, rebuilt when the largest displacement since the last build exceeds half the
+  independent; a dense grid over the occupied box, or hashed cells when far grains stretch it: correct for any
+  finite positions, non-finite ones stop the run with a ValueError) with a Verlet skin, rebuilt when the largest displacement since the last build exceeds half the
   skin; the persistent contact list is kept sorted by (kind, i, j) and merged with the previous one so that the
   history fields of persisting pairs survive rebuilds;
 * **pairs** (``dem/_pair.pxi``) -- per candidate: geometry by kind (sphere-sphere, PSE-PSE with the certified
@@ -756,6 +757,7 @@ cdef class Engine:
         s.nbuild = int(config.get("nbuild", 0))
         s.dirty = 0
         cell_configure(s, config)
+        self._configure_domain(config)
         s.p.bod = <Body*> malloc((n + 1) * sizeof(Body))
         qid[0] = 1.0
         qid[1] = 0.0
@@ -776,6 +778,50 @@ cdef class Engine:
         with nogil:
             update_geometry(s)
 
+    def _configure_domain(self, dict config):
+        """The declared domain (``config["domain"]``: (2, 3) lo, hi) and its per-particle flags
+        (``config["domain_left"]``: (n,) int32, mutated in place: 1 once a grain was found outside)."""
+        cdef int a
+        dom = config.get("domain")
+        if dom is None:
+            self.s.dom.on = 0
+            self.s.dom.left = NULL
+            self.s.dom.nleft = 0
+            self.arrays.pop("domain_left", None)
+            return
+        lohi = np.asarray(dom, dtype=np.float64)
+        left = config.get("domain_left")
+        if not (isinstance(left, np.ndarray) and left.dtype == np.int32 and left.shape == (self.s.n,)
+                and left.flags.c_contiguous and left.flags.writeable):
+            raise ValueError("domain_left must be a writeable C-contiguous (n,) int32 array (mutated in place)")
+        if lohi.shape != (2, 3) or not np.all(np.isfinite(lohi)) or not np.all(lohi[0] < lohi[1]):
+            raise ValueError(f"domain must be (lo, hi), finite, lo < hi on every axis, got {dom!r}")
+        self.arrays["domain_left"] = left
+        self.s.dom.on = 1
+        for a in range(3):
+            self.s.dom.lo[a] = lohi[0, a]
+            self.s.dom.hi[a] = lohi[1, a]
+        self.s.dom.left = _iptr(left)
+        self.s.dom.nleft = int(np.count_nonzero(left))
+
+    def set_domain(self, dict config):
+        """Declare (``config`` with ``domain`` and ``domain_left``, as at construction) or drop (``{}``) the
+        domain, in place (no list rebuild)."""
+        self._configure_domain(config)
+
+    cdef object _step_error(self):
+        """The exception of a failed step or force evaluation."""
+        if self.s.bad:
+            i = self.s.bad - 1
+            x = tuple(float(v) for v in self.arrays["x"][i])
+            return ValueError(
+                f"particle {i} has a non-finite position {x} at step {self.s.step} (t = {self.s.time:.6g} s): the "
+                "state has blown up (a time step too large for the contact stiffness, or a non-finite input "
+                "value); the run stopped there")
+        if self.s.cell.err:
+            return cell_error(&self.s)
+        return MemoryError("out of memory while building the contact list")
+
     def __dealloc__(self):
         free(self.s.p.bod)
         free(self.s.sc_off)
@@ -795,10 +841,10 @@ cdef class Engine:
                 if step(&self.s) < 0:
                     err = 1
                     break
-        if err and self.s.cell.err:
-            raise cell_error(&self.s)
+            if not err:
+                domain_flag(&self.s)
         if err:
-            raise MemoryError("out of memory while building the contact list")
+            raise self._step_error()
 
     def prepare(self):
         """Compute the forces of the current state if they are not valid yet (no time advance)."""
@@ -807,10 +853,8 @@ cdef class Engine:
             if not self.s.forces_valid:
                 update_geometry(&self.s)
                 err = compute_forces(&self.s)
-        if err and self.s.cell.err:
-            raise cell_error(&self.s)
         if err:
-            raise MemoryError("out of memory while building the contact list")
+            raise self._step_error()
 
     def set_updaters(self, dict table):
         """Point the compiled updater table at ``table`` (arrays ``kind`` (U,) int32, ``trig`` (U, 4) int64,

@@ -117,6 +117,16 @@ cdef struct Cell:
     int bcap
 
 
+cdef struct Domain:
+    # declared domain (Simulation(domain=...)): grains outside [lo, hi] are flagged at every list build and at the
+    # end of Engine.run (dem/_broad.pxi: domain_flag); on = 0: none
+    int on
+    double lo[3]
+    double hi[3]
+    int* left           # per particle: 1 once the grain has been found outside (the Simulation's array)
+    long nleft          # flagged grains
+
+
 cdef struct Sys:
     int n
     int nmat
@@ -171,3 +181,5 @@ cdef struct Sys:
     double t_broad
     double t_contact
     double t_integrate
+    Domain dom
+    int bad             # 1 + index of a particle whose position the last list build found non-finite (0: none)

@@ -46,9 +46,14 @@ def check_outputs(out_dir, products, inputs, force=False, snapshots=False):
     Raises
     ------
     ValueError
-        Naming the input or the existing output.
+        Naming the input or the existing output, or the file in the way of the output folder.
     """
     out = _real(out_dir)
+    up = os.path.dirname(out)
+    while up and not os.path.exists(up) and os.path.dirname(up) != up:
+        up = os.path.dirname(up)
+    if os.path.exists(up) and not os.path.isdir(up):
+        raise ValueError(f"the output folder {out_dir} cannot be created: {up} is a file, not a folder")
     ins = [(_real(p), os.fspath(p)) for p in inputs if p is not None and os.path.exists(p)]
     if os.path.exists(out) and not os.path.isdir(out):
         for real, given in ins:
@@ -142,6 +147,10 @@ def _run(args):
     summary = {"particles": sim.n_particles, "steps": sim.step, "time": sim.time,
                "kinetic": e["kinetic_translational"] + e["kinetic_rotational"]}
     summary.update(_stability(sim))
+    dom = sim.domain_report()
+    if dom is not None:
+        summary.update(domain={"lo": dom["lo"], "hi": dom["hi"]}, grains_left_domain=dom["left"],
+                       grains_outside_domain=dom["outside_now"], left_domain_indices=dom["left_indices"][:100])
     if out_dir:
         with atomic_open(os.path.join(out_dir, "summary.json"), "w") as fh:
             json.dump(summary, fh, indent=1)
@@ -151,9 +160,12 @@ def _run(args):
 
 def _demo(args):
     from . import demo
+    if args.steps is not None and args.steps < 1:
+        raise ValueError(f"--steps must be a positive number of steps, got {args.steps}")
     if args.what == "paper":
         check_outputs(args.out, DEMO_PRODUCTS, [], force=args.force, snapshots=True)
-        s = demo.paper_packing(args.out, n_steps=args.steps or 35000, seed=args.seed, progress=not args.quiet)
+        s = demo.paper_packing(args.out, n_steps=35000 if args.steps is None else args.steps, seed=args.seed,
+                               progress=not args.quiet)
     else:
         if not args.library:
             print("dem demo pack: --library PATH is required", file=sys.stderr)
@@ -338,7 +350,7 @@ def main(argv=None):
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     try:
         return args.fn(args)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, OSError) as exc:
         print(f"dem: error: {exc}", file=sys.stderr)
         return 2
 

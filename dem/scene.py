@@ -95,9 +95,126 @@ def _read_scene(path):
 
 
 def _check_keys(table, allowed, where):
+    _table(table, where)
     extra = set(table) - set(allowed)
     if extra:
         raise ValueError(f"{where}: unknown keys {sorted(extra)}")
+
+
+# --------------------------------------------------------------------------------------------- validation helpers
+# every value of a scene is checked where it is read: a TypeError / ValueError (OSError for files) naming the key
+
+def _kind(v):
+    """The TOML name of a value's type (for messages)."""
+    if isinstance(v, dict):
+        return "a table"
+    if isinstance(v, list):
+        return "an array"
+    if isinstance(v, bool):
+        return "a boolean"
+    if isinstance(v, str):
+        return "a string"
+    if isinstance(v, (int, float)):
+        return f"the number {v!r}"
+    return f"a {type(v).__name__}"
+
+
+def _table(v, where):
+    if not isinstance(v, dict):
+        raise TypeError(f"{where} must be a table, got {_kind(v)}")
+    return v
+
+
+def _tables(cfg, key):
+    """The array of tables ``[[key]]`` (empty when absent)."""
+    v = cfg.get(key, [])
+    if isinstance(v, dict):
+        raise TypeError(f"{key} must be an array of tables: write [[{key}]] before each entry, not [{key}]")
+    if not isinstance(v, list):
+        raise TypeError(f"{key} must be an array of tables ([[{key}]]), got {_kind(v)}")
+    for k, t in enumerate(v):
+        if not isinstance(t, dict):
+            raise TypeError(f"[[{key}]] #{k} must be a table, got {_kind(t)}")
+    return v
+
+
+def _need(table, key, where):
+    if key not in table:
+        raise ValueError(f"{where} needs {key}")
+    return table[key]
+
+
+def _int(v, name, lo=0):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {_kind(v)}")
+    if v < lo:
+        raise ValueError(f"{name} must be >= {lo}, got {v}")
+    return int(v)
+
+
+def _bool(v, name):
+    if not isinstance(v, bool):
+        raise TypeError(f"{name} must be true or false, got {_kind(v)}")
+    return v
+
+
+def _str(v, name):
+    if not isinstance(v, str):
+        raise TypeError(f"{name} must be a string, got {_kind(v)}")
+    return v
+
+
+def _num(v, name, lo=None, lo_open=True):
+    from .materials import _num as num
+    return num(v, name, lo=lo, lo_open=lo_open)
+
+
+def _vec(v, name, n=3):
+    from .simulation import _vec as vec
+    if isinstance(v, (str, dict)) or (isinstance(v, list) and any(isinstance(e, (bool, str, list, dict))
+                                                                  for e in v)):
+        raise TypeError(f"{name} must be an array of {n} numbers, got {_kind(v)}")
+    return vec(v, name, n)
+
+
+def _where(where, fn, *args, **kw):
+    """``fn(*args, **kw)`` with its TypeError / ValueError prefixed by ``where`` (the scene key)."""
+    try:
+        return fn(*args, **kw)
+    except (TypeError, ValueError) as exc:
+        msg = str(exc) or type(exc).__name__
+        if msg.startswith(where):
+            raise
+        raise (TypeError if isinstance(exc, TypeError) else ValueError)(f"{where}: {msg}") from None
+
+
+def _read_file(path, what, where, reader):
+    """``reader(path)`` of a file the scene names: FileNotFoundError when it is absent, ValueError naming it when
+    it cannot be read (whatever the reader raised)."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{where}: {what} not found: {path}")
+    try:
+        return reader(path)
+    except MemoryError:
+        raise
+    except Exception as exc:  # a third-party parser of an arbitrary user file
+        raise ValueError(f"{where}: cannot read {path} as {what}: {exc or type(exc).__name__}") from None
+
+
+def _load_stl(path):
+    import trimesh
+    m = trimesh.load(path, file_type="stl", force="mesh")
+    v = np.asarray(getattr(m, "vertices", ()), float)
+    f = np.asarray(getattr(m, "faces", ()))
+    if f.ndim != 2 or f.shape[1:] != (3,) or len(f) == 0 or v.ndim != 2 or v.shape[1:] != (3,):
+        raise ValueError("no triangles in it")
+    if not np.all(np.isfinite(v)):
+        raise ValueError("non-finite vertices")
+    return v, f
+
+
+# a [[grids]] table builds at most this many grains (a typo in counts would otherwise exhaust the memory)
+MAX_GRID_GRAINS = 10_000_000
 
 
 def load_scene(path, allow_unstable_dt=None):
@@ -126,9 +243,7 @@ def triaxial_from_dict(cfg, base="."):
     from .triaxial import TriaxialConfig
 
     _check_keys(cfg, {"triaxial", "output"}, "a triaxial scene")
-    t = dict(cfg["triaxial"])
-    if not isinstance(t, dict):
-        raise ValueError("[triaxial] must be a table")
+    t = dict(_table(cfg["triaxial"], "[triaxial]"))
     lib = t.pop("library", None)
     if not isinstance(lib, str):
         raise ValueError("[triaxial] needs library = \"path of a grain library\"")
@@ -149,104 +264,165 @@ def triaxial_from_dict(cfg, base="."):
 
 
 def build_scene(cfg, base="."):
-    """Build a :class:`Simulation` from a parsed scene dict (see the module docstring)."""
+    """Build a :class:`Simulation` from a parsed scene dict (see the module docstring).
+
+    Raises
+    ------
+    TypeError, ValueError
+        Naming the table and key of a missing, mistyped or invalid value.
+    OSError
+        A file the scene names (STL wall, grid shapes) is missing.
+    """
     if isinstance(cfg, dict) and "triaxial" in cfg:
         raise ValueError("a [triaxial] scene runs the triaxial pipeline: use run_scene or dem run (or "
                          "dem.triaxial.run_triaxial)")
     if not isinstance(cfg, dict) or "simulation" not in cfg:
         raise ValueError("a scene needs a [simulation] table")
-    _check_keys(cfg, {"simulation", "materials", "walls", "particles", "grids", "output"}, "scene")
+    _check_keys(cfg, {"simulation", "materials", "walls", "particles", "grids", "output", "domain"}, "scene")
     s = cfg["simulation"]
     _check_keys(s, {"dt", "steps", "gravity", "contact_model", "damping", "threads", "seed", "skin", "tolerances",
                     "accuracy", "allow_unstable_dt", "rolling_model"}, "[simulation]")
+    where = "[simulation]"
     if "dt" not in s:
         raise ValueError("[simulation] needs dt")
-    sim = Simulation(dt=s["dt"], gravity=s.get("gravity", (0.0, 0.0, -9.81)),
-                     contact_model=s.get("contact_model", "linear"), damping=s.get("damping", 0.0),
-                     skin=s.get("skin"), threads=s.get("threads", 1), tolerances=s.get("tolerances"),
-                     accuracy=s.get("accuracy", "balanced"),
-                     allow_unstable_dt=bool(s.get("allow_unstable_dt", False)),
-                     rolling_model=s.get("rolling_model", "epsd2"))
-    seed = int(s.get("seed", 0))
-    mats = {name: Material.from_dict(dict(d, name=d.get("name", name)))
-            for name, d in cfg.get("materials", {}).items()}
+    for key in ("contact_model", "accuracy", "rolling_model"):
+        if key in s:
+            _str(s[key], f"{where} {key}")
+    tol = s.get("tolerances")
+    if tol is not None:
+        _check_keys(tol, {"e_l", "e_m", "e_c", "max_iter", "gjk_max_iter"}, f"{where} tolerances")
+        tol = {k: (_int(v, f"{where} tolerances.{k}", lo=1) if k.endswith("max_iter")
+                   else _num(v, f"{where} tolerances.{k}", lo=0.0)) for k, v in tol.items()}
+    steps = _int(s.get("steps", 0), f"{where} steps")
+    seed = _int(s.get("seed", 0), f"{where} seed")
+    dom = None
+    if "domain" in cfg:
+        d = cfg["domain"]
+        _check_keys(d, {"lo", "hi"}, "[domain]")
+        dom = (_vec(_need(d, "lo", "[domain]"), "[domain] lo"), _vec(_need(d, "hi", "[domain]"), "[domain] hi"))
+    sim = _where(where, Simulation, dt=s["dt"], gravity=_vec(s.get("gravity", (0.0, 0.0, -9.81)), f"{where} gravity"),
+                 contact_model=s.get("contact_model", "linear"),
+                 damping=_num(s.get("damping", 0.0), f"{where} damping", lo=0.0, lo_open=False),
+                 skin=None if s.get("skin") is None else _num(s["skin"], f"{where} skin", lo=0.0),
+                 threads=s.get("threads", 1), tolerances=tol, accuracy=s.get("accuracy", "balanced"),
+                 allow_unstable_dt=_bool(s.get("allow_unstable_dt", False), f"{where} allow_unstable_dt"),
+                 rolling_model=s.get("rolling_model", "epsd2"))
+    if dom is not None:
+        _where("[domain]", setattr, sim, "domain", dom)
+    mats = {}
+    for name, d in _table(cfg.get("materials", {}), "[materials]").items():
+        w = f"[materials.{name}]"
+        _table(d, w)
+        mats[name] = _where(w, Material.from_dict, dict(d, name=_str(d.get("name", name), f"{w} name")))
 
-    def mat(name, wall=False):
+    def mat(name, where):
         if name is None:
             return None
+        _str(name, f"{where} material")
         if name not in mats:
-            raise ValueError(f"unknown material {name!r} (defined: {sorted(mats)})")
+            raise ValueError(f"{where}: unknown material {name!r} (defined: {sorted(mats)})")
         return mats[name]
 
-    def p(rel):
+    def p(rel, key):
+        rel = _str(rel, key)
         return rel if os.path.isabs(rel) else os.path.join(base, rel)
 
-    for k, w in enumerate(cfg.get("walls", [])):
-        t = w.get("type", "plane")
+    for k, w in enumerate(_tables(cfg, "walls")):
         where = f"[[walls]] #{k}"
+        t = _str(w.get("type", "plane"), f"{where} type")
         if t == "plane":
             _check_keys(w, {"type", "point", "normal", "material", "velocity"}, where)
-            sim.add_wall(w["point"], w["normal"], mat(w.get("material")), w.get("velocity", (0.0, 0.0, 0.0)))
+            _where(where, sim.add_wall, _vec(_need(w, "point", where), f"{where} point"),
+                   _vec(_need(w, "normal", where), f"{where} normal"), mat(w.get("material"), where),
+                   _vec(w.get("velocity", (0.0, 0.0, 0.0)), f"{where} velocity"))
         elif t == "box":
             _check_keys(w, {"type", "lo", "hi", "material", "open_top"}, where)
-            sim.add_box(w["lo"], w["hi"], mat(w.get("material")), open_top=bool(w.get("open_top", False)))
+            _where(where, sim.add_box, _vec(_need(w, "lo", where), f"{where} lo"),
+                   _vec(_need(w, "hi", where), f"{where} hi"),
+                   mat(w.get("material"), where), open_top=_bool(w.get("open_top", False), f"{where} open_top"))
         elif t == "stl":
             _check_keys(w, {"type", "path", "material", "velocity", "scale", "offset"}, where)
-            import trimesh
-            m = trimesh.load(p(w["path"]), force="mesh")
-            v = np.asarray(m.vertices, float) * float(w.get("scale", 1.0)) + np.asarray(w.get("offset", (0, 0, 0)))
-            sim.add_mesh((v, np.asarray(m.faces)), mat(w.get("material")), w.get("velocity", (0.0, 0.0, 0.0)))
+            v, f = _read_file(p(_need(w, "path", where), f"{where} path"), "an STL mesh", where, _load_stl)
+            v = v * _num(w.get("scale", 1.0), f"{where} scale", lo=0.0) \
+                + _vec(w.get("offset", (0.0, 0.0, 0.0)), f"{where} offset")
+            _where(where, sim.add_mesh, (v, f), mat(w.get("material"), where),
+                   _vec(w.get("velocity", (0.0, 0.0, 0.0)), f"{where} velocity"))
         else:
             raise ValueError(f"{where}: type must be 'plane', 'box' or 'stl', got {t!r}")
-    for k, q in enumerate(cfg.get("particles", [])):
+    for k, q in enumerate(_tables(cfg, "particles")):
+        where = f"[[particles]] #{k}"
         _check_keys(q, {"radius", "radii", "eps", "position", "quaternion", "velocity", "angular_velocity",
-                        "material"}, f"[[particles]] #{k}")
+                        "material"}, where)
         if "radius" in q:
-            shape = float(q["radius"])
+            shape = _num(q["radius"], f"{where} radius", lo=0.0)
         elif "radii" in q and "eps" in q:
-            shape = np.concatenate([np.asarray(q["radii"], float), np.asarray(q["eps"], float)])
+            shape = np.concatenate([_vec(q["radii"], f"{where} radii", 6), _vec(q["eps"], f"{where} eps", 2)])
         else:
-            raise ValueError(f"[[particles]] #{k}: give radius, or radii (6) and eps (2)")
-        sim.add_particle(shape, q["position"], q.get("quaternion", (1.0, 0.0, 0.0, 0.0)),
-                         q.get("velocity", (0.0, 0.0, 0.0)), q.get("angular_velocity", (0.0, 0.0, 0.0)),
-                         mat(q.get("material")))
-    for k, g in enumerate(cfg.get("grids", [])):
+            raise ValueError(f"{where}: give radius, or radii (6) and eps (2)")
+        _where(where, sim.add_particle, shape, _vec(_need(q, "position", where), f"{where} position"),
+               _vec(q.get("quaternion", (1.0, 0.0, 0.0, 0.0)), f"{where} quaternion", 4),
+               _vec(q.get("velocity", (0.0, 0.0, 0.0)), f"{where} velocity"),
+               _vec(q.get("angular_velocity", (0.0, 0.0, 0.0)), f"{where} angular_velocity"), mat(q.get("material"), where))
+    for k, g in enumerate(_tables(cfg, "grids")):
         where = f"[[grids]] #{k}"
         _check_keys(g, {"shapes", "radius", "counts", "lo", "hi", "material", "random_orientation", "jitter",
                         "scale"}, where)
-        counts = [int(c) for c in g["counts"]]
-        lo, hi = np.asarray(g["lo"], float), np.asarray(g["hi"], float)
-        n = int(np.prod(counts))
+        counts = _need(g, "counts", where)
+        if not isinstance(counts, list) or len(counts) != 3:
+            raise TypeError(f"{where} counts must be an array of 3 integers (grains along x, y, z), got "
+                            f"{_kind(counts)}{f' of {len(counts)}' if isinstance(counts, list) else ''}")
+        counts = [_int(c, f"{where} counts", lo=1) for c in counts]
+        n = counts[0] * counts[1] * counts[2]
+        if n > MAX_GRID_GRAINS:
+            raise ValueError(f"{where} counts {counts} make {n} grains (more than {MAX_GRID_GRAINS})")
+        lo = _vec(_need(g, "lo", where), f"{where} lo")
+        hi = _vec(_need(g, "hi", where), f"{where} hi")
+        if not np.all(hi > lo):
+            raise ValueError(f"{where}: hi must exceed lo on every axis, got lo {lo.tolist()}, hi {hi.tolist()}")
+        jitter = _num(g.get("jitter", 0.0), f"{where} jitter", lo=0.0, lo_open=False)
+        scale = _num(g.get("scale", 1.0), f"{where} scale", lo=0.0)
         rng = np.random.default_rng(seed + k)
         spacing = (hi - lo) / np.asarray(counts)
-        idx = np.array([[i, j, l] for l in range(counts[2]) for j in range(counts[1]) for i in range(counts[0])])
-        pos = lo + (idx + 0.5) * spacing + rng.uniform(-1, 1, (n, 3)) * float(g.get("jitter", 0.0)) * spacing
-        src = g.get("shapes", "sphere")
+        # grid indices (i, j, l), i fastest
+        idx = np.indices((counts[2], counts[1], counts[0])).reshape(3, -1).T[:, ::-1]
+        pos = lo + (idx + 0.5) * spacing + rng.uniform(-1, 1, (n, 3)) * jitter * spacing
+        src = _str(g.get("shapes", "sphere"), f"{where} shapes")
         if src == "sphere":
             if "radius" not in g:
                 raise ValueError(f"{where}: shapes = 'sphere' needs radius")
-            rows = np.tile([float(g["radius"])] * 6 + [1.0, 1.0], (n, 1))
+            rows = np.tile([_num(g["radius"], f"{where} radius", lo=0.0)] * 6 + [1.0, 1.0], (n, 1))
         elif src == "paper":
             from .demo import paper_shapes
             rows = paper_shapes(n, seed=seed + k)
         else:
             from .demo import _load_params
-            rows, _ = _load_params(p(src))
+            rows, _ = _read_file(p(src, f"{where} shapes"), "a grain library or (n, 8) parameter rows",
+                                 f"{where} shapes", _load_params)
+            if len(rows) == 0:
+                raise ValueError(f"{where} shapes: {src} holds no grains")
             rows = rows[np.resize(np.arange(len(rows)), n)]
         rows = rows.copy()
-        rows[:, :6] *= float(g.get("scale", 1.0))
+        rows[:, :6] *= scale
         quats = None
-        if g.get("random_orientation", True):
+        if _bool(g.get("random_orientation", True), f"{where} random_orientation"):
             from morpho.transforms import random_quaternions
             quats = random_quaternions(n, seed=rng.integers(1 << 31))
-        sim.add_particles(rows, pos, quats, mat(g.get("material")))
+        _where(where, sim.add_particles, rows, pos, quats, mat(g.get("material"), where))
     if sim.n_particles == 0:
         raise ValueError("the scene defines no particles ([[particles]] or [[grids]])")
-    out = dict(cfg.get("output", {}))
+    out = dict(_table(cfg.get("output", {}), "[output]"))
     _check_keys(out, {"dir", "vtp_every", "energy_every", "checkpoint_every", "resolution"}, "[output]")
     if "dir" in out:
-        out["dir"] = p(out["dir"])
-    opts = {"steps": int(s.get("steps", 0)), "output": out}
+        out["dir"] = p(out["dir"], "[output] dir")
+    for key in ("vtp_every", "energy_every", "checkpoint_every"):
+        if key in out:
+            out[key] = _int(out[key], f"[output] {key}")
+    if "resolution" in out:
+        out["resolution"] = _int(out["resolution"], "[output] resolution", lo=2)
+        if out["resolution"] > 64:
+            raise ValueError(f"[output] resolution must be <= 64 (12 x resolution^2 triangles per grain), got "
+                             f"{out['resolution']}")
+    opts = {"steps": steps, "output": out}
     return sim, opts
 
 

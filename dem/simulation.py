@@ -196,6 +196,12 @@ class Simulation:
     cell : dem.PeriodicCell, optional
         Periodic (orthorhombic or sheared, optionally deforming) cell; see :mod:`dem.cell` for the formulation.
         Not combined with walls. Every perpendicular width must exceed 2 x (2 x largest bounding radius + skin).
+    domain : (2, 3) float, optional
+        Declared domain ``(lo, hi)`` (m): a grain found outside it is flagged (by the engine, at every contact list
+        build and at the end of each compiled run, so any grain that goes more than half the skin beyond it), and
+        :meth:`run` logs a warning naming the grains newly flagged; :meth:`domain_report` gives the count and the
+        indices. The contacts are found wherever the grains are (the broad phase handles any finite positions);
+        the domain only reports. Settable later (:attr:`domain`); not stored in checkpoints.
 
     Notes
     -----
@@ -225,7 +231,7 @@ class Simulation:
 
     def __init__(self, dt, gravity=(0.0, 0.0, -9.81), contact_model="linear", damping=0.0, skin=None, threads=1,
                  tolerances=None, twist=True, prefilter=True, accuracy="balanced", reuse=True,
-                 allow_unstable_dt=False, rolling_model="epsd2", cell=None):
+                 allow_unstable_dt=False, rolling_model="epsd2", cell=None, domain=None):
         if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)):
             raise TypeError("dt must be a number")
         if not math.isfinite(dt) or dt <= 0:
@@ -295,6 +301,10 @@ class Simulation:
                          "forces_valid": 0}
         # objects with save(sim, data, meta) / restore(sim, data, meta) adding their part to snapshots
         self._snapshot_hooks = []
+        self._domain = None         # (2, 3) lo, hi of the declared domain; flags in _domain_left (engine-mutated)
+        self._domain_left = None
+        self._domain_reported = 0
+        self.domain = domain
 
     # ------------------------------------------------------------------------------------------ materials
     def _material_index(self, material, wall=False):
@@ -814,7 +824,83 @@ class Simulation:
                 "rolling": rolling_id(self.rolling_model) if rolling else 0,
                 "threads": self.threads, "twist": int(self.twist), "dt": self.dt, "skin": skin,
                 "gravity": self.gravity, "tolerances": self.tolerances, "prefilter": int(self.prefilter),
-                "reuse": _reuse_flags(self.reuse), **self._cell_config()}
+                "reuse": _reuse_flags(self.reuse), **self._cell_config(), **self._domain_config()}
+
+    # ------------------------------------------------------------------------------------------ declared domain
+    @property
+    def domain(self):
+        """(2, 3) float or None: the declared domain ``(lo, hi)`` (see the class docstring); setting it (or
+        ``None``) clears the flags of :meth:`domain_report`."""
+        return None if self._domain is None else self._domain.copy()
+
+    @domain.setter
+    def domain(self, value):
+        if value is None:
+            dom = None
+        else:
+            try:
+                dom = np.array(value, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise TypeError(f"domain must be (lo, hi): two (3,) sequences of numbers, got {value!r}") from None
+            if dom.shape != (2, 3):
+                raise ValueError(f"domain must be (lo, hi): two (3,) sequences of numbers, got shape {dom.shape}")
+            if not np.all(np.isfinite(dom)):
+                raise ValueError(f"domain bounds must be finite, got {dom.tolist()}")
+            if not np.all(dom[0] < dom[1]):
+                raise ValueError(f"domain needs lo < hi on every axis, got lo {dom[0].tolist()}, hi {dom[1].tolist()}")
+        self._domain = dom
+        self._domain_left = None
+        self._domain_reported = 0
+        if self._engine is not None and not self._dirty:
+            self._engine.set_domain(self._domain_config())
+
+    def _domain_config(self):
+        """Engine config of the declared domain: the bounds and the per-grain flags (int32, set by the engine)."""
+        if getattr(self, "_domain", None) is None:
+            return {}
+        n = 0 if self._p is None else len(self._p["x"])
+        left = self._domain_left
+        if left is None or len(left) != n:
+            new = np.zeros(n, np.int32)
+            if left is not None:
+                m = min(n, len(left))
+                new[:m] = left[:m]
+            self._domain_left = left = new
+        return {"domain": self._domain.copy(), "domain_left": left}
+
+    def domain_report(self):
+        """Grains that left the declared domain.
+
+        Returns
+        -------
+        dict or None
+            None without a domain; else ``lo``, ``hi`` (lists), ``left`` (number of grains found outside it at
+            some point), ``left_indices`` (their indices, increasing) and ``outside_now`` (grains outside it now).
+        """
+        if self._domain is None:
+            return None
+        self._ensure_engine()
+        left = self._domain_left
+        x = self._engine.arrays["x"]
+        now = ~np.all((x >= self._domain[0]) & (x <= self._domain[1]), axis=1)
+        idx = np.flatnonzero(left) if left is not None else np.zeros(0, int)
+        return {"lo": self._domain[0].tolist(), "hi": self._domain[1].tolist(), "left": int(len(idx)),
+                "left_indices": [int(i) for i in idx], "outside_now": int(np.count_nonzero(now))}
+
+    def _report_domain(self):
+        """Log the grains newly flagged outside the declared domain (once per grain)."""
+        left = self._domain_left
+        if self._domain is None or left is None or self._engine is None:
+            return
+        k = int(np.count_nonzero(left))
+        if k > self._domain_reported:
+            idx = np.flatnonzero(left)
+            x = self._engine.arrays["x"]
+            first = ", ".join(f"#{i} at ({', '.join(f'{v:.6g}' for v in x[i])})" for i in idx[:5])
+            logger.warning("%d grain(s) left the declared domain lo %s, hi %s (%d in all by step %d; first: %s%s)",
+                           k - self._domain_reported, self._domain[0].tolist(), self._domain[1].tolist(), k,
+                           self.step, first, ", ..." if k > 5 else "")
+            self._domain_reported = k
 
     # ------------------------------------------------------------------------------------------ periodic cell
     def _cell_config(self):
@@ -1361,6 +1447,7 @@ class Simulation:
                 if fire(cur):
                     eng = self._ensure_engine()
         finally:
+            self._report_domain()
             if bar is not None:
                 bar.close()
             for w in writers:
