@@ -110,7 +110,8 @@ def _load_library(path, density=2650.0):
     return lib
 
 
-def _print_summary(table, out=sys.stdout):
+def _print_summary(table, out=None):
+    out = sys.stdout if out is None else out  # looked up at call time (a redirected or captured stdout)
     s = table.summary()
     cols = [c for c in ("equivalent_diameter", "flatness", "elongation", "sphericity", "convexity",
                         "krumbein_sphericity") if c in s]

@@ -1,0 +1,311 @@
+"""Issue 27, CT side: masked scans read as label images (item 2), --units/--scale ignored with --ct (item 3),
+``morpho describe`` of a greyscale TIFF (item 7), and the tracebacks of --voxel-size / --scale / huge label ids.
+
+Each test reproduces a defect found by using the toolkit as a new user would; before the fixes every one failed
+(one giant "grain", no grain, radii 1e6 times too large, one grain per grey value, an argparse or JSON error, a
+MemoryError).
+"""
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from morpho import cli as morpho_cli
+from morpho.ct import field_of_view_mask, is_label_image, load_volume, save_volume, segment
+from morpho.descriptors import volume_descriptors, voxel_descriptors
+
+
+@pytest.fixture(scope="module")
+def synthetic(repo_root):
+    folder = repo_root / "data" / "synthetic_ct"
+    return load_volume(folder / "volume.tif"), json.loads((folder / "truth.json").read_text())
+
+
+def _window_uint8(vol, lo=8000.0, hi=30000.0):
+    """A scan windowed to uint8 as a viewer exports it: the pores (grey ~8000) clipped to 0 (about half the voxels)."""
+    return np.clip((vol.astype(np.float64) - lo) / (hi - lo) * 255, 0, 255).round().astype(np.uint8)
+
+
+def _cylinder_mask(shape, frac=0.45):
+    """Outside a cylinder along axis 0: the masked field of view of a micro-CT reconstruction."""
+    n = shape[1]
+    y, x = np.mgrid[:shape[1], :shape[2]] - (n - 1) / 2
+    return np.broadcast_to((x ** 2 + y ** 2) > (frac * n) ** 2, shape)
+
+
+def _balls(shape=(36, 36, 36), ids=(1, 2), dtype=np.int32):
+    """Label image: two separated balls of radius 6 and 5 voxels."""
+    lab = np.zeros(shape, dtype=dtype)
+    z, y, x = np.mgrid[:shape[0], :shape[1], :shape[2]]
+    lab[(z - 18) ** 2 + (y - 18) ** 2 + (x - 10) ** 2 <= 36] = ids[0]
+    lab[(z - 18) ** 2 + (y - 18) ** 2 + (x - 25) ** 2 <= 25] = ids[1]
+    return lab
+
+
+def _run(argv, capsys):
+    code = morpho_cli.main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def _argparse_error(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        morpho_cli.main([str(a) for a in argv])
+    assert exc.value.code == 2
+    return capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------ item 2: label recognition
+def test_windowed_uint8_scan_with_half_zeros_is_greyscale_and_segments_like_the_scan(synthetic):
+    vol, truth = synthetic
+    u8 = _window_uint8(vol)
+    assert np.mean(u8 == 0) > 0.4  # the old rule (integer dtype, > 20% zeros) took it as labels: "fitted 1 of 1"
+    flag, why = is_label_image(u8, return_reason=True)
+    assert not flag and "grey ramps" in why
+    grains = segment(u8, voxel_size=truth["voxel_size"])
+    assert len(grains) == len(truth["grains"])
+    ref = segment(vol, voxel_size=truth["voxel_size"])
+    # the same grains as from the uint16 scan, to a few per cent in voxel volume
+    for g in grains:
+        r = min(ref, key=lambda h: np.linalg.norm(h.centroid - g.centroid))
+        assert np.linalg.norm(r.centroid - g.centroid) < 0.5 * truth["voxel_size"]
+        assert g.voxel_volume == pytest.approx(r.voxel_volume, rel=0.05)
+
+
+def test_default_threshold_is_the_midpoint_the_help_names(synthetic):
+    from morpho.cli import build_parser
+
+    vol, truth = synthetic
+    u8 = _window_uint8(vol)
+    default = segment(u8, voxel_size=1.0)
+    midpoint = segment(u8, voxel_size=1.0, threshold="midpoint")
+    assert [g.n_voxels for g in default] == [g.n_voxels for g in midpoint] and len(default) == len(truth["grains"])
+    fit = next(a for a in build_parser()._subparsers._group_actions[0].choices["fit"]._actions
+               if "--threshold" in a.option_strings)
+    assert "'midpoint' (default" in fit.help
+
+
+@pytest.mark.parametrize("kind", ["balls", "balls_uint16_huge_ids", "tessellation", "watershed_of_scan"])
+def test_label_images_are_recognised(kind, synthetic):
+    if kind == "balls":
+        lab = _balls()
+    elif kind == "balls_uint16_huge_ids":
+        lab = _balls(ids=(65535, 7), dtype=np.uint16)
+    elif kind == "tessellation":
+        # every voxel in a grain (no background), ids shuffled: not "mostly zeros" at all
+        from scipy import ndimage as ndi
+        rng = np.random.default_rng(0)
+        seeds = rng.integers(0, 40, (150, 3))
+        mk = np.zeros((40, 40, 40), np.int32)
+        mk[tuple(seeds.T)] = rng.permutation(np.arange(1, 151))
+        _, ind = ndi.distance_transform_edt(mk == 0, return_indices=True)
+        lab = mk[tuple(ind)]
+    else:
+        _, lab = segment(synthetic[0], voxel_size=1.0, return_labels=True)
+    flag, why = is_label_image(lab, return_reason=True)
+    assert flag, why
+    # the default of segment follows the recognition
+    auto = segment(lab, voxel_size=1.0, min_voxels=20)
+    forced = segment(lab, voxel_size=1.0, min_voxels=20, labelled=True)
+    assert [g.label for g in auto] == [g.label for g in forced] and len(auto) >= 2
+
+
+@pytest.mark.parametrize("kind", ["uint16_scan", "float_scan", "binary", "constant"])
+def test_non_label_volumes_are_greyscale(kind, synthetic):
+    vol = {"uint16_scan": synthetic[0], "float_scan": synthetic[0].astype(np.float32),
+           "binary": (synthetic[0] > 19000).astype(np.uint8), "constant": np.zeros((8, 8, 8), np.int32)}[kind]
+    assert not is_label_image(vol)
+
+
+def test_field_of_view_mask_is_found_and_a_clipped_phase_is_not(synthetic):
+    vol, _ = synthetic
+    cyl = _cylinder_mask(vol.shape)
+    masked = np.where(cyl, 0, vol).astype(vol.dtype)
+    found = field_of_view_mask(masked)
+    assert found is not None and np.array_equal(found, cyl)
+    assert field_of_view_mask(vol) is None
+    assert field_of_view_mask(_window_uint8(vol)) is None  # zeros there are the pores, clipped by the window
+
+
+def test_masked_scan_keeps_the_grains_inside_the_field_of_view(synthetic):
+    vol, truth = synthetic
+    vs = truth["voxel_size"]
+    cyl = _cylinder_mask(vol.shape, frac=0.36)
+    masked = np.where(cyl, 0, vol).astype(vol.dtype)
+    assert np.mean(masked == 0) > 0.2
+    full = segment(vol, voxel_size=vs)
+    grains = segment(masked, voxel_size=vs)  # before: taken as labels, one "grain" of every non-zero voxel
+    # the grains of the full scan that lie wholly inside the field of view (one voxel of margin), no others
+    from scipy import ndimage as ndi
+    near_mask = ndi.binary_dilation(cyl, iterations=2)
+    inside = [g for g in full if not near_mask[tuple(np.argwhere(g.mask).T + (g.origin / vs).round().astype(int)[:, None])].any()]
+    assert 0 < len(inside) < len(full)
+    assert len(grains) >= len(inside)
+    for g in inside:
+        h = min(grains, key=lambda x: np.linalg.norm(x.centroid - g.centroid))
+        assert np.linalg.norm(h.centroid - g.centroid) < 0.5 * vs
+        assert h.voxel_volume == pytest.approx(g.voxel_volume, rel=0.02)
+    # and no grain is cut by the mask
+    for h in grains:
+        idx = np.argwhere(h.mask) + (h.origin / vs).round().astype(int)
+        assert not cyl[tuple(idx.T)].any()
+
+
+def test_masked_snow_scan_finds_its_grains(shared_data):
+    vol = load_volume(shared_data / "ct" / "snow.tif")
+    cyl = _cylinder_mask(vol.shape)
+    masked = np.where(cyl, 0, vol).astype(vol.dtype)
+    assert not is_label_image(masked)  # before: labelled, then "no grains found"
+    t0 = time.perf_counter()
+    grains = segment(masked, voxel_size=1.0)
+    full = segment(vol, voxel_size=1.0)
+    assert time.perf_counter() - t0 < 60
+    assert 60 <= len(grains) < len(full)
+    cen = np.array([g.centroid for g in full])
+    vox = np.array([g.n_voxels for g in full])
+    same = 0
+    for g in grains:
+        k = int(np.argmin(np.linalg.norm(cen - g.centroid, axis=1)))
+        same += np.linalg.norm(cen[k] - g.centroid) < 0.5 and abs(g.n_voxels / vox[k] - 1) < 0.05
+        idx = np.argwhere(g.mask) + np.round(g.origin).astype(int)
+        assert not cyl[tuple(idx.T)].any()
+    assert same >= 0.9 * len(grains)  # the watershed may split a few grains differently
+
+
+def test_cli_labelled_and_greyscale_flags(tmp_path, capsys, synthetic):
+    lab = tmp_path / "balls.tif"
+    save_volume(lab, _balls())
+    grey = tmp_path / "u8.tif"
+    save_volume(grey, _window_uint8(synthetic[0]))
+    code, out, _ = _run(["describe", lab, "--voxel-size", "1e-5"], capsys)
+    assert code == 0 and "read as a label image" in out and "2 grains" in out
+    code, out, _ = _run(["describe", grey, "--voxel-size", "1e-5"], capsys)
+    assert code == 0 and "read as grey values" in out and "7 grains" in out
+    code, out, _ = _run(["describe", grey, "--voxel-size", "1e-5", "--labelled"], capsys)
+    assert code == 0 and "read as a label image" in out
+    code, out, _ = _run(["describe", lab, "--voxel-size", "1e-5", "--greyscale"], capsys)
+    assert code == 0 and "read as grey values" in out
+    code, _, err = _run(["fit", lab, "--ct", "--voxel-size", "1e-5", "--labelled", "--threshold", "otsu",
+                         "-o", tmp_path / "x.json"], capsys)
+    assert code == 1 and "a --labelled volume is not thresholded" in err
+    assert "--greyscale" in _argparse_error(["fit", lab, "--ct", "--voxel-size", "1", "--labelled", "--greyscale",
+                                             "-o", tmp_path / "x.json"], capsys)
+
+
+# ------------------------------------------------------------------------------------ item 3: units with --ct
+def test_units_apply_to_ct_and_the_library_is_in_metres(tmp_path, capsys, synthetic, repo_root):
+    vol, truth = synthetic
+    out = tmp_path / "fit.json"
+    code, _, err = _run(["fit", repo_root / "data" / "synthetic_ct" / "volume.tif", "--ct", "--voxel-size", "10",
+                         "--units", "um", "--preset", "fast", "--no-progress", "-o", out], capsys)
+    assert code == 0, err
+    doc = json.loads(out.read_text())
+    conv = doc["summary"]["settings"]["unit_conversion"]
+    assert conv["units_input"] == "um" and conv["length_unit"] == "m"
+    assert conv["unit_factor"] == pytest.approx(1e-6) and conv["voxel_size_m"] == pytest.approx(1e-5)
+    assert doc["summary"]["n_fitted"] == len(truth["grains"])
+    for g in doc["grains"]:
+        t = min(truth["grains"], key=lambda x: np.linalg.norm(np.array(x["center"]) - g["center"]))
+        assert np.linalg.norm(np.array(t["center"]) - g["center"]) < 2e-5  # metres (was 1e6 times larger)
+        assert max(g["shape"]["radii"]) == pytest.approx(max(t["shape"]["radii"]), rel=0.2)
+    lib = tmp_path / "lib.json"
+    code, _, err = _run(["library", "--from-fits", out, "-o", lib], capsys)
+    assert code == 0, err
+    from morpho.library import GrainLibrary
+    d = GrainLibrary.load(lib).descriptors()["equivalent_diameter"]
+    d_true = np.sort([(6 * g["volume"] / np.pi) ** (1 / 3) for g in truth["grains"]])
+    assert len(d) >= len(d_true) - 1
+    assert 0.8 * d_true.min() < d.min() and d.max() < 1.2 * d_true.max() and d.max() < 1e-3  # ~0.1 mm, not 109 m
+
+
+def test_scale_applies_to_ct(tmp_path, capsys):
+    vol = tmp_path / "balls.tif"
+    save_volume(vol, _balls())
+    radii = {}
+    for scale in ("1", "1000"):
+        out = tmp_path / f"s{scale}.json"
+        code, _, err = _run(["fit", vol, "--ct", "--voxel-size", "10", "--units", "um", "--scale", scale,
+                             "--min-voxels", "20", "--preset", "fast", "--no-progress", "-o", out], capsys)
+        assert code == 0, err
+        doc = json.loads(out.read_text())
+        assert doc["summary"]["settings"]["unit_conversion"]["scale"] == float(scale)
+        radii[scale] = np.array([g["shape"]["radii"] for g in doc["grains"]])
+    assert radii["1"].max() == pytest.approx(6e-5, rel=0.15)  # the 6-voxel ball at 10 um
+    np.testing.assert_allclose(radii["1000"], 1000 * radii["1"], rtol=1e-3)
+
+
+# ------------------------------------------------------------------------------------ item 7: describe a scan
+def test_describe_greyscale_scan_segments_it(tmp_path, capsys, synthetic):
+    vol, truth = synthetic
+    p = tmp_path / "scan.tif"
+    save_volume(p, vol)
+    code, out, err = _run(["describe", p, "--voxel-size", "1e-5", "-o", tmp_path / "d.csv"], capsys)
+    assert code == 0, err
+    assert f"{len(truth['grains'])} grains" in out  # before: "2340 grains", one per grey value
+    table, info = volume_descriptors(vol, voxel_size=1e-5, return_info=True)
+    assert not info["labelled"] and len(table) == len(truth["grains"])
+    d_true = np.sort([(6 * g["volume"] / np.pi) ** (1 / 3) for g in truth["grains"]])
+    np.testing.assert_allclose(np.sort(table["equivalent_diameter"]), d_true, rtol=0.1)
+
+
+def test_describe_snow_scan_in_bounded_time(shared_data, tmp_path):
+    # in a subprocess with a timeout: before the fix it treated the 28000 grey values as grains for minutes
+    t0 = time.perf_counter()
+    res = subprocess.run([sys.executable, "-m", "morpho", "describe", str(shared_data / "ct" / "snow.tif"),
+                          "-o", str(tmp_path / "snow.csv")], capture_output=True, text=True, timeout=90,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr
+    n = int(res.stdout.split(" grains")[0].split()[-1])
+    assert 150 <= n <= 220 and time.perf_counter() - t0 < 90
+
+
+# ------------------------------------------------------------------------------------ tracebacks and smaller
+@pytest.mark.parametrize("value", ["-1", "-1e-5", "-.5", "0", "nan", "inf", "-inf", "x"])
+def test_bad_voxel_size_is_a_clear_error(value, tmp_path, capsys):
+    err = _argparse_error(["fit", "v.tif", "--ct", "--voxel-size", value, "-o", tmp_path / "x.json"], capsys)
+    assert "voxel size must be" in err and value in err and "expected one argument" not in err
+    err = _argparse_error(["describe", "v.tif", "--voxel-size", value], capsys)
+    assert "voxel size must be" in err
+
+
+@pytest.mark.parametrize("value", ["nan", "-2", "0", "inf"])
+def test_bad_scale_is_a_clear_error(value, tmp_path, capsys):
+    err = _argparse_error(["fit", "a.xyz", "--scale", value, "-o", tmp_path / "x.json"], capsys)
+    assert "scale must be finite and positive" in err and "JSON" not in err
+
+
+def test_overflowing_voxel_size_names_the_product(tmp_path, capsys):
+    vol = tmp_path / "balls.tif"
+    save_volume(vol, _balls())
+    code, _, err = _run(["fit", vol, "--ct", "--voxel-size", "1e300", "-o", tmp_path / "x.json"], capsys)
+    assert code == 1 and "voxel_size**3" in err and "overflows" in err  # before: OverflowError traceback
+    with pytest.raises(ValueError, match=r"voxel_size\*\*3 \(the voxel volume\) underflows"):
+        segment(_balls(), voxel_size=1e-300)
+    with pytest.raises(ValueError, match="float32 range"):
+        segment(_balls(), voxel_size=1e60)
+    code, _, err = _run(["fit", vol, "--ct", "--voxel-size", "1e300", "--units", "nm", "-o", tmp_path / "x.json"],
+                        capsys)
+    assert code == 1 and "voxel_size" in err
+
+
+def test_label_id_two_to_the_31_is_renumbered(tmp_path, capsys):
+    big = 2 ** 31
+    lab = _balls(ids=(5, big), dtype=np.uint32)
+    p = tmp_path / "big.tif"
+    save_volume(p, lab)
+    t = voxel_descriptors(lab, voxel_size=1e-5)  # before: MemoryError (find_objects sized by the largest id)
+    assert sorted(t["label"].tolist()) == [5, big]
+    code, out, err = _run(["describe", p, "--voxel-size", "1e-5"], capsys)
+    assert code == 0 and "2 grains" in out, err
+    grains, labels = segment(lab, voxel_size=1e-5, min_voxels=20, return_labels=True)
+    assert sorted(g.label for g in grains) == [5, big]
+    assert labels.dtype == np.int64 and set(np.unique(labels).tolist()) == {0, 5, big}
+    out = tmp_path / "big.json"
+    code, _, err = _run(["fit", p, "--ct", "--voxel-size", "1e-5", "--min-voxels", "20", "--preset", "fast",
+                         "--no-progress", "-o", out], capsys)
+    assert code == 0, err
+    assert sorted(g["grain_id"] for g in json.loads(out.read_text())["grains"]) == [5, big]
