@@ -1294,13 +1294,14 @@ def export_csv(library, output):
 def export_library(library, fmt, output, replace=False, **options):
     """Dispatch to the exporter of ``fmt`` (one of :data:`FORMATS`); returns the exporter's info dict.
 
-    Every export through this function also writes a manifest, ``.morpho-export-<fmt>.json`` in the output folder
-    (``.morpho-export-<fmt>-<name>.json`` beside an output file), listing the files written (relative paths).
-    With ``replace`` (``morpho export --force``), after a successful export the files that a previous export of
-    the same format to the same output wrote and this one did not (e.g. the meshes of grains no longer in the
-    library) are removed; only files listed in that manifest, inside its folder, are ever removed, never other
-    files and never an input of the running command. Without ``replace`` the earlier files are kept and stay
-    listed in the manifest. ``info["removed_stale"]`` lists what was removed, ``info["manifest"]`` the manifest.
+    The formats that write one file per grain (stl, ply, obj, lammps, liggghts-multisphere) also write a manifest,
+    ``.morpho-export-<fmt>.json`` in the folder of the per-grain files (the output folder, or the
+    ``NAME_clumps`` folder of a liggghts-multisphere output file), listing the files written there. With
+    ``replace`` (``morpho export --force``), after a successful export the files that a previous export of the
+    same format to the same folder wrote and this one did not (e.g. the meshes of grains no longer in the library)
+    are removed; only files listed in that manifest, inside its folder, are ever removed, never other files and
+    never an input of the running command. Without ``replace`` the earlier files are kept and stay listed in the
+    manifest. ``info["removed_stale"]`` lists what was removed, ``info["manifest"]`` is the manifest (or None).
     """
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; choose from {', '.join(FORMATS)}")
@@ -1324,7 +1325,8 @@ def export_library(library, fmt, output, replace=False, **options):
         info = export_csv(library, output)
     else:
         info = export_json(library, output)
-    info["removed_stale"] = _update_manifest(manifest, fmt, info["files"], len(library), bool(replace))
+    info["removed_stale"] = ([] if manifest is None else
+                             _update_manifest(manifest, fmt, info["files"], len(library), bool(replace)))
     info["manifest"] = manifest
     return info
 
@@ -1333,11 +1335,13 @@ MANIFEST_FORMAT = "morpho-export-manifest"
 
 
 def _manifest_path(fmt, output):
-    """Manifest of an export of ``fmt`` to ``output`` (see :func:`export_library`)."""
+    """Manifest of an export of ``fmt`` to ``output`` (see :func:`export_library`); None for single-file formats."""
     out = os.fspath(output)
-    if fmt in ("stl", "ply", "obj", "lammps") or _is_folder_output(out):
+    if fmt in ("stl", "ply", "obj", "lammps"):
         return os.path.join(os.path.abspath(out), f".morpho-export-{fmt}.json")
-    return os.path.join(os.path.dirname(os.path.abspath(out)), f".morpho-export-{fmt}-{os.path.basename(out)}.json")
+    if fmt == "liggghts-multisphere":
+        return os.path.join(os.path.abspath(clump_folder(out)), f".morpho-export-{fmt}.json")
+    return None
 
 
 def _read_manifest(path, fmt):
@@ -1372,6 +1376,8 @@ def _update_manifest(manifest, fmt, files, n_grains, replace):
     pol = _atomic._POLICY.get()
     new = []
     for f in files:
+        if not _inside(f, root):
+            continue  # e.g. the liggghts input beside its NAME_clumps folder: always the same name
         rel = os.path.relpath(os.path.abspath(f), root)
         if rel not in new:
             new.append(rel)

@@ -223,7 +223,8 @@ def test_liggghts_multisphere_clump_files_in_their_own_folder(lib_path, tmp_path
     out = tmp_path / "run" / "in.grains"
     info = export_library(lib, "liggghts-multisphere", out, n_spheres=4)
     clumps = tmp_path / "run" / "in_clumps"
-    assert sorted(p.name for p in clumps.iterdir()) == [f"clump_{i:04d}.txt" for i in (1, 2, 3)]
+    assert sorted(p.name for p in clumps.iterdir() if not p.name.startswith(".morpho-export-")) == \
+        [f"clump_{i:04d}.txt" for i in (1, 2, 3)]  # (the export's manifest of its per-grain files aside)
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["in.grains", "in_clumps", "post"]
     text = out.read_text()
     assert "spheres file in_clumps/clump_0001.txt" in text
