@@ -5,23 +5,25 @@ fitted surface; the errors of a CT grain are dominated by the imaging itself (pa
 threshold, the marching-cubes surface of a few voxels per radius), which it does not see. This module measures them
 on the scan's own terms:
 
-1. **Imaging model, estimated around each grain** (:func:`estimate_imaging`): the fitted grain is rendered with
-   partial volume on the scan's voxel grid (:func:`render_occupancy`, supersampled occupancy from the PSE
-   inside-outside function); the grey values of the scan in a shell around the grain (other grains masked out) are
-   fitted by ``pore + (grain - pore) * G_sigma(occupancy)`` over a grid of Gaussian point-spread widths ``sigma``
-   (the two grey levels by linear least squares at each ``sigma``, then a parabolic refinement); the noise is the
-   robust spread (1.4826 MAD) of the residual where the blurred occupancy is saturated (pure pore / pure grain).
-2. **Re-imaging** (:func:`reimage_grain`): ``K`` synthetic scans of the *fitted* grain are rendered the same way
-   at random sub-voxel offsets, blurred and given independent noise of the estimated width, then segmented by
-   :func:`morpho.ct.segment` with the scan's options and the scan's own grey threshold, and refitted by
-   :func:`morpho.fit.fit_points` with the same preset and options.
-3. **Uncertainty and bias** (relabelling each refit into the rendered frame): the sample covariance of the 14
-   parameters of :data:`morpho.fit.COVARIANCE_PARAMETERS` (shape, centre, rotation vector) over the refits,
-   times ``1 + 1/K`` (the bias estimate below adds its own sampling error), is the new ``covariance`` /
-   ``shape_std``; the mean shift ``mean(refits) - fitted`` of the 8 shape parameters and the centre estimates the
-   bias of the whole pipeline at this grain, and is subtracted (bootstrap bias correction). The result keeps the
-   uncorrected fit, the asymptotic standard errors, the bias and the imaging model in
-   ``extra["reimage"]`` and says ``"bias_corrected": True``.
+1. **Imaging model, estimated around each grain** (:func:`estimate_imaging`): the grey levels of pore and grain
+   are the medians of the scan's plateaus around and inside the grain (the scan-wide histogram modes for grains
+   too small to have an interior plateau); the fitted grain is rendered with partial volume on the scan's voxel
+   grid (:func:`render_occupancy`, supersampled occupancy from the PSE inside-outside function) and the Gaussian
+   point-spread width ``sigma`` is the one whose ``pore + (grain - pore) * G_sigma(occupancy)`` fits the scan
+   best in a shell around the grain (other grains masked out); the noise is the robust spread (1.4826 MAD) of
+   the plateaus.
+2. **Re-imaging** (:func:`reimage_draw`): ``K`` synthetic scans of the grain are rendered the same way at
+   random sub-voxel offsets and slightly perturbed parameters, blurred and given independent noise of the
+   estimated width, then segmented by :func:`morpho.ct.segment` with the scan's options and the scan's own grey
+   threshold, and refitted by :func:`morpho.fit.fit_points` with the same preset and options
+   (:func:`reimage_bootstrap`: three rounds, each around the current estimate).
+3. **Uncertainty and bias** (each refit relabelled into the rendered frame): a linear regression of the refits
+   on the rendered parameters gives the pipeline's mean response and its scatter; the estimate is the solid
+   whose mean re-imaged refit equals the scan's fit (bias-corrected: indirect inference), the scatter mapped
+   through the inverse response is the new ``covariance`` (14 parameters of
+   :data:`morpho.fit.COVARIANCE_PARAMETERS`) and ``shape_std``. The result keeps the uncorrected fit, the
+   asymptotic standard errors, the bias (fit - corrected) and the imaging model in ``extra["reimage"]`` and says
+   ``"bias_corrected": True``.
 
 A refit whose frame is more than 20 degrees from the rendered one (another axis chosen as z) or whose voxel volume
 is off by more than 30% (the grain split or merged with noise) is not counted; fewer than ``max(4, K // 2)``
@@ -29,17 +31,17 @@ usable refits leave the fit and its asymptotic covariance unchanged (``extra["re
 The cost is about ``K`` times a segmentation of a grain-sized patch plus a fit (``extra["reimage"]["cpu_s"]``).
 """
 import logging
-import os
 import time
 
 import numpy as np
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["render_occupancy", "estimate_imaging", "reimage_draw", "reimage_bootstrap", "apply_reimage", "scan_level", "class_levels", "reimage_summary", "store_reimage",
-           "DEFAULT_K", "UNCERTAINTY_METHODS"]
+__all__ = ["render_occupancy", "estimate_imaging", "reimage_draw", "reimage_bootstrap", "apply_reimage",
+           "scan_level", "class_levels", "reimage_summary", "store_reimage", "check_uncertainty", "DEFAULT_K",
+           "UNCERTAINTY_METHODS"]
 
-#: default number of re-imaged refits per grain (two rounds of K / 2)
+#: default number of re-imaged refits per grain (three rounds: K/4, K/4, K/2)
 DEFAULT_K = 32
 #: accepted values of ``uncertainty`` (``"asymptotic"``: the fit's own covariance, the default)
 UNCERTAINTY_METHODS = ("asymptotic", "reimage")
@@ -393,16 +395,17 @@ def reimage_bootstrap(result, origin, voxel_size, level, imaging, k=DEFAULT_K, s
                       robust=False, segment_options=None, fit_options=None, supersample=4):
     """Re-imaging estimate of one fitted CT grain: bias-corrected parameters and their covariance.
 
-    ``k`` draws in two rounds of about ``k / 2``. Every draw renders the solid at perturbed parameters (antithetic pairs of
-    Gaussian perturbations of the half-axes, exponents and a uniform sub-voxel shift of the centre) and refits it
-    (:func:`reimage_draw`). Round 1 renders around the fit ``theta_fit``; round 2 around
-    ``theta_1 = theta_fit - (mean refit - theta_fit)``. A linear regression of the refits on the rendered
-    parameters over both rounds gives the pipeline's mean response ``m(theta) = c + M (theta - theta_bar)`` and the
-    residual covariance ``S`` of a refit; the estimate is the ``theta`` whose mean refit is the fit,
-    ``theta_hat = theta_bar + M^-1 (theta_fit - c)``, with covariance ``M^-1 S M^-T (1 + 12 / n)``
-    (``n`` usable draws; the 12 regressors' leverage). Where ``M`` is not well determined (fewer than 26 usable
-    draws or an eigenvalue outside [0.2, 5]) the plain bootstrap is used instead: ``theta_fit - bias`` with the
-    spread of the round-1 refits.
+    ``k`` draws in three rounds (``k/4``, ``k/4``, ``k/2``), each rendered around the current estimate. Every draw
+    renders the solid at perturbed parameters (antithetic pairs of Gaussian perturbations of the half-axes,
+    0.3 voxel, and exponents, 0.04, and a uniform sub-voxel shift of the centre) and refits it
+    (:func:`reimage_draw`). After each round, a linear regression of all refits so far on their rendered
+    parameters gives the pipeline's mean response ``m(theta) = c + M (theta - theta_bar)`` and the residual
+    covariance ``S`` of a refit, and the estimate moves to the ``theta`` whose mean refit is the scan's fit,
+    ``theta = theta_bar + M^-1 (theta_fit - c)`` (a Newton step of the indirect-inference equation
+    ``m(theta) = theta_fit``); its covariance is ``M^-1 S M^-T (1 + 1 / n)`` (the scan's fit scatters like a refit,
+    ``S``; the mean response adds ``S / n``; ``n`` usable draws). Where ``M`` is not determined (fewer than 24
+    usable draws, or an eigenvalue of modulus outside [0.2, 5]) the round takes a plain bootstrap step instead,
+    ``theta + (theta_fit - mean refit)``, with the spread of that round's refits (minus their perturbations).
 
     Returns
     -------
@@ -491,7 +494,7 @@ def reimage_bootstrap(result, origin, voxel_size, level, imaging, k=DEFAULT_K, s
         xbar, c, M, S = reg
         T = np.eye(14)
         T[:11, :11] = np.linalg.inv(M[:11])
-        cov = T @ S @ T.T * (1.0 + 12.0 / len(Y))
+        cov = T @ S @ T.T * (1.0 + 1.0 / len(Y))
         out.update(theta=theta, covariance=0.5 * (cov + cov.T), bias=fit11 - theta, estimator=estimator,
                    response=M[:11])
     else:
