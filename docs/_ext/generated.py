@@ -347,6 +347,15 @@ def threads(plt):
     plt.close(fig)
 
 
+# ------------------------------------------------------------------------------------------- library matching
+def library_match():
+    d = _load("library_match.json")
+    rows = [[r["table"], r["table_rows"], r["n"], _fmt(r["ks"]["flatness"]), _fmt(r["ks"]["elongation"]),
+             _fmt(r["ks"]["equivalent_diameter"]), _fmt(r["seconds"])] for r in d["rows"]]
+    _write("library_match.rst", _table(["table", "table rows", "library grains", "KS flatness", "KS elongation",
+                                        "KS equivalent diameter", "seconds"], rows))
+
+
 def speed_accuracy():
     import matplotlib
     matplotlib.use("Agg")
@@ -368,6 +377,7 @@ def cli_help():
 
 def generate(app=None):
     speed_accuracy()
+    library_match()
     cli_help()
 
 

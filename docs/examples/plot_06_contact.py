@@ -34,8 +34,7 @@ print("the contact points differ by the overlap along the normal:",
 # points along the normal.
 x, y = np.meshgrid(np.linspace(-1.2, 2.8, 500), np.linspace(-1.5, 1.8, 420))
 grid = np.c_[x.ravel(), y.ravel(), np.zeros(x.size)]
-fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
-ax = axes[0]
+fig, ax = plt.subplots(figsize=(7, 5.2))
 for shape, pos, q, colour in ((a, pa, qa, "tab:blue"), (b, pb, qb, "tab:orange")):
     local = (grid - pos) @ quaternion_to_matrix(q)          # world -> geometric frame: R^T (x - pos)
     f = shape.inside_outside(local, log=True).reshape(x.shape)
@@ -70,7 +69,7 @@ inset.set_yticks([])
 s = np.linspace(-0.25, 0.3, 200)
 direction = pb / np.linalg.norm(pb)
 cs = detect_pairs(a.params, pa, qa, b.params, pb[None, :] - s[:, None] * direction, qb)
-ax = axes[1]
+fig, ax = plt.subplots(figsize=(7, 3.6))
 ax.plot(s, cs.overlap, label="overlap (depth > 0)")
 ax.axhline(0, color="k", lw=0.8)
 ax.set_xlabel("approach of B along the centre line")
