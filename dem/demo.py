@@ -17,7 +17,7 @@ import numpy as np
 
 from .materials import Material
 from .simulation import Simulation
-from .writers import EnergyWriter, VTPWriter, _atomic_write, grain_meshes, plot_energies, save_png
+from .writers import EnergyWriter, VTPWriter, _atomic_write, plot_energies
 
 logger = logging.getLogger(__name__)
 
@@ -80,40 +80,19 @@ def packing_fraction(sim, lo, hi, margin=None, details=False):
 
 
 def render_snapshot(sim, path, lo, hi, title="", resolution=4, elev=12, azim=-60):
-    """Render the grains (matplotlib 3-D, shaded triangles) with the box outline to a PNG."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    """Render the grains of ``sim`` to a PNG framed on the grains, the box [lo, hi] drawn faintly around them
+    (:func:`dem.render.render_grains`; returns its report: axes limits, grain extent, triangles drawn)."""
+    from .render import render_grains
 
-    v, f, g = grain_meshes(sim.shapes, sim.geometric_centres, sim.quaternions, resolution)
-    tri = v[f]
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
-    light = np.array([0.4, -0.5, 0.77])
-    light /= np.linalg.norm(light)
-    shade = 0.35 + 0.65 * np.clip(np.abs(nrm @ light), 0, 1)
-    rng = np.random.default_rng(0)
-    base = matplotlib.colormaps["tab20"](rng.integers(0, 20, max(1, int(g.max()) + 1 if len(g) else 1)))[:, :3]
-    col = base[g] * shade[:, None]
-    fig = plt.figure(figsize=(4, 9))
-    ax = fig.add_subplot(111, projection="3d")
-    ax.add_collection3d(Poly3DCollection(tri, facecolors=col, edgecolors="none", linewidths=0))
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    for a in (0, 1):
-        for b in (0, 1):
-            ax.plot([lo[0], hi[0]], [(lo, hi)[a][1]] * 2, [(lo, hi)[b][2]] * 2, "k-", lw=0.5)
-            ax.plot([(lo, hi)[a][0]] * 2, [lo[1], hi[1]], [(lo, hi)[b][2]] * 2, "k-", lw=0.5)
-            ax.plot([(lo, hi)[a][0]] * 2, [(lo, hi)[b][1]] * 2, [lo[2], hi[2]], "k-", lw=0.5)
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_zlim(lo[2], hi[2])
-    ax.set_box_aspect(hi - lo)
-    ax.view_init(elev=elev, azim=azim)
-    ax.set_axis_off()
-    ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    save_png(fig, path)
+    return render_grains(sim.shapes, sim.geometric_centres, sim.quaternions, path, box=(lo, hi), title=title,
+                         resolution=resolution, elev=elev, azim=azim)
+
+
+def _positive_steps(n_steps, name="n_steps"):
+    """``n_steps`` as a positive int (a packing of zero or negative steps has no state to report)."""
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"{name} must be a positive number of steps, got {n_steps!r}")
+    return int(n_steps)
 
 
 def _grid_positions(n, nx, ny, spacing, lo, rng, jitter=0.05):
@@ -136,13 +115,16 @@ def pack(params, out_dir, box, grid, n_steps, dt, material, wall_material, dampi
     params : (n, 8) float
         Grain shapes.
     out_dir : str or Path
-        Output folder: ``vtp/grains.pvd`` + frames, ``energies.csv``, ``energies.png``, ``snapshot_<step>.png``,
-        ``summary.json``.
+        Output folder: ``vtp/grains.pvd`` + frames (grain surfaces with velocity, angular velocity, coordination
+        number, grain id), ``vtp/grains_contacts.pvd`` + frames (contact forces,
+        :func:`dem.writers.write_contacts_vtp`), ``energies.csv``, ``energies.png``, ``snapshot_<step>.png``
+        (framed on the grains, :func:`render_snapshot`), ``summary.json``.
     box : ((3,), (3,))
         Box corners ``lo``, ``hi``.
     grid : (int, int)
         Grains per layer along x and y; layers are stacked upwards from the floor.
     n_steps : int
+        Positive.
     dt : float
     material, wall_material : Material
     damping : float
@@ -163,6 +145,7 @@ def pack(params, out_dir, box, grid, n_steps, dt, material, wall_material, dampi
     """
     from morpho.transforms import random_quaternions
 
+    n_steps = _positive_steps(n_steps)
     params = np.asarray(params, float)
     lo, hi = (np.asarray(b, float) for b in box)
     n = len(params)
@@ -231,6 +214,7 @@ def pack(params, out_dir, box, grid, n_steps, dt, material, wall_material, dampi
                   / max(1e-300, np.max(e["kinetic_translational"] + e["kinetic_rotational"]))),
         "timings": sim.timings(),
         "files": {"pvd": os.path.relpath(os.path.join(out_dir, "vtp", "grains.pvd"), out_dir),
+                  "contacts_pvd": os.path.relpath(os.path.join(out_dir, "vtp", "grains_contacts.pvd"), out_dir),
                   "energies_csv": "energies.csv", "energies_png": "energies.png",
                   "snapshots": [os.path.basename(f) for f in snap_files]},
     }
@@ -306,6 +290,8 @@ def pack_library(library_or_params, out_dir, n_steps=None, seed=0, n_grains=None
         Summary (see :func:`pack`); the file layout is ``out_dir/vtp/grains.pvd`` (+ frames),
         ``energies.csv``, ``energies.png``, ``snapshot_*.png``, ``summary.json``.
     """
+    if n_steps is not None:
+        n_steps = _positive_steps(n_steps)
     rows, lib_density = _load_params(library_or_params)
     rows = rows.copy()
     if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):

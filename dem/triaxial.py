@@ -1384,6 +1384,9 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
         if provisional[0]:
             _write_json(cfg_path, record)
             provisional[0] = False
+        # shear_start.png / shear_end.png and vtk/ at the shear's first and last checkpoints (reads the state only)
+        from .render import triaxial_stage_snapshot
+        triaxial_stage_snapshot(out_dir, sim, meta)
 
     driver = _Driver(config, log=log, checkpoint=save, progress=progress)
     t0 = time.time()

@@ -7,8 +7,11 @@ beginning and end of :meth:`dem.Simulation.run`. The writers here take ``every=N
 
 The VTP frames are written by :mod:`morpho.vtk` (the one VTP implementation of the project, no ``vtk`` package):
 one merged triangulated ``PolyData`` per frame (every grain meshed from its exact surface, see
-:meth:`morpho.PolySuperellipsoid.mesh`) with the cell arrays ``grain_id`` and ``velocity``, in VTK's XML "binary"
-(base64) encoding; a ``.pvd`` collection indexes the frames by time.
+:meth:`morpho.PolySuperellipsoid.mesh`) with the per-grain cell arrays of :func:`grain_fields` (``grain_id``,
+``velocity``, ``speed``, ``angular_velocity``, ``coordination_number``), in VTK's XML "binary" (base64) encoding;
+a ``.pvd`` collection indexes the frames by time. The contact forces are a second dataset beside it
+(:func:`write_contacts_vtp`, one segment per contact along its branch vector, with the force vector and its
+magnitudes as cell data), with its own ``.pvd``: open both series in ParaView.
 All files are written atomically (temporary file + rename).
 """
 import csv
@@ -25,7 +28,8 @@ from .triggers import Periodic, as_trigger
 logger = logging.getLogger(__name__)
 
 __all__ = ["VTPWriter", "EnergyWriter", "CheckpointWriter", "CallbackWriter", "write_vtp", "read_vtp",
-           "write_pvd", "plot_energies", "grain_meshes", "ENERGY_KEYS"]
+           "write_pvd", "plot_energies", "grain_meshes", "grain_fields", "contact_network", "write_contacts_vtp",
+           "read_contacts_vtp", "write_frame", "ENERGY_KEYS"]
 
 ENERGY_KEYS = ("time", "step", "kinetic_translational", "kinetic_rotational", "potential", "elastic",
                "dissipated", "wall_work", "total")
@@ -64,6 +68,113 @@ def write_vtp(path, vertices, faces, cell_data=None, point_data=None, encoding="
     """
     _vtk.write_vtp(path, vertices, faces, cell_data=cell_data, point_data=point_data, encoding=encoding,
                    precision=precision)
+
+
+def grain_fields(sim, contacts=None):
+    """Per-grain fields of a frame, (N,) / (N, 3) arrays by grain (insertion index).
+
+    Parameters
+    ----------
+    sim : dem.Simulation
+    contacts : dict, optional
+        ``sim.contacts()`` when already at hand.
+
+    Returns
+    -------
+    dict
+        ``grain_id`` (N,) int, ``velocity`` (N, 3) m/s, ``speed`` (N,), ``angular_velocity`` (N, 3) rad/s (world
+        frame), ``coordination_number`` (N,) int (particle-particle contacts, as
+        :meth:`dem.Simulation.coordination_numbers`).
+    """
+    n = sim.n_particles
+    c = sim.contacts() if contacts is None else contacts
+    pair = c["kind"] == 0
+    z = np.bincount(c["i"][pair], minlength=n) + np.bincount(c["j"][pair], minlength=n)
+    vel = sim.velocities
+    return {"grain_id": np.arange(n), "velocity": vel, "speed": np.linalg.norm(vel, axis=1),
+            "angular_velocity": sim.angular_velocities, "coordination_number": z.astype(np.int64)}
+
+
+def contact_network(sim, contacts=None):
+    """The active contacts as segments along their branch vectors, for a ParaView dataset.
+
+    A particle pair is the segment from the mass centre of ``i`` to that of its partner (through the periodic image
+    the engine used, so it may leave the cell); a wall contact the segment from the mass centre to the contact point.
+
+    Parameters
+    ----------
+    sim : dem.Simulation
+    contacts : dict, optional
+        ``sim.contacts()`` when already at hand.
+
+    Returns
+    -------
+    points : (2 m, 3) float
+        Start and end of each segment (m active contacts).
+    lines : (m, 2) int
+    cell_data : dict of (m,) / (m, 3) arrays
+        ``force`` (N, exerted by ``i`` on its partner), ``force_magnitude``, ``normal_force`` (signed normal
+        component), ``tangential_force`` (magnitude), ``normal``, ``contact_point``, ``overlap`` (m), ``kind``
+        (0 particle, 1 plane, 2 triangle), ``particle_i``, ``partner`` (particle, plane or triangle index).
+    """
+    from ._measure_ref import branch_vectors
+
+    c = sim.contacts() if contacts is None else contacts
+    m = len(c["i"])
+    x = sim._arr("x")    # the engine's mass centres: the frame of the meshes (geometric centres) of the same step
+    start = x[c["i"]] if m else np.zeros((0, 3))
+    end = start + (branch_vectors(sim, c) if m else np.zeros((0, 3)))
+    f = np.asarray(c["force"], float).reshape(-1, 3)
+    nrm = np.asarray(c["normal"], float).reshape(-1, 3)
+    fn = np.asarray(c["normal_force"], float)
+    ft = f - (np.einsum("ij,ij->i", f, nrm))[:, None] * nrm
+    cell = {"force": f, "force_magnitude": np.linalg.norm(f, axis=1), "normal_force": fn,
+            "tangential_force": np.linalg.norm(ft, axis=1), "normal": nrm,
+            "contact_point": np.asarray(c["point"], float).reshape(-1, 3), "overlap": np.asarray(c["overlap"], float),
+            "kind": np.asarray(c["kind"], np.int64), "particle_i": np.asarray(c["i"], np.int64),
+            "partner": np.asarray(c["j"], np.int64)}
+    points = np.empty((2 * m, 3))
+    points[0::2] = start
+    points[1::2] = end
+    return points, np.arange(2 * m, dtype=np.int64).reshape(-1, 2), cell
+
+
+def write_contacts_vtp(path, sim, contacts=None):
+    """Write the contact network of :func:`contact_network` to a ``.vtp`` (segments, cell data per contact).
+
+    In ParaView: colour by ``force_magnitude`` (Tube filter with radius by it for force chains), or Cell Centers
+    then Glyph oriented by ``force`` for arrows. Returns the number of contacts written.
+    """
+    points, lines, cell = contact_network(sim, contacts)
+    _vtk.write_lines_vtp(path, points, lines, cell_data=cell)
+    return len(lines)
+
+
+def read_contacts_vtp(path):
+    """Read a file of :func:`write_contacts_vtp`: ``(points (2m, 3), lines (m, 2), cell_data)``."""
+    points, lines, cell, _ = _vtk.read_lines_vtp(path)
+    return points, lines, cell
+
+
+def write_frame(sim, out_dir, name, resolution=6, contacts=True):
+    """Write one ParaView frame of ``sim``: ``<name>.vtp`` (the grain surfaces with :func:`grain_fields` as cell
+    data) and, with ``contacts``, ``<name>_contacts.vtp`` (:func:`write_contacts_vtp`).
+
+    Returns
+    -------
+    dict
+        ``grains``, ``contacts`` (file names, ``contacts`` None without), ``n_contacts``, ``n_triangles``.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    c = sim.contacts()
+    v, f, g = grain_meshes(sim.shapes, sim.geometric_centres, sim.quaternions, resolution)
+    fields = grain_fields(sim, c)
+    write_vtp(os.path.join(out_dir, name + ".vtp"), v, f, cell_data={k: a[g] for k, a in fields.items()})
+    out = {"grains": name + ".vtp", "contacts": None, "n_contacts": None, "n_triangles": int(len(f))}
+    if contacts:
+        out["n_contacts"] = write_contacts_vtp(os.path.join(out_dir, name + "_contacts.vtp"), sim, c)
+        out["contacts"] = name + "_contacts.vtp"
+    return out
 
 
 class _Triggered:
@@ -108,11 +219,15 @@ class VTPWriter(_Triggered):
         Also write the triangle-mesh walls into ``<prefix>_walls_<step>.vtp`` frames (when the scene has any).
     trigger : dem.triggers.Trigger or int, optional
         When to write (instead of ``every``).
+    contacts : bool
+        Also write the contact forces of each frame, ``<prefix>_contacts_<step>.vtp`` (:func:`write_contacts_vtp`),
+        indexed by ``<prefix>_contacts.pvd``.
 
-    Cell arrays: ``grain_id`` (insertion index), ``velocity`` (3), ``speed``.
+    Cell arrays of the grain frames (:func:`grain_fields`): ``grain_id`` (insertion index), ``velocity`` (3),
+    ``speed``, ``angular_velocity`` (3), ``coordination_number``.
     """
 
-    def __init__(self, out_dir, every=None, prefix="grains", resolution=6, walls=True, trigger=None):
+    def __init__(self, out_dir, every=None, prefix="grains", resolution=6, walls=True, trigger=None, contacts=True):
         self.out_dir = os.fspath(out_dir)
         self._set_schedule(every, trigger)
         if not isinstance(prefix, str) or not prefix or os.sep in prefix:
@@ -120,20 +235,29 @@ class VTPWriter(_Triggered):
         self.prefix = prefix
         self.resolution = int(resolution)
         self.walls = bool(walls)
+        self.contacts = bool(contacts)
         self.entries = []
         self.files = []
+        self.contact_entries = []
+        self.contact_files = []
 
     def start(self, sim):
         os.makedirs(self.out_dir, exist_ok=True)
 
     def write(self, sim):
+        c = sim.contacts()
         v, f, g = grain_meshes(sim.shapes, sim.geometric_centres, sim.quaternions, self.resolution)
-        vel = sim.velocities[g] if len(g) else np.zeros((0, 3))
+        fields = grain_fields(sim, c)
         name = f"{self.prefix}_{sim.step:08d}.vtp"
-        write_vtp(os.path.join(self.out_dir, name), v, f,
-                  cell_data={"grain_id": g, "velocity": vel, "speed": np.linalg.norm(vel, axis=1)})
+        write_vtp(os.path.join(self.out_dir, name), v, f, cell_data={k: a[g] for k, a in fields.items()})
         self.entries.append((sim.time, name))
         self.files.append(os.path.join(self.out_dir, name))
+        if self.contacts:
+            cname = f"{self.prefix}_contacts_{sim.step:08d}.vtp"
+            write_contacts_vtp(os.path.join(self.out_dir, cname), sim, c)
+            self.contact_entries.append((sim.time, cname))
+            self.contact_files.append(os.path.join(self.out_dir, cname))
+            write_pvd(os.path.join(self.out_dir, self.prefix + "_contacts.pvd"), self.contact_entries)
         if self.walls and sim._engine is not None and len(sim._engine.arrays["tri"]):
             tri = sim._engine.arrays["tri"].reshape(-1, 3)
             wname = f"{self.prefix}_walls_{sim.step:08d}.vtp"

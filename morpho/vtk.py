@@ -23,7 +23,7 @@ import numpy as np
 from ._atomic import atomic_write_text
 
 __all__ = ["write_vtp", "read_vtp", "write_pvd", "grain_meshes", "grain_mesh_list", "merge_meshes", "shape_mesh",
-           "clear_mesh_cache", "set_mesh_cache_limit", "ENCODINGS", "PRECISIONS"]
+           "clear_mesh_cache", "set_mesh_cache_limit", "ENCODINGS", "PRECISIONS", "write_lines_vtp", "read_lines_vtp"]
 
 ENCODINGS = ("binary", "ascii")
 #: precision -> (VTK float type, NumPy float type, VTK integer type, NumPy integer type)
@@ -215,6 +215,24 @@ def _data_array(a, name, vtk_type, ncomp, encoding):
     return f'<DataArray type="{vtk_type}"{name_attr}{comp} format="{encoding}">{text}</DataArray>'
 
 
+def _named_arrays(data, n, what, encoding, precision):
+    """The ``<DataArray>`` elements of the named (n,) / (n, k) arrays of ``data`` (point or cell data), validated."""
+    ftype, fnp, itype, inp = PRECISIONS[precision]
+    out = []
+    for name, a in (data or {}).items():
+        if not isinstance(name, str) or not _NAME.match(name):
+            raise ValueError(f"{what} array name {name!r} must be a plain name (letters, digits, _ . + - space)")
+        a = np.asarray(a)
+        if a.ndim not in (1, 2) or a.shape[0] != n:
+            raise ValueError(f"{what} array {name!r} has shape {a.shape}, expected ({n},) or ({n}, k)")
+        ncomp = 1 if a.ndim == 1 else a.shape[1]
+        if a.dtype.kind in "iub":
+            out.append(_data_array(a.astype(inp), name, itype, ncomp, encoding))
+        else:
+            out.append(_data_array(a.astype(fnp), name, ftype, ncomp, encoding))
+    return "\n        ".join(out)
+
+
 def write_vtp(path, vertices, faces, cell_data=None, point_data=None, encoding="binary", precision="single"):
     """Write a triangulated PolyData ``.vtp`` (VTK XML) atomically.
 
@@ -256,19 +274,7 @@ def write_vtp(path, vertices, faces, cell_data=None, point_data=None, encoding="
     nv, nf = len(v), len(f)
 
     def arrays(data, n, what):
-        out = []
-        for name, a in (data or {}).items():
-            if not isinstance(name, str) or not _NAME.match(name):
-                raise ValueError(f"{what} array name {name!r} must be a plain name (letters, digits, _ . + - space)")
-            a = np.asarray(a)
-            if a.ndim not in (1, 2) or a.shape[0] != n:
-                raise ValueError(f"{what} array {name!r} has shape {a.shape}, expected ({n},) or ({n}, k)")
-            ncomp = 1 if a.ndim == 1 else a.shape[1]
-            if a.dtype.kind in "iub":
-                out.append(_data_array(a.astype(inp), name, itype, ncomp, encoding))
-            else:
-                out.append(_data_array(a.astype(fnp), name, ftype, ncomp, encoding))
-        return "\n        ".join(out)
+        return _named_arrays(data, n, what, encoding, precision)
 
     scalars = ' Scalars="grain_id"' if cell_data and "grain_id" in cell_data else ""
     points = _data_array(v.astype(fnp), None, ftype, 3, encoding)
@@ -298,16 +304,8 @@ def write_vtp(path, vertices, faces, cell_data=None, point_data=None, encoding="
     atomic_write_text(path, text)
 
 
-def read_vtp(path):
-    """Read a triangulated ``.vtp`` as written by :func:`write_vtp` (binary or ascii).
-
-    Returns
-    -------
-    vertices : (V, 3) array
-    faces : (F, 3) int array
-    cell_data : dict of str -> (F,) or (F, k) array
-    point_data : dict of str -> (V,) or (V, k) array
-    """
+def _open_piece(path):
+    """The PolyData piece of a ``.vtp`` and a decoder of its DataArray elements (shared by the readers)."""
     root = ET.parse(os.fspath(path)).getroot()
     if root.tag != "VTKFile" or root.get("type") != "PolyData":
         raise ValueError(f"{path}: not a VTK PolyData file")
@@ -341,6 +339,21 @@ def read_vtp(path):
         nc = int(el.get("NumberOfComponents", "1"))
         return a.reshape(-1, nc) if nc > 1 else a
 
+    return piece, decode
+
+
+def read_vtp(path):
+    """Read a triangulated ``.vtp`` as written by :func:`write_vtp` (binary or ascii).
+
+    Returns
+    -------
+    vertices : (V, 3) array
+    faces : (F, 3) int array
+    cell_data : dict of str -> (F,) or (F, k) array
+    point_data : dict of str -> (V,) or (V, k) array
+    """
+    piece, decode = _open_piece(path)
+
     verts = decode(piece.find("Points/DataArray")).reshape(-1, 3)
     polys = {el.get("Name"): decode(el) for el in piece.find("Polys")}
     off = polys["offsets"]
@@ -370,3 +383,90 @@ def write_pvd(path, entries):
         lines.append(f'    <DataSet timestep="{t:.9g}" group="" part="0" file="{f}"/>')
     lines += ["  </Collection>", "</VTKFile>", ""]
     atomic_write_text(path, "\n".join(lines))
+
+
+# ------------------------------------------------------------------------------------------------ line sets
+def write_lines_vtp(path, points, lines, cell_data=None, point_data=None, encoding="binary", precision="single"):
+    """Write a ``.vtp`` of line segments (PolyData ``Lines``, e.g. the contact network of a DEM frame) atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+    points : (P, 3) float
+    lines : (L, 2) int
+        Point indices of each segment, in ``[0, P)``.
+    cell_data : dict of str -> (L,) or (L, k) array, optional
+        One value per segment.
+    point_data : dict of str -> (P,) or (P, k) array, optional
+    encoding, precision
+        As in :func:`write_vtp`.
+    """
+    if encoding not in ENCODINGS:
+        raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {tuple(PRECISIONS)}, got {precision!r}")
+    ftype, fnp, itype, inp = PRECISIONS[precision]
+    p = np.asarray(points, dtype=np.float64)
+    p = p.reshape(0, 3) if p.size == 0 else p
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must have shape (P, 3), got {p.shape}")
+    ln = np.asarray(lines)
+    ln = ln.reshape(0, 2).astype(np.int64) if ln.size == 0 else ln
+    if ln.ndim != 2 or ln.shape[1] != 2:
+        raise ValueError(f"lines must have shape (L, 2), got {ln.shape}")
+    if ln.dtype.kind not in "iu":
+        raise TypeError(f"lines must be an integer array, got dtype {ln.dtype}")
+    if len(ln) and (ln.min() < 0 or ln.max() >= len(p)):
+        raise ValueError(f"line point indices must lie in [0, {len(p)}), got [{ln.min()}, {ln.max()}]")
+    n_l = len(ln)
+    conn = _data_array(ln.astype(inp), "connectivity", itype, None, encoding)
+    offs = _data_array(np.arange(2, 2 * n_l + 1, 2, dtype=inp), "offsets", itype, None, encoding)
+    text = f"""<?xml version="1.0"?>
+<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">
+  <PolyData>
+    <Piece NumberOfPoints="{len(p)}" NumberOfVerts="0" NumberOfLines="{n_l}" NumberOfStrips="0" NumberOfPolys="0">
+      <PointData>
+        {_named_arrays(point_data, len(p), "point", encoding, precision)}
+      </PointData>
+      <CellData>
+        {_named_arrays(cell_data, n_l, "cell", encoding, precision)}
+      </CellData>
+      <Points>
+        {_data_array(p.astype(fnp), None, ftype, 3, encoding)}
+      </Points>
+      <Lines>
+        {conn}
+        {offs}
+      </Lines>
+    </Piece>
+  </PolyData>
+</VTKFile>
+"""
+    atomic_write_text(path, text)
+
+
+def read_lines_vtp(path):
+    """Read a ``.vtp`` of line segments as written by :func:`write_lines_vtp`.
+
+    Returns
+    -------
+    points : (P, 3) array
+    lines : (L, 2) int array
+    cell_data : dict of str -> (L,) or (L, k) array
+    point_data : dict of str -> (P,) or (P, k) array
+    """
+    piece, decode = _open_piece(path)
+    points = decode(piece.find("Points/DataArray")).reshape(-1, 3)
+    el = piece.find("Lines")
+    if el is None:
+        raise ValueError(f"{path}: no Lines in the PolyData piece")
+    arr = {a.get("Name"): decode(a) for a in el}
+    off = arr["offsets"]
+    if not np.array_equal(np.diff(np.concatenate([[0], off])), np.full(len(off), 2)):
+        raise ValueError(f"{path}: lines are not all two-point segments")
+
+    def section(tag):
+        sec = piece.find(tag)
+        return {} if sec is None else {a.get("Name"): decode(a) for a in sec}
+
+    return points, arr["connectivity"].reshape(-1, 2), section("CellData"), section("PointData")
