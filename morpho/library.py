@@ -838,7 +838,8 @@ class GrainLibrary:
         if not params:
             raise ValueError(f"{w}no usable grains in the fit results ({len(grains)} entries, {n_skipped} not "
                              f"converged and skipped" + (f": {_reasons_text(skipped)})" if skipped else ")")
-                             + ("; include them with include_unconverged=True" if skipped else ""))
+                             + ("; include them with include_unconverged=True (morpho library "
+                                "--keep-unconverged)" if skipped else ""))
         P = np.array(params)
         pos = q = None
         if all(c is not None for c in centers) and all(x is not None for x in quats):
@@ -862,7 +863,8 @@ class GrainLibrary:
                 meta[f"fits_{key}"] = top[key]
         if n_skipped:
             logger.warning("from_fit_results: %d of %d fits not converged and skipped (%s); include them with "
-                           "include_unconverged=True", n_skipped, len(grains), _reasons_text(skipped))
+                           "include_unconverged=True (morpho library --keep-unconverged)", n_skipped, len(grains),
+                           _reasons_text(skipped))
         attrs = {"rms": rms, "converged": conv}
         if any(c is not None for c in covs):
             cov = np.array([np.full((8, 8), np.nan) if c is None else c for c in covs])
