@@ -33,7 +33,7 @@ from ._atomic import atomic_path
 logger = logging.getLogger(__name__)
 
 __all__ = ["Grain", "load_volume", "save_volume", "segment", "extract_grain", "fit_ct", "otsu_threshold", "midpoint_threshold",
-           "is_label_image", "field_of_view_mask"]
+           "is_label_image", "field_of_view_mask", "grey_level"]
 
 
 @dataclass
@@ -506,45 +506,8 @@ def segment(volume, voxel_size=1.0, threshold=None, labelled=None, denoise_sigma
             vol = vol.astype(np.int64)
         labels, ids_given = _compact_labels(vol)
     else:
-        g = vol.astype(np.float64)
-        if isinstance(mask, str):
-            if mask != "auto":
-                raise ValueError(f"mask must be 'auto', None or a boolean volume, got {mask!r}")
-            fov = field_of_view_mask(vol)
-        elif mask is not None and mask is not False:
-            fov = np.asarray(mask)
-            if fov.shape != vol.shape or fov.dtype != bool:
-                raise ValueError(f"mask must be a boolean volume of shape {vol.shape}, got {fov.dtype} {fov.shape}")
-            if not fov.any():
-                fov = None
+        raw, g, level, fov = grey_level(vol, threshold, denoise_sigma, invert, mask)
         inside = None if fov is None else ~fov
-        if inside is not None and np.count_nonzero(inside) < 64:
-            raise ValueError(f"only {np.count_nonzero(inside)} voxels lie inside the field of view")
-        if invert:
-            gi = g if inside is None else g[inside]
-            g = gi.max() + gi.min() - g
-        if inside is not None:
-            # outside the field of view: the pore level, so that the denoising draws no rim at its edge
-            gi = g[inside]
-            t = otsu_threshold(gi)
-            pores = gi[gi <= t]
-            g[fov] = _class_mode(pores) if pores.size else float(gi.min())
-            logger.info("segment: %d voxels (%.0f%%) outside the field of view are excluded", int(fov.sum()),
-                        100.0 * fov.mean())
-        raw = g
-        if denoise_sigma and denoise_sigma > 0:
-            g = ndi.gaussian_filter(g, float(denoise_sigma))
-        gs, rs = (g, raw) if inside is None else (g[inside], raw[inside])
-        if threshold is None or (isinstance(threshold, str) and threshold.lower() == "midpoint"):
-            level = midpoint_threshold(gs, reference=rs)
-        elif isinstance(threshold, str) and threshold.lower() == "otsu":
-            level = otsu_threshold(gs)
-        elif isinstance(threshold, str):
-            raise ValueError(f"threshold must be None, 'midpoint', 'otsu' or a number, got {threshold!r}")
-        else:
-            level = float(threshold)
-            if not np.isfinite(level):
-                raise ValueError(f"threshold must be finite, got {threshold!r}")
         binary = g > level
         if inside is not None:
             binary &= inside
@@ -594,6 +557,73 @@ def segment(volume, voxel_size=1.0, threshold=None, labelled=None, denoise_sigma
                 np.int64 if big else np.int32)
         return grains, labels.astype(np.int32)
     return grains
+
+
+def grey_level(volume, threshold=None, denoise_sigma=1.0, invert=False, mask="auto"):
+    """The grey-value preparation of :func:`segment`: field-of-view mask, inversion, denoising and threshold level.
+
+    Parameters
+    ----------
+    volume : (nx, ny, nz) array
+        Grey values.
+    threshold, denoise_sigma, invert, mask
+        As in :func:`segment`.
+
+    Returns
+    -------
+    raw : (nx, ny, nz) float
+        Grey values as float (inverted with ``invert``; outside the field of view: the pore level).
+    denoised : (nx, ny, nz) float
+        ``raw`` after the Gaussian denoising.
+    level : float
+        Threshold of ``denoised`` (statistics from inside the field of view only).
+    fov : (nx, ny, nz) bool or None
+        The field-of-view mask (True outside), or None.
+    """
+    from scipy import ndimage as ndi
+
+    vol = np.asarray(volume)
+    fov = None
+    g = vol.astype(np.float64)
+    if isinstance(mask, str):
+        if mask != "auto":
+            raise ValueError(f"mask must be 'auto', None or a boolean volume, got {mask!r}")
+        fov = field_of_view_mask(vol)
+    elif mask is not None and mask is not False:
+        fov = np.asarray(mask)
+        if fov.shape != vol.shape or fov.dtype != bool:
+            raise ValueError(f"mask must be a boolean volume of shape {vol.shape}, got {fov.dtype} {fov.shape}")
+        if not fov.any():
+            fov = None
+    inside = None if fov is None else ~fov
+    if inside is not None and np.count_nonzero(inside) < 64:
+        raise ValueError(f"only {np.count_nonzero(inside)} voxels lie inside the field of view")
+    if invert:
+        gi = g if inside is None else g[inside]
+        g = gi.max() + gi.min() - g
+    if inside is not None:
+        # outside the field of view: the pore level, so that the denoising draws no rim at its edge
+        gi = g[inside]
+        t = otsu_threshold(gi)
+        pores = gi[gi <= t]
+        g[fov] = _class_mode(pores) if pores.size else float(gi.min())
+        logger.info("segment: %d voxels (%.0f%%) outside the field of view are excluded", int(fov.sum()),
+                    100.0 * fov.mean())
+    raw = g
+    if denoise_sigma and denoise_sigma > 0:
+        g = ndi.gaussian_filter(g, float(denoise_sigma))
+    gs, rs = (g, raw) if inside is None else (g[inside], raw[inside])
+    if threshold is None or (isinstance(threshold, str) and threshold.lower() == "midpoint"):
+        level = midpoint_threshold(gs, reference=rs)
+    elif isinstance(threshold, str) and threshold.lower() == "otsu":
+        level = otsu_threshold(gs)
+    elif isinstance(threshold, str):
+        raise ValueError(f"threshold must be None, 'midpoint', 'otsu' or a number, got {threshold!r}")
+    else:
+        level = float(threshold)
+        if not np.isfinite(level):
+            raise ValueError(f"threshold must be finite, got {threshold!r}")
+    return raw, g, float(level), fov
 
 
 def _watershed(binary, min_distance, distance_sigma):
