@@ -224,8 +224,8 @@ def is_label_image(volume, return_reason=False, max_slices=64):
       as a strictly monotonic run of three voxels (partial-volume blur makes every grain boundary of a scan such
       a ramp; in a label image it needs a one-voxel-thin grain between two others of ordered ids).
 
-    The statistics are taken along the three axes, on at most ``max_slices`` evenly spaced slices of a large
-    volume (axes 1 and 2 only there). Pass ``labelled=True``/``False`` to :func:`segment` to override.
+    The statistics are taken along the three axes, on at most ``max_slices`` evenly spaced slices (and about
+    2^24 voxels) of a large volume (axes 1 and 2 only there). Pass ``labelled=True``/``False`` to :func:`segment` to override.
 
     Parameters
     ----------
@@ -248,8 +248,10 @@ def is_label_image(volume, return_reason=False, max_slices=64):
     if vol.dtype == bool or not np.issubdtype(vol.dtype, np.integer):
         return out(False, f"dtype {vol.dtype} holds grey values (a label image has an integer dtype)")
     axes = (0, 1, 2)
-    if vol.shape[0] > max_slices:
-        vol = vol[np.unique(np.linspace(0, vol.shape[0] - 1, int(max_slices)).round().astype(np.int64))]
+    # at most max_slices slices and about 2^24 voxels (a large scan is judged on a sample of its slices)
+    n_slices = int(min(max_slices, max(2 ** 24 // max(vol.shape[1] * vol.shape[2], 1), 3)))
+    if vol.shape[0] > n_slices:
+        vol = vol[np.unique(np.linspace(0, vol.shape[0] - 1, n_slices).round().astype(np.int64))]
         axes = (1, 2)
     n_distinct = len(np.unique(vol))
     if n_distinct < 3:
