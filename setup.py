@@ -39,6 +39,10 @@ OPENMP = _compiler_has_openmp() and sys.platform != "win32"
 # no FMA contraction: the interleaved and the single support kernels must round alike (bit-identical), whatever
 # the target's default (GCC contracts by default on aarch64)
 compile_args = ["-O3", "-fno-math-errno", "-ffp-contract=off"] if sys.platform != "win32" else ["/O2"]
+# no debug information (Python's CFLAGS carry -g): it was 80% of the extensions' size (wheel 5.9 -> 1.4 MB) and does
+# not change the generated code; DEM_DEBUG_INFO=1 keeps it (profilers, gdb)
+if sys.platform != "win32" and not os.environ.get("DEM_DEBUG_INFO"):
+    compile_args.append("-g0")
 link_args = []
 if OPENMP:
     compile_args.append("-fopenmp")
