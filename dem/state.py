@@ -147,9 +147,14 @@ def read_checkpoint(path):
         Naming the file: empty, truncated, not an ``.npz`` archive, or an array of it unreadable (delete the file,
         or start the run over).
     """
+    import struct
     import zipfile
     import zlib
 
+    # what the zip and npy readers raise on a damaged file (encrypted entries: RuntimeError; unknown compression
+    # or zip version: NotImplementedError; broken headers: struct.error, EOFError)
+    errors = (OSError, ValueError, EOFError, KeyError, IndexError, OverflowError, RuntimeError, NotImplementedError,
+              struct.error, zipfile.BadZipFile, zlib.error)
     path = os.fspath(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"checkpoint not found: {path}")
@@ -157,9 +162,14 @@ def read_checkpoint(path):
         raise ValueError(f"cannot read the checkpoint {path}: it is a folder, not a file")
     if os.path.getsize(path) == 0:
         raise ValueError(f"cannot read the checkpoint {path}: it is empty (0 bytes), a write that did not finish; delete it")
+    with open(path, "rb") as fh:
+        head = fh.read(4)
+    if head not in (b"PK\x03\x04", b"PK\x05\x06"):
+        raise ValueError(f"cannot read the checkpoint {path}: not a .npz archive (no zip header; a damaged or "
+                         f"foreign file); delete it")
     try:
         z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+    except errors as exc:
         raise ValueError(f"cannot read the checkpoint {path}: not a readable .npz archive (truncated or corrupted: "
                          f"{type(exc).__name__}: {exc}); delete it") from None
     if not isinstance(z, np.lib.npyio.NpzFile):
@@ -167,7 +177,7 @@ def read_checkpoint(path):
     try:
         with z:
             return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error, NotImplementedError) as exc:
+    except errors as exc:
         raise ValueError(f"cannot read the checkpoint {path}: an array of it is unreadable (truncated or corrupted: "
                          f"{type(exc).__name__}: {exc}); delete it") from None
 
