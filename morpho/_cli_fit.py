@@ -143,7 +143,13 @@ def _items(args):
         labelled = _labelled(args)
         for path in args.inputs:
             vol = load_volume(path)
-            grains = segment(vol, voxel_size=vs, threshold=_threshold(args.threshold), labelled=labelled,
+            lab = labelled
+            if lab is None and args.threshold is None:
+                from .ct import is_label_image
+                lab, why = is_label_image(vol, return_reason=True)
+                print(f"{os.path.basename(path)}: read as {'a label image' if lab else 'grey values'} ({why}; "
+                      f"{'--greyscale' if lab else '--labelled'} to override)")
+            grains = segment(vol, voxel_size=vs, threshold=_threshold(args.threshold), labelled=lab,
                              min_voxels=args.min_voxels)
             prefix = f"{os.path.basename(path)}:" if len(args.inputs) > 1 else ""
             items += [{"points": g.points, "grain_id": f"{prefix}{g.label}" if prefix else g.label,

@@ -278,8 +278,8 @@ def is_label_image(volume, return_reason=False, max_slices=64):
     stats = (f"{ramp_fraction:.0%} of the value changes are grey ramps, {change_fraction:.0%} of neighbouring "
              f"non-zero voxels differ, {n_distinct} distinct values")
     if ramp_fraction > LABEL_MAX_RAMP_FRACTION or change_fraction > LABEL_MAX_NONZERO_CHANGE:
-        return out(False, f"greyscale: {stats}")
-    return out(True, f"label image: {stats}")
+        return out(False, f"not piecewise constant: {stats}")
+    return out(True, f"piecewise constant: {stats}")
 
 
 def field_of_view_mask(volume, min_fraction=0.01, min_gap=0.1):

@@ -200,9 +200,10 @@ def test_cli_labelled_and_greyscale_flags(tmp_path, capsys, synthetic):
 def test_units_apply_to_ct_and_the_library_is_in_metres(tmp_path, capsys, synthetic, repo_root):
     vol, truth = synthetic
     out = tmp_path / "fit.json"
-    code, _, err = _run(["fit", repo_root / "data" / "synthetic_ct" / "volume.tif", "--ct", "--voxel-size", "10",
-                         "--units", "um", "--preset", "fast", "--no-progress", "-o", out], capsys)
+    code, text, err = _run(["fit", repo_root / "data" / "synthetic_ct" / "volume.tif", "--ct", "--voxel-size", "10",
+                            "--units", "um", "--preset", "fast", "--no-progress", "-o", out], capsys)
     assert code == 0, err
+    assert "volume.tif: read as grey values" in text and "--labelled to override" in text
     doc = json.loads(out.read_text())
     conv = doc["summary"]["settings"]["unit_conversion"]
     assert conv["units_input"] == "um" and conv["length_unit"] == "m"
