@@ -198,7 +198,9 @@ def estimate_imaging(raw, result, origin, voxel_size, own_mask=None, other_mask=
 
     The grey levels are the medians of the scan in the grain's interior (its mask eroded by ``plateau`` voxels)
     and in the pore shell around it (beyond ``plateau + 1`` voxels of the mask, within ``shell``), or the
-    scan-wide ``levels`` where a plateau has fewer than ``min_plateau`` voxels (small grains); the noise is the
+    scan-wide ``levels`` where a plateau has fewer than ``min_plateau`` voxels (small grains; the grain level then
+    is the least-squares one of the shell if the scan-wide one disagrees with it by more than 15% of the
+    contrast); the noise is the
     robust spread (1.4826 MAD) of both plateaus; the point-spread width ``psf_sigma`` minimises the squared
     misfit of ``pore + (grain - pore) * G_sigma(occupancy)`` in the shell (occupancy of the fitted solid by
     :func:`render_occupancy`), on a grid of 0.1 voxel refined by a parabola.
@@ -243,24 +245,39 @@ def estimate_imaging(raw, result, origin, voxel_size, own_mask=None, other_mask=
     outer = region & ~ndi.binary_dilation(core, iterations=int(plateau) + 1)
     flat = []
     lv = []
-    for sel, fallback, name in ((outer, levels[0], "pore"), (inner, levels[1], "grain")):
+    for sel, fallback in ((outer, levels[0]), (inner, levels[1])):
         v = raw[sel]
         if v.size >= min_plateau:
             med = float(np.median(v))
             lv.append(med)
             flat.append(v - med)
-        elif fallback is not None:
-            lv.append(float(fallback))
         else:
-            raise ValueError(f"the {name} grey level cannot be estimated: fewer than {min_plateau} plateau voxels "
-                             "and no scan-wide level")
+            lv.append(None if fallback is None else float(fallback))
     pore, grain = lv
-    if not grain > pore:
+    grain_plateau = raw[inner].size >= min_plateau
+    if pore is None:
+        raise ValueError(f"the pore grey level cannot be estimated: fewer than {min_plateau} pore voxels around the "
+                         "grain and no scan-wide level")
+    blurred = [ndi.gaussian_filter(occ, float(s), mode="constant")[region] if s > 0 else occ[region]
+               for s in SIGMA_GRID]
+    if not grain_plateau:
+        # no interior plateau (a small grain): the grain level that fits the shell best (least squares at each
+        # sigma); it replaces a scan-wide level that disagrees with it by more than 15% of the contrast (the
+        # scan-wide histogram mode of a scan of few small grains is itself a partial-volume value)
+        best_ls = None
+        for b in blurred:
+            den = float(np.dot(b, b))
+            if den <= 0:
+                continue
+            g_ls = pore + float(np.dot(r - pore, b)) / den
+            e = float(np.sum((r - pore - (g_ls - pore) * b) ** 2))
+            if best_ls is None or e < best_ls[0]:
+                best_ls = (e, g_ls)
+        if best_ls is not None and (grain is None or abs(grain - best_ls[1]) > 0.15 * abs(best_ls[1] - pore)):
+            grain = best_ls[1]
+    if grain is None or not grain > pore:
         raise ValueError("the grey model of the grain has no contrast (grain not brighter than pore)")
-    sse = []
-    for s in SIGMA_GRID:
-        b = ndi.gaussian_filter(occ, float(s), mode="constant") if s > 0 else occ
-        sse.append(float(np.sum((r - pore - (grain - pore) * b[region]) ** 2)))
+    sse = [float(np.sum((r - pore - (grain - pore) * b) ** 2)) for b in blurred]
     k = int(np.argmin(sse))
     sigma = float(SIGMA_GRID[k])
     if 0 < k < len(SIGMA_GRID) - 1:  # parabolic refinement of the minimum

@@ -8,13 +8,16 @@ far apart, so one grain stays one grain; small grains kept) and its marching-cub
 :func:`morpho.fit.fit_points` (preset ``balanced``). The fitted parameters are relabelled to the true frame
 (:func:`morpho.fit.align_shape_parameters`) and compared with the truth: eps1, eps2 (absolute error), the
 asymmetries ``e = r+ / (r+ + r-)`` of the three axes (relative error), the half-axes (relative error), the
-descriptors flatness, elongation, sphericity (absolute error), the volumetric IoU; and the calibrated standard
-errors: the z-score spread ``std((fit - true) / shape_std)`` per parameter (near 1 if the covariance is honest
-for CT points).
+descriptors flatness, elongation, sphericity (absolute error), the volumetric IoU; the z-score spread
+``std((fit - true) / shape_std)`` of the fit's asymptotic standard errors per parameter; and the calibrated error
+bars of ``uncertainty="reimage"`` (:func:`morpho._reimage.apply_reimage`, K = 32 re-imaged refits per grain, up to
+grain scale 20 by default): the bias-corrected parameters' actual errors beside their standard errors, and the
+RMS z = (fit - true) / std around the truth with the asymptotic and the re-imaging error bars.
 
 Writes ``benchmarks/fit_resolution.json``, ``benchmarks/fit_resolution.md`` and ``benchmarks/fit_resolution.png``.
 
 Usage: python scripts/fit_resolution.py [--grains 12] [--scales 2.5,3.5,5,7,10,14,20,28] [--quick]
+[--reimage-k 32] [--reimage-max-scale 20]
 """
 import argparse
 import os
@@ -28,9 +31,10 @@ from _common import BENCH, atomic_write_text, machine, machine_calibration, writ
 from make_synthetic_ct import make_volume  # noqa: E402
 
 from morpho import PolySuperellipsoid  # noqa: E402
+from morpho._reimage import apply_reimage  # noqa: E402
 from morpho.ct import segment  # noqa: E402
 from morpho.descriptors import pse_descriptors  # noqa: E402
-from morpho.fit import align_shape_parameters, fit_points, solid_iou  # noqa: E402
+from morpho.fit import FitResult, align_shape_parameters, fit_points, solid_iou  # noqa: E402
 
 # grain_scale of the generator = half the longest length in voxels (x U(0.8, 1.1)); the median equivalent diameter
 # is about 1.6 grain_scale for these shapes (the generator's random aspect ratios spread it by about 2x per level)
@@ -38,9 +42,14 @@ DEFAULT_SCALES = (3.0, 4.5, 6.0, 8.5, 12.0, 17.0, 25.0, 36.0)
 EPS_TOL = 0.05
 ASYM_TOL = 0.05
 PARAMS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2")
+#: re-imaged refits per grain of the calibrated error bars (``uncertainty="reimage"``), and the largest grain
+#: scale at which they are computed by default (their cost grows with the grain: about 1 s CPU per grain at
+#: 20 voxels per diameter)
+REIMAGE_K = 32
+REIMAGE_MAX_SCALE = 20.0
 
 
-def one_grain(scale, seed, preset):
+def one_grain(scale, seed, preset, reimage_k=0):
     """Render, segment and fit one grain; return a dict of truth, fit and errors (or None if not segmented)."""
     for factor in (4.2, 5.5, 7.0):  # the generator needs room for its (loose) bounding radius
         size = int(np.ceil(factor * scale)) + 14
@@ -56,7 +65,8 @@ def one_grain(scale, seed, preset):
     shape = PolySuperellipsoid.from_dict(g["shape"])
     rot = np.asarray(g["rotation"], dtype=np.float64)
     center = np.asarray(g["center"], dtype=np.float64)
-    grains = segment(vol, voxel_size=1.0, min_voxels=8, min_distance=max(3, int(4 * scale)))
+    seg_opts = {"min_voxels": 8, "min_distance": max(3, int(4 * scale))}
+    grains = segment(vol, voxel_size=1.0, **seg_opts)
     if not grains:
         return None
     grain = min(grains, key=lambda gr: float(np.linalg.norm(gr.centroid - center)))
@@ -70,7 +80,26 @@ def one_grain(scale, seed, preset):
     d_fit = pse_descriptors(est[None, :], shape_cov=cov[None])
     asym_t = true[0:6:2] / (true[0:6:2] + true[1:6:2])
     asym_f = est[0:6:2] / (est[0:6:2] + est[1:6:2])
+    reim = None
+    if reimage_k:
+        # the calibrated error bars: re-imaging with the blur, noise and grey levels estimated from this scan
+        d = dict(res.to_dict(), grain_id=int(grain.label))
+        doc = {"grains": [d], "failures": [], "summary": {}}
+        summary = apply_reimage(doc, {str(grain.label): grain}, vol, seg_opts, preset, k=reimage_k, seed=seed)
+        g2 = doc["grains"][0]
+        info = g2["extra"]["reimage"]
+        reim = {"status": info["status"], "cpu_s": info.get("cpu_s"), "k_used": info.get("k_used"),
+                "psf_sigma_vox": info.get("psf_sigma_vox"), "noise": info.get("noise"),
+                "estimator": info.get("estimator"), "wall_s": summary["wall_s"]}
+        if info["status"] == "ok":
+            est2, cov2, _ = align_shape_parameters(FitResult.from_dict(g2), rot)
+            std2 = np.sqrt(np.diagonal(cov2))
+            reim.update({"fit": est2.tolist(), "std": std2.tolist(), "z": ((est2 - true) / std2).tolist(),
+                         "eps_err": (est2[6:8] - true[6:8]).tolist(),
+                         "radius_rel_err": ((est2[:6] - true[:6]) / true[:6]).tolist(),
+                         "radius_rel_std": (std2[:6] / true[:6]).tolist()})
     return {
+        "reimage": reim,
         "seed": seed, "scale": scale, "d_eq_vox": float(d_true["equivalent_diameter"][0]),
         "longest_vox": float(d_true["major_axis_length"][0]), "n_points": int(len(grain.points)),
         "n_used": int(res.n_used), "cpu_s": cpu, "converged": bool(res.converged), "frame_angle": ang,
@@ -80,6 +109,7 @@ def one_grain(scale, seed, preset):
         "eps_err": (est[6:8] - true[6:8]).tolist(),
         "asym_rel_err": ((asym_f - asym_t) / asym_t).tolist(),
         "radius_rel_err": ((est[:6] - true[:6]) / true[:6]).tolist(),
+        "radius_rel_std": (std[:6] / true[:6]).tolist(),
         "desc_err": {k: float(d_fit[k][0] - d_true[k][0]) for k in ("flatness", "elongation", "sphericity")},
         "desc_std": {k: float(d_fit[f"{k}_std"][0]) for k in ("flatness", "elongation", "sphericity")},
     }
@@ -117,8 +147,33 @@ def summarise(rows, n_attempted):
                                 for k in ("flatness", "elongation", "sphericity")},
         "desc_std_median": {k: float(np.median([r["desc_std"][k] for r in ok]))
                             for k in ("flatness", "elongation", "sphericity")},
+        "rms_z": {"radii": _rms(z[:, :6]), "eps": _rms(z[:, 6:8])},
+        "radius_rel_std_median": float(np.median([r["radius_rel_std"] for r in ok])),
     })
+    tried = [r for r in ok if r.get("reimage")]
+    if tried:
+        cal = [r for r in tried if r["reimage"]["status"] == "ok"]
+        out["reimage"] = {"n_tried": len(tried), "n_ok": len(cal),
+                          "cpu_s_median": float(np.median([r["reimage"]["cpu_s"] for r in tried
+                                                           if r["reimage"]["cpu_s"] is not None]))}
+        if cal:
+            zc = np.array([r["reimage"]["z"] for r in cal])
+            zb = np.array([r["z"] for r in cal])
+            out["reimage"].update({
+                "rms_z": {"radii": _rms(zc[:, :6]), "eps": _rms(zc[:, 6:8])},
+                "rms_z_asymptotic_same_grains": {"radii": _rms(zb[:, :6]), "eps": _rms(zb[:, 6:8])},
+                "rms_z_per_param": {p: _rms(zc[:, k]) for k, p in enumerate(PARAMS)},
+                "eps_abs_err_median": float(np.median(np.abs([r["reimage"]["eps_err"] for r in cal]))),
+                "eps_std_median": float(np.median([r["reimage"]["std"][6:8] for r in cal])),
+                "radius_rel_err_median": float(np.median(np.abs([r["reimage"]["radius_rel_err"] for r in cal]))),
+                "radius_rel_std_median": float(np.median([r["reimage"]["radius_rel_std"] for r in cal])),
+                "psf_sigma_median": float(np.median([r["reimage"]["psf_sigma_vox"] for r in cal])),
+            })
     return out
+
+
+def _rms(z):
+    return float(np.sqrt(np.mean(np.square(z))))
 
 
 def threshold(levels, key, tol):
@@ -141,27 +196,42 @@ def plot(levels, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     d = [lv["d_eq_vox_median"] for lv in levels]
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
+
+    def re(key, sub=None):
+        out = []
+        for lv in levels:
+            v = lv.get("reimage", {}).get(key, np.nan)
+            out.append(v.get(sub, np.nan) if isinstance(v, dict) else v)
+        return out
+
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.4))
     for key, lab in (("eps_abs_err_median", "|eps error| median"), ("eps_abs_err_p90", "|eps error| p90"),
-                     ("eps_std_median", "std eps (fit) median")):
+                     ("eps_std_median", "std eps, asymptotic, median")):
         ax[0].plot(d, [lv.get(key, np.nan) for lv in levels], "o-", label=lab)
+    ax[0].plot(d, re("eps_abs_err_median"), "s--", label="|eps error| median, reimage (bias-corrected)")
+    ax[0].plot(d, re("eps_std_median"), "s-", label="std eps, reimage, median")
     ax[0].axhline(EPS_TOL, color="k", ls="--", lw=0.8, label=f"{EPS_TOL}")
     ax[0].set_ylabel("eps1, eps2")
     for key, lab in (("asym_rel_err_median", "|asymmetry rel. error| median"),
                      ("asym_rel_err_p90", "|asymmetry rel. error| p90"),
-                     ("radius_rel_err_median", "|half-axis rel. error| median")):
+                     ("radius_rel_err_median", "|half-axis rel. error| median"),
+                     ("radius_rel_std_median", "half-axis rel. std, asymptotic, median")):
         ax[1].plot(d, [lv.get(key, np.nan) for lv in levels], "o-", label=lab)
+    ax[1].plot(d, re("radius_rel_err_median"), "s--", label="|half-axis rel. error| median, reimage")
+    ax[1].plot(d, re("radius_rel_std_median"), "s-", label="half-axis rel. std, reimage, median")
     ax[1].axhline(ASYM_TOL, color="k", ls="--", lw=0.8, label=f"{ASYM_TOL:.0%}")
     ax[1].set_ylabel("relative error")
-    for k, p in enumerate(PARAMS):
-        ax[2].plot(d, [lv.get("z_spread", {}).get(p, np.nan) for lv in levels], ".-", label=p, lw=0.8)
-    ax[2].axhspan(0.7, 1.5, color="0.9")
+    for grp, c in (("radii", "C0"), ("eps", "C1")):
+        ax[2].plot(d, [lv.get("rms_z", {}).get(grp, np.nan) for lv in levels], "o:", color=c,
+                   label=f"{grp}, asymptotic std")
+        ax[2].plot(d, re("rms_z", grp), "s-", color=c, label=f"{grp}, reimage std")
+    ax[2].axhspan(0.6, 1.7, color="0.9", label="goal 0.6-1.7")
     ax[2].set_yscale("log")
-    ax[2].set_ylabel("z-score spread std((fit - true) / std)")
+    ax[2].set_ylabel("RMS z around the truth, (fit - true) / std")
     for a in ax:
         a.set_xscale("log")
         a.set_xlabel("equivalent diameter (voxels)")
-        a.legend(fontsize=7)
+        a.legend(fontsize=6.5)
     ax[0].set_yscale("log")
     ax[1].set_yscale("log")
     fig.tight_layout()
@@ -226,6 +296,42 @@ def write_md(doc, path):
             continue
         L.append(f"| {x['d_eq_vox_median']:.1f} | " + " | ".join(f"{x['z_spread'][p]:.2f}" for p in PARAMS) +
                  f" | {x['z_spread_all']:.2f} | {x['z_mean']['eps1']:+.2f} / {x['z_mean']['eps2']:+.2f} |")
+    L += ["", "## Calibrated error bars (`fit_ct(..., uncertainty=\"reimage\")`)", "",
+          f"Each grain (up to grain scale {doc.get('reimage_max_scale', REIMAGE_MAX_SCALE):g}) is also re-imaged "
+          f"(`morpho._reimage`, K = {doc.get('reimage_k', REIMAGE_K)} refits): blur, noise and grey levels "
+          "estimated from its own scan, the grain re-rendered at random sub-voxel offsets and perturbed "
+          "parameters, segmented and refitted as the scan was; the parameters are bias-corrected (indirect "
+          "inference) and the standard errors come from the spread of the refits. Actual errors of the corrected "
+          "parameters beside their calibrated standard errors, and the RMS z = (fit - true) / std around the "
+          "truth (1 = honest) with the asymptotic (`before`) and the re-imaging (`after`) error bars, on the "
+          "grains calibrated (the `before` column over the same grains). A grain whose re-imaging fails "
+          "(too few usable refits: another axis chosen as z in most refits, or the grain lost) keeps its "
+          "asymptotic error bars and is flagged (`extra.reimage.status`).", "",
+          "| d_eq (vox) | calibrated | eps err med (fit / corrected) | std eps med (asympt. / reimage) | "
+          "half-axis rel err med (fit / corrected) | rel std med (asympt. / reimage) | RMS z radii before / after | "
+          "RMS z eps before / after | PSF sigma est. (vox) | CPU s per grain |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for x in lv:
+        rm = x.get("reimage")
+        if not rm or "rms_z" not in rm:
+            if rm:
+                L.append(f"| {x['d_eq_vox_median']:.1f} | {rm['n_ok']}/{rm['n_tried']} | | | | | | | | "
+                         f"{rm['cpu_s_median']:.2f} |")
+            continue
+        b = rm["rms_z_asymptotic_same_grains"]
+        L.append(f"| {x['d_eq_vox_median']:.1f} | {rm['n_ok']}/{rm['n_tried']} | {x['eps_abs_err_median']:.3f} / "
+                 f"{rm['eps_abs_err_median']:.3f} | {x['eps_std_median']:.4f} / {rm['eps_std_median']:.3f} | "
+                 f"{100 * x['radius_rel_err_median']:.1f}% / {100 * rm['radius_rel_err_median']:.1f}% | "
+                 f"{100 * x['radius_rel_std_median']:.2f}% / {100 * rm['radius_rel_std_median']:.1f}% | "
+                 f"{b['radii']:.1f} / **{rm['rms_z']['radii']:.2f}** | {b['eps']:.1f} / **{rm['rms_z']['eps']:.2f}** | "
+                 f"{rm['psf_sigma_median']:.2f} | {rm['cpu_s_median']:.2f} |")
+    L += ["", "RMS z per parameter with the re-imaging error bars:", "",
+          "| d_eq (vox) | " + " | ".join(PARAMS) + " |", "|---|" + "---|" * len(PARAMS)]
+    for x in lv:
+        rm = x.get("reimage")
+        if rm and "rms_z_per_param" in rm:
+            L.append(f"| {x['d_eq_vox_median']:.1f} | " + " | ".join(f"{rm['rms_z_per_param'][p]:.2f}"
+                                                                   for p in PARAMS) + " |")
     L += ["", "![resolution](fit_resolution.png)", "", f"Run time {doc['wall_time_s']:.0f} s.", ""]
     atomic_write_text(path, "\n".join(L))
 
@@ -243,6 +349,10 @@ def main(argv=None):
     ap.add_argument("--scales", default=",".join(str(s) for s in DEFAULT_SCALES))
     ap.add_argument("--preset", default="balanced")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--reimage-k", type=int, default=REIMAGE_K,
+                    help="re-imaged refits per grain for the calibrated error bars (0: none)")
+    ap.add_argument("--reimage-max-scale", type=float, default=REIMAGE_MAX_SCALE,
+                    help="re-image grains up to this grain scale only (cost grows with the grain)")
     ap.add_argument("--out", default=str(BENCH))
     ap.add_argument("--from-json", help="re-summarise and re-render an earlier fit_resolution.json (no new fits)")
     args = ap.parse_args(argv)
@@ -270,7 +380,8 @@ def main(argv=None):
     for s in scales:
         rows = []
         for k in range(n):
-            r = one_grain(s, seed=1000 * int(10 * s) + k, preset=args.preset)
+            r = one_grain(s, seed=1000 * int(10 * s) + k, preset=args.preset,
+                          reimage_k=args.reimage_k if s <= args.reimage_max_scale else 0)
             if r is not None:
                 rows.append(r)
         lv = summarise(rows, n)
@@ -280,7 +391,9 @@ def main(argv=None):
         print(f"scale {s:5.1f}: d_eq {lv['d_eq_vox_median']:5.1f} vox, {lv['n_frame_ok']}/{lv['n']} frame ok, "
               f"eps err med {lv.get('eps_abs_err_median', np.nan):.3f} p90 {lv.get('eps_abs_err_p90', np.nan):.3f}, "
               f"asym rel err med {lv.get('asym_rel_err_median', np.nan):.3f} p90 "
-              f"{lv.get('asym_rel_err_p90', np.nan):.3f}, z spread {lv.get('z_spread_all')}", flush=True)
+              f"{lv.get('asym_rel_err_p90', np.nan):.3f}, RMS z {lv.get('rms_z')}, reimage "
+              f"{ {kk: lv.get('reimage', {}).get(kk) for kk in ('n_ok', 'n_tried', 'rms_z', 'cpu_s_median')} }",
+              flush=True)
     answer = {"eps_median": threshold(levels, "eps_abs_err_median", EPS_TOL),
               "eps_p90": threshold(levels, "eps_abs_err_p90", EPS_TOL),
               "asym_median": threshold(levels, "asym_rel_err_median", ASYM_TOL),
@@ -288,7 +401,8 @@ def main(argv=None):
     m = machine()
     doc = {"machine": f"{m['cpu']}, {m['cores']} cores, Python {m['python']}", "calibration": cal,
            "preset": args.preset, "grains_per_level": n, "eps_tolerance": EPS_TOL, "asymmetry_tolerance": ASYM_TOL,
-           "levels": levels, "answer": answer, "grains": raw, "wall_time_s": time.perf_counter() - t0}
+           "levels": levels, "answer": answer, "grains": raw, "wall_time_s": time.perf_counter() - t0,
+           "reimage_k": args.reimage_k, "reimage_max_scale": args.reimage_max_scale}
     os.makedirs(args.out, exist_ok=True)
     write_json(os.path.join(args.out, "fit_resolution.json"), doc)
     write_md(doc, os.path.join(args.out, "fit_resolution.md"))

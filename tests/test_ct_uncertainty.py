@@ -102,6 +102,23 @@ def test_reimage_records_the_uncorrected_fit_and_the_cost():
         assert np.all(np.asarray(g["shape_std"][:6]) < 5e-6) and np.all(np.asarray(g["shape_std"][:6]) > 0)
         assert np.asarray(g["covariance"]).shape == (14, 14)
     json.dumps(doc, allow_nan=False)
+    # a library built from the fits carries the calibrated error bars, and its descriptor errors follow them
+    from morpho.descriptors import pse_descriptor_std
+    from morpho.library import GrainLibrary
+
+    lib = GrainLibrary.from_fit_results(doc)
+    conv = [g for g in doc["grains"] if g["converged"]]
+    np.testing.assert_allclose(lib.shape_std, np.array([g["shape_std"][:8] for g in conv]), rtol=1e-12)
+    params = np.array([np.r_[PolySuperellipsoid.from_dict(g["shape"]).radii, g["shape"]["eps1"], g["shape"]["eps2"]]
+                       for g in conv])
+    cov = np.array([np.asarray(g["covariance"], dtype=float)[:8, :8] for g in conv])
+    want = pse_descriptor_std(params, cov)
+    table = lib.descriptors()
+    np.testing.assert_allclose(np.asarray(table["flatness_std"]), want["flatness_std"], rtol=1e-6)
+    for g in conv:
+        if g["extra"]["reimage"]["status"] == "ok":
+            asym = np.asarray(g["extra"]["reimage"]["asymptotic_shape_std"])
+            assert np.all(np.asarray(g["shape_std"][:8]) > asym)  # the calibrated bars are the wider ones
 
 
 def test_default_uncertainty_leaves_the_fit_alone():
