@@ -72,3 +72,15 @@ html_theme_options = {
 html_sidebars = {"**": ["sidebar-nav-bs"]}
 html_show_sourcelink = False
 pygments_style = "sphinx"
+
+
+def _drop_builtin_type_docstring(app, what, name, obj, options, lines):
+    """Module constants (a tuple, dict, str) have no docstring of their own: autodoc would show their type's."""
+    doc = getattr(type(obj), "__doc__", None)
+    if what in ("data", "attribute") and lines and doc and type(obj).__module__ == "builtins":
+        if doc.strip().splitlines()[0].strip() in (line.strip() for line in lines):
+            lines[:] = [f"Module constant ({type(obj).__name__}); its meaning is given in the module's documentation."]
+
+
+def setup(app):
+    app.connect("autodoc-process-docstring", _drop_builtin_type_docstring, priority=100)
