@@ -109,7 +109,7 @@ def _visible_grains(centres, radii, lim_lo, lim_hi, eye):
 
 
 def render_grains(shapes, centres, quaternions, path, box=None, title="", resolution=4, elev=12.0, azim=-60.0,
-                  colours=None, margin=0.06, width=5.0, dpi=110, cull=None):
+                  colours=None, margin=0.06, width=5.0, dpi=110, cull=None, include=None):
     """Render posed grains to a PNG, framed on the grains, with the box drawn faintly around them.
 
     Parameters
@@ -138,6 +138,9 @@ def render_grains(shapes, centres, quaternions, path, box=None, title="", resolu
     dpi : int
     cull : bool, optional
         Draw only the grains near the visible faces (default: from :data:`CULL_FROM` grains on).
+    include : ((3,), (3,)), optional
+        A region the frame must also hold (e.g. the specimen at the start of shear, so that the pictures of the
+        start and the end share one frame).
 
     Returns
     -------
@@ -165,7 +168,11 @@ def render_grains(shapes, centres, quaternions, path, box=None, title="", resolu
     eye, right, up = _view_vectors(elev, azim)
     v, f, g = grain_meshes(shapes, centres, quaternions, resolution)
     glo, ghi = v.min(axis=0), v.max(axis=0)
-    lim_lo, lim_hi = frame_limits(glo, ghi, margin)
+    if include is not None:
+        ilo, ihi = (np.asarray(b, float).reshape(3) for b in include)
+        lim_lo, lim_hi = frame_limits(np.minimum(glo, ilo), np.maximum(ghi, ihi), margin)
+    else:
+        lim_lo, lim_hi = frame_limits(glo, ghi, margin)
     sel = np.ones(n, bool)
     if cull if cull is not None else n >= CULL_FROM:
         # bounding radius about the geometric centre: the farthest octant corner
@@ -262,12 +269,23 @@ def _pvd_entries(path):
     return [(float(d.get("timestep")), d.get("file")) for d in root.iter("DataSet")]
 
 
+def _specimen_box(out_dir):
+    """The box (walls or cell) of the specimen at the start of shear, from ``specimen.npz``, or None."""
+    path = os.path.join(out_dir, "specimen.npz")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return np.asarray(z["box_lo"], float), np.asarray(z["box_hi"], float)
+    except (OSError, KeyError, ValueError):
+        return None
+
+
 def _write_stage(out_dir, sim, which, title, resolution=4):
     from .writers import write_frame, write_pvd
 
     lo_hi = box_bounds(sim)
+    # one frame for the start and the end pictures: the grains and the specimen at the start of shear
     info = render_grains(sim.shapes, sim.geometric_centres, sim.quaternions, os.path.join(out_dir, which + ".png"),
-                         box=lo_hi, title=title, resolution=resolution)
+                         box=lo_hi, title=title, resolution=resolution, include=_specimen_box(out_dir))
     vdir = os.path.join(out_dir, "vtk")
     files = write_frame(sim, vdir, which, resolution=6)
     for pvd, key in (("grains.pvd", "grains"), ("contacts.pvd", "contacts")):

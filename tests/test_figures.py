@@ -151,7 +151,16 @@ def test_triaxial_writes_shear_start_and_end(sphere_lib, tmp_path, monkeypatch):
     from dem.triaxial import TriaxialConfig, run_triaxial
     cfg = TriaxialConfig(n=20, **FAST)
     out = tmp_path / "tri"
+    calls = []
+    orig = render.render_grains
+    monkeypatch.setattr(render, "render_grains", lambda *a, **k: calls.append(orig(*a, **k)) or calls[-1])
     s = run_triaxial(sphere_lib, out, cfg)
+    # the two pictures share one frame: both hold the specimen at the start of shear
+    assert len(calls) == 2
+    with np.load(out / "specimen.npz") as z:
+        box_lo, box_hi = z["box_lo"], z["box_hi"]
+    for info in calls:
+        assert np.all(info["limits"][0] < box_lo) and np.all(info["limits"][1] > box_hi)
     for f in ("shear_start.png", "shear_end.png", "vtk/shear_start.vtp", "vtk/shear_start_contacts.vtp",
               "vtk/shear_end.vtp", "vtk/shear_end_contacts.vtp"):
         assert (out / f).stat().st_size > 0, f
