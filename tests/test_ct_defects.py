@@ -185,8 +185,10 @@ def test_cli_labelled_and_greyscale_flags(tmp_path, capsys, synthetic):
     assert code == 0 and "read as a label image" in out and "2 grains" in out
     code, out, _ = _run(["describe", grey, "--voxel-size", "1e-5"], capsys)
     assert code == 0 and "read as grey values" in out and "7 grains" in out
-    code, out, _ = _run(["describe", grey, "--voxel-size", "1e-5", "--labelled"], capsys)
-    assert code == 0 and "read as a label image" in out
+    small = tmp_path / "u8_crop.tif"  # a crop: every grey value taken as a grain is a lot of grains
+    save_volume(small, _window_uint8(synthetic[0])[:16, :16, :16])
+    code, out, _ = _run(["describe", small, "--voxel-size", "1e-5", "--labelled"], capsys)
+    assert code == 0 and "read as a label image (labelled=True)" in out
     code, out, _ = _run(["describe", lab, "--voxel-size", "1e-5", "--greyscale"], capsys)
     assert code == 0 and "read as grey values" in out
     code, _, err = _run(["fit", lab, "--ct", "--voxel-size", "1e-5", "--labelled", "--threshold", "otsu",
