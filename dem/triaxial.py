@@ -1283,8 +1283,9 @@ def _load_resume(ckpt):
             logger.warning("%s; resuming from the previous checkpoint %s instead", errors[0], path)
         return sim, meta, path
     folder = os.path.dirname(ckpt) or "."
-    raise ValueError(f"the run in {folder} cannot be resumed: {'; '.join(errors)}. Delete the unreadable "
-                     f"checkpoint file(s) to start the run over, or use force=True (--force)")
+    raise ValueError(f"the run in {folder} cannot be resumed: {'; '.join(errors)}. Delete or move the "
+                     f"unreadable checkpoint file(s) to start the run over, use another folder, or force=True "
+                     f"(--force) to start over in this one")
 
 
 def plot_triaxial(log, path_stress, path_fabric, title=""):
@@ -1334,7 +1335,9 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
     Consolidation failure: when the consolidation ends at ``consolidation_max_steps`` with an axis stress off the
     confining one by more than ``consolidation_failure_tolerance`` (10%), the run stops before the shear with a ValueError naming the
     stress reached (``summary.json`` records ``status = "stopped"`` and the reason), unless
-    ``config.allow_unconsolidated`` (then a warning, also listed under ``warnings`` in the summary).
+    ``config.allow_unconsolidated`` (then a warning, also listed under ``warnings`` in the summary). The stopped
+    run resumes with ``allow_unconsolidated``, or with another stop rule (e.g. a larger ``consolidation_max_steps``:
+    the consolidation goes on from its end, as in a run that had that rule from the start).
 
     Parameters
     ----------
@@ -1374,9 +1377,11 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
     else:
         _check_folder(out_dir, record)
     have_ckpt = os.path.exists(ckpt) or os.path.exists(_prev_path(ckpt))
-    # provisional until the first checkpoint: a run that fails before it leaves nothing that blocks a rerun
+    # provisional until the first checkpoint: a run that fails before it leaves nothing that blocks a rerun (a
+    # resumed run writes its record once its checkpoint has been read)
     provisional = [not have_ckpt]
-    _write_json(cfg_path, dict(record, provisional=True) if provisional[0] else record)
+    if provisional[0]:
+        _write_json(cfg_path, dict(record, provisional=True))
     log = _Log(os.path.join(out_dir, "log.csv"))
 
     def save(sim, meta):
@@ -1399,9 +1404,14 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
             if bad and not set(bad) <= set(_STOP_FIELDS):
                 raise ValueError(f"the checkpoint in {out_dir} belongs to another run (differs in: {', '.join(bad)}); "
                                  f"use force=True (--force) to start over")
+            if bad and meta["stage"] == "consolidated":
+                # (stopped at its end, e.g. a failed consolidation: with another cap or rule it goes on from there,
+                # as the uninterrupted run under that rule would have)
+                meta = dict(meta, stage="consolidation")
             if bad and meta["stage"] not in ("expansion", "consolidation"):
                 raise ValueError(f"the run in {out_dir} has finished its consolidation under another stop rule "
                                  f"(differs in: {', '.join(bad)}); use force=True (--force) to start over")
+            _write_json(cfg_path, record)
             log.truncate(sim.step, meta["stage"])
             info = meta["info"]
             # the thread count only sizes the engine's work partition (Simulation.threads): set in place, never a

@@ -3,6 +3,7 @@ consolidation, strict JSON, unreadable checkpoints and run records, a run that f
 Small specimens (12 to 60 spheres, a few thousand steps)."""
 import json
 import os
+import shutil
 
 import numpy as np
 import pytest
@@ -106,10 +107,11 @@ def test_foreign_files_are_not_overwritten(lib60, tmp_path, capsys):
     assert not (out / "config.json").exists()
 
 
-def test_failed_consolidation_stops_before_the_shear(lib60, tmp_path, capsys):
+def test_failed_consolidation_stops_before_the_shear(lib60, ref60, tmp_path, capsys):
     """A consolidation that ends at its step cap far from the confining stress stops the run with an error naming
     the stress reached and the target (summary.json: status stopped, the reason); --allow-unconsolidated resumes it
-    into the shear, with the same results as a run that had the option from the start."""
+    into the shear, with the same results as a run that had the option from the start; a larger cap resumes the
+    consolidation, with the same results as the run that had that cap from the start."""
     cut = dict(BASE, consolidation_max_steps=300)
     out = str(tmp_path / "stop")
     with pytest.raises(ValueError, match="did not reach the confining stress 100000 Pa") as exc:
@@ -120,6 +122,10 @@ def test_failed_consolidation_stops_before_the_shear(lib60, tmp_path, capsys):
     assert s["stages"]["consolidation"]["stop_reason"] == "max_steps" and "peak_q_over_p" not in s
     assert not os.path.exists(os.path.join(out, "final.npz"))
     assert "shear" not in set(read_log(os.path.join(out, "log.csv"))["stage"])
+    longer = str(tmp_path / "longer")
+    shutil.copytree(out, longer)
+    run_triaxial(lib60, longer, TriaxialConfig(n=60, **BASE))
+    same_run(ref60[0], longer)
     # the command: exit 2 with the message; --allow-unconsolidated continues from the consolidated checkpoint
     path = str(tmp_path / "lib.json")
     lib60.save(path)
@@ -230,3 +236,15 @@ def test_malformed_log_is_named(ref60, tmp_path):
         with pytest.raises(ValueError, match=msg) as exc:
             read_log(p)
         assert str(p) in str(exc.value)
+
+
+def test_foreign_checkpoint_leaves_no_record(lib60, tmp_path):
+    """A folder whose checkpoint.npz is not a triaxial checkpoint: refused by name, and no config.json written
+    beside it (a rerun is refused the same way, not taken as a run of this configuration)."""
+    out = tmp_path / "foreign"
+    out.mkdir()
+    np.savez(out / "checkpoint.npz", mine=np.arange(3))
+    for _ in range(2):
+        with pytest.raises(ValueError, match="checkpoint.npz"):
+            run_triaxial(lib60, out, TriaxialConfig(n=60, **BASE))
+        assert sorted(os.listdir(out)) == ["checkpoint.npz"]
