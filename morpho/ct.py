@@ -651,13 +651,14 @@ def _watershed(binary, min_distance, distance_sigma):
 
 def fit_ct(path_or_volume, voxel_size=1.0, preset="balanced", robust=False, workers=1, scheduler=None,
            progress=False, output=None, segment_options=None, uncertainty="asymptotic", reimage_k=32,
-           reimage_seed=0, **fit_options):
+           reimage_seed=0, units=None, **fit_options):
     """Segment a CT volume and fit every interior grain; each result carries the volume error and IoU.
 
     Parameters
     ----------
     path_or_volume : str, os.PathLike or (nx, ny, nz) array
     voxel_size : float
+        Voxel edge, in ``units`` (default: the unit of the results, metres by the toolkit's convention).
     preset : str
         :data:`morpho.fit.PRESETS` key.
     robust : bool
@@ -683,6 +684,9 @@ def fit_ct(path_or_volume, voxel_size=1.0, preset="balanced", robust=False, work
         Re-imaged refits per grain (>= 4; default 32).
     reimage_seed : int
         Seed of the re-imaging draws.
+    units : str or float, optional
+        Unit of ``voxel_size`` (``"um"``, ``"mm"``, ... or a factor to metres; :func:`morpho.io.unit_factor`):
+        the results are then in metres, and the conversion is recorded in ``summary["settings"]``.
     **fit_options
         Passed to :func:`morpho.fit.fit_points`.
 
@@ -696,6 +700,13 @@ def fit_ct(path_or_volume, voxel_size=1.0, preset="balanced", robust=False, work
     from .batch import fit_batch
 
     vs = _check_voxel_size(voxel_size)
+    unit_record = {}
+    if units is not None:
+        from .io import unit_factor
+        factor = unit_factor(units)
+        unit_record = {"units": units if isinstance(units, str) else float(units), "unit_factor": factor,
+                       "voxel_size_input": vs, "length_unit": "m"}
+        vs = _check_voxel_size(vs * factor)
     if isinstance(path_or_volume, (str, os.PathLike)):
         vol = load_volume(path_or_volume)
         src = os.fspath(path_or_volume)
@@ -706,7 +717,7 @@ def fit_ct(path_or_volume, voxel_size=1.0, preset="balanced", robust=False, work
     items = [{"points": g.points, "grain_id": g.label, "source": src, "reference": g} for g in grains]
     doc = fit_batch(items, preset=preset, robust=robust, workers=workers, scheduler=scheduler,
                     progress=progress, output=output,
-                    settings={"voxel_size": vs, "segment_options": segment_options or {}},
+                    settings={"voxel_size": vs, "segment_options": segment_options or {}, **unit_record},
                     input_files=[src] if isinstance(path_or_volume, (str, os.PathLike)) else (), **fit_options)
     if uncertainty == "reimage":
         from ._reimage import apply_reimage, store_reimage

@@ -241,6 +241,21 @@ def test_scale_applies_to_ct(tmp_path, capsys):
     np.testing.assert_allclose(radii["1000"], 1000 * radii["1"], rtol=1e-3)
 
 
+def test_fit_ct_takes_the_unit_of_the_voxel_size():
+    from morpho.ct import fit_ct
+
+    opts = {"preset": "fast", "segment_options": {"min_voxels": 20}}
+    doc = fit_ct(_balls(), voxel_size=10, units="um", **opts)
+    s = doc["summary"]["settings"]
+    assert s["units"] == "um" and s["unit_factor"] == pytest.approx(1e-6) and s["length_unit"] == "m"
+    assert s["voxel_size"] == pytest.approx(1e-5)
+    ref = fit_ct(_balls(), voxel_size=1e-5, **opts)
+    np.testing.assert_allclose([g["shape"]["radii"] for g in doc["grains"]],
+                               [g["shape"]["radii"] for g in ref["grains"]], rtol=1e-6)
+    with pytest.raises(ValueError, match="unknown length unit"):
+        fit_ct(_balls(), voxel_size=10, units="furlong", **opts)
+
+
 # ------------------------------------------------------------------------------------ item 7: describe a scan
 def test_describe_greyscale_scan_segments_it(tmp_path, capsys, synthetic):
     vol, truth = synthetic
