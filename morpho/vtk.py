@@ -256,7 +256,6 @@ def write_vtp(path, vertices, faces, cell_data=None, point_data=None, encoding="
         raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {tuple(PRECISIONS)}, got {precision!r}")
-    ftype, fnp, itype, inp = PRECISIONS[precision]
     v = np.asarray(vertices, dtype=np.float64)
     if v.size == 0:
         v = v.reshape(0, 3)
@@ -271,37 +270,41 @@ def write_vtp(path, vertices, faces, cell_data=None, point_data=None, encoding="
         raise TypeError(f"faces must be an integer array, got dtype {f.dtype}")
     if len(f) and (f.min() < 0 or f.max() >= len(v)):
         raise ValueError(f"face indices must lie in [0, {len(v)}), got [{f.min()}, {f.max()}]")
-    nv, nf = len(v), len(f)
-
-    def arrays(data, n, what):
-        return _named_arrays(data, n, what, encoding, precision)
-
     scalars = ' Scalars="grain_id"' if cell_data and "grain_id" in cell_data else ""
-    points = _data_array(v.astype(fnp), None, ftype, 3, encoding)
-    conn = _data_array(f.astype(inp), "connectivity", itype, None, encoding)
-    offs = _data_array(np.arange(3, 3 * nf + 1, 3, dtype=inp), "offsets", itype, None, encoding)
-    text = f"""<?xml version="1.0"?>
+    atomic_write_text(path, _polydata_text(v, f, "Polys", point_data, cell_data, encoding, precision, scalars))
+
+
+def _polydata_text(points, cells, kind, point_data, cell_data, encoding, precision, scalars=""):
+    """The VTK XML text of one PolyData piece whose cells (``kind``: ``"Polys"`` or ``"Lines"``) all have
+    ``cells.shape[1]`` points (validated arrays; the data arrays are validated by :func:`_named_arrays`)."""
+    ftype, fnp, itype, inp = PRECISIONS[precision]
+    nv, nc, k = len(points), len(cells), cells.shape[1]
+    counts = {"Verts": 0, "Lines": 0, "Strips": 0, "Polys": 0}
+    counts[kind] = nc
+    attrs = " ".join(f'NumberOf{name}="{num}"' for name, num in counts.items())
+    conn = _data_array(cells.astype(inp), "connectivity", itype, None, encoding)
+    offs = _data_array(np.arange(k, k * nc + 1, k, dtype=inp), "offsets", itype, None, encoding)
+    return f"""<?xml version="1.0"?>
 <VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">
   <PolyData>
-    <Piece NumberOfPoints="{nv}" NumberOfVerts="0" NumberOfLines="0" NumberOfStrips="0" NumberOfPolys="{nf}">
+    <Piece NumberOfPoints="{nv}" {attrs}>
       <PointData>
-        {arrays(point_data, nv, "point")}
+        {_named_arrays(point_data, nv, "point", encoding, precision)}
       </PointData>
       <CellData{scalars}>
-        {arrays(cell_data, nf, "cell")}
+        {_named_arrays(cell_data, nc, "cell", encoding, precision)}
       </CellData>
       <Points>
-        {points}
+        {_data_array(points.astype(fnp), None, ftype, 3, encoding)}
       </Points>
-      <Polys>
+      <{kind}>
         {conn}
         {offs}
-      </Polys>
+      </{kind}>
     </Piece>
   </PolyData>
 </VTKFile>
 """
-    atomic_write_text(path, text)
 
 
 def _open_piece(path):
@@ -405,7 +408,6 @@ def write_lines_vtp(path, points, lines, cell_data=None, point_data=None, encodi
         raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {tuple(PRECISIONS)}, got {precision!r}")
-    ftype, fnp, itype, inp = PRECISIONS[precision]
     p = np.asarray(points, dtype=np.float64)
     p = p.reshape(0, 3) if p.size == 0 else p
     if p.ndim != 2 or p.shape[1] != 3:
@@ -418,31 +420,7 @@ def write_lines_vtp(path, points, lines, cell_data=None, point_data=None, encodi
         raise TypeError(f"lines must be an integer array, got dtype {ln.dtype}")
     if len(ln) and (ln.min() < 0 or ln.max() >= len(p)):
         raise ValueError(f"line point indices must lie in [0, {len(p)}), got [{ln.min()}, {ln.max()}]")
-    n_l = len(ln)
-    conn = _data_array(ln.astype(inp), "connectivity", itype, None, encoding)
-    offs = _data_array(np.arange(2, 2 * n_l + 1, 2, dtype=inp), "offsets", itype, None, encoding)
-    text = f"""<?xml version="1.0"?>
-<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">
-  <PolyData>
-    <Piece NumberOfPoints="{len(p)}" NumberOfVerts="0" NumberOfLines="{n_l}" NumberOfStrips="0" NumberOfPolys="0">
-      <PointData>
-        {_named_arrays(point_data, len(p), "point", encoding, precision)}
-      </PointData>
-      <CellData>
-        {_named_arrays(cell_data, n_l, "cell", encoding, precision)}
-      </CellData>
-      <Points>
-        {_data_array(p.astype(fnp), None, ftype, 3, encoding)}
-      </Points>
-      <Lines>
-        {conn}
-        {offs}
-      </Lines>
-    </Piece>
-  </PolyData>
-</VTKFile>
-"""
-    atomic_write_text(path, text)
+    atomic_write_text(path, _polydata_text(p, ln, "Lines", point_data, cell_data, encoding, precision))
 
 
 def read_lines_vtp(path):
