@@ -161,7 +161,8 @@ def read_checkpoint(path):
     if os.path.isdir(path):
         raise ValueError(f"cannot read the checkpoint {path}: it is a folder, not a file")
     if os.path.getsize(path) == 0:
-        raise ValueError(f"cannot read the checkpoint {path}: it is empty (0 bytes), a write that did not finish; delete it")
+        raise ValueError(f"cannot read the checkpoint {path}: it is empty (0 bytes), a write that did not finish; "
+                         f"delete it")
     with open(path, "rb") as fh:
         head = fh.read(4)
     if head not in (b"PK\x03\x04", b"PK\x05\x06"):

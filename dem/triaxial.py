@@ -1326,15 +1326,16 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
     Resume: when ``out_dir`` holds a run of the same config and grains, it continues from its checkpoint (rows of
     ``log.csv`` after the checkpoint are dropped and recomputed: the log and the final state equal those of an
     uninterrupted run, whatever the thread counts). A different config (apart from ``threads``,
-    ``checkpoint_every`` and ``allow_unconsolidated``, which do not change the results) is a ValueError unless
+    ``checkpoint_every``, ``allow_unconsolidated`` and ``consolidation_failure_tolerance``, which do not change the
+    results) is a ValueError unless
     ``force=True``, which starts over. Without ``force``, a folder holding any of these files but no run record
     (``config.json``) or checkpoint, or an unreadable ``config.json``, is a ValueError naming them (never
     overwritten); a run that failed before its first checkpoint (provisional record) is started over. An
     unreadable latest checkpoint falls back to the previous one (warning), else is a ValueError naming it.
 
     Consolidation failure: when the consolidation ends at ``consolidation_max_steps`` with an axis stress off the
-    confining one by more than ``consolidation_failure_tolerance`` (10%), the run stops before the shear with a ValueError naming the
-    stress reached (``summary.json`` records ``status = "stopped"`` and the reason), unless
+    confining one by more than ``consolidation_failure_tolerance`` (10%), the run stops before the shear with a
+    ValueError naming the stress reached (``summary.json`` records ``status = "stopped"`` and the reason), unless
     ``config.allow_unconsolidated`` (then a warning, also listed under ``warnings`` in the summary). The stopped
     run resumes with ``allow_unconsolidated``, or with another stop rule (e.g. a larger ``consolidation_max_steps``:
     the consolidation goes on from its end, as in a run that had that rule from the start).

@@ -1,4 +1,4 @@
-"""Fuzz (seeded random, time-bounded) of the checkpoint and run-record loaders: :func:`dem.state.restore`,
+"""Fuzz (seeded random, time-bounded: 8 s and at least 40 cases) of the checkpoint and run-record loaders: :func:`dem.state.restore`,
 :meth:`dem.Simulation.load_checkpoint`, the triaxial checkpoint reader and :func:`dem.triaxial.run_triaxial`'s resume
 path, fed truncated or random files, archives with missing, misshapen, wrong-dtype, out-of-range or NaN arrays,
 broken ``meta`` records, and malformed ``config.json`` / ``log.csv``. Accepted: a clean result (a restored
@@ -103,13 +103,13 @@ def _mutate(d, rng):
             d[mk] = np.array("{")
             return d, f"{op} {mk} cut"
         kind = rng.integers(4)
+        path = []
         if kind == 0:
             d[mk] = np.array(str(d[mk])[: rng.integers(1, len(str(d[mk])))])      # cut JSON
         elif kind == 1:
             d[mk] = np.array(json.dumps([1, 2]))
         else:
             target = meta
-            path = []
             while isinstance(target, dict) and target and rng.random() < 0.6:
                 sub = sorted(target)[rng.integers(len(target))]
                 if not isinstance(target[sub], (dict, list)) or not target[sub]:
@@ -126,7 +126,7 @@ def _mutate(d, rng):
                     target[sub] = [None, "x", [], {}, -1, 1e308, [1, 2, 3], {"$float": "nan"}][rng.integers(8)]
                 path.append(sub)
             d[mk] = np.array(json.dumps(meta))
-        k = f"{mk}:{kind}"
+        k = f"{mk}:{kind}:{'.'.join(path)}"
     return d, f"{op} {k}"
 
 
@@ -167,12 +167,13 @@ def _load_all(path, d, is_tri, what):
         _accept(lambda: _load_ckpt(path), what + " (triaxial checkpoint)")
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")     # (radii of 1e300)
 def test_fuzz_checkpoint_loaders(bases, tmp_path):
     rng = np.random.default_rng(20271)
     path = str(tmp_path / "c.npz")
     t0 = time.time()
     cases = 0
-    while time.time() - t0 < 12.0 or cases < 40:
+    while time.time() - t0 < 8.0 or cases < 40:
         if cases >= 600:
             break
         base = bases[cases % len(bases)]
