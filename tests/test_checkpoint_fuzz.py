@@ -1,4 +1,4 @@
-"""Fuzz (seeded random, time-bounded: 8 s and at least 40 cases) of the checkpoint and run-record loaders: :func:`dem.state.restore`,
+"""Fuzz (seeded random, 400 cases, a few seconds) of the checkpoint and run-record loaders: :func:`dem.state.restore`,
 :meth:`dem.Simulation.load_checkpoint`, the triaxial checkpoint reader and :func:`dem.triaxial.run_triaxial`'s resume
 path, fed truncated or random files, archives with missing, misshapen, wrong-dtype, out-of-range or NaN arrays,
 broken ``meta`` records, and malformed ``config.json`` / ``log.csv``. Accepted: a clean result (a restored
@@ -7,7 +7,6 @@ import io
 import json
 import os
 import shutil
-import time
 
 import numpy as np
 import pytest
@@ -171,11 +170,8 @@ def _load_all(path, d, is_tri, what):
 def test_fuzz_checkpoint_loaders(bases, tmp_path):
     rng = np.random.default_rng(20271)
     path = str(tmp_path / "c.npz")
-    t0 = time.time()
     cases = 0
-    while time.time() - t0 < 8.0 or cases < 40:
-        if cases >= 600:
-            break
+    while cases < 400:
         base = bases[cases % len(bases)]
         is_tri = "triaxial_meta" in base
         if rng.random() < 0.25:
@@ -191,7 +187,6 @@ def test_fuzz_checkpoint_loaders(bases, tmp_path):
             fh.write(raw)
         _load_all(path, d, is_tri, f"case {cases}: {what}")
         cases += 1
-    assert cases >= 40
 
 
 def test_unmutated_bases_restore(bases, tmp_path):
