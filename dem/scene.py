@@ -192,7 +192,7 @@ def _read_file(path, what, where, reader):
     """``reader(path)`` of a file the scene names: FileNotFoundError when it is absent, ValueError naming it when
     it cannot be read (whatever the reader raised)."""
     if not os.path.isfile(path):
-        raise FileNotFoundError(f"{where}: {what} not found: {path}")
+        raise FileNotFoundError(f"{where}: no such file: {path}")
     try:
         return reader(path)
     except MemoryError:

@@ -355,6 +355,8 @@ class Simulation:
         row = _shape_rows(shape)
         x = _vec(position, "position")
         q = _vec(quaternion, "quaternion", 4)
+        if np.max(np.abs(q)) > 1e150:       # |q|^2 would overflow: the direction is what counts
+            q = q / np.max(np.abs(q))
         nq = np.linalg.norm(q)
         if nq == 0:
             raise ValueError("quaternion must be non-zero")
@@ -395,6 +397,10 @@ class Simulation:
         pos = _rows(positions, "positions", n)
         qs = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)) if quaternions is None else _rows(quaternions, "quaternions",
                                                                                    n, 4)
+        big = np.max(np.abs(qs), axis=1) > 1e150    # rows whose |q|^2 would overflow: scaled first
+        if np.any(big):
+            qs = qs.copy()
+            qs[big] /= np.max(np.abs(qs[big]), axis=1)[:, None]
         nq = np.linalg.norm(qs, axis=1)
         if np.any(nq == 0):
             raise ValueError("quaternions contain a zero row")
