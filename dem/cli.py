@@ -331,7 +331,8 @@ def main(argv=None):
     t.add_argument("--dt", type=_dt_arg, default=None,
                    help="time step (s, default 1e-5 as the paper), or 'auto' (0.2 x the critical step estimate)")
     t.add_argument("--boundary", choices=["walls", "periodic"], default=None)
-    t.add_argument("--threads", type=int, default=None)
+    t.add_argument("--threads", type=int, default=None,
+                   help="threads of the contact loop (results do not depend on it; a resumed run may change it)")
     t.add_argument("--seed", type=int, default=None)
     t.add_argument("--friction-consolidation", type=float, default=None, help="default 0 (0.2 for the paper's PSEs)")
     t.add_argument("--friction-shear", type=float, default=None, help="default 0.3")

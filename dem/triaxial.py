@@ -24,7 +24,9 @@ The pipeline of Zhao & Zhao (2019) sections 6.1-6.2, on any grain library (fitte
 
 :func:`run_triaxial` runs the three stages into a folder with a live ``log.csv``, checkpoints, the consolidated
 specimen (:func:`save_specimen`, for the YADE side-by-side) and plots; killed at any moment, the same call resumes
-from the last checkpoint and produces the same log and final state, bit for bit.
+from the last checkpoint and produces the same log and final state, bit for bit (also with another ``threads``).
+A consolidation that ends at its step cap far from the confining stress stops the run before the shear unless
+``allow_unconsolidated`` (:func:`run_triaxial`).
 
 ``boundary="periodic"`` replaces the box by a periodic cell (:class:`dem.PeriodicCell`) driven by the compiled
 :class:`dem.updaters.CellServo` (Love-Weber stress of the contacts): isotropic stress goal in the consolidation,
