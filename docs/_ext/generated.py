@@ -79,8 +79,11 @@ def _logx(ax):
 
 
 def _figure(fig, name):
+    """Save a figure into docs/generated/ and close it."""
     OUT.mkdir(exist_ok=True)
     fig.savefig(OUT / name, dpi=110, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+    plt.close(fig)
 
 
 # --------------------------------------------------------------------------------------------------- fit presets
@@ -151,7 +154,6 @@ def fit_presets(plt):
     ax.set_title("accuracy per condition")
     ax.legend(fontsize=7)
     _figure(fig, "speed_fit.png")
-    plt.close(fig)
 
 
 # ------------------------------------------------------------------------------------- contact accuracy presets
@@ -203,7 +205,6 @@ def contact_presets(plt):
     ax.set_title("narrow-phase tolerance e_l")
     ax.legend(fontsize=7, loc="upper left")
     _figure(fig, "speed_contact.png")
-    plt.close(fig)
 
 
 # --------------------------------------------------------------------------------------------- clump sphere counts
@@ -248,7 +249,6 @@ def clump_counts(plt):
     ax.set_title("sphere clumps: 10, 20, 50 spheres")
     ax.legend(fontsize=6)
     _figure(fig, "speed_clump.png")
-    plt.close(fig)
 
 
 # ------------------------------------------------------------------------------------------------------- dt rules
@@ -290,7 +290,6 @@ def dt_rules(plt):
     ax.set_title(f"time step and strain rate ({meta['n']} grains)")
     ax.legend(fontsize=8)
     _figure(fig, "speed_dt.png")
-    plt.close(fig)
 
 
 # -------------------------------------------------------------------------------------------------------- threads
@@ -344,7 +343,6 @@ def threads(plt):
     ax.set_title("scaling with the number of grains")
     ax.legend(fontsize=7)
     _figure(fig, "speed_threads.png")
-    plt.close(fig)
 
 
 # ------------------------------------------------------------------------------------------- library matching
