@@ -20,11 +20,20 @@ cdef extern from *:
     """
     #define MORPHO_FIT_LMIN (-300.0)
     #define MORPHO_FIT_GMAX 60.0
+    #define MORPHO_FIT_ORTHO_STEP 1e-6
+    #define MORPHO_FIT_CURV_STEP 1e-3
     """
     const double LMIN "MORPHO_FIT_LMIN"
     const double GMAX "MORPHO_FIT_GMAX"
+    const double C_ORTHO_STEP "MORPHO_FIT_ORTHO_STEP"
+    const double C_CURV_STEP "MORPHO_FIT_CURV_STEP"
 
-COST_CODES = {"radial": 0, "solina": 1, "inside_outside": 2}
+COST_CODES = {"radial": 0, "solina": 1, "inside_outside": 2, "orthogonal": 3}
+
+#: relative step of the forward differences of the gradient norm in the ``orthogonal`` cost
+ORTHO_STEP = C_ORTHO_STEP
+#: step (normalised units: the fitted cloud has unit RMS radius) of the second differences of :func:`curvature_into`
+CURV_STEP = C_CURV_STEP
 
 
 cdef inline double _dmax(double a, double b) noexcept nogil:
@@ -87,9 +96,10 @@ cdef void _so3(const double *w, double *e, double *jl) noexcept nogil:
 
 
 cdef int _evaluate(const double *x, const double *pts, Py_ssize_t n, const double *r0, int cost,
-                   const double *sw, double *res, double *jac) noexcept nogil:
+                   const double *sw, double *res, double *jac, const double *off) noexcept nogil:
     """Residuals ``res`` (n,) and, if ``jac`` is not NULL, the row-major Jacobian (n, 14); ``sw`` optional per-point
-    factors (NULL: none). Returns 1 when every output is finite, 0 otherwise."""
+    factors (NULL: none); ``off`` optional per-point offsets subtracted from the residuals of the ``orthogonal``
+    cost (NULL: none; ignored by the other costs). Returns 1 when every output is finite, 0 otherwise."""
     cdef double e[9]
     cdef double jl[9]
     cdef double mm[9]   # r0 @ e: q_k = sum_i (p_i - c_i) mm[i, k]
@@ -107,6 +117,8 @@ cdef int _evaluate(const double *x, const double *pts, Py_ssize_t n, const doubl
     cdef int px, py, pz, ok = 1
     cdef Py_ssize_t t, i, j, m
     cdef double *row
+    if cost == 3:
+        return _evaluate_ortho(x, pts, n, r0, sw, res, jac, off)
     _so3(&x[11], e, jl)
     for i in range(3):
         for j in range(3):
@@ -238,25 +250,236 @@ cdef int _evaluate(const double *x, const double *pts, Py_ssize_t n, const doubl
     return ok
 
 
+# ------------------------------------------------------------------------------------- orthogonal (first-order) cost
+cdef inline void _frame(const double *x, const double *r0, double *mm, double *bb) noexcept nogil:
+    """mm = r0 @ Exp(w) and bb = Exp(w)^T @ Jl(w) (row-major 3 x 3) of the parameters ``x``."""
+    cdef double e[9]
+    cdef double jl[9]
+    cdef int i, j, m
+    _so3(&x[11], e, jl)
+    for i in range(3):
+        for j in range(3):
+            mm[3 * i + j] = 0.0
+            bb[3 * i + j] = 0.0
+            for m in range(3):
+                mm[3 * i + j] += r0[3 * i + m] * e[3 * m + j]
+                bb[3 * i + j] += e[3 * m + i] * jl[3 * m + j]
+
+
+cdef double _rad_point(const double *q, const double *rad, double e1, double e2, double *gq,
+                       double *gs) noexcept nogil:
+    """Radial distance of the local point ``q`` (3,) to the PSE ``rad`` (6 half-axes), ``e1``, ``e2`` (the model of
+    cost 0), its gradient ``gq`` = dr/dq (3,) and, unless ``gs`` is NULL, its derivatives (5,) with respect to the
+    half-axes of the point's octant (rx, ry, rz) and to eps1, eps2."""
+    cdef double rx = rad[0] if q[0] >= 0.0 else rad[1]
+    cdef double ry = rad[2] if q[1] >= 0.0 else rad[3]
+    cdef double rz = rad[4] if q[2] >= 0.0 else rad[5]
+    cdef double c2e1 = 2.0 / e1, c2e2 = 2.0 / e2
+    cdef double aq, lq, lx, ly, lz, ax, ay, log_a, t1, t2, g, nq, hg, rho, vx, vy, w1, w2, dlx, dly, dlz, a, inv
+    aq = fabs(q[0])
+    lq = log(aq) if aq > 0.0 else LMIN
+    lx = _dmax(lq - log(rx), LMIN)
+    aq = fabs(q[1])
+    lq = log(aq) if aq > 0.0 else LMIN
+    ly = _dmax(lq - log(ry), LMIN)
+    aq = fabs(q[2])
+    lq = log(aq) if aq > 0.0 else LMIN
+    lz = _dmax(lq - log(rz), LMIN)
+    ax = c2e1 * lx
+    ay = c2e1 * ly
+    log_a = _lse2(ax, ay, &vx, &vy)
+    t1 = (e1 / e2) * log_a
+    t2 = c2e2 * lz
+    g = _lse2(t1, t2, &w1, &w2)
+    nq = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+    hg = 0.5 * e2 * g
+    if nq > 1e-150 and hg > -600.0:
+        rho = nq * exp(-hg)
+    else:
+        rho = exp(log(_dmax(nq, 1e-300)) - hg)
+    dlx = -c2e2 * w1 * vx
+    dly = -c2e2 * w1 * vy
+    dlz = -c2e2 * w2
+    a = rho * 0.5 * e2
+    gq[0] = -a * dlx / q[0] if q[0] != 0.0 else 0.0
+    gq[1] = -a * dly / q[1] if q[1] != 0.0 else 0.0
+    gq[2] = -a * dlz / q[2] if q[2] != 0.0 else 0.0
+    if nq > 0.0:
+        inv = (1.0 - rho / _dmax(nq, 1e-300)) / nq
+        gq[0] += q[0] * inv
+        gq[1] += q[1] * inv
+        gq[2] += q[2] * inv
+    if gs != NULL:
+        gs[0] = a * dlx / rx
+        gs[1] = a * dly / ry
+        gs[2] = a * dlz / rz
+        gs[3] = a * (w1 / e2) * (log_a - c2e1 * (vx * lx + vy * ly))
+        gs[4] = a * (-(w1 * t1 + w2 * t2) / e2) + rho * 0.5 * g
+    return nq - rho
+
+
+cdef inline double _norm3(const double *v) noexcept nogil:
+    return sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+cdef inline double _ortho_point(const double *q, const double *rad, double e1, double e2) noexcept nogil:
+    """First-order orthogonal distance ``r / |dr/dq|`` of the local point ``q`` (the residual of cost 3)."""
+    cdef double gq[3]
+    cdef double r = _rad_point(q, rad, e1, e2, gq, NULL)
+    return r / _dmax(_norm3(gq), 1e-300)
+
+
+cdef int _evaluate_ortho(const double *x, const double *pts, Py_ssize_t n, const double *r0, const double *sw,
+                         double *res, double *jac, const double *off) noexcept nogil:
+    """Cost 3 (``orthogonal``): residual ``r / |grad_q r| - off`` with ``r`` the radial distance (the first-order
+    orthogonal distance: its gradient has unit length on the surface). Jacobian: the exact derivative of the
+    radial distance divided by ``|g|``, minus ``r / |g|^2`` times the derivative of ``|g|`` (one forward
+    difference of the analytic derivatives along ``g``: see the loop)."""
+    cdef double mm[9]
+    cdef double bb[9]
+    cdef double rad[6]
+    cdef double q[3]
+    cdef double qp[3]
+    cdef double gq[3]
+    cdef double gp[3]
+    cdef double gs[5]
+    cdef double gsp[5]
+    cdef double dn[8]
+    cdef double dq[3]
+    cdef double r, ng, h, s, rs, c, dq0, dq1, dq2, cx0, cx1, cx2
+    cdef double e1 = x[6]
+    cdef double e2 = x[7]
+    cdef int ok = 1, k, ko
+    cdef int oc[3]
+    cdef Py_ssize_t t, i, j
+    cdef double *row
+    _frame(x, r0, mm, bb)
+    for i in range(6):
+        rad[i] = x[i]
+    for t in range(n):
+        dq0 = pts[3 * t] - x[8]
+        dq1 = pts[3 * t + 1] - x[9]
+        dq2 = pts[3 * t + 2] - x[10]
+        for k in range(3):
+            q[k] = dq0 * mm[k] + dq1 * mm[3 + k] + dq2 * mm[6 + k]
+        r = _rad_point(q, rad, e1, e2, gq, gs if jac != NULL else NULL)
+        ng = _dmax(_norm3(gq), 1e-300)
+        rs = r / ng
+        s = 1.0 if sw == NULL else sw[t]
+        res[t] = (rs - (0.0 if off == NULL else off[t])) * s
+        if not isfinite(res[t]):
+            ok = 0
+        if jac == NULL:
+            continue
+        # derivatives of |g| = |grad_q r|: d|g|/dq = H u and d|g|/dtheta = u . d(grad_q r)/dtheta with u = g / |g|,
+        # i.e. the derivatives of (grad_q r, dr/dtheta) along u: one forward difference of the analytic gradient
+        h = C_ORTHO_STEP * _dmax(_norm3(q), 1e-3)
+        for k in range(3):
+            qp[k] = q[k] + h * gq[k] / ng
+        _rad_point(qp, rad, e1, e2, gp, gsp)
+        for k in range(3):
+            dn[k] = (gp[k] - gq[k]) / h
+        for k in range(5):
+            dn[3 + k] = (gsp[k] - gs[k]) / h
+        oc[0] = 0 if q[0] >= 0.0 else 1
+        oc[1] = 2 if q[1] >= 0.0 else 3
+        oc[2] = 4 if q[2] >= 0.0 else 5
+        c = rs / ng  # d(r / |g|) = dr / |g| - (r / |g|^2) d|g|
+        for k in range(3):
+            dq[k] = gq[k] / ng - c * dn[k]
+        row = &jac[14 * t]
+        for i in range(14):
+            row[i] = 0.0
+        for k in range(3):
+            row[oc[k]] = (gs[k] / ng - c * dn[3 + k]) * s
+        row[6] = (gs[3] / ng - c * dn[6]) * s
+        row[7] = (gs[4] / ng - c * dn[7]) * s
+        for i in range(3):
+            row[8 + i] = -(mm[3 * i] * dq[0] + mm[3 * i + 1] * dq[1] + mm[3 * i + 2] * dq[2]) * s
+        cx0 = dq[1] * q[2] - dq[2] * q[1]
+        cx1 = dq[2] * q[0] - dq[0] * q[2]
+        cx2 = dq[0] * q[1] - dq[1] * q[0]
+        for j in range(3):
+            row[11 + j] = (cx0 * bb[j] + cx1 * bb[3 + j] + cx2 * bb[6 + j]) * s
+        for j in range(14):
+            if not isfinite(row[j]):
+                ok = 0
+    return ok
+
+
+def curvature_into(const double[::1] x, const double[:, ::1] points, const double[:, ::1] r0, double[::1] out,
+                   double step=0.0):
+    """Second-order noise term of the ``orthogonal`` residual ``d`` at each point, without the GIL:
+    ``out = lap d + 2 d_nn`` (the Laplacian of ``d`` in the point plus twice its second derivative along the
+    gradient direction, central second differences of step ``step``, default (0) :data:`CURV_STEP`). With isotropic noise of variance
+    ``s2`` the expected residual at the true parameters plus its covariance with the Jacobian shift the normal
+    equations by ``0.5 s2 out`` per point (to second order); subtracting ``0.5 s2 out`` from the residuals
+    (``off``) removes that bias of the fit. No validation (``x`` (14,), ``points`` (n, 3), ``r0`` (3, 3), ``out``
+    (n,)). Returns True when every output is finite."""
+    cdef Py_ssize_t n = points.shape[0], t
+    cdef double mm[9]
+    cdef double bb[9]
+    cdef double rad[6]
+    cdef double q[3]
+    cdef double qp[3]
+    cdef double gq[3]
+    cdef double d0, lap, h = step if step > 0.0 else C_CURV_STEP, ng, dnn
+    cdef int k, ok = 1
+    if n == 0:
+        return True
+    with nogil:
+        _frame(&x[0], &r0[0, 0], mm, bb)
+        for k in range(6):
+            rad[k] = x[k]
+        for t in range(n):
+            for k in range(3):
+                q[k] = ((points[t, 0] - x[8]) * mm[k] + (points[t, 1] - x[9]) * mm[3 + k]
+                        + (points[t, 2] - x[10]) * mm[6 + k])
+            d0 = _rad_point(q, rad, x[6], x[7], gq, NULL)
+            ng = _dmax(_norm3(gq), 1e-300)
+            d0 = d0 / ng
+            lap = -6.0 * d0
+            for k in range(3):
+                qp[0] = q[0]; qp[1] = q[1]; qp[2] = q[2]
+                qp[k] = q[k] + h
+                lap += _ortho_point(qp, rad, x[6], x[7])
+                qp[k] = q[k] - h
+                lap += _ortho_point(qp, rad, x[6], x[7])
+            for k in range(3):
+                qp[k] = q[k] + h * gq[k] / ng
+            dnn = _ortho_point(qp, rad, x[6], x[7])
+            for k in range(3):
+                qp[k] = q[k] - h * gq[k] / ng
+            dnn += _ortho_point(qp, rad, x[6], x[7]) - 2.0 * d0
+            out[t] = (lap + 2.0 * dnn) / (h * h)
+            if not isfinite(out[t]):
+                ok = 0
+    return ok == 1
+
+
 def evaluate_into(const double[::1] x, const double[:, ::1] points, const double[:, ::1] r0, int cost,
-                  const double[::1] sw, double[::1] res, double[::1] jac):
+                  const double[::1] sw, double[::1] res, double[::1] jac, const double[::1] off=None):
     """Fill ``res`` (n,) and, unless ``jac`` is None, ``jac`` (n * 14, row-major) without the GIL.
 
     No validation (the caller guarantees shapes: ``x`` (14,), ``points`` (n, 3), ``r0`` (3, 3), ``sw`` (n,) or
-    None, ``res`` (n,), ``jac`` (14 n,) or None). Returns True when every output is finite.
+    None, ``res`` (n,), ``jac`` (14 n,) or None, ``off`` (n,) or None: offsets of the ``orthogonal`` cost).
+    Returns True when every output is finite.
     """
     cdef Py_ssize_t n = points.shape[0]
     cdef const double *psw = NULL
+    cdef const double *poff = NULL
     cdef double *pjac = NULL
     cdef int ok
     if sw is not None:
         psw = &sw[0]
+    if off is not None and n > 0:
+        poff = &off[0]
     if jac is not None:
         pjac = &jac[0]
     if n == 0:
         return True
     with nogil:
-        ok = _evaluate(&x[0], &points[0, 0], n, &r0[0, 0], cost, psw, &res[0], pjac)
+        ok = _evaluate(&x[0], &points[0, 0], n, &r0[0, 0], cost, psw, &res[0], pjac, poff)
     return ok == 1
 
 
@@ -385,7 +608,8 @@ cdef inline double _clip(double v, double lo, double hi) noexcept nogil:
 
 cdef int _lm(double *x, const double *lo, const double *hi, const double *pts, Py_ssize_t n, const double *r0,
              int cost_code, const double *sw, int loss, double a2, int max_iter, double ftol, double xtol,
-             double gtol, double *r, double *jac, double *rt, double *jt, double *out) noexcept nogil:
+             double gtol, double *r, double *jac, double *rt, double *jt, double *out,
+             const double *off) noexcept nogil:
     """Levenberg-Marquardt with box bounds (steps projected onto the box), Ceres-like defaults: initial trust
     radius 1e4 (mu = 1e-4), diagonal D = clamp(diag J^T J, 1e-6, 1e32), (J^T J + mu D) dx = -J^T r, steps
     limited to 1 per parameter, ratio test 1e-3, mu update of Nielsen. out = (cost, iterations, successful, status); status 1 function tolerance,
@@ -402,7 +626,7 @@ cdef int _lm(double *x, const double *lo, const double *hi, const double *pts, P
     cdef double *tmp
     for i in range(NP):
         x[i] = _clip(x[i], lo[i], hi[i])
-    ok = _evaluate(x, pts, n, r0, cost_code, sw, r, jac)
+    ok = _evaluate(x, pts, n, r0, cost_code, sw, r, jac, off)
     if not ok:
         out[0] = 0.0; out[1] = 0.0; out[2] = 0.0; out[3] = -1.0
         return -1
@@ -462,7 +686,7 @@ cdef int _lm(double *x, const double *lo, const double *hi, const double *pts, P
                 for j in range(NP):
                     v += a[NP * i + j] * dx[j]
                 pred -= g[i] * dx[i] + 0.5 * dx[i] * v
-            ok = _evaluate(xn, pts, n, r0, cost_code, sw, rt, jt)
+            ok = _evaluate(xn, pts, n, r0, cost_code, sw, rt, jt, off)
             cost_n = _robustify(n, rt, jt, loss, a2) if ok else 0.0
             if ok and pred > 0.0 and cost_n < cost and (cost - cost_n) / pred > 1e-3:
                 rho = (cost - cost_n) / pred
@@ -500,14 +724,15 @@ cdef int _lm(double *x, const double *lo, const double *hi, const double *pts, P
 
 def lm_solve(double[::1] x, const double[::1] lower, const double[::1] upper, const double[:, ::1] points,
              const double[:, ::1] r0, int cost, const double[::1] sw, int loss, double loss_scale, int max_iter,
-             double ftol, double xtol, double gtol):
+             double ftol, double xtol, double gtol, const double[::1] off=None):
     """Compiled bounded Levenberg-Marquardt of the 14-parameter fit; ``x`` (14,) is updated in place.
 
-    No validation (see :func:`morpho._fit_solvers.solve_lm`). Returns ``(cost, iterations, successful_steps,
-    status)``.
+    No validation (see :func:`morpho._fit_solvers.solve_lm`); ``off`` (n,) or None: offsets of the
+    ``orthogonal`` cost. Returns ``(cost, iterations, successful_steps, status)``.
     """
     cdef Py_ssize_t n = points.shape[0]
     cdef const double *psw = NULL
+    cdef const double *poff = NULL
     r_a = np.empty(n)
     r_b = np.empty(n)
     j_a = np.empty(n * NP)
@@ -517,7 +742,9 @@ def lm_solve(double[::1] x, const double[::1] lower, const double[::1] upper, co
     cdef double a2 = loss_scale * loss_scale
     if sw is not None:
         psw = &sw[0]
+    if off is not None and n > 0:
+        poff = &off[0]
     with nogil:
         _lm(&x[0], &lower[0], &upper[0], &points[0, 0], n, &r0[0, 0], cost, psw, loss, a2, max_iter, ftol,
-            xtol, gtol, &ra[0], &ja[0], &rb[0], &jb[0], out)
+            xtol, gtol, &ra[0], &ja[0], &rb[0], &jb[0], out, poff)
     return out[0], int(out[1]), int(out[2]), int(out[3])

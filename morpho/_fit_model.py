@@ -10,7 +10,12 @@ With ``G = log F`` (F the inside-outside function of paper Eq. 4) the costs are
 * ``"inside_outside"`` (paper Eq. 8): ``r = F - 1``;
 * ``"solina"`` (Solina-Bajcsy): ``r = sqrt(rx ry rz) (F^eps2 - 1)`` with the octant radii of the point;
 * ``"radial"`` (radial Euclidean distance): ``r = |q| (1 - F^(-eps2/2))``, the signed distance to the surface
-  along the ray from the centre (F is homogeneous of degree ``2/eps2``).
+  along the ray from the centre (F is homogeneous of degree ``2/eps2``);
+* ``"orthogonal"`` (the refinement cost of the accurate preset, :data:`REFINE_COSTS`): the first-order orthogonal
+  distance ``d = r / |grad_q r|`` of the radial distance ``r`` (its gradient has unit length on the surface, so it
+  is the Euclidean distance to first order), minus optional per-point offsets ``off`` (the second-order noise
+  correction of :func:`curvature`). Its Jacobian differentiates ``|grad_q r|`` numerically (forward differences
+  of the analytic gradient).
 
 ``G`` and its partial derivatives are evaluated in log space (``logaddexp`` weights), so neither small exponents
 nor far points overflow. Derivatives are exact; :func:`numeric_jacobian` is the finite-difference check used in the
@@ -24,13 +29,15 @@ import numpy as np
 
 from . import _fit_cy
 
-__all__ = ["COSTS", "N_PARAMS", "KERNELS", "evaluate", "evaluate_compiled", "Model", "so3_exp", "left_jacobian",
-           "numeric_jacobian"]
+__all__ = ["COSTS", "REFINE_COSTS", "N_PARAMS", "KERNELS", "evaluate", "evaluate_compiled", "curvature",
+           "curvature_compiled", "Model", "so3_exp", "left_jacobian", "numeric_jacobian"]
 
 #: model implementations: the compiled kernel (default of the fitter) and the NumPy reference
 KERNELS = ("compiled", "numpy")
 
 COSTS = ("radial", "solina", "inside_outside")
+#: costs of the final refinement only (not of the multi-start search)
+REFINE_COSTS = ("orthogonal",)
 N_PARAMS = 14
 _LMIN = -300.0  # clamp of log|q/r| (an exact zero coordinate)
 _GMAX = 60.0  # clamp of log F for the F-based costs (beyond this the residual saturates)
@@ -68,7 +75,70 @@ def local_coordinates(x, points, r0):
     return ((points - x[8:11]) @ r0) @ e
 
 
-def evaluate(x, points, r0, cost="radial", jacobian=True):
+def _gradient_norm(jac):
+    """``|grad_q r|`` (n,) from a radial Jacobian (n, 14): its centre columns are ``-(R0 E) grad_q r``."""
+    return np.sqrt(np.einsum("ij,ij->i", jac[:, 8:11], jac[:, 8:11]))
+
+
+def _evaluate_orthogonal(x, points, r0, jacobian, off, h=1e-6):
+    """NumPy reference of the ``orthogonal`` cost: ``r / |g| - off``; the derivative of ``|g|`` by central
+    differences in the 14 parameters (a different route from the compiled kernel's forward differences in the
+    point and the octant's half-axes)."""
+    r, jac = evaluate(x, points, r0, "radial", True)
+    ng = np.maximum(_gradient_norm(jac), 1e-300)
+    d = r / ng
+    res = d if off is None else d - off
+    if not jacobian:
+        return res
+    dn = np.empty((len(points), N_PARAMS))
+    for k in range(N_PARAMS):
+        dx = np.zeros(N_PARAMS)
+        dx[k] = h * max(1.0, abs(x[k]))
+        gp = _gradient_norm(evaluate(x + dx, points, r0, "radial", True)[1])
+        gm = _gradient_norm(evaluate(x - dx, points, r0, "radial", True)[1])
+        dn[:, k] = (gp - gm) / (2 * dx[k])
+    return res, jac / ng[:, None] - (d / ng)[:, None] * dn
+
+
+def curvature(x, points, r0, h=None):
+    """NumPy reference of :func:`morpho._fit_cy.curvature_into`: ``lap d + 2 d_nn`` (n,) of the ``orthogonal``
+    residual ``d`` at the world ``points`` (central second differences along the world axes and along the
+    gradient; the Laplacian does not depend on the axes).
+
+    With isotropic Gaussian noise of variance ``s2`` on the points, the normal equations of the ``orthogonal``
+    cost at the true parameters are shifted, to second order, as if each residual had the mean
+    ``0.5 s2 (lap d + 2 d_nn)``: ``0.5 s2 lap d`` is the mean of ``d`` itself (for the exact distance function
+    ``lap d`` is twice the mean curvature, the bias of any orthogonal-distance fit), ``s2 d_nn`` the covariance
+    of ``d`` with its own Jacobian (zero for the exact distance, whose gradient has unit length everywhere).
+    """
+    h = _fit_cy.CURV_STEP if h is None else float(h)
+    pts = np.asarray(points, dtype=np.float64)
+    r, jac = evaluate(x, pts, r0, "radial", True)
+    ng = np.maximum(_gradient_norm(jac), 1e-300)
+    d0 = r / ng
+    nu = -jac[:, 8:11] / ng[:, None]  # world unit gradient of r (d r / d p = -d r / d c)
+
+    def d(p):
+        return _evaluate_orthogonal(x, p, r0, False, None)
+
+    lap = -6.0 * d0
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        lap = lap + d(pts + e) + d(pts - e)
+    dnn = d(pts + h * nu) + d(pts - h * nu) - 2.0 * d0
+    return (lap + 2.0 * dnn) / (h * h)
+
+
+def curvature_compiled(x, points, r0):
+    """The compiled :func:`curvature` (validated entry point of :func:`morpho._fit_cy.curvature_into`)."""
+    x, points, r0 = _validated(x, points, r0)
+    out = np.empty(len(points))
+    _fit_cy.curvature_into(x, points, r0, out)
+    return out
+
+
+def evaluate(x, points, r0, cost="radial", jacobian=True, off=None):
     """Residuals (n,) and, if asked, the Jacobian (n, 14) of one cost.
 
     Parameters
@@ -79,15 +149,19 @@ def evaluate(x, points, r0, cost="radial", jacobian=True):
         World points (C-contiguous float64).
     r0 : (3, 3) float
         Reference rotation (the pose is ``r0 @ Exp(w)``).
-    cost : {"radial", "solina", "inside_outside"}
+    cost : {"radial", "solina", "inside_outside", "orthogonal"}
     jacobian : bool
         Also return the Jacobian.
+    off : (n,) float, optional
+        Offsets subtracted from the residuals of the ``orthogonal`` cost (ignored by the others).
 
     Returns
     -------
     r : (n,) float
     J : (n, 14) float, only when ``jacobian`` is true
     """
+    if cost == "orthogonal":
+        return _evaluate_orthogonal(np.asarray(x, dtype=np.float64), points, r0, jacobian, off)
     rad = x[:6]
     e1, e2 = float(x[6]), float(x[7])
     e = so3_exp(x[11:14])
@@ -201,30 +275,12 @@ def numeric_jacobian(x, points, r0, cost="radial", h=1e-7):
 
 
 def _check_cost(cost):
-    if cost not in COSTS:
-        raise ValueError(f"unknown cost {cost!r}; choose one of {COSTS}")
+    if cost not in COSTS + REFINE_COSTS:
+        raise ValueError(f"unknown cost {cost!r}; choose one of {COSTS + REFINE_COSTS}")
     return _fit_cy.COST_CODES[cost]
 
 
-def evaluate_compiled(x, points, r0, cost="radial", jacobian=True, sw=None):
-    """The compiled kernel with the signature of :func:`evaluate` (validated; optional per-point factors).
-
-    Parameters
-    ----------
-    x : (14,) float
-    points : (n, 3) float
-    r0 : (3, 3) float
-    cost : {"radial", "solina", "inside_outside"}
-    jacobian : bool
-    sw : (n,) float, optional
-        Per-point factors multiplying the residuals and the Jacobian rows (square roots of weights).
-
-    Returns
-    -------
-    r : (n,) float
-    J : (n, 14) float, only when ``jacobian`` is true
-    """
-    code = _check_cost(cost)
+def _validated(x, points, r0):
     x = np.ascontiguousarray(x, dtype=np.float64)
     if x.shape != (N_PARAMS,):
         raise ValueError(f"x must have shape ({N_PARAMS},), got {x.shape}")
@@ -236,14 +292,46 @@ def evaluate_compiled(x, points, r0, cost="radial", jacobian=True, sw=None):
     r0 = np.ascontiguousarray(r0, dtype=np.float64)
     if r0.shape != (3, 3):
         raise ValueError(f"r0 must have shape (3, 3), got {r0.shape}")
+    return x, points, r0
+
+
+def _per_point(v, n, name):
+    if v is None:
+        return None
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    if v.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {v.shape}")
+    return v
+
+
+def evaluate_compiled(x, points, r0, cost="radial", jacobian=True, sw=None, off=None):
+    """The compiled kernel with the signature of :func:`evaluate` (validated; optional per-point factors).
+
+    Parameters
+    ----------
+    x : (14,) float
+    points : (n, 3) float
+    r0 : (3, 3) float
+    cost : {"radial", "solina", "inside_outside", "orthogonal"}
+    jacobian : bool
+    sw : (n,) float, optional
+        Per-point factors multiplying the residuals and the Jacobian rows (square roots of weights).
+    off : (n,) float, optional
+        Offsets subtracted from the residuals of the ``orthogonal`` cost (before ``sw``; ignored by the others).
+
+    Returns
+    -------
+    r : (n,) float
+    J : (n, 14) float, only when ``jacobian`` is true
+    """
+    code = _check_cost(cost)
+    x, points, r0 = _validated(x, points, r0)
     n = len(points)
-    if sw is not None:
-        sw = np.ascontiguousarray(sw, dtype=np.float64)
-        if sw.shape != (n,):
-            raise ValueError(f"sw must have shape ({n},), got {sw.shape}")
+    sw = _per_point(sw, n, "sw")
+    off = _per_point(off, n, "off")
     r = np.empty(n)
     jac = np.empty((n, N_PARAMS)) if jacobian else None
-    _fit_cy.evaluate_into(x, points, r0, code, sw, r, None if jac is None else jac.reshape(-1))
+    _fit_cy.evaluate_into(x, points, r0, code, sw, r, None if jac is None else jac.reshape(-1), off)
     return (r, jac) if jacobian else r
 
 
@@ -259,9 +347,11 @@ class Model:
         Per-point factors (square roots of the weights).
     kernel : {"compiled", "numpy"}
         The compiled kernel or the NumPy reference :func:`evaluate` (the slow oracle, for benchmarks and tests).
+    off : (n,) float, optional
+        Per-point offsets of the ``orthogonal`` cost.
     """
 
-    def __init__(self, points, r0, cost="radial", sw=None, kernel="compiled"):
+    def __init__(self, points, r0, cost="radial", sw=None, kernel="compiled", off=None):
         self.code = _check_cost(cost)
         if kernel not in KERNELS:
             raise ValueError(f"unknown kernel {kernel!r}; choose one of {KERNELS}")
@@ -271,6 +361,7 @@ class Model:
         self.r0 = np.ascontiguousarray(r0, dtype=np.float64)
         self.sw = None if sw is None else np.ascontiguousarray(sw, dtype=np.float64)
         self.n = len(self.points)
+        self.off = _per_point(off, self.n, "off")
         self.r = np.empty(self.n)
         self.jac = np.empty((self.n, N_PARAMS))
         self._jflat = self.jac.reshape(-1)
@@ -279,9 +370,9 @@ class Model:
         """Residuals (n,) into ``out`` (default: an internal buffer); returns (r, all_finite)."""
         out = self.r if out is None else out
         if self.kernel == "compiled":
-            ok = _fit_cy.evaluate_into(x, self.points, self.r0, self.code, self.sw, out, None)
+            ok = _fit_cy.evaluate_into(x, self.points, self.r0, self.code, self.sw, out, None, self.off)
             return out, ok
-        r = evaluate(x, self.points, self.r0, self.cost, False)
+        r = evaluate(x, self.points, self.r0, self.cost, False, self.off)
         if self.sw is not None:
             r = r * self.sw
         out[:] = r
@@ -292,9 +383,9 @@ class Model:
         r_out = self.r if r_out is None else r_out
         j_out = self._jflat if j_out is None else j_out
         if self.kernel == "compiled":
-            ok = _fit_cy.evaluate_into(x, self.points, self.r0, self.code, self.sw, r_out, j_out)
+            ok = _fit_cy.evaluate_into(x, self.points, self.r0, self.code, self.sw, r_out, j_out, self.off)
             return r_out, j_out, ok
-        r, j = evaluate(x, self.points, self.r0, self.cost, True)
+        r, j = evaluate(x, self.points, self.r0, self.cost, True, self.off)
         if self.sw is not None:
             r = r * self.sw
             j = j * self.sw[:, None]

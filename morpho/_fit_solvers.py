@@ -1,7 +1,8 @@
 """Least-squares backends of :mod:`morpho.fit`: pyceres (one cost function, N residuals) and scipy.
 
 Both solve ``min sum_i rho(s_i^2 r_i(x)^2)`` over the 14 parameters of :mod:`morpho._fit_model` with box bounds on
-the shape entries, where ``s_i = sqrt(w_i)`` are optional per-point weights (the EM weights of the robust mode).
+the shape entries, where ``s_i = sqrt(w_i)`` are optional per-point weights (the EM weights of the robust mode);
+``off`` are optional per-point offsets of the ``orthogonal`` cost (``r_i = d_i - off_i``).
 """
 import logging
 from dataclasses import dataclass
@@ -34,13 +35,13 @@ def _check_loss(loss):
     return loss
 
 
-def solve_scipy(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_scale=1.0, max_iterations=50,
+def solve_scipy(x0, points, r0, cost, lower, upper, sw=None, off=None, loss=None, loss_scale=1.0, max_iterations=50,
                 tolerance=1e-8, kernel="compiled"):
     """Solve with :func:`scipy.optimize.least_squares` (trust-region reflective, analytic Jacobian)."""
     from scipy.optimize import least_squares
 
     loss = _check_loss(loss)
-    model = _m.Model(points, r0, cost, sw, kernel)
+    model = _m.Model(points, r0, cost, sw, kernel, off)
     cache = {}
 
     def both(x):
@@ -115,7 +116,7 @@ def _make_ceres_cost(pyceres, model):
     return _ceres_cost_class(pyceres)(model)
 
 
-def solve_ceres(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_scale=1.0, max_iterations=50,
+def solve_ceres(x0, points, r0, cost, lower, upper, sw=None, off=None, loss=None, loss_scale=1.0, max_iterations=50,
                 tolerance=1e-8, kernel="compiled"):
     """Solve with pyceres (Levenberg-Marquardt, dense normal-equation Cholesky) and the same bounds.
 
@@ -128,7 +129,7 @@ def solve_ceres(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_sca
     pyceres.logging.minloglevel = 3
     loss = _check_loss(loss)
     x = np.ascontiguousarray(np.clip(np.asarray(x0, dtype=np.float64), lower, upper))
-    cost_fn = _make_ceres_cost(pyceres, _m.Model(points, r0, cost, sw, kernel))
+    cost_fn = _make_ceres_cost(pyceres, _m.Model(points, r0, cost, sw, kernel, off))
     if loss == "trivial":
         loss_fn = None
     elif loss == "huber":
@@ -169,7 +170,7 @@ _LM_STATUS = {1: "CONVERGENCE: function tolerance reached", 2: "CONVERGENCE: par
               -2: "NO_CONVERGENCE: no decrease found (damping at its limit)"}
 
 
-def solve_lm(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_scale=1.0, max_iterations=50,
+def solve_lm(x0, points, r0, cost, lower, upper, sw=None, off=None, loss=None, loss_scale=1.0, max_iterations=50,
              tolerance=1e-8, kernel="compiled"):
     """Solve with the compiled bounded Levenberg-Marquardt of :mod:`morpho._fit_cy` (no Python in the loop).
 
@@ -186,10 +187,11 @@ def solve_lm(x0, points, r0, cost, lower, upper, sw=None, loss=None, loss_scale=
     x = np.array(np.clip(np.asarray(x0, dtype=np.float64), lower, upper), dtype=np.float64)
     pts = np.ascontiguousarray(points, dtype=np.float64)
     sw = None if sw is None else np.ascontiguousarray(sw, dtype=np.float64)
+    off = None if off is None else np.ascontiguousarray(off, dtype=np.float64)
     cost_val, it, succ, status = _fit_cy.lm_solve(
         x, np.ascontiguousarray(lower, dtype=np.float64), np.ascontiguousarray(upper, dtype=np.float64), pts,
         np.ascontiguousarray(r0, dtype=np.float64), _fit_cy.COST_CODES[cost], sw, _fit_cy.LOSS_CODES[loss],
-        float(loss_scale), int(max_iterations), float(tolerance), float(tolerance), float(tolerance) * 1e-2)
+        float(loss_scale), int(max_iterations), float(tolerance), float(tolerance), float(tolerance) * 1e-2, off)
     return SolveResult(x=x, cost=float(cost_val), converged=status > 0, termination=_LM_STATUS[status],
                        iterations=int(it), backend="lm")
 

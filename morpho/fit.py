@@ -18,7 +18,14 @@ statistics and the solver diagnostics. The pipeline:
    and the duality candidates are solved on a random subset of ``coarse_points`` points, and only the competitive
    ones (distinct surfaces within 5% of the best subset score) are refined on all points;
 5. ``robust=True``: EM weights of every point against a uniform outlier component, re-solved until stable;
-6. the covariance of the 14 parameters at the solution (:attr:`FitResult.covariance`, see there).
+6. preset "accurate" (``refine="orthogonal"``): the winner is refined with the first-order orthogonal distance
+   (:mod:`morpho._fit_model`, cost ``"orthogonal"``) and then with its second-order noise correction (per-point
+   offsets ``0.5 s^2 (lap d + 2 d_nn)``, ``s^2`` the residual variance of the first refinement): the radial
+   distance is not orthogonal to the surface, so under noise its least squares pull the centre and the half-axes
+   towards rays that meet the surface at right angles (a bias of order ``s^2`` times the point count against a
+   standard error of order ``s``: several standard errors at 1% noise and 2000 points,
+   ``benchmarks/fit_bias.md``);
+7. the covariance of the 14 parameters at the solution (:attr:`FitResult.covariance`, see there).
 
 The residuals and the Jacobian come from the compiled kernel ``morpho._fit_cy`` (serial, without the GIL, no
 thread pool; the NumPy reference :func:`morpho._fit_model.evaluate` stays as the oracle and as the ``kernel="numpy"``
@@ -54,19 +61,23 @@ COVARIANCE_PARAMETERS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2
                          "phix", "phiy", "phiz")
 
 #: presets: point budget, cost, number of axis-assignment starts, duality switch, solver iterations, tolerance,
-#: size of the coarse subset of the multi-start (0: every start on all points).
+#: size of the coarse subset of the multi-start (0: every start on all points), final refinement (None or
+#: "orthogonal": the bias-corrected orthogonal-distance refinement, step 6 of the module docstring).
 #: The backend is the compiled LM: with the same compiled model and the same coarse-to-fine search, pyceres' fixed
 #: cost per solve (problem set-up, about 0.3 ms) and per iteration (Python callback, about 0.15 ms) make
 #: ``backend="ceres"`` about 1.5-1.8x slower at the same IoU (benchmarks/fit.md measures both side by side, and
 #: benchmarks/fit_profile.md splits a fit into its stages)
 PRESETS = {
     "fast": dict(max_points=250, cost="radial", starts=3, duality=False, max_iterations=25, tolerance=1e-6,
-                 backend="lm", em_iterations=3, coarse_points=0),
+                 backend="lm", em_iterations=3, coarse_points=0, refine=None),
     "balanced": dict(max_points=800, cost="radial", starts=3, duality=True, max_iterations=60, tolerance=1e-8,
-                     backend="lm", em_iterations=5, coarse_points=250),
+                     backend="lm", em_iterations=5, coarse_points=250, refine=None),
     "accurate": dict(max_points=2000, cost="radial", starts=3, duality=True, max_iterations=100, tolerance=1e-10,
-                     backend="lm", em_iterations=8, coarse_points=250),
+                     backend="lm", em_iterations=8, coarse_points=250, refine="orthogonal"),
 }
+
+#: final refinements of :func:`fit_points` (option ``refine``)
+REFINEMENTS = (None, "orthogonal")
 
 #: tolerance of the coarse stage (the starts and duality candidates on the ``coarse_points`` subset)
 COARSE_TOLERANCE = 1e-6
@@ -673,7 +684,49 @@ def _score(x, y, r0, sw=None):
     return float(np.sum(w * d * d) / max(np.sum(w), 1e-300))
 
 
-def _covariance(x, y, r0, cost, sw, scale, cutoff=1e-10):
+def _residual_variance(r, sw, npar=_m.N_PARAMS):
+    """``sum r^2 / (n_eff - npar)`` of (weighted) residuals ``r``; ``n_eff`` = n or the sum of the weights."""
+    n_eff = float(np.sum(sw * sw)) if sw is not None else float(len(r))
+    dof = n_eff - npar
+    return float(r @ r) / dof if dof > 0 else np.inf
+
+
+def _refine_orthogonal(res, y, r0, lower, upper, sw, backend, kw):
+    """Refine a solution with the ``orthogonal`` cost, then with its second-order noise correction.
+
+    The first solve minimises the first-order orthogonal distances ``d`` (their gradient has unit length on the
+    surface, so the noise enters every residual with the same variance and the Jacobian's own noise does not
+    bias the normal equations to first order); the second subtracts the per-point offsets
+    ``0.5 s^2 (lap d + 2 d_nn)`` (:func:`morpho._fit_model.curvature`, second differences of step ``s``), the mean
+    shift of the normal equations that noise of variance ``s^2`` leaves at second order (the curvature bias of
+    orthogonal fits, and the part of ``d`` that is not the exact distance). Offsets are limited to one noise
+    standard deviation (the expansion does not hold at sharp edges).
+
+    Returns
+    -------
+    res : SolveResult
+    off : (n,) float
+        The offsets of the final cost (normalised units).
+    noise : float
+        The noise standard deviation ``s`` estimated from the first refinement (normalised units).
+    """
+    res = _s.solve(backend, res.x, y, r0, "orthogonal", lower, upper, sw=sw, **kw)
+    x = np.ascontiguousarray(res.x, dtype=np.float64)
+    d = _m.evaluate_compiled(x, y, r0, "orthogonal", False, sw=sw)
+    s2 = _residual_variance(d, sw)
+    s = float(np.sqrt(s2)) if np.isfinite(s2) else 0.0
+    curv = np.empty(len(y))
+    # second differences of step s (not infinitesimal): the stencil then averages d over displacements of the
+    # noise's size, which stays finite at the tips and edges of small or large exponents, where the curvature of
+    # the surface is unbounded and the second-order expansion does not hold (measured: benchmarks/fit_bias.md)
+    _fit_cy.curvature_into(x, y, np.ascontiguousarray(r0, dtype=np.float64), curv, max(s, _fit_cy.CURV_STEP))
+    off = np.clip(np.nan_to_num(0.5 * s2 * curv, nan=0.0, posinf=0.0, neginf=0.0) if s > 0 else np.zeros(len(y)),
+                  -s, s)
+    res = _s.solve(backend, res.x, y, r0, "orthogonal", lower, upper, sw=sw, off=off, **kw)
+    return res, off, s
+
+
+def _covariance(x, y, r0, cost, sw, scale, cutoff=1e-10, off=None):
     """Covariance (14, 14) of :data:`COVARIANCE_PARAMETERS` at the solution ``x`` of the normalised problem.
 
     ``J`` is the Jacobian of the weighted residuals in the internal parameters (shape and centre in units of the
@@ -681,7 +734,7 @@ def _covariance(x, y, r0, cost, sw, scale, cutoff=1e-10):
     fitted axes is ``phi = Jr(w) dw`` with the right Jacobian ``Jr(w) = Jl(w)^T``, so ``C = T C_int T^T`` with
     ``T = diag(scale I6, I2, scale I3, Jl(w)^T)``. Returns ``(covariance, rank)``.
     """
-    model = _m.Model(y, r0, cost, sw)
+    model = _m.Model(y, r0, cost, sw, off=off)
     r, jf, ok = model.residuals_jacobian(np.ascontiguousarray(x, dtype=np.float64))
     npar = _m.N_PARAMS
     cov = np.full((npar, npar), np.nan)
@@ -743,6 +796,8 @@ def _resolve_options(preset, options):
         raise ValueError(f"unknown kernel {opts['kernel']!r}; choose one of {_m.KERNELS}")
     if opts["cost"] not in COSTS:
         raise ValueError(f"unknown cost {opts['cost']!r}; choose one of {COSTS}")
+    if opts["refine"] not in REFINEMENTS:
+        raise ValueError(f"unknown refine {opts['refine']!r}; choose one of {REFINEMENTS}")
     lo, hi = opts["eps_bounds"]
     if not (0.0 < lo < hi < 2.0):
         raise ValueError(f"eps_bounds must satisfy 0 < low < high < 2, got {opts['eps_bounds']!r}")
@@ -767,7 +822,8 @@ def fit_points(points, preset="balanced", robust=False, **options):
         Override preset entries: ``max_points``, ``cost`` ("radial", "solina", "inside_outside"), ``starts``
         (1-3 axis assignments), ``duality`` (bool), ``max_iterations``, ``tolerance``, ``backend`` ("lm", "ceres"
         or "scipy"), ``em_iterations``, ``coarse_points`` (subset size of the coarse multi-start stage, 0 = off;
-        not used in robust mode); ``kernel`` ("compiled", or "numpy" for the slow NumPy reference model,
+        not used in robust mode), ``refine`` (None or "orthogonal": the bias-corrected orthogonal-distance
+        refinement of the winner, default of preset "accurate"); ``kernel`` ("compiled", or "numpy" for the slow NumPy reference model,
         Ceres/scipy backends only); and ``eps_bounds`` (default (0.1, 1.9)), ``loss`` ("huber", "cauchy",
         "soft_l1"; applies to the plain mode), ``loss_scale`` (in units of the cloud's RMS radius),
         ``outlier_removal`` (bool; default = ``robust``), ``quantile`` of the initial extents, ``seed``,
@@ -903,6 +959,11 @@ def fit_points(points, preset="balanced", robust=False, **options):
                 if ci is not None:
                     base_c = _score(res.x, yc, rn, swc)
 
+    cov_cost, off = cost, None
+    if opts["refine"] == "orthogonal":
+        best_res, off, noise = _refine_orthogonal(best_res, y, best_r0, lower, upper, sw, backend, kw)
+        cov_cost = "orthogonal"
+
     x = best_res.x
     shape = PolySuperellipsoid(x[:6] * scale, float(x[6]), float(x[7]))
     rotation = best_r0 @ _m.so3_exp(x[11:14])
@@ -924,7 +985,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
     rms = float(np.sqrt(np.mean(d_stat ** 2)))
     p95 = _percentile(d_stat, 95.0)
 
-    cov, rank = _covariance(x, y, best_r0, cost, sw, scale)
+    cov, rank = _covariance(x, y, best_r0, cov_cost, sw, scale, off=off)
     result = FitResult(shape=shape, center=center, rotation=rotation, quaternion=quat, centroid=centroid,
                        principal_rotation=prot, principal_quaternion=matrix_to_quaternion(prot),
                        cost=float(best_res.cost), rms=rms, p95=p95, converged=bool(best_res.converged),
@@ -934,6 +995,9 @@ def fit_points(points, preset="balanced", robust=False, **options):
                        source=opts["source"], grain_id=opts["grain_id"], covariance=cov,
                        shape_std=np.sqrt(np.diagonal(cov)[:8]))
     result.extra["covariance_rank"] = rank
+    if off is not None:
+        result.extra["refine"] = "orthogonal"
+        result.extra["noise_std"] = float(noise * scale)
     if opts["reference"] is not None:
         result.volume_error, result.iou = compare_to_reference(result, opts["reference"])
     if not result.converged:
