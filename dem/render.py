@@ -287,7 +287,7 @@ def _write_stage(out_dir, sim, which, title, resolution=4):
     info = render_grains(sim.shapes, sim.geometric_centres, sim.quaternions, os.path.join(out_dir, which + ".png"),
                          box=lo_hi, title=title, resolution=resolution, include=_specimen_box(out_dir))
     vdir = os.path.join(out_dir, "vtk")
-    files = write_frame(sim, vdir, which, resolution=6)
+    files = write_frame(sim, vdir, which, resolution=resolution)    # the meshes of the picture, cached
     for pvd, key in (("grains.pvd", "grains"), ("contacts.pvd", "contacts")):
         p = os.path.join(vdir, pvd)
         entries = [e for e in _pvd_entries(p) if e[1] != files[key]] + [(sim.time, files[key])]
