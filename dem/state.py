@@ -136,8 +136,14 @@ class State:
         return data
 
 
-def read_checkpoint(path):
+def read_checkpoint(path, what="checkpoint"):
     """The arrays of a checkpoint file (``.npz``) as a dict, without restoring it.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file is, in the error messages (e.g. ``"specimen file"``).
 
     Raises
     ------
@@ -157,29 +163,29 @@ def read_checkpoint(path):
               struct.error, zipfile.BadZipFile, zlib.error)
     path = os.fspath(path)
     if not os.path.exists(path):
-        raise FileNotFoundError(f"checkpoint not found: {path}")
+        raise FileNotFoundError(f"{what} not found: {path}")
     if os.path.isdir(path):
-        raise ValueError(f"cannot read the checkpoint {path}: it is a folder, not a file")
+        raise ValueError(f"cannot read the {what} {path}: it is a folder, not a file")
     if os.path.getsize(path) == 0:
-        raise ValueError(f"cannot read the checkpoint {path}: it is empty (0 bytes), a write that did not finish; "
+        raise ValueError(f"cannot read the {what} {path}: it is empty (0 bytes), a write that did not finish; "
                          f"delete it")
     with open(path, "rb") as fh:
         head = fh.read(4)
     if head not in (b"PK\x03\x04", b"PK\x05\x06"):
-        raise ValueError(f"cannot read the checkpoint {path}: not a .npz archive (no zip header; a damaged or "
+        raise ValueError(f"cannot read the {what} {path}: not a .npz archive (no zip header; a damaged or "
                          f"foreign file); delete it")
     try:
         z = np.load(path, allow_pickle=False)
     except errors as exc:
-        raise ValueError(f"cannot read the checkpoint {path}: not a readable .npz archive (truncated or corrupted: "
+        raise ValueError(f"cannot read the {what} {path}: not a readable .npz archive (truncated or corrupted: "
                          f"{type(exc).__name__}: {exc}); delete it") from None
     if not isinstance(z, np.lib.npyio.NpzFile):
-        raise ValueError(f"cannot read the checkpoint {path}: a single .npy array, not a checkpoint archive (.npz)")
+        raise ValueError(f"cannot read the {what} {path}: a single .npy array, not an .npz archive")
     try:
         with z:
             return {k: z[k] for k in z.files}
     except errors as exc:
-        raise ValueError(f"cannot read the checkpoint {path}: an array of it is unreadable (truncated or corrupted: "
+        raise ValueError(f"cannot read the {what} {path}: an array of it is unreadable (truncated or corrupted: "
                          f"{type(exc).__name__}: {exc}); delete it") from None
 
 

@@ -641,18 +641,26 @@ class _Log:
         itself, rows of a stage after the checkpoint's ``stage`` (written after it); rewrite atomically."""
         rank = self._RANK.get(stage, 2)
         rows = []
-        if os.path.exists(self.path):
-            with open(self.path, encoding="utf-8", newline="") as fh:
-                text = fh.read()
+        if os.path.exists(self.path) and last_step >= 0:
+            # (a damaged log is refused: its rows before the checkpoint cannot be recomputed)
+            fix = "use force=True (--force) to start the run over"
+            try:
+                with open(self.path, encoding="utf-8", newline="") as fh:
+                    text = fh.read()
+            except UnicodeDecodeError as exc:
+                raise ValueError(f"{self.path} is not a triaxial log (not UTF-8 text: {exc}); {fix}") from None
             lines = text.split("\n")
-            if lines and lines[0].split(",") == list(LOG_COLUMNS):
-                for line in lines[1:-1]:   # the last piece has no newline: incomplete or empty
-                    parts = line.split(",")
-                    if len(parts) != len(LOG_COLUMNS) or not parts[1].lstrip("-").isdigit():
-                        continue
-                    step = int(parts[1])
-                    if step < last_step or (step == last_step and self._RANK.get(parts[0], 3) <= rank):
-                        rows.append(line)
+            if lines[0].split(",") != list(LOG_COLUMNS):
+                raise ValueError(f"{self.path} is not a triaxial log (its header is not the {len(LOG_COLUMNS)} "
+                                 f"columns {','.join(LOG_COLUMNS[:3])},...); {fix}")
+            for i, line in enumerate(lines[1:-1]):   # the last piece has no newline: incomplete (a kill) or empty
+                parts = line.split(",")
+                if len(parts) != len(LOG_COLUMNS) or parts[0] not in self._RANK or \
+                        not parts[1].lstrip("-").isdigit():
+                    raise ValueError(f"{self.path} line {i + 2} is not a row of the log; {fix}")
+                step = int(parts[1])
+                if step < last_step or (step == last_step and self._RANK[parts[0]] <= rank):
+                    rows.append(line)
         with atomic_open(self.path, "w", newline="") as fh:
             fh.write(",".join(LOG_COLUMNS) + "\n")
             for line in rows:
@@ -1106,16 +1114,23 @@ def save_specimen(sim, path, confining, strain_rate, max_strain, friction=None):
 def load_specimen(path, threads=1):
     """A :class:`Simulation` of the specimen written by :func:`save_specimen` (grains at rest in the fixed box or
     the periodic cell, grain material named ``grains`` with the specimen's friction, walls ``walls``)."""
+    from .state import read_checkpoint
+
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"specimen file not found: {path}")
-    with np.load(path, allow_pickle=False) as z:
-        d = {k: z[k] for k in z.files}
+    d = read_checkpoint(path, what="specimen file")
     need = ("positions", "quaternions", "shapes", "box_lo", "box_hi", "density", "kn", "kt", "kn_wall", "kt_wall",
             "friction", "friction_wall", "damping", "restitution", "dt", "gravity")
     miss = [k for k in need if k not in d]
     if miss:
         raise ValueError(f"{path} is not a specimen file (missing {miss})")
+    n = len(d["positions"]) if d["positions"].ndim else 0
+    for k, shape in (("positions", (n, 3)), ("quaternions", (n, 4)), ("shapes", (n, 8)), ("box_lo", (3,)),
+                     ("box_hi", (3,)), ("gravity", (3,))):
+        if d[k].shape != shape or d[k].dtype.kind not in "fiu":
+            raise ValueError(f"{path}: {k!r} is a {d[k].dtype} array of shape {d[k].shape}, expected {shape} numbers")
+    for k in need[5:15]:
+        if d[k].shape != () or d[k].dtype.kind not in "fiu":
+            raise ValueError(f"{path}: {k!r} is a {d[k].dtype} array of shape {d[k].shape}, expected a number")
     kn, kt = float(d["kn"]), float(d["kt"])
     grains = Material(density=float(d["density"]), kn=kn, kt=kt, friction=float(d["friction"]),
                       restitution=float(d["restitution"]), name="grains")

@@ -248,3 +248,34 @@ def test_foreign_checkpoint_leaves_no_record(lib60, tmp_path):
         with pytest.raises(ValueError, match="checkpoint.npz"):
             run_triaxial(lib60, out, TriaxialConfig(n=60, **BASE))
         assert sorted(os.listdir(out)) == ["checkpoint.npz"]
+
+
+def test_damaged_log_and_specimen_are_named(lib60, ref60, tmp_path):
+    """A resume never drops a damaged log.csv silently (its rows before the checkpoint cannot be recomputed: it
+    used to keep only the header and go on); a truncated specimen.npz is a ValueError naming it (BadZipFile)."""
+    from dem.triaxial import load_specimen
+
+    ref, _ = ref60
+    out = str(tmp_path / "copy")
+    shutil.copytree(ref, out)
+    log = os.path.join(out, "log.csv")
+    with open(log) as fh:
+        text = fh.read()
+    lines = text.split("\n")
+    for bad, msg in ((text.replace("stage,step", "stage;step", 1), "not a triaxial log"),
+                     ("\n".join(lines[:5] + [lines[5][:30]] + lines[6:]), "line 6 is not a row"),
+                     (text.encode("utf-8")[:50] + b"\xff\xfe\n", "not UTF-8")):
+        with open(log, "wb") as fh:
+            fh.write(bad if isinstance(bad, bytes) else bad.encode())
+        with pytest.raises(ValueError, match=msg):
+            run_triaxial(lib60, out, TriaxialConfig(n=60, **BASE))
+        with open(log, "rb") as fh:
+            assert fh.read() == (bad if isinstance(bad, bytes) else bad.encode())
+    spec = os.path.join(out, "specimen.npz")
+    assert load_specimen(spec).n_particles == 60
+    with open(spec, "rb") as fh:
+        raw = fh.read()
+    with open(spec, "wb") as fh:
+        fh.write(raw[: len(raw) // 2])
+    with pytest.raises(ValueError, match="cannot read the specimen file .*specimen.npz"):
+        load_specimen(spec)
