@@ -39,13 +39,20 @@ Layout (all tables optional except ``[simulation]`` and at least one particle so
     material = "grains"
     random_orientation = true
 
+    [domain]                          # optional: grains that leave it are reported (a logged warning and
+    lo = [-1, -1, -1]                 # grains_left_domain in dem run's summary.json); contacts are found
+    hi = [2, 2, 6]                    # wherever the grains are
+
     [output]
     dir = "out"
     vtp_every = 1000
     energy_every = 100
     checkpoint_every = 0
 
-Relative paths are resolved against the scene file's folder.
+Relative paths are resolved against the scene file's folder. Every value is checked where it is read: a missing,
+mistyped or invalid one is a TypeError or ValueError naming its table and key (``[[grids]] #0 needs counts``), a
+file the scene names that is absent or unreadable (an STL wall that is not an STL mesh) a FileNotFoundError or
+ValueError naming the file.
 
 A **triaxial scene** has a ``[triaxial]`` table instead (and no other table but ``[output]``): ``dem run scene.toml``
 then does what ``dem triaxial`` does (:func:`dem.triaxial.run_triaxial`: expansion packing, consolidation, shear;

@@ -108,6 +108,8 @@ def test_candidates_are_the_overlapping_bounding_spheres(rng, n_cluster):
         assert len(need) > n_cluster // 4           # the cluster and the far pairs have partners
         assert need <= got, f"trial {trial}: missed pairs {sorted(need - got)[:5]}"
         assert got <= allowed, f"trial {trial}: spurious pairs {sorted(got - allowed)[:5]}"
+        sim.threads = 2                                  # the parallel build finds the same list
+        assert _candidates(sim) == got
 
 
 def test_far_grains_keep_the_build_cheap(rng):
