@@ -3,7 +3,7 @@
 # Installs the `docs` extra (Sphinx, numpydoc, sphinx-gallery, the theme) into .venv (setting the machine up first
 # with scripts/setup.sh when .venv is missing), then runs sphinx-build with warnings as errors. The gallery
 # (docs/examples/plot_*.py) runs at build time; the speed/accuracy page is regenerated from benchmarks/*.json.
-# Extra arguments go to sphinx-build (e.g. `bash scripts/docs.sh -E` for a full rebuild).
+# Extra arguments go to sphinx-build. A clean build (gallery rerun too): rm -rf docs/_build docs/auto_examples first.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ ! -x .venv/bin/python ]; then
@@ -21,5 +21,7 @@ with open("pyproject.toml", "rb") as f:
 .venv/bin/python -m pip install -q "${DOCS_REQS[@]}"
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}" MPLBACKEND=Agg
 start=$(date +%s)
-.venv/bin/python -m sphinx -b html -W --keep-going -j 1 docs docs/_build/html "$@"
+# -E: a fresh environment every time (every page re-read, so a module or name added since the last build never
+# leaves a stale page or a missing stub); the gallery keeps its own cache (an unchanged example is not rerun)
+.venv/bin/python -m sphinx -b html -E -W --keep-going -j 1 docs docs/_build/html "$@"
 echo "docs built in $(( $(date +%s) - start )) s: docs/_build/html/index.html"

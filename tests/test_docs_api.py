@@ -4,7 +4,8 @@ Public: the names in a module's ``__all__`` (without ``__version__``), or, for a
 names not starting with ``_`` that are not modules and not imported from elsewhere. Public submodules: the modules
 of each package whose names do not start with ``_``; each has a page ``docs/api/PACKAGE.MODULE.rst`` listed in the
 package page's toctree. The lists are read from the ``.. autosummary::`` directives of the sources, so a new public
-function, class or constant without an entry fails here (no Sphinx needed).
+function, class or constant without an entry fails here (no Sphinx needed). ``python docs/_ext/api_pages.py`` writes
+the pages from the code (then review and commit them).
 """
 import importlib
 import pkgutil
@@ -15,6 +16,7 @@ from pathlib import Path
 import pytest
 
 API = Path(__file__).resolve().parents[1] / "docs" / "api"
+FIX = "(run .venv/bin/python docs/_ext/api_pages.py, review and commit the pages)"
 PACKAGES = ("morpho", "dem")
 
 
@@ -67,7 +69,7 @@ def undocumented(module, rst_text):
 
 def _page(name):
     path = API / f"{name}.rst"
-    assert path.exists(), f"no API page {path.relative_to(API.parents[1])} for {name}"
+    assert path.exists(), f"no API page {path.relative_to(API.parents[1])} for {name} {FIX}"
     return path.read_text(encoding="utf-8")
 
 
@@ -81,7 +83,7 @@ def test_package_exports_are_documented(package):
     pkg = importlib.import_module(package)
     text = _page(package)
     missing = undocumented(pkg, text)
-    assert not missing, f"{package}: public names missing from docs/api/{package}.rst: {missing}"
+    assert not missing, f"{package}: public names missing from docs/api/{package}.rst: {missing} {FIX}"
 
 
 def _submodule_params():
@@ -97,7 +99,7 @@ def test_submodule_is_documented(module_name):
     package = module_name.split(".")[0]
     text = _page(module_name)
     missing = undocumented(module, text)
-    assert not missing, f"{module_name}: public names missing from docs/api/{module_name}.rst: {missing}"
+    assert not missing, f"{module_name}: public names missing from docs/api/{module_name}.rst: {missing} {FIX}"
     toctree = [e for block in _directive_blocks(_page(package), "toctree") for e in block]
     assert module_name in toctree, f"docs/api/{package}.rst does not list {module_name} in its toctree"
 
@@ -120,7 +122,7 @@ def test_every_api_page_is_reachable():
     assert set(index) == set(PACKAGES)
     expected = {"index", *PACKAGES, *_submodule_params()}
     pages = {p.stem for p in API.glob("*.rst")}
-    assert pages == expected, f"API pages without a module or modules without a page: {pages ^ expected}"
+    assert pages == expected, f"API pages without a module or modules without a page: {pages ^ expected} {FIX}"
 
 
 def test_checker_flags_an_undocumented_name():
