@@ -287,7 +287,8 @@ def _check_snapshot(d, source):
     widths = {"v": 3, "L": 3, "q": 4, "F": 3, "T": 3, "m": None, "I": 3, "shape": 8, "offp": 3, "qrt": 4,
               "rad": None, "centroid": 3}
     for k, w in widths.items():
-        _array(d, "p_" + k, source, (n,) if w is None else (n, w), finite=True)
+        if k != "centroid" or "p_centroid" in d:    # (older checkpoints: the centroids follow from offp, qrt)
+            _array(d, "p_" + k, source, (n,) if w is None else (n, w), finite=True)
     for k in ("m", "rad"):
         if not np.all(d["p_" + k] > 0):
             raise _bad(source, f"the array 'p_{k}' holds values <= 0")
@@ -383,6 +384,9 @@ def _restore(d, meta, source, _engine, Material, pair_tables, Simulation):
     sim._materials = [Material.from_dict(m) for m in meta["materials"]]
     sim._p = {k[2:]: d[k].copy() for k in d if k.startswith("p_")}
     sim._p["xref"] = d["c_xref"].copy()
+    if "centroid" not in sim._p:
+        from .simulation import _conj, _rotate
+        sim._p["centroid"] = _rotate(_conj(sim._p["qrt"]), -sim._p["offp"])
     planes = {"p": d["pl_p"].copy(), "n": d["pl_n"].copy(), "v": d["pl_v"].copy(),
               "mat": d["pl_mat"].astype(np.int32), "F": d["pl_F"].copy(), "disp": d["c_pl_disp"].copy()}
     tris = {"tri": d["tri"].copy(), "v": d["tri_v"].copy(), "mat": d["tri_mat"].astype(np.int32),
