@@ -462,8 +462,14 @@ def _cols(a):
     return np.ascontiguousarray(a.T)
 
 
-def _voxel_downsample(p, target, rng):
-    """Voxel-grid downsampling to about ``target`` points (centroid of each occupied cell), then a random cut."""
+def _voxel_downsample(p, target, rng, average=True):
+    """Voxel-grid downsampling to about ``target`` points (centroid of each occupied cell, or with
+    ``average=False`` one of its points at random), then a random cut.
+
+    The centroid of a cell averages the noise but lies inside a convex surface (by about the curvature times the
+    cell size squared over 16): at low noise and many points that shrinkage is larger than the standard error of
+    a half-axis (``benchmarks/fit_bias.md``), so the bias-corrected refinement (``refine="orthogonal"``) keeps
+    original points (unbiased, with the noise the correction assumes)."""
     if len(p) <= target:
         return p
     pt = _cols(p)
@@ -491,8 +497,15 @@ def _voxel_downsample(p, target, rng):
         if len(counts) >= target or h < 1e-12:
             break
         h *= np.sqrt(len(counts) / target) * 0.9
-    out = np.stack([np.bincount(inv, p[:, k], len(counts)) for k in range(3)], axis=1)
-    out /= counts[:, None]
+    if average:
+        out = np.stack([np.bincount(inv, p[:, k], len(counts)) for k in range(3)], axis=1)
+        out /= counts[:, None]
+    else:
+        # one random member per cell: the first of each cell in a random order of the points
+        order = rng.permutation(len(p))
+        first = np.full(len(counts), len(p), dtype=np.int64)
+        np.minimum.at(first, inv[order], np.arange(len(p)))
+        out = p[np.sort(order[first])]
     if len(out) > target:
         out = out[rng.choice(len(out), target, replace=False)]
     return out
@@ -851,7 +864,7 @@ def fit_points(points, preset="balanced", robust=False, **options):
         keep = _density_filter(p) if robust else _statistical_outlier_removal(p)
         if len(keep) >= MIN_POINTS:
             p = p[keep]
-    p = _voxel_downsample(p, int(opts["max_points"]), rng)
+    p = _voxel_downsample(p, int(opts["max_points"]), rng, average=opts["refine"] is None)
     if len(p) < MIN_POINTS:
         raise ValueError(f"only {len(p)} points remain after preprocessing; at least {MIN_POINTS} are needed")
 

@@ -197,3 +197,85 @@ def test_numpy_kernel_option_gives_the_same_fit():
         fit_points(pts, "fast", kernel="gpu")
     with pytest.raises(ValueError, match="compiled kernel only"):
         fit_points(pts, "fast", kernel="numpy")  # the default backend "lm" has the model compiled in
+
+
+# ------------------------------------------------------------------ the orthogonal refinement cost and its offsets
+def _near_surface(rng, x, n=300):
+    shape = PolySuperellipsoid(x[:6], x[6], x[7])
+    r0 = fm.so3_exp(rng.normal(0, 1, 3))
+    loc = shape.sample_surface(n, seed=int(rng.integers(1000))) * rng.uniform(0.9, 1.1, (n, 1))
+    return loc @ fm.so3_exp(x[11:14]).T @ r0.T + x[8:11], r0
+
+
+@pytest.mark.parametrize("eps,tol", [((0.7, 1.3), 2e-5), ((0.3, 1.7), 5e-3), ((1.7, 0.4), 5e-3)])
+def test_orthogonal_cost_compiled_matches_numpy_reference(eps, tol):
+    """Residuals to rounding; the Jacobian (forward differences of the analytic gradient along g in C, central
+    differences in the 14 parameters in NumPy) to the differences' truncation error (larger at extreme exponents:
+    for eps > 1 the second derivative of the radial distance is singular on the octant planes, for small eps it is
+    large at the edges); sw and off as documented."""
+    rng = np.random.default_rng(21)
+    x = np.r_[rng.uniform(0.5, 1.5, 6), eps, rng.normal(0, 0.1, 3), rng.normal(0, 0.5, 3)]
+    p, r0 = _near_surface(rng, x)
+    off = rng.normal(0, 0.01, len(p))
+    sw = rng.uniform(0.2, 1.0, len(p))
+    r, j = fm.evaluate(x, p, r0, "orthogonal", True, off)
+    rc, jc = fm.evaluate_compiled(x, p, r0, "orthogonal", True, off=off)
+    np.testing.assert_allclose(rc, r, rtol=0, atol=1e-12)
+    col = np.abs(j).max(axis=0)
+    np.testing.assert_allclose(jc / col, j / col, rtol=0, atol=tol)
+    rw, jw = fm.evaluate_compiled(x, p, r0, "orthogonal", True, sw=sw, off=off)
+    np.testing.assert_allclose(rw, sw * rc, rtol=1e-14, atol=0)
+    np.testing.assert_allclose(jw, sw[:, None] * jc, rtol=1e-14, atol=0)
+    # the residual is r / |grad r| of the radial distance, minus the offsets
+    rad, jr = fm.evaluate_compiled(x, p, r0, "radial", True)
+    np.testing.assert_allclose(rc + off, rad / np.linalg.norm(jr[:, 8:11], axis=1), rtol=1e-13, atol=1e-15)
+    # and the Jacobian is the derivative of the compiled residual
+    jn = fm.numeric_jacobian(x, p, r0, "orthogonal", h=1e-6)
+    np.testing.assert_allclose(jc / col, jn / col, rtol=0, atol=tol)
+
+
+def test_orthogonal_distance_of_a_sphere_and_its_curvature():
+    """On a sphere the first-order orthogonal distance is exact (|p| - R) and lap d + 2 d_nn = 2 / |p|."""
+    rng = np.random.default_rng(22)
+    x = np.r_[np.full(6, 0.8), 1.0, 1.0, 0.1, -0.2, 0.3, rng.normal(0, 0.5, 3)]
+    u = rng.normal(size=(200, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    rad = rng.uniform(0.6, 1.0, (200, 1))
+    p = u * rad + x[8:11]
+    d = fm.evaluate_compiled(x, p, np.eye(3), "orthogonal", False)
+    np.testing.assert_allclose(d, rad[:, 0] - 0.8, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fm.curvature_compiled(x, p, np.eye(3)), 2.0 / rad[:, 0], rtol=1e-5)
+    np.testing.assert_allclose(fm.curvature(x, p, np.eye(3)), 2.0 / rad[:, 0], rtol=1e-5)
+
+
+def test_curvature_compiled_matches_numpy_reference():
+    """Identity pose (the compiled stencil runs along the local axes, the reference along the world axes)."""
+    rng = np.random.default_rng(23)
+    x = np.r_[rng.uniform(0.5, 1.5, 6), 0.6, 1.4, np.zeros(6)]
+    p, _ = _near_surface(np.random.default_rng(5), np.r_[x[:8], np.zeros(6)])
+    c = fm.curvature_compiled(x, p, np.eye(3))
+    np.testing.assert_allclose(c, fm.curvature(x, p, np.eye(3)), rtol=1e-6, atol=1e-6 * np.abs(c).max())
+    big = np.empty(len(p))
+    _fit_cy.curvature_into(x, p, np.eye(3), big, 0.05)
+    np.testing.assert_allclose(big, fm.curvature(x, p, np.eye(3), h=0.05), rtol=1e-9, atol=1e-9 * np.abs(c).max())
+    with pytest.raises(ValueError, match="shape"):
+        fm.curvature_compiled(x[:9], p, np.eye(3))
+
+
+def test_lm_with_offsets_solves_the_offset_problem():
+    """solve_lm with per-point offsets reaches the minimum of sum (d - off)^2 (zero gradient), and the offsets
+    move the solution: a uniform offset t grows every half-axis by about t."""
+    truth, pts = _cloud(6, 800)
+    y = (pts - pts.mean(0)) / np.sqrt(np.mean(np.sum((pts - pts.mean(0)) ** 2, 1)))
+    lower = np.r_[np.full(6, 1e-3), 0.1, 0.1, np.full(6, -np.inf)]
+    upper = np.r_[np.full(6, 1e2), 1.9, 1.9, np.full(6, np.inf)]
+    x0 = fit_points(y, "balanced")
+    start = fs.solve_lm(np.r_[np.array(x0.shape.radii), x0.shape.eps1, x0.shape.eps2, x0.center, np.zeros(3)], y,
+                        x0.rotation, "orthogonal", lower, upper, max_iterations=50, tolerance=1e-12)
+    off = np.full(len(y), -0.01)
+    res = fs.solve_lm(start.x, y, x0.rotation, "orthogonal", lower, upper, off=off, max_iterations=50,
+                      tolerance=1e-12)
+    r, j = fm.evaluate_compiled(res.x, y, x0.rotation, "orthogonal", True, off=off)
+    assert np.max(np.abs(j.T @ r)) < 1e-8
+    grow = res.x[:6] - start.x[:6]
+    assert 0.009 < grow.mean() < 0.011 and np.all((grow > 0.006) & (grow < 0.014)), grow

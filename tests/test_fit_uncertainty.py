@@ -16,9 +16,92 @@ def _truth():
     return np.r_[SHAPE.radii, SHAPE.eps1, SHAPE.eps2]
 
 
+# ------------------------------------------------------------------ calibration against the truth
+#: asymmetric shapes (different +/- half-axes on every axis) over the exponent range of sand grains
+CAL_SHAPES = (
+    PolySuperellipsoid([1.0, 0.8, 0.7, 0.6, 0.45, 0.5], 0.7, 1.2),
+    PolySuperellipsoid([1.2, 0.7, 0.9, 0.55, 0.6, 0.35], 0.4, 1.6),
+    PolySuperellipsoid([0.9, 1.1, 0.5, 0.75, 0.7, 0.4], 1.6, 0.5),
+    PolySuperellipsoid([0.6, 0.85, 1.0, 0.7, 0.5, 0.65], 1.0, 0.8),
+)
+CAL_NOISE = (0.005, 0.015, 0.03)  # Gaussian noise per coordinate, fraction of the mean half-axis
+CAL_POINTS = (500, 5000)
+CAL_POSES = 8
+#: accepted RMS of the z-scores around the truth, per parameter (a 2x error of the standard errors either way
+#: falls outside: checked in the test)
+CAL_BOUNDS = (0.6, 1.6)
+CAL_NAMES = COVARIANCE_PARAMETERS[:11]
+
+
+def _calibration_z(preset="accurate", points=CAL_POINTS, poses=CAL_POSES, seed=0, **options):
+    """z = (fit - truth) / std of the 8 shape parameters (relabelled into the true frame) and the centre, for
+    every shape x noise x point count x pose: returns (z (m, 11), cell index (m, 3): shape, noise, count)."""
+    z, cells = [], []
+    for i, shape in enumerate(CAL_SHAPES):
+        pool = shape.sample_surface(20000, seed=10 + i)
+        truth = shape.params
+        scale = float(np.mean(shape.radii))
+        for j, noise in enumerate(CAL_NOISE):
+            for k, n in enumerate(points):
+                rng = np.random.default_rng([seed, i, j, k])
+                for _ in range(poses):
+                    q = rng.normal(size=4)
+                    rot = quaternion_to_matrix(q / np.linalg.norm(q))
+                    center = rng.normal(0.0, 1.0, 3)
+                    pts = pool[rng.choice(len(pool), n, replace=False)] @ rot.T + center
+                    pts = pts + noise * scale * rng.normal(size=pts.shape)
+                    res = fit_points(pts, preset, **options)
+                    est, cov, ang = align_shape_parameters(res, rot)
+                    assert ang < 0.1
+                    std = np.r_[np.sqrt(np.diagonal(cov)), np.sqrt(np.diagonal(res.covariance)[8:11])]
+                    assert np.all(np.isfinite(std)) and np.all(std > 0)
+                    z.append((np.r_[est, res.center] - np.r_[truth, center]) / std)
+                    cells.append((i, j, k))
+    return np.array(z), np.array(cells)
+
+
+@pytest.fixture(scope="module")
+def calibration():
+    return _calibration_z()
+
+
+def _rms(z):
+    return np.sqrt(np.mean(z * z, axis=0))
+
+
+def _check_calibration(z, cells):
+    rms = _rms(z)
+    lo, hi = CAL_BOUNDS
+    assert np.all((rms > lo) & (rms < hi)), dict(zip(CAL_NAMES, np.round(rms, 2)))
+    # the bounds fail a standard error off by 2x either way
+    assert not np.all((rms / 2 > lo) & (rms / 2 < hi)) and not np.all((rms * 2 > lo) & (rms * 2 < hi))
+    # the mean z (bias in units of the standard error) is small against the spread
+    assert np.all(np.abs(z.mean(axis=0)) < 0.5), dict(zip(CAL_NAMES, np.round(z.mean(axis=0), 2)))
+    for axis in range(3):
+        for v in np.unique(cells[:, axis]):
+            sub = _rms(z[cells[:, axis] == v])
+            assert np.all((sub > 0.6) & (sub < 1.8)), (axis, v, dict(zip(CAL_NAMES, np.round(sub, 2))))
+
+
+def test_accurate_errors_are_calibrated_against_the_truth(calibration):
+    """Preset accurate: RMS of (fit - truth) / std in [0.6, 1.6] for every shape parameter and the centre, over
+    4 asymmetric shapes (eps 0.4-1.6) x noise 0.5-3% x 500 and 5000 points x 8 poses (192 fits), pooled; mean z
+    below 0.5; and no bias left in a group of cells (per shape, per noise level, per point count: RMS in
+    [0.6, 1.8]). Fails with the radial cost (``refine=None``: RMS up to 1.65 pooled, 2.5 per group)."""
+    _check_calibration(*calibration)
+
+
+@pytest.mark.slow
+def test_accurate_errors_are_calibrated_against_the_truth_large():
+    """The same with 500, 2000 and 5000 points and 16 poses per cell (576 fits), other poses."""
+    _check_calibration(*_calibration_z(points=(500, 2000, 5000), poses=16, seed=1))
+
+
 @pytest.mark.parametrize("preset,noise,n_points", [("balanced", 0.01, 2000), ("fast", 0.02, 1500)])
-def test_shape_std_is_calibrated(preset, noise, n_points):
-    """Repeated fits of a known shape with independent Gaussian noise: std of z = (fit - true) / std in 0.7-1.5."""
+def test_fast_presets_spread_is_calibrated(preset, noise, n_points):
+    """The radial-distance presets: the spread of z = (fit - true) / std is 0.7-1.5 (their covariance is right
+    for the scatter); their bias (benchmarks/fit_bias.md: the radial distance is not the orthogonal distance)
+    stays below 1.5 standard errors on this shape."""
     rot = quaternion_to_matrix(Q)
     rng = np.random.default_rng(0)
     z = []
@@ -35,8 +118,26 @@ def test_shape_std_is_calibrated(preset, noise, n_points):
     z = np.array(z)
     spread = z.std(axis=0, ddof=1)
     assert np.all(spread > 0.7) and np.all(spread < 1.5), spread
-    # the bias of each parameter is small against its standard error
     assert np.all(np.abs(z.mean(axis=0)) < 1.5), z.mean(axis=0)
+
+
+def test_refine_option_and_noise_estimate():
+    rot = quaternion_to_matrix(Q)
+    pts = SHAPE.sample_surface(2000, seed=7) @ rot.T
+    noisy = pts + 0.01 * np.random.default_rng(7).normal(size=pts.shape)
+    acc = fit_points(noisy, "accurate")
+    assert acc.extra["refine"] == "orthogonal"
+    # the orthogonal residuals estimate the noise per coordinate (the radial ones overestimate it)
+    assert acc.extra["noise_std"] == pytest.approx(0.01, rel=0.1)
+    bal = fit_points(noisy, "balanced")
+    assert "refine" not in bal.extra
+    both = fit_points(noisy, "balanced", refine="orthogonal")
+    assert both.extra["refine"] == "orthogonal" and np.all(np.isfinite(both.shape_std))
+    with pytest.raises(ValueError, match="refine"):
+        fit_points(noisy, "accurate", refine="geodesic")
+    # a clean cloud: the refinement keeps the exact solution
+    clean = fit_points(pts, "accurate")
+    np.testing.assert_allclose(align_shape_parameters(clean, rot)[0], _truth(), atol=1e-6)
 
 
 def test_covariance_shape_symmetry_and_units():
