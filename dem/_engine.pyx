@@ -7,8 +7,8 @@ by ``scripts/gen_engine.py``) and the pair parameters. A step is Fig. 22 of the 
 
 * **broad phase** (``dem/_broad.pxi``) -- a cell list on bounding spheres (about the mass centre, hence orientation
   independent; a dense grid over the occupied box, or hashed cells when far grains stretch it: correct for any
-  finite positions, non-finite ones stop the run with a ValueError) with a Verlet skin, rebuilt when the largest displacement since the last build exceeds half the
-  skin; the persistent contact list is kept sorted by (kind, i, j) and merged with the previous one so that the
+  finite positions, non-finite ones stop the run with a ValueError) with a Verlet skin, rebuilt when the largest
+  displacement since the last build exceeds half the skin; the persistent contact list is kept sorted by (kind, i, j) and merged with the previous one so that the
   history fields of persisting pairs survive rebuilds;
 * **pairs** (``dem/_pair.pxi``) -- per candidate: geometry by kind (sphere-sphere, PSE-PSE with the certified
   Levenberg-Marquardt + GJK narrow phase of ``dem._contact``, particle-plane, particle-facet from the wall table

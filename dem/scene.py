@@ -369,7 +369,8 @@ def build_scene(cfg, base="."):
         _where(where, sim.add_particle, shape, _vec(_need(q, "position", where), f"{where} position"),
                _vec(q.get("quaternion", (1.0, 0.0, 0.0, 0.0)), f"{where} quaternion", 4),
                _vec(q.get("velocity", (0.0, 0.0, 0.0)), f"{where} velocity"),
-               _vec(q.get("angular_velocity", (0.0, 0.0, 0.0)), f"{where} angular_velocity"), mat(q.get("material"), where))
+               _vec(q.get("angular_velocity", (0.0, 0.0, 0.0)), f"{where} angular_velocity"),
+               mat(q.get("material"), where))
     for k, g in enumerate(_tables(cfg, "grids")):
         where = f"[[grids]] #{k}"
         _check_keys(g, {"shapes", "radius", "counts", "lo", "hi", "material", "random_orientation", "jitter",
