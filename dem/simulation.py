@@ -476,6 +476,9 @@ class Simulation:
                 raise ValueError(f"area must be a finite number > 0, got {area!r}")
         p = _vec(point, "point")
         nrm = _vec(normal, "normal")
+        big = np.max(np.abs(nrm))
+        if big > 1e150 or 0 < big < 1e-150:     # |n|^2 would overflow or underflow: the direction is what counts
+            nrm = nrm / big
         ln = np.linalg.norm(nrm)
         if ln == 0:
             raise ValueError("normal must be non-zero")

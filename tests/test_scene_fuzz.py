@@ -293,3 +293,12 @@ def test_huge_quaternion_is_normalised():
         sim.run(1)
         ref.run(1)
         assert np.allclose(sim.quaternions, ref.quaternions, atol=1e-15)
+
+
+@pytest.mark.parametrize("normal", [(1e300, 1e300, 0.0), (1e-300, 1e-300, 0.0)])
+def test_extreme_wall_normal_keeps_its_direction(normal):
+    # found by the fuzz: |n|^2 overflowed and the plane got the normal (0, 0, 0), silently (or underflowed: refused)
+    import dem
+    sim = dem.Simulation(dt=1e-5)
+    sim.add_wall((0, 0, 0), normal)
+    assert np.allclose(sim.wall_normals, [[2 ** -0.5, 2 ** -0.5, 0.0]], atol=1e-15)
