@@ -131,28 +131,40 @@ class FitResult:
         Volumetric intersection over union with the reference solid.
     covariance : (14, 14) float or None
         Asymptotic covariance of the parameters :data:`COVARIANCE_PARAMETERS` (shape, centre, rotation vector about
-        the fitted axes): ``s^2 (J^T J)^+`` with ``J`` the Jacobian of the (weighted) residuals of the fitted cost
-        at the solution and ``s^2 = sum r^2 / (n_eff - 14)`` the residual variance (``n_eff`` = number of points
-        used, or the sum of the EM weights in robust mode), mapped to the user's parameters. A direction the data
+        the fitted axes): ``s^2 (J^T J)^+`` with ``J`` the Jacobian of the (weighted) residuals of the final cost
+        at the solution (preset "accurate": the bias-corrected orthogonal distance of the refinement; the
+        others: the fitted cost, e.g. the radial distance) and ``s^2 = sum r^2 / (n_eff - 14)`` the residual
+        variance (``n_eff`` = number of points used, or the sum of the EM weights in robust mode), mapped to the
+        user's parameters. It carries the correlations of the parameters (e.g. the centre and the two
+        half-axes of an axis, which trade when the centre slides). A direction the data
         do not determine (e.g. the rotation about the axis of a body of revolution, a half-axis with no points in
         its octant) is detected from a Jacobian column below 1e-8 of the largest one (normalised units) and from
         the pseudo-inverse of the column-scaled ``J^T J`` (relative eigenvalue cut-off 1e-10): those parameters
         get an infinite variance and NaN covariances (``None`` in JSON). A nearly symmetric shape has a
         determined but large rotation error (the rotation is fixed only by its small asymmetry).
         It assumes independent residuals of equal variance and a model that fits: the misfit of a grain that is
-        not a PSE is treated as noise. Points that are not independent samples underestimate it: the
+        not a PSE is treated as noise. Measured against the truth on clouds with independent Gaussian noise
+        (0.5-3% of the mean half-axis, 500-5000 points, asymmetric shapes with eps 0.4-1.6;
+        tests/test_fit_uncertainty.py, ``benchmarks/fit_bias.md``): with preset "accurate" the RMS of
+        ``(fit - true) / std`` is 1.0-1.1 per parameter (within 0.8-1.45 in every noise x point-count cell);
+        the radial-distance presets "fast" and "balanced" have the right spread around their own mean but are
+        biased (RMS around the truth up to about 2-3, worst at low noise with many points, where the voxel
+        downsampling's cell centroids shrink the surface, and for exponents far from 1). Points that are not
+        independent samples underestimate it: the
         marching-cubes points of a CT surface come a few per surface voxel and share the voxel noise and the
         blur, so the independent information is about one sample per surface voxel. The fit uses at most the
         preset's ``max_points`` (voxel-grid downsampling), which is below the surface-voxel count of most CT
         grains, so point density is not what limits it there; the errors of CT grains are dominated by
         systematic effects the residual variance does not see (partial volume, blur, the faceted
-        marching-cubes surface). Measured: on clouds with independent Gaussian noise the z-scores
-        ``(fit - true) / std`` have a spread of 0.7-1.2 (tests/test_fit_uncertainty.py); on synthetic CT
-        (``benchmarks/fit_resolution.md``) the spread is about 10-20, so for CT grains read ``shape_std`` as
-        a lower bound and use the measured error per resolution of that benchmark. Eps at an active bound
-        (0.1 or 1.9) is not accounted for.
+        marching-cubes surface): on synthetic CT (``benchmarks/fit_resolution.md``) the spread is about
+        10-20, so for CT grains read ``shape_std`` as a lower bound (see :func:`morpho.ct.fit_ct` for an
+        uncertainty calibrated on CT). Eps at an active bound (0.1 or 1.9) is not accounted for.
     shape_std : (8,) float or None
         Standard errors of ``rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2`` (square roots of the covariance diagonal).
+    extra : dict
+        Diagnostics: ``covariance_rank``; with the orthogonal refinement also ``refine`` ("orthogonal") and
+        ``noise_std`` (the noise standard deviation per coordinate estimated from the orthogonal residuals,
+        physical units).
     """
 
     shape: PolySuperellipsoid

@@ -17,7 +17,14 @@ compiled model, and -- measured in the same run -- the Ceres backend with the Nu
 calibration figure (``scripts/_common.machine_calibration``: a fixed single-threaded NumPy/SciPy workload) is
 recorded in the JSON and the Markdown, so tables from different machines compare.
 
-Usage: python scripts/bench_fit.py [--grains 20] [--timing-grains 15] [--snow PATH] [--quick] [--timing-only] [--profile]
+Bias and calibration (``--bias``, also part of a full run): RMS of the z-scores ``(fit - truth) / std`` around the
+truth per parameter (8 shape parameters relabelled into the true frame, and the centre) for each preset, over 4
+asymmetric shapes (different +/- half-axes on every axis, eps 0.4-1.6) x Gaussian noise 0.5 / 1 / 3% of the mean
+half-axis x 500 / 2000 / 5000 points x random poses; ``accurate, refine=None`` is the accurate preset without its
+bias-corrected orthogonal refinement (the previous version). ``benchmarks/fit_bias.md`` explains the numbers.
+
+Usage: python scripts/bench_fit.py [--grains 20] [--timing-grains 15] [--snow PATH] [--quick] [--timing-only]
+[--bias] [--bias-poses 6] [--profile]
 """
 import argparse
 import json
@@ -120,6 +127,96 @@ def run_synthetic(cases, configs, conditions):
                       f"p10 {row['iou_p10']:.4f} cpu {row['cpu_median_ms']:.1f} ms wall {row['time_median_ms']:.1f} ms",
                       flush=True)
     return rows
+
+
+BIAS_SHAPES = (  # asymmetric on every axis, eps over the range of sand grains (as tests/test_fit_uncertainty.py)
+    ((1.0, 0.8, 0.7, 0.6, 0.45, 0.5), 0.7, 1.2),
+    ((1.2, 0.7, 0.9, 0.55, 0.6, 0.35), 0.4, 1.6),
+    ((0.9, 1.1, 0.5, 0.75, 0.7, 0.4), 1.6, 0.5),
+    ((0.6, 0.85, 1.0, 0.7, 0.5, 0.65), 1.0, 0.8),
+)
+BIAS_NOISE = (0.005, 0.01, 0.03)
+BIAS_POINTS = (500, 2000, 5000)
+BIAS_CONFIGS = [("fast", "fast", {}), ("balanced", "balanced", {}), ("accurate", "accurate", {}),
+                ("accurate, refine=None", "accurate", {"refine": None}),
+                ("balanced, refine=orthogonal", "balanced", {"refine": "orthogonal"})]
+BIAS_NAMES = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2", "cx", "cy", "cz")
+
+
+def run_bias(poses=6, seed=7):
+    """RMS z around the truth per parameter, per config: pooled, per noise level, per point count; mean z; CPU."""
+    from morpho.fit import align_shape_parameters
+
+    clouds = []
+    for i, (radii, e1, e2) in enumerate(BIAS_SHAPES):
+        shape = PolySuperellipsoid(radii, e1, e2)
+        pool = shape.sample_surface(20000, seed=seed + i)
+        scale = float(np.mean(shape.radii))
+        for j, noise in enumerate(BIAS_NOISE):
+            for k, n in enumerate(BIAS_POINTS):
+                rng = np.random.default_rng([seed, i, j, k])
+                for _ in range(poses):
+                    q = rng.normal(size=4)
+                    rot = quaternion_to_matrix(q / np.linalg.norm(q))
+                    c = rng.normal(0.0, 1.0, 3)
+                    pts = pool[rng.choice(len(pool), n, replace=False)] @ rot.T + c
+                    clouds.append((shape, rot, c, pts + noise * scale * rng.normal(size=pts.shape), (i, j, k)))
+    out = {}
+    for name, preset, opts in BIAS_CONFIGS:
+        z, cells, cpu = [], [], []
+        for shape, rot, c, pts, cell in clouds:
+            t0 = time.process_time()
+            r = fit_points(pts, preset, **opts)
+            cpu.append(time.process_time() - t0)
+            est, cov, _ = align_shape_parameters(r, rot)
+            std = np.r_[np.sqrt(np.diagonal(cov)), np.sqrt(np.diagonal(r.covariance)[8:11])]
+            z.append((np.r_[est, r.center] - np.r_[shape.params, c]) / std)
+            cells.append(cell)
+        z, cells = np.array(z), np.array(cells)
+
+        def rms(m):
+            return np.sqrt(np.mean(z[m] ** 2, axis=0)).tolist()
+
+        row = {"preset": preset, "options": opts, "n_fits": len(z), "rms_z": rms(slice(None)),
+               "mean_z": z.mean(axis=0).tolist(), "cpu_median_ms": 1e3 * float(np.median(cpu)),
+               "rms_z_by_noise": {str(v): rms(cells[:, 1] == j) for j, v in enumerate(BIAS_NOISE)},
+               "rms_z_by_points": {str(v): rms(cells[:, 2] == k) for k, v in enumerate(BIAS_POINTS)},
+               "rms_z_by_shape": {str(i): rms(cells[:, 0] == i) for i in range(len(BIAS_SHAPES))},
+               "rms_z_by_cell": {f"{BIAS_NOISE[j]}/{BIAS_POINTS[k]}": rms((cells[:, 1] == j) & (cells[:, 2] == k))
+                                 for j in range(len(BIAS_NOISE)) for k in range(len(BIAS_POINTS))}}
+        out[name] = row
+        print(f"bias {name:28s} RMS z " + " ".join(f"{v:.2f}" for v in row["rms_z"]) +
+              f" | cpu {row['cpu_median_ms']:.1f} ms", flush=True)
+    return {"poses": poses, "shapes": [list(r) + [e1, e2] for r, e1, e2 in BIAS_SHAPES], "noise": list(BIAS_NOISE),
+            "points": list(BIAS_POINTS), "parameters": list(BIAS_NAMES), "configs": out}
+
+
+def _bias_lines(doc):
+    b = doc.get("bias")
+    if not b:
+        return []
+    names = b["parameters"]
+    L = ["", f"## Bias and calibration of the error bars (RMS of z = (fit - truth) / std around the truth; "
+         f"{len(b['shapes'])} asymmetric shapes x noise {', '.join(f'{100 * v:g}%' for v in b['noise'])} x "
+         f"{' / '.join(str(v) for v in b['points'])} points x {b['poses']} poses)", "",
+         "1 = calibrated; above 1 the error bars are too small or the fit biased (the mean z is the bias in "
+         "standard errors). `accurate, refine=None` is the accurate preset without its bias-corrected orthogonal "
+         "refinement (the previous version). Why and how: `benchmarks/fit_bias.md`.", "",
+         "| config | " + " | ".join(names) + " | max RMS z | max \\|mean z\\| | worst cell (noise/points: RMS z) | "
+         "median CPU ms |", "|---|" + "---|" * (len(names) + 4)]
+    for name, r in b["configs"].items():
+        worst = max(r["rms_z_by_cell"].items(), key=lambda kv: max(kv[1]))
+        L.append(f"| {name} | " + " | ".join(f"{v:.2f}" for v in r["rms_z"]) + f" | {max(r['rms_z']):.2f} | "
+                 f"{max(abs(v) for v in r['mean_z']):.2f} | {worst[0]}: {max(worst[1]):.2f} | "
+                 f"{r['cpu_median_ms']:.1f} |")
+    L += ["", "Max RMS z over the parameters per noise level and point count:", "",
+          "| config | " + " | ".join(f"noise {k}" for k in next(iter(b["configs"].values()))["rms_z_by_noise"]) +
+          " | " + " | ".join(f"{k} points" for k in next(iter(b["configs"].values()))["rms_z_by_points"]) + " |",
+          "|---|" + "---|" * (len(b["noise"]) + len(b["points"]))]
+    for name, r in b["configs"].items():
+        L.append(f"| {name} | " + " | ".join(f"{max(v):.2f}" for v in r["rms_z_by_noise"].values()) + " | " +
+                 " | ".join(f"{max(v):.2f}" for v in r["rms_z_by_points"].values()) + " |")
+    return L
 
 
 def run_timing(cases, sizes=(2000, 3000, 5000), repeats=3):
@@ -353,9 +450,11 @@ def _timing_table(doc):
     t = doc["timing"]
     cal = doc.get("calibration_cpu_s") or doc["calibration"]["calibration_s"]
     sizes = sorted({v["n_points"] for v in t.values()})
+    bias = (doc.get("bias") or {}).get("configs", {})
     L = ["| preset | variant | " + " | ".join(f"CPU ms {n}" for n in sizes) + " | wall ms 3000 | IoU 3000 | "
-         "CPU 3000 / calibration CPU | goal 3000 | speed-up vs NumPy model (3000, CPU) |",
-         "|---|---|" + "---|" * len(sizes) + "---|---|---|---|---|"]
+         "CPU 3000 / calibration CPU | goal 3000 | speed-up vs NumPy model (3000, CPU) | "
+         "bias: max RMS z around the truth (max \\|mean z\\|) |",
+         "|---|---|" + "---|" * len(sizes) + "---|---|---|---|---|---|"]
     for preset in PRESET_NAMES:
         for v, _ in TIMING_VARIANTS:
             rows = [t.get(f"{preset}/{v}/{n}") for n in sizes]
@@ -366,9 +465,11 @@ def _timing_table(doc):
             sp = f"{ref['cpu_median_ms'] / r3['cpu_median_ms']:.2f}x" if ref and v != "ceres+numpy" else "1 (reference)"
             goal = GOALS_MS[preset]
             ok = "met" if r3["cpu_median_ms"] <= goal else "not met"
+            b = bias.get(preset)
+            bz = f"{max(b['rms_z']):.2f} ({max(abs(x) for x in b['mean_z']):.2f})" if b and v == "lm" else "-"
             L.append(f"| {preset} | {v} | " + " | ".join(f"{r['cpu_median_ms']:.2f}" for r in rows) +
                      f" | {r3['wall_median_ms']:.2f} | {r3['iou_median']:.4f} | {1e-3 * r3['cpu_median_ms'] / cal:.4f} | "
-                     f"<= {goal:g} ms: {ok if v != 'ceres+numpy' else '-'} | {sp} |")
+                     f"<= {goal:g} ms: {ok if v != 'ceres+numpy' else '-'} | {sp} | {bz} |")
     return L
 
 
@@ -390,6 +491,7 @@ def write_md(doc, path):
          "compiled model (`backend=\"ceres\"`), `ceres+numpy` = pyceres with the NumPy reference model "
          "(`kernel=\"numpy\"`: the previous version's configuration), measured interleaved in the same run.", ""]
     L += _timing_table(doc)
+    L += _bias_lines(doc)
     L += ["", f"## Accuracy ({doc['n_grains']} random PSEs of paper Table 1 group 1, random pose, 2000 points)", "",
           "IoU = volumetric IoU with the true solid (scrambled Sobol, 2^16 points in the common box).", "",
           "| config | condition | robust | median IoU | p10 IoU | median abs vol. err | median CPU ms | p90 CPU ms | "
@@ -441,6 +543,8 @@ def _timing_only(args):
     doc["omp_num_threads"] = os.environ.get("OMP_NUM_THREADS")
     cases = make_cases(max(doc["n_grains"], args.timing_grains))
     doc["timing"] = run_timing(cases[:args.timing_grains], repeats=args.repeats)
+    if args.bias:
+        doc["bias"] = run_bias(args.bias_poses)
     doc["n_timing"] = args.timing_grains
     doc["timing_repeats"] = args.repeats
     doc["loadavg_end"] = _loadavg()
@@ -465,6 +569,9 @@ def main(argv=None):
     ap.add_argument("--timing-only", action="store_true",
                     help="re-measure the calibration figure and the timing table only, keeping the accuracy and "
                          "snow sections of an existing fit.json")
+    ap.add_argument("--bias", action="store_true",
+                    help="with --timing-only: also re-measure the bias / calibration section (a full run always does)")
+    ap.add_argument("--bias-poses", type=int, default=6, help="bias section: poses per shape x noise x points")
     ap.add_argument("--profile", action="store_true",
                     help="time the stages of fit_points per preset and backend -> benchmarks/fit_profile.md")
     args = ap.parse_args(argv)
@@ -486,12 +593,13 @@ def main(argv=None):
     cases = make_cases(max(n, nt))
     timing = run_timing(cases[:nt], (2000, 3000) if args.quick else (2000, 3000, 5000), repeats=args.repeats)
     rows = run_synthetic(cases[:n], configs, CONDITIONS)
+    bias = run_bias(2 if args.quick else args.bias_poses)
     m = machine()
     doc = {"machine": f"{m['cpu']}, {m['cores']} cores, Python {m['python']}, NumPy {m['numpy']}",
            "calibration": cal, "calibration_cpu_s": cal_cpu, "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
            "loadavg_start": load0, "n_grains": n, "n_timing": nt, "timing_repeats": args.repeats,
            "goals_ms_3000": GOALS_MS,
-           "timing": timing, "synthetic": rows}
+           "timing": timing, "synthetic": rows, "bias": bias}
     if os.path.exists(args.snow) and not args.no_snow and not args.quick:
         doc["snow"] = run_snow(args.snow)
     doc["loadavg_end"] = _loadavg()

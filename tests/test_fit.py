@@ -269,3 +269,25 @@ def test_voxel_downsample_dense_count_matches_the_sort_based_version(target):
     ref = _voxel_downsample_reference(pts, target, np.random.default_rng(0))
     assert got.shape == ref.shape == (target, 3)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(pts).max())
+
+
+def test_voxel_downsample_members_keeps_one_original_point_per_cell():
+    """average=False (the bias-corrected refinement of preset accurate): the same cells, one original point of
+    each instead of its centroid (cell centroids lie inside a convex surface)."""
+    from morpho.fit import _voxel_downsample
+
+    shape, rot, c, pts = _posed_cloud(26, n=5000)
+    avg = _voxel_downsample(pts, 1500, np.random.default_rng(3), average=True)
+    mem = _voxel_downsample(pts, 1500, np.random.default_rng(3), average=False)
+    assert mem.shape == avg.shape == (1500, 3)
+    # every kept point is an input point, no point twice
+    idx = {tuple(v): i for i, v in enumerate(pts)}
+    assert all(tuple(v) in idx for v in mem) and len({tuple(v) for v in mem}) == len(mem)
+    # centroids are inside the surface on average, members are on it
+    loc_a = (avg - c) @ rot
+    loc_m = (mem - c) @ rot
+    assert np.mean(shape.radial_distance(loc_a)) < -1e-5 * np.mean(shape.radii)
+    assert np.max(np.abs(shape.radial_distance(loc_m))) < 1e-9
+    # below the budget nothing changes
+    np.testing.assert_array_equal(_voxel_downsample(pts[:900], 1500, np.random.default_rng(0), average=False),
+                                  pts[:900])
