@@ -144,52 +144,33 @@ def scan_level(volume, segment_options=None):
     ----------
     volume : (nx, ny, nz) array
     segment_options : dict, optional
+        The :func:`morpho.ct.segment` options of the scan (``threshold``, ``denoise_sigma``, ``invert``, ``mask``).
 
     Returns
     -------
     raw : (nx, ny, nz) float
-        The grey values, inverted like ``segment`` does when ``invert=True`` (grains bright).
+        The grey values as ``segment`` prepares them (inverted with ``invert=True``: grains bright; outside the
+        field of view: the pore level).
+    denoised : (nx, ny, nz) float
     level : float
         The threshold of the denoised grey values.
+    inside : (nx, ny, nz) bool or None
+        The field of view (None: all of the volume).
     """
-    from scipy import ndimage as ndi
-    from .ct import midpoint_threshold, otsu_threshold
+    from .ct import grey_level
 
     so = dict(segment_options or {})
-    g = np.asarray(volume).astype(np.float64)
-    if so.get("invert", False):
-        g = g.max() + g.min() - g
-    raw = g
-    ds = so.get("denoise_sigma", 1.0)
-    if ds and ds > 0:
-        g = ndi.gaussian_filter(g, float(ds))
-    thr = so.get("threshold")
-    if thr is None or (isinstance(thr, str) and thr.lower() == "midpoint"):
-        level = midpoint_threshold(g, reference=raw)
-    elif isinstance(thr, str) and thr.lower() == "otsu":
-        level = otsu_threshold(g)
-    elif isinstance(thr, str):
-        raise ValueError(f"threshold must be None, 'otsu' or a number, got {thr!r}")
-    else:
-        level = float(thr)
-    return raw, float(level)
+    raw, den, level, fov = grey_level(volume, so.get("threshold"), so.get("denoise_sigma", 1.0),
+                                      so.get("invert", False), so.get("mask", "auto"))
+    return raw, den, float(level), None if fov is None else ~fov
 
 
 # ---------------------------------------------------------------------------------------------- imaging model
 def class_levels(raw, level):
     """Grey levels (pore, grain) of a whole scan: the histogram modes of the voxels below and above ``level``."""
-    from scipy import ndimage as ndi
+    from .ct import _class_mode
 
-    out = []
-    for v in (raw[raw <= level], raw[raw > level]):
-        if v.size < 16:
-            out.append(None)
-            continue
-        hist, edges = np.histogram(v, bins=256)
-        hist = ndi.gaussian_filter1d(hist.astype(np.float64), 2.0)
-        j = int(np.argmax(hist))
-        out.append(float(0.5 * (edges[j] + edges[j + 1])))
-    return tuple(out)
+    return tuple(_class_mode(v) if v.size >= 16 else None for v in (raw[raw <= level], raw[raw > level]))
 
 
 def estimate_imaging(raw, result, origin, voxel_size, own_mask=None, other_mask=None, levels=(None, None), shell=6,
@@ -294,43 +275,16 @@ def estimate_imaging(raw, result, origin, voxel_size, own_mask=None, other_mask=
 
 
 # ---------------------------------------------------------------------------------------------- bootstrap
-def _z_perms():
-    """The 8 proper signed permutation matrices that keep the z axis (see fit.align_shape_parameters)."""
-    out = []
-    for perm in ((0, 1, 2), (1, 0, 2)):
-        for sx in (1.0, -1.0):
-            for sy in (1.0, -1.0):
-                m = np.zeros((3, 3))
-                m[perm[0], 0], m[perm[1], 1] = sx, sy
-                m[2, 2] = 1.0
-                m[2, 2] = np.linalg.det(m)
-                out.append(m)
-    return out
-
-
-_PERMS = _z_perms()
-
-
 def _relabel(res, rotation):
-    """14 parameters of a refit in the labelling of ``rotation``: shape (8), centre (3), rotation vector (3) of
-    the relabelled frame relative to ``rotation``; and the angle (radians)."""
+    """14 parameters of a refit in the labelling of ``rotation``: shape (8, :func:`morpho.fit.align_shape_parameters`),
+    centre (3), rotation vector (3) of the relabelled frame relative to ``rotation``; and the angle (radians)."""
     from scipy.spatial.transform import Rotation
+    from .fit import _z_preserving_permutations, align_shape_parameters
 
-    best = None
-    for m in _PERMS:
-        rr = res.rotation @ m.T
-        ang = float(np.arccos(np.clip((np.trace(rotation.T @ rr) - 1.0) / 2.0, -1.0, 1.0)))
-        if best is None or ang < best[0]:
-            best = (ang, m, rr)
-    ang, m, rr = best
-    idx = np.empty(8, dtype=np.int64)
-    for i in range(3):
-        j = int(np.flatnonzero(m[i])[0])
-        plus = m[i, j] > 0
-        idx[2 * i] = 2 * j if plus else 2 * j + 1
-        idx[2 * i + 1] = 2 * j + 1 if plus else 2 * j
-    idx[6], idx[7] = 6, 7
-    p = np.r_[res.shape.radii, res.shape.eps1, res.shape.eps2][idx]
+    p, _, ang = align_shape_parameters(res, rotation)
+    # the same relabelling as align_shape_parameters: the signed z-preserving permutation closest to ``rotation``
+    rr = min((res.rotation @ m.T for m in _z_preserving_permutations()),
+             key=lambda r: -np.trace(rotation.T @ r))
     phi = Rotation.from_matrix(rotation.T @ rr).as_rotvec()
     return np.r_[p, res.center, phi], ang
 
@@ -434,7 +388,8 @@ def reimage_bootstrap(result, origin, voxel_size, level, imaging, k=DEFAULT_K, s
     rng = np.random.default_rng(seed)
     vs = float(voxel_size)
     so = {kk: v for kk, v in dict(segment_options or {}).items()
-          if kk not in ("threshold", "invert", "labelled", "return_labels", "voxel_size")}
+          if kk not in ("threshold", "invert", "labelled", "return_labels", "voxel_size", "mask")}
+    so["mask"] = None  # a rendered patch has no field-of-view border
     so["min_voxels"] = min(int(so.get("min_voxels", 200)), 8)  # a draw holds one grain: keep it whatever its size
     fo = {kk: v for kk, v in dict(fit_options or {}).items() if kk not in ("reference", "source", "grain_id")}
     rot = np.asarray(result.rotation, dtype=np.float64)
@@ -622,22 +577,18 @@ def apply_reimage(doc, grains_by_id, volume, segment_options=None, preset="balan
     dict
         Summary: ``k``, ``n_grains``, ``n_ok``, ``n_failed``, ``cpu_s_total``, ``cpu_s_per_grain_median``.
     """
-    from scipy import ndimage as ndi
+    from .ct import is_label_image
 
     so = dict(segment_options or {})
-    if so.get("labelled"):
-        raise ValueError("uncertainty='reimage' needs a greyscale scan (its blur and noise are estimated from the "
-                         "grey values); the volume is labelled")
     vol = np.asarray(volume)
-    if np.issubdtype(vol.dtype, np.integer) and so.get("labelled") is None and so.get("threshold") is None:
-        # segment's auto-detection of a label volume: an integer volume that is mostly zeros with few values
-        if np.mean(vol == 0) > 0.2 and len(np.unique(vol)) < min(65535, vol.size // 8):
-            raise ValueError("uncertainty='reimage' needs a greyscale scan; this integer volume looks like labels "
-                             "(pass segment_options={'labelled': False} if it is greyscale)")
-    raw, level = scan_level(vol, so)
-    levels = class_levels(raw, level)
-    ds = so.get("denoise_sigma", 1.0)
-    denoised = ndi.gaussian_filter(raw, float(ds)) if ds and ds > 0 else raw
+    labelled = so.get("labelled")
+    if labelled is None and so.get("threshold") is None:
+        labelled = is_label_image(vol)  # segment's own recognition of a label image
+    if labelled:
+        raise ValueError("uncertainty='reimage' needs a greyscale scan (its blur and noise are estimated from the "
+                         "grey values); the volume is a label image")
+    raw, denoised, level, inside = scan_level(vol, so)
+    levels = class_levels(raw if inside is None else raw[inside], level)
     fo = dict(fit_options or {})
     payloads = []
     for i, g in enumerate(doc["grains"]):

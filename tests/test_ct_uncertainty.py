@@ -18,9 +18,12 @@ import make_synthetic_ct  # noqa: E402
 # (grain_scale, volume size, grains, seed): equivalent diameters about 7-14 and 11-25 voxels
 VOLUMES = [(8.0, 72, 6, 31), (8.0, 72, 6, 32), (8.0, 72, 6, 33), (8.0, 72, 6, 34),
            (15.0, 100, 5, 12), (15.0, 100, 5, 14), (15.0, 100, 5, 15)]
+# the slow variant: equivalent diameters about 8-19 and 13-34 voxels
+VOLUMES_SLOW = [(11.0, 88, 6, 41), (11.0, 96, 6, 42), (11.0, 96, 6, 43), (11.0, 96, 6, 44),
+                (20.0, 120, 4, 51), (20.0, 128, 4, 52), (20.0, 128, 4, 53), (20.0, 128, 4, 54)]
 #: band of the pooled RMS z: inside the goal 0.6-1.7, and narrow enough that error bars 2x too small or too
 #: large leave it (checked below for every group)
-BAND = (0.62, 1.45)
+BAND = (0.65, 1.45)
 SEGMENT = {"min_voxels": 8}
 
 
@@ -40,10 +43,9 @@ def _z_scores(vol, truth, uncertainty):
     return np.array(z), doc, status
 
 
-@pytest.fixture(scope="module")
-def calibration():
+def _calibrate(volumes):
     out = {}
-    for scale, size, n, seed in VOLUMES:
+    for scale, size, n, seed in volumes:
         vol, truth = make_synthetic_ct.make_volume(size=size, n_grains=n, voxel_size=1.0, seed=seed,
                                                    grain_scale=scale, supersample=4)
         zb, _, _ = _z_scores(vol, truth, "asymptotic")
@@ -56,13 +58,16 @@ def calibration():
     return out
 
 
+@pytest.fixture(scope="module")
+def calibration():
+    return _calibrate(VOLUMES)
+
+
 def _rms(z):
     return float(np.sqrt(np.mean(np.square(z))))
 
 
-def test_reimage_error_bars_hold_against_the_truth(calibration):
-    """Pooled RMS z around the truth within BAND (inside 0.6-1.7) for radii and exponents at both resolutions;
-    the same check fails for error bars 2x too small or too large, and for the asymptotic error bars."""
+def _check_calibration(calibration):
     for scale, d in calibration.items():
         za = np.concatenate(d["after"])
         zb = np.concatenate(d["before"])
@@ -77,6 +82,18 @@ def test_reimage_error_bars_hold_against_the_truth(calibration):
             assert not lo <= _rms(za[:, cols] / 2.0) <= hi, (scale, name, r)
             assert not lo <= _rms(za[:, cols] * 2.0) <= hi, (scale, name, r)
             assert _rms(zb[:, cols]) > hi, (scale, name, _rms(zb[:, cols]))
+
+
+def test_reimage_error_bars_hold_against_the_truth(calibration):
+    """Pooled RMS z around the truth within BAND (inside 0.6-1.7) for radii and exponents at both resolutions;
+    the same check fails for error bars 2x too small or too large, and for the asymptotic error bars."""
+    _check_calibration(calibration)
+
+
+@pytest.mark.slow
+def test_reimage_error_bars_hold_at_more_resolutions():
+    """The same at about 8-19 and 13-34 voxels per equivalent diameter (about 2 minutes on one core)."""
+    _check_calibration(_calibrate(VOLUMES_SLOW))
 
 
 def test_reimage_records_the_uncorrected_fit_and_the_cost():
@@ -119,6 +136,22 @@ def test_reimage_records_the_uncorrected_fit_and_the_cost():
         if g["extra"]["reimage"]["status"] == "ok":
             asym = np.asarray(g["extra"]["reimage"]["asymptotic_shape_std"])
             assert np.all(np.asarray(g["shape_std"][:8]) > asym)  # the calibrated bars are the wider ones
+
+
+def test_reimage_output_file_and_workers(tmp_path):
+    """With ``output`` the written batch JSON holds the calibrated results; two workers give the same numbers."""
+    vol, _ = make_synthetic_ct.make_volume(size=56, n_grains=2, voxel_size=1.0, seed=5, grain_scale=7.0,
+                                           supersample=2)
+    out = tmp_path / "fit.json"
+    doc = fit_ct(vol, 1.0, segment_options=SEGMENT, uncertainty="reimage", reimage_k=8, output=str(out))
+    disk = json.loads(out.read_text())
+    assert disk["summary"]["uncertainty"]["k"] == 8
+    assert [g["shape_std"] for g in disk["grains"]] == [g["shape_std"] for g in doc["grains"]]
+    assert not (tmp_path / "fit.json.partial.jsonl").exists()
+    doc2 = fit_ct(vol, 1.0, segment_options=SEGMENT, uncertainty="reimage", reimage_k=8, workers=2)
+    for a, b in zip(doc["grains"], doc2["grains"]):
+        np.testing.assert_allclose(np.asarray(a["shape_std"], dtype=float), np.asarray(b["shape_std"], dtype=float),
+                                   rtol=1e-9)
 
 
 def test_default_uncertainty_leaves_the_fit_alone():
