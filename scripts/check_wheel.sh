@@ -156,12 +156,13 @@ step "morpho --help, dem --help (console scripts and python -m)"
 "$VENV/bin/dem" --help > help_dem.txt || fail "dem --help"
 grep -q "usage: morpho" help_morpho.txt || fail "morpho --help printed no usage"
 grep -q "usage: dem" help_dem.txt || fail "dem --help printed no usage"
-"$VENV/bin/python" -m morpho --help | cmp -s - help_morpho.txt || fail "python -m morpho --help differs from morpho --help"
-"$VENV/bin/python" -m dem --help | cmp -s - help_dem.txt || fail "python -m dem --help differs from dem --help"
+for s in morpho dem; do
+    "$VENV/bin/python" -m $s --help | cmp -s - "help_$s.txt" || fail "python -m $s --help differs from $s --help"
+done
 
 step "--version equals the package metadata and morpho/_version.py"
 META="$("$VENV/bin/python" -c 'import importlib.metadata as m; print(m.version("pse-toolkit"))')"
-SRCV="$("$PY" -c "import ast, sys; t = ast.parse(open(sys.argv[1]).read()); print(next(n.value.value for n in t.body if isinstance(n, ast.Assign) and n.targets[0].id == '__version__'))" "$SRC/morpho/_version.py")"
+SRCV="$(sed -n 's/^__version__ = "\(.*\)"$/\1/p' "$SRC/morpho/_version.py")"
 echo "    metadata $META, source $SRCV"
 [ "$META" = "$SRCV" ] || fail "the wheel's metadata version $META is not the source's $SRCV"
 for s in morpho dem; do
@@ -214,7 +215,8 @@ print(f"    2 particles, {s['steps']} steps, kinetic energy at the end {s['kinet
 PY
 
 step "dem demo pack: 8 grains"
-"$VENV/bin/python" -c "import numpy as np; np.save('rows.npy', np.tile([1e-3, 8e-4, 9e-4, 1e-3, 7e-4, 9e-4, 0.8, 1.2], (8, 1)))"
+ROW="[1e-3, 8e-4, 9e-4, 1e-3, 7e-4, 9e-4, 0.8, 1.2]"     # rx+ rx- ry+ ry- rz+ rz- (m), eps1, eps2
+"$VENV/bin/python" -c "import numpy as np; np.save('rows.npy', np.tile($ROW, (8, 1)))"
 "$VENV/bin/dem" demo pack --library rows.npy --out pack_out --n-grains 8 --steps 400 -q > pack_summary.json \
     || fail "dem demo pack"
 "$VENV/bin/python" - <<'PY' || fail "dem demo pack: wrong outputs"
