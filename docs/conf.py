@@ -82,5 +82,46 @@ def _drop_builtin_type_docstring(app, what, name, obj, options, lines):
             lines[:] = [f"Module constant ({type(obj).__name__}); its meaning is given in the module's documentation."]
 
 
+_HOMES = {}
+
+
+def _home_module(package, name):
+    """The public module of ``package`` that documents ``package.name`` (the API pages' canonical place)."""
+    import importlib
+    import pkgutil
+
+    key = (package, name)
+    if key not in _HOMES:
+        _HOMES[key] = None
+        pkg = importlib.import_module(package)
+        obj = getattr(pkg, name, None)
+        if obj is not None and not isinstance(obj, type(sys)):
+            for m in sorted(i.name for i in pkgutil.iter_modules(pkg.__path__) if not i.name.startswith("_")):
+                mod = importlib.import_module(f"{package}.{m}")
+                if name in getattr(mod, "__all__", ()) and getattr(mod, name, None) is obj:
+                    _HOMES[key] = mod.__name__
+                    break
+    return _HOMES[key]
+
+
+def _resolve_package_alias(app, env, node, contnode):
+    """Cross-references to package exports (``dem.Simulation.run``, ``morpho.GrainLibrary``) resolve to the page of
+    the module that documents them (``dem.simulation.Simulation.run``)."""
+    if node.get("refdomain") != "py":
+        return None
+    parts = node.get("reftarget", "").lstrip("~.").split(".")
+    if len(parts) >= 2 and parts[0] in ("morpho", "dem"):
+        home, rest = _home_module(parts[0], parts[1]), parts[1:]
+    else:   # an unqualified export in a docstring (``Simulation``, ``FitResult.covariance``): unique across packages
+        homes = {h for h in (_home_module(p, parts[0]) for p in ("morpho", "dem")) if h}
+        home, rest = (homes.pop() if len(homes) == 1 else None), parts
+    if home is None:
+        return None
+    target = ".".join([home] + rest)
+    return env.get_domain("py").resolve_xref(env, node.get("refdoc"), app.builder, node.get("reftype"), target,
+                                             node, contnode)
+
+
 def setup(app):
     app.connect("autodoc-process-docstring", _drop_builtin_type_docstring, priority=100)
+    app.connect("missing-reference", _resolve_package_alias)
