@@ -201,7 +201,7 @@ class Simulation:
         build and at the end of each compiled run, so any grain that goes more than half the skin beyond it), and
         :meth:`run` logs a warning naming the grains newly flagged; :meth:`domain_report` gives the count and the
         indices. The contacts are found wherever the grains are (the broad phase handles any finite positions);
-        the domain only reports. Settable later (:attr:`domain`); not stored in checkpoints.
+        the domain only reports. Settable later (:attr:`domain`); stored in checkpoints with its flags.
 
     Notes
     -----

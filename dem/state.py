@@ -130,6 +130,12 @@ class State:
                 "scalars": {k: sc[k] for k in ("time", "step", "dissipated", "wall_work", "nbuild",
                                                "forces_valid")},
                 "format": SNAPSHOT_FORMAT}
+        if sim._domain is not None:
+            # the declared domain and its per-grain flags: a restart reports only grains newly leaving it
+            sim._domain_config()
+            meta["domain"] = sim._domain.tolist()
+            meta["domain_reported"] = int(sim._domain_reported)
+            data["domain_left"] = sim._domain_left.copy()
         for hook in sim._snapshot_hooks:
             hook.save(sim, data, meta)
         data["meta"] = np.array(json.dumps(meta))
@@ -346,6 +352,15 @@ def _check_snapshot(d, source):
         for k, shape in (("cell_matrix", (3, 3)), ("cell_origin", (3,)), ("cell_velocity_gradient", (3, 3)),
                          ("cell_href", (3, 3))):
             _array(d, k, source, shape, finite=True)
+    if meta.get("domain") is not None:
+        dom = meta["domain"]
+        if not (isinstance(dom, list) and len(dom) == 2 and all(
+                isinstance(r, list) and len(r) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                            for v in r) for r in dom)):
+            raise _bad(source, f"its 'domain' record {dom!r} is not (lo, hi), two lists of three numbers")
+        if not isinstance(meta.get("domain_reported", 0), int):
+            raise _bad(source, "its 'domain_reported' record is not an integer")
+        _array(d, "domain_left", source, (n,), "i")
     ups = meta.get("updaters") or []
     if not isinstance(ups, list) or not all(isinstance(u, dict) and isinstance(u.get("rows"), list) for u in ups):
         raise _bad(source, "its 'updaters' record is not a list of updaters")
@@ -408,6 +423,10 @@ def _restore(d, meta, source, _engine, Material, pair_tables, Simulation):
     sim._mesh_ranges = [tuple(r) for r in meta["mesh_ranges"]]
     sim._boxes = [list(b) for b in meta.get("boxes", [])]
     sim._scalars = dict(meta["scalars"])
+    if meta.get("domain") is not None:
+        sim.domain = meta["domain"]
+        sim._domain_left = d["domain_left"].astype(np.int32)
+        sim._domain_reported = int(meta.get("domain_reported", 0))
     for hook in sim._snapshot_hooks:
         hook.restore(sim, d, meta)
     tables = pair_tables(sim._materials, sim.contact_model)

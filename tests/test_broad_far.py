@@ -191,6 +191,40 @@ def test_domain_flags_survive_engine_rebuilds():
     assert rep["left_indices"] == [0] and rep["outside_now"] == 1
 
 
+def test_domain_and_its_flags_are_kept_in_checkpoints(tmp_path, caplog):
+    """A restart keeps the declared domain and the grains already flagged (no second warning for them), and runs
+    bit-identically to the uninterrupted simulation."""
+    def build():
+        sim = dem.Simulation(dt=1e-5, gravity=(0, 0, 0), domain=((-1, -1, -1), (1, 1, 1)))
+        sim.add_particle(0.01, (0.95, 0, 0), velocity=(10.0, 0, 0))
+        sim.add_particle(0.01, (0, 0.95, 0), velocity=(0, 1.0, 0))
+        return sim
+
+    ref = build()
+    ref.run(2000)
+    ref.run(6000)
+    sim = build()
+    sim.run(2000)
+    assert sim.domain_report()["left_indices"] == [0]
+    sim.save_checkpoint(tmp_path / "c.npz")
+    back = dem.Simulation.load_checkpoint(tmp_path / "c.npz")
+    assert back.domain.tolist() == [[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]
+    assert back.domain_report()["left_indices"] == [0]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="dem.simulation"):
+        back.run(6000)                          # grain 1 leaves now: it alone is newly reported
+    msgs = [r.getMessage() for r in caplog.records if "left the declared domain" in r.getMessage()]
+    assert len(msgs) == 1 and msgs[0].startswith("1 grain(s)") and "2 in all by step 8000" in msgs[0]
+    assert back.domain_report()["left_indices"] == [0, 1] == ref.domain_report()["left_indices"]
+    assert np.array_equal(back.positions, ref.positions)
+    # a damaged domain record is refused by name
+    d = dict(np.load(tmp_path / "c.npz"))
+    d["domain_left"] = d["domain_left"][:1]
+    np.savez(tmp_path / "bad.npz", **d)
+    with pytest.raises(ValueError, match="domain_left"):
+        dem.Simulation.load_checkpoint(tmp_path / "bad.npz")
+
+
 @pytest.mark.parametrize("bad, err", [(((0, 0, 0), (1, 1)), TypeError), (((0, 0, 0), (0, 1, 1)), ValueError),
                                       (((0, 0, np.nan), (1, 1, 1)), ValueError), ("box", TypeError),
                                       ((object(), 1), TypeError)])
