@@ -309,7 +309,14 @@ def pack_library(library_or_params, out_dir, n_steps=None, seed=0, n_grains=None
         idx = rng.permutation(np.resize(np.arange(len(rows)), max(n_grains, len(rows))))[:n_grains]
         rows = rows[idx]
     n = len(rows)
-    rho = float(density or lib_density or 2650.0)
+    if density is not None:
+        rho = float(density) if isinstance(density, (int, float)) and not isinstance(density, bool) else math.nan
+        if not (math.isfinite(rho) and rho > 0):
+            raise ValueError(f"density must be a positive number (kg/m^3), got {density!r}")
+    else:
+        rho = float(lib_density) if lib_density is not None else 2650.0
+        if not (math.isfinite(rho) and rho > 0):
+            raise ValueError(f"the library's density must be a positive number (kg/m^3), got {lib_density!r}")
     from .contact import bounding_radius
     from morpho.mass import mass_properties_batch
     mp = mass_properties_batch(rows, rho)

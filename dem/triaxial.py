@@ -77,6 +77,7 @@ import numpy as np
 from morpho.atomic import atomic_open
 
 from .materials import Material
+from .render import TRIAXIAL_SNAPSHOTS
 from .simulation import Simulation
 from .writers import save_png
 
@@ -105,7 +106,7 @@ _RESULT_NEUTRAL = ("threads", "checkpoint_every", "allow_unconsolidated", "conso
 
 # files run_triaxial writes in its folder (removed by force=True)
 _PRODUCTS = ("config.json", "log.csv", "checkpoint.npz", "checkpoint.prev.npz", "specimen.npz", "final.npz",
-             "summary.json", "stress_strain.png", "fabric.png")
+             "summary.json", "stress_strain.png", "fabric.png") + TRIAXIAL_SNAPSHOTS
 
 #: format tag of config.json
 RECORD_FORMAT = "dem-triaxial-1"

@@ -133,6 +133,15 @@ def test_pack_refuses_non_positive_steps(tmp_path, capsys):
     assert not (tmp_path / "o").exists() and not (tmp_path / "p").exists()
 
 
+@pytest.mark.parametrize("density", [0, 0.0, -2650.0, float("nan"), "2650"])
+def test_pack_refuses_a_non_positive_density(tmp_path, density):
+    """``density=0`` was read as "not given" and replaced by 2650 without a word."""
+    rows = np.tile([1e-3, 8e-4, 9e-4, 1e-3, 7e-4, 9e-4, 0.8, 1.2], (4, 1))
+    with pytest.raises(ValueError, match="density must be a positive number"):
+        pack_library(rows, tmp_path / "p", n_steps=10, density=density)
+    assert not (tmp_path / "p").exists()
+
+
 # ------------------------------------------------------------------------------------------------ triaxial
 FAST = dict(dt=5e-4, strain=0.002, strain_rate=0.02, log_every=100, checkpoint_every=700,
             expansion_growth_steps=300, expansion_relax_steps=200, consolidation_max_steps=30000)
