@@ -200,6 +200,7 @@ def contact_presets(plt):
     ax2 = ax.twinx()
     ax2.semilogx(el, [r["calls"] for r in rows_el], "k:", marker=".", label="support calls")
     ax2.set_ylabel("support calls per pair")
+    ax2.legend(fontsize=7, loc="lower right")
     ax.set_xlabel("collinearity tolerance e_l")
     ax.set_ylabel("relative error")
     ax.set_title("narrow-phase tolerance e_l")
