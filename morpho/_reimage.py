@@ -26,8 +26,10 @@ on the scan's own terms:
    ``"bias_corrected": True``.
 
 A refit whose frame is more than 20 degrees from the rendered one (another axis chosen as z) or whose voxel volume
-is off by more than 30% (the grain split or merged with noise) is not counted; fewer than ``max(4, K // 2)``
-usable refits leave the fit and its asymptotic covariance unchanged (``extra["reimage"]["status"] = "failed"``).
+is off by more than 30% (the grain split or merged with noise) is not counted; with fewer than ``max(4, K // 2)``
+usable refits (typically a grain whose z axis is ambiguous, eps1 close to eps2, at low resolution) the fit is
+kept uncorrected and its error bars are marked not determined (infinite ``shape_std``, ``None`` in JSON;
+``extra["reimage"]["status"] = "failed"``, the asymptotic ones kept in ``asymptotic_shape_std``).
 The cost is about ``K`` times a segmentation of a grain-sized patch plus a fit (``extra["reimage"]["cpu_s"]``).
 """
 import logging
@@ -474,6 +476,13 @@ def reimage_bootstrap(result, origin, voxel_size, level, imaging, k=DEFAULT_K, s
     return out
 
 
+def _undetermined():
+    """Covariance (14, 14) and shape_std (8,) of parameters the re-imaging could not determine (see FitResult)."""
+    cov = np.full((14, 14), np.nan)
+    np.fill_diagonal(cov, np.inf)
+    return cov, np.full(8, np.inf)
+
+
 def _corrected_result(result, boot, k, imaging, level, cpu, wall):
     """The bias-corrected FitResult with the re-imaging covariance, or the input result marked failed."""
     import dataclasses
@@ -486,10 +495,14 @@ def _corrected_result(result, boot, k, imaging, level, cpu, wall):
             "wall_s": float(wall)}
     if boot["covariance"] is None:
         info.update(status="failed", bias_corrected=False,
-                    note="too few usable re-imaged refits: the fit and its asymptotic covariance are kept")
+                    note="too few usable re-imaged refits (most refits chose another axis as z, or lost the "
+                         "grain): the fit is kept uncorrected and its error bars are not determined (infinite "
+                         "shape_std; the asymptotic ones, far too small for CT, in asymptotic_shape_std)",
+                    asymptotic_shape_std=None if result.shape_std is None else [float(v) for v in result.shape_std])
         extra = dict(result.extra)
         extra["reimage"] = info
-        return dataclasses.replace(result, extra=extra)
+        cov, std = _undetermined()
+        return dataclasses.replace(result, extra=extra, covariance=cov, shape_std=std)
     theta, cov = boot["theta"], boot["covariance"]
     shape = _params_shape(theta[:8])
     center = np.asarray(theta[8:11], dtype=np.float64)
@@ -612,13 +625,18 @@ def apply_reimage(doc, grains_by_id, volume, segment_options=None, preset="balan
             continue  # not a grain of this volume
         d, err = by_id[str(g["grain_id"])]
         if d is None:
-            logger.warning("grain %s: re-imaging failed (%s); its asymptotic covariance is kept", g["grain_id"], err)
-            g.setdefault("extra", {})["reimage"] = {"method": "reimage", "status": "failed", "error": err,
-                                                    "bias_corrected": False, "cpu_s": None}
+            logger.warning("grain %s: re-imaging failed (%s); its error bars are not determined", g["grain_id"], err)
+            g.setdefault("extra", {})["reimage"] = {
+                "method": "reimage", "status": "failed", "error": err, "bias_corrected": False, "cpu_s": None,
+                "asymptotic_shape_std": g.get("shape_std"),
+                "note": "the fit is kept uncorrected and its error bars are not determined (infinite shape_std)"}
+            cov, std = _undetermined()
+            g["covariance"] = [[None] * len(cov)] * len(cov)
+            g["shape_std"] = [None] * len(std)
             continue
         info = d["extra"]["reimage"]
         if info["status"] != "ok":
-            logger.warning("grain %s: only %d of %d re-imaged refits usable; its asymptotic covariance is kept",
+            logger.warning("grain %s: only %d of %d re-imaged refits usable; its error bars are not determined",
                            g["grain_id"], info["k_used"], k)
         doc["grains"][i] = d
     summary = reimage_summary(doc, k, time.perf_counter() - t0)
@@ -639,7 +657,7 @@ def reimage_summary(doc, k, wall):
             "cpu_s_per_grain_median": float(np.median(cpus)) if cpus else None, "wall_s": float(wall),
             "bias_corrected": True,
             "note": "shape/center bias-corrected and covariance/shape_std from K re-imaged refits per grain "
-                    "(extra.reimage of each grain; status 'failed' keeps the asymptotic values)"}
+                    "(extra.reimage of each grain; status 'failed': error bars not determined, infinite shape_std)"}
 
 
 def store_reimage(doc, summary, output=None):

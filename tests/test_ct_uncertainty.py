@@ -72,7 +72,7 @@ def _check_calibration(calibration):
         za = np.concatenate(d["after"])
         zb = np.concatenate(d["before"])
         assert len(za) >= 6, (scale, len(za))
-        # nearly every grain is calibrated (a failure keeps its asymptotic covariance and says so)
+        # nearly every grain is calibrated (a failure says so and leaves its error bars undetermined)
         assert sum(s == "ok" for s in d["status"]) >= 0.75 * len(d["status"]), d["status"]
         for name, cols in (("radii", slice(0, 6)), ("exponents", slice(6, 8))):
             r = _rms(za[:, cols])
@@ -195,6 +195,28 @@ def test_estimate_imaging_recovers_blur_noise_and_levels():
         assert abs(im["psf_sigma"] - sigma) < 0.1, im
         assert abs(im["noise"] / 100.0 - 1.0) < 0.15, im
         assert abs(im["pore"] - 1000.0) < 30 and abs(im["grain"] - 5000.0) < 60, im
+
+
+def test_failed_reimage_leaves_the_error_bars_undetermined():
+    """Too few usable refits: the fit is kept, flagged, and its error bars are infinite (None in JSON), never the
+    asymptotic ones that are far too small for CT."""
+    from morpho._reimage import _corrected_result
+
+    shape = PolySuperellipsoid([5.0, 4.0, 4.5, 3.5, 4.0, 3.0], 1.0, 1.05)
+    rot, c = np.eye(3), np.zeros(3)
+    res = FitResult(shape=shape, center=c, rotation=rot, quaternion=np.array([1.0, 0, 0, 0]), centroid=c,
+                    principal_rotation=rot, principal_quaternion=np.array([1.0, 0, 0, 0]), cost=0.0, rms=0.0,
+                    p95=0.0, converged=True, termination="", iterations=0, time=0.0, n_points=0,
+                    covariance=np.eye(14) * 1e-6, shape_std=np.full(8, 1e-3))
+    boot = {"covariance": None, "n_ok": 3, "n_frame_miss": 29, "n_lost": 0, "estimator": "failed"}
+    imaging = {"psf_sigma": 0.7, "noise": 500.0, "pore": 8000.0, "grain": 30000.0, "rms_misfit": 600.0}
+    out = _corrected_result(res, boot, 32, imaging, 19000.0, 0.1, 0.1)
+    assert out.extra["reimage"]["status"] == "failed" and out.extra["reimage"]["bias_corrected"] is False
+    assert np.all(np.isinf(out.shape_std)) and out.shape is shape
+    assert out.extra["reimage"]["asymptotic_shape_std"] == [1e-3] * 8
+    d = json.loads(json.dumps(out.to_dict(), allow_nan=False))
+    assert d["shape_std"] == [None] * 8
+    assert np.all(np.isinf(FitResult.from_dict(d).shape_std))
 
 
 def test_bad_uncertainty_options():
