@@ -320,9 +320,9 @@ def write_md(doc, path):
             continue
         b = rm["rms_z_asymptotic_same_grains"]
         L.append(f"| {x['d_eq_vox_median']:.1f} | {rm['n_ok']}/{rm['n_tried']} | {x['eps_abs_err_median']:.3f} / "
-                 f"{rm['eps_abs_err_median']:.3f} | {x['eps_std_median']:.4f} / {rm['eps_std_median']:.3f} | "
+                 f"{rm['eps_abs_err_median']:.3f} | {x['eps_std_median']:.4f} / {rm['eps_std_median']:.4f} | "
                  f"{100 * x['radius_rel_err_median']:.1f}% / {100 * rm['radius_rel_err_median']:.1f}% | "
-                 f"{100 * x['radius_rel_std_median']:.2f}% / {100 * rm['radius_rel_std_median']:.1f}% | "
+                 f"{100 * x['radius_rel_std_median']:.2f}% / {100 * rm['radius_rel_std_median']:.2f}% | "
                  f"{b['radii']:.1f} / **{rm['rms_z']['radii']:.2f}** | {b['eps']:.1f} / **{rm['rms_z']['eps']:.2f}** | "
                  f"{rm['psf_sigma_median']:.2f} | {rm['cpu_s_median']:.2f} |")
     L += ["", "RMS z per parameter with the re-imaging error bars:", "",
