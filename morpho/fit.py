@@ -78,6 +78,12 @@ PRESETS = {
 
 #: final refinements of :func:`fit_points` (option ``refine``)
 REFINEMENTS = (None, "orthogonal")
+#: tolerance floor and iteration cap of the two refinement solves: they start at the radial solution, a few steps
+#: from their minimum; on grains that are not PSEs (CT) the orthogonal cost's minimum is flat and a tolerance of
+#: 1e-10 ran into the iteration limit in half of the snow grains (stopping at a relative cost change of 1e-8 moves
+#: the parameters by about 1e-8 * n of a variance: nothing against the standard errors)
+REFINE_TOLERANCE = 1e-8
+REFINE_ITERATIONS = 40
 
 #: tolerance of the coarse stage (the starts and duality candidates on the ``coarse_points`` subset)
 COARSE_TOLERANCE = 1e-6
@@ -986,7 +992,9 @@ def fit_points(points, preset="balanced", robust=False, **options):
 
     cov_cost, off = cost, None
     if opts["refine"] == "orthogonal":
-        best_res, off, noise = _refine_orthogonal(best_res, y, best_r0, lower, upper, sw, backend, kw)
+        kw_r = dict(kw, tolerance=max(float(opts["tolerance"]), REFINE_TOLERANCE),
+                    max_iterations=min(int(opts["max_iterations"]), REFINE_ITERATIONS))
+        best_res, off, noise = _refine_orthogonal(best_res, y, best_r0, lower, upper, sw, backend, kw_r)
         cov_cost = "orthogonal"
 
     x = best_res.x

@@ -191,6 +191,136 @@ def run_bias(poses=6, seed=7):
             "points": list(BIAS_POINTS), "parameters": list(BIAS_NAMES), "configs": out}
 
 
+def _z_stats(z):
+    return {"mean": z.mean(axis=0), "spread": z.std(axis=0, ddof=1), "rms": np.sqrt(np.mean(z * z, axis=0))}
+
+
+def _predicted_radial_bias(shape, noise, n=20000, seed=3):
+    """Second-order bias of the radial-distance least squares at the truth (identity pose), physical units:
+    ``dx = -(J^T J)^-1 sum_i [0.5 s^2 lap r_i J_i + 0.5 s^2 d/dx |grad_p r_i|^2]`` (the expected residual and the
+    covariance of a residual with its own Jacobian), split into the two terms; on ``n`` noise-free points."""
+    from morpho import _fit_model as fm
+
+    pts = shape.sample_surface(n, seed=seed)
+    x = np.r_[shape.params, np.zeros(6)]
+    s2 = (noise * float(np.mean(shape.radii))) ** 2
+    r, j = fm.evaluate_compiled(x, pts, np.eye(3), "radial", True)
+
+    def gsum(xx):
+        jj = fm.evaluate_compiled(xx, pts, np.eye(3), "radial", True)[1]
+        return float(np.sum(jj[:, 8:11] ** 2))
+
+    grad = np.empty(14)
+    for k in range(14):
+        dx = np.zeros(14)
+        dx[k] = 1e-6
+        grad[k] = (gsum(x + dx) - gsum(x - dx)) / 2e-6
+    h = 1e-3 * float(np.mean(shape.radii))
+    lap = -6.0 * r
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        lap += fm.evaluate_compiled(x, pts + e, np.eye(3), "radial", False)
+        lap += fm.evaluate_compiled(x, pts - e, np.eye(3), "radial", False)
+    lap /= h * h
+    a = j.T @ j
+    t_mean = -np.linalg.solve(a, j.T @ (0.5 * s2 * lap))
+    t_grad = -np.linalg.solve(a, 0.5 * s2 * grad)
+    g2 = np.sum(j[:, 8:11] ** 2, axis=1)
+    return {"mean_term": t_mean, "gradient_norm_term": t_grad, "total": t_mean + t_grad,
+            "mean_grad_norm2": float(np.mean(g2)), "p95_grad_norm2": float(np.percentile(g2, 95))}
+
+
+def run_bias_diagnosis(poses=20, n_points=2000, noises=(0.01, 0.03), seed=11):
+    """Where the bias comes from (benchmarks/fit_bias.md): z statistics of the radial fit (accurate without the
+    refinement), of the first-order orthogonal refinement without the second-order offsets, and of the full
+    refinement; the predicted second-order bias of the radial fit against its measured mean error; the scaling of
+    the bias with the noise; the voxel downsampling's centroid shrinkage at 0.5% noise and 5000 points."""
+    import morpho.fit as F
+    from morpho import _fit_solvers as S
+    from morpho.fit import align_shape_parameters
+
+    def first_order_only(res, y, r0, lower, upper, sw, backend, kw):
+        res = S.solve(backend, res.x, y, r0, "orthogonal", lower, upper, sw=sw, **kw)
+        return res, np.zeros(len(y)), 0.0
+
+    full = F._refine_orthogonal
+    variants = [("radial (accurate, refine=None)", {"refine": None}, None),
+                ("orthogonal, first order only", {}, first_order_only),
+                ("orthogonal + second-order offsets (accurate)", {}, None)]
+    out = {"poses": poses, "n_points": n_points, "shapes": {}}
+    for i, (radii, e1, e2) in enumerate(BIAS_SHAPES[:3]):
+        shape = PolySuperellipsoid(radii, e1, e2)
+        pool = shape.sample_surface(40000, seed=seed + i)
+        scale = float(np.mean(shape.radii))
+        rec = {"shape": [list(radii), e1, e2]}
+        for noise in noises:
+            rng = np.random.default_rng([seed, i, int(noise * 1e4)])
+            clouds = []
+            for _ in range(poses):
+                q = rng.normal(size=4)
+                rot = quaternion_to_matrix(q / np.linalg.norm(q))
+                c = rng.normal(0.0, 1.0, 3)
+                pts = pool[rng.choice(len(pool), n_points, replace=False)] @ rot.T + c
+                clouds.append((rot, c, pts + noise * scale * rng.normal(size=pts.shape)))
+            for name, opts, patch in variants:
+                if patch is not None:
+                    F._refine_orthogonal = patch
+                try:
+                    z, err = [], []
+                    for rot, c, pts in clouds:
+                        r = fit_points(pts, "accurate", **opts)
+                        est, cov, _ = align_shape_parameters(r, rot)
+                        std = np.r_[np.sqrt(np.diagonal(cov)), np.sqrt(np.diagonal(r.covariance)[8:11])]
+                        d = np.r_[est - shape.params, r.center - c]
+                        z.append(d / std)
+                        err.append(d)
+                finally:
+                    F._refine_orthogonal = full
+                st = {k: v.tolist() for k, v in _z_stats(np.array(z)).items()}
+                st["mean_error"] = np.mean(err, axis=0).tolist()
+                st["sem_error"] = (np.std(err, axis=0, ddof=1) / np.sqrt(len(err))).tolist()
+                rec[f"{noise}/{name}"] = st
+                print(f"diag shape {i} noise {noise} {name:45s} mean z " + " ".join(f"{v:+.1f}" for v in st["mean"]) +
+                      " | spread " + " ".join(f"{v:.2f}" for v in st["spread"]) + " | RMS " +
+                      " ".join(f"{v:.2f}" for v in st["rms"]), flush=True)
+            pred = _predicted_radial_bias(shape, noise)
+            rec[f"{noise}/predicted_radial_bias"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                                                    for k, v in pred.items()}
+            print(f"diag shape {i} noise {noise} predicted radial bias (shape params) " +
+                  " ".join(f"{v:+.5f}" for v in pred["total"][:8]) + " | measured " +
+                  " ".join(f"{v:+.5f}" for v in rec[f"{noise}/radial (accurate, refine=None)"]["mean_error"][:8]) +
+                  f" | mean |grad r|^2 {pred['mean_grad_norm2']:.3f}", flush=True)
+        out["shapes"][str(i)] = rec
+    # the voxel downsampling: 5000 points, 0.5% noise, accurate with cell centroids (as the other presets) or members
+    vox = {}
+    ds = F._voxel_downsample
+    for name, force in (("cell centroids", True), ("one member per cell (accurate)", None)):
+        if force:
+            F._voxel_downsample = lambda p, t, rng, average=True: ds(p, t, rng, average=True)
+        try:
+            z = []
+            for i, (radii, e1, e2) in enumerate(BIAS_SHAPES):
+                shape = PolySuperellipsoid(radii, e1, e2)
+                pool = shape.sample_surface(40000, seed=seed + i)
+                rng = np.random.default_rng([seed, i, 5])
+                for _ in range(max(4, poses // 2)):
+                    q = rng.normal(size=4)
+                    rot = quaternion_to_matrix(q / np.linalg.norm(q))
+                    pts = pool[rng.choice(len(pool), 5000, replace=False)] @ rot.T
+                    pts = pts + 0.005 * float(np.mean(shape.radii)) * rng.normal(size=pts.shape)
+                    r = fit_points(pts, "accurate")
+                    est, cov, _ = align_shape_parameters(r, rot)
+                    z.append((est - shape.params) / np.sqrt(np.diagonal(cov)))
+        finally:
+            F._voxel_downsample = ds
+        vox[name] = {k: v.tolist() for k, v in _z_stats(np.array(z)).items()}
+        print(f"diag voxel {name:32s} mean z " + " ".join(f"{v:+.2f}" for v in vox[name]["mean"]) + " | RMS " +
+              " ".join(f"{v:.2f}" for v in vox[name]["rms"]), flush=True)
+    out["voxel_downsampling_0.5pct_5000"] = vox
+    return out
+
+
 def _bias_lines(doc):
     b = doc.get("bias")
     if not b:
@@ -572,12 +702,23 @@ def main(argv=None):
     ap.add_argument("--bias", action="store_true",
                     help="with --timing-only: also re-measure the bias / calibration section (a full run always does)")
     ap.add_argument("--bias-poses", type=int, default=6, help="bias section: poses per shape x noise x points")
+    ap.add_argument("--bias-diagnosis", action="store_true",
+                    help="where the bias comes from (benchmarks/fit_bias.md) -> benchmarks/fit_bias.json")
     ap.add_argument("--profile", action="store_true",
                     help="time the stages of fit_points per preset and backend -> benchmarks/fit_profile.md")
     args = ap.parse_args(argv)
     if args.profile:
         prof = run_profile(make_cases(args.timing_grains))
         write_profile_md(prof, os.path.join(args.out, "fit_profile.md"), args.timing_grains)
+        return 0
+    if args.bias_diagnosis:
+        diag = run_bias_diagnosis()
+        os.makedirs(args.out, exist_ok=True)
+        jp = os.path.join(args.out, "fit_bias.json")
+        with open(jp + ".tmp", "w") as fh:
+            json.dump(diag, fh, indent=1)
+        os.replace(jp + ".tmp", jp)
+        print(f"wrote {jp}")
         return 0
     if args.timing_only:
         return _timing_only(args)
