@@ -95,13 +95,26 @@ cdef void _so3(const double *w, double *e, double *jl) noexcept nogil:
     jl[0] += 1.0; jl[4] += 1.0; jl[8] += 1.0
 
 
+cdef inline void _frame(const double *x, const double *r0, double *mm, double *bb) noexcept nogil:
+    """mm = r0 @ Exp(w) and bb = Exp(w)^T @ Jl(w) (row-major 3 x 3) of the parameters ``x``."""
+    cdef double e[9]
+    cdef double jl[9]
+    cdef int i, j, m
+    _so3(&x[11], e, jl)
+    for i in range(3):
+        for j in range(3):
+            mm[3 * i + j] = 0.0
+            bb[3 * i + j] = 0.0
+            for m in range(3):
+                mm[3 * i + j] += r0[3 * i + m] * e[3 * m + j]
+                bb[3 * i + j] += e[3 * m + i] * jl[3 * m + j]
+
+
 cdef int _evaluate(const double *x, const double *pts, Py_ssize_t n, const double *r0, int cost,
                    const double *sw, double *res, double *jac, const double *off) noexcept nogil:
     """Residuals ``res`` (n,) and, if ``jac`` is not NULL, the row-major Jacobian (n, 14); ``sw`` optional per-point
     factors (NULL: none); ``off`` optional per-point offsets subtracted from the residuals of the ``orthogonal``
     cost (NULL: none; ignored by the other costs). Returns 1 when every output is finite, 0 otherwise."""
-    cdef double e[9]
-    cdef double jl[9]
     cdef double mm[9]   # r0 @ e: q_k = sum_i (p_i - c_i) mm[i, k]
     cdef double bb[9]   # e^T @ jl: dr/dw = (dr_q x q) @ bb
     cdef double lr[6]
@@ -119,14 +132,7 @@ cdef int _evaluate(const double *x, const double *pts, Py_ssize_t n, const doubl
     cdef double *row
     if cost == 3:
         return _evaluate_ortho(x, pts, n, r0, sw, res, jac, off)
-    _so3(&x[11], e, jl)
-    for i in range(3):
-        for j in range(3):
-            mm[3 * i + j] = 0.0
-            bb[3 * i + j] = 0.0
-            for m in range(3):
-                mm[3 * i + j] += r0[3 * i + m] * e[3 * m + j]
-                bb[3 * i + j] += e[3 * m + i] * jl[3 * m + j]
+    _frame(x, r0, mm, bb)
     for i in range(6):
         lr[i] = log(x[i])
     gmax_s = GMAX / _dmax(e2, 1e-3)
@@ -251,21 +257,6 @@ cdef int _evaluate(const double *x, const double *pts, Py_ssize_t n, const doubl
 
 
 # ------------------------------------------------------------------------------------- orthogonal (first-order) cost
-cdef inline void _frame(const double *x, const double *r0, double *mm, double *bb) noexcept nogil:
-    """mm = r0 @ Exp(w) and bb = Exp(w)^T @ Jl(w) (row-major 3 x 3) of the parameters ``x``."""
-    cdef double e[9]
-    cdef double jl[9]
-    cdef int i, j, m
-    _so3(&x[11], e, jl)
-    for i in range(3):
-        for j in range(3):
-            mm[3 * i + j] = 0.0
-            bb[3 * i + j] = 0.0
-            for m in range(3):
-                mm[3 * i + j] += r0[3 * i + m] * e[3 * m + j]
-                bb[3 * i + j] += e[3 * m + i] * jl[3 * m + j]
-
-
 cdef double _rad_point(const double *q, const double *rad, double e1, double e2, double *gq,
                        double *gs) noexcept nogil:
     """Radial distance of the local point ``q`` (3,) to the PSE ``rad`` (6 half-axes), ``e1``, ``e2`` (the model of
