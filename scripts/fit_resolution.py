@@ -11,13 +11,14 @@ asymmetries ``e = r+ / (r+ + r-)`` of the three axes (relative error), the half-
 descriptors flatness, elongation, sphericity (absolute error), the volumetric IoU; the z-score spread
 ``std((fit - true) / shape_std)`` of the fit's asymptotic standard errors per parameter; and the calibrated error
 bars of ``uncertainty="reimage"`` (:func:`morpho._reimage.apply_reimage`, K = 32 re-imaged refits per grain, up to
-grain scale 20 by default): the bias-corrected parameters' actual errors beside their standard errors, and the
-RMS z = (fit - true) / std around the truth with the asymptotic and the re-imaging error bars.
+grain scale 25, about 30 voxels per diameter, by default): the bias-corrected parameters' actual errors beside
+their standard errors, and the RMS z = (fit - true) / std around the truth with the asymptotic and the re-imaging
+error bars.
 
 Writes ``benchmarks/fit_resolution.json``, ``benchmarks/fit_resolution.md`` and ``benchmarks/fit_resolution.png``.
 
 Usage: python scripts/fit_resolution.py [--grains 12] [--scales 2.5,3.5,5,7,10,14,20,28] [--quick]
-[--reimage-k 32] [--reimage-max-scale 20]
+[--reimage-k 32] [--reimage-max-scale 25]
 """
 import argparse
 import os
@@ -44,9 +45,9 @@ ASYM_TOL = 0.05
 PARAMS = ("rx+", "rx-", "ry+", "ry-", "rz+", "rz-", "eps1", "eps2")
 #: re-imaged refits per grain of the calibrated error bars (``uncertainty="reimage"``), and the largest grain
 #: scale at which they are computed by default (their cost grows with the grain: about 1 s CPU per grain at
-#: 20 voxels per diameter)
+#: 24 voxels per diameter)
 REIMAGE_K = 32
-REIMAGE_MAX_SCALE = 20.0
+REIMAGE_MAX_SCALE = 25.0
 
 
 def one_grain(scale, seed, preset, reimage_k=0):
