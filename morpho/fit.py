@@ -22,9 +22,9 @@ statistics and the solver diagnostics. The pipeline:
    (:mod:`morpho._fit_model`, cost ``"orthogonal"``) and then with its second-order noise correction (per-point
    offsets ``0.5 s^2 (lap d + 2 d_nn)``, ``s^2`` the residual variance of the first refinement): the radial
    distance is not orthogonal to the surface, so under noise its least squares pull the centre and the half-axes
-   towards rays that meet the surface at right angles (a bias of order ``s^2`` times the point count against a
-   standard error of order ``s``: several standard errors at 1% noise and 2000 points,
-   ``benchmarks/fit_bias.md``);
+   towards rays that meet the surface at right angles (a bias of order ``s^2`` against a standard error of order
+   ``s / sqrt(n)``: up to 3-4 standard errors at 3% noise and 2000 points, ``benchmarks/fit_bias.md``); with the
+   refinement on, the voxel downsampling keeps one original point per cell instead of its centroid;
 7. the covariance of the 14 parameters at the solution (:attr:`FitResult.covariance`, see there).
 
 The residuals and the Jacobian come from the compiled kernel ``morpho._fit_cy`` (serial, without the GIL, no
