@@ -306,8 +306,9 @@ def write_md(doc, path):
           "parameters beside their calibrated standard errors, and the RMS z = (fit - true) / std around the "
           "truth (1 = honest) with the asymptotic (`before`) and the re-imaging (`after`) error bars, on the "
           "grains calibrated (the `before` column over the same grains). A grain whose re-imaging fails "
-          "(too few usable refits: another axis chosen as z in most refits, or the grain lost) keeps its "
-          "asymptotic error bars and is flagged (`extra.reimage.status`).", "",
+          "(too few usable refits: another axis chosen as z in most refits, or the grain lost) is flagged "
+          "(`extra.reimage.status`) and its error bars are left undetermined (infinite); `calibrated` counts the "
+          "grains re-imaged successfully.", "",
           "| d_eq (vox) | calibrated | eps err med (fit / corrected) | std eps med (asympt. / reimage) | "
           "half-axis rel err med (fit / corrected) | rel std med (asympt. / reimage) | RMS z radii before / after | "
           "RMS z eps before / after | PSF sigma est. (vox) | CPU s per grain |",
