@@ -267,11 +267,65 @@ def run_triaxial_command(library, out_dir, config, force=False, quiet=False):
     return 0
 
 
+def _stresses_arg(text):
+    from .geomech.envelope import parse_stresses
+    try:
+        return parse_stresses(text)
+    except (TypeError, ValueError) as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def run_series_command(library, out_dir, config, stresses, workers=None, scheduler=None, force=False, quiet=False):
+    """``dem triaxial --confining A,B,C``: one run per stress in ``out_dir/p<stress>/`` (serially, in ``workers``
+    processes or on the Dask ``scheduler``), then ``envelope.json`` / ``envelope.png``
+    (:func:`dem.geomech.envelope.run_series`); prints the envelope."""
+    from .geomech.envelope import PRODUCTS, run_series, series_folder
+    from .triaxial import _PRODUCTS
+    if len(stresses) < 2:
+        raise ValueError("--workers and --scheduler run a series: give two or more stresses, "
+                         "e.g. --confining 50e3,100e3,200e3")
+    if workers is not None and scheduler is not None:
+        raise ValueError("--workers and --scheduler exclude each other (the cluster decides the parallelism)")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers must be a positive number of processes, got {workers}")
+    if library is None:
+        raise ValueError("--library is required (a grain library file: morpho library, fit results, .npy/.csv rows)")
+    if not os.path.exists(library):
+        raise FileNotFoundError(f"grain library not found: {library}")
+    check_outputs(out_dir, PRODUCTS + tuple(series_folder(s) for s in stresses), [library], force=True)
+    for s in stresses:
+        check_outputs(os.path.join(out_dir, series_folder(s)), _PRODUCTS, [library], force=True)
+    bar = None
+    if not quiet:
+        from tqdm import tqdm
+        bar = tqdm(total=len(stresses), unit="run", desc="series", dynamic_ncols=True)
+
+    def progress(ev):
+        if bar is not None:
+            bar.set_postfix({"last": f"{ev['confining']:.4g} Pa {ev['status']}"}, refresh=False)
+            bar.update(1)
+    try:
+        env = run_series(library, out_dir, config, stresses, workers=workers or 1, scheduler=scheduler,
+                         force=force, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    keys = ("phi_peak_deg", "cohesion_pa", "phi_peak_residual_pa", "phi_cs_deg", "cohesion_cs_pa",
+            "phi_cs_residual_pa", "M", "M_residual_pa", "lambda", "Gamma", "Gamma_p_ref_pa", "csl_e_residual")
+    out = {k: env[k] for k in keys}
+    out["runs"] = [{k: r[k] for k in ("confining", "dir", "peak_q", "peak_p", "cs_q", "cs_p", "cs_e")}
+                   for r in env["runs"]]
+    out["envelope"] = os.path.join(out_dir, "envelope.json")
+    print(json.dumps(out, indent=1))
+    return 0
+
+
 def _triaxial(args):
     from .triaxial import TriaxialConfig
     if args.n is None or args.n < 1:
         raise ValueError(f"--n must be a positive number of grains, got {args.n}")
-    opts = {"n": args.n, "confining": args.confining, "strain": args.strain}
+    stresses = args.confining if isinstance(args.confining, list) else [args.confining]
+    opts = {"n": args.n, "confining": stresses[0], "strain": args.strain}
     for name in ("strain_rate", "dt", "boundary", "threads", "seed", "friction_consolidation", "friction_shear",
                  "log_every", "checkpoint_every", "scale"):
         v = getattr(args, name)
@@ -281,6 +335,9 @@ def _triaxial(args):
         opts["allow_unconsolidated"] = True
     opts.update(_parse_set(args.set))
     config = TriaxialConfig.from_dict(opts)
+    if len(stresses) > 1 or args.workers is not None or args.scheduler is not None:
+        return run_series_command(args.library, args.out, config, stresses, workers=args.workers,
+                                  scheduler=args.scheduler, force=args.force, quiet=args.quiet)
     return run_triaxial_command(args.library, args.out, config, force=args.force, quiet=args.quiet)
 
 
@@ -324,7 +381,13 @@ def main(argv=None):
     t.add_argument("--library", required=True, help="grain library (morpho library / fit results .json or "
                                                     ".parquet, .npy/.csv of (n, 8) rows)")
     t.add_argument("--n", type=int, required=True, help="number of grains")
-    t.add_argument("--confining", type=float, required=True, help="confining stress (Pa)")
+    t.add_argument("--confining", type=_stresses_arg, required=True,
+                   help="confining stress (Pa); a comma-separated list (50e3,100e3,200e3) runs a series, one "
+                        "specimen per stress in OUT/p<stress>/, and writes OUT/envelope.json and envelope.png")
+    t.add_argument("--workers", type=int, default=None,
+                   help="series: runs at the same time in worker processes (default 1)")
+    t.add_argument("--scheduler", default=None,
+                   help="series: Dask scheduler address (e.g. tcp://host:8786) to run the specimens on")
     t.add_argument("--strain", type=float, required=True, help="final axial strain ln(H0/H)")
     t.add_argument("--out", required=True, help="output folder (rerun the command on it to resume)")
     t.add_argument("--strain-rate", type=float, default=None, help="axial strain rate (1/s, default 0.01)")
