@@ -163,8 +163,8 @@ class FitResult:
         grains, so point density is not what limits it there; the errors of CT grains are dominated by
         systematic effects the residual variance does not see (partial volume, blur, the faceted
         marching-cubes surface): on synthetic CT (``benchmarks/fit_resolution.md``) the spread is about
-        10-20, so for CT grains read ``shape_std`` as a lower bound (see :func:`morpho.ct.fit_ct` for an
-        uncertainty calibrated on CT). Eps at an active bound (0.1 or 1.9) is not accounted for.
+        12-22, so for CT grains use ``morpho.ct.fit_ct(..., uncertainty="reimage")``, whose error bars are
+        calibrated against the truth on synthetic CT. Eps at an active bound (0.1 or 1.9) is not accounted for.
     shape_std : (8,) float or None
         Standard errors of ``rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2`` (square roots of the covariance diagonal).
     extra : dict
