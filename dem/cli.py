@@ -341,6 +341,84 @@ def _triaxial(args):
     return run_triaxial_command(args.library, args.out, config, force=args.force, quiet=args.quiet)
 
 
+def _stress_arg(text):
+    """A comma-separated list of stresses (Pa) of ``--stress`` / ``--unload`` (or ``reverse``, ``--unload``'s
+    default)."""
+    if text == "reverse":
+        return text
+    out = []
+    for part in text.split(","):
+        try:
+            out.append(float(part))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"stresses must be comma-separated numbers (Pa), got {text!r}") \
+                from None
+    return out
+
+
+class _OedometerBar:
+    """tqdm progress bar of :func:`dem.geomech.oedometer.run_oedometer`: one bar per stage (total: its step cap;
+    a stage ends at its equilibrium criterion), postfix the vertical stress and its goal, K0, e and the
+    unbalanced force."""
+
+    def __init__(self, enabled=True):
+        self.enabled = enabled
+        self.bar = None
+        self.stage = None
+
+    def __call__(self, ev):
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+        if ev["stage"] != self.stage or self.bar is None:
+            self.close()
+            self.stage = ev["stage"]
+            start = ev["step"] - ev["done"]
+            self.bar = tqdm(total=ev["end"] - start, unit="step", desc=ev["stage"], leave=True, dynamic_ncols=True)
+        self.bar.update(ev["done"])
+        row = ev.get("oedometer_row")
+        if row is not None:
+            self.bar.set_postfix({"sigma_v": f"{row['sigma_v']:.4g}", "goal": f"{row['target']:.4g}",
+                                  "K0": f"{row['K0']:.3f}", "e": f"{row['void_ratio']:.4f}",
+                                  "unb": f"{row['unbalanced_force']:.2g}"}, refresh=False)
+        if ev["step"] >= ev["end"]:
+            self.close()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _oedometer(args):
+    from .geomech.oedometer import _PRODUCTS, OedometerConfig, run_oedometer
+    if args.n is None or args.n < 1:
+        raise ValueError(f"--n must be a positive number of grains, got {args.n}")
+    if not os.path.exists(args.library):
+        raise FileNotFoundError(f"grain library not found: {args.library}")
+    opts = {"n": args.n, "stresses": args.stress}
+    if args.unload is not None:
+        # --unload alone: back down through the loading stresses in reverse
+        opts["unload"] = list(reversed(args.stress[:-1])) if args.unload == "reverse" else args.unload
+    for name in ("dt", "boundary", "threads", "seed", "friction", "friction_consolidation", "preparation",
+                 "consolidation_stress", "log_every", "checkpoint_every", "scale", "stage_max_steps"):
+        v = getattr(args, name)
+        if v is not None:
+            opts[name] = v
+    opts.update(_parse_set(args.set))
+    config = OedometerConfig.from_dict(opts)
+    check_outputs(args.out, _PRODUCTS, [args.library], force=True)
+    bar = _OedometerBar(enabled=not args.quiet)
+    try:
+        s = run_oedometer(args.library, args.out, config, progress=bar, force=args.force)
+    finally:
+        bar.close()
+    s.pop("simulation", None)
+    print(json.dumps({k: s.get(k) for k in ("status", "Cc", "Cc_residual", "Cs", "Cs_residual", "K0",
+                                           "max_abs_eps_lateral", "stages")}, indent=1, default=float))
+    return 0
+
+
 def _distribution_version():
     """The installed ``pse-toolkit`` metadata version (as ``morpho --version``), else the package ``__version__``."""
     from importlib import metadata
@@ -410,6 +488,36 @@ def main(argv=None):
     t.add_argument("--force", action="store_true", help="start over in --out even if it holds another run")
     t.add_argument("-q", "--quiet", action="store_true")
     t.set_defaults(fn=_triaxial)
+    o = sub.add_parser("oedometer", help="oedometric (K0) compression of a grain library: lateral strain zero, "
+                                         "vertical stress in stages (resumes an interrupted run in --out)")
+    o.add_argument("--library", required=True, help="grain library (as for dem triaxial)")
+    o.add_argument("--n", type=int, required=True, help="number of grains")
+    o.add_argument("--stress", type=_stress_arg, required=True,
+                   help="vertical stresses of the loading stages, increasing (Pa), e.g. 50e3,100e3,200e3,400e3")
+    o.add_argument("--unload", type=_stress_arg, nargs="?", const="reverse", default=None,
+                   help="unloading stages after the last loading one: alone, back down through --stress in "
+                        "reverse; or a decreasing list (Pa)")
+    o.add_argument("--out", required=True, help="output folder (rerun the command on it to resume)")
+    o.add_argument("--preparation", choices=["isotropic", "k0"], default=None,
+                   help="isotropic consolidation to the first stress before the stages (default), or none")
+    o.add_argument("--consolidation-stress", type=float, default=None,
+                   help="stress of the isotropic consolidation (Pa, default the first --stress)")
+    o.add_argument("--dt", type=_dt_arg, default=None, help="time step (s) or 'auto' (default)")
+    o.add_argument("--boundary", choices=["walls", "periodic"], default=None)
+    o.add_argument("--threads", type=int, default=None)
+    o.add_argument("--seed", type=int, default=None)
+    o.add_argument("--friction", type=float, default=None, help="grain friction of the stages (default 0.3)")
+    o.add_argument("--friction-consolidation", type=float, default=None,
+                   help="grain friction of the preparation (default 0)")
+    o.add_argument("--stage-max-steps", type=int, default=None, help="step cap of each stage (default 500000)")
+    o.add_argument("--log-every", type=int, default=None, help="steps between rows of log.csv (default 1000)")
+    o.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints (default 50000)")
+    o.add_argument("--scale", type=float, default=None, help="multiply the library radii")
+    o.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="any other field of dem.geomech.oedometer.OedometerConfig (repeatable)")
+    o.add_argument("--force", action="store_true", help="start over in --out even if it holds another run")
+    o.add_argument("-q", "--quiet", action="store_true")
+    o.set_defaults(fn=_oedometer)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     try:
