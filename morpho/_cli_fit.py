@@ -49,6 +49,10 @@ def register(subparsers):
     p.add_argument("--preset", default="balanced", choices=sorted(PRESETS))
     p.add_argument("--robust", action="store_true", help="outlier-robust mode (EM inlier weights)")
     p.add_argument("--cost", choices=COSTS, default=None, help="override the preset's cost")
+    p.add_argument("--refine", choices=("none", "orthogonal"), default=None,
+                   help="override the preset's refinement: 'orthogonal' refines the winner with the bias-corrected "
+                        "orthogonal distance (default of --preset accurate; error bars calibrated against the "
+                        "truth on noisy clouds), 'none' keeps the radial-distance fit (faster, biased under noise)")
     p.add_argument("--backend", choices=("lm", "ceres", "scipy"), default=None,
                    help="solver: lm (default, compiled Levenberg-Marquardt), ceres (pyceres, the reference) or scipy")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
@@ -227,6 +231,8 @@ def _run(args):
         opts["cost"] = args.cost
     if args.backend:
         opts["backend"] = args.backend
+    if args.refine is not None:
+        opts["refine"] = None if args.refine == "none" else args.refine
     # everything that changes the results is recorded in the partial file and checked on resume
     settings = {"ct": bool(args.ct), "voxel_size": args.voxel_size, "threshold": args.threshold,
                 "min_voxels": args.min_voxels, "units": args.units, "scale": args.scale, "sample": args.sample}
