@@ -181,3 +181,21 @@ def test_cli_oedometer(sphere_lib, tmp_path, capsys):
         assert cli.main(["oedometer", "--library", sphere_lib, "--n", "10", "--out", str(tmp_path / "b")]
                         + bad) == 2
         assert msg in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra", [{"boundary": "periodic"}, {"preparation": "k0"}])
+def test_periodic_cell_and_k0_preparation(sphere_lib, tmp_path, extra):
+    # periodic cell: the cell servo holds the lateral strain rates at 0 (exactly fixed lateral lengths);
+    # k0 preparation: no consolidation, the first stage loads the expanded packing oedometrically
+    cfg = OedometerConfig(**dict(FAST, n=80, stresses=(50e3, 100e3), unload=(50e3,), **extra))
+    s = run_oedometer(sphere_lib, tmp_path / "o", cfg)
+    log = read_log(tmp_path / "o" / "log.csv")
+    oed = np.array([st.startswith(("load_", "unload_")) for st in log["stage"]])
+    assert np.all(np.abs(log["eps_lateral"][oed]) <= 1e-9)
+    assert np.ptp(log["lz"][oed]) > 0
+    assert ("consolidation" in s["stages"]) == (cfg.preparation == "isotropic")
+    assert np.any(log["stage"] == "consolidation") == (cfg.preparation == "isotropic")
+    for x in s["stages"]["oedometer"]:
+        assert x["stop_reason"] != "max_steps" and abs(x["sigma_v"] / x["target"] - 1) <= cfg.stress_tolerance
+    e = [x["void_ratio"] for x in s["stages"]["oedometer"]]
+    assert e[1] < e[0] and e[2] > e[1]
