@@ -335,10 +335,80 @@ def _triaxial(args):
         opts["allow_unconsolidated"] = True
     opts.update(_parse_set(args.set))
     config = TriaxialConfig.from_dict(opts)
+    if args.void_ratio is not None or args.relative_density is not None:
+        if len(stresses) > 1 or args.workers is not None or args.scheduler is not None:
+            raise ValueError("--void-ratio / --relative-density prepare one specimen: give one --confining stress "
+                             "(no --workers / --scheduler)")
+        return run_density_command(args, config)
     if len(stresses) > 1 or args.workers is not None or args.scheduler is not None:
         return run_series_command(args.library, args.out, config, stresses, workers=args.workers,
                                   scheduler=args.scheduler, force=args.force, quiet=args.quiet)
     return run_triaxial_command(args.library, args.out, config, force=args.force, quiet=args.quiet)
+
+
+def _trial_printer(quiet):
+    """Prints one line per preparation trial of :mod:`dem.geomech.density` to stderr (or nothing)."""
+    def show(t):
+        if not quiet:
+            print(f"density trial {t['trial']}: preparation friction {t['friction']:.6g} -> e {t['void_ratio']:.5f} "
+                  f"({t['stop_reason']}, {t['steps']} consolidation steps)", file=sys.stderr, flush=True)
+    return show
+
+
+def run_density_command(args, config):
+    """``dem triaxial --void-ratio E`` / ``--relative-density D``: the specimen prepared to the target
+    (:func:`dem.geomech.density.run_triaxial_at_density`), then sheared; prints the summary."""
+    from .geomech.density import DENSITY_FILE, run_triaxial_at_density
+    from .triaxial import _PRODUCTS
+    if not os.path.exists(args.library):
+        raise FileNotFoundError(f"grain library not found: {args.library}")
+    if args.void_ratio is not None and args.relative_density is not None:
+        raise ValueError("give --void-ratio or --relative-density, not both")
+    check_outputs(args.out, _PRODUCTS + (DENSITY_FILE,), [args.library], force=True)
+    bar = _TriaxialBar(config, enabled=not args.quiet)
+    try:
+        s = run_triaxial_at_density(args.library, args.out, config, void_ratio=args.void_ratio,
+                                    relative_density=args.relative_density, e_min=args.e_min, e_max=args.e_max,
+                                    tolerance=args.density_tolerance, friction_loose=args.friction_loose,
+                                    progress=bar, trial_progress=_trial_printer(args.quiet), force=args.force)
+    finally:
+        bar.close()
+    s.pop("simulation", None)
+    print(json.dumps(s, indent=1, default=float))
+    return 0
+
+
+def _specimen_limits(args):
+    """``dem specimen-limits``: e_min / e_max of a library (:func:`dem.geomech.density.specimen_limits`)."""
+    from .geomech.density import specimen_limits
+    from .triaxial import TriaxialConfig
+    if not os.path.exists(args.library):
+        raise FileNotFoundError(f"grain library not found: {args.library}")
+    if args.n is None or args.n < 1:
+        raise ValueError(f"--n must be a positive number of grains, got {args.n}")
+    opts = {"n": args.n, "confining": args.confining}
+    for name in ("dt", "boundary", "threads", "seed", "scale"):
+        v = getattr(args, name)
+        if v is not None:
+            opts[name] = v
+    opts.update(_parse_set(args.set))
+    config = TriaxialConfig.from_dict(opts)
+    if args.output is not None:
+        if os.path.isdir(args.output):
+            raise ValueError(f"-o {args.output} is a folder; give a file name")
+        if _real(args.output) == _real(args.library):
+            raise ValueError(f"-o {args.output} is the input library: refusing to overwrite it")
+        if os.path.exists(args.output) and not args.force:
+            raise ValueError(f"output {args.output} exists; use --force to overwrite")
+    lim = specimen_limits(args.library, args.n, config, friction_loose=args.friction_loose,
+                          progress=_trial_printer(args.quiet))
+    text = json.dumps(lim, indent=1, allow_nan=False)
+    if args.output is not None:
+        from morpho.atomic import atomic_open
+        with atomic_open(args.output, "w") as fh:
+            fh.write(text + "\n")
+    print(text)
+    return 0
 
 
 def _stress_arg(text):
@@ -485,6 +555,18 @@ def main(argv=None):
     t.add_argument("--allow-unconsolidated", action="store_true",
                    help="shear even when the consolidation stopped at its step cap far from the confining stress "
                         "(by default the run stops there with an error naming the stress reached)")
+    t.add_argument("--void-ratio", type=float, default=None, metavar="E",
+                   help="prepare the specimen to the void ratio E after consolidation (within --density-tolerance; "
+                        "calibrates the preparation friction, trials in OUT/density.json; replaces "
+                        "--friction-consolidation)")
+    t.add_argument("--relative-density", type=float, default=None, metavar="D",
+                   help="prepare to the relative density D in [0, 1] of --e-min / --e-max (measured as "
+                        "dem specimen-limits does when not given)")
+    t.add_argument("--e-min", type=float, default=None, help="e_min of --relative-density (with --e-max)")
+    t.add_argument("--e-max", type=float, default=None, help="e_max of --relative-density (with --e-min)")
+    t.add_argument("--density-tolerance", type=float, default=0.005, help="largest |e - target| (default 0.005)")
+    t.add_argument("--friction-loose", type=float, default=1.0,
+                   help="preparation friction of the loose limit e_max (default 1.0)")
     t.add_argument("--force", action="store_true", help="start over in --out even if it holds another run")
     t.add_argument("-q", "--quiet", action="store_true")
     t.set_defaults(fn=_triaxial)
@@ -518,6 +600,25 @@ def main(argv=None):
     o.add_argument("--force", action="store_true", help="start over in --out even if it holds another run")
     o.add_argument("-q", "--quiet", action="store_true")
     o.set_defaults(fn=_oedometer)
+    sl = sub.add_parser("specimen-limits", help="e_min (frictionless preparation) and e_max (preparation friction "
+                                                "--friction-loose) of a grain library at a confining stress; prints "
+                                                "one JSON object")
+    sl.add_argument("--library", required=True, help="grain library (as for dem triaxial)")
+    sl.add_argument("--n", type=int, required=True, help="number of grains")
+    sl.add_argument("--confining", type=float, default=100e3, help="confining stress (Pa, default 100e3, as the "
+                                                                   "triaxial default)")
+    sl.add_argument("--friction-loose", type=float, default=1.0, help="preparation friction of e_max (default 1)")
+    sl.add_argument("-o", "--output", default=None, help="also write the JSON to this file (atomically)")
+    sl.add_argument("--dt", type=_dt_arg, default=None)
+    sl.add_argument("--boundary", choices=["walls", "periodic"], default=None)
+    sl.add_argument("--threads", type=int, default=None)
+    sl.add_argument("--seed", type=int, default=None)
+    sl.add_argument("--scale", type=float, default=None, help="multiply the library radii")
+    sl.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="any other field of dem.triaxial.TriaxialConfig (repeatable)")
+    sl.add_argument("--force", action="store_true", help="overwrite -o FILE")
+    sl.add_argument("-q", "--quiet", action="store_true")
+    sl.set_defaults(fn=_specimen_limits)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     try:
