@@ -219,3 +219,25 @@ def test_cli_relative_density_and_resume_after_kill(sphere_lib, limits, api_limi
     assert cli.main(_cli_args(sphere_lib, str(tmp_path / "bad"), ["--void-ratio", "0.8", "--relative-density",
                                                                   "0.5"])) == 2
     assert "not both" in capsys.readouterr().err
+
+
+def test_library_matched_to_sand_atlas(shared_data, tmp_path, capsys):
+    """specimen-limits and --void-ratio on a library matched to a Sand Atlas table (morpho library --match)."""
+    from morpho.cli import main as morpho_main
+    lib = str(tmp_path / "ottawa.json")
+    assert morpho_main(["library", "--match", str(shared_data / "sand_atlas" / "ottawa-0000009.csv"), "--n", "40",
+                        "--seed", "0", "-o", lib]) == 0
+    capsys.readouterr()
+    sets = ["--set", "expansion_growth_steps=300", "--set", "expansion_relax_steps=200", "--set",
+            "consolidation_max_steps=20000", "--set", "plateau_window=2000", "--set", "log_every=200"]
+    assert cli.main(["specimen-limits", "--library", lib, "--n", "40", "--dt", "auto", "-q"] + sets) == 0
+    lim = json.loads(capsys.readouterr().out)
+    assert lim["e_min"] < lim["e_max"]
+    target = 0.5 * (lim["e_min"] + lim["e_max"])
+    out = str(tmp_path / "tri")
+    assert cli.main(["triaxial", "--library", lib, "--n", "40", "--confining", "1e5", "--strain", "0.002",
+                     "--strain-rate", "0.05", "--dt", "auto", "--out", out, "-q", "--void-ratio", repr(target)]
+                    + sets) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert abs(s["stages"]["consolidation"]["void_ratio"] - target) <= 0.005
+    assert s["density"]["e_min"] == lim["e_min"] and s["density"]["e_max"] == lim["e_max"]

@@ -369,8 +369,9 @@ def calibrate_friction(library, config, void_ratio, tolerance=DEFAULT_TOLERANCE,
             side = 1
     raise ValueError(f"no preparation friction gave the void ratio {target:.4g} within {tol:g} in "
                      f"{len(trials.order)} trials (range e {e_min:.4f}-{e_max:.4f}); closest: e "
-                     f"{best['void_ratio']:.5f} at friction {best['friction']:.6g} (trials kept in "
-                     f"{trials.record.path}: a rerun with a larger tolerance or max_iterations reuses them)")
+                     f"{best['void_ratio']:.5f} at friction {best['friction']:.6g}"
+                     + (f" (trials kept in {trials.record.path}: a rerun with a larger tolerance or "
+                        f"max_iterations reuses them)" if trials.record.path else ""))
 
 
 def run_triaxial_at_density(library, out_dir, config, void_ratio=None, relative_density=None, e_min=None,
