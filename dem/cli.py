@@ -193,6 +193,7 @@ class _TriaxialBar:
         self.enabled = enabled
         self.bar = None
         self.stage = None
+        self.base = 0
 
     def __call__(self, ev):
         if not self.enabled:
@@ -205,12 +206,26 @@ class _TriaxialBar:
             self.bar = tqdm(total=ev["end"] - start, unit="step", desc=ev["stage"], leave=True,
                             dynamic_ncols=True)
             self.base = start
+        crit = ev.get("criterion")
+        if crit is not None:
+            # the consolidation's bar ends where the creep stop is expected (the decay of the creep rate
+            # extrapolated; dem.triaxial._StopRule.status), else at the step cap: its time left is an estimate
+            est = crit.get("estimated_stop") or ev["end"]
+            total = min(ev["end"], max(est, ev["step"])) - self.base
+            if total != self.bar.total:
+                self.bar.total = total
         self.bar.update(ev["done"])
         row = ev.get("row")
         if row is not None:
             post = {"p": f"{row['p']:.4g}", "q/p": f"{row['q'] / row['p']:.3f}" if row["p"] > 0 else "nan",
                     "e": f"{row['void_ratio']:.3f}", "Z": f"{row['coordination']:.2f}"}
-            if ev["stage"] == "consolidation":
+            if crit is not None:
+                fmt = (lambda v, f: "-" if v is None else format(v, f))
+                post["unb"] = f"{fmt(crit['unbalanced'], '.2g')}/{crit['unbalanced_tolerance']:.2g}"
+                post["stress err"] = f"{fmt(crit['stress_error'], '.2%')}/{crit['stress_tolerance']:.0%}"
+                if crit.get("creep_limit") is not None:
+                    post["creep"] = f"{fmt(crit['creep_rate'], '.2g')}/{crit['creep_limit']:.2g}/s"
+            elif ev["stage"] == "consolidation":
                 post["unb"] = f"{row['unbalanced_force']:.2g}"
             else:
                 post["eps_z"] = f"{row['eps_z']:.4f}"
@@ -247,7 +262,7 @@ def _parse_set(items):
     return out
 
 
-def run_triaxial_command(library, out_dir, config, force=False, quiet=False):
+def run_triaxial_command(library, out_dir, config, force=False, quiet=False, inherit=()):
     """What ``dem triaxial`` (and ``dem run`` of a scene with a ``[triaxial]`` table) does: check the paths, run
     (or resume) :func:`dem.triaxial.run_triaxial` with a progress bar, print the summary."""
     from .triaxial import _PRODUCTS, run_triaxial
@@ -259,10 +274,14 @@ def run_triaxial_command(library, out_dir, config, force=False, quiet=False):
     check_outputs(out_dir, _PRODUCTS, [library], force=True)
     bar = _TriaxialBar(config, enabled=not quiet)
     try:
-        s = run_triaxial(library, out_dir, config, progress=bar, force=force)
+        s = run_triaxial(library, out_dir, config, progress=bar, force=force, inherit=inherit)
     finally:
         bar.close()
     s.pop("simulation", None)
+    cons = s.get("stages", {}).get("consolidation", {})
+    if cons:
+        print(f"consolidation: stop reason {cons.get('stop_reason')} after {cons.get('steps')} steps, void ratio "
+              f"{cons.get('void_ratio')}, unbalanced force {cons.get('unbalanced_force')}", file=sys.stderr)
     print(json.dumps(s, indent=1, default=float))
     return 0
 
@@ -327,7 +346,7 @@ def _triaxial(args):
     stresses = args.confining if isinstance(args.confining, list) else [args.confining]
     opts = {"n": args.n, "confining": stresses[0], "strain": args.strain}
     for name in ("strain_rate", "dt", "boundary", "threads", "seed", "friction_consolidation", "friction_shear",
-                 "log_every", "checkpoint_every", "scale"):
+                 "log_every", "checkpoint_every", "scale", "drainage"):
         v = getattr(args, name)
         if v is not None:
             opts[name] = v
@@ -343,7 +362,10 @@ def _triaxial(args):
     if len(stresses) > 1 or args.workers is not None or args.scheduler is not None:
         return run_series_command(args.library, args.out, config, stresses, workers=args.workers,
                                   scheduler=args.scheduler, force=args.force, quiet=args.quiet)
-    return run_triaxial_command(args.library, args.out, config, force=args.force, quiet=args.quiet)
+    # options whose default changed and that were not given: a run in --out keeps the values it was started with
+    inherit = [k for k in ("dt", "creep_tolerance", "creep_window") if k not in opts]
+    return run_triaxial_command(args.library, args.out, config, force=args.force, quiet=args.quiet,
+                                inherit=inherit)
 
 
 def _trial_printer(quiet):
@@ -540,7 +562,10 @@ def main(argv=None):
     t.add_argument("--out", required=True, help="output folder (rerun the command on it to resume)")
     t.add_argument("--strain-rate", type=float, default=None, help="axial strain rate (1/s, default 0.01)")
     t.add_argument("--dt", type=_dt_arg, default=None,
-                   help="time step (s, default 1e-5 as the paper), or 'auto' (0.2 x the critical step estimate)")
+                   help="time step (s), or 'auto' (default: 0.2 x the critical step estimate); the paper's is 1e-5")
+    t.add_argument("--drainage", choices=["drained", "undrained"], default=None,
+                   help="shear path: drained (lateral stress held, default) or undrained (constant volume; the log's "
+                        "p, q are the effective stress path, summary.json the excess pore pressure)")
     t.add_argument("--boundary", choices=["walls", "periodic"], default=None)
     t.add_argument("--threads", type=int, default=None,
                    help="threads of the contact loop (results do not depend on it; a resumed run may change it)")

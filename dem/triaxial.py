@@ -147,8 +147,10 @@ class TriaxialConfig:
     strain_rate : float
         True axial strain rate of the shear (1/s, > 0).
     dt : float or "auto"
-        Time step (s); ``"auto"``: :data:`AUTO_DT_FRACTION` x the engine's critical-step estimate of the specimen's
-        grains (:func:`resolve_dt`; the paper's 1e-5 s is about 1/150 of it for its spheres).
+        Time step (s); ``"auto"`` (default): :data:`AUTO_DT_FRACTION` x the engine's critical-step estimate of the
+        specimen's grains (:func:`resolve_dt`; the paper's ``dt = 1e-5`` s is about 1/150 of it for its spheres and
+        stays available). A run record written before the default changed (no ``creep_tolerance`` field) was made
+        with its explicit ``dt`` and resumes with it.
     kn_over_r, kt_over_r : float
         Contact stiffnesses over the mean grain radius (Pa): ``kn = kn_over_r * r_mean``.
     friction_consolidation, friction_shear : float
@@ -197,6 +199,22 @@ class TriaxialConfig:
         ``unbalanced_tolerance``, ``plateau_window``, ``consolidation_max_steps``) may be changed on a run that is
         still consolidating: :func:`run_triaxial` replays the new rule over the logged rows and resumes when it
         would not have stopped before the checkpoint.
+    creep_tolerance : float, optional
+        Creep stop of the consolidation (default 0.01; None: off): at a logged step s at least 2 W steps into the
+        stage (W = ``creep_window``), it stops when every logged row of [s - W, s] has all stresses within
+        ``stress_tolerance``, the volumetric strain ``eps_v`` of those rows spans at most
+        ``creep_tolerance * strain_rate * W * dt`` (the specimen creeps at less than ``creep_tolerance`` of the
+        shear's strain rate, so its creep during the shear is below that fraction of the axial strain) and the
+        unbalanced force is no longer improving (the smallest ratio logged in (s - W, s] is not below the smallest
+        of (s - 2 W, s - W]: a specimen still converging goes on to the criterion). Reported as
+        ``converged=False``, ``stop_reason="creep"`` (a warning): frictionless non-spherical grains creep in
+        sliding bursts with an unbalanced force ratio far above 1e-3 at the target stress (measured: 300 grains
+        matched to the Ottawa Sand Atlas table wandered between 0.005 and 0.04 for 90000 steps), where the plateau
+        rule stops on its noise (the same log: windows of 5000-20000 steps stopped at a ratio of 0.04). A run
+        record without this field (written before it existed) reads it as None (off).
+    creep_window : int or "auto"
+        W of the creep stop (steps); ``"auto"``: the steps in which the shear strains the specimen by 2%,
+        ``round(0.02 / (strain_rate dt))``, at least 10 ``log_every`` (the window holds at least 10 rows).
     consolidation_max_steps : int
         The consolidation stops there even when the criterion is not met (reported; a warning is logged).
     consolidation_max_strain_rate : float
@@ -217,6 +235,12 @@ class TriaxialConfig:
         A consolidation that stopped at ``consolidation_max_steps`` has failed when an axis stress (the walls', or
         the Love-Weber stress in a periodic cell) is off the confining stress by more than this (relative, default
         0.1; a miss within it is reported as not converged and the shear goes on, as before).
+    drainage : {"drained", "undrained"}
+        Shear path: ``"drained"`` (lateral stress held at the confining stress, the volume free) or
+        ``"undrained"`` (constant volume: the lateral walls, or the cell's lateral velocity gradient, strained at
+        ``-axial / 2`` each, so ``V = Lx Ly Lz`` stays constant to rounding; the log's ``p`` and ``q`` are then the
+        effective stress path, and ``summary.json`` gives the excess pore pressure ``u = p0 + q / 3 - p'`` of a
+        conventional undrained test, total cell pressure constant).
     allow_unconsolidated : bool
         Shear a specimen whose consolidation failed (default False: :func:`run_triaxial` stops before the shear
         with a ValueError naming the stress reached; ``summary.json`` records the stop). Neither field changes the
@@ -227,7 +251,7 @@ class TriaxialConfig:
     confining: float = 100e3
     strain: float = 0.4
     strain_rate: float = 0.01
-    dt: float = 1e-5
+    dt: float = "auto"
     kn_over_r: float = 100e6
     kt_over_r: float = 100e6
     friction_consolidation: float = 0.0
@@ -251,6 +275,8 @@ class TriaxialConfig:
     stress_tolerance: float = 0.01
     unbalanced_tolerance: float = 1e-3
     plateau_window: int = None
+    creep_tolerance: float = 0.01
+    creep_window: int = "auto"
     consolidation_max_steps: int = 2_000_000
     consolidation_max_strain_rate: float = 1.0
     lateral_max_strain_rate: float = None
@@ -259,6 +285,7 @@ class TriaxialConfig:
     accuracy: str = "precise"
     consolidation_failure_tolerance: float = 0.1
     allow_unconsolidated: bool = False
+    drainage: str = "drained"
 
     def __post_init__(self):
         from .simulation import ACCURACY_PRESETS
@@ -301,6 +328,11 @@ class TriaxialConfig:
         self.unbalanced_tolerance = _number(self.unbalanced_tolerance, "unbalanced_tolerance", lo=0.0)
         self.plateau_window = _number(self.plateau_window, "plateau_window", lo=1, lo_open=False, integer=True,
                                       allow_none=True)
+        self.creep_tolerance = _number(self.creep_tolerance, "creep_tolerance", lo=0.0, allow_none=True)
+        if not (isinstance(self.creep_window, str) and self.creep_window == "auto"):
+            self.creep_window = _number(self.creep_window, "creep_window", lo=1, lo_open=False, integer=True)
+        if self.drainage not in ("drained", "undrained"):
+            raise ValueError(f"drainage must be 'drained' or 'undrained', got {self.drainage!r}")
         self.consolidation_max_strain_rate = _number(self.consolidation_max_strain_rate,
                                                      "consolidation_max_strain_rate", lo=0.0)
         self.lateral_max_strain_rate = _number(self.lateral_max_strain_rate, "lateral_max_strain_rate", lo=0.0,
@@ -499,6 +531,11 @@ class _Walls:
     def shear(self, config, gain, start, stop):
         from .updaters import StrainRate, WallServo
 
+        if config.drainage == "undrained":
+            # constant volume: each lateral pair opens at half the axial rate (exact exp per step: V constant)
+            return [StrainRate(self.box, -config.strain_rate, axis=2, every=1, start=start, stop=stop),
+                    StrainRate(self.box, 0.5 * config.strain_rate, axis=0, every=1, start=start, stop=stop),
+                    StrainRate(self.box, 0.5 * config.strain_rate, axis=1, every=1, start=start, stop=stop)]
         rate = config.lateral_max_strain_rate or 2.0 * config.strain_rate
         vmax = 0.5 * rate * float(np.mean(self.lengths()[:2]))
         lateral = self.box[:4]
@@ -561,6 +598,11 @@ class _Cell:
     def shear(self, config, gain, start, stop):
         from .updaters import CellServo
         rate = config.lateral_max_strain_rate or 2.0 * config.strain_rate
+        if config.drainage == "undrained":
+            # constant volume: the lateral diagonal of the velocity gradient at -axial / 2 (exact exp per step)
+            from .updaters import CellStrainRate
+            r = config.strain_rate
+            return [CellStrainRate(rates=(0.5 * r, 0.5 * r, -r), every=1, start=start, stop=stop)]
         c = config.confining
         return [CellServo(stress=(c, c, None), strain_rate=(None, None, config.strain_rate), gain=gain,
                           max_strain_rate=rate, every=1, start=start, stop=stop)]
@@ -740,10 +782,14 @@ class _Driver:
             logged = sim.step % cfg.log_every == 0 or sim.step == end
             if logged:
                 last = self.row(sim, boundary, ref, stage)
+            stopped = logged and stop is not None and stop(last)
             if self.progress is not None:
-                self.progress({"stage": stage, "step": int(sim.step), "done": int(nxt - cur), "end": int(end),
-                               "row": last if logged else None})
-            if logged and stop is not None and stop(last):
+                ev = {"stage": stage, "step": int(sim.step), "done": int(nxt - cur), "end": int(end),
+                      "row": last if logged else None}
+                if logged and hasattr(stop, "status"):
+                    ev["criterion"] = stop.status()
+                self.progress(ev)
+            if stopped:
                 return last
             if self.checkpoint is not None and sim.step % cfg.checkpoint_every == 0 and sim.step < end:
                 self.checkpoint(sim, dict(meta or {}, stage=stage))
@@ -867,7 +913,20 @@ def expansion_packing(library, n, config=None, progress=None, _driver=None):
 
 
 #: config fields that only decide where the consolidation stops (see ``plateau_window``)
-_STOP_FIELDS = ("stress_tolerance", "unbalanced_tolerance", "plateau_window", "consolidation_max_steps")
+_STOP_FIELDS = ("stress_tolerance", "unbalanced_tolerance", "plateau_window", "consolidation_max_steps",
+                "creep_tolerance", "creep_window")
+
+#: what a run record without a field meant (fields added, or whose default changed, after records were written)
+_LEGACY_DEFAULTS = {"creep_tolerance": None, "creep_window": "auto", "drainage": "drained", "dt": 1e-5}
+
+
+def creep_window(config):
+    """int: W of the creep stop (steps, see ``TriaxialConfig.creep_window``); ``config.dt`` must be a number."""
+    if config.creep_window != "auto":
+        return int(config.creep_window)
+    if config.dt == "auto":
+        raise ValueError("dt = 'auto' is resolved from the grains (resolve_dt) before the creep window is known")
+    return max(10 * config.log_every, int(round(0.02 / (config.strain_rate * config.dt))))
 
 
 class _StopRule:
@@ -879,8 +938,18 @@ class _StopRule:
 
     def __init__(self, config):
         self.config = config
-        self.steps, self.within, self.unb = [], [], []
+        self.steps, self.within, self.unb, self.eps_v, self.err = [], [], [], [], []
         self.reason = None
+        self._window = None
+
+    @property
+    def window(self):
+        """int or None: W of the creep stop (None when it is off; computed when first needed)."""
+        if self.config.creep_tolerance is None:
+            return None
+        if self._window is None:
+            self._window = creep_window(self.config)
+        return self._window
 
     @staticmethod
     def stress_keys(config):
@@ -891,7 +960,65 @@ class _StopRule:
     def _stresses_ok(self, row):
         c = self.config
         sig = np.array([float(row[k]) for k in self.stress_keys(c)])
-        return bool(np.all(np.abs(sig / c.confining - 1.0) <= c.stress_tolerance))
+        err = np.abs(sig / c.confining - 1.0)
+        self._last_err = float(np.max(err)) if np.all(np.isfinite(err)) else math.inf
+        return bool(np.all(err <= c.stress_tolerance))
+
+    def _creep_span(self):
+        """(span of eps_v over the rows of [s - W, s], its limit) at the last row s, or None."""
+        c = self.config
+        if c.creep_tolerance is None or not math.isfinite(self.eps_v[-1]):
+            return None
+        w = self.window
+        s = self.steps[-1]
+        if s - self.steps[0] < 2 * w:
+            return None
+        st = np.asarray(self.steps)
+        recent = st >= s - w
+        ev = np.asarray(self.eps_v)[recent]
+        if not all(np.asarray(self.within)[recent]) or not np.all(np.isfinite(ev)):
+            return None
+        # the unbalanced force no longer improving: the smallest of (s - W, s] not below that of (s - 2W, s - W]
+        u = np.asarray(self.unb)
+        last, before = (st > s - w), (st > s - 2 * w) & (st <= s - w)
+        if not before.any() or not np.all(np.isfinite(u[last | before])) or u[last].min() < u[before].min():
+            return None
+        return float(ev.max() - ev.min()), c.creep_tolerance * c.strain_rate * w * c.dt
+
+    def status(self):
+        """The criterion's current values (for a progress display): ``unbalanced`` and ``unbalanced_tolerance``,
+        ``stress_error`` (largest relative axis error) and ``stress_tolerance``, ``creep_rate`` (1/s, the span of
+        eps_v over the last creep window over its duration; None before a full window) and ``creep_limit``, and
+        ``earliest_stop``: the first step at which the creep stop can act (stresses within tolerance since the
+        last row that was not), None when off; ``estimated_stop``: where the creep stop is expected (the decay of
+        the creep rate from the window before to the last one extrapolated as an exponential to ``creep_limit``;
+        ``earliest_stop`` once the rate is below it; None while it cannot be estimated)."""
+        c = self.config
+        out = {"unbalanced": self.unb[-1] if self.unb else None, "unbalanced_tolerance": c.unbalanced_tolerance,
+               "stress_error": self.err[-1] if self.err else None, "stress_tolerance": c.stress_tolerance,
+               "creep_rate": None, "creep_limit": None, "earliest_stop": None, "estimated_stop": None}
+        if c.creep_tolerance is not None and self.steps and math.isfinite(self.eps_v[-1]):
+            w = self.window
+            out["creep_limit"] = c.creep_tolerance * c.strain_rate
+            st = np.asarray(self.steps)
+            recent = st >= st[-1] - w
+            ev = np.asarray(self.eps_v)[recent]
+            if st[-1] - st[0] >= w and np.all(np.isfinite(ev)):
+                out["creep_rate"] = float(ev.max() - ev.min()) / (w * c.dt)
+            bad = np.flatnonzero(~np.asarray(self.within))
+            first = int(st[bad[-1]]) + w + 1 if len(bad) else int(st[0]) + w
+            out["earliest_stop"] = earliest = max(first, int(st[0]) + 2 * w)
+            prev = (st >= st[-1] - 2 * w) & (st <= st[-1] - w)
+            evp = np.asarray(self.eps_v)[prev]
+            r, lim = out["creep_rate"], out["creep_limit"]
+            if r is not None and r <= lim:
+                out["estimated_stop"] = max(earliest, int(st[-1]))
+            elif r is not None and st[-1] - st[0] >= 2 * w and np.all(np.isfinite(evp)):
+                rp = float(evp.max() - evp.min()) / (w * c.dt)
+                if rp > r > 0:
+                    est = st[-1] + w / math.log(rp / r) * math.log(r / lim)
+                    out["estimated_stop"] = int(max(earliest, min(est, 2 ** 62)))
+        return out
 
     def feed(self, row, check=True):
         """Append ``row``; with ``check``, True when the rule stops at it (``reason`` set)."""
@@ -902,10 +1029,16 @@ class _StopRule:
         self.steps.append(step)
         self.within.append(ok)
         self.unb.append(unb)
+        self.eps_v.append(float(row.get("eps_v", math.nan)))
+        self.err.append(self._last_err)
         if not check:
             return False
         if ok and unb < c.unbalanced_tolerance:
             self.reason = "converged"
+            return True
+        span = self._creep_span() if ok else None
+        if span is not None and span[0] <= span[1]:
+            self.reason = "creep"
             return True
         w = c.plateau_window
         if w is None or not ok or step - self.steps[0] < 2 * w:
@@ -968,7 +1101,7 @@ def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, 
         The consolidated simulation.
     result : dict
         ``converged`` (bool: the stress and unbalanced-force criterion was met), ``stop_reason``
-        (``"converged"``, ``"plateau"`` or ``"max_steps"``), ``steps``, the last log row ``row``.
+        (``"converged"``, ``"creep"``, ``"plateau"`` or ``"max_steps"``), ``steps``, the last log row ``row``.
     """
     if config.dt == "auto":
         config = dataclasses.replace(config, dt=sim.dt)
@@ -1000,7 +1133,13 @@ def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, 
         row["stage"] = "consolidation"
     reason = rule.reason or "max_steps"
     ok = reason == "converged"
-    if reason == "plateau":
+    if reason == "creep":
+        logger.warning("consolidation stopped on the creep rule after %d steps (stresses within %.3g of %.6g Pa and "
+                       "eps_v spanning at most %.3g of the shear's strain rate for %d steps; unbalanced force %.3g, "
+                       "above %.3g): not converged", sim.step - start, config.stress_tolerance, config.confining,
+                       config.creep_tolerance, creep_window(config), row["unbalanced_force"],
+                       config.unbalanced_tolerance)
+    elif reason == "plateau":
         logger.warning("consolidation stopped on the plateau rule after %d steps (stresses within %.3g of %.6g Pa "
                        "for %d steps, unbalanced force %.3g not improving, above %.3g): not converged",
                        sim.step - start, config.stress_tolerance, config.confining, config.plateau_window,
@@ -1331,7 +1470,7 @@ def plot_triaxial(log, path_stress, path_fabric, title=""):
         save_png(fig, path)
 
 
-def run_triaxial(library, out_dir, config, progress=None, force=False):
+def run_triaxial(library, out_dir, config, progress=None, force=False, inherit=()):
     """The whole pipeline into ``out_dir``: expansion packing, consolidation, shear, plots (module docstring).
 
     Files: ``config.json`` (the config and the grain fingerprint; ``"provisional": true`` until the first
@@ -1366,6 +1505,11 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
     progress : callable, optional
         ``progress(event)`` after every piece of the run (see :func:`expansion_packing`).
     force : bool
+    inherit : sequence of str, optional
+        Config fields whose default changed (``dt``, ``creep_tolerance``, ``creep_window``) to take from the run
+        record already in ``out_dir`` (its value, or what a record without the field meant) instead of
+        ``config``: what the CLI passes for the options not given, so that a run started under the old defaults
+        resumes with them.
 
     Returns
     -------
@@ -1379,9 +1523,16 @@ def run_triaxial(library, out_dir, config, progress=None, force=False):
     if not isinstance(config, TriaxialConfig):
         raise TypeError(f"config must be a TriaxialConfig, got {type(config).__name__}")
     rows, density = load_grains(library, config.n, config.seed, config.scale)
+    out_dir = os.fspath(out_dir)
+    if inherit and not force and os.path.isfile(os.path.join(out_dir, "config.json")):
+        old = _read_record(os.path.join(out_dir, "config.json")).get("config", {})
+        keep = {k: old.get(k, _LEGACY_DEFAULTS[k]) for k in inherit if k in _LEGACY_DEFAULTS and k != "drainage"}
+        keep = {k: v for k, v in keep.items() if v != getattr(config, k)}
+        if keep:
+            logger.info("resuming with the run record's %s", ", ".join(f"{k} = {v!r}" for k, v in keep.items()))
+            config = dataclasses.replace(config, **keep)
     given = config
     config = resolve_dt(config, rows, density)
-    out_dir = os.fspath(out_dir)
     try:
         os.makedirs(out_dir, exist_ok=True)
     except (NotADirectoryError, FileExistsError) as exc:
@@ -1615,8 +1766,10 @@ def _fmt_stress(v):
 def _differences(record, old):
     """Names of the result-changing config fields (and the grains) in which two run records differ."""
     a, b = record.get("config", {}), old.get("config", {})
-    # (a field added after a record was written has its default there)
+    # (a field added after a record was written has its default there, or the meaning it had then:
+    # _LEGACY_DEFAULTS)
     dflt = {f.name: f.default for f in dataclasses.fields(TriaxialConfig)}
+    dflt.update(_LEGACY_DEFAULTS)
     diff = sorted(k for k in set(a) | set(b)
                   if k not in _RESULT_NEUTRAL and a.get(k, dflt.get(k)) != b.get(k, dflt.get(k)))
     if old.get("grains") != record.get("grains"):
@@ -1639,7 +1792,28 @@ def _summary(log, config, results, info):
                    final_q_over_p=float(qp[-1]), final_eps_v=float(log["eps_v"][sh][-1]),
                    final_eps_z=float(log["eps_z"][sh][-1]),
                    max_inertial_number=float(np.nanmax(inertial)) if np.any(np.isfinite(inertial)) else math.nan)
+        if getattr(config, "drainage", "drained") == "undrained":
+            out["undrained"] = undrained_path(log)
     return out
+
+
+def undrained_path(log):
+    """The effective stress path of an undrained (constant-volume) shear from a log (:func:`read_log`).
+
+    Returns
+    -------
+    dict
+        ``p0`` (Pa, p' at the start of the shear), ``p_final``, ``q_final``, ``p_min``, ``p_max`` (p' over the
+        shear), ``pore_pressure_final``, ``pore_pressure_max``, ``pore_pressure_min``: the excess pore pressure
+        ``u = p0 + q / 3 - p'`` of a conventional undrained test (total cell pressure constant, so the total mean
+        stress is ``p0 + q / 3``), and ``max_abs_eps_v`` (the volume change of the boundary, 0 to rounding).
+    """
+    sh = log["stage"] == "shear"
+    p, q = log["p"][sh], log["q"][sh]
+    u = p[0] + q / 3.0 - p
+    return {"p0": float(p[0]), "p_final": float(p[-1]), "q_final": float(q[-1]), "p_min": float(p.min()),
+            "p_max": float(p.max()), "pore_pressure_final": float(u[-1]), "pore_pressure_max": float(u.max()),
+            "pore_pressure_min": float(u.min()), "max_abs_eps_v": float(np.max(np.abs(log["eps_v"][sh])))}
 
 
 def _clear(out_dir):
