@@ -100,7 +100,8 @@ def test_compression_index_fit():
     assert compression_index([1e5], [0.5]) == (None, None)
 
 
-def test_resume_after_interruption_is_bit_identical(sphere_lib, oed_run, tmp_path):
+@pytest.mark.parametrize("kill_stage", ["consolidation", "load_3"])
+def test_resume_after_interruption_is_bit_identical(sphere_lib, oed_run, tmp_path, kill_stage):
     s_ref, out_ref, cfg = oed_run
     out = tmp_path / "killed"
 
@@ -108,9 +109,10 @@ def test_resume_after_interruption_is_bit_identical(sphere_lib, oed_run, tmp_pat
         pass
 
     def killer(ev):
-        # stop (as a kill would) inside the third loading stage, after its first checkpoints; rows after the last
-        # checkpoint are in the log and must be dropped on the resume
-        if ev["stage"] == "load_3" and ev["step"] % cfg.checkpoint_every == 300:
+        # stop (as a kill would) inside the consolidation or the third loading stage, after a checkpoint; rows
+        # after the last checkpoint are in the log and must be dropped on the resume
+        if ev["stage"] == kill_stage and ev["step"] % cfg.checkpoint_every == 300 and \
+                ev["step"] > cfg.triaxial_config().expansion_steps + 2 * cfg.checkpoint_every:
             raise Kill
 
     with pytest.raises(Kill):

@@ -197,8 +197,8 @@ class OedometerConfig:
                   "expansion_relax_steps", "expansion_reset_every", "consolidation_max_strain_rate",
                   "servo_gain_factor", "servo_gain", "accuracy")
         kw = {k: getattr(self, k) for k in shared}
-        return TriaxialConfig(confining=self.consolidation_stress or self.stresses[0], strain=0.01,
-                              strain_rate=0.01, friction_shear=self.friction, plateau_window=self.window, **kw)
+        return TriaxialConfig(confining=self.consolidation_stress or self.stresses[0], friction_shear=self.friction,
+                              plateau_window=self.window, **kw)
 
     def stages(self):
         """list of (name, vertical stress): ``load_1 .. load_k`` then ``unload_1 .. unload_m``."""
@@ -380,17 +380,32 @@ class _StageRule:
         return False
 
 
-def _tri_rule(cfg, state=None):
-    rule = _tx._StopRule(cfg)
-    st = state or {}
-    rule.steps, rule.within, rule.unb = list(st.get("steps", [])), list(st.get("within", [])), list(st.get("unb", []))
-    rule.reason = st.get("reason")
-    return rule
+class _Recorded:
+    """The consolidation stop rule of :mod:`dem.triaxial` (``_StopRule``) with the rows it was fed kept: its
+    checkpoint state is those rows (JSON-exact), and a resume rebuilds the rule by feeding them again in order
+    (whatever the rule's internal bookkeeping)."""
 
+    def __init__(self, config, rows=()):
+        self.rule = _tx._StopRule(config)
+        self.rows = []
+        for i, r in enumerate(rows):
+            self.feed(r, check=i > 0)
 
-def _rule_state(rule):
-    return {"steps": list(rule.steps), "within": [bool(v) for v in rule.within],
-            "unb": [float(v) for v in rule.unb], "reason": rule.reason}
+    @property
+    def reason(self):
+        return self.rule.reason
+
+    def feed(self, row, check=True):
+        self.rows.append(dict(row))
+        return self.rule.feed(row, check=check)
+
+    __call__ = feed
+
+    def status(self):
+        return self.rule.status() if hasattr(self.rule, "status") else {}
+
+    def state(self):
+        return {"rows": self.rows}
 
 
 # ---------------------------------------------------------------------------------------------------- analysis
@@ -627,7 +642,7 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
     def save(sim, meta):
         rule = state.get("rule")
         meta = dict(meta, format=RECORD_FORMAT, record=record, target=log.target, lateral0=log.lateral0,
-                    rule=None if rule is None else _rule_state(rule))
+                    rule=None if rule is None else rule.state())
         _save_ckpt(ckpt, sim, meta)
 
     t0 = time.time()
@@ -693,14 +708,14 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
                     sim.add_updater(u)
                 log.target = float(tri.confining)
                 ref = _tx._reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
-                state["rule"] = _tx._StopRule(tri)
+                state["rule"] = _Recorded(tri)
                 state["rule"].feed(driver.row(sim, b, ref, "consolidation"), check=False)
                 meta = base("consolidation", ref, sim.step)
                 save(sim, meta)
             else:
                 sim, meta = begin(sim, 0)
         elif meta["stage"] == "consolidation":
-            state["rule"] = _tri_rule(tri, meta.get("rule"))
+            state["rule"] = _Recorded(tri, (meta.get("rule") or {}).get("rows", ()))
         elif meta["stage"] != "done":
             state["rule"] = _StageRule(log.target, config.stress_tolerance, config.unbalanced_tolerance,
                                        config.window, meta.get("rule"))
