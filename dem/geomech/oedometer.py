@@ -64,6 +64,9 @@ _PRODUCTS = ("config.json", "log.csv", "checkpoint.npz", "checkpoint.prev.npz", 
 
 _META_KEY = "oedometer_meta"
 
+# the preparation fields shared with the triaxial pipeline take its defaults
+_TX_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TriaxialConfig)}
+
 
 def _stress_list(v, name, allow_empty=False):
     if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
@@ -78,8 +81,8 @@ def _stress_list(v, name, allow_empty=False):
 class OedometerConfig:
     """Parameters of the oedometer test (SI units; JSON round trip with :meth:`to_dict` / :meth:`from_dict`).
 
-    The preparation fields have the meaning of the :class:`dem.triaxial.TriaxialConfig` fields of the same names
-    (they are validated by it, see :meth:`triaxial_config`).
+    The preparation fields have the meaning and the defaults of the :class:`dem.triaxial.TriaxialConfig` fields of
+    the same names (they are validated by it, see :meth:`triaxial_config`).
 
     Parameters
     ----------
@@ -99,7 +102,7 @@ class OedometerConfig:
     friction : float
         Grain friction of the oedometric stages (default 0.3).
     friction_consolidation : float
-        Grain friction of the expansion and consolidation (default 0.0, a dense specimen).
+        Grain friction of the expansion and consolidation (default: the triaxial one, 0.0, a dense specimen).
     stress_tolerance, unbalanced_tolerance : float
         Stage equilibrium criterion (relative error of ``sigma_v``; unbalanced force ratio). The consolidation
         uses the triaxial criterion with the same values.
@@ -126,36 +129,36 @@ class OedometerConfig:
     preparation: str = "isotropic"
     consolidation_stress: float = None
     friction: float = 0.3
-    friction_consolidation: float = 0.0
-    stress_tolerance: float = 0.01
-    unbalanced_tolerance: float = 1e-3
+    friction_consolidation: float = _TX_DEFAULTS["friction_consolidation"]
+    stress_tolerance: float = _TX_DEFAULTS["stress_tolerance"]
+    unbalanced_tolerance: float = _TX_DEFAULTS["unbalanced_tolerance"]
     plateau_window: object = "auto"
     stage_max_steps: int = 500_000
     consolidation_max_steps: int = 500_000
     max_strain_rate: float = 0.2
     dt: object = "auto"
-    kn_over_r: float = 100e6
-    kt_over_r: float = 100e6
-    friction_wall: float = 0.0
-    density_scale: float = 1e6
-    damping: float = 0.3
-    boundary: str = "walls"
-    seed: int = 0
-    log_every: int = 1000
-    checkpoint_every: int = 50000
-    threads: int = 1
-    scale: float = 1.0
-    expansion_initial_scale: float = 0.5
-    expansion_solid_fraction: float = 0.45
-    aspect: float = 1.0
-    expansion_stages: int = 4
-    expansion_growth_steps: int = 2000
-    expansion_relax_steps: int = 2000
-    expansion_reset_every: int = 100
-    consolidation_max_strain_rate: float = 1.0
-    servo_gain_factor: float = 0.5
-    servo_gain: float = None
-    accuracy: str = "precise"
+    kn_over_r: float = _TX_DEFAULTS["kn_over_r"]
+    kt_over_r: float = _TX_DEFAULTS["kt_over_r"]
+    friction_wall: float = _TX_DEFAULTS["friction_wall"]
+    density_scale: float = _TX_DEFAULTS["density_scale"]
+    damping: float = _TX_DEFAULTS["damping"]
+    boundary: str = _TX_DEFAULTS["boundary"]
+    seed: int = _TX_DEFAULTS["seed"]
+    log_every: int = _TX_DEFAULTS["log_every"]
+    checkpoint_every: int = _TX_DEFAULTS["checkpoint_every"]
+    threads: int = _TX_DEFAULTS["threads"]
+    scale: float = _TX_DEFAULTS["scale"]
+    expansion_initial_scale: float = _TX_DEFAULTS["expansion_initial_scale"]
+    expansion_solid_fraction: float = _TX_DEFAULTS["expansion_solid_fraction"]
+    aspect: float = _TX_DEFAULTS["aspect"]
+    expansion_stages: int = _TX_DEFAULTS["expansion_stages"]
+    expansion_growth_steps: int = _TX_DEFAULTS["expansion_growth_steps"]
+    expansion_relax_steps: int = _TX_DEFAULTS["expansion_relax_steps"]
+    expansion_reset_every: int = _TX_DEFAULTS["expansion_reset_every"]
+    consolidation_max_strain_rate: float = _TX_DEFAULTS["consolidation_max_strain_rate"]
+    servo_gain_factor: float = _TX_DEFAULTS["servo_gain_factor"]
+    servo_gain: float = _TX_DEFAULTS["servo_gain"]
+    accuracy: str = _TX_DEFAULTS["accuracy"]
 
     def __post_init__(self):
         self.stresses = _stress_list(self.stresses, "stresses")
