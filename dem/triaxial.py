@@ -13,14 +13,19 @@ The pipeline of Zhao & Zhao (2019) sections 6.1-6.2, on any grain library (fitte
 2. :func:`consolidate` -- the six walls servo-controlled (:class:`dem.updaters.WallServo`) to the confining stress,
    grain friction ``friction_consolidation``; it stops at the first logged step where every axis carries the
    confining stress within ``stress_tolerance`` (relative) and the unbalanced force ratio is below
-   ``unbalanced_tolerance`` (defaults 1% and 1e-3, the issue's criterion). With ``plateau_window`` set, it also
+   ``unbalanced_tolerance`` (defaults 1% and 1e-3, the issue's criterion), or (default on, ``creep_tolerance``)
+   where a creeping assembly has settled: stresses on target through the last window of ``creep_window`` steps
+   (2% of shear strain), its volume changing at less than 1% of the shear's strain rate there, and the unbalanced
+   force no longer improving (``stop_reason = "creep"``, not converged). With ``plateau_window`` set, it also
    stops where that criterion has stopped improving: the stresses have been within tolerance at every logged step
    of the last window and the smallest unbalanced force ratio of that window is not below the smallest of the
    window before (reported as not converged, ``stop_reason = "plateau"``; see :class:`TriaxialConfig`).
 3. :func:`shear` -- grain friction ``friction_shear``; the z walls move at the true axial strain rate
    ``-strain_rate`` (:class:`dem.updaters.StrainRate`, compression) while the x and y walls keep the confining
    stress (:class:`dem.updaters.WallServo`), to the axial strain ``strain``. ``eps_z = ln(H0 / H)`` and
-   ``eps_v = ln(V0 / V)`` (compression / contraction positive) from the state at the start of the stage.
+   ``eps_v = ln(V0 / V)`` (compression / contraction positive) from the state at the start of the stage. With
+   ``drainage="undrained"`` the lateral walls are strained at ``+strain_rate / 2`` each instead (constant volume;
+   :func:`undrained_path`).
 
 :func:`run_triaxial` runs the three stages into a folder with a live ``log.csv``, checkpoints, the consolidated
 specimen (:func:`save_specimen`, for the YADE side-by-side) and plots; killed at any moment, the same call resumes
@@ -43,9 +48,9 @@ Contact law and units (paper Table 2, all configurable in :class:`TriaxialConfig
 specimen's grains; 100 MPa each), no viscous damping (restitution 1) and local (Cundall) damping ``damping``, grain
 density = library density x ``density_scale`` (1e6), no gravity, frictionless walls with the grains' stiffness
 (a grain-wall contact has ``kn`` and ``kt``), narrow-phase preset ``"precise"`` (see ``accuracy``). The paper's
-``dt = 1e-5 s`` is the default; with the mass scaling the stable step is about 150 times larger for its grains,
-and ``dt="auto"`` (:func:`resolve_dt`) takes a fifth of the engine's estimate: the same quasi-static test for far
-fewer steps when the logged inertial number stays small.
+``dt = 1e-5 s`` is available (``dt=1e-5``); with the mass scaling the stable step is about 150 times larger for its grains,
+and ``dt="auto"`` (:func:`resolve_dt`) takes a fifth of the engine's estimate (the default since issue 23; ``dt=1e-5`` gives the paper's): the same
+quasi-static test for far fewer steps when the logged inertial number stays small.
 
 Servo gain (documented default, :func:`servo_gain`): a stress-controlled wall is a dashpot of coefficient
 ``area / gain`` pressing on the grains; the explicit update ``dsigma = -gain dt (k_wall / area) dsigma`` converges
@@ -85,7 +90,7 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["TriaxialConfig", "resolve_dt", "AUTO_DT_FRACTION", "expansion_packing", "consolidate", "shear",
            "run_triaxial", "save_specimen", "load_specimen", "load_grains", "servo_gain", "LOG_COLUMNS", "read_log",
-           "plot_triaxial"]
+           "plot_triaxial", "creep_window", "undrained_path"]
 
 #: columns of ``log.csv`` (stresses in Pa, compression positive; forces in N; energies in J; lengths in m):
 #: ``p``, ``q`` and ``sigma_xx/yy/zz`` from the Love-Weber stress (:func:`dem.measure.measure`), ``wall_xx/yy/zz``

@@ -13,6 +13,7 @@ from dem import cli
 from dem.triaxial import TriaxialConfig, _StopRule, creep_window, run_triaxial
 
 from test_triaxial import FAST, _spheres
+from test_triaxial_plateau import _first_stop
 
 
 def _rows(eps_v, unb=0.02, within=None, start=0, every=1, confining=1e5):
@@ -25,15 +26,6 @@ def _rows(eps_v, unb=0.02, within=None, start=0, every=1, confining=1e5):
                     "sigma_xx": s, "sigma_yy": confining, "sigma_zz": confining, "unbalanced_force": unb,
                     "eps_v": float(e)})
     return out
-
-
-def _first_stop(cfg, rows):
-    rule = _StopRule(cfg)
-    rule.feed(rows[0], check=False)
-    for r in rows[1:]:
-        if rule.feed(r):
-            return r["step"], rule.reason
-    return None, None
 
 
 def _brute(cfg, rows):
