@@ -365,6 +365,7 @@ def plot_envelope(env, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     from ..writers import save_png
 
@@ -415,7 +416,11 @@ def plot_envelope(env, path):
     ax.plot(pl / 1e3, env["Gamma"] - env["lambda"] * np.log(pl / env["Gamma_p_ref_pa"]), "k-", lw=1,
             label=f"lambda {env['lambda']:.4f}, Gamma {env['Gamma']:.4f} (p_ref {env['Gamma_p_ref_pa'] / 1e3:g} kPa)")
     ax.set_xscale("log")
-    ax.set_xlabel("p' (kPa)")
+    ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xticks(p / 1e3)
+    ax.set_xticklabels([f"{v / 1e3:.0f}" for v in p])
+    ax.set_xlabel("p' (kPa; ticks at the critical states)")
     ax.set_ylabel("void ratio e")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3, which="both")
