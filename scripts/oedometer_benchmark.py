@@ -9,6 +9,7 @@ inside the consolidation, rerun, its ``log.csv`` and ``final.npz`` compared with
 Usage::
 
     python scripts/oedometer_benchmark.py [--work /tmp/oedometer_bench] [--out benchmarks/oedometer] [--kill-check]
+        [--default] [--snow]
 """
 import argparse
 import json
@@ -35,6 +36,20 @@ OPTIONS = ["--unload", "--friction-consolidation", "0.3", "--friction", "0.3", "
 def command(lib, n, out):
     return [os.path.join(BIN, "dem"), "oedometer", "--library", lib, "--n", str(n), "--stress", STRESSES,
             "--out", out] + OPTIONS
+
+
+def timed(cmd, run):
+    """Run ``cmd`` (the command on the folder ``run``); the wall clock of the run that produced the folder's
+    results (s): measured when the folder was new, else the one recorded then (``run/../<name>.wall``)."""
+    rec = run.rstrip("/") + ".wall"
+    fresh = not os.path.exists(os.path.join(run, "summary.json"))
+    t0 = time.time()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    if fresh:
+        with open(rec, "w") as fh:
+            fh.write(repr(time.time() - t0))
+    with open(rec) as fh:
+        return float(fh.read())
 
 
 def kill_check(lib, n, work, ref):
@@ -68,12 +83,67 @@ def kill_check(lib, n, work, ref):
             "final_arrays": len(fa.files)}
 
 
+def section(title, intro, cmd, run, png, out):
+    """Run ``cmd`` into ``run`` (or reuse it); the lines of an md section with its stage table (and ``png``)."""
+    wall = timed(cmd, run)
+    shutil.copyfile(os.path.join(run, "compression.png"), os.path.join(out, png))
+    with open(os.path.join(run, "summary.json")) as fh:
+        s = json.load(fh)
+    c = s["stages"]["consolidation"]
+    lines = ["", f"## {title}", "", intro + f" Consolidation: stop `{c['stop_reason']}` after {c['steps']} steps, "
+             f"e = {c['void_ratio']:.4f}, unbalanced force {c['unbalanced_force']:.2g}; dt auto = {s['dt']:.4g} s.",
+             "", "| stage | sigma_v goal (kPa) | stop | steps | sigma_v (kPa) | sigma_h (kPa) | K0 | e | eps_axial |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for x in s["stages"]["oedometer"]:
+        lines.append(f"| {x['name']} | {x['target'] / 1e3:g} | {x['stop_reason']} | {x['steps']} | "
+                     f"{x['sigma_v'] / 1e3:.2f} | {x['sigma_h'] / 1e3:.2f} | {x['K0']:.3f} | {x['void_ratio']:.4f} | "
+                     f"{x['eps_axial']:.5f} |")
+    lines += ["", f"Cc = {s['Cc']:.4f} (RMS residual {s['Cc_residual']:.2g}), Cs = {s['Cs']:.4f} (RMS residual "
+                  f"{s['Cs_residual']:.2g}), Cs / Cc = {s['Cs'] / s['Cc']:.2f}; largest |eps_lateral| "
+                  f"{s['max_abs_eps_lateral']:g}; wall clock {wall:.0f} s (1 thread, 2 shared cores).",
+              "", f"![{title}]({png})"]
+    return lines
+
+
+def default_section(lib, n, work, out):
+    """The command with its defaults only (frictionless dense preparation)."""
+    cmd = [os.path.join(BIN, "dem"), "oedometer", "--library", lib, "--n", str(n), "--stress", STRESSES, "--unload",
+           "--out", os.path.join(work, "default_run"), "-q"]
+    return section("The same library with the defaults only (frictionless preparation, dense)",
+                   f"`dem oedometer --library ottawa300.json --n {n} --stress {STRESSES} --unload --out D` "
+                   "(friction 0 in the preparation, 0.3 in the stages).", cmd, os.path.join(work, "default_run"),
+                   "compression_default.png", out)
+
+
+def snow_section(work, out):
+    """Fit the grains of snow.tif, build a library of the converged fits, run the benchmark's command on 150 of
+    them; the lines of the md section (and ``compression_snow.png``)."""
+    ct = os.path.join(os.path.dirname(ROOT), "shared", "data", "ct", "snow.tif")
+    fits = os.path.join(work, "snow_fits.json")
+    lib = os.path.join(work, "snow_lib.json")
+    if not os.path.exists(fits):
+        subprocess.run([os.path.join(BIN, "morpho"), "fit", ct, "--ct", "--voxel-size", "5e-5", "--threshold",
+                        "otsu", "-o", fits], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    if not os.path.exists(lib):
+        subprocess.run([os.path.join(BIN, "morpho"), "library", "--from-fits", fits, "-o", lib], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run = os.path.join(work, "snow_run")
+    return section("150 grains fitted from the snow CT scan",
+                   "`morpho fit ../shared/data/ct/snow.tif --ct --voxel-size 5e-5 --threshold otsu`, `morpho library "
+                   "--from-fits` (the converged fits), the benchmark's command with `--n 150`.",
+                   command(lib, 150, run), run, "compression_snow.png", out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--work", default="/tmp/oedometer_bench")
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "oedometer"))
     ap.add_argument("--n", type=int, default=300)
     ap.add_argument("--kill-check", action="store_true")
+    ap.add_argument("--default", action="store_true",
+                    help="also the command with its defaults only on the Ottawa library (a few minutes)")
+    ap.add_argument("--snow", action="store_true",
+                    help="also the library fitted from ../shared/data/ct/snow.tif (morpho fit, 150 grains)")
     args = ap.parse_args(argv)
     os.makedirs(args.work, exist_ok=True)
     os.makedirs(args.out, exist_ok=True)
@@ -82,9 +152,7 @@ def main(argv=None):
         subprocess.run([os.path.join(BIN, "morpho"), "library", "--match", TABLE, "--n", str(args.n), "--seed", "0",
                         "-o", lib], check=True)
     run = os.path.join(args.work, "run")
-    t0 = time.time()
-    subprocess.run(command(lib, args.n, run), check=True, stdout=subprocess.DEVNULL)
-    wall = time.time() - t0
+    wall = timed(command(lib, args.n, run), run)
     with open(os.path.join(run, "summary.json")) as fh:
         s = json.load(fh)
     kc = kill_check(lib, args.n, args.work, run) if args.kill_check else None
@@ -95,7 +163,8 @@ def main(argv=None):
     lines = [
         "# Oedometric compression of 300 grains matched to the Sand Atlas Ottawa table",
         "",
-        "Generated by `python scripts/oedometer_benchmark.py" + (" --kill-check" if kc else "") + "`. Library: "
+        "Generated by `python scripts/oedometer_benchmark.py" + (" --kill-check" if kc else "") +
+        (" --default" if args.default else "") + (" --snow" if args.snow else "") + "`. Library: "
         "`morpho library --match ../shared/data/sand_atlas/ottawa-0000009.csv --n 300 --seed 0`. Command:",
         "",
         "```",
@@ -125,8 +194,7 @@ def main(argv=None):
         f"{s['Cs_residual']:.2g}); Cs / Cc = {s['Cs'] / s['Cc']:.2f}",
         f"- largest |eps_lateral| over the oedometric stages: {s['max_abs_eps_lateral']:g} (the lateral walls do not "
         "move)",
-        f"- wall clock of the run: {wall:.0f} s (2 shared cores; rerunning the command on the finished folder "
-        "reuses it)",
+        f"- wall clock of the run: {wall:.0f} s (1 thread, on 2 cores shared with other jobs)",
         "",
         f"K0 of load_1 is that of the isotropic consolidation at the same stress ({k0[0]:.3f}); on virgin "
         f"loading it falls ({', '.join(f'{v:.3f}' for v in k0[1:len(s['stresses'])])}): Jaky's K0 = 1 - sin(phi) "
@@ -139,9 +207,11 @@ def main(argv=None):
         lines += ["", f"Resume after SIGKILL: a second run of the same command killed at {kc['killed_at'][0]} step "
                       f"{kc['killed_at'][1]} and rerun: log.csv identical to the uninterrupted run's: "
                       f"{kc['log_identical']}; arrays of final.npz differing: {kc['final_arrays_differing'] or 'none'}"
-                      f" (of {kc['final_arrays']}; `c_support_calls` is the narrow phase's per-contact count of "
-                      f"support-function calls at the last step, a diagnostic scratch field rebuilt on a restore, "
-                      f"`dem/laws.py`: not part of the state that evolves)."]
+                      f" (of {kc['final_arrays']})."]
+    if args.default:
+        lines += default_section(lib, args.n, args.work, args.out)
+    if args.snow:
+        lines += snow_section(args.work, args.out)
     with open(os.path.join(args.out, "oedometer.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
     print(json.dumps({"Cc": s["Cc"], "Cs": s["Cs"], "K0": s["K0"], "kill_check": kc}, indent=1))

@@ -173,9 +173,12 @@ def test_cli_oedometer(sphere_lib, tmp_path, capsys):
     assert s["status"] == "complete"
     assert [x["name"] for x in s["stages"]["oedometer"]] == ["load_1", "load_2", "unload_1"]
     assert s["stages"]["oedometer"][2]["target"] == 50e3
-    # the same command resumes (here: the finished run, same results); another config is refused
+    # the same command resumes (here: the finished run, same results, its final state kept as it is); another
+    # config is refused
+    final = (out / "final.npz").read_bytes()
     assert cli.main(argv) == 0
     assert json.loads(capsys.readouterr().out)["K0"] == s["K0"]
+    assert (out / "final.npz").read_bytes() == final
     assert cli.main(argv[:-1] + ["--friction", "0.5", "-q"]) == 2
     assert "different configuration" in capsys.readouterr().err
     for bad, msg in ((["--stress", "100e3,50e3"], "strictly increasing"),

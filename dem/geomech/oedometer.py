@@ -466,8 +466,11 @@ def plot_compression(log, stages, path, title=""):
     fig, axes = plt.subplots(2, 1, figsize=(5, 6.5), sharex=True)
     axes[0].semilogx(log["sigma_v"][sel], log["void_ratio"][sel], "-", lw=0.8, color="0.6", label="path")
     axes[1].semilogx(log["sigma_v"][sel], log["K0"][sel], "-", lw=0.8, color="0.6")
+    loading = [s for s in stages if s["name"].startswith("load_")]
     for kind, mk, col in (("load_", "o", "C0"), ("unload_", "s", "C3")):
         pts = [s for s in stages if s["name"].startswith(kind)]
+        if pts and kind == "unload_" and loading:
+            pts = loading[-1:] + pts        # the unloading branch starts at the last loading stage
         if pts:
             sv = [s["sigma_v"] for s in pts]
             axes[0].semilogx(sv, [s["void_ratio"] for s in pts], mk + "-", color=col,
@@ -657,11 +660,13 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
                 raise ValueError(f"the checkpoint in {out_dir} belongs to another run (differs in: {', '.join(bad)}); "
                                  f"use force=True (--force) to start over")
             log.truncate(sim.step, meta["stage"])
+            resumed_done = meta["stage"] == "done"
             sim.threads = config.threads
             log.target, log.lateral0 = meta.get("target", math.nan), meta.get("lateral0")
             logger.info("resuming %s at step %d (stage %s)", out_dir, sim.step, meta["stage"])
         else:
             log.truncate(-1)
+            resumed_done = False
             sim, info = _tx._build_expansion(rows, density, tri)
             b = _tx._boundary(sim, tri)
             meta = {"stage": "expansion", "info": info, "stage_start": 0, "results": {"oedometer": []},
@@ -765,8 +770,10 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
                  **{c: last[c] for c in ("sigma_v", "sigma_h", "K0", "void_ratio", "eps_lateral", "eps_axial",
                                          "unbalanced_force", "coordination")}})
             sim, meta = begin(sim, k + 1)
-        save(sim, meta)
-        sim.save_checkpoint(os.path.join(out_dir, "final.npz"))
+        final = os.path.join(out_dir, "final.npz")
+        if not (resumed_done and os.path.exists(final)):   # (a finished run rerun: its files are kept as they are)
+            save(sim, meta)
+            sim.save_checkpoint(final)
     finally:
         log.close()
     data = read_log(log.path)
