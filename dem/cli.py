@@ -287,11 +287,12 @@ def run_triaxial_command(library, out_dir, config, force=False, quiet=False, inh
 
 
 def _stresses_arg(text):
-    from .geomech.envelope import parse_stresses
+    """``--confining``: one number or a comma-separated list (each value is checked by the run or the series)."""
     try:
-        return parse_stresses(text)
-    except (TypeError, ValueError) as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a stress or a comma-separated list of stresses (Pa): {text!r}") \
+            from None
 
 
 def run_series_command(library, out_dir, config, stresses, workers=None, scheduler=None, force=False, quiet=False):

@@ -264,3 +264,6 @@ def test_cli_series(serial, lib, tmp_path, capsys):
     assert "two or more stresses" in capsys.readouterr().err and not os.path.exists(tmp_path / "x")
     with pytest.raises(SystemExit):
         cli.main(args[:5] + ["--confining", "50e3,abc", "--strain", "0.01", "--out", str(tmp_path / "y")])
+    assert cli.main(args[:5] + ["--confining", "50e3,0", "--strain", "0.01", "--out", str(tmp_path / "z"),
+                                "-q"]) == 2
+    assert "positive" in capsys.readouterr().err
