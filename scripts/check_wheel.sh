@@ -134,8 +134,13 @@ step "the installed packages come from the venv, not from $ROOT"
 "$VENV/bin/python" - "$ROOT" "$VENV" <<'PY' || fail "the wheel's packages are not the ones imported"
 import importlib.metadata as md, os, sys
 root, venv = (os.path.realpath(p) for p in sys.argv[1:3])
+import importlib
 import dem, morpho, dem._engine, morpho._fit_cy
-for m in (morpho, dem, dem._engine, morpho._fit_cy):
+# every package of the source tree is in the wheel (a subpackage left out of the package list is caught here)
+subs = sorted(os.path.relpath(d, root).replace(os.sep, ".") for top in ("morpho", "dem")
+              for d, _, files in os.walk(os.path.join(root, top)) if "__init__.py" in files)
+mods = [importlib.import_module(name) for name in subs]
+for m in (morpho, dem, dem._engine, morpho._fit_cy, *mods):
     f = os.path.realpath(m.__file__)
     print(f"    {m.__name__}: {f}")
     if not f.startswith(venv + os.sep) or f.startswith(root + os.sep):
