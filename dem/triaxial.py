@@ -246,6 +246,16 @@ class TriaxialConfig:
         ``-axial / 2`` each, so ``V = Lx Ly Lz`` stays constant to rounding; the log's ``p`` and ``q`` are then the
         effective stress path, and ``summary.json`` gives the excess pore pressure ``u = p0 + q / 3 - p'`` of a
         conventional undrained test, total cell pressure constant).
+    cell_gain : {"measured", "fixed"}
+        Periodic cell servo gain (without an explicit ``servo_gain``): ``"fixed"``, the sphere-packing estimate of
+        (``CELL_GAIN_SCALE`` rule) throughout; ``"measured"`` (default), retuned at every logged step of the consolidation
+        and the shear to at most ``CELL_GAIN_PRODUCT / (M dt)`` with ``M`` the largest eigenvalue of the specimen's
+        measured affine stiffness (:func:`cell_affine_modulus`): a fixed gain above ``1 / (M dt)`` makes the servo
+        oscillate with a period of two steps at its strain-rate cap, the cell stays where it is on average and the
+        stresses stall off the goal while the unbalanced force rises (measured: 80 periodic spheres, friction 0.3,
+        ``servo_gain_factor`` 2: 114.6 / 93.7 / 93.0 kPa and an unbalanced force of 0.094 after 8000 steps; 729
+        PSEs at twice the default gain: 107 / 114 / 109 kPa against 110). A record without this field reads it as
+        ``"fixed"``.
     allow_unconsolidated : bool
         Shear a specimen whose consolidation failed (default False: :func:`run_triaxial` stops before the shear
         with a ValueError naming the stress reached; ``summary.json`` records the stop). Neither field changes the
@@ -291,6 +301,7 @@ class TriaxialConfig:
     consolidation_failure_tolerance: float = 0.1
     allow_unconsolidated: bool = False
     drainage: str = "drained"
+    cell_gain: str = "measured"
 
     def __post_init__(self):
         from .simulation import ACCURACY_PRESETS
@@ -336,6 +347,8 @@ class TriaxialConfig:
         self.creep_tolerance = _number(self.creep_tolerance, "creep_tolerance", lo=0.0, allow_none=True)
         if not (isinstance(self.creep_window, str) and self.creep_window == "auto"):
             self.creep_window = _number(self.creep_window, "creep_window", lo=1, lo_open=False, integer=True)
+        if self.cell_gain not in ("measured", "fixed"):
+            raise ValueError(f"cell_gain must be 'measured' or 'fixed', got {self.cell_gain!r}")
         if self.drainage not in ("drained", "undrained"):
             raise ValueError(f"drainage must be 'drained' or 'undrained', got {self.drainage!r}")
         self.consolidation_max_strain_rate = _number(self.consolidation_max_strain_rate,
@@ -613,6 +626,49 @@ class _Cell:
                           max_strain_rate=rate, every=1, start=start, stop=stop)]
 
 
+#: ``gain x M x dt`` of the measured cell-servo gain (``TriaxialConfig.cell_gain``): half of the bound ``1`` above
+#: which the proportional servo oscillated (729 frictional PSEs: stable at 0.65, a period-2 oscillation at 1.3)
+CELL_GAIN_PRODUCT = 0.5
+
+
+def cell_affine_modulus(sim, kn, kt):
+    """Largest eigenvalue (Pa) of the affine stiffness of a periodic specimen's contact network against the
+    diagonal strains, ``M_ab = (1/V) sum_c l_a l_b [(kn - kt) n_a n_b + kt delta_ab]`` (``l`` the branch vector
+    through the periodic image, ``n`` the contact normal, ``V`` the cell volume; pass ``kt = 0`` for frictionless
+    grains); 0 without contacts."""
+    c = sim.contacts()
+    pair = c["kind"] == 0
+    if not np.any(pair):
+        return 0.0
+    x = sim.positions
+    n = c["normal"][pair]
+    ln = x[c["j"][pair]] + c["image"][pair] @ np.asarray(sim.cell.matrix).T - x[c["i"][pair]]
+    m = (kn - kt) * np.einsum("ca,cb,ca,cb->ab", ln, ln, n, n) + kt * np.diag(np.sum(ln * ln, axis=0))
+    return float(np.linalg.eigvalsh(m / sim.cell.volume).max())
+
+
+def _cell_retune(sim, config, info, friction):
+    """Set the gain of the cell servo rows of ``sim`` to ``min(default, CELL_GAIN_PRODUCT / (M dt))`` (M from
+    :func:`cell_affine_modulus`; ``TriaxialConfig.cell_gain``). The updater table is part of the checkpoint, so a
+    resumed run carries the same gain."""
+    from .updaters import KINDS
+    if config.boundary != "periodic" or config.cell_gain != "measured" or config.servo_gain is not None or \
+            sim._upd is None:
+        return
+    rows = np.flatnonzero(sim._upd["kind"] == KINDS["cell_servo"])
+    if not len(rows):
+        return
+    g = _Cell.gain(config, info["kn"], info["d_mean"])
+    m = cell_affine_modulus(sim, info["kn"], info["kt"] if friction > 0 else 0.0)
+    if m > 0:
+        g = min(g, CELL_GAIN_PRODUCT / (m * config.dt))
+    sim._upd["dpar"][rows, 6] = g
+    eng = getattr(sim, "_engine", None)
+    arr = getattr(eng, "arrays", {}).get("upd_dpar") if eng is not None else None
+    if arr is not None and arr is not sim._upd["dpar"]:
+        arr[rows, 6] = g
+
+
 def _boundary(sim, config):
     return _Walls(sim) if config.boundary == "walls" else _Cell(sim)
 
@@ -768,9 +824,10 @@ class _Driver:
             self.log.append(row)
         return row
 
-    def advance(self, sim, boundary, ref, stage, end, stop=None, meta=None):
+    def advance(self, sim, boundary, ref, stage, end, stop=None, meta=None, retune=None):
         """Run ``sim`` to step ``end`` (logging every ``log_every`` steps, checkpointing every
-        ``checkpoint_every``) or until ``stop(row)`` is true at a logged step; returns the last row (or None)."""
+        ``checkpoint_every``) or until ``stop(row)`` is true at a logged step; returns the last row (or None).
+        ``retune(sim)`` runs after each logged row (before the checkpoint)."""
         import time
 
         cfg = self.config
@@ -787,6 +844,8 @@ class _Driver:
             logged = sim.step % cfg.log_every == 0 or sim.step == end
             if logged:
                 last = self.row(sim, boundary, ref, stage)
+                if retune is not None:
+                    retune(sim)
             stopped = logged and stop is not None and stop(last)
             if self.progress is not None:
                 ev = {"stage": stage, "step": int(sim.step), "done": int(nxt - cur), "end": int(end),
@@ -922,7 +981,8 @@ _STOP_FIELDS = ("stress_tolerance", "unbalanced_tolerance", "plateau_window", "c
                 "creep_tolerance", "creep_window")
 
 #: what a run record without a field meant (fields added, or whose default changed, after records were written)
-_LEGACY_DEFAULTS = {"creep_tolerance": None, "creep_window": "auto", "drainage": "drained", "dt": 1e-5}
+_LEGACY_DEFAULTS = {"creep_tolerance": None, "creep_window": "auto", "drainage": "drained", "dt": 1e-5,
+                    "cell_gain": "fixed"}
 
 
 def creep_window(config):
@@ -1132,7 +1192,8 @@ def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, 
     row = None
     if rule.reason is None:
         row = driver.advance(sim, b, ref, "consolidation", start + config.consolidation_max_steps,
-                             stop=rule, meta={"ref": ref, "stage_start": start})
+                             stop=rule, meta={"ref": ref, "stage_start": start},
+                             retune=lambda s: _cell_retune(s, config, info, config.friction_consolidation))
     if row is None:     # (a resumed run stopping at its checkpoint's own, already logged, row)
         row = _measure(sim, b, config, dict(ref, stage="consolidation"))
         row["stage"] = "consolidation"
@@ -1189,7 +1250,8 @@ def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start
     ref = _ref or _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
     if _start is None and driver.log is not None:
         driver.row(sim, b, ref, "shear")
-    row = driver.advance(sim, b, ref, "shear", start + config.shear_steps, meta={"ref": ref, "stage_start": start})
+    row = driver.advance(sim, b, ref, "shear", start + config.shear_steps, meta={"ref": ref, "stage_start": start},
+                         retune=lambda s: _cell_retune(s, config, info, config.friction_shear))
     return sim, {"steps": int(sim.step - start), "row": row, "ref": ref}
 
 
@@ -1511,10 +1573,10 @@ def run_triaxial(library, out_dir, config, progress=None, force=False, inherit=(
         ``progress(event)`` after every piece of the run (see :func:`expansion_packing`).
     force : bool
     inherit : sequence of str, optional
-        Config fields whose default changed (``dt``, ``creep_tolerance``, ``creep_window``) to take from the run
-        record already in ``out_dir`` (its value, or what a record without the field meant) instead of
-        ``config``: what the CLI passes for the options not given, so that a run started under the old defaults
-        resumes with them.
+        Config fields whose default changed (``dt``, ``creep_tolerance``, ``creep_window``, ``cell_gain``) to take
+        from the run record already in ``out_dir`` (its value, or what a record without the field meant) instead
+        of ``config``: what the CLI passes for the options not given, so that a run started under the old
+        defaults resumes with them.
 
     Returns
     -------
