@@ -48,8 +48,8 @@ Contact law and units (paper Table 2, all configurable in :class:`TriaxialConfig
 specimen's grains; 100 MPa each), no viscous damping (restitution 1) and local (Cundall) damping ``damping``, grain
 density = library density x ``density_scale`` (1e6), no gravity, frictionless walls with the grains' stiffness
 (a grain-wall contact has ``kn`` and ``kt``), narrow-phase preset ``"precise"`` (see ``accuracy``). The paper's
-``dt = 1e-5 s`` is available (``dt=1e-5``); with the mass scaling the stable step is about 150 times larger for its grains,
-and ``dt="auto"`` (:func:`resolve_dt`) takes a fifth of the engine's estimate (the default since issue 23; ``dt=1e-5`` gives the paper's): the same
+``dt = 1e-5 s`` is available (``dt=1e-5``); with the mass scaling the stable step is about 150 times larger for
+its grains, and ``dt="auto"`` (:func:`resolve_dt`, the default) takes a fifth of the engine's estimate: the same
 quasi-static test for far fewer steps when the logged inertial number stays small.
 
 Servo gain (documented default, :func:`servo_gain`): a stress-controlled wall is a dashpot of coefficient
@@ -247,10 +247,10 @@ class TriaxialConfig:
         effective stress path, and ``summary.json`` gives the excess pore pressure ``u = p0 + q / 3 - p'`` of a
         conventional undrained test, total cell pressure constant).
     cell_gain : {"measured", "fixed"}
-        Periodic cell servo gain (without an explicit ``servo_gain``): ``"fixed"``, the sphere-packing estimate of
-        (``CELL_GAIN_SCALE`` rule) throughout; ``"measured"`` (default), retuned at every logged step of the consolidation
-        and the shear to at most ``CELL_GAIN_PRODUCT / (M dt)`` with ``M`` the largest eigenvalue of the specimen's
-        measured affine stiffness (:func:`cell_affine_modulus`): a fixed gain above ``1 / (M dt)`` makes the servo
+        Periodic cell servo gain (without an explicit ``servo_gain``): ``"fixed"``, the sphere-packing estimate
+        (``CELL_GAIN_SCALE``, module docstring) throughout; ``"measured"`` (default), retuned at every logged step of
+        the consolidation and the shear to at most ``CELL_GAIN_PRODUCT / (M dt)`` with ``M`` the largest
+        eigenvalue of the specimen's measured affine stiffness (:func:`cell_affine_modulus`): a fixed gain above ``1 / (M dt)`` makes the servo
         oscillate with a period of two steps at its strain-rate cap, the cell stays where it is on average and the
         stresses stall off the goal while the unbalanced force rises (measured: 80 periodic spheres, friction 0.3,
         ``servo_gain_factor`` 2: 114.6 / 93.7 / 93.0 kPa and an unbalanced force of 0.094 after 8000 steps; 729
