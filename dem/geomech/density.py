@@ -428,11 +428,12 @@ def run_triaxial_at_density(library, out_dir, config, void_ratio=None, relative_
             from None
     rec = os.path.join(out_dir, DENSITY_FILE)
     given_limits = None
+    restart_record = force
     if relative_density is not None:
         if e_min is None:
             lim = specimen_limits(library, config.n, config, friction_loose=friction_loose, record_path=rec,
                                   force=force, progress=trial_progress)
-            force = False       # (the record was just started over)
+            restart_record = False      # (the record was just started over)
             e_min, e_max = lim["e_min"], lim["e_max"]
         else:
             given_limits = {"e_min": float(e_min), "e_max": float(e_max)}
@@ -440,7 +441,8 @@ def run_triaxial_at_density(library, out_dir, config, void_ratio=None, relative_
         logger.info("relative density %.4g of e_min %.5f, e_max %.5f: target void ratio %.5f", relative_density,
                     e_min, e_max, void_ratio)
     cal = calibrate_friction(library, config, void_ratio, tolerance=tolerance, friction_loose=friction_loose,
-                             max_iterations=max_iterations, record_path=rec, force=force, progress=trial_progress)
+                             max_iterations=max_iterations, record_path=rec, force=restart_record,
+                             progress=trial_progress)
     mu = cal["friction"]
     logger.info("preparation friction %.6g (e %.5f, target %.5f, %d trials)", mu, cal["void_ratio"],
                 cal["target"], cal["iterations"])
