@@ -78,15 +78,30 @@ def _differences(a, b, prefix=""):
     return out
 
 
+def resume_check(cfg, record, old):
+    """``(cfg, differences)`` of a resume: ``record`` (this command's, updated in place) against ``old`` (the
+    checkpoint's). A field added to TriaxialConfig after the checkpoint was written resumes with its old meaning
+    (dem.triaxial's legacy value where its default changed, else the default): ``cfg`` and ``record`` take it."""
+    from dem.triaxial import _LEGACY_DEFAULTS
+
+    old = dict(old)
+    old_cfg = dict(old.get("config", {}))
+    fill = {k: _LEGACY_DEFAULTS[k] for k in record["config"] if k not in old_cfg and k in _LEGACY_DEFAULTS}
+    if fill:
+        cfg = dataclasses.replace(cfg, **fill)
+        record["config"].update(fill)
+    dflt = {f.name: f.default for f in dataclasses.fields(type(cfg))}
+    old["config"] = dict({k: fill.get(k, dflt.get(k)) for k in record["config"] if k not in old_cfg}, **old_cfg)
+    return cfg, _differences(record, old)
+
+
 def run_packing(rows, cfg, run_dir, args_record, stop_at=None, force=False, report=None):
     """Expansion packing then consolidation of ``rows`` with checkpoints in ``run_dir`` (module docstring).
 
     Returns ``(sim, results)``; ``results`` has ``expansion`` and ``consolidation`` entries (steps, cumulative
     wall seconds, converged, stop_reason). Raises ``_Stop`` after the checkpoint at or after ``stop_at``.
     """
-    import shutil
-
-    from dem.triaxial import (_Driver, _Log, _StopRule, _boundary, _build_expansion, _fingerprint, _gain,
+    from dem.triaxial import (_Driver, _Log, _boundary, _build_expansion, _fingerprint, _gain,
                               _load_resume, _prev_path, _reference, _replay, _restage, _save_ckpt, consolidate,
                               load_grains)
 
@@ -118,10 +133,11 @@ def run_packing(rows, cfg, run_dir, args_record, stop_at=None, force=False, repo
     try:
         if have:
             sim, meta, _ = _load_resume(ckpt)
-            bad = _differences(record, meta["record"])
+            cfg, bad = resume_check(cfg, record, meta["record"])
             if bad:
                 raise ValueError(f"the checkpoint in {run_dir} belongs to another packing (differs in: "
                                  f"{', '.join(bad)}); use --force to start over or another --run-dir")
+            record = meta["record"]         # (the later checkpoints keep the record as it was written)
             elapsed0[0] = float(meta.get("elapsed", 0.0))
             log.truncate(sim.step, meta["stage"])
             info = meta["info"]

@@ -65,3 +65,26 @@ def test_bad_checkpoint_every(tmp_path):
     import expansion_packing as ep
     with pytest.raises(SystemExit):
         ep.main(ARGS + ["--out", str(tmp_path), "--checkpoint-every", "0"])
+
+
+def test_checkpoint_from_before_a_new_config_field_resumes(tmp_path):
+    """A checkpoint whose record predates a TriaxialConfig field (here ``cell_gain``, whose default changed) resumes
+    with the field's old meaning and ends as the uninterrupted packing."""
+    import expansion_packing as ep
+    from dem.state import read_checkpoint
+
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    assert ep.main(ARGS + ["--out", str(ref)]) == 0
+    assert ep.main(ARGS + ["--out", str(cut), "--stop-at-step", "1000"]) == 3
+    path = cut / "spheres_40_run" / "checkpoint.npz"
+    d = read_checkpoint(str(path))
+    meta = json.loads(str(d["triaxial_meta"]))
+    del meta["record"]["config"]["cell_gain"]
+    d["triaxial_meta"] = np.array(json.dumps(meta))
+    np.savez(path, **d)
+    os.remove(cut / "spheres_40_run" / "checkpoint.prev.npz")
+    assert ep.main(ARGS + ["--out", str(cut), "--stop-at-step", "2500"]) == 3     # resumed, and once more
+    assert ep.main(ARGS + ["--out", str(cut)]) == 0
+    a, b = _state(ref / "spheres_40_run"), _state(cut / "spheres_40_run")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -551,7 +551,8 @@ def run_series(library, out_dir, config, confining, workers=1, scheduler=None, f
     for r in env["runs"]:
         r["dir"] = os.path.relpath(r["dir"], out_dir)
     doc = {"format": ENVELOPE_FORMAT, **env,
-           "config": {k: v for k, v in config.to_dict().items() if k != "confining"}, "confining": stresses, "summaries": {series_folder(by_dir[d]): results[d]["summary"] for d in dirs}}
+           "config": {k: v for k, v in config.to_dict().items() if k != "confining"}, "confining": stresses,
+           "summaries": {series_folder(by_dir[d]): results[d]["summary"] for d in dirs}}
     clean, notes = _json_clean(doc)
     if notes:
         clean["non_finite"] = notes
