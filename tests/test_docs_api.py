@@ -31,8 +31,16 @@ def public_names(module):
 
 
 def public_submodules(package):
-    return sorted(f"{package.__name__}.{m.name}" for m in pkgutil.iter_modules(package.__path__)
-                  if not m.name.startswith("_"))
+    """Every public module below ``package``, subpackages' modules included (e.g. ``dem.geomech.oedometer``)."""
+    out = []
+    for m in pkgutil.iter_modules(package.__path__):
+        if m.name.startswith("_"):
+            continue
+        name = f"{package.__name__}.{m.name}"
+        out.append(name)
+        if m.ispkg:
+            out += public_submodules(importlib.import_module(name))
+    return sorted(out)
 
 
 def _directive_blocks(text, directive):
@@ -96,7 +104,7 @@ def _submodule_params():
 @pytest.mark.parametrize("module_name", _submodule_params())
 def test_submodule_is_documented(module_name):
     module = importlib.import_module(module_name)
-    package = module_name.split(".")[0]
+    package = module_name.rsplit(".", 1)[0]
     text = _page(module_name)
     missing = undocumented(module, text)
     assert not missing, f"{module_name}: public names missing from docs/api/{module_name}.rst: {missing} {FIX}"

@@ -86,16 +86,29 @@ def package_page(package, modules):
     return "\n".join(out)
 
 
+def children(package):
+    """The public modules and subpackages directly below ``package`` (dotted names, sorted)."""
+    pkg = importlib.import_module(package)
+    return sorted(f"{package}.{m.name}" for m in pkgutil.iter_modules(pkg.__path__) if not m.name.startswith("_"))
+
+
 def pages():
-    """{file name: text} of every generated page."""
+    """{file name: text} of every generated page (subpackages such as ``dem.geomech`` get a module page that
+    lists their own modules, each with its page)."""
     out = {}
     for package in PACKAGES:
-        pkg = importlib.import_module(package)
-        modules = sorted(f"{package}.{m.name}" for m in pkgutil.iter_modules(pkg.__path__)
-                         if not m.name.startswith("_"))
+        modules = children(package)
         out[f"{package}.rst"] = package_page(package, modules)
-        for m in modules:
-            out[f"{m}.rst"] = module_page(m)
+        todo = list(modules)
+        while todo:
+            m = todo.pop(0)
+            text = module_page(m)
+            if hasattr(importlib.import_module(m), "__path__"):
+                kids = children(m)
+                text += "\n" + "\n".join(_title(f"Modules of ``{m}``", "-") + [".. toctree::", "   :maxdepth: 1", ""]
+                                          + [f"   {k}" for k in kids] + [""])
+                todo += kids
+            out[f"{m}.rst"] = text
     return out
 
 
