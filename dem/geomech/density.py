@@ -36,7 +36,7 @@ logger = logging.getLogger(__name__)
 __all__ = ["DEFAULT_TOLERANCE", "DEFAULT_FRICTION_LOOSE", "preparation_trial", "specimen_limits",
            "void_ratio_from_relative_density", "calibrate_friction", "run_triaxial_at_density", "DENSITY_FILE"]
 
-#: largest |e - target| accepted (the issue's 0.005)
+#: largest ``abs(e - target)`` accepted (the issue's 0.005)
 DEFAULT_TOLERANCE = 0.005
 #: preparation friction of the loose limit e_max
 DEFAULT_FRICTION_LOOSE = 1.0
@@ -288,7 +288,7 @@ def calibrate_friction(library, config, void_ratio, tolerance=DEFAULT_TOLERANCE,
     void_ratio : float
         Target void ratio (> 0).
     tolerance : float
-        Largest accepted |e - target| (default 0.005).
+        Largest accepted ``abs(e - target)`` (default 0.005).
     friction_loose : float
         Upper end of the friction range (its void ratio is ``e_max``).
     max_iterations : int
