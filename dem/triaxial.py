@@ -137,8 +137,35 @@ def _number(v, name, lo=None, lo_open=True, hi=None, integer=False, allow_none=F
     return v
 
 
+class _ConfigRecord:
+    """JSON round trip of a config dataclass (its ``to_dict``); ``_KIND`` names it in the error messages."""
+
+    _KIND = "triaxial"
+
+    @classmethod
+    def from_dict(cls, d):
+        """A config from :meth:`to_dict` output (unknown keys are a ValueError naming them)."""
+        if not isinstance(d, dict):
+            raise TypeError(f"a{'n' if cls._KIND[0] in 'aeiou' else ''} {cls._KIND} config must be a dict, "
+                            f"got {type(d).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        extra = sorted(set(d) - known)
+        if extra:
+            raise ValueError(f"unknown {cls._KIND} config keys {extra}; known: {sorted(known)}")
+        return cls(**d)
+
+    def to_json(self):
+        """str: the config as JSON."""
+        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text):
+        """A config from :meth:`to_json` output."""
+        return cls.from_dict(json.loads(text))
+
+
 @dataclasses.dataclass
-class TriaxialConfig:
+class TriaxialConfig(_ConfigRecord):
     """Parameters of the triaxial pipeline (SI units; JSON round trip with :meth:`to_dict` / :meth:`from_dict`).
 
     Parameters
@@ -366,26 +393,6 @@ class TriaxialConfig:
     def to_dict(self):
         """dict: JSON-ready copy of the fields."""
         return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d):
-        """A config from :meth:`to_dict` output (unknown keys are a ValueError naming them)."""
-        if not isinstance(d, dict):
-            raise TypeError(f"a triaxial config must be a dict, got {type(d).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        extra = sorted(set(d) - known)
-        if extra:
-            raise ValueError(f"unknown triaxial config keys {extra}; known: {sorted(known)}")
-        return cls(**d)
-
-    def to_json(self):
-        """str: the config as JSON."""
-        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
-
-    @classmethod
-    def from_json(cls, text):
-        """A config from :meth:`to_json` output."""
-        return cls.from_dict(json.loads(text))
 
     @property
     def shear_steps(self):

@@ -78,7 +78,7 @@ def _stress_list(v, name, allow_empty=False):
 
 
 @dataclasses.dataclass
-class OedometerConfig:
+class OedometerConfig(_tx._ConfigRecord):
     """Parameters of the oedometer test (SI units; JSON round trip with :meth:`to_dict` / :meth:`from_dict`).
 
     The preparation fields have the meaning and the defaults of the :class:`dem.triaxial.TriaxialConfig` fields of
@@ -122,6 +122,8 @@ class OedometerConfig:
     servo_gain_factor, servo_gain, accuracy
         As in :class:`dem.triaxial.TriaxialConfig`.
     """
+
+    _KIND = "oedometer"
 
     n: int = 1000
     stresses: tuple = (50e3, 100e3, 200e3, 400e3)
@@ -213,26 +215,6 @@ class OedometerConfig:
         d = dataclasses.asdict(self)
         d["stresses"], d["unload"] = list(self.stresses), list(self.unload)
         return d
-
-    @classmethod
-    def from_dict(cls, d):
-        """A config from :meth:`to_dict` output (unknown keys are a ValueError naming them)."""
-        if not isinstance(d, dict):
-            raise TypeError(f"an oedometer config must be a dict, got {type(d).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        extra = sorted(set(d) - known)
-        if extra:
-            raise ValueError(f"unknown oedometer config keys {extra}; known: {sorted(known)}")
-        return cls(**d)
-
-    def to_json(self):
-        """str: the config as JSON."""
-        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
-
-    @classmethod
-    def from_json(cls, text):
-        """A config from :meth:`to_json` output."""
-        return cls.from_dict(json.loads(text))
 
 
 # ---------------------------------------------------------------------------------------------------- log
