@@ -791,21 +791,28 @@ class _Log:
 
 def read_log(path):
     """``log.csv`` as a dict of arrays (``stage`` as an array of str, the rest float; ``step`` int)."""
+    return _read_stage_log(path, LOG_COLUMNS, "a triaxial log", STAGES)
+
+
+def _read_stage_log(path, columns, what, stages=None):
+    """A live log whose first two columns are ``stage`` and ``step`` (the triaxial and oedometer logs) as a dict of
+    arrays; ``what`` names the log in the errors, ``stages`` (optional) the stage names a row may have."""
     try:
         with open(path, encoding="utf-8", newline="") as fh:
             table = list(csv.reader(fh))
     except (UnicodeDecodeError, csv.Error) as exc:
-        raise ValueError(f"{path} is not a triaxial log ({exc})") from None
-    if not table or table[0] != list(LOG_COLUMNS):
-        raise ValueError(f"{path} is not a triaxial log (its header is not the {len(LOG_COLUMNS)} columns "
-                         f"{','.join(LOG_COLUMNS[:3])},...)")
+        raise ValueError(f"{path} is not {what} ({exc})") from None
+    if not table or table[0] != list(columns):
+        raise ValueError(f"{path} is not {what} (its header is not the {len(columns)} columns "
+                         f"{','.join(columns[:3])},...)")
     rows = table[1:]
     for i, r in enumerate(rows):
-        if len(r) != len(LOG_COLUMNS) or r[0] not in STAGES:
-            raise ValueError(f"{path} line {i + 2}: not a row of {len(LOG_COLUMNS)} columns with a stage name")
+        if len(r) != len(columns) or (stages is not None and r[0] not in stages):
+            raise ValueError(f"{path} line {i + 2}: not a row of {len(columns)} columns"
+                             + (" with a stage name" if stages is not None else ""))
     out = {"stage": np.array([r[0] for r in rows], dtype=str)}
     try:
-        for c, k in enumerate(LOG_COLUMNS[1:], start=1):
+        for c, k in enumerate(columns[1:], start=1):
             out[k] = np.array([float(r[c]) for r in rows])
         out["step"] = np.array([int(r[1]) for r in rows], dtype=np.int64)
     except ValueError as exc:

@@ -299,26 +299,7 @@ class _OedLog:
 
 def read_log(path):
     """``log.csv`` of :func:`run_oedometer` as a dict of arrays (``stage`` str, ``step`` int, the rest float)."""
-    import csv
-    try:
-        with open(path, encoding="utf-8", newline="") as fh:
-            table = list(csv.reader(fh))
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise ValueError(f"{path} is not an oedometer log ({exc})") from None
-    if not table or table[0] != list(LOG_COLUMNS):
-        raise ValueError(f"{path} is not an oedometer log (its header is not {','.join(LOG_COLUMNS[:4])},...)")
-    rows = table[1:]
-    for i, r in enumerate(rows):
-        if len(r) != len(LOG_COLUMNS):
-            raise ValueError(f"{path} line {i + 2}: not a row of {len(LOG_COLUMNS)} columns")
-    out = {"stage": np.array([r[0] for r in rows], dtype=str)}
-    try:
-        for c, k in enumerate(LOG_COLUMNS[1:], start=1):
-            out[k] = np.array([float(r[c]) for r in rows])
-        out["step"] = np.array([int(r[1]) for r in rows], dtype=np.int64)
-    except ValueError as exc:
-        raise ValueError(f"{path}: a value of the log is not a number ({exc})") from None
-    return out
+    return _tx._read_stage_log(path, LOG_COLUMNS, "an oedometer log")
 
 
 # ---------------------------------------------------------------------------------------------------- stage rule
