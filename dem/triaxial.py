@@ -1160,6 +1160,16 @@ def _gain(sim, config, info):
     return servo_gain(config, info["kn_wall"], info["d_min"])
 
 
+def _begin_consolidation(sim, config, info):
+    """The consolidation stage set up on an expanded specimen: grain friction restaged to
+    ``friction_consolidation`` and the boundary's consolidation updaters added; returns ``(sim, boundary)``."""
+    sim = _restage(sim, config.friction_consolidation)
+    b = _boundary(sim, config)
+    for u in b.consolidation(config, _gain(sim, config, info)):
+        sim.add_updater(u)
+    return sim, b
+
+
 def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, _start=None, _rule=None):
     """Isotropic consolidation by servo walls to ``config.confining`` (module docstring).
 
@@ -1189,10 +1199,7 @@ def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, 
         raise ValueError("consolidate needs the grain sizes and stiffnesses: pass info= (expansion_packing sets "
                          "sim.triaxial_info)")
     if _start is None:
-        sim = _restage(sim, config.friction_consolidation)
-        b = _boundary(sim, config)
-        for u in b.consolidation(config, _gain(sim, config, info)):
-            sim.add_updater(u)
+        sim, b = _begin_consolidation(sim, config, info)
     else:
         b = _boundary(sim, config)
     sim.triaxial_info = info
@@ -1688,10 +1695,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False, inherit=(
             driver.advance(sim, b, meta["ref"], "expansion", config.expansion_steps,
                            meta={"ref": meta["ref"], "stage_start": 0})
             results["expansion"] = {"steps": int(sim.step)}
-            sim = _restage(sim, config.friction_consolidation)
-            b = _boundary(sim, config)
-            for u in b.consolidation(config, _gain(sim, config, info)):
-                sim.add_updater(u)
+            sim, b = _begin_consolidation(sim, config, info)
             ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
             driver.row(sim, b, ref, "consolidation")
             meta = base("consolidation", ref=ref, stage_start=sim.step)

@@ -101,9 +101,8 @@ def run_packing(rows, cfg, run_dir, args_record, stop_at=None, force=False, repo
     Returns ``(sim, results)``; ``results`` has ``expansion`` and ``consolidation`` entries (steps, cumulative
     wall seconds, converged, stop_reason). Raises ``_Stop`` after the checkpoint at or after ``stop_at``.
     """
-    from dem.triaxial import (_Driver, _Log, _boundary, _build_expansion, _fingerprint, _gain,
-                              _load_resume, _prev_path, _reference, _replay, _restage, _save_ckpt, consolidate,
-                              load_grains)
+    from dem.triaxial import (_Driver, _Log, _begin_consolidation, _boundary, _build_expansion, _fingerprint,
+                              _load_resume, _prev_path, _reference, _replay, _save_ckpt, consolidate, load_grains)
 
     rows, density = load_grains(rows, cfg.n, cfg.seed, cfg.scale)
     record = {"format": "expansion-packing-1", "args": args_record,
@@ -162,10 +161,7 @@ def run_packing(rows, cfg, run_dir, args_record, stop_at=None, force=False, repo
             driver.advance(sim, b, meta["ref"], "expansion", cfg.expansion_steps,
                            meta={"ref": meta["ref"], "stage_start": 0})
             results["expansion"] = {"steps": int(sim.step), "wall_s": elapsed()}
-            sim = _restage(sim, cfg.friction_consolidation)
-            b = _boundary(sim, cfg)
-            for u in b.consolidation(cfg, _gain(sim, cfg, info)):
-                sim.add_updater(u)
+            sim, b = _begin_consolidation(sim, cfg, info)
             ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
             driver.row(sim, b, ref, "consolidation")
             meta = base("consolidation", ref=ref, stage_start=sim.step)

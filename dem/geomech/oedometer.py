@@ -673,10 +673,7 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
                            meta={"ref": meta["ref"], "stage_start": 0})
             results["expansion"] = {"steps": int(sim.step)}
             if config.preparation == "isotropic":
-                sim = _tx._restage(sim, tri.friction_consolidation)
-                b = _tx._boundary(sim, tri)
-                for u in b.consolidation(tri, _tx._gain(sim, tri, info)):
-                    sim.add_updater(u)
+                sim, b = _tx._begin_consolidation(sim, tri, info)
                 log.target = float(tri.confining)
                 ref = _tx._reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
                 state["rule"] = _Recorded(tri)
