@@ -913,6 +913,17 @@ cdef class Engine:
     def invalidate_forces(self):
         self.s.forces_valid = 0
 
+    def set_pair_tables(self, dict tables, int friction):
+        """Replace the pair parameters (same number of materials) and the friction switch in place, keeping the
+        contact list and its history; the forces are evaluated again at the next step."""
+        pp = pair_param_array(tables)
+        if pp.shape != self.arrays["pair_params"].shape:
+            raise ValueError(f"pair tables of shape {pp.shape} do not replace those of shape "
+                             f"{self.arrays['pair_params'].shape} (the number of materials is fixed)")
+        self.arrays["pair_params"][...] = pp
+        self.s.friction = 1 if friction else 0
+        self.s.forces_valid = 0
+
     def refresh_geometry(self):
         with nogil:
             update_geometry(&self.s)
