@@ -324,6 +324,92 @@ class Simulation:
         """list of Material: all materials in use, in index order."""
         return list(self._materials)
 
+    def _resolve_material(self, which):
+        """Index into :attr:`materials` of ``which`` (a registered Material, by identity then equality, or an
+        index)."""
+        if isinstance(which, Material):
+            for k, m in enumerate(self._materials):
+                if m is which:
+                    return k
+            for k, m in enumerate(self._materials):
+                if m == which:
+                    return k
+            names = [m.name or repr(m) for m in self._materials]
+            raise ValueError(f"material {which.name or which!r} is not used by this simulation (its materials: "
+                             f"{names})")
+        if isinstance(which, bool) or not isinstance(which, (int, np.integer)):
+            raise TypeError(f"which must be a dem.Material of this simulation or an index into sim.materials, got "
+                            f"{type(which).__name__}")
+        k = int(which)
+        if not 0 <= k < len(self._materials):
+            raise ValueError(f"material index {k} out of range for the {len(self._materials)} materials of this "
+                             f"simulation")
+        return k
+
+    def set_material(self, which, material):
+        """Replace a material for every particle and wall that uses it, keeping the state.
+
+        The pair tables of the engine are replaced in place: positions, velocities, the contact list with its
+        history (tangential springs, rolling springs, proof caches), time and step are kept; the forces are
+        evaluated again with the new parameters at the next step, and the time-step check of :meth:`run` is
+        redone (:meth:`critical_time_step`). This is how a stage changes, e.g., the grain friction.
+
+        Parameters
+        ----------
+        which : Material or int
+            A material of :attr:`materials` (the same object, else an equal one) or its index.
+        material : Material
+            The replacement. It must carry the parameters of the simulation's ``contact_model`` and, when
+            particles use the material, the same density (their masses and moments of inertia were computed
+            from it).
+
+        Returns
+        -------
+        int
+            The index of the replaced material in :attr:`materials` (unchanged).
+
+        Raises
+        ------
+        TypeError
+            ``which`` or ``material`` of the wrong type.
+        ValueError
+            ``which`` not a material of this simulation; a density change of a material particles use; a
+            material lacking the contact law's parameters; switching rolling resistance on or off once the
+            engine is built (its rolling history is laid out at the build: restore a snapshot instead).
+        """
+        if not isinstance(material, Material):
+            raise TypeError(f"material must be a dem.Material, got {type(material).__name__}")
+        k = self._resolve_material(which)
+        old = self._materials[k]
+        used = [m for m in self._new["mat"]] + ([] if self._p is None else self._p["mat"].tolist())
+        if material.density != old.density and k in used:
+            raise ValueError(f"set_material cannot change the density of material {old.name or k!r} "
+                             f"({old.density:g} -> {material.density:g} kg/m^3): particles use it and their masses "
+                             "and moments of inertia were computed from it")
+        mats = list(self._materials)
+        mats[k] = material
+        try:
+            tables = pair_tables(mats, self.contact_model)
+        except ValueError as exc:
+            raise ValueError(f"set_material: {exc}") from None
+        rolling = any(m.rolling_friction > 0 for m in mats)
+        built = self._engine is not None and not self._dirty
+        if built and rolling != any(m.rolling_friction > 0 for m in self._materials):
+            raise ValueError("set_material cannot switch rolling resistance on or off in a built simulation (every "
+                             "material had rolling_friction 0 and the new one has some, or the reverse); give the "
+                             "materials their rolling friction before the first run")
+        self._materials[k] = material
+        if built:
+            eng = self._engine
+            eng.set_pair_tables(tables, int(any(m.friction > 0 for m in mats)))
+            arr = eng.arrays
+            for key in ("x", "v", "L"):
+                self._p[key] = arr[key].copy()
+            self._check_dt(tables)
+        else:
+            self._dirty = True
+        return k
+
     # ------------------------------------------------------------------------------------------ particles
     @property
     def n_particles(self):
