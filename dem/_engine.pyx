@@ -55,6 +55,7 @@ from dem._law_coulomb cimport coulomb_spring, carry_spring
 cnp.import_array()
 
 include "_laws.pxi"
+include "_views.pxi"
 include "_contact_fields.pxi"
 include "_state.pxi"
 
@@ -71,30 +72,14 @@ cdef inline double _now() noexcept nogil:
     return ts.tv_sec + 1e-9 * ts.tv_nsec
 
 
-cdef object _view_d(double* ptr, int n, int width):
-    """NumPy view (n,) or (n, width) of a C array (no copy; valid while the array lives)."""
-    cdef cnp.npy_intp dims[2]
-    if n == 0 or ptr == NULL:
-        return np.zeros(0) if width == 1 else np.zeros((0, width))
-    dims[0] = n
-    dims[1] = width
-    return cnp.PyArray_SimpleNewFromData(1 if width == 1 else 2, dims, cnp.NPY_DOUBLE, ptr)
-
-
-cdef object _view_i(int* ptr, int n, int width):
-    cdef cnp.npy_intp dims[2]
-    if n == 0 or ptr == NULL:
-        return np.zeros(0, np.int32) if width == 1 else np.zeros((0, width), np.int32)
-    dims[0] = n
-    dims[1] = width
-    return cnp.PyArray_SimpleNewFromData(1 if width == 1 else 2, dims, cnp.NPY_INT32, ptr)
-
-
 include "_walls.pxi"
 include "_measure.pxi"
 include "_updaters.pxi"
+include "_drift.pxi"
 include "_integrate.pxi"
 include "_cell.pxi"
+include "_pair_law.pxi"
+include "_pair_geom.pxi"
 include "_pair.pxi"
 include "_broad.pxi"
 
@@ -557,11 +542,11 @@ def ellipsoid_scale(eps1, eps2):
     return np.sqrt(best)
 
 
-_PAIR_KEYS = ("kn", "kt", "mu", "damp", "estar", "gstar", "mu_roll")   # PairParams field order (dem/laws.py)
+_PAIR_KEYS = PAIR_PARAM_NAMES   # PairParams field order (generated in dem/_laws.pxi from dem/laws.py)
 
 
 def pair_param_array(dict tables):
-    """(M * M, 7) float: the pair tables as the rows of the compiled ``PairParams`` structs."""
+    """(M * M, P) float: the pair tables as the rows of the compiled ``PairParams`` structs (P fields)."""
     nm = int(np.asarray(tables["kn"]).shape[0])
     cols = []
     for key in _PAIR_KEYS:
@@ -1039,144 +1024,3 @@ cdef class Engine:
             raise MemoryError("cannot allocate the scatter index")
         self.s.dirty = 0
 
-
-# ----------------------------------------------------------------------------------------------- test entry points
-def _rot_drift(q, L, I, double dt):
-    """One free-rotation drift of a single body (for tests): returns the new quaternion."""
-    cdef double qq[4]
-    cdef double LL[3]
-    cdef double II[3]
-    cdef int a
-    for a in range(4):
-        qq[a] = q[a]
-    for a in range(3):
-        LL[a] = L[a]
-        II[a] = I[a]
-    rot_drift(qq, LL, II, dt)
-    return np.array([qq[0], qq[1], qq[2], qq[3]])
-
-
-def _sphere_drift(q, L, double I, double dt):
-    """One free-rotation drift of a sphere (isotropic inertia ``I``; for tests): returns the new quaternion."""
-    cdef double qq[4]
-    cdef double LL[3]
-    cdef int a
-    for a in range(4):
-        qq[a] = q[a]
-    for a in range(3):
-        LL[a] = L[a]
-    sphere_drift(qq, LL, I, dt)
-    return np.array([qq[0], qq[1], qq[2], qq[3]])
-
-
-def _contact_law(int model, int friction, double dt, double overlap, normal, vrel, double meff, double rstar,
-                 double kn, double kt, double mu, double damp, double estar, double gstar, ft, int rolling=0,
-                 double mu_roll=0.0, wa=(0.0, 0.0, 0.0), wb=(0.0, 0.0, 0.0), roll_spring=(0.0, 0.0, 0.0),
-                 double irot=0.0):
-    """The compiled contact law for one contact (for tests): returns (force (3,), ft (3,), fn, e_el, diss), plus
-    (rolling torque on i (3,), rolling spring (3,)) when ``rolling`` is a rolling model id."""
-    cdef Sys s
-    cdef PairParams pp
-    cdef LawOut o
-    cdef double n[3]
-    cdef double vr[3]
-    cdef double w1[3]
-    cdef double w2[3]
-    cdef double t[3]
-    cdef double rs[3]
-    cdef int a
-    memset(&s, 0, sizeof(Sys))
-    for a in range(3):
-        n[a] = normal[a]
-        vr[a] = vrel[a]
-        t[a] = ft[a]
-        w1[a] = wa[a]
-        w2[a] = wb[a]
-        rs[a] = roll_spring[a]
-    pp.kn = kn
-    pp.kt = kt
-    pp.mu = mu
-    pp.damp = damp
-    pp.estar = estar
-    pp.gstar = gstar
-    pp.mu_roll = mu_roll
-    s.model = model
-    s.friction = friction
-    s.roll = rolling
-    s.dt = dt
-    s.pp = &pp
-    s.c.ft = t
-    rolling_history_alias(&s.c, rs)
-    law_eval(&s, 0, 0, overlap, n, vr, meff, rstar, w1, w2, irot, &o)
-    out = (np.array([o.force[0], o.force[1], o.force[2]]), np.array([t[0], t[1], t[2]]), o.fn, o.e_el, o.diss)
-    if rolling:
-        tq = np.array([o.torque[0], o.torque[1], o.torque[2]]) if o.has_torque else np.zeros(3)
-        out = out + (tq, np.array([rs[0], rs[1], rs[2]]))
-    return out
-
-
-def _gauss_radius(shape, qs, normal, double rb):
-    """Equivalent curvature radius sqrt(r1 r2) of a PSE at the point with world outward normal (for tests)."""
-    cdef double sh[8]
-    cdef double q[4]
-    cdef double n[3]
-    cdef int a
-    for a in range(8):
-        sh[a] = shape[a]
-    for a in range(4):
-        q[a] = qs[a]
-    for a in range(3):
-        n[a] = normal[a]
-    return gauss_radius(sh, q, n, rb)
-
-
-def _obb_separated(ca, Ra, ha, cb, Rb, hb):
-    """The compiled 15-axis box separating-axis test (for tests): R row-major (3, 3), columns = box axes."""
-    cdef double a[3]
-    cdef double b[3]
-    cdef double x[3]
-    cdef double y[3]
-    cdef double RA[9]
-    cdef double RB[9]
-    cdef int t
-    ra9 = np.ascontiguousarray(Ra, dtype=np.float64).ravel()
-    rb9 = np.ascontiguousarray(Rb, dtype=np.float64).ravel()
-    for t in range(3):
-        a[t] = ha[t]
-        b[t] = hb[t]
-        x[t] = ca[t]
-        y[t] = cb[t]
-    for t in range(9):
-        RA[t] = ra9[t]
-        RB[t] = rb9[t]
-    return bool(obb_separated(x, RA, a, y, RB, b))
-
-
-def _support_bound(shape, double sell, xg, quat, u):
-    """The transcendental-free upper bound of the support function (for tests): returns (bound, exact h(u))."""
-    cdef double sh[8]
-    cdef double q[4]
-    cdef double R[9]
-    cdef double x[3]
-    cdef double uu[3]
-    cdef int t
-    for t in range(8):
-        sh[t] = shape[t]
-    for t in range(4):
-        q[t] = quat[t]
-    for t in range(3):
-        x[t] = xg[t]
-        uu[t] = u[t]
-    quat_matrix(q, R)
-    return support_bound(sh, sell, x, R, uu), support_h(sh, x, R, uu)
-
-
-def _quat_matrix_py(quat):
-    """The compiled quaternion -> row-major rotation matrix (for tests)."""
-    cdef double q[4]
-    cdef double R[9]
-    cdef int t
-    for t in range(4):
-        q[t] = quat[t]
-    quat_matrix(q, R)
-    return np.array([R[t] for t in range(9)]).reshape(3, 3)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import dem
-from dem import _engine, _reference
+from dem import _engine, _engine_testing, _reference
 from dem.demo import paper_shapes
 from morpho.transforms import random_quaternions, rotate
 
@@ -23,7 +23,7 @@ def test_contact_law_matches_reference(rng, model, friction):
         args = (model, friction, 1e-5, rng.uniform(1e-6, 1e-3), n, vrel, rng.uniform(0.1, 2), rng.uniform(0.01, 1),
                 rng.uniform(1e3, 1e6), rng.uniform(1e3, 1e6), rng.uniform(0, 0.5), rng.uniform(0, 2),
                 rng.uniform(1e8, 1e10), rng.uniform(1e8, 1e10))
-        got = _engine._contact_law(*args, ft)
+        got = _engine_testing.contact_law(*args, ft)
         ref = _reference.contact_law(*args, ft)
         for g, r in zip(got, ref):
             np.testing.assert_allclose(g, r, rtol=1e-12, atol=1e-12 * (1 + np.max(np.abs(r))))
@@ -35,9 +35,9 @@ def test_gauss_radius_of_ellipsoid():
     shape = [a, a, b, b, c, c, 1.0, 1.0]
     q = random_quaternions(1, seed=1)[0]
     n = rotate(q, [1.0, 0, 0])
-    assert _engine._gauss_radius(shape, q, n, a) == pytest.approx(b * c / a, rel=1e-5)
+    assert _engine_testing.gauss_radius_py(shape, q, n, a) == pytest.approx(b * c / a, rel=1e-5)
     n = rotate(q, [0, 0, -1.0])
-    assert _engine._gauss_radius(shape, q, n, a) == pytest.approx(a * b / c, rel=1e-5)
+    assert _engine_testing.gauss_radius_py(shape, q, n, a) == pytest.approx(a * b / c, rel=1e-5)
 
 
 @pytest.mark.parametrize("e", [0.3, 0.7, 0.95])
@@ -205,12 +205,12 @@ def test_obb_separating_axis_test_matches_reference(rng):
     n_sep = 0
     for _ in range(3000):
         qa, qb = random_quaternions(2, seed=int(rng.integers(2 ** 31)))
-        Ra, Rb = _engine._quat_matrix_py(qa), _engine._quat_matrix_py(qb)
+        Ra, Rb = _engine_testing.quat_matrix_py(qa), _engine_testing.quat_matrix_py(qb)
         np.testing.assert_allclose(Ra, np.column_stack([rotate(qa, e) for e in np.eye(3)]), atol=1e-14)
         ha, hb = rng.uniform(0.1, 1.0, 3), rng.uniform(0.1, 1.0, 3)
         d = rng.normal(size=3)
         cb = d / np.linalg.norm(d) * rng.uniform(0.2, 2.5)
-        got = _engine._obb_separated(np.zeros(3), Ra, ha, cb, Rb, hb)
+        got = _engine_testing.obb_separated_py(np.zeros(3), Ra, ha, cb, Rb, hb)
         want = _reference.obb_separated(np.zeros(3), Ra, ha, cb, Rb, hb)
         assert got == want
         n_sep += got
@@ -229,7 +229,7 @@ def test_support_bound_is_a_tight_upper_bound(rng):
     ratios = []
     for k in range(200):
         u = rng.normal(size=3)
-        b, h = _engine._support_bound(P[k], sc[k], rng.normal(size=3), q[k], u)
+        b, h = _engine_testing.support_bound_py(P[k], sc[k], rng.normal(size=3), q[k], u)
         assert b >= h - 1e-12
         ratios.append((b - h) / np.linalg.norm(u))
     assert np.median(ratios) < 0.3 * np.median(P[:, :6])     # not a vacuous bound

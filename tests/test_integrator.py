@@ -3,7 +3,7 @@
 import numpy as np
 
 import dem
-from dem import _engine, _reference
+from dem import _engine_testing, _reference
 from morpho.shape import PolySuperellipsoid
 from morpho.transforms import quaternion_multiply, random_quaternions, rotate, matrix_to_quaternion
 
@@ -23,7 +23,7 @@ def test_rot_drift_matches_reference(rng):
         L = rng.normal(size=3)
         inertia = np.sort(rng.uniform(0.5, 2.0, 3))
         dt = rng.uniform(1e-3, 0.2)
-        np.testing.assert_allclose(_engine._rot_drift(q, L, inertia, dt), _reference.rot_drift(q, L, inertia, dt),
+        np.testing.assert_allclose(_engine_testing.rot_drift_py(q, L, inertia, dt), _reference.rot_drift(q, L, inertia, dt),
                                    rtol=0, atol=1e-14)
 
 

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import dem
-from dem import _engine, _reference
+from dem import _engine_testing, _reference
 from dem.laws import ROLLING_LAWS
 
 G = 9.81
@@ -32,7 +32,7 @@ DT = 2e-5
 
 # ------------------------------------------------------------------------------------------------ law vs reference
 def _random_contact(rng, model, case):
-    """Arguments of one random contact for ``_contact_law`` / ``_reference.contact_law`` and a rolling setup."""
+    """Arguments of one random contact for ``_engine_testing.contact_law`` / ``_reference.contact_law`` and a rolling setup."""
     n = rng.normal(size=3)
     n /= np.linalg.norm(n)
     overlap = rng.uniform(1e-6, 1e-3)
@@ -88,7 +88,7 @@ def test_rolling_law_matches_reference(rng, name, model, case):
     capped = 0
     for _ in range(60):
         args, kw = _random_contact(rng, model, case)
-        got = _engine._contact_law(*args, rolling=rid, **kw)
+        got = _engine_testing.contact_law(*args, rolling=rid, **kw)
         ref = _reference.contact_law(*args, rolling=name, **kw)
         _compare(got, ref)
         n = args[4]
@@ -152,7 +152,7 @@ def test_cdt_closed_forms():
     for w in (0.5 * w_cap, 1e-6 * w_cap):
         t = ref(dt, n, (w, 0, 0), (0, 0, 0), meff, rs, 0.0, mur, fn, (0, 0, 0))[0]
         np.testing.assert_allclose(t, [-0.04 * meff * rs ** 2 * w / dt, 0, 0], rtol=1e-14)
-        got = _engine._contact_law(0, 0, dt, 1e-4, n, (0, 0, 0), meff, rs, fn / 1e-4, 0.0, 0.0, 0.0, 0.0, 0.0,
+        got = _engine_testing.contact_law(0, 0, dt, 1e-4, n, (0, 0, 0), meff, rs, fn / 1e-4, 0.0, 0.0, 0.0, 0.0, 0.0,
                                    (0, 0, 0), rolling=ROLLING_LAWS["cdt"].id, mu_roll=mur, wa=(w, 0, 0))
         np.testing.assert_allclose(got[5], t, rtol=1e-14)
     assert np.all(ref(dt, n, (0, 0, 5.0), (0, 0, 5.0), meff, rs, 0.0, mur, fn, (0, 0, 0))[0] == 0)

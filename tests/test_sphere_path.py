@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import dem
-from dem import _engine, _reference
+from dem import _engine_testing, _reference
 from dem.materials import pair_tables
 from morpho.transforms import quaternion_multiply, random_quaternions
 
@@ -29,7 +29,7 @@ def test_sphere_drift_matches_reference(rng, half_angle):
         L = rng.normal(size=3)
         inertia = rng.uniform(0.5, 2.0)
         dt = 2.0 * half_angle * inertia / np.linalg.norm(L)
-        np.testing.assert_allclose(_engine._sphere_drift(q, L, inertia, dt),
+        np.testing.assert_allclose(_engine_testing.sphere_drift_py(q, L, inertia, dt),
                                    sphere_drift_reference(q, L, inertia, dt), rtol=0, atol=2e-16 * 8)
 
 
@@ -41,7 +41,7 @@ def test_sphere_drift_keeps_unit_norm_over_many_steps(rng):
     dt = 1e-3
     q0 = q.copy()
     for _ in range(100000):
-        q = _engine._sphere_drift(q, L, 1.0, dt)
+        q = _engine_testing.sphere_drift_py(q, L, 1.0, dt)
         assert abs(np.dot(q, q) - 1.0) <= 1.0000001e-13
     expect = sphere_drift_reference(q0, L, 1.0, 1e5 * dt)
     assert min(np.abs(q - expect).max(), np.abs(q + expect).max()) < 1e-9
@@ -49,13 +49,13 @@ def test_sphere_drift_keeps_unit_norm_over_many_steps(rng):
 
 def test_sphere_drift_renormalises_a_drifted_quaternion():
     q = random_quaternions(1, seed=4)[0] * (1.0 + 1e-9)
-    out = _engine._sphere_drift(q, np.array([0.0, 0.0, 1e-6]), 1.0, 1e-3)
+    out = _engine_testing.sphere_drift_py(q, np.array([0.0, 0.0, 1e-6]), 1.0, 1e-3)
     assert abs(np.dot(out, out) - 1.0) < 1e-15
 
 
 def test_sphere_drift_zero_momentum_keeps_orientation():
     q = random_quaternions(1, seed=5)[0]
-    np.testing.assert_array_equal(_engine._sphere_drift(q, np.zeros(3), 1.0, 1e-3), q)
+    np.testing.assert_array_equal(_engine_testing.sphere_drift_py(q, np.zeros(3), 1.0, 1e-3), q)
 
 
 def test_sphere_drift_agrees_with_the_principal_axis_splitting(rng):
@@ -63,11 +63,11 @@ def test_sphere_drift_agrees_with_the_principal_axis_splitting(rng):
     q = random_quaternions(1, seed=7)[0]
     L = rng.normal(size=3)
     for dt in (1e-2, 1e-3):
-        d = np.abs(_engine._sphere_drift(q, L, 1.0, dt) - _engine._rot_drift(q, L, np.ones(3), dt)).max()
+        d = np.abs(_engine_testing.sphere_drift_py(q, L, 1.0, dt) - _engine_testing.rot_drift_py(q, L, np.ones(3), dt)).max()
         assert d < 10 * dt ** 3
     # and the error of the splitting falls as dt^3
-    e1 = np.abs(_engine._sphere_drift(q, L, 1.0, 1e-2) - _engine._rot_drift(q, L, np.ones(3), 1e-2)).max()
-    e2 = np.abs(_engine._sphere_drift(q, L, 1.0, 5e-3) - _engine._rot_drift(q, L, np.ones(3), 5e-3)).max()
+    e1 = np.abs(_engine_testing.sphere_drift_py(q, L, 1.0, 1e-2) - _engine_testing.rot_drift_py(q, L, np.ones(3), 1e-2)).max()
+    e2 = np.abs(_engine_testing.sphere_drift_py(q, L, 1.0, 5e-3) - _engine_testing.rot_drift_py(q, L, np.ones(3), 5e-3)).max()
     assert 6.0 < e1 / e2 < 10.0
 
 
