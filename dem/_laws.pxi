@@ -41,3 +41,5 @@ ROLLING_IDS = {'epsd2': 1, 'cdt': 2}
 # ids of the models that read the contact's frozen curvature radius R* (Law.needs_curvature)
 NEEDS_CURVATURE_NORMAL = frozenset((1, ))
 NEEDS_CURVATURE_ROLLING = frozenset((1, 2, ))
+# the PairParams fields in struct order (dem/_law_params.pxd): columns of pair_param_array
+PAIR_PARAM_NAMES = ('kn', 'kt', 'mu', 'damp', 'estar', 'gstar', 'mu_roll', )

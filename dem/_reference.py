@@ -1,8 +1,8 @@
 """NumPy reference implementations of the compiled kernels of :mod:`dem._engine` (for tests).
 
 * :func:`rot_drift` -- free rigid-body rotation over ``dt`` by the symmetric principal-axis splitting;
-* :func:`contact_law` -- force of one contact (linear or Hertz-Mindlin, dashpot, Coulomb-capped spring), with
-  the optional rolling resistance model;
+* :func:`contact_law` -- force of one contact (the normal law's reference hook of :data:`dem.laws.NORMAL_LAWS`:
+  :func:`normal_linear`, :func:`normal_hertz`; Coulomb-capped spring), with the optional rolling resistance model;
 * :func:`rolling_epsd2` -- the elastic-plastic spring rolling torque (EPSD2) of one contact;
 * :func:`rolling_cdt` -- the constant directional rolling torque (CDT) of one contact, capped against reversal;
 * :func:`free_body_step` -- one kick-drift-kick step of a single body under a constant force and torque;
@@ -13,8 +13,10 @@ import numpy as np
 
 from morpho.transforms import quaternion_multiply, rotate
 
-__all__ = ["rot_drift", "contact_law", "rolling_epsd2", "rolling_cdt", "ROLLING_REFERENCES", "free_body_step", "omega_from_momentum", "obb_separated",
-           "ellipsoid_scale_sampled"]
+from . import laws
+
+__all__ = ["rot_drift", "contact_law", "normal_linear", "normal_hertz", "rolling_epsd2", "rolling_cdt",
+           "ROLLING_REFERENCES", "free_body_step", "omega_from_momentum", "obb_separated", "ellipsoid_scale_sampled"]
 
 
 def _conj(q):
@@ -63,7 +65,8 @@ def contact_law(model, friction, dt, overlap, normal, vrel, meff, rstar, kn, kt,
                 rolling=None, mu_roll=0.0, wa=(0.0, 0.0, 0.0), wb=(0.0, 0.0, 0.0), roll_spring=(0.0, 0.0, 0.0)):
     """Force on body B of one contact: returns ``(force (3,), ft (3,), fn, elastic_energy, dissipated)``.
 
-    ``model`` 0: linear ``kn d - damp sqrt(m kn) vn``; 1: Hertz ``kh d^1.5 - damp sqrt(m kh) d^0.25 vn`` with
+    ``model`` the compiled id of a normal law (its ``reference`` hook computes the normal part; ids not
+    registered use Hertz, as the engine's dispatch did): 0: linear ``kn d - damp sqrt(m kn) vn``; 1: Hertz ``kh d^1.5 - damp sqrt(m kh) d^0.25 vn`` with
     ``kh = 4/3 E* sqrt(R*)`` and ``kt = 8 G* sqrt(R* d)``. ``vn = vrel . n``; the spring ``ft`` is incremented by
     ``-kt vt dt`` and capped at ``mu max(fn, 0)``.
 
@@ -76,15 +79,9 @@ def contact_law(model, friction, dt, overlap, normal, vrel, meff, rstar, kn, kt,
     vr = np.asarray(vrel, float)
     ft = np.array(ft, float)
     vn = vr @ n
-    if model == 0:
-        fel, fd, ktc = kn * overlap, -damp * np.sqrt(meff * kn) * vn, kt
-        eel = 0.5 * kn * overlap ** 2
-    else:
-        kh = 4.0 / 3.0 * estar * np.sqrt(rstar)
-        fel = kh * overlap ** 1.5
-        fd = -damp * np.sqrt(meff * kh) * overlap ** 0.25 * vn
-        ktc = 8 * gstar * np.sqrt(rstar * overlap)
-        eel = 0.4 * kh * overlap ** 2.5
+    law = _NORMAL_BY_ID.get(model, laws.NORMAL_LAWS["hertz_mindlin"])
+    pp = {"kn": kn, "kt": kt, "mu": mu, "damp": damp, "estar": estar, "gstar": gstar, "mu_roll": mu_roll}
+    fel, fd, ktc, eel = laws.hook(law.reference)(overlap, vn, meff, rstar, pp)
     fn = fel + fd
     diss = -fd * vn * dt
     f = fn * n
@@ -106,6 +103,24 @@ def contact_law(model, friction, dt, overlap, normal, vrel, meff, rstar, kn, kt,
     torque, spring, e_r, d_r = ROLLING_REFERENCES[rolling](dt, n, wa, wb, meff, rstar, ktc, mu_roll, fn,
                                                            roll_spring)
     return f, ft, fn, eel + e_r, diss + d_r, torque, spring
+
+
+def normal_linear(overlap, vn, meff, rstar, p):
+    """Linear spring-dashpot (reference of ``dem/_law_linear.pxd``): ``(fel, fd, kt, elastic energy)`` of the
+    pair parameters ``p`` (dict of :data:`dem.laws.PAIR_PARAMS`)."""
+    kn = p["kn"]
+    fel, fd, ktc = kn * overlap, -p["damp"] * np.sqrt(meff * kn) * vn, p["kt"]
+    return fel, fd, ktc, 0.5 * kn * overlap ** 2
+
+
+def normal_hertz(overlap, vn, meff, rstar, p):
+    """Hertz-Mindlin (reference of ``dem/_law_hertz.pxd``): same arguments and results as
+    :func:`normal_linear`."""
+    kh = 4.0 / 3.0 * p["estar"] * np.sqrt(rstar)
+    fel = kh * overlap ** 1.5
+    fd = -p["damp"] * np.sqrt(meff * kh) * overlap ** 0.25 * vn
+    ktc = 8 * p["gstar"] * np.sqrt(rstar * overlap)
+    return fel, fd, ktc, 0.4 * kh * overlap ** 2.5
 
 
 def _rolling_velocity(n, wa, wb):
@@ -184,8 +199,9 @@ def rolling_cdt(dt, normal, wa, wb, meff, rstar, kt, mu_roll, fn, spring):
     return -mag * wr / w, np.array(spring, float), 0.0, mag * w * dt
 
 
-#: NumPy reference of each compiled rolling model of :data:`dem.laws.ROLLING_LAWS`, by name
-ROLLING_REFERENCES = {"epsd2": rolling_epsd2, "cdt": rolling_cdt}
+#: NumPy reference of each compiled rolling model of :data:`dem.laws.ROLLING_LAWS`, by name (their ``reference``)
+ROLLING_REFERENCES = {name: laws.hook(law.reference) for name, law in laws.ROLLING_LAWS.items()}
+_NORMAL_BY_ID = {law.id: law for law in laws.NORMAL_LAWS.values()}
 
 
 def obb_separated(ca, Ra, ha, cb, Rb, hb):

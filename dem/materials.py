@@ -25,30 +25,32 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from morpho.validate import check_real
+
+from . import laws
+
 logger = logging.getLogger(__name__)
 
 __all__ = ["Material", "linear_damping_ratio", "hertz_damping_coefficient", "hertz_restitution",
-           "pair_tables"]
+           "pair_tables", "pair_linear", "pair_hertz", "PAIR_RULES"]
 
 
 def _num(value, name, allow_inf=False, allow_none=False, lo=None, hi=None, lo_open=True):
-    if value is None:
-        if allow_none:
-            return None
-        raise ValueError(f"{name} is required")
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    v = float(value)
-    if math.isnan(v) or (math.isinf(v) and not allow_inf):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
-    if hi is not None and v > hi:
-        raise ValueError(f"{name} must be <= {hi}, got {value!r}")
-    return v
+    return check_real(value, name, lo=lo, hi=hi, lo_open=lo_open, allow_inf=allow_inf, allow_none=allow_none)
 
 
-@dataclass(frozen=True)
+def _check_param(p, value):
+    """``value`` of the registered :class:`dem.laws.MaterialParam` ``p``, validated."""
+    return check_real(value, p.name, lo=p.lo, hi=p.hi, lo_open=p.lo_open, hi_open=p.hi_open,
+                      allow_inf=p.allow_inf, allow_none=p.allow_none)
+
+
+# the Material fields of this module (the registered laws' own keywords are in Material.params)
+_FIELDS = ("density", "youngs_modulus", "poisson_ratio", "friction", "restitution", "kn", "kt", "name",
+           "rolling_friction")
+
+
+@dataclass(frozen=True, init=False)
 class Material:
     """A body material (SI units).
 
@@ -74,6 +76,11 @@ class Material:
         "epsd2" (Ai et al. 2011; :data:`dem.laws.ROLLING_LAWS`) limits the rolling torque of a contact to
         ``mu_r R* Fn``. A pair uses the smaller of its two values; 0 (default) is off, and when every pair is off
         nothing of the model is built (no per-contact rolling history, no rolling code in the step).
+    **law_params
+        The keywords the registered contact laws introduce (:func:`dem.laws.material_params`: name, default,
+        range), e.g. the bond strengths of a bonded-contact law; each is an attribute of the material.
+    params : tuple, optional
+        ``(name, value)`` pairs of those keywords (what :attr:`params` holds; ``dataclasses.replace`` passes it).
     """
 
     density: float = 2650.0
@@ -85,29 +92,49 @@ class Material:
     kt: float = None
     name: str = field(default="", compare=True)
     rolling_friction: float = 0.0
+    #: ((name, value), ...) of every keyword of :func:`dem.laws.material_params`, in registry order
+    params: tuple = ()
 
-    def __post_init__(self):
-        object.__setattr__(self, "density", _num(self.density, "density", lo=0.0))
-        object.__setattr__(self, "youngs_modulus", _num(self.youngs_modulus, "youngs_modulus", allow_inf=True,
-                                                        allow_none=True, lo=0.0))
-        object.__setattr__(self, "poisson_ratio", _num(self.poisson_ratio, "poisson_ratio", lo=0.0,
-                                                       lo_open=False, hi=0.4999999))
-        object.__setattr__(self, "friction", _num(self.friction, "friction", lo=0.0, lo_open=False))
-        object.__setattr__(self, "restitution", _num(self.restitution, "restitution", lo=0.0, lo_open=False,
-                                                     hi=1.0))
-        object.__setattr__(self, "kn", _num(self.kn, "kn", allow_inf=True, allow_none=True, lo=0.0))
-        object.__setattr__(self, "kt", _num(self.kt, "kt", allow_inf=True, allow_none=True, lo=0.0,
-                                            lo_open=False))
-        object.__setattr__(self, "rolling_friction", _num(self.rolling_friction, "rolling_friction", lo=0.0,
-                                                          lo_open=False))
+    def __init__(self, density=2650.0, youngs_modulus=None, poisson_ratio=0.25, friction=0.0, restitution=1.0,
+                 kn=None, kt=None, name="", rolling_friction=0.0, params=(), **law_params):
+        known = laws.material_params()
+        given = dict(params.items() if isinstance(params, dict) else params)
+        given.update(law_params)
+        extra = set(given) - set(known)
+        if extra:
+            raise TypeError(f"Material() got unexpected keyword argument(s) {sorted(extra)} (the registered laws' "
+                            f"material keywords are {sorted(known)})")
+        set_ = object.__setattr__
+        set_(self, "density", _num(density, "density", lo=0.0))
+        set_(self, "youngs_modulus", _num(youngs_modulus, "youngs_modulus", allow_inf=True, allow_none=True, lo=0.0))
+        set_(self, "poisson_ratio", _num(poisson_ratio, "poisson_ratio", lo=0.0, lo_open=False, hi=0.4999999))
+        set_(self, "friction", _num(friction, "friction", lo=0.0, lo_open=False))
+        set_(self, "restitution", _num(restitution, "restitution", lo=0.0, lo_open=False, hi=1.0))
+        set_(self, "kn", _num(kn, "kn", allow_inf=True, allow_none=True, lo=0.0))
+        set_(self, "kt", _num(kt, "kt", allow_inf=True, allow_none=True, lo=0.0, lo_open=False))
+        set_(self, "name", name)
+        set_(self, "rolling_friction", _num(rolling_friction, "rolling_friction", lo=0.0, lo_open=False))
+        set_(self, "params", tuple((k, _check_param(p, given.get(k, p.default))) for k, p in known.items()))
         if not isinstance(self.name, str):
             raise TypeError("name must be a string")
 
+    def __getattr__(self, key):
+        # the registered laws' keywords (only called when normal lookup fails)
+        if not key.startswith("_") and key != "params":
+            for k, v in self.__dict__.get("params", ()):
+                if k == key:
+                    return v
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {key!r}")
+
     @classmethod
-    def rigid(cls, friction=0.0, restitution=1.0, name="rigid", rolling_friction=0.0):
-        """An infinitely stiff material (walls): the partner's stiffness alone sets the contact."""
+    def rigid(cls, friction=0.0, restitution=1.0, name="rigid", rolling_friction=0.0, **law_params):
+        """An infinitely stiff material (walls): the partner's stiffness alone sets the contact (the registered
+        laws' keywords take their declared ``rigid`` value, else their default, unless given)."""
+        kw = {k: p.rigid for k, p in laws.material_params().items() if p.rigid is not None}
+        kw.update(law_params)
         return cls(density=1.0, youngs_modulus=math.inf, poisson_ratio=0.0, friction=friction,
-                   restitution=restitution, kn=math.inf, kt=math.inf, name=name, rolling_friction=rolling_friction)
+                   restitution=restitution, kn=math.inf, kt=math.inf, name=name, rolling_friction=rolling_friction,
+                   **kw)
 
     @property
     def shear_modulus(self):
@@ -126,30 +153,34 @@ class Material:
         return self.kn * 2.0 * (1.0 - self.poisson_ratio) / (2.0 - self.poisson_ratio)
 
     def to_dict(self):
-        """JSON-friendly dict (``inf`` written as the string "inf")."""
+        """JSON-friendly dict (``inf`` written as the string "inf"); the registered laws' keywords are written
+        when they differ from their default (files stay readable by builds without those laws)."""
         out = {}
-        for k in ("density", "youngs_modulus", "poisson_ratio", "friction", "restitution", "kn", "kt", "name",
-                  "rolling_friction"):
+        for k in _FIELDS:
             v = getattr(self, k)
             if k == "rolling_friction" and v == 0.0:
                 continue    # (the default; files without it stay readable by builds before rolling resistance)
             out[k] = "inf" if isinstance(v, float) and math.isinf(v) else v
+        known = laws.material_params()
+        for k, v in self.params:
+            if v != known[k].default:
+                out[k] = "inf" if isinstance(v, float) and math.isinf(v) else v
         return out
 
     @classmethod
     def from_dict(cls, d):
-        """Inverse of :meth:`to_dict` (also accepts TOML tables)."""
+        """Inverse of :meth:`to_dict` (also accepts TOML tables); missing keys take their defaults."""
         if not isinstance(d, dict):
             raise TypeError("a material must be a table/dict")
-        known = {"density", "youngs_modulus", "poisson_ratio", "friction", "restitution", "kn", "kt", "name",
-                 "rolling_friction"}
+        known = set(_FIELDS) | set(laws.material_params())
         extra = set(d) - known - {"rigid"}
         if extra:
             raise ValueError(f"unknown material keys: {sorted(extra)}")
-        if d.get("rigid"):
-            return cls.rigid(friction=d.get("friction", 0.0), restitution=d.get("restitution", 1.0),
-                             name=d.get("name", "rigid"), rolling_friction=d.get("rolling_friction", 0.0))
         kw = {k: (math.inf if v == "inf" else v) for k, v in d.items() if k in known}
+        if d.get("rigid"):
+            kw.setdefault("name", "rigid")
+            return cls.rigid(**{k: v for k, v in kw.items() if k not in _FIELDS or k in (
+                "friction", "restitution", "name", "rolling_friction")})
         return cls(**kw)
 
 
@@ -224,50 +255,70 @@ def _pair_mean(a, b):
     return 2.0 * a * b / (a + b)
 
 
+#: the pair rules of :data:`dem.laws.PAIR_RULES` (but ``law``): the pair value from the two materials' values
+PAIR_RULES = {"min": min, "max": max, "mean": lambda a, b: 0.5 * (a + b), "harmonic": _pair_mean}
+
+
+def _needs(law, key, ma, mb):
+    for m in (ma, mb):
+        if getattr(m, key) is None:
+            raise ValueError(f"the {law.label or law.name} needs {key} for material {m.name or m!r}")
+
+
+def pair_linear(ma, mb, e):
+    """Pair parameters of the linear law (:data:`dem.laws.NORMAL_LAWS` ``"linear"``): ``kn``, ``kt`` (harmonic
+    means; a rigid-rigid pair 0: walls never touch) and ``damp = 2 xi(e)``."""
+    _needs(laws.NORMAL_LAWS["linear"], "kn", ma, mb)
+    kn = _pair_mean(ma.kn, mb.kn)
+    kt = _pair_mean(ma.tangential_stiffness, mb.tangential_stiffness)
+    if math.isinf(kn):
+        kn = 0.0  # rigid-rigid pairs never touch (walls)
+        kt = 0.0
+    return {"kn": kn, "kt": kt, "damp": 2.0 * linear_damping_ratio(e)}
+
+
+def pair_hertz(ma, mb, e):
+    """Pair parameters of the Hertz-Mindlin law: ``estar``, ``gstar`` and ``damp = alpha(e)``."""
+    _needs(laws.NORMAL_LAWS["hertz_mindlin"], "youngs_modulus", ma, mb)
+    inv_e = (1 - ma.poisson_ratio ** 2) / ma.youngs_modulus + (1 - mb.poisson_ratio ** 2) / mb.youngs_modulus
+    inv_g = (2 - ma.poisson_ratio) / ma.shear_modulus + (2 - mb.poisson_ratio) / mb.shear_modulus
+    return {"estar": 1.0 / inv_e if inv_e > 0 else 0.0, "gstar": 1.0 / inv_g if inv_g > 0 else 0.0,
+            "damp": hertz_damping_coefficient(e)}
+
+
 def pair_tables(materials, model):
     """Combined pair parameters of all material pairs.
 
     Parameters
     ----------
     materials : sequence of Material
-    model : {"linear", "hertz_mindlin"}
+    model : str
+        The normal law (a name of :data:`dem.laws.NORMAL_LAWS`): its parameters are computed, those of the other
+        normal laws stay 0; the parameters of the tangential and of every other kind of model (rolling, ...) are
+        always computed.
 
     Returns
     -------
     dict of (M, M) float arrays
-        ``kn``, ``kt`` (linear law), ``mu``, ``damp`` (``2 xi`` for the linear law, ``alpha`` for Hertz),
-        ``estar``, ``gstar`` (Hertz), ``restitution``, ``mu_roll`` (rolling resistance, the smaller of the two
-        materials' ``rolling_friction``).
+        ``restitution`` and every field of :data:`dem.laws.PAIR_PARAMS`: ``kn``, ``kt`` (linear law), ``mu``,
+        ``damp`` (``2 xi`` for the linear law, ``alpha`` for Hertz), ``estar``, ``gstar`` (Hertz), ``mu_roll``
+        (rolling resistance, the smaller of the two materials' ``rolling_friction``), then the fields of the
+        other registered laws, each by its pair rule.
     """
+    law = laws.normal_law(model)
+    active = [law] + [l for l in laws.all_laws() if l.kind != "normal"]
+    pair_fn = [laws.hook(l.pair) for l in active]
+    rules = [(p.name, p.material, PAIR_RULES[p.rule]) for l in active for p in l.pair_params if p.rule != "law"]
     M = len(materials)
-    t = {k: np.zeros((M, M)) for k in ("kn", "kt", "mu", "damp", "estar", "gstar", "restitution", "mu_roll")}
+    t = {k: np.zeros((M, M)) for k in laws.PAIR_PARAMS + ("restitution",)}
     for a, ma in enumerate(materials):
         for b, mb in enumerate(materials):
             e = min(ma.restitution, mb.restitution)
             t["restitution"][a, b] = e
-            t["mu"][a, b] = min(ma.friction, mb.friction)
-            t["mu_roll"][a, b] = min(ma.rolling_friction, mb.rolling_friction)
-            if model == "linear":
-                if ma.kn is None or mb.kn is None:
-                    bad = ma if ma.kn is None else mb
-                    raise ValueError(f"the linear contact law needs kn for material {bad.name or bad!r}")
-                kn = _pair_mean(ma.kn, mb.kn)
-                kt = _pair_mean(ma.tangential_stiffness, mb.tangential_stiffness)
-                if math.isinf(kn):
-                    kn = 0.0  # rigid-rigid pairs never touch (walls)
-                    kt = 0.0
-                t["kn"][a, b] = kn
-                t["kt"][a, b] = kt
-                t["damp"][a, b] = 2.0 * linear_damping_ratio(e)
-            elif model == "hertz_mindlin":
-                if ma.youngs_modulus is None or mb.youngs_modulus is None:
-                    bad = ma if ma.youngs_modulus is None else mb
-                    raise ValueError(f"the Hertz-Mindlin law needs youngs_modulus for material {bad.name or bad!r}")
-                inv_e = (1 - ma.poisson_ratio ** 2) / ma.youngs_modulus + (1 - mb.poisson_ratio ** 2) / mb.youngs_modulus
-                inv_g = (2 - ma.poisson_ratio) / ma.shear_modulus + (2 - mb.poisson_ratio) / mb.shear_modulus
-                t["estar"][a, b] = 1.0 / inv_e if inv_e > 0 else 0.0
-                t["gstar"][a, b] = 1.0 / inv_g if inv_g > 0 else 0.0
-                t["damp"][a, b] = hertz_damping_coefficient(e)
-            else:
-                raise ValueError(f"contact_model must be 'linear' or 'hertz_mindlin', got {model!r}")
+            for key, mat_key, rule in rules:
+                t[key][a, b] = rule(getattr(ma, mat_key), getattr(mb, mat_key))
+            for fn in pair_fn:
+                if fn is not None:
+                    for key, v in fn(ma, mb, e).items():
+                        t[key][a, b] = v
     return t

@@ -24,7 +24,8 @@ import numpy as np
 
 from morpho.atomic import atomic_open
 
-from .laws import NORMAL_LAWS, rolling_id
+from ._critical import CriticalContext
+from .laws import NORMAL_LAWS, hook, normal_law, rolling_id
 from .materials import Material, pair_tables
 from .operations import Operations, operation_trigger
 from .walls import MOTION_MODES, MPAR_WIDTH, Wall, WallSet, motion_id, pack_motion_params
@@ -236,8 +237,7 @@ class Simulation:
             raise TypeError("dt must be a number")
         if not math.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
-        if contact_model not in _MODELS:
-            raise ValueError(f"contact_model must be 'linear' or 'hertz_mindlin', got {contact_model!r}")
+        normal_law(contact_model)   # validates the name (the error lists the registered laws)
         damping = float(damping)
         if not 0.0 <= damping < 1.0:
             raise ValueError(f"damping must lie in [0, 1), got {damping!r}")
@@ -1165,64 +1165,13 @@ class Simulation:
         # two of the lightest grains against each other (or one against a wall)
         meff = 0.5 * float(np.min(mc)) if len(p["m"]) > 1 else float(np.min(mc))
         out = {"model": self.contact_model, "dt": self.dt, "effective_mass": meff}
-        if self.contact_model == "linear":
-            k = float(np.max(tables["kn"][pa, pb]))
-            if friction:
-                k = max(k, float(np.max(tables["kt"][pa, pb])))
-            if not k > 0.0:
-                return None
-            xi = 0.5 * float(np.max(tables["damp"][pa, pb]))
-            # velocity Verlet on a damped spring: stable for w dt < 2 (sqrt(1 + xi^2) - xi)
-            dtc = 2.0 * math.sqrt(meff / k) * (math.sqrt(1.0 + xi * xi) - xi)
-            out.update(dt_critical=dtc, stiffness=k, basis="2 sqrt(m_eff/k_max)")
-        else:
-            estar = float(np.max(tables["estar"][pa, pb]))
-            gstar = float(np.max(tables["gstar"][pa, pb]))
-            if not estar > 0.0:
-                return None
-            # the largest equivalent radius a contact can get: spheres their radius, PSEs the engine's clamp of
-            # the curvature radius (10 x the bounding radius)
-            rmax = float(np.max(np.where(p["sph"].astype(bool), p["shape"][:, 0], 10.0 * p["rad"])))
-            # impact-velocity scale: twice the fastest grain plus the fastest wall, and the fall over the extent
-            # of the packing along gravity (plus two bounding radii)
-            vmax = float(np.max(np.linalg.norm(p["v"], axis=1))) + float(np.max(p["rad"])) * float(
-                np.max(np.linalg.norm(p["L"], axis=1) / np.min(p["I"], axis=1)))
-            vwall = max([0.0] + [float(np.max(np.linalg.norm(w, axis=1))) for w in (self._planes["v"],
-                                                                                  self._tris["v"]) if len(w)])
-            g = float(np.linalg.norm(self.gravity))
-            v_g = 0.0
-            if g > 0.0:
-                h = float(np.ptp(p["x"] @ (self.gravity / g))) + 2.0 * float(np.max(p["rad"]))
-                v_g = math.sqrt(2.0 * g * h)
-            v = max(2.0 * vmax + vwall, v_g)
-            kh = 4.0 / 3.0 * estar * math.sqrt(rmax)
-            # largest overlap of an elastic Hertz impact at v (energy: m v^2 / 2 = 0.4 kh d^2.5) and the static
-            # overlap under the weight of the heaviest grain
-            d_imp = (1.25 * meff * v * v / kh) ** 0.4
-            d_st = (float(np.max(m)) * g / kh) ** (2.0 / 3.0)
-            d = max(d_imp, d_st)
-            # Rayleigh time step (Li, Xu & Thornton 2005, Powder Technol. 160; Thornton 2015, "Granular dynamics,
-            # contact mechanics and particle system simulations", Eq. 3.7): pi R sqrt(rho/G) / (0.1631 nu + 0.8766)
-            # of the smallest grain, a velocity-independent estimate common in DEM practice
-            rho = np.array([self._materials[k].density for k in p["mat"]])
-            nu = np.array([self._materials[k].poisson_ratio for k in p["mat"]])
-            gmod = np.array([self._materials[k].shear_modulus for k in p["mat"]], dtype=np.float64)
-            rmin = np.min(p["shape"][:, :6], axis=1)
-            t_r = float(np.min(math.pi * rmin * np.sqrt(rho / gmod) / (0.1631 * nu + 0.8766)))
-            if d > 0.0:
-                # tangent stiffness of the Hertz law at the characteristic overlap (dF/dd = 1.5 kh sqrt(d)) and
-                # the Mindlin tangential stiffness 8 G* sqrt(R* d)
-                k = 1.5 * kh * math.sqrt(d)
-                if friction:
-                    k = max(k, 8.0 * gstar * math.sqrt(rmax * d))
-                dtc = 2.0 * math.sqrt(meff / k)
-                basis = "2 sqrt(m_eff/k_Hertz(d)) at d = %.3g m (impact speed %.3g m/s)" % (d, v)
-            else:
-                k = 0.0
-                dtc = t_r
-                basis = "Rayleigh time step (no velocity or gravity scale)"
-            out.update(dt_critical=dtc, stiffness=k, basis=basis, characteristic_overlap=d, impact_speed=v,
-                       rayleigh_time_step=t_r)
+        # the normal law's own rule (dem.laws: Law.critical_step, e.g. dem._critical.critical_linear)
+        rule = hook(normal_law(self.contact_model).critical_step)
+        got = rule(CriticalContext(tables, pa, pb, friction, meff, p, (self._planes["v"], self._tris["v"]),
+                                   self.gravity, tuple(self._materials)))
+        if got is None:
+            return None
+        out.update(got)
         out["margin"] = self.dt / out["dt_critical"]
         return out
 

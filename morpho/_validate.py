@@ -1,9 +1,10 @@
 """Input validation shared by the public functions of :mod:`morpho`."""
+import math
 import numbers
 
 import numpy as np
 
-__all__ = ["as_points", "as_directions", "check_eps", "check_radii", "check_positive"]
+__all__ = ["as_points", "as_directions", "check_eps", "check_radii", "check_positive", "check_real", "check_int"]
 
 
 def as_points(points, name="points", min_points=0, allow_empty=True):
@@ -98,3 +99,56 @@ def check_radii(radii):
         bad = [f"{n}={v!r}" for n, v in zip(names, arr.tolist()) if v <= 0.0]
         raise ValueError(f"radii must be > 0, got {', '.join(bad)}")
     return tuple(float(r) for r in arr)
+
+
+def check_real(value, name, lo=None, hi=None, lo_open=False, hi_open=False, allow_inf=False, allow_none=False):
+    """Return ``value`` as a float within the given bounds or raise ``TypeError``/``ValueError`` naming ``name``.
+
+    Parameters
+    ----------
+    value : real number or None
+    name : str
+        Name used in error messages.
+    lo, hi : float, optional
+        Bounds (None: unbounded on that side).
+    lo_open, hi_open : bool
+        Whether the bound itself is excluded (``> lo`` instead of ``>= lo``; ``< hi`` instead of ``<= hi``).
+    allow_inf : bool
+        Whether ``inf`` (and ``-inf``) is accepted (NaN never is).
+    allow_none : bool
+        Whether ``None`` is accepted (returned as None); otherwise None is "required".
+
+    Returns
+    -------
+    float or None
+    """
+    if value is None:
+        if allow_none:
+            return None
+        raise ValueError(f"{name} is required")
+    if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.floating, np.integer)):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond the float range
+        raise ValueError(f"{name} must be finite, got {value!r:.60}") from None
+    if math.isnan(v) or (math.isinf(v) and not allow_inf):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
+    if hi is not None and (v >= hi if hi_open else v > hi):
+        raise ValueError(f"{name} must be {'<' if hi_open else '<='} {hi}, got {value!r}")
+    return v
+
+
+def check_int(value, name, lo=None, hi=None):
+    """Return ``value`` as an int in ``[lo, hi]`` or raise ``TypeError`` (not an integer; bools are refused) /
+    ``ValueError`` (out of range) naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (numbers.Integral, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    v = int(value)
+    if lo is not None and v < lo:
+        raise ValueError(f"{name} must be >= {lo}, got {v}")
+    if hi is not None and v > hi:
+        raise ValueError(f"{name} must be <= {hi}, got {v}")
+    return v

@@ -30,37 +30,34 @@ def gen_params():
 
 def gen_laws():
     out = [HEADER, "# included by dem/_engine.pyx", ""]
-    for table in (laws.NORMAL_LAWS, laws.ROLLING_LAWS):
+    kinds = list(laws.LAW_KINDS.values())
+    for _, table in kinds:
         for law in table.values():
             out.append(f"from dem.{law.pxd} cimport {law.function}")
     out += ["", "cdef enum:"]
-    for law in laws.NORMAL_LAWS.values():
-        out.append(f"    LAW_{law.name.upper()} = {law.id}")
-    out.append("    ROLL_NONE = 0")
-    for law in laws.ROLLING_LAWS.values():
-        out.append(f"    ROLL_{law.name.upper()} = {law.id}")
-    out += ["", "", "cdef inline void normal_dispatch(int law, const PairParams* p, const ContactKin* c, "
-                    "NormalOut* o) noexcept nogil:"]
-    for k, law in enumerate(laws.NORMAL_LAWS.values()):
-        out.append(f"    {'if' if k == 0 else 'elif'} law == LAW_{law.name.upper()}:")
-        out.append(f"        {law.function}(p, c, o)")
-    out += ["    else:", "        # (unreachable: the engine refuses unknown ids)", "        o.fel = 0.0", "        o.fd = 0.0",
-            "        o.kt = 0.0", "        o.e_el = 0.0"]
-    out += ["", "", "cdef inline void rolling_dispatch(int model, const PairParams* p, const ContactKin* c, "
-                    "const NormalOut* no, double* hist, LawOut* o) noexcept nogil:"]
-    for k, law in enumerate(laws.ROLLING_LAWS.values()):
-        out.append(f"    {'if' if k == 0 else 'elif'} model == ROLL_{law.name.upper()}:")
-        out.append(f"        {law.function}(p, c, no, hist, o)")
-    if not laws.ROLLING_LAWS:
-        out.append("    pass")
-    out += ["", "", "# (registry data for the Python side)",
-            "NORMAL_IDS = {" + ", ".join(f"{l.name!r}: {l.id}" for l in laws.NORMAL_LAWS.values()) + "}",
-            "ROLLING_IDS = {" + ", ".join(f"{l.name!r}: {l.id}" for l in laws.ROLLING_LAWS.values()) + "}",
-            "# ids of the models that read the contact's frozen curvature radius R* (Law.needs_curvature)",
-            "NEEDS_CURVATURE_NORMAL = frozenset((" + "".join(f"{l.id}, " for l in laws.NORMAL_LAWS.values()
-                                                      if l.needs_curvature) + "))",
-            "NEEDS_CURVATURE_ROLLING = frozenset((" + "".join(f"{l.id}, " for l in laws.ROLLING_LAWS.values()
-                                                        if l.needs_curvature) + "))"]
+    for kind, table in kinds:
+        if kind.off:
+            out.append(f"    {kind.off} = 0")
+        for law in table.values():
+            out.append(f"    {kind.prefix}_{law.name.upper()} = {law.id}")
+    for kind, table in kinds:
+        out += ["", "", f"cdef inline void {kind.dispatch}(int {kind.id_arg}, {kind.signature}) noexcept nogil:"]
+        for k, law in enumerate(table.values()):
+            out.append(f"    {'if' if k == 0 else 'elif'} {kind.id_arg} == {kind.prefix}_{law.name.upper()}:")
+            out.append(f"        {law.function}({kind.call})")
+        if kind.fallback:
+            out += ["    else:"] + [f"        {line}" for line in kind.fallback]
+        elif not table:
+            out.append("    pass")
+    out += ["", "", "# (registry data for the Python side)"]
+    for kind, table in kinds:
+        out.append(f"{kind.ids} = {{" + ", ".join(f"{l.name!r}: {l.id}" for l in table.values()) + "}")
+    out.append("# ids of the models that read the contact's frozen curvature radius R* (Law.needs_curvature)")
+    for kind, table in kinds:
+        out.append(f"NEEDS_CURVATURE_{kind.name.upper()} = frozenset((" + "".join(
+            f"{l.id}, " for l in table.values() if l.needs_curvature) + "))")
+    out.append("# the PairParams fields in struct order (dem/_law_params.pxd): columns of pair_param_array")
+    out.append("PAIR_PARAM_NAMES = (" + "".join(f"{n!r}, " for n in laws.PAIR_PARAMS) + ")")
     return "\n".join(out) + "\n"
 
 
@@ -72,14 +69,20 @@ def _np(f):
     return "np.int32" if f.ctype == "int" else "np.float64"
 
 
+def _selected_kinds():
+    """The law kinds whose active model is held by the contact list (``LawKind.contacts_member``)."""
+    return [(kind, table) for kind, table in laws.LAW_KINDS.values() if kind.contacts_member]
+
+
 def _cond(f):
     """C condition under which field f is allocated (None: always)."""
     if f.when is None:
         return None
     kind, name = f.when.split(":")
-    if kind != "rolling":
+    entry = laws.LAW_KINDS.get(kind)
+    if entry is None or not entry[0].contacts_member or name not in entry[1]:
         raise ValueError(f"unknown field condition {f.when!r}")
-    return f"c.roll == ROLL_{name.upper()}"
+    return f"c.{entry[0].contacts_member} == {entry[0].prefix}_{name.upper()}"
 
 
 def _guard(L, f):
@@ -99,23 +102,27 @@ def _literal(f):
 def gen_fields():
     fields = laws.all_fields()
     L = [HEADER, "# included by dem/_engine.pyx after dem/_laws.pxi", "", "cdef struct Contacts:",
-         "    int n            # contacts in the list", "    int cap          # allocated slots",
-         "    int roll         # rolling model id (its history fields are allocated only when it is active)"]
+         "    int n            # contacts in the list", "    int cap          # allocated slots"]
+    for kind, _ in _selected_kinds():
+        L.append(f"    int {kind.contacts_member:<12} # {kind.name} model id (its history fields are allocated only "
+                 f"when it is active)")
     for f in fields:
         L.append(f"    {_ct(f)}* {f.name}    # {f.role}, width {f.width}" + (f"; {f.doc}" if f.doc else ""))
-    L += ["", "", "cdef inline double* rolling_history(Contacts* c, int model, int k) noexcept nogil:"]
-    for law in laws.ROLLING_LAWS.values():
-        width = sum(f.width for f in law.history)
-        if law.history:
-            L.append(f"    if model == ROLL_{law.name.upper()}:")
-            L.append(f"        return &c.{law.history[0].name}[{width} * k]")
-    L.append("    return NULL")
-    L += ["", "", "cdef inline void rolling_history_alias(Contacts* c, double* buf) noexcept nogil:",
-          '    """Point the history field of every rolling model at ``buf`` (one contact; test entry points)."""']
-    for law in laws.ROLLING_LAWS.values():
-        for f in law.history:
-            L.append(f"    c.{f.name} = buf")
-    L.append("    pass")
+    for kind, table in _selected_kinds():
+        L += ["", "", f"cdef inline double* {kind.name}_history(Contacts* c, int model, int k) noexcept nogil:"]
+        for law in table.values():
+            width = sum(f.width for f in law.history)
+            if law.history:
+                L.append(f"    if model == {kind.prefix}_{law.name.upper()}:")
+                L.append(f"        return &c.{law.history[0].name}[{width} * k]")
+        L.append("    return NULL")
+        L += ["", "", f"cdef inline void {kind.name}_history_alias(Contacts* c, double* buf) noexcept nogil:",
+              f'    """Point the history field of every {kind.name} model at ``buf`` (one contact; test entry '
+              f'points)."""']
+        for law in table.values():
+            for f in law.history:
+                L.append(f"    c.{f.name} = buf")
+        L.append("    pass")
     # grow
     L += ["", "", "cdef int contacts_grow(Contacts* c, int cap) noexcept nogil:",
           '    """Capacity for at least ``cap`` contacts (amortised growth). -1 when out of memory; every array then',
@@ -136,12 +143,13 @@ def gen_fields():
     L += ["", "", "cdef int contacts_save_history(const Contacts* c, Contacts* old) noexcept nogil:",
           '    """Copy the keys and history fields of the ``c.n`` contacts into freshly allocated arrays of ``old``',
           '    (-1 when out of memory, with nothing left allocated)."""', "    cdef int m = c.n",
-          "    memset(old, 0, sizeof(Contacts))", "    old.roll = c.roll"]
+          "    memset(old, 0, sizeof(Contacts))"]
+    L += [f"    old.{kind.contacts_member} = c.{kind.contacts_member}" for kind, _ in _selected_kinds()]
     for f in hist:
         cond = _cond(f)
         ind = "    "
         if cond:
-            L.append(f"    if {cond.replace('c.roll', 'old.roll')}:")
+            L.append(f"    if {'old.' + cond[2:]}:")
             ind = "        "
         L += [f"{ind}old.{f.name} = <{_ct(f)}*> malloc(({f.width} * m + 1) * sizeof({_ct(f)}))",
               f"{ind}if old.{f.name} == NULL:", f"{ind}    contacts_free(old)", f"{ind}    return -1",
@@ -180,7 +188,7 @@ def gen_fields():
     L += ["", "", "cdef inline void contacts_clear_history(Contacts* c, int k) noexcept nogil:",
           '    """The pair of slot ``k`` is not touching: its contact history ends (the spring fields and R*)."""']
     for f in fields:
-        if f.role != "history" or f.name in ("hc", "stg", "ncache"):
+        if f.role != "history" or f.name in ("hc", "stg", "ncache") or not f.clear:
             continue
         ind = _guard(L, f)
         val = _literal(f)
