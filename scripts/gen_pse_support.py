@@ -1,11 +1,11 @@
-"""Generate the log-domain PSE support kernels of dem/_contact.pyx: ``_pse_support_core`` (one body) and
-``_pse_support_core2`` (two bodies, the same statements interleaved one by one so that the two independent chains of
-transcendental functions overlap in the processor). Both come from the one statement list below, so they cannot
-drift apart; ``tests/test_contact.py`` checks that dem/_contact.pyx contains exactly this output, and that the two
-kernels agree bit for bit.
+"""Generate the log-domain PSE support kernels of dem/_contact_body.pxi (included by dem/_contact.pyx):
+``_pse_support_core`` (one body) and ``_pse_support_core2`` (two bodies, the same statements interleaved one by one
+so that the two independent chains of transcendental functions overlap in the processor). Both come from the one
+statement list below, so they cannot drift apart; ``tests/test_contact.py`` checks that dem/_contact_body.pxi
+contains exactly this output, and that the two kernels agree bit for bit.
 
-    python scripts/gen_pse_support.py            # print the two functions (paste into dem/_contact.pyx)
-    python scripts/gen_pse_support.py --check    # exit 1 if dem/_contact.pyx differs
+    python scripts/gen_pse_support.py            # print the two functions (paste into dem/_contact_body.pxi)
+    python scripts/gen_pse_support.py --check    # exit 1 if dem/_contact_body.pxi differs
 """
 import os
 import sys
@@ -90,15 +90,16 @@ pair = '''cdef inline void _pse_support_core2(const double* sh_a, double k1_a, d
 
 
 def generated():
-    """The Cython text of both kernels, as it stands in dem/_contact.pyx."""
+    """The Cython text of both kernels, as it stands in dem/_contact_body.pxi."""
     return single + "\n\n" + pair
 
 
 if __name__ == "__main__":
     if "--check" in sys.argv[1:]:
-        path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "dem", "_contact.pyx")
+        path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "dem",
+                            "_contact_body.pxi")
         with open(path) as fh:
             ok = generated() in fh.read()
-        print("dem/_contact.pyx matches" if ok else "dem/_contact.pyx differs from the generator")
+        print("dem/_contact_body.pxi matches" if ok else "dem/_contact_body.pxi differs from the generator")
         sys.exit(0 if ok else 1)
     sys.stdout.write(generated())

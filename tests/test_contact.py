@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from dem import _contact_ref as ref
+from dem import _contact_testing
 from dem import contact as C
 from morpho.shape import PolySuperellipsoid
 from morpho.transforms import quaternion_to_matrix, random_quaternions
@@ -485,8 +486,6 @@ def test_interleaved_support_pair_is_bit_identical_and_accurate():
     zero and tiny direction components."""
     import mpmath as mp
 
-    from dem import _contact
-
     rng = np.random.default_rng(7)
     n = 60000
     s = np.column_stack([np.exp(rng.uniform(-3, 3, (n, 6))), rng.uniform(0.02, 1.98, (n, 2))])
@@ -501,8 +500,8 @@ def test_interleaved_support_pair_is_bit_identical_and_accurate():
     d[::17, 1] = 1e-149
     d /= np.abs(d).max(axis=1, keepdims=True)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    single = _contact._pse_support_points(s, d, False)
-    paired = _contact._pse_support_points(s, d, True)
+    single = _contact_testing.pse_support_points(s, d, False)
+    paired = _contact_testing.pse_support_points(s, d, True)
     np.testing.assert_array_equal(single, paired)
     mp.mp.dps = 40
     worst = 0.0
@@ -522,8 +521,8 @@ def test_interleaved_support_pair_is_bit_identical_and_accurate():
 
 
 def test_support_kernels_match_their_generator():
-    """dem/_contact.pyx holds the single and the interleaved support kernels exactly as scripts/gen_pse_support.py
-    generates them from one statement list (edit the generator, not the kernels)."""
+    """dem/_contact_body.pxi holds the single and the interleaved support kernels exactly as
+    scripts/gen_pse_support.py generates them from one statement list (edit the generator, not the kernels)."""
     import importlib.util
     import os
 
@@ -531,5 +530,5 @@ def test_support_kernels_match_their_generator():
     spec = importlib.util.spec_from_file_location("gen_pse_support", os.path.join(root, "scripts", "gen_pse_support.py"))
     gen = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(gen)
-    with open(os.path.join(root, "dem", "_contact.pyx")) as fh:
+    with open(os.path.join(root, "dem", "_contact_body.pxi")) as fh:
         assert gen.generated() in fh.read()

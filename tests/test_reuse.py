@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import dem
-from dem import _contact
+from dem import _contact_testing
 from dem.demo import paper_shapes
 from morpho.geometry import inside_outside
 from morpho.transforms import random_quaternions, rotate
@@ -42,7 +42,7 @@ def test_depth_certificate_is_a_ball_inside(rng):
             rho = np.linalg.norm(u) / inside_outside(u[None], r[None], e1, e2)[0] ** (e2 / 2)
             p_local = frac * rho * u
             point = pos + rotate(q, p_local)
-            radial, eta, rin = _contact._depth_certificate(shape, pos, q, point)
+            radial, eta, rin = _contact_testing.depth_certificate(shape, pos, q, point)
             assert radial < 0 and eta > 0
             assert rin <= r.min() + 1e-15
             s = rng.normal(size=(4000, 3))
@@ -59,7 +59,7 @@ def test_depth_certificate_is_a_ball_inside(rng):
 
 def test_depth_certificate_outside_points_give_nothing():
     shape = [0.05, 0.04, 0.03, 0.03, 0.02, 0.05, 0.7, 1.3]
-    radial, eta, _ = _contact._depth_certificate(shape, [0, 0, 0], [1, 0, 0, 0], [0.2, 0.0, 0.0])
+    radial, eta, _ = _contact_testing.depth_certificate(shape, [0, 0, 0], [1, 0, 0, 0], [0.2, 0.0, 0.0])
     assert radial > 0 and eta == 0.0
 
 

@@ -1,0 +1,67 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True, initializedcheck=False
+"""Python entry points to single kernels of the narrow phase, for the tests (private; not used by the library).
+
+The kernels are not copied: this module includes the same source as ``dem._contact`` (``dem/_contact_body.pxi``:
+posed bodies, support maps, radial distances and depth certificates), compiled with the same flags.
+"""
+from libc.math cimport sqrt, fabs, exp, log, log1p, exp2, log2, fmax, fmin, cos, sin, pow, INFINITY
+
+from dem._geometry cimport support_local, radial_distance_local, radial_distance_pow, quat_matrix
+# inline log2 / exp2 of dem/_fastmath.h (declared in dem/_geometry.pxd)
+from dem._geometry cimport _g_log2 as _flog2, _g_exp2 as _fexp2
+from dem._contact cimport Body
+
+import numpy as np
+cimport numpy as cnp
+
+cnp.import_array()
+
+include "_contact_body.pxi"
+
+
+def depth_certificate(shape, pos, quat, point):
+    """(radial distance, Euclidean depth bound eta, inscribed radius) of a world point against one posed body:
+    eta > 0 only for points strictly inside; the ball of radius eta about the point lies in the body."""
+    cdef double sh[8]
+    cdef double p[3]
+    cdef double x[3]
+    cdef double q[4]
+    cdef Body b
+    cdef double r
+    cdef int t
+    for t in range(8):
+        sh[t] = shape[t]
+    for t in range(3):
+        p[t] = pos[t]
+        x[t] = point[t]
+    for t in range(4):
+        q[t] = quat[t]
+    init_body(&b, sh, p, q)
+    r = _body_radial(&b, x)
+    return r, _depth_bound(&b, x, r), b.rin
+
+
+def pse_support_points(const double[:, ::1] shapes, const double[:, ::1] dirs, bint paired):
+    """(n, 3) local support points of PSE rows in local directions: one row at a time, or rows (2k, 2k + 1)
+    through the interleaved two-body kernel where both are regular (odd n: the last row single)."""
+    cdef Py_ssize_t n = shapes.shape[0], i
+    cdef double k1a, k2a, k1b, k2b
+    out = np.zeros((n, 3))
+    cdef double[:, ::1] o = out
+    cdef SupInfo ia
+    cdef SupInfo ib
+    i = 0
+    while i < n:
+        k1a = shapes[i, 6] / (2.0 - shapes[i, 6])
+        k2a = shapes[i, 7] / (2.0 - shapes[i, 7])
+        if paired and i + 1 < n and _pse_support_regular(&shapes[i, 0], &dirs[i, 0]) and \
+                _pse_support_regular(&shapes[i + 1, 0], &dirs[i + 1, 0]):
+            k1b = shapes[i + 1, 6] / (2.0 - shapes[i + 1, 6])
+            k2b = shapes[i + 1, 7] / (2.0 - shapes[i + 1, 7])
+            _pse_support_core2(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &ia,
+                               &shapes[i + 1, 0], k1b, k2b, &dirs[i + 1, 0], &o[i + 1, 0], &ib)
+            i += 2
+        else:
+            _pse_support_local(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &ia)
+            i += 1
+    return out
