@@ -1,7 +1,7 @@
 """Speed and accuracy of the inline math kernels of ``dem/_fastmath.h`` against the C library (glibc libm).
 
-Timing, in C loops without the GIL (``dem._fastmath._bench_throughput`` / ``_bench_latency``), for log2, exp2 and
-x^y as libm ``pow``, libm ``exp2(y * log2(x))``, ``dem_powr`` (accurate) and ``dem_powr_fast``
+Timing, in C loops without the GIL (``dem._fastmath_bench.bench_throughput`` / ``bench_latency``), for log2, exp2
+and x^y as libm ``pow``, libm ``exp2(y * log2(x))``, ``dem_powr`` (accurate) and ``dem_powr_fast``
 (``dem_exp2(y * dem_log2(x))``):
 
 * throughput: ns per call of ``out[i] = f(x[i] [, y[i]])`` over 2048 independent arguments (L1-resident);
@@ -19,7 +19,7 @@ against the x87 long double versions (``np.log2`` etc. on ``np.longdouble``), wh
 Writes ``benchmarks/fastmath.json`` and ``benchmarks/fastmath.md``.
 
 Usage: ``python scripts/bench_fastmath.py [--repeats 7] [--n-acc 1000000] [--out benchmarks]``
-(needs the compiled module: ``DEM_EXTENSIONS=_fastmath python setup.py build_ext --inplace``).
+(needs the compiled module: ``DEM_EXTENSIONS=_fastmath_bench python setup.py build_ext --inplace``).
 """
 import argparse
 import json
@@ -36,10 +36,10 @@ sys.path.insert(0, str(ROOT))
 from morpho._atomic import atomic_write_text  # noqa: E402
 
 try:
-    from dem import _fastmath as F  # noqa: E402
+    from dem import _fastmath_bench as F  # noqa: E402
 except ImportError as exc:          # pragma: no cover - build hint
-    raise SystemExit(f"dem._fastmath is not built ({exc}); run: "
-                     "DEM_EXTENSIONS=_fastmath python setup.py build_ext --inplace") from exc
+    raise SystemExit(f"dem._fastmath_bench is not built ({exc}); run: "
+                     "DEM_EXTENSIONS=_fastmath_bench python setup.py build_ext --inplace") from exc
 
 LD = np.longdouble
 TINY = 2.0 ** -1074
@@ -65,8 +65,8 @@ LABELS = {
 
 
 def _time_once(kernel, x, y, eps, tp_repeat, lat_steps):
-    tp = F._bench_throughput(kernel, x, y, repeat=tp_repeat)
-    lat = F._bench_latency(kernel, x, y, steps=lat_steps, eps=eps)
+    tp = F.bench_throughput(kernel, x, y, repeat=tp_repeat)
+    lat = F.bench_latency(kernel, x, y, steps=lat_steps, eps=eps)
     return tp, lat
 
 
@@ -186,7 +186,7 @@ def run_accuracy(n):
                    "long_double_vs_mpmath_ulp": _mp_check(args, ref, mp_funs[fam])}
             for k in kernels:
                 with np.errstate(all="ignore"):
-                    got = F._apply(k, *args)
+                    got = F.apply(k, *args)
                 row[k] = float(_ulp_err(got, ref).max())
             out[fam][rname] = row
     return out

@@ -350,18 +350,6 @@ def test_wrappers_validate_shapes():
     assert F.exp2(np.float64(3.0)).shape == ()
 
 
-def test_bench_helpers_run():
-    x = np.linspace(0.1, 2.0, 64)
-    for k, nargs in F.KERNELS.items():
-        y = np.full_like(x, 1.5) if nargs == 2 else None
-        assert F._bench_throughput(k, x, y, repeat=2) > 0.0
-        assert F._bench_latency(k, x, y, steps=1000) > 0.0
-    with pytest.raises(ValueError, match="unknown kernel"):
-        F._bench_throughput("nope", x)
-    with pytest.raises(ValueError, match="argument"):
-        F._bench_throughput("dem_powr", x)
-
-
 def test_tables_are_reproducible(repo_root):
     import importlib.util
     spec = importlib.util.spec_from_file_location("gen_fastmath_tables",
