@@ -233,6 +233,22 @@ def output_policy(inputs=(), force=False):
         _POLICY.reset(token)
 
 
+def active_policy():
+    """The :class:`OutputPolicy` of the enclosing :func:`output_policy` block, or None."""
+    return _POLICY.get()
+
+
+@contextlib.contextmanager
+def no_output_policy():
+    """Suspend the active output rule inside the block (for a command's own bookkeeping files, such as an export
+    manifest that every export replaces)."""
+    token = _POLICY.set(None)
+    try:
+        yield
+    finally:
+        _POLICY.reset(token)
+
+
 def check_output(path):
     """Apply the active output rule (if any) to a file about to be written."""
     pol = _POLICY.get()

@@ -6,10 +6,25 @@ import sys
 
 import numpy as np
 
+from . import descriptors as D
+from .atomic import output_policy
+from ._cli_fit import accept_negative_numbers, describe_volume, positive_float
+from .descriptors import DescriptorTable
+from .export import export_library, registry as export_registry
+from . import export as export_formats
+from .export.clumps import CLUMP_MODES
+from .io import is_mesh_ply, read_points
+from .library import OTTAWA_20_30, GrainLibrary, SieveCurve, ks_distance
+
 logger = logging.getLogger(__name__)
 
-EXPORT_FORMATS = ("yade", "liggghts-multisphere", "liggghts-superquadric", "lammps", "sudodem", "stl", "ply", "obj",
-                  "vtp", "csv", "json")
+#: the export formats built in (the ``--format`` choices are read from the registry when the parser is built, so
+#: a format registered later is offered too)
+EXPORT_FORMATS = export_formats.FORMATS
+
+#: how ``morpho export`` fills a writer keyword a format asks for (:attr:`ExportFormat.options`): from the option of
+#: the same name unless listed here
+_OPTION_FROM_ARGS = {"progress": lambda args: not args.no_progress, "shape": lambda args: args.lammps_shape}
 
 
 def register(subparsers):
@@ -23,8 +38,6 @@ def register(subparsers):
     p.add_argument("--zingg", help="Zingg diagram image to write")
     p.add_argument("--hist", help="descriptor histogram image to write")
     p.add_argument("--reference", help="Sand Atlas CSV drawn underneath in the figures, with KS distances")
-    from ._cli_fit import accept_negative_numbers, positive_float
-
     p.add_argument("--voxel-size", type=positive_float("voxel size"), default=1.0,
                    help="voxel edge of a CT volume, in --units (default m)")
     g = p.add_mutually_exclusive_group()
@@ -70,10 +83,10 @@ def register(subparsers):
 
     p = subparsers.add_parser("export", help="export a library to a DEM code, meshes or neutral tables")
     p.add_argument("library", help="library file (.json/.parquet) or fit results (.json)")
-    p.add_argument("--format", required=True, choices=EXPORT_FORMATS)
+    p.add_argument("--format", required=True, choices=export_registry.format_names())
     p.add_argument("-o", "--output", required=True, help="output file or folder")
     p.add_argument("--n-spheres", type=int, default=10, help="spheres per clump (yade, liggghts-multisphere, lammps)")
-    p.add_argument("--clump", choices=("inscribed", "protruding", "greedy"), default="inscribed",
+    p.add_argument("--clump", choices=CLUMP_MODES, default="inscribed",
                    help="clump mode (yade, liggghts-multisphere, lammps): inscribed (default, spheres inside the grain), "
                    "protruding (higher IoU, unbounded protrusion; see benchmarks/clump.md) or greedy")
     p.add_argument("--workers", type=int, default=0,
@@ -97,15 +110,7 @@ def register(subparsers):
     p.set_defaults(func=_export)
 
 
-def _is_mesh_ply(path):
-    from .io import _is_mesh_ply
-
-    return _is_mesh_ply(path)
-
-
 def _load_library(path, density=2650.0):
-    from .library import GrainLibrary
-
     lib = GrainLibrary.load(path)
     return lib
 
@@ -127,17 +132,12 @@ def _print_summary(table, out=None):
 
 
 def _describe(args):
-    from ._atomic import output_policy
-
     with output_policy([args.input, args.reference], force=getattr(args, "force", False)) as pol:
         pol.claim(files=[args.output, args.zingg, args.hist])
         return _describe_run(args)
 
 
 def _describe_run(args):
-    from . import descriptors as D
-    from .descriptors import DescriptorTable
-
     path = args.input
     if not os.path.isfile(path):
         raise FileNotFoundError(f"input not found: {path}")
@@ -147,12 +147,8 @@ def _describe_run(args):
     elif ext == ".csv":
         table = D.read_sand_atlas_csv(path, units=getattr(args, "units", None))
     elif ext in (".tif", ".tiff", ".npy", ".npz"):
-        from ._cli_fit import describe_volume
-
         table = describe_volume(path, args)
-    elif ext == ".ply" and not _is_mesh_ply(path):
-        from .io import read_points
-
+    elif ext == ".ply" and not is_mesh_ply(path):
         row = D.point_cloud_descriptors(read_points(path))  # strict reader: a truncated cloud is an error
         table = DescriptorTable({k: np.array([v]) for k, v in row.items()})
     elif ext in (".stl", ".obj", ".ply", ".off"):
@@ -165,8 +161,6 @@ def _describe_run(args):
             row = D.point_cloud_descriptors(np.asarray(geom.vertices))
         table = DescriptorTable({k: np.array([v]) for k, v in row.items()})
     elif ext in (".xyz", ".txt", ".pts", ".pcd"):
-        from .io import read_points
-
         row = D.point_cloud_descriptors(read_points(path))
         table = DescriptorTable({k: np.array([v]) for k, v in row.items()})
     else:
@@ -174,8 +168,6 @@ def _describe_run(args):
     _print_summary(table)
     ref = D.read_sand_atlas_csv(args.reference) if args.reference else None
     if ref is not None:
-        from .library import ks_distance
-
         for c in ("flatness", "elongation", "equivalent_diameter"):
             if c in table and c in ref:
                 print(f"KS distance {c}: {ks_distance(table[c], ref[c]):.4f}")
@@ -192,8 +184,6 @@ def _describe_run(args):
 
 
 def _parse_sieve(text):
-    from .library import SieveCurve
-
     try:
         a, b = text.split(":")
         sizes = [float(x) for x in a.split(",")]
@@ -204,16 +194,12 @@ def _parse_sieve(text):
 
 
 def _library(args):
-    from ._atomic import output_policy
-
     with output_policy([args.match, args.from_fits], force=getattr(args, "force", False)) as pol:
         pol.claim(files=[args.output, args.csv])
         return _library_run(args)
 
 
 def _library_run(args):
-    from .library import OTTAWA_20_30, GrainLibrary
-
     if args.n < 1:
         raise ValueError("--n must be >= 1")
     if args.match:
@@ -264,42 +250,20 @@ def _library_run(args):
     return 0
 
 
-#: file written by each single-file export format when ``-o`` is a folder
-_EXPORT_NAMES = {"yade": "yade_script.py", "liggghts-multisphere": "in.liggghts",
-                 "liggghts-superquadric": "in.liggghts_superquadric", "sudodem": "sudodem_script.py",
-                 "vtp": "grains.vtp", "json": "grains.json", "csv": "grains.csv"}
-
-
 def export_targets(lib, fmt, output):
-    """The files (and, for unknown formats, the folder) an export will write: ``(files, folders)``."""
-    from . import export as E
+    """The files (and, for formats without a default file name, the folder) an export will write:
+    ``(files, folders)`` (:meth:`morpho.export.ExportFormat.planned_outputs` of the registered format)."""
+    return export_registry.get_format(fmt).planned_outputs(lib, output)
 
-    out = os.fspath(output)
-    if fmt in ("stl", "ply", "obj"):
-        if os.path.exists(out) and not os.path.isdir(out):
-            raise FileExistsError(f"--format {fmt} writes one file per grain into a folder, and {out} is an "
-                                  f"existing file; choose a folder")
-        return [os.path.join(out, E.mesh_file_name(g, fmt)) for g in lib.grain_ids], []
-    if fmt == "lammps":
-        if os.path.exists(out) and not os.path.isdir(out):
-            raise FileExistsError(f"--format lammps writes a folder (input deck, body file, run script, one template "
-                                  f"a grain), and {out} is an existing file; choose a folder")
-        # always a folder of its own: the input deck, the rigid-body infile, the run script and one template a grain
-        names = ["in.lammps", "bodies.rigid", "run.sh"] + [f"grain_{i + 1:04d}.mol" for i in range(len(lib))]
-        return [os.path.join(out, n) for n in names], []
-    if fmt not in _EXPORT_NAMES:
-        return ([], [out]) if E._is_folder_output(out) else ([out], [])
-    main = os.path.join(out, _EXPORT_NAMES[fmt]) if E._is_folder_output(out) else out
-    files = [main]
-    if fmt == "liggghts-multisphere":
-        clumps = E.clump_folder(out)
-        files += [os.path.join(clumps, f"clump_{i + 1:04d}.txt") for i in range(len(lib))]
-    return files, []
+
+def export_options(args):
+    """The writer keywords of ``args.format`` (:attr:`ExportFormat.options`) filled from the command line."""
+    entry = export_registry.get_format(args.format)
+    return {name: _OPTION_FROM_ARGS[name](args) if name in _OPTION_FROM_ARGS else getattr(args, name)
+            for name in entry.options}
 
 
 def _export(args):
-    from ._atomic import output_policy
-
     if args.workers < 0:
         raise ValueError(f"--workers must be >= 0 (0 = one per CPU core), got {args.workers}")
     with output_policy([args.library], force=getattr(args, "force", False)) as pol:
@@ -310,20 +274,7 @@ def _export(args):
 
 
 def _export_run(args, lib):
-    from .export import export_library
-
-    opts = {}
-    if args.format in ("yade", "liggghts-multisphere", "lammps"):
-        opts = {"n_spheres": args.n_spheres, "steps": args.steps, "young": args.young, "seed": args.seed,
-                "clump": args.clump, "workers": args.workers, "progress": not args.no_progress}
-        if args.format == "lammps":
-            opts.update(shape=args.lammps_shape, restitution=args.restitution)
-    elif args.format in ("liggghts-superquadric",):
-        opts = {"steps": args.steps, "young": args.young, "seed": args.seed}
-    elif args.format == "sudodem":
-        opts = {"steps": args.steps, "seed": args.seed}
-    elif args.format in ("stl", "ply", "obj", "vtp"):
-        opts = {"resolution": args.resolution}
+    opts = export_options(args)
     info = export_library(lib, args.format, args.output, replace=bool(getattr(args, "force", False)), **opts)
     print(f"exported {info.get('n_grains', len(lib))} grains as {args.format}: {len(info['files'])} file(s), first "
           f"{info['files'][0]}")

@@ -21,6 +21,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from ._atomic import atomic_write_text
+from .shape import PolySuperellipsoid
+from .transforms import quaternion_to_matrix
 
 __all__ = ["write_vtp", "read_vtp", "write_pvd", "grain_meshes", "grain_mesh_list", "merge_meshes", "shape_mesh",
            "clear_mesh_cache", "set_mesh_cache_limit", "ENCODINGS", "PRECISIONS", "write_lines_vtp", "read_lines_vtp"]
@@ -96,7 +98,6 @@ def shape_mesh(shape, resolution):
         if hit is not None:
             _MESH_CACHE.move_to_end(key)
             return hit
-    from .shape import PolySuperellipsoid
     m = PolySuperellipsoid.from_params(row).mesh(int(resolution))
     v = np.array(m.vertices, dtype=np.float64)
     f = np.array(m.faces, dtype=np.int64)
@@ -129,8 +130,6 @@ def grain_mesh_list(shapes, centres=None, quaternions=None, resolution=6, _copy=
     -------
     list of ((V_k, 3) float64, (F_k, 3) int64)
     """
-    from .transforms import quaternion_to_matrix
-
     if isinstance(shapes, np.ndarray) or (len(shapes) and not hasattr(shapes[0], "params")):
         rows = np.asarray(shapes, dtype=np.float64)
         rows = rows.reshape(1, 8) if rows.shape == (8,) else rows

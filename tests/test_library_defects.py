@@ -259,6 +259,7 @@ def test_exporting_an_empty_library_is_refused(tmp_path, lib8, fmt):
 
 def test_mesh_resolution_beyond_memory_is_refused(tmp_path, lib8, monkeypatch, capsys):
     import morpho.export as E
+    import morpho.export.meshes as mesh_export
 
     lib = lib8.subset([0, 1, 2])
     for fmt in ("vtp", "stl"):
@@ -266,7 +267,7 @@ def test_mesh_resolution_beyond_memory_is_refused(tmp_path, lib8, monkeypatch, c
             export_library(lib, fmt, tmp_path / f"o_{fmt}", resolution=100000)
     with pytest.raises(ValueError, match="resolution must be >= 2"):
         export_library(lib, "stl", tmp_path / "o", resolution=1)
-    monkeypatch.setattr(E, "_available_memory", lambda: 2 ** 30)  # 1 GiB available
+    monkeypatch.setattr(mesh_export, "available_memory", lambda: 2 ** 30)  # 1 GiB available
     est = E.mesh_memory_estimate(3, 300, "vtp") / 2 ** 30
     with pytest.raises(ValueError) as e:
         export_library(lib, "vtp", tmp_path / "o.vtp", resolution=300)
