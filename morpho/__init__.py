@@ -4,6 +4,7 @@ Geometry (:mod:`morpho.shape`, :mod:`morpho.geometry`), exact mass properties (:
 CT-derived point clouds, descriptors, grain libraries and exports to DEM codes. Heavy dependencies (open3d, trimesh,
 scikit-image) are imported lazily by the functions that need them, so ``import morpho`` stays light.
 """
+import importlib
 import logging
 
 from .shape import PolySuperellipsoid
@@ -20,7 +21,6 @@ _LAZY = {"fit_points": ("fit", "fit_points"), "FitResult": ("fit", "FitResult"),
 def __getattr__(name):
     # fitting and libraries are imported on first use, so that ``import morpho`` stays light
     if name in _LAZY:
-        import importlib
         mod, attr = _LAZY[name]
         return getattr(importlib.import_module(f".{mod}", __name__), attr)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -6,6 +6,11 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write_text
+from .ct import fit_ct
+from .descriptors import descriptor_histograms, zingg_diagram
+from .export import export_library
+from .library import GrainLibrary
+from .shape import PolySuperellipsoid
 
 logger = logging.getLogger(__name__)
 
@@ -14,10 +19,6 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 
 def run_ct_fit_library(out, preset="balanced", workers=2, seed=0):
     """Run the CT, fitting and library stages into ``out``; yield one summary line per stage."""
-    from .ct import fit_ct
-    from .descriptors import descriptor_histograms, zingg_diagram
-    from .export import export_library
-    from .library import GrainLibrary
 
     out = Path(out)
     truth = json.loads((DATA / "synthetic_ct" / "truth.json").read_text())
@@ -37,7 +38,6 @@ def run_ct_fit_library(out, preset="balanced", workers=2, seed=0):
     for g in grains:
         d = np.linalg.norm(true_centers - np.asarray(g["center"]), axis=1)
         k = int(np.argmin(d))
-        from .shape import PolySuperellipsoid
         t = PolySuperellipsoid.from_dict(truth["grains"][k]["shape"])
         f = PolySuperellipsoid.from_dict(g["shape"])
         rows.append({"grain_id": g["grain_id"], "true_id": truth["grains"][k]["id"], "centre_offset_m": float(d[k]),

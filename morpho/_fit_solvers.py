@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _fit_cy
 from . import _fit_model as _m
 
 logger = logging.getLogger(__name__)
@@ -178,8 +179,6 @@ def solve_lm(x0, points, r0, cost, lower, upper, sw=None, off=None, loss=None, l
     ``tolerance``, gradient tolerance ``tolerance * 1e-2``); ``kernel="numpy"`` is not available here (the model
     is evaluated inside the compiled loop).
     """
-    from . import _fit_cy
-
     if kernel != "compiled":
         raise ValueError("backend 'lm' evaluates the compiled kernel only; use backend 'ceres' or 'scipy' for "
                          "kernel='numpy'")

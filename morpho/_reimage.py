@@ -32,10 +32,19 @@ kept uncorrected and its error bars are marked not determined (infinite ``shape_
 ``extra["reimage"]["status"] = "failed"``, the asymptotic ones kept in ``asymptotic_shape_std``).
 The cost is about ``K`` times a segmentation of a grain-sized patch plus a fit (``extra["reimage"]["cpu_s"]``).
 """
+import dataclasses
 import logging
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+
+from .batch import summarize, write_results
+from .fit import (FitResult, align_shape_parameters, compare_to_reference, fit_points, world_aabb,
+                  z_preserving_permutations)
+from .segmentation import class_mode, grey_level, is_label_image, segment
+from .shape import PolySuperellipsoid
+from .transforms import matrix_to_quaternion
 
 logger = logging.getLogger(__name__)
 
@@ -128,7 +137,6 @@ def render_occupancy(shape, rotation, center, grid_shape, origin, voxel_size, su
 
 def _patch_box(shape, rotation, center, origin_scan, voxel_size, margin, limit=None):
     """Index bounds ``lo, hi`` (3,) of a patch of the scan grid holding the posed solid plus ``margin`` voxels."""
-    from .fit import world_aabb
     box = world_aabb(shape, rotation, center)
     lo = np.floor((box[0] - origin_scan) / voxel_size).astype(np.int64) - margin
     hi = np.ceil((box[1] - origin_scan) / voxel_size).astype(np.int64) + margin + 1
@@ -159,7 +167,6 @@ def scan_level(volume, segment_options=None):
     inside : (nx, ny, nz) bool or None
         The field of view (None: all of the volume).
     """
-    from .ct import grey_level
 
     so = dict(segment_options or {})
     raw, den, level, fov = grey_level(volume, so.get("threshold"), so.get("denoise_sigma", 1.0),
@@ -170,9 +177,8 @@ def scan_level(volume, segment_options=None):
 # ---------------------------------------------------------------------------------------------- imaging model
 def class_levels(raw, level):
     """Grey levels (pore, grain) of a whole scan: the histogram modes of the voxels below and above ``level``."""
-    from .ct import _class_mode
 
-    return tuple(_class_mode(v) if v.size >= 16 else None for v in (raw[raw <= level], raw[raw > level]))
+    return tuple(class_mode(v) if v.size >= 16 else None for v in (raw[raw <= level], raw[raw > level]))
 
 
 def estimate_imaging(raw, result, origin, voxel_size, own_mask=None, other_mask=None, levels=(None, None), shell=6,
@@ -281,11 +287,10 @@ def _relabel(res, rotation):
     """14 parameters of a refit in the labelling of ``rotation``: shape (8, :func:`morpho.fit.align_shape_parameters`),
     centre (3), rotation vector (3) of the relabelled frame relative to ``rotation``; and the angle (radians)."""
     from scipy.spatial.transform import Rotation
-    from .fit import _z_preserving_permutations, align_shape_parameters
 
     p, _, ang = align_shape_parameters(res, rotation)
     # the same relabelling as align_shape_parameters: the signed z-preserving permutation closest to ``rotation``
-    rr = min((res.rotation @ m.T for m in _z_preserving_permutations()),
+    rr = min((res.rotation @ m.T for m in z_preserving_permutations()),
              key=lambda r: -np.trace(rotation.T @ r))
     phi = Rotation.from_matrix(rotation.T @ rr).as_rotvec()
     return np.r_[p, res.center, phi], ang
@@ -293,7 +298,6 @@ def _relabel(res, rotation):
 
 def _params_shape(x):
     """PolySuperellipsoid of an 8-vector, kept inside the fit's bounds."""
-    from .shape import PolySuperellipsoid
     r = np.maximum(np.asarray(x[:6], dtype=np.float64), 1e-3 * float(np.max(x[:6])))
     return PolySuperellipsoid(r, float(np.clip(x[6], EPS_BOUNDS[0], EPS_BOUNDS[1])),
                               float(np.clip(x[7], EPS_BOUNDS[0], EPS_BOUNDS[1])))
@@ -331,8 +335,6 @@ def reimage_draw(shape, rotation, center, origin, voxel_size, level, imaging, rn
         ``"ok"``, ``"lost"`` or ``"frame"``.
     """
     from scipy import ndimage as ndi
-    from .ct import segment
-    from .fit import fit_points
 
     vs = float(voxel_size)
     rot = np.asarray(rotation, dtype=np.float64)
@@ -485,8 +487,6 @@ def _undetermined():
 
 def _corrected_result(result, boot, k, imaging, level, cpu, wall):
     """The bias-corrected FitResult with the re-imaging covariance, or the input result marked failed."""
-    import dataclasses
-    from .transforms import matrix_to_quaternion
 
     info = {"method": "reimage", "k": int(k), "k_used": int(boot["n_ok"]), "n_frame_miss": int(boot["n_frame_miss"]),
             "n_lost": int(boot["n_lost"]), "estimator": boot["estimator"], "psf_sigma_vox": imaging["psf_sigma"],
@@ -527,7 +527,6 @@ def _reimage_one(payload):
     """Worker: re-image one grain; returns ``(grain_id, result dict or None, error or None)``."""
     (gid, res_dict, raw, origin_patch, own, other, origin_scan, vs, level, levels, k, seed, preset, robust, so, fo,
      reference) = payload
-    from .fit import FitResult, compare_to_reference
 
     t0, c0 = time.perf_counter(), time.process_time()
     try:
@@ -590,7 +589,6 @@ def apply_reimage(doc, grains_by_id, volume, segment_options=None, preset="balan
     dict
         Summary: ``k``, ``n_grains``, ``n_ok``, ``n_failed``, ``cpu_s_total``, ``cpu_s_per_grain_median``.
     """
-    from .ct import is_label_image
 
     so = dict(segment_options or {})
     vol = np.asarray(volume)
@@ -614,7 +612,6 @@ def apply_reimage(doc, grains_by_id, volume, segment_options=None, preset="balan
                          levels, int(k), gseed, preset, robust, so, fo, grain))
     t0 = time.perf_counter()
     if workers and int(workers) > 1 and len(payloads) > 1:
-        from concurrent.futures import ProcessPoolExecutor
         with ProcessPoolExecutor(int(workers)) as ex:
             outs = list(ex.map(_reimage_one, payloads))
     else:
@@ -662,7 +659,6 @@ def reimage_summary(doc, k, wall):
 
 def store_reimage(doc, summary, output=None):
     """Record the re-imaging summary in a batch document, refresh its statistics and rewrite ``output``."""
-    from .batch import summarize, write_results
 
     keep = {kk: v for kk, v in doc["summary"].items() if kk not in summarize([], [])}
     keep["uncertainty"] = summary

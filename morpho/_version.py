@@ -5,6 +5,8 @@ package metadata, and :mod:`morpho` and :mod:`dem` re-export it. :func:`distribu
 lines print: the installed metadata of ``pse-toolkit`` (what ``pip show`` reports), else ``__version__`` (a source
 tree that is not installed).
 """
+from importlib import metadata
+
 __version__ = "0.1.0"
 
 #: the distribution name of the toolkit (``pip install pse-toolkit``)
@@ -13,7 +15,6 @@ DISTRIBUTION = "pse-toolkit"
 
 def distribution_version():
     """str: ``importlib.metadata.version("pse-toolkit")``, or :data:`__version__` when it is not installed."""
-    from importlib import metadata
 
     try:
         return metadata.version(DISTRIBUTION)

@@ -19,13 +19,18 @@ result with ``converged = false`` and is counted in the summary.
 import hashlib
 import json
 import logging
+import multiprocessing as mp
 import numbers
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
 from ._atomic import atomic_open
+
+from . import io as _io
+from .fit import FitResult, fit_points
 
 logger = logging.getLogger(__name__)
 
@@ -199,7 +204,6 @@ def _fit_one(payload):
     gid, source, pts, reference, preset, robust, options = payload
     t0 = time.perf_counter()
     try:
-        from .fit import fit_points
         if isinstance(pts, str):
             pts, mesh = _read_input(pts, options.pop("read_options", {}))
             if reference is None and mesh is not None and mesh.is_watertight:
@@ -215,9 +219,8 @@ def _fit_one(payload):
 
 def _read_input(path, read_options):
     """Points of a cloud or mesh file, and the mesh itself for mesh formats (else None)."""
-    from . import io as _io
     ext = os.path.splitext(path)[1].lower()
-    is_mesh = ext in (".stl", ".obj", ".off", ".glb") or (ext == ".ply" and _io._is_mesh_ply(path))
+    is_mesh = ext in (".stl", ".obj", ".off", ".glb") or (ext == ".ply" and _io.is_mesh_ply(path))
     ro = dict(read_options)
     if not is_mesh:
         ro.pop("sample", None)
@@ -225,7 +228,7 @@ def _read_input(path, read_options):
     mesh = _io.read_mesh(path, units=ro.get("units"), scale=ro.get("scale", 1.0))
     n = ro.get("sample")
     if n:
-        pts, _ = _io._sample_mesh(mesh, int(n), ro.get("seed", 0))
+        pts, _ = _io.sample_mesh(mesh, int(n), ro.get("seed", 0))
     else:
         pts = np.asarray(mesh.vertices, dtype=np.float64)
     return pts, mesh
@@ -296,7 +299,6 @@ def load_results(path_or_doc):
     doc : dict
         The raw document.
     """
-    from .fit import FitResult
 
     if isinstance(path_or_doc, dict):
         doc = path_or_doc
@@ -313,12 +315,12 @@ def load_results(path_or_doc):
 def _executor_iter(payloads, workers, scheduler):
     """Yield worker outputs as they complete."""
     if scheduler is not None:
-        from dask.distributed import Client, as_completed
+        from dask.distributed import Client, as_completed as dask_completed
         client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
         own = client is not scheduler
         try:
             futures = [client.submit(_fit_one, p, pure=False) for p in payloads]
-            for fut in as_completed(futures):
+            for fut in dask_completed(futures):
                 try:
                     yield fut.result()
                 except Exception as exc:
@@ -328,8 +330,6 @@ def _executor_iter(payloads, workers, scheduler):
             if own:
                 client.close()
     elif workers and int(workers) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
         with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn")) as ex:
             futs = {ex.submit(_fit_one, p): p for p in payloads}
             for fut in as_completed(futs):

@@ -45,6 +45,10 @@ import numpy as np
 from . import geometry as _g
 from ._atomic import atomic_path, atomic_write_text
 from . import mass as _mass
+from ._validate import as_points
+from .io import unit_factor
+from .segmentation import check_voxel_size, is_label_image, segment
+from .shape import PolySuperellipsoid
 
 logger = logging.getLogger(__name__)
 
@@ -254,7 +258,7 @@ def _as_params(shapes_or_params):
         return p[None, :] if p.ndim == 1 else p
     if isinstance(shapes_or_params, (list, tuple)) and shapes_or_params and hasattr(shapes_or_params[0], "params"):
         return np.array([s.params for s in shapes_or_params], dtype=np.float64)
-    return _mass._params_of(shapes_or_params)
+    return _mass.params_array(shapes_or_params)
 
 
 def _cube_topology(n, eps_min):
@@ -490,7 +494,6 @@ def pse_descriptors(shapes, density=1.0, surface_area=True, obb="principal", are
     if obb == "principal":
         box = principal_box_dimensions(P, density, mass_props=mp)
     else:
-        from .shape import PolySuperellipsoid
 
         box = np.array([_minimal_obb(PolySuperellipsoid.from_params(p).mesh(24).vertices) for p in P])
     area = surface_area_batch(P, area_resolution) if surface_area else None
@@ -547,7 +550,6 @@ def point_cloud_descriptors(points):
     """
     import trimesh
 
-    from ._validate import as_points
 
     p = as_points(points, min_points=4)
     hull = trimesh.convex.convex_hull(p)
@@ -653,9 +655,8 @@ def volume_descriptors(volume, voxel_size=1.0, labelled=None, threshold=None, mi
     -------
     DescriptorTable, or (DescriptorTable, dict) with ``return_info``
     """
-    from .ct import _check_voxel_size, is_label_image, segment
 
-    vs = _check_voxel_size(voxel_size)
+    vs = check_voxel_size(voxel_size)
     vol = np.asarray(volume)
     if vol.ndim != 3:
         raise ValueError(f"expected a 3-D volume, got shape {vol.shape}")
@@ -764,7 +765,6 @@ def read_sand_atlas_csv(path, units=None, encoding=None):
     unitless = []
     bad_cells = []
     if units is not None:
-        from .io import unit_factor
 
         ufac = unit_factor(units)
     for j, h in enumerate(header):

@@ -334,7 +334,7 @@ def _principal_pose(shape, rotation, center):
     return center + rotation @ shape.centroid, rotation @ rp
 
 
-def _z_preserving_permutations():
+def z_preserving_permutations():
     """The 8 proper signed permutation matrices that map the z axis to +/- z (x, y may swap)."""
     out = []
     for perm in ((0, 1, 2), (1, 0, 2)):
@@ -373,7 +373,7 @@ def align_shape_parameters(result, rotation):
     """
     rot = np.asarray(rotation, dtype=np.float64)
     best = None
-    for m in _z_preserving_permutations():
+    for m in z_preserving_permutations():
         # world = R_fit q_fit = (R_fit m^T) (m q_fit): the relabelled frame is R_fit m^T with coordinates m q_fit
         rr = result.rotation @ m.T
         c = np.clip((np.trace(rot.T @ rr) - 1.0) / 2.0, -1.0, 1.0)

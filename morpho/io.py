@@ -51,8 +51,8 @@ def _ext(path):
     return os.path.splitext(os.fspath(path))[1].lower()
 
 
-def _is_mesh_ply(path):
-    """True if a PLY file declares faces."""
+def is_mesh_ply(path):
+    """True if a PLY file declares faces (a mesh, not a point cloud)."""
     with open(path, "rb") as fh:
         head = fh.read(4096)
     end = head.find(b"end_header")
@@ -337,10 +337,10 @@ def read_points(path, units=None, scale=1.0, sample=None, seed=0):
         raise FileNotFoundError(f"no such point cloud: {path}")
     ext = _ext(path)
     f = unit_factor(units, scale)
-    if ext in (".stl", ".obj", ".off", ".glb") or (ext == ".ply" and (sample or _is_mesh_ply(path))):
+    if ext in (".stl", ".obj", ".off", ".glb") or (ext == ".ply" and (sample or is_mesh_ply(path))):
         mesh = read_mesh(path)
         if sample:
-            pts, _ = _sample_mesh(mesh, int(sample), seed)
+            pts, _ = sample_mesh(mesh, int(sample), seed)
         else:
             pts = np.asarray(mesh.vertices, dtype=np.float64)
     elif ext == ".ply":
@@ -364,7 +364,8 @@ def read_points(path, units=None, scale=1.0, sample=None, seed=0):
     return as_points(pts, name=os.path.basename(path)) * f
 
 
-def _sample_mesh(mesh, n, seed):
+def sample_mesh(mesh, n, seed):
+    """``n`` points sampled uniformly on a mesh surface (seeded): ``(points (n, 3) float, face index (n,) int)``."""
     import trimesh
     pts, face = trimesh.sample.sample_surface(mesh, n, seed=seed)
     return np.asarray(pts, dtype=np.float64), face
@@ -437,3 +438,8 @@ def write_mesh(path, mesh, units=None, scale=1.0):
     if ext not in MESH_FORMATS:
         raise ValueError(f"unsupported mesh format {ext!r}; supported: {MESH_FORMATS}")
     _atomic(path, lambda tmp: m.export(tmp, file_type=ext[1:]))
+
+
+# old private names, for callers not yet moved to the public ones
+_is_mesh_ply = is_mesh_ply
+_sample_mesh = sample_mesh

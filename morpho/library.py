@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import mass as _mass
+from . import geometry as _g
 from ._atomic import atomic_path
 from ._validate import check_positive
 from .descriptors import (DescriptorTable, atomic_write_text, equivalent_diameter, inertia_equivalent_dimensions,
@@ -234,7 +235,7 @@ class GrainLibrary:
         if arr.ndim != 2 or arr.shape[1] != 8:
             raise ValueError(f"params must have shape (n, 8) (rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2), got {arr.shape}")
         _check_grain_rows(arr, grain_ids)
-        P = _mass._params_of(arr) if len(arr) else np.zeros((0, 8))
+        P = _mass.params_array(arr) if len(arr) else np.zeros((0, 8))
         self._params = _readonly(P)
         if isinstance(density, bool) or not isinstance(density, (numbers.Real, np.floating)):
             raise TypeError(f"density must be a number, got {type(density).__name__}")
@@ -443,7 +444,6 @@ class GrainLibrary:
         surface found, including the +/- axis and octant-diagonal support points).
         """
         if "rb" not in self._cache:
-            from . import geometry as _g
 
             c = self.mass_properties()["centroid"]
             m = 2000

@@ -21,6 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
+from ._validate import check_positive
+from .transforms import matrix_to_quaternion
+
 logger = logging.getLogger(__name__)
 
 __all__ = [
@@ -31,7 +34,22 @@ __all__ = [
 _SIGNS = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], dtype=np.float64)
 
 
-def _params_of(shape_or_params):
+def params_array(shape_or_params):
+    """Shape parameters as an ``(n, 8)`` float array (rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2), checked.
+
+    Parameters
+    ----------
+    shape_or_params : PolySuperellipsoid, (8,) or (n, 8) float
+
+    Returns
+    -------
+    (n, 8) float
+
+    Raises
+    ------
+    ValueError
+        Wrong shape, non-finite values, radii not > 0 or exponents outside (0, 2).
+    """
     if hasattr(shape_or_params, "params"):
         return np.asarray(shape_or_params.params, dtype=np.float64)[None, :]
     p = np.asarray(shape_or_params, dtype=np.float64)
@@ -67,7 +85,7 @@ def moment(params, p, q, r):
     -------
     (n,) float
     """
-    P = _params_of(params)
+    P = params_array(params)
     e1, e2 = P[:, 6], P[:, 7]
     lm = _log_m(p, q, r, e1, e2)
     total = np.zeros(len(P))
@@ -152,7 +170,6 @@ class MassProperties:
     @property
     def quaternion(self):
         """The principal rotation as a unit quaternion (w, x, y, z) with w >= 0."""
-        from .transforms import matrix_to_quaternion
         return matrix_to_quaternion(self.rotation)
 
 
@@ -186,7 +203,7 @@ def mass_properties_batch(params, density=1.0):
         ``volume`` (n,), ``mass`` (n,), ``centroid`` (n, 3), ``inertia`` (n, 3, 3), ``principal_moments`` (n, 3),
         ``rotation`` (n, 3, 3).
     """
-    P = _params_of(params)
+    P = params_array(params)
     rho = np.asarray(density, dtype=np.float64) * np.ones(len(P))
     if not np.all(np.isfinite(rho)) or np.any(rho <= 0):
         raise ValueError(f"density must be finite and > 0, got {density!r}")
@@ -200,7 +217,7 @@ def mass_properties_batch(params, density=1.0):
 
 def mass_properties(shape, density=1.0):
     """Exact :class:`MassProperties` of one shape (a PolySuperellipsoid or an (8,) parameter row)."""
-    b = mass_properties_batch(_params_of(shape), density)
+    b = mass_properties_batch(params_array(shape), density)
     rho = float(density)
     return MassProperties(volume=float(b["volume"][0]), mass=float(b["mass"][0]), centroid=b["centroid"][0],
                           inertia=b["inertia"][0], principal_moments=b["principal_moments"][0],
@@ -209,12 +226,12 @@ def mass_properties(shape, density=1.0):
 
 def volume(shape):
     """Exact volume (paper Eq. 14 summed over the octants)."""
-    return float(_moments_batch(_params_of(shape))[0][0])
+    return float(_moments_batch(params_array(shape))[0][0])
 
 
 def centroid(shape):
     """Exact centroid (3,) in the shape frame (paper Eqs. 10-13)."""
-    vol, first, _ = _moments_batch(_params_of(shape))
+    vol, first, _ = _moments_batch(params_array(shape))
     return first[0] / vol[0]
 
 
@@ -292,7 +309,6 @@ def quasi_monte_carlo(shape, n_points=2 ** 20, n_scrambles=8, seed=None, method=
     """
     from scipy.stats import qmc
 
-    from ._validate import check_positive
 
     if method not in ("sobol", "random"):
         raise ValueError(f"method must be 'sobol' or 'random', got {method!r}")

@@ -7,6 +7,7 @@ import numpy as np
 
 from ._atomic import atomic_write_text
 from ._validate import check_positive
+from .library import FORMAT as LIBRARY_FORMAT, GrainLibrary
 from .mass import quasi_monte_carlo
 from .shape import PolySuperellipsoid
 
@@ -27,7 +28,6 @@ def load_shapes(path):
     shapes : list of PolySuperellipsoid
     density : float or None
     """
-    from .library import FORMAT as LIBRARY_FORMAT, GrainLibrary
 
     path = Path(path)
     if not path.is_file():
