@@ -38,12 +38,13 @@ import math
 import numpy as np
 
 __all__ = ["PeriodicCell", "perpendicular_widths", "wrap_positions", "minimum_image", "affine_step",
-           "check_cell", "minimum_image_width", "brute_force_candidates"]
+           "check_cell", "minimum_image_width", "brute_force_candidates", "as_matrix"]
 
 logger = logging.getLogger(__name__)
 
 
-def _matrix(a, name):
+def as_matrix(a, name):
+    """``a`` as a finite (3, 3) float array (TypeError / ValueError naming ``name`` otherwise)."""
     try:
         m = np.array(a, dtype=np.float64)
     except (TypeError, ValueError):
@@ -238,7 +239,7 @@ class PeriodicCell:
     def from_matrix(cls, matrix, origin=(0.0, 0.0, 0.0), velocity_gradient=None):
         """A cell from its matrix (3, 3), the cell vectors as **columns** (YADE's ``hSize``), and its origin."""
         obj = cls.__new__(cls)
-        obj._set(_matrix(matrix, "matrix"), _vector(origin, "origin"), velocity_gradient)
+        obj._set(as_matrix(matrix, "matrix"), _vector(origin, "origin"), velocity_gradient)
         return obj
 
     def _set(self, h, origin, velocity_gradient):
@@ -251,7 +252,7 @@ class PeriodicCell:
         self.matrix = h
         self.origin = origin
         self.velocity_gradient = (np.zeros((3, 3)) if velocity_gradient is None
-                                  else _matrix(velocity_gradient, "velocity_gradient"))
+                                  else as_matrix(velocity_gradient, "velocity_gradient"))
 
     @property
     def volume(self):

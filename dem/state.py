@@ -1,86 +1,494 @@
 """The State of a simulation: what is simulated, apart from how (HOOMD-blue's ``State``).
 
-One object owns, through the compiled engine, the structure-of-arrays particle state, the wall table, the cell and
-the contact list with its per-contact history (the fields of :data:`dem.laws.CONTACT_FIELDS` and the laws' own),
-plus the scalars (time, step, energy accumulators). :meth:`State.snapshot` is a complete copy as flat NumPy arrays
-(a checkpoint is exactly a snapshot written to ``.npz``), :func:`restore` builds a :class:`dem.Simulation` from one
-and continues bit for bit.
+``sim.state`` owns the materials, the particles (:class:`dem.particles.ParticleSet`, ``sim.particles``), the walls
+(:class:`dem.wallset.WallSet`, ``sim.walls``), the periodic cell, the declared domain, the compiled updaters' table
+and the compiled engine that shares these arrays (the structure-of-arrays particle state, the wall table, the
+contact list with its per-contact history, the scalars: time, step, energy accumulators). The engine is built on
+first use (:meth:`State.build`) and rebuilt, keeping the contact list, after a structural change
+(:meth:`State.invalidate`: particles, walls or materials added).
+
+:meth:`State.snapshot` is a complete copy as flat NumPy arrays (a checkpoint is exactly a snapshot written to
+``.npz``, :mod:`dem.checkpoint`); :meth:`State.load` puts one back and :func:`dem.simulation.restore` (also
+``dem.state.restore``) builds a :class:`dem.Simulation` from one that continues bit for bit.
 """
+import importlib
 import json
 import logging
 import math
-import os
 
 import numpy as np
 
-from .walls import MOTION_MODES, MPAR_WIDTH
+from . import _engine
+from ._vecmath import conj, rotate
+from .cell import PeriodicCell, as_matrix, check_cell, wrap_positions
+from .checkpoint import SNAPSHOT_FORMAT, check_snapshot, read_checkpoint, save_snapshot
+from .laws import NORMAL_LAWS, rolling_id
+from .materials import Material, pair_tables
+from .motions import MOTION_MODES, MPAR_WIDTH
+from .particles import PARTICLE_FIELDS, ParticleSet
+from .updaters import DPAR, IPAR, STATE, updater_from_dict
+from .wallset import WallSet
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["State", "restore", "read_checkpoint", "SNAPSHOT_FORMAT", "PARTICLE_FIELDS"]
-
-#: format tag of snapshots / checkpoints
-SNAPSHOT_FORMAT = "dem-checkpoint-1"
-
-#: the persistent per-particle arrays (everything else is derived from them at engine build)
-PARTICLE_FIELDS = ("x", "v", "L", "q", "F", "T", "m", "I", "shape", "offp", "qrt", "rad", "sph", "mat")
+__all__ = ["State", "read_checkpoint", "save_snapshot", "SNAPSHOT_FORMAT", "PARTICLE_FIELDS", "REUSE_FLAGS",
+           "normalise_reuse", "reuse_flags"]
 
 _WALL_ROWS = ("pl_p", "pl_n", "pl_v", "pl_mat", "pl_F", "tri", "tri_v", "tri_mat", "tri_F")
+_SCALARS = ("time", "step", "dissipated", "wall_work", "nbuild", "forces_valid")
+
+#: the proofs reused across steps (``Simulation(reuse=...)``) and their engine bit flags
+REUSE_FLAGS = {"gaps": 1, "certificates": 2, "searches": 4}
+
+
+def normalise_reuse(reuse):
+    """A ``reuse`` argument as True, False or a sorted tuple of the names in :data:`REUSE_FLAGS` (any iterable of
+    names, a single name, a bool or a NumPy bool)."""
+    if isinstance(reuse, (bool, np.bool_)):
+        return bool(reuse)
+    if isinstance(reuse, str):
+        reuse = [reuse]
+    try:
+        names = list(reuse)
+    except TypeError:
+        raise TypeError(f"reuse must be a bool or an iterable of {sorted(REUSE_FLAGS)}, got {reuse!r}") from None
+    for name in names:
+        if not isinstance(name, str) or name not in REUSE_FLAGS:
+            raise ValueError(f"unknown reuse {name!r}; choose from {sorted(REUSE_FLAGS)}")
+    names = tuple(sorted(set(names)))
+    if len(names) == len(REUSE_FLAGS):
+        return True
+    return names if names else False
+
+
+def reuse_flags(reuse):
+    """Engine bit flags of a normalised ``reuse`` value."""
+    if isinstance(reuse, bool):
+        return 7 if reuse else 0
+    flags = 0
+    for name in reuse:
+        flags |= REUSE_FLAGS[name]
+    return flags
+
+
+def __getattr__(name):
+    # (deprecated alias, for one release) dem.state.restore -> dem.simulation.restore: the state does not import
+    # the simulation that composes it; the alias resolves it on first use
+    if name == "restore":
+        return importlib.import_module("dem.simulation").restore
+    raise AttributeError(f"module 'dem.state' has no attribute {name!r}")
 
 
 class State:
-    """View of a :class:`dem.Simulation`'s state (obtained as ``sim.state``).
+    """The data of a simulation (see the module docstring); ``sim.state``.
 
-    Attributes are live read-only views where the engine holds the data (copy them to keep them).
+    Parameters
+    ----------
+    settings : callable
+        ``settings()`` -> dict of the run settings that enter the engine (``dt``, ``gravity``, ``contact_model``,
+        ``damping``, ``skin`` (None: derived from the radii), ``threads``, ``tolerances``, ``twist``,
+        ``prefilter``, ``reuse``, ``allow_unstable_dt``, ``rolling_model``): the owner's *how*.
+    on_build : callable, optional
+        ``on_build(tables)`` after every engine build (the owner's time-step check).
+    cell : PeriodicCell, optional
+    domain : (2, 3) float, optional
+    owner : object, optional
+        The simulation this state belongs to: what the :attr:`snapshot_hooks` receive and the compiled updaters of
+        a restored snapshot attach to.
+
+    Attributes
+    ----------
+    particles : dem.particles.ParticleSet
+    walls : dem.wallset.WallSet
+    compiled : list
+        The compiled updaters in firing order (shared with ``sim.operations.compiled``).
+    snapshot_hooks : list
+        Objects with ``save(sim, data, meta)`` / ``restore(sim, data, meta)`` adding their part to snapshots.
+    default_material, default_wall_material : Material
+        What :meth:`material_index` gives for ``None``.
     """
 
-    def __init__(self, sim):
-        self._sim = sim
+    def __init__(self, settings, on_build=None, cell=None, domain=None, owner=None):
+        self.owner = owner
+        self._settings = settings
+        self._on_build = on_build
+        self.default_material = Material(density=2650.0, youngs_modulus=1e8, poisson_ratio=0.25, kn=1e5,
+                                         name="default")
+        self.default_wall_material = Material.rigid()
+        self._materials = []
+        self.particles = ParticleSet(self)
+        self.walls = WallSet(self)
+        self.compiled = []
+        self._upd = None            # the compiled updaters' table (dict of arrays; the engine points at it)
+        if cell is not None and not isinstance(cell, PeriodicCell):
+            raise TypeError(f"cell must be a dem.PeriodicCell or None, got {type(cell).__name__}")
+        self._cell = None if cell is None else PeriodicCell.from_matrix(cell.matrix, cell.origin,
+                                                                         cell.velocity_gradient)
+        self._cell_href = None
+        self._cell_strain = False   # a compiled updater deforms the cell: the proofs are off
+        self._cell_L_pending = False
+        self._engine = None
+        self._dirty = True
+        self._scalars = {"time": 0.0, "step": 0, "dissipated": 0.0, "wall_work": 0.0, "nbuild": 0,
+                         "forces_valid": 0}
+        self.snapshot_hooks = []
+        self._domain = None         # (2, 3) lo, hi of the declared domain; flags in _domain_left (engine-mutated)
+        self._domain_left = None
+        self._domain_reported = 0
+        self.domain = domain
 
-    def _engine(self):
-        eng = self._sim._ensure_engine()
+    # ------------------------------------------------------------------------------------------ materials
+    @property
+    def materials(self):
+        """list of Material: all materials in use, in index order (a copy of the list)."""
+        return list(self._materials)
+
+    def material_index(self, material, wall=False):
+        """Index of ``material`` (None: the default particle or wall material) in :attr:`materials`, registering
+        it when it is new (an equal material counts as the same)."""
+        if material is None:
+            material = self.default_wall_material if wall else self.default_material
+        if not isinstance(material, Material):
+            raise TypeError(f"material must be a dem.Material, got {type(material).__name__}")
+        for k, m in enumerate(self._materials):
+            if m == material:
+                return k
+        self._materials.append(material)
+        self._dirty = True
+        return len(self._materials) - 1
+
+    def add_material(self, material):
+        """Register ``material`` without particles or walls (e.g. for walls added later); returns its index."""
+        return self.material_index(material)
+
+    def replace_material(self, k, material, friction):
+        """Put ``material`` at index ``k`` and, when the engine is built, its pair tables in the engine in place
+        (``friction``: the engine's Coulomb switch). Used by :meth:`dem.Simulation.set_material`, which checks the
+        replacement first; returns the new pair tables."""
+        self._materials[k] = material
+        tables = pair_tables(self._materials, self._settings()["contact_model"])
+        if self.is_current:
+            self._engine.set_pair_tables(tables, friction)
+        else:
+            self._dirty = True
+        return tables
+
+    # ------------------------------------------------------------------------------------------ engine
+    @property
+    def current_engine(self):
+        """The compiled engine as last built (None before the first build); it may be stale
+        (:attr:`is_current`)."""
+        return self._engine
+
+    @property
+    def is_current(self):
+        """bool: the engine is built and nothing structural changed since."""
+        return self._engine is not None and not self._dirty
+
+    @property
+    def engine(self):
+        """The compiled engine (``dem._engine.Engine``) of the current state, built first when needed; its
+        ``arrays`` are the live state."""
+        return self.build()
+
+    def invalidate(self):
+        """Mark the engine stale: the next :meth:`build` rebuilds it from the current state (keeping the contact
+        list and its history)."""
+        self._dirty = True
+
+    @property
+    def grows(self):
+        """bool: a compiled updater changes the grain sizes (the engine's sizes are copied back on rebuild)."""
+        return any(u._grows for u in self.compiled)
+
+    @property
+    def skin(self):
+        """float: the Verlet skin of the engine configuration (the given one, else 0.3 x the median bounding
+        radius of the built grains)."""
+        return float(self.config()["skin"])
+
+    def config(self):
+        """The engine configuration: the owner's settings and what the state adds (friction and rolling switches
+        from the materials, the default skin from the radii, the cell, the domain)."""
+        s = self._settings()
+        friction = any(m.friction > 0 for m in self._materials)
+        skin = s["skin"]
+        p = self.particles.arrays
+        if skin is None:
+            rad = p["rad"] if p is not None and len(p["rad"]) else np.array([1.0])
+            skin = 0.3 * float(np.median(rad))
+        rolling = any(m.rolling_friction > 0 for m in self._materials)
+        return {"model": NORMAL_LAWS[s["contact_model"]].id, "friction": int(friction),
+                "local_damping": s["damping"], "rolling": rolling_id(s["rolling_model"]) if rolling else 0,
+                "threads": s["threads"], "twist": int(s["twist"]), "dt": s["dt"], "skin": skin,
+                "gravity": s["gravity"], "tolerances": s["tolerances"], "prefilter": int(s["prefilter"]),
+                "reuse": reuse_flags(s["reuse"]), **self._cell_config(), **self._domain_config()}
+
+    def build(self):
+        """The engine of the current state: returned as is when current, else (re)built: pending particles get
+        their static properties, the moving state of the old engine is carried over with its contact list and
+        history (the list is rebuilt at the next evaluation), and the owner's ``on_build`` check runs."""
+        if self._engine is not None and not self._dirty:
+            return self._engine
+        parts = self.particles
+        old_list = None
+        if self._engine is not None:
+            parts.sync_from_engine()
+            parts.sync_grown()
+            self._scalars.update({k: v for k, v in self._engine.scalars().items()
+                                  if k in ("time", "step", "dissipated", "wall_work", "nbuild")})
+            self.walls.sync_from_engine()
+            self._sync_cell_from_engine()
+            old_list = self._engine.export_list()
+        parts.flush_pending()
+        p = parts.arrays
+        if p is None:
+            raise ValueError("the simulation has no particles")
+        if self._cell is not None:
+            if self.walls.n_planes + self.walls.n_facets:
+                raise ValueError("walls cannot be combined with a periodic cell")
+            check_cell(self._cell.matrix, float(np.max(p["rad"])), self.config()["skin"])
+        if old_list is not None:
+            p["xref"] = np.concatenate([old_list["xref"], p["x"][len(old_list["xref"]):]])
+        tables = pair_tables(self._materials, self._settings()["contact_model"])
+        cfg = self.config()
+        cfg.update({"time": self._scalars["time"], "step": self._scalars["step"],
+                    "dissipated": self._scalars["dissipated"], "wall_work": self._scalars["wall_work"],
+                    "nbuild": self._scalars["nbuild"], "forces_valid": 0})
+        if self._on_build is not None:
+            self._on_build(tables)
+        eng = _engine.Engine(p, tables, self.walls.planes, self.walls.tris, cfg)
+        if old_list is not None:
+            # keep the candidate list and its history; structure changed, so rebuild at the next evaluation
+            npl_old, ntri_old = len(old_list["pl_disp"]), len(old_list["tri_disp"])
+            old_list["xref"] = p["xref"]
+            old_list["pl_disp"] = np.concatenate([old_list["pl_disp"],
+                                                  np.zeros((self.walls.n_planes - npl_old, 3))])
+            old_list["tri_disp"] = np.concatenate([old_list["tri_disp"],
+                                                   np.zeros((self.walls.n_facets - ntri_old, 3))])
+            eng.import_list(old_list)
+            eng.request_rebuild()
+        if self._upd is not None:
+            eng.set_updaters(self._upd)
+        self._engine = eng
+        self._cell_L_pending = False
+        self._dirty = False
+        return eng
+
+    def prepared(self):
+        """The engine with the forces of the current state evaluated."""
+        eng = self.build()
         eng.prepare()
         return eng
 
+    # ------------------------------------------------------------------------------------------ views
     @property
     def n_particles(self):
-        """int: number of particles."""
-        return self._sim.n_particles
-
-    @property
-    def particles(self):
-        """dict of arrays: the persistent particle fields (:data:`PARTICLE_FIELDS`; positions (N, 3) ``x``,
-        velocities ``v``, world angular momenta ``L``, principal-frame quaternions ``q``, forces ``F``, torques
-        ``T``, masses ``m``, principal moments ``I``, shapes ``shape`` (N, 8), ...)."""
-        a = self._engine().arrays
-        out = {k: a[k] for k in PARTICLE_FIELDS}
-        out["centroid"] = self._sim._p["centroid"]
-        return out
-
-    @property
-    def walls(self):
-        """dict of arrays: the wall table (``wall_geo`` (W, 12), ``wall_typ``, ``wall_v``, ``wall_mode``,
-        ``wall_mat``, ``wall_F``, ``wall_M``, ``wall_disp``); planes come first, then facets."""
-        a = self._engine().arrays
-        return {k: v for k, v in a.items() if k.startswith("wall_")}
-
-    @property
-    def cell(self):
-        """:class:`dem.PeriodicCell` (its current matrix and velocity gradient), or None (an open domain bounded by
-        walls)."""
-        return self._sim.cell
-
-    @property
-    def contacts(self):
-        """dict of arrays: the whole contact list with its history (every candidate, active or not)."""
-        return self._engine().export_list()
+        """int: number of particles (built and pending)."""
+        return len(self.particles)
 
     @property
     def scalars(self):
         """dict: time, step, cumulative dissipated energy and wall work, list builds."""
-        sc = self._engine().scalars()
-        return {k: sc[k] for k in ("time", "step", "dissipated", "wall_work", "nbuild", "forces_valid")}
+        sc = self.prepared().scalars()
+        return {k: sc[k] for k in _SCALARS}
 
+    @property
+    def time(self):
+        """float: simulated time (s)."""
+        return self._engine.scalars()["time"] if self._engine is not None else self._scalars["time"]
+
+    @property
+    def step(self):
+        """int: number of steps done."""
+        return self._engine.scalars()["step"] if self._engine is not None else self._scalars["step"]
+
+    @property
+    def contacts(self):
+        """dict of arrays: the whole contact list with its history (every candidate, active or not)."""
+        return self.prepared().export_list()
+
+    @property
+    def wall_table(self):
+        """dict of arrays: the compiled wall table (``wall_geo`` (W, 12), ``wall_typ``, ``wall_v``, ``wall_mode``,
+        ``wall_mat``, ``wall_F``, ``wall_M``, ``wall_disp``); planes come first, then facets."""
+        a = self.prepared().arrays
+        return {k: v for k, v in a.items() if k.startswith("wall_")}
+
+    # ------------------------------------------------------------------------------------------ compiled updaters
+    @property
+    def updater_table(self):
+        """dict of arrays or None: the compiled updaters' table (``kind``, ``trig``, ``ipar``, ``dpar``, ``state``,
+        ``fired``; the engine reads and mutates it in place)."""
+        return self._upd
+
+    def attach_updater(self, updater, table_rows, driven):
+        """Append a compiled updater's ``table_rows`` (dict of arrays) to the table and drive the planes
+        ``driven``; returns its row range ``(start, stop)``."""
+        for w in driven:
+            if self.walls.driver(w) is not None:
+                raise ValueError(f"plane {w} is already driven by {self.walls.driver(w)!r}")
+        for w in driven:
+            self.walls.drive(w, updater)
+        start = 0 if self._upd is None else len(self._upd["kind"])
+        self.compiled.append(updater)
+        if self._upd is None:
+            self._upd = table_rows
+        else:
+            self._upd = {k: np.ascontiguousarray(np.concatenate([self._upd[k], table_rows[k]])) for k in self._upd}
+        if self._engine is not None:
+            self._engine.set_updaters(self._upd)
+        return start, start + len(table_rows["kind"])
+
+    def set_updater_value(self, key, rows, column, value):
+        """Write ``value`` into column ``column`` of rows ``rows`` of the updater table's ``key`` array (``"dpar"``,
+        ``"ipar"``, ...), in the stored table and in the engine's copy of it."""
+        self._upd[key][rows, column] = value
+        eng = self._engine
+        arr = eng.arrays.get("upd_" + key) if eng is not None else None
+        if arr is not None and arr is not self._upd[key]:
+            arr[rows, column] = value
+
+    @property
+    def cell_deforming(self):
+        """bool: a compiled updater deforms the periodic cell (the engine runs with the proofs off)."""
+        return self._cell_strain
+
+    def mark_cell_deforming(self):
+        """A compiled updater will deform the periodic cell: the engine is rebuilt with the proofs off."""
+        self._cell_strain = True
+        self._dirty = True
+
+    # ------------------------------------------------------------------------------------------ periodic cell
+    @property
+    def has_cell(self):
+        """bool: the state has a periodic cell."""
+        return self._cell is not None
+
+    def _cell_config(self):
+        """Engine config of the periodic cell (dem/cell.py); the proofs reused across steps are off while the cell
+        deforms (the images move with the cell, not with the particle motion bounds)."""
+        if self._cell is None:
+            return {}
+        cfg = self._cell.to_config()
+        if self._cell_href is not None:
+            cfg["cell_href"] = self._cell_href.copy()
+        if np.any(self._cell.velocity_gradient != 0) or self._cell_strain:
+            cfg["reuse"] = 0
+        return cfg
+
+    def _sync_cell_from_engine(self):
+        if self._cell is not None and self._engine is not None:
+            st = self._engine.cell_state()
+            self._cell.matrix = st["matrix"]
+            self._cell_href = st["href"]
+            # (a compiled CellStrainRate updater sets the gradient inside the run; a gradient set by
+            # set_velocity_gradient since the engine was built wins)
+            if not self._cell_L_pending:
+                self._cell.velocity_gradient = st["velocity_gradient"]
+
+    @property
+    def cell(self):
+        """dem.PeriodicCell or None: the current periodic cell (a copy: matrix deformed by the run, origin,
+        velocity gradient)."""
+        if self._cell is None:
+            return None
+        self._sync_cell_from_engine()
+        return PeriodicCell.from_matrix(self._cell.matrix, self._cell.origin, self._cell.velocity_gradient)
+
+    def wrap(self, x):
+        """Positions ``x`` (N, 3) wrapped into the periodic cell (``x`` itself without a cell)."""
+        if self._cell is None:
+            return x
+        self._sync_cell_from_engine()
+        return wrap_positions(x, self._cell.matrix, self._cell.origin)[0]
+
+    def set_velocity_gradient(self, velocity_gradient, affine_velocities=True):
+        """Prescribe the velocity gradient L (3, 3) of the periodic cell from the next step on (see
+        :meth:`dem.Simulation.set_velocity_gradient`)."""
+        if self._cell is None:
+            raise ValueError("set_velocity_gradient needs a periodic cell (Simulation(cell=dem.PeriodicCell(...)))")
+        L = as_matrix(velocity_gradient, "velocity_gradient")
+        eng = self.build()
+        self._sync_cell_from_engine()
+        if affine_velocities:
+            dL = L - self._cell.velocity_gradient
+            eng.arrays["v"][...] += (eng.arrays["x"] - self._cell.origin) @ dL.T
+            eng.invalidate_forces()
+        self._cell.velocity_gradient = L
+        self._cell_L_pending = True
+        self._dirty = True
+
+    # ------------------------------------------------------------------------------------------ declared domain
+    @property
+    def domain(self):
+        """(2, 3) float or None: the declared domain ``(lo, hi)``; setting it (or ``None``) clears the flags of
+        :meth:`domain_report`."""
+        return None if self._domain is None else self._domain.copy()
+
+    @domain.setter
+    def domain(self, value):
+        if value is None:
+            dom = None
+        else:
+            try:
+                dom = np.array(value, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise TypeError(f"domain must be (lo, hi): two (3,) sequences of numbers, got {value!r}") from None
+            if dom.shape != (2, 3):
+                raise ValueError(f"domain must be (lo, hi): two (3,) sequences of numbers, got shape {dom.shape}")
+            if not np.all(np.isfinite(dom)):
+                raise ValueError(f"domain bounds must be finite, got {dom.tolist()}")
+            if not np.all(dom[0] < dom[1]):
+                raise ValueError(f"domain needs lo < hi on every axis, got lo {dom[0].tolist()}, hi {dom[1].tolist()}")
+        self._domain = dom
+        self._domain_left = None
+        self._domain_reported = 0
+        if self._engine is not None and not self._dirty:
+            self._engine.set_domain(self._domain_config())
+
+    def _domain_config(self):
+        """Engine config of the declared domain: the bounds and the per-grain flags (int32, set by the engine)."""
+        if self._domain is None:
+            return {}
+        n = self.particles.n_built
+        left = self._domain_left
+        if left is None or len(left) != n:
+            new = np.zeros(n, np.int32)
+            if left is not None:
+                m = min(n, len(left))
+                new[:m] = left[:m]
+            self._domain_left = left = new
+        return {"domain": self._domain.copy(), "domain_left": left}
+
+    def domain_report(self):
+        """Grains that left the declared domain (see :meth:`dem.Simulation.domain_report`); None without one."""
+        if self._domain is None:
+            return None
+        self.build()
+        left = self._domain_left
+        x = self._engine.arrays["x"]
+        now = ~np.all((x >= self._domain[0]) & (x <= self._domain[1]), axis=1)
+        idx = np.flatnonzero(left) if left is not None else np.zeros(0, int)
+        return {"lo": self._domain[0].tolist(), "hi": self._domain[1].tolist(), "left": int(len(idx)),
+                "left_indices": [int(i) for i in idx], "outside_now": int(np.count_nonzero(now))}
+
+    def report_domain(self):
+        """Log the grains newly flagged outside the declared domain (once per grain)."""
+        left = self._domain_left
+        if self._domain is None or left is None or self._engine is None:
+            return
+        k = int(np.count_nonzero(left))
+        if k > self._domain_reported:
+            idx = np.flatnonzero(left)
+            x = self._engine.arrays["x"]
+            first = ", ".join(f"#{i} at ({', '.join(f'{v:.6g}' for v in x[i])})" for i in idx[:5])
+            logger.warning("%d grain(s) left the declared domain lo %s, hi %s (%d in all by step %d; first: %s%s)",
+                           k - self._domain_reported, self._domain[0].tolist(), self._domain[1].tolist(), k,
+                           self.step, first, ", ..." if k > 5 else "")
+            self._domain_reported = k
+
+    # ------------------------------------------------------------------------------------------ snapshots
     def snapshot(self):
         """Complete copy of the state and of the settings that change results, as flat arrays.
 
@@ -88,27 +496,26 @@ class State:
         -------
         dict of str -> ndarray
             ``p_*`` particle fields, wall rows (``pl_*``, ``tri_*`` and ``wall_*``), ``c_*`` the contact list,
-            ``meta`` a JSON string (settings, materials, scalars). :func:`restore` inverts it bit-exactly;
+            ``meta`` a JSON string (settings, materials, scalars). :meth:`load` inverts it bit-exactly;
             :meth:`dem.Simulation.save_checkpoint` writes it to ``.npz``.
         """
-        sim = self._sim
-        eng = self._engine()
+        eng = self.prepared()
         a = eng.arrays
         data = {}
         for k in PARTICLE_FIELDS:
             data["p_" + k] = a[k].copy()
-        sim._sync_grown_particles()
-        data["p_centroid"] = sim._p["centroid"].copy()
+        self.particles.sync_grown()
+        data["p_centroid"] = self.particles.arrays["centroid"].copy()
         for k in _WALL_ROWS:
             data[k] = np.ascontiguousarray(a[k]).copy()
         # the wall table (motion modes, their parameters, moments, ...) and the given plane areas
         for k, v in a.items():
             if k.startswith("wall_"):
                 data[k] = v.copy()
-        data["wall_area"] = sim._planes["area"].copy()
+        data["wall_area"] = self.walls.planes["area"].copy()
         # the compiled updaters' table
-        if sim._upd is not None:
-            for k, v in sim._upd.items():
+        if self._upd is not None:
+            for k, v in self._upd.items():
                 data["upd_" + k] = v.copy()
         for k, v in eng.export_list().items():
             data["c_" + k] = v
@@ -118,345 +525,91 @@ class State:
             for k, v in cst.items():
                 data["cell_" + k] = v
         sc = eng.scalars()
-        meta = {"dt": sim.dt, "gravity": sim.gravity.tolist(), "contact_model": sim.contact_model,
+        s = self._settings()
+        meta = {"dt": s["dt"], "gravity": s["gravity"].tolist(), "contact_model": s["contact_model"],
                 # the skin the engine runs with (a default skin derived from the radii at the engine's build stays
                 # that value after the radii change, e.g. under RadiusGrowth: a restart must use the same one)
-                "damping": sim.damping, "skin": sc["skin"] if sim.skin is None else sim.skin, "threads": sim.threads,
-                "tolerances": sim.tolerances, "twist": sim.twist, "prefilter": sim.prefilter,
-                "reuse": sim.reuse if isinstance(sim.reuse, bool) else list(sim.reuse),
-                "allow_unstable_dt": sim.allow_unstable_dt, "rolling_model": sim.rolling_model,
-                "materials": [m.to_dict() for m in sim._materials], "mesh_ranges": sim._mesh_ranges,
-                "boxes": sim._boxes, "updaters": [u.to_dict() for u in sim._updaters],
-                "scalars": {k: sc[k] for k in ("time", "step", "dissipated", "wall_work", "nbuild",
-                                               "forces_valid")},
+                "damping": s["damping"], "skin": sc["skin"] if s["skin"] is None else s["skin"],
+                "threads": s["threads"], "tolerances": s["tolerances"], "twist": s["twist"],
+                "prefilter": s["prefilter"], "reuse": s["reuse"] if isinstance(s["reuse"], bool) else list(s["reuse"]),
+                "allow_unstable_dt": s["allow_unstable_dt"], "rolling_model": s["rolling_model"],
+                "materials": [m.to_dict() for m in self._materials], "mesh_ranges": self.walls.mesh_ranges,
+                "boxes": self.walls.box_indices, "updaters": [u.to_dict() for u in self.compiled],
+                "scalars": {k: sc[k] for k in _SCALARS},
                 "format": SNAPSHOT_FORMAT}
-        if sim._domain is not None:
+        if self._domain is not None:
             # the declared domain and its per-grain flags: a restart reports only grains newly leaving it
-            sim._domain_config()
-            meta["domain"] = sim._domain.tolist()
-            meta["domain_reported"] = int(sim._domain_reported)
-            data["domain_left"] = sim._domain_left.copy()
-        for hook in sim._snapshot_hooks:
-            hook.save(sim, data, meta)
+            self._domain_config()
+            meta["domain"] = self._domain.tolist()
+            meta["domain_reported"] = int(self._domain_reported)
+            data["domain_left"] = self._domain_left.copy()
+        for hook in self.snapshot_hooks:
+            hook.save(self.owner, data, meta)
         data["meta"] = np.array(json.dumps(meta))
         return data
 
-
-def read_checkpoint(path, what="checkpoint"):
-    """The arrays of a checkpoint file (``.npz``) as a dict, without restoring it.
-
-    Parameters
-    ----------
-    path : str or Path
-    what : str
-        What the file is, in the error messages (e.g. ``"specimen file"``).
-
-    Raises
-    ------
-    FileNotFoundError
-        No such file.
-    ValueError
-        Naming the file: empty, truncated, not an ``.npz`` archive, or an array of it unreadable (delete the file,
-        or start the run over).
-    """
-    import struct
-    import zipfile
-    import zlib
-
-    # what the zip and npy readers raise on a damaged file (encrypted entries: RuntimeError; unknown compression
-    # or zip version: NotImplementedError; broken headers: struct.error, EOFError)
-    errors = (OSError, ValueError, EOFError, KeyError, IndexError, OverflowError, RuntimeError, NotImplementedError,
-              struct.error, zipfile.BadZipFile, zlib.error)
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{what} not found: {path}")
-    if os.path.isdir(path):
-        raise ValueError(f"cannot read the {what} {path}: it is a folder, not a file")
-    if os.path.getsize(path) == 0:
-        raise ValueError(f"cannot read the {what} {path}: it is empty (0 bytes), a write that did not finish; "
-                         f"delete it")
-    with open(path, "rb") as fh:
-        head = fh.read(4)
-    if head not in (b"PK\x03\x04", b"PK\x05\x06"):
-        raise ValueError(f"cannot read the {what} {path}: not a .npz archive (no zip header; a damaged or "
-                         f"foreign file); delete it")
-    try:
-        z = np.load(path, allow_pickle=False)
-    except errors as exc:
-        raise ValueError(f"cannot read the {what} {path}: not a readable .npz archive (truncated or corrupted: "
-                         f"{type(exc).__name__}: {exc}); delete it") from None
-    if not isinstance(z, np.lib.npyio.NpzFile):
-        raise ValueError(f"cannot read the {what} {path}: a single .npy array, not an .npz archive")
-    try:
-        with z:
-            return {k: z[k] for k in z.files}
-    except errors as exc:
-        raise ValueError(f"cannot read the {what} {path}: an array of it is unreadable (truncated or corrupted: "
-                         f"{type(exc).__name__}: {exc}); delete it") from None
-
-
-def restore(snapshot, source="snapshot"):
-    """A :class:`dem.Simulation` continuing from ``snapshot`` (:meth:`State.snapshot`, or the arrays of a
-    checkpoint file) bit for bit.
-
-    Parameters
-    ----------
-    snapshot : mapping of str -> ndarray
-    source : str
-        Name used in error messages (the checkpoint path).
-    """
-    from . import _engine
-    from .materials import Material, pair_tables
-    from .simulation import Simulation
-
-    try:
-        d = dict(snapshot)
-    except (TypeError, ValueError):
-        raise TypeError(f"{source}: a snapshot must be a mapping of names to arrays, got "
-                        f"{type(snapshot).__name__}") from None
-    meta = _check_snapshot(d, source)
-    try:
-        return _restore(d, meta, source, _engine, Material, pair_tables, Simulation)
-    except (KeyError, IndexError, AttributeError) as exc:
-        # (whatever the checks above let through: still a clear error naming the file, never a bare KeyError)
-        raise ValueError(f"{source} is not a valid dem checkpoint ({type(exc).__name__}: {exc})") from exc
-
-
-def _bad(source, what):
-    return ValueError(f"{source} is not a valid dem checkpoint: {what}")
-
-
-def _array(d, key, source, shape, kinds="f", finite=False):
-    """``d[key]`` checked: present, a NumPy array of one of the dtype ``kinds`` (``"f"`` float, ``"i"`` integer,
-    ...; integers are accepted for floats), of ``shape`` (None: any length on that axis); returns it."""
-    if key not in d:
-        raise _bad(source, f"the array {key!r} is missing")
-    a = d[key]
-    if not isinstance(a, np.ndarray):
-        a = np.asarray(a)
-    ok = set(kinds) | ({"i", "u"} if "f" in kinds else set()) | ({"u", "b"} if "i" in kinds else set())
-    if a.dtype.kind not in ok:
-        raise _bad(source, f"the array {key!r} has dtype {a.dtype}, expected "
-                           f"{'float' if 'f' in kinds else 'integer' if 'i' in kinds else kinds}")
-    if a.ndim != len(shape) or any(w is not None and a.shape[k] != w for k, w in enumerate(shape)):
-        want = "(" + ", ".join("*" if w is None else str(w) for w in shape) + ("," if len(shape) == 1 else "") + ")"
-        raise _bad(source, f"the array {key!r} has shape {a.shape}, expected {want}")
-    if finite and a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-        raise _bad(source, f"the array {key!r} holds non-finite values (NaN or inf)")
-    return a
-
-
-def _indices(a, key, source, hi, what):
-    if a.size and (int(a.min()) < 0 or int(a.max()) >= hi):
-        raise _bad(source, f"{key!r} holds {what} indices outside [0, {hi})")
-
-
-def _check_snapshot(d, source):
-    """The parsed ``meta`` record of snapshot ``d``, after checking that every array :func:`restore` and the
-    engine read is present with its dtype and shape, the indices in range and the particle state finite
-    (ValueError naming ``source`` and the array otherwise)."""
-    if "meta" not in d:
-        raise ValueError(f"{source} is not a dem checkpoint (no 'meta' record)")
-    raw = d["meta"]
-    if not isinstance(raw, np.ndarray) or raw.dtype.kind != "U" or raw.ndim != 0:
-        raise _bad(source, "its 'meta' record is not a JSON text")
-    try:
-        meta = json.loads(str(raw))
-    except ValueError as exc:
-        raise _bad(source, f"its 'meta' record is not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise _bad(source, "its 'meta' record is not a JSON object")
-    if meta.get("format") != SNAPSHOT_FORMAT:
-        raise ValueError(f"{source} is not a dem checkpoint (format {meta.get('format')!r})")
-    need = {"dt": (int, float), "gravity": list, "contact_model": str, "damping": (int, float),
-            "skin": (int, float), "threads": int, "tolerances": dict, "twist": (bool, int), "materials": list,
-            "mesh_ranges": list, "scalars": dict}
-    for k, types in need.items():
-        if k not in meta:
-            raise _bad(source, f"its 'meta' record has no {k!r}")
-        if not isinstance(meta[k], types) or (types is int and isinstance(meta[k], bool)):
-            raise _bad(source, f"its 'meta' record has {k!r} = {meta[k]!r} of the wrong type")
-    for k in ("time", "step", "dissipated", "wall_work", "nbuild", "forces_valid"):
-        v = meta["scalars"].get(k)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise _bad(source, f"its scalar {k!r} is {v!r}, not a number")
-    for k in ("step", "nbuild", "forces_valid"):
-        if not isinstance(meta["scalars"][k], int):
-            raise _bad(source, f"its scalar {k!r} is {meta['scalars'][k]!r}, not an integer")
-    if not all(isinstance(m, dict) for m in meta["materials"]) or not meta["materials"]:
-        raise _bad(source, "its 'meta' record has no list of materials")
-    nmat = len(meta["materials"])
-    x = _array(d, "p_x", source, (None, 3), finite=True)
-    n = x.shape[0]
-    if n == 0:
-        raise _bad(source, "it has no particles")
-    widths = {"v": 3, "L": 3, "q": 4, "F": 3, "T": 3, "m": None, "I": 3, "shape": 8, "offp": 3, "qrt": 4,
-              "rad": None, "centroid": 3}
-    for k, w in widths.items():
-        if k != "centroid" or "p_centroid" in d:    # (older checkpoints: the centroids follow from offp, qrt)
-            _array(d, "p_" + k, source, (n,) if w is None else (n, w), finite=True)
-    for k in ("m", "rad"):
-        if not np.all(d["p_" + k] > 0):
-            raise _bad(source, f"the array 'p_{k}' holds values <= 0")
-    if not (np.all(d["p_I"] > 0) and np.all(d["p_shape"] > 0)):
-        raise _bad(source, "the principal moments 'p_I' and the shapes 'p_shape' must be > 0")
-    _array(d, "p_sph", source, (n,), "ib")
-    _indices(_array(d, "p_mat", source, (n,), "i"), "p_mat", source, nmat, "material")
-    npl = _array(d, "pl_p", source, (None, 3), finite=True).shape[0]
-    nt = _array(d, "tri", source, (None, 9), finite=True).shape[0]
-    nw = npl + nt
-    for k, shape in (("pl_n", (npl, 3)), ("pl_v", (npl, 3)), ("pl_F", (npl, 3)), ("tri_v", (nt, 3)),
-                     ("tri_F", (nt, 3))):
-        _array(d, k, source, shape, finite=True)
-    for k, m in (("pl_mat", npl), ("tri_mat", nt)):
-        _indices(_array(d, k, source, (m,), "i"), k, source, nmat, "material")
-    if "wall_mode" in d:
-        _array(d, "wall_mode", source, (nw,), "i")
-        _array(d, "wall_mpar", source, (nw, MPAR_WIDTH))
-        _array(d, "wall_M", source, (nw, 3))
-        if not set(np.unique(d["wall_mode"]).tolist()) <= set(MOTION_MODES.values()):
-            raise _bad(source, "'wall_mode' holds unknown wall motion modes")
-    if "wall_area" in d:
-        _array(d, "wall_area", source, (npl,))
-    m = _array(d, "c_i", source, (None,), "i").shape[0]
-    _indices(d["c_i"], "c_i", source, n, "particle")
-    j = _array(d, "c_j", source, (m,), "i")
-    kind = _array(d, "c_kind", source, (m,), "i")
-    if not set(np.unique(kind).tolist()) <= {0, 1, 2}:
-        raise _bad(source, "'c_kind' holds unknown contact kinds (0 pair, 1 plane, 2 facet)")
-    for kd, hi, what in ((0, n, "particle"), (1, npl, "plane"), (2, nt, "facet")):
-        _indices(j[kind == kd], "c_j", source, hi, what)
-    _array(d, "c_xref", source, (n, 3), finite=True)
-    _array(d, "c_pl_disp", source, (npl, 3), finite=True)
-    _array(d, "c_tri_disp", source, (nt, 3), finite=True)
-    if "c_motion" in d:
-        _array(d, "c_motion", source, (n,), finite=True)
-    for k in d:
-        if k.startswith("c_") and k not in ("c_xref", "c_pl_disp", "c_tri_disp", "c_motion"):
-            a = d[k]
-            if not isinstance(a, np.ndarray) or a.dtype.kind not in "biuf" or a.ndim not in (1, 2) or \
-                    a.shape[0] != m or (a.ndim == 2 and a.shape[1] != 3):
-                raise _bad(source, f"the contact array {k!r} is not a numeric ({m},) or ({m}, 3) array")
-            if a.dtype.kind == "f" and np.isnan(a).any():
-                raise _bad(source, f"the contact array {k!r} holds NaN values")
-    if "c_image" in d:
-        _array(d, "c_image", source, (m, 3), "i")
-    for r in meta["mesh_ranges"]:
-        if not (isinstance(r, list) and len(r) == 2 and all(isinstance(v, int) for v in r)
-                and 0 <= r[0] <= r[1] <= nt):
-            raise _bad(source, f"its mesh range {r!r} is not a facet range of the {nt} facets")
-    for b in meta.get("boxes", []):
-        if not (isinstance(b, list) and all(isinstance(v, int) and -1 <= v < npl for v in b)):
-            raise _bad(source, f"its box {b!r} is not a list of plane indices (-1: no plane)")
-    if "cell_matrix" in d:
-        for k, shape in (("cell_matrix", (3, 3)), ("cell_origin", (3,)), ("cell_velocity_gradient", (3, 3)),
-                         ("cell_href", (3, 3))):
-            _array(d, k, source, shape, finite=True)
-    if meta.get("domain") is not None:
-        dom = meta["domain"]
-        if not (isinstance(dom, list) and len(dom) == 2 and all(
-                isinstance(r, list) and len(r) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                            for v in r) for r in dom)):
-            raise _bad(source, f"its 'domain' record {dom!r} is not (lo, hi), two lists of three numbers")
-        if not isinstance(meta.get("domain_reported", 0), int):
-            raise _bad(source, "its 'domain_reported' record is not an integer")
-        _array(d, "domain_left", source, (n,), "i")
-    ups = meta.get("updaters") or []
-    if not isinstance(ups, list) or not all(isinstance(u, dict) and isinstance(u.get("rows"), list) for u in ups):
-        raise _bad(source, "its 'updaters' record is not a list of updaters")
-    if ups:
-        for k in ("kind", "trig", "ipar", "dpar", "state", "fired"):
-            a = _array(d, "upd_" + k, source, (None,) if k in ("kind", "fired") else (None, None),
-                       "f" if k in ("dpar", "state") else "i")
-        nu = d["upd_kind"].shape[0]
-        for k in ("trig", "ipar", "dpar", "state", "fired"):
-            if d["upd_" + k].shape[0] != nu:
-                raise _bad(source, f"the updater table 'upd_{k}' has {d['upd_' + k].shape[0]} rows, not {nu}")
-        for u in ups:
-            r = u["rows"]
-            if not (len(r) == 2 and all(isinstance(v, int) for v in r) and 0 <= r[0] <= r[1] <= nu):
-                raise _bad(source, f"an updater names the rows {r!r}, not a range of the table of {nu}")
-            for w in u.get("walls") or []:
-                if not (isinstance(w, int) and 0 <= w < npl):
-                    raise _bad(source, f"an updater drives the wall {w!r}, not one of the {npl} planes")
-    return meta
-
-
-def _restore(d, meta, source, _engine, Material, pair_tables, Simulation):
-    sim = Simulation(dt=meta["dt"], gravity=meta["gravity"], contact_model=meta["contact_model"],
-                     damping=meta["damping"], skin=meta["skin"], threads=meta["threads"],
-                     tolerances=meta["tolerances"], twist=meta["twist"], prefilter=meta.get("prefilter", True),
-                     reuse=meta.get("reuse", True), allow_unstable_dt=meta.get("allow_unstable_dt", False),
-                     rolling_model=meta.get("rolling_model", "epsd2"))
-    if "cell_matrix" in d:
-        from .cell import PeriodicCell
-
-        sim._cell = PeriodicCell.from_matrix(d["cell_matrix"], d["cell_origin"], d["cell_velocity_gradient"])
-        sim._cell_href = d["cell_href"].copy()
-        # a compiled updater deforms the cell: the engine is built with the proofs off, as it was when saved
-        if any(ud.get("type") in ("CellStrainRate", "CellServo") for ud in meta.get("updaters") or []):
-            sim._cell_strain = True
-    sim._materials = [Material.from_dict(m) for m in meta["materials"]]
-    sim._p = {k[2:]: d[k].copy() for k in d if k.startswith("p_")}
-    sim._p["xref"] = d["c_xref"].copy()
-    if "centroid" not in sim._p:
-        from .simulation import _conj, _rotate
-        sim._p["centroid"] = _rotate(_conj(sim._p["qrt"]), -sim._p["offp"])
-    planes = {"p": d["pl_p"].copy(), "n": d["pl_n"].copy(), "v": d["pl_v"].copy(),
-              "mat": d["pl_mat"].astype(np.int32), "F": d["pl_F"].copy(), "disp": d["c_pl_disp"].copy()}
-    tris = {"tri": d["tri"].copy(), "v": d["tri_v"].copy(), "mat": d["tri_mat"].astype(np.int32),
-            "F": d["tri_F"].copy(), "disp": d["c_tri_disp"].copy()}
-    npl = len(planes["p"])
-    for store, sl in ((planes, slice(0, npl)), (tris, slice(npl, None))):
-        if "wall_mode" in d:
-            store["mode"] = d["wall_mode"][sl].astype(np.int32)
-            store["mpar"] = d["wall_mpar"][sl].copy()
-            store["M"] = d["wall_M"][sl].copy()
-        else:
-            # (older checkpoints) a wall with a velocity moves with it, the others are fixed
-            store["mode"] = np.where(np.any(store["v"] != 0.0, axis=1), MOTION_MODES["velocity"],
-                                     MOTION_MODES["fixed"]).astype(np.int32)
-            store["mpar"] = np.zeros((len(store["v"]), MPAR_WIDTH))
-    planes["area"] = d["wall_area"].copy() if "wall_area" in d else np.full(npl, math.nan)
-    sim._planes = planes
-    sim._tris = tris
-    sim._mesh_ranges = [tuple(r) for r in meta["mesh_ranges"]]
-    sim._boxes = [list(b) for b in meta.get("boxes", [])]
-    sim._scalars = dict(meta["scalars"])
-    if meta.get("domain") is not None:
-        sim.domain = meta["domain"]
-        sim._domain_left = d["domain_left"].astype(np.int32)
-        sim._domain_reported = int(meta.get("domain_reported", 0))
-    for hook in sim._snapshot_hooks:
-        hook.restore(sim, d, meta)
-    tables = pair_tables(sim._materials, sim.contact_model)
-    cfg = sim._config()
-    cfg.update(sim._scalars)
-    eng = _engine.Engine(sim._p, tables, sim._planes, sim._tris, cfg)
-    eng.import_list({k[2:]: d[k] for k in d if k.startswith("c_")})
-    if meta.get("updaters"):
-        from .updaters import updater_from_dict
-
-        from .updaters import DPAR, IPAR, STATE
-
-        sim._upd = {k[4:]: d[k].copy() for k in d if k.startswith("upd_")}
-        # checkpoints written before the table widths grew (8 ints, 8 doubles, 4 states): zero-padded rows
-        for k, width, fill in (("ipar", IPAR, -1), ("dpar", DPAR, 0.0), ("state", STATE, 0.0)):
-            a = sim._upd[k]
-            if a.ndim == 2 and a.shape[1] < width:
-                pad = np.full((a.shape[0], width), fill, dtype=a.dtype)
-                pad[:, :a.shape[1]] = a
-                sim._upd[k] = pad
-        for ud in meta["updaters"]:
-            u = updater_from_dict(ud)
-            u._sim = sim
-            u._rows = tuple(ud["rows"])
-            sim._updaters.append(u)
-            for w in u._driven_walls():
-                sim._driven_by[w] = u
-        eng.set_updaters(sim._upd)
-    sim._engine = eng
-    sim._dirty = False
-    sim._started = True
-    sim._check_dt(tables)
-    return sim
+    def load(self, d, meta):
+        """Put the snapshot ``d`` (checked by :func:`dem.checkpoint.check_snapshot`, which gave ``meta``) into
+        this freshly made state and build its engine exactly as it was (the contact list with its history and
+        proofs, the updaters' table; the updaters attach to :attr:`owner`)."""
+        if "cell_matrix" in d:
+            self._cell = PeriodicCell.from_matrix(d["cell_matrix"], d["cell_origin"], d["cell_velocity_gradient"])
+            self._cell_href = d["cell_href"].copy()
+            # a compiled updater deforms the cell: the engine is built with the proofs off, as it was when saved
+            if any(ud.get("type") in ("CellStrainRate", "CellServo") for ud in meta.get("updaters") or []):
+                self._cell_strain = True
+        self._materials = [Material.from_dict(m) for m in meta["materials"]]
+        p = {k[2:]: d[k].copy() for k in d if k.startswith("p_")}
+        p["xref"] = d["c_xref"].copy()
+        self.particles.load(p)
+        planes = {"p": d["pl_p"].copy(), "n": d["pl_n"].copy(), "v": d["pl_v"].copy(),
+                  "mat": d["pl_mat"].astype(np.int32), "F": d["pl_F"].copy(), "disp": d["c_pl_disp"].copy()}
+        tris = {"tri": d["tri"].copy(), "v": d["tri_v"].copy(), "mat": d["tri_mat"].astype(np.int32),
+                "F": d["tri_F"].copy(), "disp": d["c_tri_disp"].copy()}
+        npl = len(planes["p"])
+        for store, sl in ((planes, slice(0, npl)), (tris, slice(npl, None))):
+            if "wall_mode" in d:
+                store["mode"] = d["wall_mode"][sl].astype(np.int32)
+                store["mpar"] = d["wall_mpar"][sl].copy()
+                store["M"] = d["wall_M"][sl].copy()
+            else:
+                # (older checkpoints) a wall with a velocity moves with it, the others are fixed
+                store["mode"] = np.where(np.any(store["v"] != 0.0, axis=1), MOTION_MODES["velocity"],
+                                         MOTION_MODES["fixed"]).astype(np.int32)
+                store["mpar"] = np.zeros((len(store["v"]), MPAR_WIDTH))
+        planes["area"] = d["wall_area"].copy() if "wall_area" in d else np.full(npl, math.nan)
+        self.walls.load(planes, tris, meta["mesh_ranges"], meta.get("boxes", []))
+        self._scalars = dict(meta["scalars"])
+        if meta.get("domain") is not None:
+            self.domain = meta["domain"]
+            self._domain_left = d["domain_left"].astype(np.int32)
+            self._domain_reported = int(meta.get("domain_reported", 0))
+        for hook in self.snapshot_hooks:
+            hook.restore(self.owner, d, meta)
+        tables = pair_tables(self._materials, self._settings()["contact_model"])
+        cfg = self.config()
+        cfg.update(self._scalars)
+        eng = _engine.Engine(self.particles.arrays, tables, self.walls.planes, self.walls.tris, cfg)
+        eng.import_list({k[2:]: d[k] for k in d if k.startswith("c_")})
+        if meta.get("updaters"):
+            self._upd = {k[4:]: d[k].copy() for k in d if k.startswith("upd_")}
+            # checkpoints written before the table widths grew (8 ints, 8 doubles, 4 states): zero-padded rows
+            for k, width, fill in (("ipar", IPAR, -1), ("dpar", DPAR, 0.0), ("state", STATE, 0.0)):
+                a = self._upd[k]
+                if a.ndim == 2 and a.shape[1] < width:
+                    pad = np.full((a.shape[0], width), fill, dtype=a.dtype)
+                    pad[:, :a.shape[1]] = a
+                    self._upd[k] = pad
+            for ud in meta["updaters"]:
+                u = updater_from_dict(ud)
+                u._sim = self.owner
+                u._rows = tuple(ud["rows"])
+                self.compiled.append(u)
+                for w in u._driven_walls():
+                    self.walls.record_driver(w, u)
+            eng.set_updaters(self._upd)
+        self._engine = eng
+        self._dirty = False
+        if self._on_build is not None:
+            self._on_build(tables)
+        return self

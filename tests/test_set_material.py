@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import dem
-from dem.state import restore
+from dem.simulation import restore
 
 
 def _scene(friction=0.0, rolling=0.0, model="linear"):
@@ -30,7 +30,7 @@ def _scene(friction=0.0, rolling=0.0, model="linear"):
 def _digest(sim):
     """SHA-256 of the engine state (particle arrays, scalars) and of the contact list with its history."""
     h = hashlib.sha256()
-    arr = sim.state.particles
+    arr = sim.state.particles.fields
     for k in ("x", "v", "L", "q", "F", "T"):
         h.update(np.ascontiguousarray(arr[k]).tobytes())
     sc = sim.state.scalars

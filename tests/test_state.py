@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 import dem
-from dem.state import PARTICLE_FIELDS, restore
+from dem.simulation import restore
+from dem.state import PARTICLE_FIELDS
 
 
 def _scene(threads=1, rolling=0.0):
@@ -24,8 +25,8 @@ def test_state_views_and_snapshot_copy():
     sim.run(300)
     st = sim.state
     assert st.n_particles == 24
-    assert set(PARTICLE_FIELDS) <= set(st.particles)
-    assert st.walls["wall_geo"].shape == (5, 12)
+    assert set(PARTICLE_FIELDS) <= set(st.particles.fields)
+    assert st.wall_table["wall_geo"].shape == (5, 12)
     assert st.cell is None or hasattr(st.cell, "lo")
     assert st.scalars["step"] == 300
     snap = st.snapshot()
