@@ -14,6 +14,7 @@ and are held in :attr:`Operations.compiled` for the engine.
 An object may also declare ``operation_kind`` (``"writer"``, ``"updater"`` or ``"compiled"``) to choose its list.
 """
 import logging
+import weakref
 
 from .triggers import Trigger, as_trigger
 
@@ -101,6 +102,31 @@ class Operations:
         self.compiled = []
         # the Simulation whose engine runs the compiled updaters (append() registers them with it)
         self._owner = owner
+        # the step each operation last ran at (each runs once per step, also across run() calls): id -> step,
+        # with the object itself held weakly when it can be (writers passed to one run only are not kept alive)
+        self._fired = {}
+        self._alive = weakref.WeakValueDictionary()
+        self._kept = {}
+
+    def last_fired(self, op):
+        """The step at which :meth:`mark_fired` last recorded ``op`` (None: never)."""
+        k = id(op)
+        if k not in self._fired:
+            return None
+        if self._alive.get(k) is op or self._kept.get(k) is op:
+            return self._fired[k]
+        # (an object that died, its id reused by a new one)
+        del self._fired[k]
+        return None
+
+    def mark_fired(self, op, step):
+        """Record that ``op`` ran at ``step`` (:meth:`dem.Simulation.run`)."""
+        k = id(op)
+        self._fired[k] = step
+        try:
+            self._alive[k] = op
+        except TypeError:
+            self._kept[k] = op      # (not weakly referenceable: kept)
 
     @staticmethod
     def _kind(op):
