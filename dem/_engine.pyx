@@ -83,10 +83,7 @@ include "_pair_geom.pxi"
 include "_pair.pxi"
 include "_broad.pxi"
 
-# compiled ids of the updater kinds (dem/updaters.py KINDS must match)
-UPDATER_KINDS = {"servo": UPD_SERVO, "strain_rate": UPD_STRAIN, "radius_growth": UPD_GROWTH, "cell_strain": UPD_CELL,
-                 "velocity_reset": UPD_VRESET, "cell_servo": UPD_CELLSERVO}
-UPDATER_WIDTHS = {"ipar": UPD_IPAR, "dpar": UPD_DPAR, "state": UPD_STATE}
+# (UPDATER_KINDS, UPDATER_WIDTHS and the row checks: generated in dem/_updaters.pxi from dem/updaters/registry.py)
 
 
 # ----------------------------------------------------------------------------------------------- forces
@@ -860,14 +857,13 @@ cdef class Engine:
                                  "mutated in place)")
         for u in range(nu):
             k = int(kind[u])
-            if k not in (UPD_SERVO, UPD_STRAIN, UPD_GROWTH, UPD_VRESET, UPD_CELL, UPD_CELLSERVO):
+            if k not in UPDATER_IDS:
                 raise ValueError(f"unknown updater kind {k}")
-            if k == UPD_CELL and not self.s.cell.periodic:
-                raise ValueError(f"updater row {u}: a cell strain rate needs a periodic cell")
-            if k == UPD_CELLSERVO and not self.s.cell.periodic:
-                raise ValueError(f"updater row {u}: a cell servo needs a periodic cell")
-            nw = 1 if k == UPD_SERVO else (2 if k == UPD_STRAIN else 0)
-            walls = list(ipar[u, :nw]) + (list(ipar[u, 1:5]) if k == UPD_SERVO and ipar[u, 1] >= 0 else [])
+            if k in UPDATER_NEEDS_CELL and not self.s.cell.periodic:
+                raise ValueError(f"updater row {u}: {UPDATER_NEEDS_CELL[k]} needs a periodic cell")
+            slots, optional = UPDATER_PLANES.get(k, ((), ()))
+            walls = [ipar[u, a] for a in slots] + ([ipar[u, a] for a in optional]
+                                                   if optional and ipar[u, optional[0]] >= 0 else [])
             for w in walls:
                 if not 0 <= w < self.s.wl.npl:
                     raise ValueError(f"updater row {u}: wall {w} is not a plane of the wall table")
