@@ -48,6 +48,13 @@ def _resolve(ref):
     return getattr(importlib.import_module(mod), name)
 
 
+# every registered class is a name of this package (a new updater needs no edit here)
+for _entry in UPDATERS.values():
+    _cls = _resolve(_entry.cls)
+    globals().setdefault(_cls.__name__, _cls)
+    if _cls.__name__ not in __all__:
+        __all__.append(_cls.__name__)
+
 #: compiled ids by ``Updater.kind`` (from the registry :data:`UPDATERS`; tests check them against dem._engine)
 KINDS = {name: entry.id for name, entry in UPDATERS.items()}
 
