@@ -8,6 +8,28 @@ import json
 import logging
 import os
 import sys
+from importlib import metadata
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python < 3.11
+    import tomli as tomllib
+
+from tqdm import tqdm
+
+import morpho
+from morpho.atomic import atomic_open
+
+from . import demo
+from .geomech.config import TriaxialConfig
+from .geomech.density import DENSITY_FILE, run_triaxial_at_density, specimen_limits
+from .geomech.envelope import PRODUCTS as SERIES_PRODUCTS
+from .geomech.envelope import run_series, series_folder
+from .geomech.oedometer import PRODUCTS as OEDOMETER_PRODUCTS
+from .geomech.oedometer import OedometerConfig, run_oedometer
+from .geomech.records import PRODUCTS as TRIAXIAL_PRODUCTS
+from .geomech.triaxial import run_triaxial
+from .scene import load_triaxial_scene, run_scene
 
 __all__ = ["main"]
 
@@ -82,9 +104,9 @@ def check_outputs(out_dir, products, inputs, force=False, snapshots=False):
 
 def _scene_inputs(path):
     """The scene file and the files it references (STL walls, grid shape files)."""
-    from .scene import _toml_load
     try:
-        cfg = _toml_load(path)
+        with open(path, "rb") as fh:
+            cfg = tomllib.load(fh)
     except Exception:  # reported by load_scene
         return [path], None
     base = os.path.dirname(os.path.abspath(path))
@@ -122,9 +144,7 @@ def _stability(sim):
 
 
 def _run(args):
-    from morpho.atomic import atomic_open
 
-    from .scene import load_triaxial_scene, run_scene
     if not os.path.isfile(args.scene):
         raise FileNotFoundError(f"scene file not found: {args.scene}")
     tri = load_triaxial_scene(args.scene)
@@ -134,8 +154,7 @@ def _run(args):
             raise ValueError("--steps does not apply to a [triaxial] scene (its stages set the steps)")
         if os.path.realpath(lib) == os.path.realpath(args.scene):
             raise ValueError("the library of the [triaxial] scene is the scene file itself")
-        from .triaxial import _PRODUCTS
-        check_outputs(args.out or out, _PRODUCTS, [args.scene], force=True)
+        check_outputs(args.out or out, TRIAXIAL_PRODUCTS, [args.scene], force=True)
         return run_triaxial_command(lib, args.out or out, config, force=args.force, quiet=args.quiet)
     inputs, scene_dir = _scene_inputs(args.scene)
     out_dir = args.out if args.out is not None else scene_dir
@@ -159,7 +178,6 @@ def _run(args):
 
 
 def _demo(args):
-    from . import demo
     if args.steps is not None and args.steps < 1:
         raise ValueError(f"--steps must be a positive number of steps, got {args.steps}")
     if args.what == "paper":
@@ -184,13 +202,20 @@ def _demo(args):
     return 0
 
 
-class _TriaxialBar:
-    """tqdm progress bar of :func:`dem.triaxial.run_triaxial`: one bar per stage (the consolidation's total is its
-    step cap; it ends at the stop criterion)."""
+class _StageBar:
+    """tqdm progress bar of a staged run (:func:`dem.geomech.triaxial.run_triaxial`,
+    :func:`dem.geomech.oedometer.run_oedometer`): one bar per stage, total its step cap (a stage ends at its
+    criterion), the postfix ``postfix(event)`` (a dict, or None for none).
 
-    def __init__(self, config, enabled=True):
-        self.config = config
+    With ``estimate_end``, the bar of a stage whose events carry the stop rule's ``criterion`` (the triaxial
+    consolidation) ends where the creep stop is expected (the decay of the creep rate extrapolated;
+    :meth:`dem.geomech.stoprules.StopRule.status`), else at the step cap: its time left is an estimate.
+    """
+
+    def __init__(self, postfix, enabled=True, estimate_end=False):
+        self.postfix = postfix
         self.enabled = enabled
+        self.estimate_end = estimate_end
         self.bar = None
         self.stage = None
         self.base = 0
@@ -198,7 +223,6 @@ class _TriaxialBar:
     def __call__(self, ev):
         if not self.enabled:
             return
-        from tqdm import tqdm
         if ev["stage"] != self.stage or self.bar is None:
             self.close()
             self.stage = ev["stage"]
@@ -207,28 +231,14 @@ class _TriaxialBar:
                             dynamic_ncols=True)
             self.base = start
         crit = ev.get("criterion")
-        if crit is not None:
-            # the consolidation's bar ends where the creep stop is expected (the decay of the creep rate
-            # extrapolated; dem.triaxial._StopRule.status), else at the step cap: its time left is an estimate
+        if self.estimate_end and crit is not None:
             est = crit.get("estimated_stop") or ev["end"]
             total = min(ev["end"], max(est, ev["step"])) - self.base
             if total != self.bar.total:
                 self.bar.total = total
         self.bar.update(ev["done"])
-        row = ev.get("row")
-        if row is not None:
-            post = {"p": f"{row['p']:.4g}", "q/p": f"{row['q'] / row['p']:.3f}" if row["p"] > 0 else "nan",
-                    "e": f"{row['void_ratio']:.3f}", "Z": f"{row['coordination']:.2f}"}
-            if crit is not None:
-                fmt = (lambda v, f: "-" if v is None else format(v, f))
-                post["unb"] = f"{fmt(crit['unbalanced'], '.2g')}/{crit['unbalanced_tolerance']:.2g}"
-                post["stress err"] = f"{fmt(crit['stress_error'], '.2%')}/{crit['stress_tolerance']:.0%}"
-                if crit.get("creep_limit") is not None:
-                    post["creep"] = f"{fmt(crit['creep_rate'], '.2g')}/{crit['creep_limit']:.2g}/s"
-            elif ev["stage"] == "consolidation":
-                post["unb"] = f"{row['unbalanced_force']:.2g}"
-            else:
-                post["eps_z"] = f"{row['eps_z']:.4f}"
+        post = self.postfix(ev)
+        if post is not None:
             self.bar.set_postfix(post, refresh=False)
         if ev["step"] >= ev["end"]:
             self.close()
@@ -237,6 +247,41 @@ class _TriaxialBar:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+
+
+def _triaxial_postfix(ev):
+    """Postfix of a triaxial stage: p, q/p, e, Z and the consolidation criterion's values (or eps_z)."""
+    row = ev.get("row")
+    if row is None:
+        return None
+    crit = ev.get("criterion")
+    post = {"p": f"{row['p']:.4g}", "q/p": f"{row['q'] / row['p']:.3f}" if row["p"] > 0 else "nan",
+            "e": f"{row['void_ratio']:.3f}", "Z": f"{row['coordination']:.2f}"}
+    if crit is not None:
+        fmt = (lambda v, f: "-" if v is None else format(v, f))
+        post["unb"] = f"{fmt(crit['unbalanced'], '.2g')}/{crit['unbalanced_tolerance']:.2g}"
+        post["stress err"] = f"{fmt(crit['stress_error'], '.2%')}/{crit['stress_tolerance']:.0%}"
+        if crit.get("creep_limit") is not None:
+            post["creep"] = f"{fmt(crit['creep_rate'], '.2g')}/{crit['creep_limit']:.2g}/s"
+    elif ev["stage"] == "consolidation":
+        post["unb"] = f"{row['unbalanced_force']:.2g}"
+    else:
+        post["eps_z"] = f"{row['eps_z']:.4f}"
+    return post
+
+
+def _oedometer_postfix(ev):
+    """Postfix of an oedometer stage: the vertical stress and its goal, K0, e and the unbalanced force."""
+    row = ev.get("oedometer_row")
+    if row is None:
+        return None
+    return {"sigma_v": f"{row['sigma_v']:.4g}", "goal": f"{row['target']:.4g}", "K0": f"{row['K0']:.3f}",
+            "e": f"{row['void_ratio']:.4f}", "unb": f"{row['unbalanced_force']:.2g}"}
+
+
+def _triaxial_bar(enabled=True):
+    """The bar of ``dem triaxial`` (the consolidation's bar ends at the estimated creep stop)."""
+    return _StageBar(_triaxial_postfix, enabled=enabled, estimate_end=True)
 
 
 def _dt_arg(text):
@@ -265,14 +310,13 @@ def _parse_set(items):
 def run_triaxial_command(library, out_dir, config, force=False, quiet=False, inherit=()):
     """What ``dem triaxial`` (and ``dem run`` of a scene with a ``[triaxial]`` table) does: check the paths, run
     (or resume) :func:`dem.triaxial.run_triaxial` with a progress bar, print the summary."""
-    from .triaxial import _PRODUCTS, run_triaxial
     if library is None:
         raise ValueError("--library is required (a grain library file: morpho library, fit results, .npy/.csv rows)")
     if not os.path.exists(library):
         raise FileNotFoundError(f"grain library not found: {library}")
     # never write over the library; existing outputs are the run to resume (or, with --force, to replace)
-    check_outputs(out_dir, _PRODUCTS, [library], force=True)
-    bar = _TriaxialBar(config, enabled=not quiet)
+    check_outputs(out_dir, TRIAXIAL_PRODUCTS, [library], force=True)
+    bar = _triaxial_bar(enabled=not quiet)
     try:
         s = run_triaxial(library, out_dir, config, progress=bar, force=force, inherit=inherit)
     finally:
@@ -299,8 +343,6 @@ def run_series_command(library, out_dir, config, stresses, workers=None, schedul
     """``dem triaxial --confining A,B,C``: one run per stress in ``out_dir/p<stress>/`` (serially, in ``workers``
     processes or on the Dask ``scheduler``), then ``envelope.json`` / ``envelope.png``
     (:func:`dem.geomech.envelope.run_series`); prints the envelope."""
-    from .geomech.envelope import PRODUCTS, run_series, series_folder
-    from .triaxial import _PRODUCTS
     if len(stresses) < 2:
         raise ValueError("--workers and --scheduler run a series: give two or more stresses, "
                          "e.g. --confining 50e3,100e3,200e3")
@@ -312,12 +354,11 @@ def run_series_command(library, out_dir, config, stresses, workers=None, schedul
         raise ValueError("--library is required (a grain library file: morpho library, fit results, .npy/.csv rows)")
     if not os.path.exists(library):
         raise FileNotFoundError(f"grain library not found: {library}")
-    check_outputs(out_dir, PRODUCTS + tuple(series_folder(s) for s in stresses), [library], force=True)
+    check_outputs(out_dir, SERIES_PRODUCTS + tuple(series_folder(s) for s in stresses), [library], force=True)
     for s in stresses:
-        check_outputs(os.path.join(out_dir, series_folder(s)), _PRODUCTS, [library], force=True)
+        check_outputs(os.path.join(out_dir, series_folder(s)), TRIAXIAL_PRODUCTS, [library], force=True)
     bar = None
     if not quiet:
-        from tqdm import tqdm
         bar = tqdm(total=len(stresses), unit="run", desc="series", dynamic_ncols=True)
 
     def progress(ev):
@@ -341,7 +382,6 @@ def run_series_command(library, out_dir, config, stresses, workers=None, schedul
 
 
 def _triaxial(args):
-    from .triaxial import TriaxialConfig
     if args.n is None or args.n < 1:
         raise ValueError(f"--n must be a positive number of grains, got {args.n}")
     stresses = args.confining if isinstance(args.confining, list) else [args.confining]
@@ -381,14 +421,12 @@ def _trial_printer(quiet):
 def run_density_command(args, config):
     """``dem triaxial --void-ratio E`` / ``--relative-density D``: the specimen prepared to the target
     (:func:`dem.geomech.density.run_triaxial_at_density`), then sheared; prints the summary."""
-    from .geomech.density import DENSITY_FILE, run_triaxial_at_density
-    from .triaxial import _PRODUCTS
     if not os.path.exists(args.library):
         raise FileNotFoundError(f"grain library not found: {args.library}")
     if args.void_ratio is not None and args.relative_density is not None:
         raise ValueError("give --void-ratio or --relative-density, not both")
-    check_outputs(args.out, _PRODUCTS + (DENSITY_FILE,), [args.library], force=True)
-    bar = _TriaxialBar(config, enabled=not args.quiet)
+    check_outputs(args.out, TRIAXIAL_PRODUCTS + (DENSITY_FILE,), [args.library], force=True)
+    bar = _triaxial_bar(enabled=not args.quiet)
     try:
         s = run_triaxial_at_density(args.library, args.out, config, void_ratio=args.void_ratio,
                                     relative_density=args.relative_density, e_min=args.e_min, e_max=args.e_max,
@@ -403,8 +441,6 @@ def run_density_command(args, config):
 
 def _specimen_limits(args):
     """``dem specimen-limits``: e_min / e_max of a library (:func:`dem.geomech.density.specimen_limits`)."""
-    from .geomech.density import specimen_limits
-    from .triaxial import TriaxialConfig
     if not os.path.exists(args.library):
         raise FileNotFoundError(f"grain library not found: {args.library}")
     if args.n is None or args.n < 1:
@@ -427,7 +463,6 @@ def _specimen_limits(args):
                           progress=_trial_printer(args.quiet))
     text = json.dumps(lim, indent=1, allow_nan=False)
     if args.output is not None:
-        from morpho.atomic import atomic_open
         with atomic_open(args.output, "w") as fh:
             fh.write(text + "\n")
     print(text)
@@ -449,42 +484,7 @@ def _stress_arg(text):
     return out
 
 
-class _OedometerBar:
-    """tqdm progress bar of :func:`dem.geomech.oedometer.run_oedometer`: one bar per stage (total: its step cap;
-    a stage ends at its equilibrium criterion), postfix the vertical stress and its goal, K0, e and the
-    unbalanced force."""
-
-    def __init__(self, enabled=True):
-        self.enabled = enabled
-        self.bar = None
-        self.stage = None
-
-    def __call__(self, ev):
-        if not self.enabled:
-            return
-        from tqdm import tqdm
-        if ev["stage"] != self.stage or self.bar is None:
-            self.close()
-            self.stage = ev["stage"]
-            start = ev["step"] - ev["done"]
-            self.bar = tqdm(total=ev["end"] - start, unit="step", desc=ev["stage"], leave=True, dynamic_ncols=True)
-        self.bar.update(ev["done"])
-        row = ev.get("oedometer_row")
-        if row is not None:
-            self.bar.set_postfix({"sigma_v": f"{row['sigma_v']:.4g}", "goal": f"{row['target']:.4g}",
-                                  "K0": f"{row['K0']:.3f}", "e": f"{row['void_ratio']:.4f}",
-                                  "unb": f"{row['unbalanced_force']:.2g}"}, refresh=False)
-        if ev["step"] >= ev["end"]:
-            self.close()
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
-
-
 def _oedometer(args):
-    from .geomech.oedometer import _PRODUCTS, OedometerConfig, run_oedometer
     if args.n is None or args.n < 1:
         raise ValueError(f"--n must be a positive number of grains, got {args.n}")
     if not os.path.exists(args.library):
@@ -500,8 +500,8 @@ def _oedometer(args):
             opts[name] = v
     opts.update(_parse_set(args.set))
     config = OedometerConfig.from_dict(opts)
-    check_outputs(args.out, _PRODUCTS, [args.library], force=True)
-    bar = _OedometerBar(enabled=not args.quiet)
+    check_outputs(args.out, OEDOMETER_PRODUCTS, [args.library], force=True)
+    bar = _StageBar(_oedometer_postfix, enabled=not args.quiet)
     try:
         s = run_oedometer(args.library, args.out, config, progress=bar, force=args.force)
     finally:
@@ -514,11 +514,9 @@ def _oedometer(args):
 
 def _distribution_version():
     """The installed ``pse-toolkit`` metadata version (as ``morpho --version``), else the package ``__version__``."""
-    from importlib import metadata
     try:
         return metadata.version("pse-toolkit")
     except metadata.PackageNotFoundError:
-        import morpho
         return morpho.__version__
 
 

@@ -14,14 +14,21 @@ import time
 
 import numpy as np
 
+from morpho.library import GrainLibrary
+from morpho.mass import mass_properties_batch
+from morpho.transforms import random_quaternions
 
+from ._validate import as_shapes
+from .contact import bounding_radius
 from .materials import Material
+from .render import render_grains
 from .simulation import Simulation
-from .writers import EnergyWriter, VTPWriter, _atomic_write, plot_energies
+from .writers import EnergyWriter, VTPWriter, atomic_write, plot_energies
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["paper_shapes", "pack", "pack_library", "paper_packing", "render_snapshot", "packing_fraction"]
+__all__ = ["paper_shapes", "pack", "pack_library", "paper_packing", "render_snapshot", "packing_fraction",
+           "load_shape_rows"]
 
 
 def paper_shapes(n, seed=0, lx=0.1, l_range=(0.02, 0.1), e_range=(0.2, 0.8), eps_range=(0.4, 1.6)):
@@ -82,8 +89,6 @@ def packing_fraction(sim, lo, hi, margin=None, details=False):
 def render_snapshot(sim, path, lo, hi, title="", resolution=4, elev=12, azim=-60):
     """Render the grains of ``sim`` to a PNG framed on the grains, the box [lo, hi] drawn faintly around them
     (:func:`dem.render.render_grains`; returns its report: axes limits, grain extent, triangles drawn)."""
-    from .render import render_grains
-
     return render_grains(sim.shapes, sim.geometric_centres, sim.quaternions, path, box=(lo, hi), title=title,
                          resolution=resolution, elev=elev, azim=azim)
 
@@ -143,8 +148,6 @@ def pack(params, out_dir, box, grid, n_steps, dt, material, wall_material, dampi
     dict
         The summary (also written to ``summary.json``).
     """
-    from morpho.transforms import random_quaternions
-
     n_steps = _positive_steps(n_steps)
     params = np.asarray(params, float)
     lo, hi = (np.asarray(b, float) for b in box)
@@ -218,7 +221,7 @@ def pack(params, out_dir, box, grid, n_steps, dt, material, wall_material, dampi
                   "energies_csv": "energies.csv", "energies_png": "energies.png",
                   "snapshots": [os.path.basename(f) for f in snap_files]},
     }
-    _atomic_write(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2, default=float))
+    atomic_write(os.path.join(out_dir, "summary.json"), json.dumps(summary, indent=2, default=float))
     logger.info("%s: %d grains, %d steps in %.1f s; packing fraction %.3f, coordination %.2f, at rest %s",
                 label, n, n_steps, wall, summary["packing_fraction"], summary["mean_coordination"],
                 summary["at_rest"])
@@ -236,16 +239,28 @@ def _load_params(library_or_params):
         elif p.endswith((".csv", ".txt")):
             obj = np.loadtxt(p, delimiter="," if p.endswith(".csv") else None, ndmin=2)
         else:
-            from morpho.library import GrainLibrary
             obj = GrainLibrary.load(p)
     if hasattr(obj, "params"):
         density = getattr(obj, "density", None)
         obj = obj.params
-    from ._validate import as_shapes
     rows = as_shapes(np.asarray(obj, float))
     if density is not None:
         density = float(np.mean(density))
     return rows, density
+
+
+def load_shape_rows(library_or_params):
+    """Shape rows and density of a grain library: a :class:`morpho.library.GrainLibrary` (or its path), an object
+    with ``.params``, an ``(n, 8)`` array or a ``.npy`` / ``.csv`` / ``.txt`` file of rows.
+
+    Returns
+    -------
+    rows : (n, 8) float
+        Validated rows (rx+, rx-, ry+, ry-, rz+, rz-, eps1, eps2).
+    density : float or None
+        The library's mean density, None when it has none.
+    """
+    return _load_params(library_or_params)
 
 
 def pack_library(library_or_params, out_dir, n_steps=None, seed=0, n_grains=None, grid=None, density=None,
@@ -317,8 +332,6 @@ def pack_library(library_or_params, out_dir, n_steps=None, seed=0, n_grains=None
         rho = float(lib_density) if lib_density is not None else 2650.0
         if not (math.isfinite(rho) and rho > 0):
             raise ValueError(f"the library's density must be a positive number (kg/m^3), got {lib_density!r}")
-    from .contact import bounding_radius
-    from morpho.mass import mass_properties_batch
     mp = mass_properties_batch(rows, rho)
     rb = bounding_radius(rows, about=mp["centroid"])
     cell = 2.0 * float(rb.max()) * 1.05

@@ -54,7 +54,7 @@ def shapes_of(kind, n, seed):
 def stable_dt(rows, config, fraction=0.25):
     """``fraction`` x :func:`dem.triaxial.critical_step` of these grains at the packing's friction (a frictionless
     packing has no tangential or rolling stiffness to resolve)."""
-    from dem.triaxial import critical_step
+    from dem.geomech.grains import critical_step
     return fraction * critical_step(config, rows, 2650.0, config.friction_consolidation)
 
 
@@ -82,11 +82,11 @@ def resume_check(cfg, record, old):
     """``(cfg, differences)`` of a resume: ``record`` (this command's, updated in place) against ``old`` (the
     checkpoint's). A field added to TriaxialConfig after the checkpoint was written resumes with its old meaning
     (dem.triaxial's legacy value where its default changed, else the default): ``cfg`` and ``record`` take it."""
-    from dem.triaxial import _LEGACY_DEFAULTS
+    from dem.geomech.config import LEGACY_DEFAULTS
 
     old = dict(old)
     old_cfg = dict(old.get("config", {}))
-    fill = {k: _LEGACY_DEFAULTS[k] for k in record["config"] if k not in old_cfg and k in _LEGACY_DEFAULTS}
+    fill = {k: LEGACY_DEFAULTS[k] for k in record["config"] if k not in old_cfg and k in LEGACY_DEFAULTS}
     if fill:
         cfg = dataclasses.replace(cfg, **fill)
         record["config"].update(fill)
@@ -101,21 +101,25 @@ def run_packing(rows, cfg, run_dir, args_record, stop_at=None, force=False, repo
     Returns ``(sim, results)``; ``results`` has ``expansion`` and ``consolidation`` entries (steps, cumulative
     wall seconds, converged, stop_reason). Raises ``_Stop`` after the checkpoint at or after ``stop_at``.
     """
-    from dem.triaxial import (_Driver, _Log, _begin_consolidation, _boundary, _build_expansion, _fingerprint,
-                              _load_resume, _prev_path, _reference, _replay, _save_ckpt, consolidate, load_grains)
+    from dem.geomech.boundaries import boundary_of
+    from dem.geomech.grains import fingerprint, load_grains
+    from dem.geomech.logs import StageLog
+    from dem.geomech.records import load_resume, previous_path, save_checkpoint
+    from dem.geomech.stages import Driver, begin_consolidation, build_expansion, consolidate, stage_reference
+    from dem.geomech.stoprules import replay_rule
 
     rows, density = load_grains(rows, cfg.n, cfg.seed, cfg.scale)
     record = {"format": "expansion-packing-1", "args": args_record,
               "config": {k: v for k, v in cfg.to_dict().items() if k not in _NEUTRAL},
-              "grains": _fingerprint(rows, density)}
+              "grains": fingerprint(rows, density)}
     os.makedirs(run_dir, exist_ok=True)
     ckpt = os.path.join(run_dir, "checkpoint.npz")
     if force:
         for name in ("checkpoint.npz", "checkpoint.prev.npz", "log.csv"):
             if os.path.exists(os.path.join(run_dir, name)):
                 os.remove(os.path.join(run_dir, name))
-    have = os.path.exists(ckpt) or os.path.exists(_prev_path(ckpt))
-    log = _Log(os.path.join(run_dir, "log.csv"))
+    have = os.path.exists(ckpt) or os.path.exists(previous_path(ckpt))
+    log = StageLog(os.path.join(run_dir, "log.csv"))
     t0 = time.time()
     elapsed0 = [0.0]
 
@@ -123,7 +127,7 @@ def run_packing(rows, cfg, run_dir, args_record, stop_at=None, force=False, repo
         return elapsed0[0] + time.time() - t0
 
     def save(sim, meta):
-        _save_ckpt(ckpt, sim, dict(meta, elapsed=elapsed()))
+        save_checkpoint(ckpt, sim, dict(meta, elapsed=elapsed()))
         if report is not None:
             report(sim, meta)
         if stop_at is not None and sim.step >= stop_at and meta["stage"] != "consolidated":
@@ -131,7 +135,7 @@ def run_packing(rows, cfg, run_dir, args_record, stop_at=None, force=False, repo
 
     try:
         if have:
-            sim, meta, _ = _load_resume(ckpt)
+            sim, meta, _ = load_resume(ckpt)
             cfg, bad = resume_check(cfg, record, meta["record"])
             if bad:
                 raise ValueError(f"the checkpoint in {run_dir} belongs to another packing (differs in: "
@@ -143,31 +147,31 @@ def run_packing(rows, cfg, run_dir, args_record, stop_at=None, force=False, repo
             sim.threads = cfg.threads
         else:
             log.truncate(-1)
-            sim, info = _build_expansion(rows, density, cfg)
-            b = _boundary(sim, cfg)
+            sim, info = build_expansion(rows, density, cfg)
+            b = boundary_of(sim, cfg)
             meta = {"stage": "expansion", "info": info, "stage_start": 0, "record": record,
-                    "ref": _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])}
-            _Driver(cfg, log=log).row(sim, b, meta["ref"], "expansion")
+                    "ref": stage_reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])}
+            Driver(cfg, log=log).row(sim, b, meta["ref"], "expansion")
         sim.triaxial_info = info
         results = meta.get("results", {})
 
         def base(stage, **extra):
             return dict({"info": info, "results": results, "stage": stage, "record": record}, **extra)
 
-        driver = _Driver(cfg, log=log)
+        driver = Driver(cfg, log=log)
         driver.checkpoint = lambda s, m: save(s, base(m["stage"], ref=m["ref"], stage_start=m["stage_start"]))
         if meta["stage"] == "expansion":
-            b = _boundary(sim, cfg)
+            b = boundary_of(sim, cfg)
             driver.advance(sim, b, meta["ref"], "expansion", cfg.expansion_steps,
                            meta={"ref": meta["ref"], "stage_start": 0})
             results["expansion"] = {"steps": int(sim.step), "wall_s": elapsed()}
-            sim, b = _begin_consolidation(sim, cfg, info)
-            ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
+            sim, b = begin_consolidation(sim, cfg, info)
+            ref = stage_reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
             driver.row(sim, b, ref, "consolidation")
             meta = base("consolidation", ref=ref, stage_start=sim.step)
             save(sim, meta)
         if meta["stage"] == "consolidation":
-            rule = _replay(cfg, log.path, meta["stage_start"], sim.step)
+            rule = replay_rule(cfg, log.path, meta["stage_start"], sim.step)
             sim, res = consolidate(sim, cfg, info, _driver=driver, _ref=meta["ref"], _start=meta["stage_start"],
                                    _rule=rule)
             results["consolidation"] = {"converged": res["converged"], "stop_reason": res["stop_reason"],
@@ -205,7 +209,7 @@ def main(argv=None):
 
     from dem import measure
     from dem.demo import render_snapshot
-    from dem.triaxial import TriaxialConfig
+    from dem.geomech.config import TriaxialConfig
 
     rows = shapes_of(args.shapes, args.n, args.seed)
     extra = {}
@@ -255,8 +259,8 @@ def main(argv=None):
     fig.tight_layout()
     fig.savefig(os.path.join(args.out, f"{tag}_coordination.png"), dpi=110)
     plt.close(fig)
-    from dem.triaxial import _Walls
-    lo, hi = _Walls(sim).bounds()
+    from dem.geomech.boundaries import WallBoundary
+    lo, hi = WallBoundary(sim).bounds()
     render_snapshot(sim, os.path.join(args.out, f"{tag}_snapshot.png"), lo, hi, title=f"{args.shapes}, {args.n}",
                     resolution=4)
     out = {"shapes": args.shapes, "n": args.n, "confining": args.confining, "friction": args.friction,

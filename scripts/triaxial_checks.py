@@ -60,7 +60,8 @@ def with_dt(sim, dt):
 
 
 def check_shape(shape, args):
-    from dem.triaxial import TriaxialConfig, consolidate, expansion_packing, shear
+    from dem.geomech.config import TriaxialConfig
+    from dem.geomech.stages import consolidate, expansion_packing, shear
 
     cfg = TriaxialConfig(n=args.n, confining=args.confining, strain=args.strain, strain_rate=args.strain_rate,
                          dt=args.dt, friction_consolidation=PREP_FRICTION[shape], friction_shear=0.3,

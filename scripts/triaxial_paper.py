@@ -71,7 +71,8 @@ def library(shape, n, seed):
 
 
 def run_one(shape, args):
-    from dem.triaxial import TriaxialConfig, run_triaxial
+    from dem.geomech.config import TriaxialConfig
+    from dem.geomech.triaxial import run_triaxial
 
     cfg = TriaxialConfig(n=args.n, confining=args.confining, strain=args.strain, strain_rate=args.strain_rate,
                          dt=args.dt, friction_consolidation=PREP_FRICTION[shape], friction_shear=0.3,
@@ -174,7 +175,7 @@ def figures(results, out_dir, log_paths):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from dem.triaxial import read_log
+    from dem.geomech.logs import read_log
 
     logs = {s: read_log(p) for s, p in log_paths.items()}
     paths = {}

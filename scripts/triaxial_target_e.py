@@ -28,7 +28,8 @@ PAPER_E = {"sphere": 0.633, "ellipsoid": 0.583, "superellipsoid": 0.481, "pse": 
 
 def run_shape(shape, args):
     from triaxial_paper import library
-    from dem.triaxial import TriaxialConfig, read_log
+    from dem.geomech.config import TriaxialConfig
+    from dem.geomech.logs import read_log
     from dem.geomech.density import run_triaxial_at_density
 
     cfg = TriaxialConfig(n=args.n, confining=args.confining, strain=args.strain, strain_rate=args.strain_rate,

@@ -37,7 +37,9 @@ def main(argv=None):
 
     import numpy as np
 
-    from dem.triaxial import TriaxialConfig, read_log, run_triaxial
+    from dem.geomech.config import TriaxialConfig
+    from dem.geomech.logs import read_log
+    from dem.geomech.triaxial import run_triaxial
     from dem.writers import save_png
 
     runs = {}

@@ -13,7 +13,9 @@ import pytest
 
 import dem
 from dem.state import restore
-from dem.triaxial import TriaxialConfig, _load_ckpt, run_triaxial
+from dem.geomech.config import TriaxialConfig
+from dem.geomech.records import load_checkpoint
+from dem.geomech.triaxial import run_triaxial
 
 from test_triaxial import FAST, _spheres
 
@@ -163,7 +165,7 @@ def _load_all(path, d, is_tri, what):
         sim.run(2)
     _accept(load, what + " (load_checkpoint)")
     if is_tri:
-        _accept(lambda: _load_ckpt(path), what + " (triaxial checkpoint)")
+        _accept(lambda: load_checkpoint(path), what + " (triaxial checkpoint)")
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")     # (radii of 1e300)

@@ -12,7 +12,7 @@ import pytest
 from dem import cli
 from dem.geomech.envelope import (envelope_from_runs, fit_critical_state_line, fit_envelope, fit_mohr_coulomb,
                                   parse_stresses, read_run, run_series, series_folder)
-from dem.triaxial import TriaxialConfig
+from dem.geomech.config import TriaxialConfig
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from test_triaxial import FAST, _spheres  # noqa: E402
@@ -186,7 +186,7 @@ def test_series_writes_envelope(serial):
 def test_critical_state_window(serial):
     out, _ = serial
     d = os.path.join(out, "p100000")
-    from dem.triaxial import read_log
+    from dem.geomech.logs import read_log
     log = read_log(os.path.join(d, "log.csv"))
     sh = log["stage"] == "shear"
     ez, q = log["eps_z"][sh], log["q"][sh]

@@ -207,29 +207,29 @@ def test_periodic_cell_and_k0_preparation(sphere_lib, tmp_path, extra):
 
 
 def test_stage_rule_converged_plateau_and_none():
-    from dem.geomech.oedometer import _StageRule
+    from dem.geomech.stoprules import StageRule
 
     def rows(unb, sv=100e3, every=100):
         return [{"step": i * every, "sigma_v": sv, "unbalanced_force": u} for i, u in enumerate(unb)]
 
     # converged: stress within 1% and unbalanced force below 1e-3
-    r = _StageRule(100e3, 0.01, 1e-3, 500)
+    r = StageRule(100e3, 0.01, 1e-3, 500)
     out = [r.feed(x, check=i > 0) for i, x in enumerate(rows([0.5, 0.01, 5e-4]))]
     assert out == [False, False, True] and r.reason == "converged"
     # plateau: stresses within tolerance, the unbalanced force no better over the last window than the one before
-    r = _StageRule(100e3, 0.01, 1e-3, 500)
+    r = StageRule(100e3, 0.01, 1e-3, 500)
     out = [r.feed(x, check=i > 0) for i, x in enumerate(rows([0.01] * 12))]
     assert out[:10] == [False] * 10 and out[10] and r.reason == "plateau"
     # still improving, or the stress off its goal: no stop
-    r = _StageRule(100e3, 0.01, 1e-3, 500)
+    r = StageRule(100e3, 0.01, 1e-3, 500)
     assert not any(r.feed(x) for x in rows(list(np.geomspace(0.1, 0.002, 30))))
-    r = _StageRule(100e3, 0.01, 1e-3, 500)
+    r = StageRule(100e3, 0.01, 1e-3, 500)
     assert not any(r.feed(x) for x in rows([1e-4] * 30, sv=90e3)) and r.reason is None
     # the state is JSON-exact: a rule rebuilt from it decides as the original
-    r = _StageRule(100e3, 0.01, 1e-3, 500)
+    r = StageRule(100e3, 0.01, 1e-3, 500)
     for x in rows([0.01] * 6):
         r.feed(x)
-    r2 = _StageRule(100e3, 0.01, 1e-3, 500, state=json.loads(json.dumps(r.state())))
+    r2 = StageRule(100e3, 0.01, 1e-3, 500, state=json.loads(json.dumps(r.state())))
     nxt = rows([0.01] * 12)[6:]
     assert [r.feed(x) for x in nxt] == [r2.feed(x) for x in nxt]
 

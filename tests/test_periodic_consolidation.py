@@ -8,8 +8,12 @@ import os
 import numpy as np
 import pytest
 
-from dem.triaxial import (CELL_GAIN_PRODUCT, TriaxialConfig, _Cell, _differences, cell_affine_modulus,
-                          load_specimen, read_log, run_triaxial)
+from dem.geomech.boundaries import CELL_GAIN_PRODUCT, CellBoundary, cell_affine_modulus
+from dem.geomech.config import TriaxialConfig
+from dem.geomech.logs import read_log
+from dem.geomech.records import differences
+from dem.geomech.specimen import load_specimen
+from dem.geomech.triaxial import run_triaxial
 
 from test_triaxial import FAST, _spheres, same_run
 
@@ -60,7 +64,7 @@ def test_measured_gain_consolidates(stiff_run):
     m = cell_affine_modulus(sim, s["kn"], s["kt"])
     assert m > 0
     cfg = _cfg(servo_gain_factor=2.0)
-    g_default = _Cell.gain(TriaxialConfig(**dict(cfg.to_dict(), dt=s["dt"])), s["kn"], 2 * s["r_mean"])
+    g_default = CellBoundary.gain(TriaxialConfig(**dict(cfg.to_dict(), dt=s["dt"])), s["kn"], 2 * s["r_mean"])
     assert CELL_GAIN_PRODUCT / (m * s["dt"]) < g_default      # the default would have been above the cap
 
 
@@ -87,7 +91,7 @@ def test_old_periodic_record_keeps_the_fixed_gain():
     rec = {"config": _cfg().to_dict(), "grains": "g"}
     old = {"config": {k: v for k, v in _cfg(cell_gain="fixed").to_dict().items() if k != "cell_gain"},
            "grains": "g"}
-    assert _differences(dict(rec, config=dict(rec["config"], cell_gain="fixed")), old) == []
-    assert _differences(rec, old) == ["cell_gain"]
+    assert differences(dict(rec, config=dict(rec["config"], cell_gain="fixed")), old) == []
+    assert differences(rec, old) == ["cell_gain"]
     with pytest.raises(ValueError, match="cell_gain"):
         TriaxialConfig(cell_gain="adaptive")

@@ -12,7 +12,7 @@ import pytest
 
 from dem import cli
 from dem.geomech import density
-from dem.triaxial import TriaxialConfig
+from dem.geomech.config import TriaxialConfig
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

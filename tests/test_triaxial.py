@@ -11,8 +11,11 @@ import numpy as np
 import pytest
 
 from dem import cli
-from dem.triaxial import (LOG_COLUMNS, TriaxialConfig, expansion_packing, consolidate, load_specimen, read_log,
-                          run_triaxial, save_specimen, shear)
+from dem.geomech.config import TriaxialConfig
+from dem.geomech.logs import LOG_COLUMNS, read_log
+from dem.geomech.specimen import load_specimen, save_specimen
+from dem.geomech.stages import consolidate, expansion_packing, shear
+from dem.geomech.triaxial import run_triaxial
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -319,23 +322,24 @@ def test_aspect_lattice_and_periodic_strain_limit(sphere_lib):
     limit stops with a ValueError before its first step, naming the reachable strain."""
     import dataclasses
 
-    from dem.triaxial import _build_expansion, load_grains
+    from dem.geomech.grains import load_grains
+    from dem.geomech.stages import build_expansion
 
     rows, density = load_grains(sphere_lib, 100, 0, 1.0)
     cfg = TriaxialConfig(n=100, aspect=2.0, **FAST)
-    _, info = _build_expansion(rows, density, cfg)
+    _, info = build_expansion(rows, density, cfg)
     assert info["lattice"] == [4, 4, 7]
     assert info["box_hi"][2] / info["box_hi"][0] == pytest.approx(7 / 4)
-    assert _build_expansion(rows, density, TriaxialConfig(n=100, **FAST))[1]["lattice"] == [5, 5, 4]
+    assert build_expansion(rows, density, TriaxialConfig(n=100, **FAST))[1]["lattice"] == [5, 5, 4]
     for bad in (0.0, -1.0, 20.0, float("nan")):
         with pytest.raises(ValueError, match="aspect"):
             TriaxialConfig(aspect=bad)
     # an older run record without the field reads as the default (the run resumes, no spurious mismatch)
-    from dem.triaxial import _differences
+    from dem.geomech.records import differences
     rec = {"config": TriaxialConfig(n=100, **FAST).to_dict()}
     old = {"config": {k: v for k, v in rec["config"].items() if k != "aspect"}}
-    assert _differences(rec, old) == []
-    assert _differences({"config": dict(rec["config"], aspect=1.5)}, old) == ["aspect"]
+    assert differences(rec, old) == []
+    assert differences({"config": dict(rec["config"], aspect=1.5)}, old) == ["aspect"]
 
     pcfg = TriaxialConfig(n=80, boundary="periodic", **FAST)
     sim = expansion_packing(sphere_lib, 80, pcfg)
@@ -369,15 +373,15 @@ def test_library_matched_to_sand_atlas(shared_data, tmp_path, capsys):
 
 def test_dt_auto(sphere_lib):
     """dt = "auto": a fifth of the critical-step estimate of the lightest grains; resolved before the steps."""
-    from dem.triaxial import AUTO_DT_FRACTION, load_grains, resolve_dt
+    from dem.geomech.grains import AUTO_DT_FRACTION, load_grains, resolve_dt
     cfg = TriaxialConfig(n=50, dt="auto")
     with pytest.raises(ValueError, match="resolved from the grains"):
         cfg.shear_steps
     rows, density = load_grains(sphere_lib, 50)
     got = resolve_dt(cfg, rows, density)
     # mass-scaled Ottawa spheres: sqrt(m / kn) of the lightest grain bounds the critical step
-    from dem.triaxial import _materials
-    grains, _, _, vol = _materials(cfg, rows, density)
+    from dem.geomech.grains import specimen_materials
+    grains, _, _, vol = specimen_materials(cfg, rows, density)
     m = grains.density * vol.min()
     assert 0.0 < got.dt < AUTO_DT_FRACTION * 2.0 * np.sqrt(m / grains.kn)
     assert TriaxialConfig.from_json(cfg.to_json()).dt == "auto"

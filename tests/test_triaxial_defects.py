@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from dem import cli
-from dem.triaxial import TriaxialConfig, read_log, run_triaxial
+from dem.geomech.config import TriaxialConfig
+from dem.geomech.logs import read_log
+from dem.geomech.triaxial import run_triaxial
 
 from test_triaxial import FAST, _spheres, same_run
 
@@ -253,7 +255,7 @@ def test_foreign_checkpoint_leaves_no_record(lib60, tmp_path):
 def test_damaged_log_and_specimen_are_named(lib60, ref60, tmp_path):
     """A resume never drops a damaged log.csv silently (its rows before the checkpoint cannot be recomputed: it
     used to keep only the header and go on); a truncated specimen.npz is a ValueError naming it (BadZipFile)."""
-    from dem.triaxial import load_specimen
+    from dem.geomech.specimen import load_specimen
 
     ref, _ = ref60
     out = str(tmp_path / "copy")

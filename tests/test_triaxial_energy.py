@@ -13,7 +13,8 @@ def test_wall_work_balances_dissipation_and_stored_energy(shape):
     from triaxial_checks import energy_terms
     from triaxial_paper import PREP_FRICTION, library
 
-    from dem.triaxial import TriaxialConfig, consolidate, expansion_packing, shear
+    from dem.geomech.config import TriaxialConfig
+    from dem.geomech.stages import consolidate, expansion_packing, shear
 
     cfg = TriaxialConfig(n=40, strain=0.01, dt="auto", friction_consolidation=PREP_FRICTION[shape], log_every=100)
     sim = expansion_packing(library(shape, 40, 0), 40, cfg)

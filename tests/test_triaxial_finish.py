@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from dem import cli
-from dem.triaxial import TriaxialConfig, _StopRule, creep_window, run_triaxial
+from dem.geomech.config import TriaxialConfig, creep_window
+from dem.geomech.stoprules import StopRule
+from dem.geomech.triaxial import run_triaxial
 
 from test_triaxial import FAST, _spheres
 from test_triaxial_plateau import _first_stop
@@ -114,7 +116,7 @@ def test_progress_estimate_on_exponential_creep():
     cfg = TriaxialConfig(dt=1e-3, strain_rate=0.02, log_every=10, creep_window=100)
     t = np.arange(0, 3000, 10)
     rows = _rows(0.01 * (1 - np.exp(-t / 300.0)), every=10)
-    rule = _StopRule(cfg)
+    rule = StopRule(cfg)
     rule.feed(rows[0], check=False)
     est = None
     for r in rows[1:]:
@@ -131,7 +133,7 @@ def test_progress_estimate_on_exponential_creep():
 
 
 def test_bar_shows_criterion_and_time_left(capsys):
-    bar = cli._TriaxialBar(TriaxialConfig(), enabled=True)
+    bar = cli._triaxial_bar(enabled=True)
     crit = {"unbalanced": 0.023, "unbalanced_tolerance": 1e-3, "stress_error": 0.004, "stress_tolerance": 0.01,
             "creep_rate": 3e-4, "creep_limit": 1e-4, "earliest_stop": 1500, "estimated_stop": 9000}
     row = {"p": 1e5, "q": 3.8e3, "void_ratio": 0.51, "coordination": 8.0, "unbalanced_force": 0.023, "eps_z": 0.0}

@@ -48,13 +48,14 @@ def test_expansion_packing_dt_follows_the_lightest_grain():
     from expansion_packing import shapes_of, stable_dt
 
     from dem.simulation import Simulation
-    from dem.triaxial import TriaxialConfig, _materials
+    from dem.geomech.config import TriaxialConfig
+    from dem.geomech.grains import specimen_materials
 
     rows = shapes_of("paper", 300, 0)
     order = np.argsort(rows[:, 0])[::-1]           # the smallest grains last: a prefix would miss them
     rows = rows[order]
     cfg = TriaxialConfig(n=300, friction_consolidation=0.2)
-    grains, _, _, _ = _materials(cfg, rows, 2650.0)
+    grains, _, _, _ = specimen_materials(cfg, rows, 2650.0)
     sim = Simulation(dt=1e-9, gravity=(0, 0, 0), damping=cfg.damping)
     sim.add_particles(rows, np.arange(len(rows))[:, None] * np.array([10.0, 0, 0]), material=grains)
     whole = sim.critical_time_step()["dt_critical"]

@@ -5,7 +5,10 @@ import os
 import numpy as np
 import pytest
 
-from dem.triaxial import TriaxialConfig, _StopRule, consolidate, expansion_packing, run_triaxial
+from dem.geomech.config import TriaxialConfig
+from dem.geomech.stages import consolidate, expansion_packing
+from dem.geomech.stoprules import StopRule
+from dem.geomech.triaxial import run_triaxial
 
 from test_triaxial import FAST, _spheres, same_run
 
@@ -21,7 +24,7 @@ def _rows(unb, within=None, start=0, confining=1e5):
 
 
 def _first_stop(cfg, rows):
-    rule = _StopRule(cfg)
+    rule = StopRule(cfg)
     rule.feed(rows[0], check=False)
     for r in rows[1:]:
         if rule.feed(r):

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from dem import cli
-from dem.triaxial import TriaxialConfig, read_log, run_triaxial, undrained_path
+from dem.geomech.config import TriaxialConfig
+from dem.geomech.logs import read_log
+from dem.geomech.triaxial import run_triaxial, undrained_path
 
 from test_triaxial import FAST, _spheres, same_run
 

@@ -3,7 +3,7 @@
 Method (the preparation-friction method of DEM practice: the grains are compacted with a chosen interparticle
 friction, the looser the higher it is; Salot, Gotteland & Villard 2009, Granular Matter 11:221; YADE's triaxial
 tutorial, Chareyre, lowers that friction in steps until the porosity target is met): every *trial* is the
-pipeline's preparation of :mod:`dem.triaxial` -- expansion packing and isotropic consolidation to the confining
+pipeline's preparation of :mod:`dem.geomech.stages` -- expansion packing and isotropic consolidation to the confining
 stress, same seed, same grains -- with the preparation friction ``friction_consolidation`` set to the trial's
 value ``mu``; its result is the void ratio ``e(mu)`` at the end of the consolidation. The runs are deterministic,
 so ``e(mu)`` is a function, increasing with ``mu`` (bar small steps on a small specimen):
@@ -15,7 +15,7 @@ so ``e(mu)`` is a function, increasing with ``mu`` (bar small steps on a small s
    fastest at small friction): Illinois regula falsi, the next trial kept at least 10% of the bracket from its
    ends (so the bracket shrinks also where ``e`` is not smooth), until a trial is within ``tolerance`` (0.005) of
    the target, at most ``max_iterations`` trials after the two limits (else a ValueError naming the closest);
-3. the specimen of the chosen friction is then the one :func:`dem.triaxial.run_triaxial` prepares
+3. the specimen of the chosen friction is then the one :func:`dem.geomech.triaxial.run_triaxial` prepares
    (``friction_consolidation = mu``, the same run, bit for bit) and shears.
 
 Trials are recorded, atomically after each one, in ``density.json`` (:func:`calibrate_friction` with
@@ -25,11 +25,19 @@ carries the grain fingerprint and the preparation config: another library, selec
 started over with ``force``).
 """
 import dataclasses
+import json
 import logging
 import math
 import os
 
 import numpy as np
+
+from .boundaries import boundary_of
+from .config import TriaxialConfig, number
+from .grains import fingerprint, load_grains, resolve_dt
+from .records import write_json, write_summary
+from .stages import Driver, build_expansion, consolidate, stage_reference
+from .triaxial import run_triaxial
 
 logger = logging.getLogger(__name__)
 
@@ -51,11 +59,10 @@ _NOT_PREPARATION = ("strain", "threads", "checkpoint_every", "allow_unconsolidat
 
 
 def _config(config):
-    from ..triaxial import TriaxialConfig
     if config is None:
         return TriaxialConfig()
     if not isinstance(config, TriaxialConfig):
-        raise TypeError(f"config must be a dem.triaxial.TriaxialConfig, got {type(config).__name__}")
+        raise TypeError(f"config must be a dem.geomech.config.TriaxialConfig, got {type(config).__name__}")
     return config
 
 
@@ -70,13 +77,13 @@ def _finite(v, name, lo=None, hi=None):
 
 
 def preparation_trial(library, config, friction, rows=None, density=None):
-    """One preparation (expansion packing + consolidation of :mod:`dem.triaxial`) at preparation friction
+    """One preparation (expansion packing + consolidation of :mod:`dem.geomech.stages`) at preparation friction
     ``friction``.
 
     Parameters
     ----------
     library : GrainLibrary, (m, 8) array or path
-        See :func:`dem.triaxial.load_grains` (ignored when ``rows`` and ``density`` are given).
+        See :func:`dem.geomech.grains.load_grains` (ignored when ``rows`` and ``density`` are given).
     config : TriaxialConfig
         The run's config; its ``friction_consolidation`` is replaced by ``friction``.
     friction : float
@@ -90,17 +97,15 @@ def preparation_trial(library, config, friction, rows=None, density=None):
         ``friction``, ``void_ratio``, ``porosity``, ``p`` (Pa), ``coordination``, ``unbalanced_force`` (last
         consolidation row), ``steps`` (consolidation), ``stop_reason``, ``converged``.
     """
-    from ..triaxial import _build_expansion, _boundary, _reference, _Driver, consolidate, resolve_dt, load_grains
-
     config = _config(config)
     friction = _finite(friction, "friction", lo=0.0)
     if rows is None:
         rows, density = load_grains(library, config.n, config.seed, config.scale)
     cfg = resolve_dt(dataclasses.replace(config, friction_consolidation=friction), rows, density)
-    sim, info = _build_expansion(rows, density, cfg)
-    driver = _Driver(cfg)
-    b = _boundary(sim, cfg)
-    ref = _reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
+    sim, info = build_expansion(rows, density, cfg)
+    driver = Driver(cfg)
+    b = boundary_of(sim, cfg)
+    ref = stage_reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
     driver.row(sim, b, ref, "expansion")
     driver.advance(sim, b, ref, "expansion", cfg.expansion_steps)
     sim.triaxial_info = info
@@ -137,8 +142,7 @@ class _Record:
     """The trials of one calibration (keyed by friction), stored atomically in ``path`` (or only in memory)."""
 
     def __init__(self, path, identity, force=False):
-        from ..triaxial import _write_json
-        self._write = _write_json
+        self._write = write_json
         self.path = None if path is None else os.fspath(path)
         self.identity = identity
         self.trials = {}
@@ -147,7 +151,6 @@ class _Record:
         if force:
             os.remove(self.path)
             return
-        import json
         try:
             with open(self.path, encoding="utf-8") as fh:
                 old = json.load(fh)
@@ -186,16 +189,14 @@ class _Record:
 
 
 def _identity(config, rows, density, friction_loose):
-    from ..triaxial import _fingerprint
     cfg = {k: v for k, v in config.to_dict().items() if k not in _NOT_PREPARATION}
-    return {"grains": _fingerprint(rows, density), "config": cfg, "friction_loose": float(friction_loose)}
+    return {"grains": fingerprint(rows, density), "config": cfg, "friction_loose": float(friction_loose)}
 
 
 class _Trials:
     """Runs (or reads back from the record) the preparation trials of a specimen."""
 
     def __init__(self, library, config, friction_loose, record_path=None, force=False, progress=None):
-        from ..triaxial import load_grains
         self.config = _config(config)
         self.friction_loose = _finite(friction_loose, "friction_loose", lo=0.0)
         if self.friction_loose <= 0.0:
@@ -231,7 +232,7 @@ def specimen_limits(library, n, config=None, confining=None, friction_loose=DEFA
 
     ``e_min``: frictionless compaction (the densest state of the procedure); ``e_max``: compaction at grain
     friction ``friction_loose`` (a loose state). Both are the void ratio after the consolidation of
-    :mod:`dem.triaxial` (expansion packing in a box, servo walls or the periodic cell, ``config``'s stop rule).
+    :mod:`dem.geomech.stages` (expansion packing in a box, servo walls or the periodic cell, ``config``'s stop rule).
 
     Parameters
     ----------
@@ -257,11 +258,10 @@ def specimen_limits(library, n, config=None, confining=None, friction_loose=DEFA
         ``e_min``, ``e_max``, ``friction_dense`` (0), ``friction_loose``, ``n``, ``confining``, ``trials`` (the two
         trials' records, see :func:`preparation_trial`).
     """
-    from ..triaxial import _number
     config = _config(config)
-    over = {"n": _number(n, "n", lo=1, lo_open=False, integer=True)}
+    over = {"n": number(n, "n", lo=1, lo_open=False, integer=True)}
     if confining is not None:
-        over["confining"] = _number(confining, "confining", lo=0.0)
+        over["confining"] = number(confining, "confining", lo=0.0)
     config = dataclasses.replace(config, **over)
     trials = _Trials(library, config, friction_loose, record_path, force, progress)
     lo, hi = trials.limits()
@@ -377,10 +377,10 @@ def calibrate_friction(library, config, void_ratio, tolerance=DEFAULT_TOLERANCE,
 def run_triaxial_at_density(library, out_dir, config, void_ratio=None, relative_density=None, e_min=None,
                             e_max=None, tolerance=DEFAULT_TOLERANCE, friction_loose=DEFAULT_FRICTION_LOOSE,
                             max_iterations=10, progress=None, trial_progress=None, force=False):
-    """:func:`dem.triaxial.run_triaxial` on a specimen prepared to a void ratio or relative density.
+    """:func:`dem.geomech.triaxial.run_triaxial` on a specimen prepared to a void ratio or relative density.
 
     The preparation friction is found by :func:`calibrate_friction` (trials recorded in
-    ``out_dir/density.json``), then the run goes as :func:`dem.triaxial.run_triaxial` with
+    ``out_dir/density.json``), then the run goes as :func:`dem.geomech.triaxial.run_triaxial` with
     ``friction_consolidation`` set to it (``config.friction_consolidation`` is not used). Rerun on the same folder,
     it resumes: the recorded trials are read back, the run resumes from its checkpoint.
 
@@ -399,7 +399,7 @@ def run_triaxial_at_density(library, out_dir, config, void_ratio=None, relative_
     tolerance, friction_loose, max_iterations
         See :func:`calibrate_friction`.
     progress : callable, optional
-        Of the triaxial run (:func:`dem.triaxial.run_triaxial`).
+        Of the triaxial run (:func:`dem.geomech.triaxial.run_triaxial`).
     trial_progress : callable, optional
         ``trial_progress(trial)`` after each calibration trial.
     force : bool
@@ -408,11 +408,10 @@ def run_triaxial_at_density(library, out_dir, config, void_ratio=None, relative_
     Returns
     -------
     dict
-        The summary of :func:`dem.triaxial.run_triaxial`, with ``stages.consolidation`` gaining
+        The summary of :func:`dem.geomech.triaxial.run_triaxial`, with ``stages.consolidation`` gaining
         ``target_void_ratio``, ``void_ratio_tolerance``, ``preparation_friction``, ``density_iterations`` and
         ``density_method``, and ``density`` the calibration (limits, trials; also in ``summary.json``).
     """
-    from ..triaxial import run_triaxial, _write_summary
     config = _config(config)
     if (void_ratio is None) == (relative_density is None):
         raise ValueError("give exactly one of void_ratio and relative_density")
@@ -463,6 +462,6 @@ def run_triaxial_at_density(library, out_dir, config, void_ratio=None, relative_
         dens["relative_density"] = float(relative_density)
         dens["limits"] = given_limits or {"e_min": e_min, "e_max": e_max, "measured": True}
     summary["density"] = dens
-    summary = _write_summary(os.path.join(out_dir, "summary.json"), summary)
+    summary = write_summary(os.path.join(out_dir, "summary.json"), summary)
     summary["simulation"] = sim
     return summary

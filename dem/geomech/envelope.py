@@ -1,6 +1,6 @@
 """Series of drained triaxial tests at several confining stresses and their strength envelope.
 
-:func:`run_series` runs one :func:`dem.triaxial.run_triaxial` specimen per confining stress, each in its own folder
+:func:`run_series` runs one :func:`dem.geomech.triaxial.run_triaxial` specimen per confining stress, each in its own folder
 ``<out>/p<stress>/`` (``p50000`` for 50 kPa; an ordinary resumable run: a rerun of the series resumes each
 specimen from its checkpoint and repeats nothing that has finished), serially, in worker processes
 (``workers``, :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` start method) or on a Dask
@@ -35,9 +35,17 @@ With two stresses a two-parameter fit is exact (residual 0): three or more give 
 import dataclasses
 import logging
 import math
+import multiprocessing as mp
 import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
+
+from ..writers import save_png
+from .config import TriaxialConfig
+from .logs import read_log
+from .records import json_clean, read_record, write_json
+from .triaxial import run_triaxial
 
 logger = logging.getLogger(__name__)
 
@@ -282,7 +290,7 @@ def read_run(run_dir, cs_fraction=0.2):
     Parameters
     ----------
     run_dir : str or Path
-        A :func:`dem.triaxial.run_triaxial` folder (``config.json`` and ``log.csv`` with shear rows).
+        A :func:`dem.geomech.triaxial.run_triaxial` folder (``config.json`` and ``log.csv`` with shear rows).
     cs_fraction : float
         The critical state is the mean of the shear rows in the last ``cs_fraction`` of the shear's axial strain
         (0 < cs_fraction <= 1).
@@ -299,7 +307,6 @@ def read_run(run_dir, cs_fraction=0.2):
     ValueError
         A folder without a run record or log, a log without shear rows, a bad ``cs_fraction``.
     """
-    from ..triaxial import _read_record, read_log
 
     if isinstance(cs_fraction, bool) or not isinstance(cs_fraction, (int, float)) or \
             not 0 < cs_fraction <= 1:
@@ -310,7 +317,7 @@ def read_run(run_dir, cs_fraction=0.2):
     for p in (cfg_path, log_path):
         if not os.path.isfile(p):
             raise ValueError(f"{run_dir} is not a finished triaxial run: {os.path.basename(p)} is missing")
-    rec = _read_record(cfg_path)
+    rec = read_record(cfg_path)
     confining = float(rec["config"].get("confining", math.nan))
     log = read_log(log_path)
     sh = log["stage"] == "shear"
@@ -367,7 +374,6 @@ def plot_envelope(env, path):
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    from ..writers import save_png
 
     runs = env["runs"]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), gridspec_kw={"width_ratios": [1.8, 1, 1]})
@@ -433,7 +439,6 @@ def _run_one(payload):
     """Worker: one run of the series (never raises: an error is returned as a record)."""
     library, run_dir, config_dict, force = payload
     try:
-        from ..triaxial import TriaxialConfig, run_triaxial
         s = run_triaxial(library, run_dir, TriaxialConfig.from_dict(config_dict), force=force)
         s.pop("simulation", None)
         return {"status": "ok", "dir": run_dir, "summary": s}
@@ -444,12 +449,13 @@ def _run_one(payload):
 def _executor_iter(payloads, workers, scheduler):
     """Yield worker outputs as they complete (the pattern of :mod:`morpho.batch`)."""
     if scheduler is not None:
-        from dask.distributed import Client, as_completed
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_completed
         client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
         own = client is not scheduler
         try:
             futures = [client.submit(_run_one, p, pure=False) for p in payloads]
-            for fut in as_completed(futures):
+            for fut in dask_completed(futures):
                 try:
                     yield fut.result()
                 except Exception as exc:  # a lost worker
@@ -459,8 +465,6 @@ def _executor_iter(payloads, workers, scheduler):
             if own:
                 client.close()
     elif int(workers) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
         with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn")) as ex:
             futs = {ex.submit(_run_one, p): p for p in payloads}
             for fut in as_completed(futs):
@@ -480,10 +484,10 @@ def run_series(library, out_dir, config, confining, workers=1, scheduler=None, f
     Parameters
     ----------
     library : str, Path, GrainLibrary or (m, 8) array
-        See :func:`dem.triaxial.load_grains` (with workers or a cluster, a path every worker can read).
+        See :func:`dem.geomech.grains.load_grains` (with workers or a cluster, a path every worker can read).
     out_dir : str or Path
         The series folder: run folders ``p<stress>/`` and ``envelope.json``, ``envelope.png``.
-    config : dem.triaxial.TriaxialConfig
+    config : dem.geomech.config.TriaxialConfig
         The configuration of every run; its ``confining`` is replaced by each stress.
     confining : sequence of float
         At least two distinct confining stresses (Pa).
@@ -493,7 +497,7 @@ def run_series(library, out_dir, config, confining, workers=1, scheduler=None, f
         A Dask scheduler address (or client): the runs are submitted to that cluster (``workers`` is ignored);
         the workers must see ``out_dir`` and the library at the same paths.
     force : bool
-        Start every run over (:func:`dem.triaxial.run_triaxial`).
+        Start every run over (:func:`dem.geomech.triaxial.run_triaxial`).
     cs_fraction, p_ref : float
         See :func:`read_run` and :func:`fit_critical_state_line`.
     progress : callable, optional
@@ -512,7 +516,6 @@ def run_series(library, out_dir, config, confining, workers=1, scheduler=None, f
         Bad stresses or workers; any run that failed (after all the others have finished: they are kept, a rerun
         resumes them), naming the stresses and errors.
     """
-    from ..triaxial import TriaxialConfig, _json_clean, _write_json
 
     if not isinstance(config, TriaxialConfig):
         raise TypeError(f"config must be a TriaxialConfig, got {type(config).__name__}")
@@ -553,11 +556,11 @@ def run_series(library, out_dir, config, confining, workers=1, scheduler=None, f
     doc = {"format": ENVELOPE_FORMAT, **env,
            "config": {k: v for k, v in config.to_dict().items() if k != "confining"}, "confining": stresses,
            "summaries": {series_folder(by_dir[d]): results[d]["summary"] for d in dirs}}
-    clean, notes = _json_clean(doc)
+    clean, notes = json_clean(doc)
     if notes:
         clean["non_finite"] = notes
         logger.warning("envelope values that are not finite (written as null): %s",
                        ", ".join(f"{k} = {v}" for k, v in notes.items()))
-    _write_json(os.path.join(out_dir, "envelope.json"), clean, sort_keys=False)
+    write_json(os.path.join(out_dir, "envelope.json"), clean, sort_keys=False)
     plot_envelope(env, os.path.join(out_dir, "envelope.png"))
     return clean

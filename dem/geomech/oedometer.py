@@ -1,12 +1,12 @@
 """Oedometric (K0) compression: lateral strain zero, vertical stress servoed through loading and unloading stages.
 
-The specimen is prepared as ``dem triaxial`` prepares it (:mod:`dem.triaxial`): expansion packing in a rigid box
+The specimen is prepared as ``dem triaxial`` prepares it (:mod:`dem.geomech.stages`): expansion packing in a rigid box
 (or a periodic cell), then either (``preparation="isotropic"``, default) isotropic consolidation by the six servo
 walls to ``consolidation_stress`` (default: the first stage stress) with the triaxial stop rule, or
 (``preparation="k0"``) none: the first stage compresses the expanded packing vertically from rest.
 
 Then one stage per vertical stress of ``stresses`` (increasing: loading) and of ``unload`` (decreasing:
-unloading). Each stage is a stage transition of :func:`dem.triaxial._restage` (grain friction ``friction``,
+unloading). Each stage is a stage transition of :func:`dem.geomech.stages.restage` (grain friction ``friction``,
 every wall fixed at rest) with one :class:`dem.updaters.WallServo` on the z wall pair, goal the stage's stress:
 the four lateral walls never move (``eps_lateral`` is exactly 0). With a periodic cell the
 :class:`dem.updaters.CellServo` holds the lateral strain rates at 0 and servoes ``sigma_zz``. A stage ends at the
@@ -33,18 +33,26 @@ import json
 import logging
 import math
 import os
-import shutil
+import time
 
 import numpy as np
 
 from morpho.atomic import atomic_open
 
-from .. import triaxial as _tx
-from ..triaxial import TriaxialConfig, load_grains, resolve_dt
+from ..updaters import CellServo, WallServo
+from .boundaries import CellBoundary, boundary_of, servo_gain
+from .config import ConfigRecord, TriaxialConfig, number
+from .grains import fingerprint, load_grains, resolve_dt
+from .logs import StageLog, measure_row, read_stage_log
+from .plots import plot_compression
+from .records import clear_products, load_checkpoint, load_resume, previous_path, save_checkpoint, write_summary
+from .stages import Driver, begin_consolidation, build_expansion, restage, stage_reference
+from .stoprules import RecordedRule, StageRule, StopRule
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["OedometerConfig", "run_oedometer", "read_log", "plot_compression", "compression_index", "LOG_COLUMNS"]
+__all__ = ["OedometerConfig", "run_oedometer", "read_log", "plot_compression", "compression_index", "LOG_COLUMNS",
+           "PRODUCTS", "RECORD_FORMAT"]
 
 #: columns of ``log.csv`` (stresses in Pa, compression positive; lengths in m; see the module docstring):
 #: ``target`` the stage's vertical stress goal (NaN in the expansion, the consolidation stress in the
@@ -59,8 +67,9 @@ RECORD_FORMAT = "dem-oedometer-1"
 #: config fields that do not change the results (a resumed run may change them)
 _RESULT_NEUTRAL = ("threads", "checkpoint_every")
 
-_PRODUCTS = ("config.json", "log.csv", "checkpoint.npz", "checkpoint.prev.npz", "final.npz", "summary.json",
-             "compression.png")
+#: files run_oedometer writes in its folder (removed by force=True)
+PRODUCTS = ("config.json", "log.csv", "checkpoint.npz", "checkpoint.prev.npz", "final.npz", "summary.json",
+            "compression.png")
 
 _META_KEY = "oedometer_meta"
 
@@ -71,17 +80,17 @@ _TX_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TriaxialConfig)}
 def _stress_list(v, name, allow_empty=False):
     if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
         v = [v]
-    out = tuple(_tx._number(x, f"{name}[{i}]", lo=0.0) for i, x in enumerate(v))
+    out = tuple(number(x, f"{name}[{i}]", lo=0.0) for i, x in enumerate(v))
     if not out and not allow_empty:
         raise ValueError(f"{name} needs at least one stress")
     return out
 
 
 @dataclasses.dataclass
-class OedometerConfig(_tx._ConfigRecord):
+class OedometerConfig(ConfigRecord):
     """Parameters of the oedometer test (SI units; JSON round trip with :meth:`to_dict` / :meth:`from_dict`).
 
-    The preparation fields have the meaning and the defaults of the :class:`dem.triaxial.TriaxialConfig` fields of
+    The preparation fields have the meaning and the defaults of the :class:`dem.geomech.config.TriaxialConfig` fields of
     the same names (they are validated by it, see :meth:`triaxial_config`).
 
     Parameters
@@ -115,12 +124,12 @@ class OedometerConfig(_tx._ConfigRecord):
     max_strain_rate : float
         Cap of the strain rate of the servoed z wall pair (or cell) in the stages (1/s).
     dt : float or "auto"
-        Time step (s); ``"auto"`` (default): :func:`dem.triaxial.resolve_dt`.
+        Time step (s); ``"auto"`` (default): :func:`dem.geomech.grains.resolve_dt`.
     kn_over_r, kt_over_r, friction_wall, density_scale, damping, boundary, seed, log_every, checkpoint_every,
     threads, scale, expansion_initial_scale, expansion_solid_fraction, aspect, expansion_stages,
     expansion_growth_steps, expansion_relax_steps, expansion_reset_every, consolidation_max_strain_rate,
     servo_gain_factor, servo_gain, accuracy
-        As in :class:`dem.triaxial.TriaxialConfig`.
+        As in :class:`dem.geomech.config.TriaxialConfig`.
     """
 
     _KIND = "oedometer"
@@ -174,17 +183,17 @@ class OedometerConfig(_tx._ConfigRecord):
                              f"Pa, got {list(self.unload)}")
         if self.preparation not in ("isotropic", "k0"):
             raise ValueError(f"preparation must be 'isotropic' or 'k0', got {self.preparation!r}")
-        self.consolidation_stress = _tx._number(self.consolidation_stress, "consolidation_stress", lo=0.0,
+        self.consolidation_stress = number(self.consolidation_stress, "consolidation_stress", lo=0.0,
                                                 allow_none=True)
         if self.consolidation_stress is not None and self.preparation == "k0":
             raise ValueError("consolidation_stress applies to preparation='isotropic' only")
         if not (isinstance(self.plateau_window, str) and self.plateau_window == "auto"):
-            self.plateau_window = _tx._number(self.plateau_window, "plateau_window", lo=1, lo_open=False,
+            self.plateau_window = number(self.plateau_window, "plateau_window", lo=1, lo_open=False,
                                               integer=True, allow_none=True)
-        self.stage_max_steps = _tx._number(self.stage_max_steps, "stage_max_steps", lo=1, lo_open=False,
+        self.stage_max_steps = number(self.stage_max_steps, "stage_max_steps", lo=1, lo_open=False,
                                            integer=True)
-        self.max_strain_rate = _tx._number(self.max_strain_rate, "max_strain_rate", lo=0.0)
-        self.friction = _tx._number(self.friction, "friction", lo=0.0, lo_open=False)
+        self.max_strain_rate = number(self.max_strain_rate, "max_strain_rate", lo=0.0)
+        self.friction = number(self.friction, "friction", lo=0.0, lo_open=False)
         self.triaxial_config()        # validates the shared fields (TriaxialConfig's messages)
 
     @property
@@ -193,7 +202,7 @@ class OedometerConfig(_tx._ConfigRecord):
         return 20 * self.log_every if self.plateau_window == "auto" else self.plateau_window
 
     def triaxial_config(self):
-        """The :class:`dem.triaxial.TriaxialConfig` of the preparation stages (``confining`` the consolidation
+        """The :class:`dem.geomech.config.TriaxialConfig` of the preparation stages (``confining`` the consolidation
         stress, ``friction_shear`` the oedometric friction; its strain fields are unused)."""
         shared = ("n", "friction_consolidation", "stress_tolerance", "unbalanced_tolerance", "consolidation_max_steps",
                   "dt", "kn_over_r", "kt_over_r", "friction_wall", "density_scale", "damping", "boundary", "seed",
@@ -221,26 +230,24 @@ class OedometerConfig(_tx._ConfigRecord):
 _STAGE_RANK_BASE = {"expansion": 0, "consolidation": 1}
 
 
-def _rank(stage, names):
-    if stage in _STAGE_RANK_BASE:
-        return _STAGE_RANK_BASE[stage]
-    if stage == "done":
-        return 2 + len(names)
-    return 2 + names.index(stage)
-
-
-class _OedLog:
-    """``log.csv`` of the oedometer (:data:`LOG_COLUMNS`), appended and flushed; converts the triaxial rows of
-    :func:`dem.triaxial._measure` (``last``: the last converted row)."""
+class _OedLog(StageLog):
+    """``log.csv`` of the oedometer (:data:`LOG_COLUMNS`); converts the triaxial rows of
+    :func:`dem.geomech.logs.measure_row` (``last``: the last converted row)."""
 
     def __init__(self, path, periodic, names):
-        self.path = path
-        self.periodic = periodic
         self.names = list(names)
-        self.fh = None
+        super().__init__(path, LOG_COLUMNS, self._stage_rank, "an oedometer log")
+        self.periodic = periodic
         self.target = math.nan
         self.lateral0 = None      # (lx, ly, lz) at the start of the oedometric stages
         self.last = None
+
+    def _stage_rank(self, stage):
+        if stage in _STAGE_RANK_BASE:
+            return _STAGE_RANK_BASE[stage]
+        if stage == "done":
+            return 2 + len(self.names)
+        return 2 + self.names.index(stage) if stage in self.names else None
 
     def convert(self, row):
         if self.periodic:
@@ -258,120 +265,12 @@ class _OedLog:
 
     def append(self, row):
         self.last = self.convert(row)
-        if self.fh is None:
-            self.fh = open(self.path, "a", encoding="utf-8", newline="")
-        self.fh.write(",".join(_tx._fmt(self.last[k]) for k in LOG_COLUMNS) + "\n")
-        self.fh.flush()
-
-    def truncate(self, last_step, stage=None):
-        """Keep the header and the complete rows up to the checkpoint at ``last_step`` in stage ``stage`` (at that
-        step, the rows of stages up to ``stage``); rewrite atomically."""
-        keep = []
-        fix = "use force=True (--force) to start the run over"
-        if os.path.exists(self.path) and last_step >= 0:
-            try:
-                with open(self.path, encoding="utf-8", newline="") as fh:
-                    lines = fh.read().split("\n")
-            except UnicodeDecodeError as exc:
-                raise ValueError(f"{self.path} is not an oedometer log (not UTF-8 text: {exc}); {fix}") from None
-            if lines[0].split(",") != list(LOG_COLUMNS):
-                raise ValueError(f"{self.path} is not an oedometer log (its header is not {','.join(LOG_COLUMNS[:4])}"
-                                 f",...); {fix}")
-            rank = _rank(stage, self.names)
-            known = set(_STAGE_RANK_BASE) | set(self.names)
-            for i, line in enumerate(lines[1:-1]):   # the last piece has no newline: incomplete (a kill) or empty
-                parts = line.split(",")
-                if len(parts) != len(LOG_COLUMNS) or parts[0] not in known or not parts[1].isdigit():
-                    raise ValueError(f"{self.path} line {i + 2} is not a row of the oedometer log; {fix}")
-                step = int(parts[1])
-                if step < last_step or (step == last_step and _rank(parts[0], self.names) <= rank):
-                    keep.append(line)
-        with atomic_open(self.path, "w", newline="") as fh:
-            fh.write(",".join(LOG_COLUMNS) + "\n")
-            for line in keep:
-                fh.write(line + "\n")
-
-    def close(self):
-        if self.fh is not None:
-            self.fh.close()
-            self.fh = None
+        super().append(self.last)
 
 
 def read_log(path):
     """``log.csv`` of :func:`run_oedometer` as a dict of arrays (``stage`` str, ``step`` int, the rest float)."""
-    return _tx._read_stage_log(path, LOG_COLUMNS, "an oedometer log")
-
-
-# ---------------------------------------------------------------------------------------------------- stage rule
-class _StageRule:
-    """Equilibrium rule of an oedometric stage, fed every logged (converted) row of the stage in order; its state
-    is a JSON-exact record (:meth:`state`) kept in the checkpoints. ``reason``: "converged", "plateau" or None."""
-
-    def __init__(self, target, tol, unb_tol, window, state=None):
-        self.target, self.tol, self.unb_tol, self.window = target, tol, unb_tol, window
-        st = state or {}
-        self.steps = list(st.get("steps", []))
-        self.within = list(st.get("within", []))
-        self.unb = list(st.get("unb", []))
-        self.reason = st.get("reason")
-
-    def state(self):
-        return {"steps": self.steps, "within": self.within, "unb": self.unb, "reason": self.reason}
-
-    def feed(self, row, check=True):
-        step = int(row["step"])
-        ok = bool(abs(row["sigma_v"] / self.target - 1.0) <= self.tol)
-        unb = float(row["unbalanced_force"])
-        self.steps.append(step)
-        self.within.append(ok)
-        self.unb.append(unb)
-        if not check:
-            return False
-        if ok and unb < self.unb_tol:
-            self.reason = "converged"
-            return True
-        w = self.window
-        if w is None or not ok or step - self.steps[0] < 2 * w:
-            return False
-        st = np.asarray(self.steps)
-        recent = st > step - w
-        before = (st > step - 2 * w) & ~recent
-        u = np.asarray(self.unb, float)
-        if not before.any() or not all(np.asarray(self.within)[recent]) or \
-                not np.all(np.isfinite(u[recent | before])):
-            return False
-        if u[recent].min() >= u[before].min():
-            self.reason = "plateau"
-            return True
-        return False
-
-
-class _Recorded:
-    """The consolidation stop rule of :mod:`dem.triaxial` (``_StopRule``) with the rows it was fed kept: its
-    checkpoint state is those rows (JSON-exact), and a resume rebuilds the rule by feeding them again in order
-    (whatever the rule's internal bookkeeping)."""
-
-    def __init__(self, config, rows=()):
-        self.rule = _tx._StopRule(config)
-        self.rows = []
-        for i, r in enumerate(rows):
-            self.feed(r, check=i > 0)
-
-    @property
-    def reason(self):
-        return self.rule.reason
-
-    def feed(self, row, check=True):
-        self.rows.append(dict(row))
-        return self.rule.feed(row, check=check)
-
-    __call__ = feed
-
-    def status(self):
-        return self.rule.status() if hasattr(self.rule, "status") else {}
-
-    def state(self):
-        return {"rows": self.rows}
+    return read_stage_log(path, LOG_COLUMNS, "an oedometer log")
 
 
 # ---------------------------------------------------------------------------------------------------- analysis
@@ -405,93 +304,17 @@ def compression_index(sigma, e):
     return float(-coef[0]), float(np.sqrt(np.mean(res ** 2)))
 
 
-def plot_compression(log, stages, path, title=""):
-    """``e`` against ``sigma_v`` (log axis) and ``K0`` against ``sigma_v`` of an oedometer log
-    (:func:`read_log`): the logged path of the oedometric stages (line) and the stage ends (markers); PNG
-    written atomically.
-
-    Parameters
-    ----------
-    log : dict of arrays
-    stages : list of dict
-        The ``summary["stages"]["oedometer"]`` entries (``name``, ``sigma_v``, ``void_ratio``, ``K0``).
-    path : str
-    title : str
-    """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..writers import save_png
-
-    sel = np.array([s.startswith(("load_", "unload_")) for s in log["stage"]], bool)
-    sel &= log["sigma_v"] > 0
-    fig, axes = plt.subplots(2, 1, figsize=(5, 6.5), sharex=True)
-    axes[0].semilogx(log["sigma_v"][sel], log["void_ratio"][sel], "-", lw=0.8, color="0.6", label="path")
-    axes[1].semilogx(log["sigma_v"][sel], log["K0"][sel], "-", lw=0.8, color="0.6")
-    loading = [s for s in stages if s["name"].startswith("load_")]
-    for kind, mk, col in (("load_", "o", "C0"), ("unload_", "s", "C3")):
-        pts = [s for s in stages if s["name"].startswith(kind)]
-        if pts and kind == "unload_" and loading:
-            pts = loading[-1:] + pts        # the unloading branch starts at the last loading stage
-        if pts:
-            sv = [s["sigma_v"] for s in pts]
-            axes[0].semilogx(sv, [s["void_ratio"] for s in pts], mk + "-", color=col,
-                             label="loading" if kind == "load_" else "unloading")
-            axes[1].semilogx(sv, [s["K0"] for s in pts], mk + "-", color=col)
-    axes[0].set_ylabel("void ratio e")
-    axes[1].set_ylabel("K0 = sigma_h / sigma_v")
-    axes[1].set_xlabel("sigma_v (Pa)")
-    for ax in axes:
-        ax.grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize=8)
-    axes[0].set_title(title, fontsize=9)
-    fig.tight_layout()
-    save_png(fig, path)
-
-
 # ---------------------------------------------------------------------------------------------------- files
-def _save_ckpt(path, sim, meta):
-    from ..simulation import _atomic_savez
-    data = sim.state.snapshot()
-    data[_META_KEY] = np.array(json.dumps(_tx._json_tagged(meta), allow_nan=False))
-    if os.path.exists(path):
-        os.replace(path, _tx._prev_path(path))
-    _atomic_savez(path, **data)
+def _check_meta(meta):
+    """What is wrong with an oedometer checkpoint's record (str), or None."""
+    if not isinstance(meta, dict) or meta.get("format") != RECORD_FORMAT or \
+            not isinstance(meta.get("stage"), str) or not isinstance(meta.get("info"), dict):
+        return f"format {RECORD_FORMAT!r} with a stage and the grain info"
+    return None
 
 
 def _load_ckpt(path):
-    from ..state import read_checkpoint, restore
-    d = read_checkpoint(path)
-    if _META_KEY not in d:
-        raise ValueError(f"{path} is not an oedometer checkpoint (no {_META_KEY!r} record)")
-    raw = d.pop(_META_KEY)
-    try:
-        meta = json.loads(str(raw), object_hook=_tx._json_untag)
-    except ValueError as exc:
-        raise ValueError(f"{path}: its {_META_KEY!r} record is unreadable ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("format") != RECORD_FORMAT or \
-            not isinstance(meta.get("stage"), str) or not isinstance(meta.get("info"), dict):
-        raise ValueError(f"{path}: its {_META_KEY!r} record is not an oedometer run record")
-    return restore(d, source=path), meta
-
-
-def _load_resume(ckpt):
-    errors = []
-    for path in (ckpt, _tx._prev_path(ckpt)):
-        if not os.path.exists(path):
-            continue
-        try:
-            sim, meta = _load_ckpt(path)
-        except (ValueError, TypeError, OSError) as exc:
-            errors.append(str(exc))
-            continue
-        if errors:
-            logger.warning("%s; resuming from the previous checkpoint %s instead", errors[0], path)
-        return sim, meta
-    folder = os.path.dirname(ckpt) or "."
-    raise ValueError(f"the run in {folder} cannot be resumed: {'; '.join(errors)}. Delete the unreadable "
-                     f"checkpoint file(s), use another folder, or force=True (--force) to start over")
+    return load_checkpoint(path, _META_KEY, _check_meta, "oedometer")
 
 
 def _differences(record, old):
@@ -519,31 +342,20 @@ def _check_folder(out_dir, record, have_ckpt):
             raise ValueError(f"{out_dir} holds an oedometer run with a different configuration (differs in: "
                              f"{', '.join(diff)}); use another folder, or force=True (--force) to start over")
     elif not have_ckpt:
-        found = [n for n in _PRODUCTS if os.path.lexists(os.path.join(out_dir, n))]
+        found = [n for n in PRODUCTS if os.path.lexists(os.path.join(out_dir, n))]
         if found:
             raise ValueError(f"{out_dir} holds {', '.join(found)} but no oedometer run record (config.json): not a "
                              f"run to resume, and they would be overwritten; use another folder, or force=True "
                              f"(--force) to replace them")
 
 
-def _clear(out_dir):
-    for name in _PRODUCTS:
-        p = os.path.join(out_dir, name)
-        if os.path.isdir(p):
-            shutil.rmtree(p)
-        elif os.path.exists(p):
-            os.remove(p)
-
-
 # ---------------------------------------------------------------------------------------------------- servo
 def _stage_updaters(sim, boundary, cfg, tri, info, target):
-    from ..updaters import CellServo, WallServo
-
     if cfg.boundary == "periodic":
-        gain = _tx._Cell.gain(tri, info["kn"], info["d_mean"])
+        gain = CellBoundary.gain(tri, info["kn"], info["d_mean"])
         return [CellServo(stress=(None, None, target), strain_rate=(0.0, 0.0, None), gain=gain,
                           max_strain_rate=cfg.max_strain_rate, every=1)]
-    gain = _tx.servo_gain(tri, info["kn_wall"], info["d_min"])
+    gain = servo_gain(tri, info["kn_wall"], info["d_min"])
     vmax = 0.5 * cfg.max_strain_rate * float(boundary.lengths()[2])
     return [WallServo(boundary.box[4:6], target, gain, vmax, every=1)]
 
@@ -556,7 +368,7 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
     Parameters
     ----------
     library : GrainLibrary, (m, 8) array or path
-        See :func:`dem.triaxial.load_grains`.
+        See :func:`dem.geomech.grains.load_grains`.
     out_dir : str or Path
     config : OedometerConfig
     progress : callable, optional
@@ -579,8 +391,6 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
     rows after it are dropped and recomputed: the log and the final state equal those of an uninterrupted run). A
     different config (apart from ``threads`` and ``checkpoint_every``) is a ValueError unless ``force``.
     """
-    import time
-
     if not isinstance(config, OedometerConfig):
         raise TypeError(f"config must be an OedometerConfig, got {type(config).__name__}")
     rows, density = load_grains(library, config.n, config.seed, config.scale)
@@ -594,15 +404,15 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
     cfg_path = os.path.join(out_dir, "config.json")
     ckpt = os.path.join(out_dir, "checkpoint.npz")
     record = {"format": RECORD_FORMAT, "config": json.loads(config.to_json()),
-              "grains": _tx._fingerprint(rows, density), "dt": tri.dt}
+              "grains": fingerprint(rows, density), "dt": tri.dt}
     if force:
-        _clear(out_dir)
-    have_ckpt = os.path.exists(ckpt) or os.path.exists(_tx._prev_path(ckpt))
+        clear_products(out_dir, PRODUCTS)
+    have_ckpt = os.path.exists(ckpt) or os.path.exists(previous_path(ckpt))
     _check_folder(out_dir, record, have_ckpt)
     plan = config.stages()
     names = [p[0] for p in plan]
     log = _OedLog(os.path.join(out_dir, "log.csv"), config.boundary == "periodic", names)
-    driver = _tx._Driver(tri, log=log, progress=None)
+    driver = Driver(tri, log=log, progress=None)
     if progress is not None:
         driver.progress = lambda ev: progress(dict(ev, oedometer_row=log.last if ev.get("row") is not None
                                                    else None, target=log.target))
@@ -612,12 +422,12 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
         rule = state.get("rule")
         meta = dict(meta, format=RECORD_FORMAT, record=record, target=log.target, lateral0=log.lateral0,
                     rule=None if rule is None else rule.state())
-        _save_ckpt(ckpt, sim, meta)
+        save_checkpoint(ckpt, sim, meta, _META_KEY)
 
     t0 = time.time()
     try:
         if have_ckpt:
-            sim, meta = _load_resume(ckpt)
+            sim, meta, _ = load_resume(ckpt, _load_ckpt)
             bad = _differences(record, meta.get("record", {}))
             if bad:
                 raise ValueError(f"the checkpoint in {out_dir} belongs to another run (differs in: {', '.join(bad)}); "
@@ -630,10 +440,10 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
         else:
             log.truncate(-1)
             resumed_done = False
-            sim, info = _tx._build_expansion(rows, density, tri)
-            b = _tx._boundary(sim, tri)
+            sim, info = build_expansion(rows, density, tri)
+            b = boundary_of(sim, tri)
             meta = {"stage": "expansion", "info": info, "stage_start": 0, "results": {"oedometer": []},
-                    "ref": _tx._reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])}
+                    "ref": stage_reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])}
             driver.row(sim, b, meta["ref"], "expansion")
         with atomic_open(cfg_path, "w") as fh:
             fh.write(json.dumps(record, indent=1, sort_keys=True) + "\n")
@@ -652,15 +462,15 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
                 state.pop("rule", None)
                 return sim, base("done", meta["ref"], sim.step)
             name, target = plan[k]
-            sim = _tx._restage(sim, config.friction)
-            b = _tx._boundary(sim, tri)
+            sim = restage(sim, config.friction)
+            b = boundary_of(sim, tri)
             if log.lateral0 is None:
                 log.lateral0 = [float(v) for v in b.lengths()]
             for u in _stage_updaters(sim, b, config, tri, info, target):
                 sim.add_updater(u)
             log.target = float(target)
-            ref = _tx._reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
-            state["rule"] = _StageRule(target, config.stress_tolerance, config.unbalanced_tolerance, config.window)
+            ref = stage_reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
+            state["rule"] = StageRule(target, config.stress_tolerance, config.unbalanced_tolerance, config.window)
             driver.row(sim, b, ref, name)
             state["rule"].feed(log.last, check=False)
             m = base(name, ref, sim.step)
@@ -668,28 +478,28 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
             return sim, m
 
         if meta["stage"] == "expansion":
-            b = _tx._boundary(sim, tri)
+            b = boundary_of(sim, tri)
             driver.advance(sim, b, meta["ref"], "expansion", tri.expansion_steps,
                            meta={"ref": meta["ref"], "stage_start": 0})
             results["expansion"] = {"steps": int(sim.step)}
             if config.preparation == "isotropic":
-                sim, b = _tx._begin_consolidation(sim, tri, info)
+                sim, b = begin_consolidation(sim, tri, info)
                 log.target = float(tri.confining)
-                ref = _tx._reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
-                state["rule"] = _Recorded(tri)
+                ref = stage_reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
+                state["rule"] = RecordedRule(tri)
                 state["rule"].feed(driver.row(sim, b, ref, "consolidation"), check=False)
                 meta = base("consolidation", ref, sim.step)
                 save(sim, meta)
             else:
                 sim, meta = begin(sim, 0)
         elif meta["stage"] == "consolidation":
-            state["rule"] = _Recorded(tri, (meta.get("rule") or {}).get("rows", ()))
+            state["rule"] = RecordedRule(tri, (meta.get("rule") or {}).get("rows", ()))
         elif meta["stage"] != "done":
-            state["rule"] = _StageRule(log.target, config.stress_tolerance, config.unbalanced_tolerance,
+            state["rule"] = StageRule(log.target, config.stress_tolerance, config.unbalanced_tolerance,
                                        config.window, meta.get("rule"))
 
         if meta["stage"] == "consolidation":
-            b = _tx._boundary(sim, tri)
+            b = boundary_of(sim, tri)
             rule = state["rule"]
             row = None
             if rule.reason is None:
@@ -697,7 +507,7 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
                                      meta["stage_start"] + tri.consolidation_max_steps, stop=rule,
                                      meta={"ref": meta["ref"], "stage_start": meta["stage_start"]})
             if row is None:
-                row = _tx._measure(sim, b, tri, dict(meta["ref"], stage="consolidation"))
+                row = measure_row(sim, b, tri, dict(meta["ref"], stage="consolidation"))
             reason = rule.reason or "max_steps"
             if reason != "converged":
                 logger.warning("consolidation stopped (%s) after %d steps: p = %.6g Pa, unbalanced force %.3g",
@@ -706,19 +516,19 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
                                         "steps": int(sim.step - meta["stage_start"]), "stress": tri.confining,
                                         "void_ratio": row["void_ratio"], "p": row["p"],
                                         "unbalanced_force": row["unbalanced_force"],
-                                        "stresses": {k: row[k] for k in _tx._StopRule.stress_keys(tri)}}
+                                        "stresses": {k: row[k] for k in StopRule.stress_keys(tri)}}
             sim, meta = begin(sim, 0)
 
         while meta["stage"] != "done":
             k = names.index(meta["stage"])
             name, target = plan[k]
-            b = _tx._boundary(sim, tri)
+            b = boundary_of(sim, tri)
             rule = state["rule"]
             if rule.reason is None:
                 driver.advance(sim, b, meta["ref"], name, meta["stage_start"] + config.stage_max_steps,
                                stop=lambda r: rule.feed(log.last),
                                meta={"ref": meta["ref"], "stage_start": meta["stage_start"]})
-            last = log.convert(dict(_tx._measure(sim, b, tri, dict(meta["ref"], stage=name)), stage=name))
+            last = log.convert(dict(measure_row(sim, b, tri, dict(meta["ref"], stage=name)), stage=name))
             reason = rule.reason or "max_steps"
             if reason != "converged":
                 logger.warning("oedometer stage %s (sigma_v %.6g Pa) stopped (%s) after %d steps: sigma_v = %.6g Pa, "
@@ -742,7 +552,7 @@ def run_oedometer(library, out_dir, config, progress=None, force=False):
                      title=f"{config.n} grains, oedometer ({config.boundary}), friction {config.friction:g}")
     summary["status"] = "complete"
     summary["wall_clock_s_this_call"] = time.time() - t0
-    summary = _tx._write_summary(os.path.join(out_dir, "summary.json"), summary)
+    summary = write_summary(os.path.join(out_dir, "summary.json"), summary)
     summary["simulation"] = sim
     return summary
 
