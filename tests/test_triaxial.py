@@ -1,4 +1,4 @@
-"""Triaxial pipeline (dem/triaxial.py, ``dem triaxial``, TOML ``[triaxial]``): expansion packing, consolidation,
+"""Triaxial pipeline (dem/geomech, ``dem triaxial``, TOML ``[triaxial]``): expansion packing, consolidation,
 shear, log, checkpoints and exact resume after SIGKILL, specimen file, bad input."""
 import json
 import os

@@ -1,5 +1,5 @@
 """The consolidation's plateau rule (``TriaxialConfig.plateau_window``) and resuming a run whose stop rule changed
-while it was still consolidating (dem/triaxial.py)."""
+while it was still consolidating (dem/geomech/stoprules.py, dem/geomech/triaxial.py)."""
 import os
 
 import numpy as np

@@ -1,7 +1,7 @@
-"""Undrained (constant-volume) triaxial compression (issue 23, part 3): ``TriaxialConfig.drainage = "undrained"``
-and ``dem triaxial --drainage undrained``, box walls and periodic cell: the volume stays constant through the shear,
+"""Undrained (constant-volume) triaxial compression: ``TriaxialConfig.drainage = "undrained"`` and
+``dem triaxial --drainage undrained``, box walls and periodic cell: the volume stays constant through the shear,
 the effective mean stress falls in a loose specimen and rises in a dense one, a killed run resumes bit for bit
-(dem/triaxial.py)."""
+(dem/geomech/boundaries.py)."""
 import json
 import os
 

@@ -1,7 +1,8 @@
-"""Commands that finish (issue 23, part 1): dt "auto" by default, the consolidation's creep stop on by default
-(``TriaxialConfig.creep_tolerance`` / ``creep_window``), its progress values and time-left estimate, the stop
-reason in summary.json and the CLI output, and run records written before the defaults changed resuming with
-their old meaning (dem/triaxial.py, dem/cli.py)."""
+"""The consolidation's creep stop (:class:`dem.geomech.stoprules.StopRule`, on by default:
+``TriaxialConfig.creep_tolerance`` / ``creep_window``) and dt "auto" by default: its progress values and time-left
+estimate (the ``dem triaxial`` bar), the stop reason in summary.json and the CLI output, and run records written
+before the defaults changed resuming with their old meaning (dem/geomech/config.py, dem/geomech/stoprules.py,
+dem/cli.py)."""
 import json
 import math
 import os

@@ -1,8 +1,8 @@
-"""Periodic consolidation that stalled (issue 23, part 6): a cell-servo gain above ``1 / (M dt)`` (M the specimen's
-affine stiffness) makes the proportional servo oscillate with a period of two steps at its strain-rate cap; the cell
+"""The measured cell-servo gain of the periodic triaxial (:func:`dem.geomech.boundaries.cell_retune`): a gain
+above ``1 / (M dt)`` (M the specimen's affine stiffness) makes the proportional servo oscillate with a period of two steps at its strain-rate cap; the cell
 stays where it is on average, the stresses stall off the goal and the unbalanced force rises. The measured gain
 (``TriaxialConfig.cell_gain = "measured"``, default) keeps ``gain M dt`` at ``CELL_GAIN_PRODUCT``
-(dem/triaxial.py)."""
+(dem/geomech/boundaries.py)."""
 import os
 
 import numpy as np

@@ -1,5 +1,6 @@
-"""Issue 27, ``dem triaxial`` side: resume with another thread count, foreign files in --out, shear after a failed
-consolidation, strict JSON, unreadable checkpoints and run records, a run that failed before its first checkpoint.
+"""Run folders of ``dem triaxial`` (:mod:`dem.geomech.records`, :func:`dem.geomech.triaxial.run_triaxial`): resume
+with another thread count, foreign files in --out, shear after a failed consolidation, strict JSON, unreadable
+checkpoints and run records, damaged logs, a run that failed before its first checkpoint.
 Small specimens (12 to 60 spheres, a few thousand steps)."""
 import json
 import os
