@@ -268,6 +268,12 @@ class PolySuperellipsoid:
                 offset += (n + 1) ** 2
         return np.vstack(verts), np.vstack(faces)
 
+    def cube_surface(self, resolution):
+        """The graded cube grid that :meth:`mesh` projects onto the surface, before merging and projection:
+        vertices on the unit cube surface (m, 3) and quads (q, 4) of vertex indices (``resolution`` intervals per
+        cube edge)."""
+        return self._cube_surface(resolution)
+
     def mesh(self, resolution=32):
         """Watertight triangle mesh of the surface.
 

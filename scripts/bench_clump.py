@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from morpho.clump import clump_library, clump_quality, sphere_clump  # noqa: E402
 from morpho.library import GrainLibrary  # noqa: E402
 from _common import machine, machine_calibration, write_json  # noqa: E402
-from morpho._atomic import atomic_write_text  # noqa: E402
+from morpho.atomic import atomic_write_text  # noqa: E402
 
 NEW, OLD = "optimized", "optimized-grid"
 MODES = {"inscribed": False, "free": True}

@@ -143,9 +143,9 @@ def test_clump_shapes_cache_workers_and_progress(shape, capsys):
 # "optimized", tests/test_clump_fast.py): compiled kernels against their NumPy references, quality against the
 # Sobol optimiser (method="optimized-sobol"), determinism, scale, fallback
 # ---------------------------------------------------------------------------------------------------------------
-import morpho.clump as mc  # noqa: E402
+from morpho.clump import _common as clump_common, gridtools, kernels, reference  # noqa: E402
 
-needs_cy = pytest.mark.skipif(mc._cy is None, reason="morpho._clump_cy is not built")
+needs_cy = pytest.mark.skipif(kernels.compiled is None, reason="morpho._clump_cy is not built")
 
 
 def _toy_grid(seed=0):
@@ -161,10 +161,10 @@ def _toy_grid(seed=0):
 @pytest.mark.parametrize("zdeep", [np.inf, 3.0, 0.5])
 def test_grid_objective_matches_numpy_reference(zdeep):
     t, origin, sp, c, r = _toy_grid()
-    F = mc._cy.GridObjective(t, origin, sp)
+    F = kernels.compiled.GridObjective(t, origin, sp)
     gc, gr = np.empty((4, 3)), np.empty(4)
     v = F(c, r, 0.05, 4.0, gc, gr, zdeep)
-    v0, gc0, gr0 = mc._np_grid_objective(t, origin, sp, c, r, 0.05, 4.0, zdeep)
+    v0, gc0, gr0 = reference.grid_objective(t, origin, sp, c, r, 0.05, 4.0, zdeep)
     assert v == pytest.approx(v0, rel=1e-12)
     np.testing.assert_allclose(gc, gc0, rtol=1e-9, atol=1e-14)
     np.testing.assert_allclose(gr, gr0, rtol=1e-9, atol=1e-14)
@@ -177,53 +177,53 @@ def test_grid_objective_gradient_is_the_derivative():
     # central differences of the NumPy reference (no cut-off inside the step: pairs far from the cut)
     t, origin, sp, c, r = _toy_grid(1)
     h, zcut = 0.05, 40.0
-    _, gc, gr = mc._np_grid_objective(t, origin, sp, c, r, h, zcut)
+    _, gc, gr = reference.grid_objective(t, origin, sp, c, r, h, zcut)
     eps = 1e-6
     for i, a in [(0, 0), (1, 2), (3, 1)]:
         cp, cm = c.copy(), c.copy()
         cp[i, a] += eps
         cm[i, a] -= eps
-        num = (mc._np_grid_objective(t, origin, sp, cp, r, h, zcut)[0]
-               - mc._np_grid_objective(t, origin, sp, cm, r, h, zcut)[0]) / (2 * eps)
+        num = (reference.grid_objective(t, origin, sp, cp, r, h, zcut)[0]
+               - reference.grid_objective(t, origin, sp, cm, r, h, zcut)[0]) / (2 * eps)
         assert gc[i, a] == pytest.approx(num, rel=1e-5, abs=1e-9)
     rp, rm = r.copy(), r.copy()
     rp[2] += eps
     rm[2] -= eps
-    num = (mc._np_grid_objective(t, origin, sp, c, rp, h, zcut)[0]
-           - mc._np_grid_objective(t, origin, sp, c, rm, h, zcut)[0]) / (2 * eps)
+    num = (reference.grid_objective(t, origin, sp, c, rp, h, zcut)[0]
+           - reference.grid_objective(t, origin, sp, c, rm, h, zcut)[0]) / (2 * eps)
     assert gr[2] == pytest.approx(num, rel=1e-5, abs=1e-9)
 
 
 @needs_cy
 def test_polytope_kernels_match_numpy(shape):
-    N, o = mc._planes(shape, 24)
-    poly = mc._Polytope(shape, 24)  # the trimesh-based polytope of the previous method: the same planes
+    N, o = gridtools.planes(shape, 24)
+    poly = clump_common.Polytope(shape, 24)  # the trimesh-based polytope of the previous method: the same planes
     assert len(N) == len(poly.normals)
     pts = np.random.default_rng(2).uniform(-0.6, 0.6, (300, 3))
-    np.testing.assert_allclose(mc._cy.plane_depth(N, o, pts), poly.depth(pts), atol=1e-12)
-    np.testing.assert_allclose(mc._cy.plane_depth(N, o, pts), mc._np_plane_depth(N, o, pts), atol=1e-14)
+    np.testing.assert_allclose(kernels.compiled.plane_depth(N, o, pts), poly.depth(pts), atol=1e-12)
+    np.testing.assert_allclose(kernels.compiled.plane_depth(N, o, pts), reference.plane_depth(N, o, pts), atol=1e-14)
     # inner polytope: every point of positive depth is inside the PSE
-    inside = mc._np_plane_depth(N, o, pts) > 0
+    inside = reference.plane_depth(N, o, pts) > 0
     assert inside.any() and np.all(shape.contains(pts[inside]))
     # soft depth (plane lists, rebuilt when a centre moves) against every plane; hard minimum at tau = 0
     c = np.ascontiguousarray(pts[inside][:6])
-    sd = mc._cy.SoftDepth(N, o, len(c))
+    sd = kernels.compiled.SoftDepth(N, o, len(c))
     D, dD = np.empty(len(c)), np.empty((len(c), 3))
     for tau in (0.02, 0.005):
         sd.reset(tau, 0.05, 30.0)
         sd(c, D, dD)
-        D0, dD0 = mc._np_soft_depth(N, o, c, tau)
+        D0, dD0 = reference.soft_depth(N, o, c, tau)
         np.testing.assert_allclose(D, D0, atol=1e-12)
         np.testing.assert_allclose(dD, dD0, atol=1e-9)
-        assert np.all(D <= mc._np_plane_depth(N, o, c) + 1e-15)  # soft depth <= exact depth
+        assert np.all(D <= reference.plane_depth(N, o, c) + 1e-15)  # soft depth <= exact depth
     moved = np.ascontiguousarray(c + 0.2)
     before = sd.rebuilds
     sd(moved, D, dD)
     assert sd.rebuilds > before  # lists rebuilt after a move beyond 0.05
-    np.testing.assert_allclose(D, mc._np_soft_depth(N, o, moved, 0.005)[0], atol=1e-12)
+    np.testing.assert_allclose(D, reference.soft_depth(N, o, moved, 0.005)[0], atol=1e-12)
     sd.reset(0.0, 0.05, 30.0)
     sd(c, D, dD)
-    np.testing.assert_allclose(D, mc._np_plane_depth(N, o, c), atol=1e-15)
+    np.testing.assert_allclose(D, reference.plane_depth(N, o, c), atol=1e-15)
 
 
 @needs_cy
@@ -233,10 +233,10 @@ def test_lazy_greedy_matches_plain_greedy():
     rc = rng.uniform(0.1, 0.6, 80)
     cover = rng.uniform(-1, 1, (3000, 3))
     for first, n, min_count in [(0, 12, 0), (-1, 30, 5)]:
-        a = mc._cy.greedy_cover(cand, rc, cover, n, first, min_count)
-        b = mc._np_greedy_cover(cand, rc, cover, n, first, min_count)
+        a = kernels.compiled.greedy_cover(cand, rc, cover, n, first, min_count)
+        b = reference.greedy_cover(cand, rc, cover, n, first, min_count)
         np.testing.assert_array_equal(a, b)
-    assert len(mc._cy.greedy_cover(cand, rc, cover, 30, -1, 60)) < 30  # stopped by min_count
+    assert len(kernels.compiled.greedy_cover(cand, rc, cover, 30, -1, 60)) < 30  # stopped by min_count
 
 
 def test_lbfgs_box_minimises_a_bounded_quadratic():
@@ -247,7 +247,7 @@ def test_lbfgs_box_minimises_a_bounded_quadratic():
         return 0.5 * float(np.sum(A * (x - target) ** 2)), A * (x - target)
 
     lo, hi = np.full(12, -1.0), np.full(12, 1.0)
-    x, f, nfev = mc._lbfgs_box(fun, np.zeros(12), lo, hi, 200, 0.5, 1e-15)
+    x, f, nfev = gridtools.lbfgs_box(fun, np.zeros(12), lo, hi, 200, 0.5, 1e-15)
     np.testing.assert_allclose(x, np.clip(target, -1.0, 1.0), atol=1e-5)
     assert nfev < 200
 
@@ -315,7 +315,7 @@ def test_grid_method_numpy_fallback(grains, monkeypatch, caplog):
     s = grains[2]
     kw = {"n_points": (512, 1024), "maxiter": (15, 10), "method": "optimized-grid"}
     ref = sphere_clump(s, 4, seed=0, **kw)
-    monkeypatch.setattr(mc, "_cy", None)
+    monkeypatch.setattr(kernels, "compiled", None)
     with caplog.at_level("WARNING", logger="morpho.clump"):
         fb = sphere_clump(s, 4, seed=0, **kw)
     assert "not built" in caplog.text

@@ -4,11 +4,11 @@ deterministic, quality against the grid method ``"optimized-grid"``, NumPy fallb
 import numpy as np
 import pytest
 
-import morpho.clump as mc
+from morpho.clump import fast, gridtools, kernels, reference
 from morpho import PolySuperellipsoid
 from morpho.clump import clump_quality, sphere_clump
 
-needs_cy = pytest.mark.skipif(mc._cy is None, reason="morpho._clump_cy is not built")
+needs_cy = pytest.mark.skipif(kernels.compiled is None, reason="morpho._clump_cy is not built")
 
 
 @pytest.fixture(scope="module")
@@ -32,16 +32,16 @@ def _toy(seed, k=4):
 @pytest.mark.parametrize("seed", range(6))
 def test_fast_grid_matches_numpy_reference(zdeep, seed):
     t, origin, sp, c, r = _toy(seed, k=1 + seed)
-    F = mc._cy.FastGrid(t, origin, sp)
+    F = kernels.compiled.FastGrid(t, origin, sp)
     gc, gr = np.empty_like(c), np.empty_like(r)
     v = F(c, r, 0.05, 4.0, gc, gr, zdeep)
-    v0, gc0, gr0 = mc._np_grid_objective(t, origin, sp, c, r, 0.05, 4.0, zdeep)
+    v0, gc0, gr0 = reference.grid_objective(t, origin, sp, c, r, 0.05, 4.0, zdeep)
     assert v == pytest.approx(v0, rel=1e-12)
     np.testing.assert_allclose(gc, gc0, rtol=1e-9, atol=1e-13)
     np.testing.assert_allclose(gr, gr0, rtol=1e-9, atol=1e-13)
     # scratch arrays reset: the same result again; the same as the grid method's kernel
     assert F(c, r, 0.05, 4.0, gc, gr, zdeep) == v
-    G = mc._cy.GridObjective(t, origin, sp)
+    G = kernels.compiled.GridObjective(t, origin, sp)
     assert G(c, r, 0.05, 4.0, np.empty_like(c), np.empty_like(r), zdeep) == pytest.approx(v, rel=1e-12)
     assert F.nin == t.sum()
     cnt, owner = F.coverage(c, r)
@@ -54,10 +54,10 @@ def test_fast_grid_matches_numpy_reference(zdeep, seed):
 def test_fast_grid_input_checks():
     t, origin, sp, c, r = _toy(0)
     with pytest.raises(ValueError):
-        mc._cy.FastGrid(t[0], origin, sp)
+        kernels.compiled.FastGrid(t[0], origin, sp)
     with pytest.raises(ValueError):
-        mc._cy.FastGrid(t, origin, 0.0)
-    F = mc._cy.FastGrid(t, origin, sp)
+        kernels.compiled.FastGrid(t, origin, 0.0)
+    F = kernels.compiled.FastGrid(t, origin, sp)
     with pytest.raises(ValueError):
         F(c, r[:2], 0.05, 4.0, np.empty_like(c), np.empty_like(r))
 
@@ -71,8 +71,8 @@ def test_grid_indicator_is_the_exact_indicator():
         lo, hi = s.aabb
         mid, L = 0.5 * (lo + hi), float(np.max(hi - lo))
         blo, bhi = (lo - mid) / L - 0.03, (hi - mid) / L + 0.03
-        t, origin, sp, X = mc._fast_grid(s, blo, bhi, 3000, L, mid)
-        t0, origin0, sp0, X0 = mc._grid(s, blo, bhi, 3000, L, mid)
+        t, origin, sp, X = fast.fast_grid(s, blo, bhi, 3000, L, mid)
+        t0, origin0, sp0, X0 = gridtools.grain_grid(s, blo, bhi, 3000, L, mid)
         np.testing.assert_array_equal(t, t0)
         np.testing.assert_array_equal(X, X0)
         assert 0 < t.sum() < t.size
@@ -81,26 +81,26 @@ def test_grid_indicator_is_the_exact_indicator():
 @needs_cy
 def test_fast_exp_matches_numpy():
     z = np.concatenate([np.linspace(-60.0, 45.0, 20001), [-700.0, 0.0, 700.0]])
-    np.testing.assert_allclose(mc._cy.fast_exp(z), np.exp(z), rtol=2e-15)
+    np.testing.assert_allclose(kernels.compiled.fast_exp(z), np.exp(z), rtol=2e-15)
 
 
 def _problem_pair(free, seed=1, k=5):
     t, origin, sp, c, r = _toy(seed, k)
     s = PolySuperellipsoid((0.45, 0.4, 0.4, 0.35, 0.3, 0.3), 0.8, 1.2)
-    N, o = mc._planes(s, 6)
+    N, o = gridtools.planes(s, 6)
     h = 0.05
     if free:
-        cyp = mc._cy.ClumpProblem(mc._cy.FastGrid(t, origin, sp), None, k, h, 4.0, 4.0)
-        npp = mc._NpClumpProblem(mc._NpGridObjective(t, origin, sp), None, k, h, 4.0, 4.0)
+        cyp = kernels.compiled.ClumpProblem(kernels.compiled.FastGrid(t, origin, sp), None, k, h, 4.0, 4.0)
+        npp = reference.ClumpProblem(reference.GridObjective(t, origin, sp), None, k, h, 4.0, 4.0)
         x = np.concatenate([c.ravel(), r])
     else:
         c = 0.4 * c  # inside the polytope
-        sd = mc._cy.SoftDepth(N, o, k)
+        sd = kernels.compiled.SoftDepth(N, o, k)
         sd.reset(0.25 * h, 0.5 * h, 40.0)  # wide plane lists: the same soft depth as over every plane
-        nsd = mc._NpSoftDepth(N, o, k)
+        nsd = reference.SoftDepth(N, o, k)
         nsd.reset(0.25 * h, 0.5 * h, 40.0)
-        cyp = mc._cy.ClumpProblem(mc._cy.FastGrid(t, origin, sp), sd, k, h, 4.0, 4.0)
-        npp = mc._NpClumpProblem(mc._NpGridObjective(t, origin, sp), nsd, k, h, 4.0, 4.0)
+        cyp = kernels.compiled.ClumpProblem(kernels.compiled.FastGrid(t, origin, sp), sd, k, h, 4.0, 4.0)
+        npp = reference.ClumpProblem(reference.GridObjective(t, origin, sp), nsd, k, h, 4.0, 4.0)
         x = c.ravel()
     return cyp, npp, x
 
@@ -127,8 +127,8 @@ def test_compiled_lbfgs_follows_the_numpy_reference(free):
     lo, hi = np.full(len(x0), -0.45), np.full(len(x0), 0.45)
     if free:
         lo[-cyp.k:] = 1e-3
-    x1, f1, n1 = mc._cy.lbfgs_box(cyp, x0, lo, hi, 8, 0.05, 1e-12)
-    x2, f2, n2 = mc._lbfgs_box(npp, x0, lo, hi, 8, 0.05, 1e-12)
+    x1, f1, n1 = kernels.compiled.lbfgs_box(cyp, x0, lo, hi, 8, 0.05, 1e-12)
+    x2, f2, n2 = gridtools.lbfgs_box(npp, x0, lo, hi, 8, 0.05, 1e-12)
     assert f1 < npp(x0)[0]  # it descends
     assert f1 == pytest.approx(f2, rel=1e-7)
     np.testing.assert_allclose(x1, x2, atol=1e-7)
@@ -142,11 +142,11 @@ def test_compiled_lbfgs_on_a_bounded_quadratic():
     # test_clump.py, here the compiled loop must reach the same box minimum on the clump objective from two starts
     cyp, npp, x0 = _problem_pair(False, seed=3)
     lo, hi = np.full(len(x0), -0.45), np.full(len(x0), 0.45)
-    x1, f1, _ = mc._cy.lbfgs_box(cyp, x0, lo, hi, 200, 0.05, 1e-14)
-    x2, f2, _ = mc._cy.lbfgs_box(cyp, x1, lo, hi, 200, 0.05, 1e-14)
+    x1, f1, _ = kernels.compiled.lbfgs_box(cyp, x0, lo, hi, 200, 0.05, 1e-14)
+    x2, f2, _ = kernels.compiled.lbfgs_box(cyp, x1, lo, hi, 200, 0.05, 1e-14)
     assert f2 <= f1 + 1e-12 and f2 == pytest.approx(f1, abs=1e-6)
     with pytest.raises(ValueError):
-        mc._cy.lbfgs_box(cyp, x0[:-1], lo, hi, 5, 0.05, 1e-9)
+        kernels.compiled.lbfgs_box(cyp, x0[:-1], lo, hi, 5, 0.05, 1e-9)
 
 
 @needs_cy
@@ -161,13 +161,13 @@ def test_greedy_cover_grid_matches_point_greedy(seed):
     cand = np.ascontiguousarray(cover[rng.choice(len(cover), 60, replace=False)] + rng.normal(0, 0.02, (60, 3)))
     rc = rng.uniform(0.05, 0.4, 60)
     for first, n, min_count in [(0, 12, 0), (-1, 30, 5), (3, 60, 0)]:
-        a = mc._cy.greedy_cover_grid(cand, rc, t, origin, sp, n, first, min_count)
-        b = mc._cy.greedy_cover(cand, rc, cover, n, first, min_count)  # lazy greedy on the points (same ties)
+        a = kernels.compiled.greedy_cover_grid(cand, rc, t, origin, sp, n, first, min_count)
+        b = kernels.compiled.greedy_cover(cand, rc, cover, n, first, min_count)  # lazy greedy on the points (same ties)
         np.testing.assert_array_equal(a, b)
         # the plain NumPy greedy breaks ties between equal gains differently (integer node counts tie often), so
         # the picks may part after a tie; the coverage stays within 1 % (lazy = plain greedy without ties is
         # checked in test_clump.py)
-        ref = mc._np_greedy_cover_grid(cand, rc, t, origin, sp, n, first, min_count)
+        ref = reference.greedy_cover_grid(cand, rc, t, origin, sp, n, first, min_count)
         covered = [np.any(np.sum((cover[None] - cand[p, None]) ** 2, axis=2) <= (rc[p] ** 2)[:, None], axis=0).sum()
                    for p in (a, ref)]
         assert abs(covered[0] - covered[1]) <= 0.01 * covered[1] and len(a) == len(ref) and a[0] == ref[0]
@@ -207,7 +207,7 @@ def test_fast_method_numpy_fallback(grains, monkeypatch, caplog):
     s = grains[2]
     kw = {"n_points": 2 ** 10, "maxiter": 12}
     ref = sphere_clump(s, 4, seed=0, **kw)
-    monkeypatch.setattr(mc, "_cy", None)
+    monkeypatch.setattr(kernels, "compiled", None)
     with caplog.at_level("WARNING", logger="morpho.clump"):
         fb = sphere_clump(s, 4, seed=0, **kw)
     assert "not built" in caplog.text
