@@ -1,9 +1,15 @@
-"""Tests of morpho.descriptors: definitions on shapes with known answers, raw-grain paths, Sand Atlas reader."""
+"""Tests of morpho.descriptors: definitions on shapes with known answers, raw-grain paths, Sand Atlas reader (units
+refused when implausible, Latin-1 tables and dropped rows reported)."""
+import logging
+
 import numpy as np
 import pytest
 
 from morpho import PolySuperellipsoid
+from morpho import cli as morpho_cli
 from morpho import descriptors as D
+from morpho.descriptors import read_sand_atlas_csv
+from morpho.library import GrainLibrary
 
 
 def test_sphere_descriptors_are_exact():
@@ -110,3 +116,44 @@ def test_figures(tmp_path, shared_data):
     D.zingg_diagram(t, tmp_path / "z.png", reference=ref)
     D.descriptor_histograms(t, tmp_path / "h.png", reference=ref)
     assert (tmp_path / "z.png").stat().st_size > 1000 and (tmp_path / "h.png").stat().st_size > 1000
+
+
+def test_sand_atlas_without_units_is_refused_when_implausible(tmp_path, caplog):
+    p = tmp_path / "nounits.csv"
+    p.write_text("Particle ID,Equivalent Diameter,Flatness (-),Elongation (-)\n"
+                 "1,347.2,0.7,0.8\n2,512.9,0.6,0.9\n3,401.0,0.8,0.7\n")
+    with pytest.raises(ValueError, match=r"nounits\.csv: column 'Equivalent Diameter' has no unit.*347.2 - 512.9 m"
+                                         r".*units='um'"):
+        read_sand_atlas_csv(p)  # before: read as metres, a 347 m grain
+    t = read_sand_atlas_csv(p, units="um")
+    np.testing.assert_allclose(t["equivalent_diameter"], [347.2e-6, 512.9e-6, 401.0e-6])
+    lib = GrainLibrary.match_descriptors(p, 10, seed=0, units="um")
+    assert 3e-4 < np.median(lib.descriptors()["equivalent_diameter"]) < 6e-4
+    # plausible values in metres (e.g. a table written by DescriptorTable.to_csv) are read as they are
+    p.write_text("equivalent_diameter,flatness,elongation\n0.0004,0.7,0.8\n0.0005,0.6,0.9\n")
+    np.testing.assert_allclose(read_sand_atlas_csv(p)["equivalent_diameter"], [4e-4, 5e-4])
+
+
+def test_latin1_table_and_dropped_rows_are_reported(tmp_path, caplog, capsys):
+    p = tmp_path / "latin.csv"
+    rows = ["1,300,0.7,0.8", "2,350,0.6,0.9", "3,,0.8,0.7", "4,400,1.7,0.7", "5,380,0.6,0.6", "6,320,bad,0.8"]
+    p.write_bytes(("Particle ID,Equivalent Diameter (\xb5m),Flatness (-),Elongation (-)\n"
+                   + "\n".join(rows) + "\n").encode("latin-1"))
+    with caplog.at_level(logging.WARNING):
+        t = read_sand_atlas_csv(p)  # before: "'utf-8' codec can't decode byte 0xb5" without the file name
+    np.testing.assert_allclose(t["equivalent_diameter"][:2], [300e-6, 350e-6])
+    assert "latin.csv is not UTF-8" in caplog.text and "Latin-1" in caplog.text
+    assert "1 cell(s) in 1 row(s) are not numbers" in caplog.text
+    with pytest.raises(ValueError, match=r"latin\.csv: not utf-8 text"):
+        read_sand_atlas_csv(p, encoding="utf-8")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        lib = GrainLibrary.match_descriptors(p, 20, seed=0)
+    assert lib.metadata["n_table_rows"] == 3 and lib.metadata["n_table_rows_dropped"] == 3
+    assert "3 of 6 table rows dropped" in caplog.text
+    code = morpho_cli.main(["library", "--match", str(p), "--n", "5", "-o", str(tmp_path / "m.json")])
+    assert code == 0 and "3 of 6 rows used (3 dropped" in capsys.readouterr().out
+    bad = tmp_path / "few.csv"
+    bad.write_text("flatness,elongation,equivalent_diameter\n0.5,0.5,1e-4\n2,0.5,1e-4\n")
+    with pytest.raises(ValueError, match=r"1 valid row\(s\) of 2 \(1 dropped"):
+        GrainLibrary.match_descriptors(bad, 5)

@@ -192,3 +192,19 @@ def test_to_csv(tmp_path, posed_library):
     assert len(text.splitlines()) == 13
     posed_library.to_csv(tmp_path / "l.csv")
     assert (tmp_path / "l.csv").read_text() == text
+
+
+def test_library_validation_names_the_bad_grain():
+    P = np.tile([1.0, 1, 1, 1, 1, 1, 1.0, 1.0], (4, 1))
+    P[2, 3] = -0.5
+    with pytest.raises(ValueError, match=r"grain 2 \(id 'c'\): radii must be > 0, got ry-=-0.5"):
+        GrainLibrary(P, grain_ids=["a", "b", "c", "d"])
+    P[2, 3] = 1.0
+    P[3, 7] = 2.5
+    with pytest.raises(ValueError, match=r"grain 3 \(id '3'\): eps1 and eps2 .* eps2=2.5"):
+        GrainLibrary(P)
+    P[3, 7] = 1.0
+    q = np.tile([1.0, 0, 0, 0], (4, 1))
+    q[1] = [2.0, 0, 0, 0]
+    with pytest.raises(ValueError, match=r"grain 1 \(id 'b'\): quaternion must be a unit quaternion"):
+        GrainLibrary(P, positions=np.zeros((4, 3)), quaternions=q, grain_ids="abcd")
