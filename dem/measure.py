@@ -30,6 +30,8 @@ import numbers
 
 import numpy as np
 
+from .simulation import Simulation
+
 logger = logging.getLogger(__name__)
 
 __all__ = ["stress_tensor", "boundary_stress", "fabric_tensor", "coordination", "stress_invariants", "measure",
@@ -37,7 +39,6 @@ __all__ = ["stress_tensor", "boundary_stress", "fabric_tensor", "coordination", 
 
 
 def _check_sim(sim):
-    from .simulation import Simulation
     if not isinstance(sim, Simulation):
         raise TypeError(f"sim must be a dem.Simulation, got {type(sim).__name__}")
 
@@ -54,14 +55,15 @@ def _positive(value, name):
 
 
 def _sums(sim, pairs=False):
-    return sim._ensure_engine().measure_sums(pairs)
+    return sim.state.engine.measure_sums(pairs)
 
 
 def _closed_box(sim):
     """The plane indices of the single closed box of ``add_box``, or None (no box, several, or open top)."""
-    if len(sim._boxes) != 1 or -1 in sim._boxes[0]:
+    boxes = sim.walls.box_indices
+    if len(boxes) != 1 or -1 in boxes[0]:
         return None
-    return list(sim._boxes[0])
+    return list(boxes[0])
 
 
 def specimen_volume(sim, volume=None):
@@ -88,12 +90,13 @@ def specimen_volume(sim, volume=None):
     volume = _positive(volume, "volume")
     if volume is not None:
         return volume
-    if sim._cell is not None:
+    if sim.state.has_cell:
         return float(sim.cell.volume)
     box = _closed_box(sim)
     if box is None:
-        what = ("an open-top box" if len(sim._boxes) == 1 else
-                f"{len(sim._boxes)} boxes" if sim._boxes else "no periodic cell and no box of add_box")
+        boxes = sim.walls.box_indices
+        what = ("an open-top box" if len(boxes) == 1 else
+                f"{len(boxes)} boxes" if boxes else "no periodic cell and no box of add_box")
         raise ValueError(f"the specimen volume is undefined ({what}): pass volume= (m^3)")
     p = sim.wall_points
     n = sim.wall_normals
@@ -109,7 +112,7 @@ def specimen_volume(sim, volume=None):
 def solid_volume(sim):
     """Sum of the exact grain volumes (m^3): masses over material densities."""
     _check_sim(sim)
-    eng = sim._ensure_engine()
+    eng = sim.state.engine
     return float(np.sum(_grain_volumes(sim, eng)))
 
 
@@ -189,9 +192,10 @@ def boundary_stress(sim):
         Without a box, or with several.
     """
     _check_sim(sim)
-    if len(sim._boxes) != 1:
-        raise ValueError(f"boundary_stress needs exactly one box of add_box, the simulation has {len(sim._boxes)}")
-    box = sim._boxes[0]
+    boxes = sim.walls.box_indices
+    if len(boxes) != 1:
+        raise ValueError(f"boundary_stress needs exactly one box of add_box, the simulation has {len(boxes)}")
+    box = boxes[0]
     walls = sim.walls
     out = np.full(3, math.nan)
     for a in range(3):
@@ -321,7 +325,7 @@ def measure(sim, volume=None, strain_rate=None, mean_diameter=None, min_contacts
     mean_diameter = _positive(mean_diameter, "mean_diameter")
     min_contacts = _min_contacts(min_contacts)
     v = specimen_volume(sim, volume)
-    eng = sim._ensure_engine()
+    eng = sim.state.engine
     d = eng.measure_sums(True)
     n = len(d["coordination"])
     sigma = d["stress_sum"] / v
@@ -341,7 +345,7 @@ def measure(sim, volume=None, strain_rate=None, mean_diameter=None, min_contacts
         dm = mean_diameter if mean_diameter is not None else float(np.mean(np.cbrt(6.0 * vi / math.pi)))
         rho = float(np.sum(eng.arrays["m"]) / vs)
         inertial = abs(float(strain_rate)) * dm * math.sqrt(rho / p)
-    bs = boundary_stress(sim) if (sim._cell is None and len(sim._boxes) == 1) else np.full(3, math.nan)
+    bs = boundary_stress(sim) if (not sim.state.has_cell and len(sim.walls.box_indices) == 1) else np.full(3, math.nan)
     sc = eng.scalars()
     return {
         "step": int(sc["step"]), "time": float(sc["time"]),

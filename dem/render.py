@@ -19,6 +19,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from .writers import grain_meshes, save_png, write_frame, write_pvd
+
 logger = logging.getLogger(__name__)
 
 __all__ = ["render_grains", "frame_limits", "grain_colours", "box_bounds", "triaxial_stage_snapshot",
@@ -154,8 +156,6 @@ def render_grains(shapes, centres, quaternions, path, box=None, title="", resolu
     from mpl_toolkits.mplot3d import proj3d
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
-    from .writers import grain_meshes, save_png
-
     shapes = np.asarray(shapes, float).reshape(-1, 8)
     centres = np.asarray(centres, float).reshape(-1, 3)
     quaternions = np.asarray(quaternions, float).reshape(-1, 4)
@@ -252,8 +252,9 @@ def box_bounds(sim):
         c = sim.cell
         o = np.asarray(c.origin, float)
         return o.copy(), o + np.diag(np.asarray(c.matrix, float))
-    if sim._boxes:
-        box = list(sim._boxes[0])
+    boxes = sim.walls.box_indices
+    if boxes:
+        box = list(boxes[0])
         p = sim.wall_points
         return (np.array([p[box[2 * a]][a] for a in range(3)]), np.array([p[box[2 * a + 1]][a] for a in range(3)]))
     return None
@@ -280,7 +281,6 @@ def _specimen_box(out_dir):
 
 
 def _write_stage(out_dir, sim, which, title, resolution=4):
-    from .writers import write_frame, write_pvd
 
     lo_hi = box_bounds(sim)
     # one frame for the start and the end pictures: the grains and the specimen at the start of shear

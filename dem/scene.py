@@ -74,8 +74,20 @@ import os
 
 import numpy as np
 
+from morpho.transforms import random_quaternions
+from morpho.validate import check_real
+
+from . import demo
+from ._vecmath import vec as _checked_vec
 from .materials import Material
 from .simulation import Simulation
+from .triaxial import TriaxialConfig, run_triaxial
+from .writers import CheckpointWriter, EnergyWriter, VTPWriter
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python < 3.11
+    import tomli as tomllib
 
 logger = logging.getLogger(__name__)
 
@@ -83,10 +95,6 @@ __all__ = ["load_scene", "run_scene", "build_scene", "load_triaxial_scene"]
 
 
 def _toml_load(path):
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python < 3.11
-        import tomli as tomllib
     with open(path, "rb") as fh:
         return tomllib.load(fh)
 
@@ -172,16 +180,14 @@ def _str(v, name):
 
 
 def _num(v, name, lo=None, lo_open=True):
-    from .materials import _num as num
-    return num(v, name, lo=lo, lo_open=lo_open)
+    return check_real(v, name, lo=lo, lo_open=lo_open)
 
 
 def _vec(v, name, n=3):
-    from .simulation import _vec as vec
     if isinstance(v, (str, dict)) or (isinstance(v, list) and any(isinstance(e, (bool, str, list, dict))
                                                                   for e in v)):
         raise TypeError(f"{name} must be an array of {n} numbers, got {_kind(v)}")
-    return vec(v, name, n)
+    return _checked_vec(v, name, n)
 
 
 def _where(where, fn, *args, **kw):
@@ -247,8 +253,6 @@ def load_triaxial_scene(path):
 
 def triaxial_from_dict(cfg, base="."):
     """``(library, out_dir, TriaxialConfig)`` of a parsed triaxial scene (see the module docstring)."""
-    from .triaxial import TriaxialConfig
-
     _check_keys(cfg, {"triaxial", "output"}, "a triaxial scene")
     t = dict(_table(cfg["triaxial"], "[triaxial]"))
     lib = t.pop("library", None)
@@ -400,12 +404,10 @@ def build_scene(cfg, base="."):
                 raise ValueError(f"{where}: shapes = 'sphere' needs radius")
             rows = np.tile([_num(g["radius"], f"{where} radius", lo=0.0)] * 6 + [1.0, 1.0], (n, 1))
         elif src == "paper":
-            from .demo import paper_shapes
-            rows = paper_shapes(n, seed=seed + k)
+            rows = demo.paper_shapes(n, seed=seed + k)
         else:
-            from .demo import _load_params
             rows, _ = _read_file(p(src, f"{where} shapes"), "a grain library or (n, 8) parameter rows",
-                                 f"{where} shapes", _load_params)
+                                 f"{where} shapes", demo.load_shape_rows)
             if len(rows) == 0:
                 raise ValueError(f"{where} shapes: {src} holds no grains")
             rows = rows[np.resize(np.arange(len(rows)), n)]
@@ -413,7 +415,6 @@ def build_scene(cfg, base="."):
         rows[:, :6] *= scale
         quats = None
         if _bool(g.get("random_orientation", True), f"{where} random_orientation"):
-            from morpho.transforms import random_quaternions
             quats = random_quaternions(n, seed=rng.integers(1 << 31))
         _where(where, sim.add_particles, rows, pos, quats, mat(g.get("material"), where))
     if sim.n_particles == 0:
@@ -439,11 +440,8 @@ def run_scene(path, steps=None, out_dir=None, progress=None, allow_unstable_dt=F
     ``allow_unstable_dt=True`` runs even above the estimated critical time step. A triaxial scene (a
     ``[triaxial]`` table) runs :func:`dem.triaxial.run_triaxial` (resuming a run in its folder) and returns the
     final simulation; ``steps`` does not apply to it and ``progress`` is its event callback."""
-    from .writers import CheckpointWriter, EnergyWriter, VTPWriter
-
     tri = load_triaxial_scene(path)
     if tri is not None:
-        from .triaxial import run_triaxial
         lib, out, config = tri
         return run_triaxial(lib, out_dir if out_dir is not None else out, config,
                             progress=progress if callable(progress) else None)["simulation"]

@@ -15,6 +15,7 @@ magnitudes as cell data), with its own ``.pvd``: open both series in ParaView.
 All files are written atomically (temporary file + rename).
 """
 import csv
+import io
 import logging
 import os
 
@@ -23,6 +24,7 @@ import numpy as np
 from morpho import vtk as _vtk
 from morpho.atomic import atomic_open, atomic_path
 
+from ._measure_ref import branch_vectors
 from .triggers import Periodic, as_trigger
 
 logger = logging.getLogger(__name__)
@@ -35,9 +37,13 @@ ENERGY_KEYS = ("time", "step", "kinetic_translational", "kinetic_rotational", "p
                "dissipated", "wall_work", "total")
 
 
-def _atomic_write(path, data, mode="w"):
+def atomic_write(path, data, mode="w"):
+    """Write ``data`` (text with ``mode="w"``, bytes with ``"wb"``) to ``path`` atomically."""
     with atomic_open(path, mode) as fh:
         fh.write(data)
+
+
+_atomic_write = atomic_write    # (the older private name)
 
 
 def _check_every(every):
@@ -117,11 +123,9 @@ def contact_network(sim, contacts=None):
         component), ``tangential_force`` (magnitude), ``normal``, ``contact_point``, ``overlap`` (m), ``kind``
         (0 particle, 1 plane, 2 triangle), ``particle_i``, ``partner`` (particle, plane or triangle index).
     """
-    from ._measure_ref import branch_vectors
-
     c = sim.contacts() if contacts is None else contacts
     m = len(c["i"])
-    x = sim._arr("x")    # the engine's mass centres: the frame of the meshes (geometric centres) of the same step
+    x = sim.state.engine.arrays["x"]    # the engine's mass centres: the frame of the meshes (geometric centres) of the same step
     start = x[c["i"]] if m else np.zeros((0, 3))
     end = start + (branch_vectors(sim, c) if m else np.zeros((0, 3)))
     f = np.asarray(c["force"], float).reshape(-1, 3)
@@ -258,8 +262,9 @@ class VTPWriter(_Triggered):
             self.contact_entries.append((sim.time, cname))
             self.contact_files.append(os.path.join(self.out_dir, cname))
             write_pvd(os.path.join(self.out_dir, self.prefix + "_contacts.pvd"), self.contact_entries)
-        if self.walls and sim._engine is not None and len(sim._engine.arrays["tri"]):
-            tri = sim._engine.arrays["tri"].reshape(-1, 3)
+        eng = sim.state.current_engine
+        if self.walls and eng is not None and len(eng.arrays["tri"]):
+            tri = eng.arrays["tri"].reshape(-1, 3)
             wname = f"{self.prefix}_walls_{sim.step:08d}.vtp"
             write_vtp(os.path.join(self.out_dir, wname), tri, np.arange(len(tri)).reshape(-1, 3))
         write_pvd(os.path.join(self.out_dir, self.prefix + ".pvd"), self.entries)
@@ -295,13 +300,12 @@ class EnergyWriter(_Triggered):
 
     def close(self, sim):
         if self.path is not None:
-            import io
             buf = io.StringIO()
             w = csv.writer(buf)
             w.writerow(ENERGY_KEYS)
             for r in self.records:
                 w.writerow([repr(r[k]) for k in ENERGY_KEYS])
-            _atomic_write(self.path, buf.getvalue())
+            atomic_write(self.path, buf.getvalue())
         if self.plot_path is not None and self.records:
             plot_energies(self.as_arrays(), self.plot_path)
 
