@@ -377,12 +377,10 @@ class Simulation:
         """
         if not isinstance(updater, Updater):
             raise TypeError(f"add_updater needs a dem.updaters updater, got {type(updater).__name__}")
-        if updater._sim is not None:
+        if updater.simulation is not None:
             raise ValueError(f"{updater!r} is already registered with a simulation")
-        table_rows = updater._compile(self)
-        rows_ = self.state.attach_updater(updater, table_rows, updater._driven_walls())
-        updater._sim = self
-        updater._rows = rows_
+        table_rows = updater.compile(self)
+        updater.attach(self, self.state.attach_updater(updater, table_rows, updater.driven_walls()))
         return updater
 
     @property

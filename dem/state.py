@@ -199,7 +199,7 @@ class State:
     @property
     def grows(self):
         """bool: a compiled updater changes the grain sizes (the engine's sizes are copied back on rebuild)."""
-        return any(u._grows for u in self.compiled)
+        return any(u.grows for u in self.compiled)
 
     @property
     def skin(self):
@@ -602,10 +602,9 @@ class State:
                     self._upd[k] = pad
             for ud in meta["updaters"]:
                 u = updater_from_dict(ud)
-                u._sim = self.owner
-                u._rows = tuple(ud["rows"])
+                u.attach(self.owner, tuple(ud["rows"]))
                 self.compiled.append(u)
-                for w in u._driven_walls():
+                for w in u.driven_walls():
                     self.walls.record_driver(w, u)
             eng.set_updaters(self._upd)
         self._engine = eng
