@@ -1,11 +1,19 @@
-"""Tests of morpho.ct: loading, segmentation, surface extraction, the shipped synthetic volume, the snow scan."""
+"""Tests of morpho.ct: loading, segmentation, surface extraction, the shipped synthetic volume, the snow scan; the
+units of ``--ct`` fits (``--units``, ``--scale``, the voxel size's unit) and ``morpho describe`` of greyscale
+scans."""
 import json
+import os
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
 
 from morpho import PolySuperellipsoid
+from morpho import cli as morpho_cli
 from morpho.ct import extract_grain, fit_ct, load_volume, midpoint_threshold, save_volume, segment
+from morpho.descriptors import volume_descriptors
 from morpho.fit import fit_points, solid_iou
 
 
@@ -157,3 +165,99 @@ def test_snow_scan_segments_about_180_interior_grains(shared_data):
     # a few fits: the volume error is small
     errs = [fit_points(g.points, "fast", reference=g).volume_error for g in grains[:15]]
     assert np.median(np.abs(errs)) < 0.08
+
+
+def _balls(shape=(36, 36, 36), ids=(1, 2), dtype=np.int32):
+    """Label image: two separated balls of radius 6 and 5 voxels."""
+    lab = np.zeros(shape, dtype=dtype)
+    z, y, x = np.mgrid[:shape[0], :shape[1], :shape[2]]
+    lab[(z - 18) ** 2 + (y - 18) ** 2 + (x - 10) ** 2 <= 36] = ids[0]
+    lab[(z - 18) ** 2 + (y - 18) ** 2 + (x - 25) ** 2 <= 25] = ids[1]
+    return lab
+
+
+def _run(argv, capsys):
+    code = morpho_cli.main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_units_apply_to_ct_and_the_library_is_in_metres(tmp_path, capsys, synthetic, repo_root):
+    vol, truth = synthetic
+    out = tmp_path / "fit.json"
+    code, text, err = _run(["fit", repo_root / "data" / "synthetic_ct" / "volume.tif", "--ct", "--voxel-size", "10",
+                            "--units", "um", "--preset", "fast", "--no-progress", "-o", out], capsys)
+    assert code == 0, err
+    assert "volume.tif: read as grey values" in text and "--labelled to override" in text
+    doc = json.loads(out.read_text())
+    conv = doc["summary"]["settings"]["unit_conversion"]
+    assert conv["units_input"] == "um" and conv["length_unit"] == "m"
+    assert conv["unit_factor"] == pytest.approx(1e-6) and conv["voxel_size_m"] == pytest.approx(1e-5)
+    assert doc["summary"]["n_fitted"] == len(truth["grains"])
+    for g in doc["grains"]:
+        t = min(truth["grains"], key=lambda x: np.linalg.norm(np.array(x["center"]) - g["center"]))
+        assert np.linalg.norm(np.array(t["center"]) - g["center"]) < 2e-5  # metres (was 1e6 times larger)
+        assert max(g["shape"]["radii"]) == pytest.approx(max(t["shape"]["radii"]), rel=0.2)
+    lib = tmp_path / "lib.json"
+    code, _, err = _run(["library", "--from-fits", out, "-o", lib], capsys)
+    assert code == 0, err
+    from morpho.library import GrainLibrary
+    d = GrainLibrary.load(lib).descriptors()["equivalent_diameter"]
+    d_true = np.sort([(6 * g["volume"] / np.pi) ** (1 / 3) for g in truth["grains"]])
+    assert len(d) >= len(d_true) - 1
+    assert 0.8 * d_true.min() < d.min() and d.max() < 1.2 * d_true.max() and d.max() < 1e-3  # ~0.1 mm, not 109 m
+
+
+def test_scale_applies_to_ct(tmp_path, capsys):
+    vol = tmp_path / "balls.tif"
+    save_volume(vol, _balls())
+    radii = {}
+    for scale in ("1", "1000"):
+        out = tmp_path / f"s{scale}.json"
+        code, _, err = _run(["fit", vol, "--ct", "--voxel-size", "10", "--units", "um", "--scale", scale,
+                             "--min-voxels", "20", "--preset", "fast", "--no-progress", "-o", out], capsys)
+        assert code == 0, err
+        doc = json.loads(out.read_text())
+        assert doc["summary"]["settings"]["unit_conversion"]["scale"] == float(scale)
+        radii[scale] = np.array([g["shape"]["radii"] for g in doc["grains"]])
+    assert radii["1"].max() == pytest.approx(6e-5, rel=0.15)  # the 6-voxel ball at 10 um
+    np.testing.assert_allclose(radii["1000"], 1000 * radii["1"], rtol=1e-3)
+
+
+def test_fit_ct_takes_the_unit_of_the_voxel_size():
+    from morpho.ct import fit_ct
+
+    opts = {"preset": "fast", "segment_options": {"min_voxels": 20}}
+    doc = fit_ct(_balls(), voxel_size=10, units="um", **opts)
+    s = doc["summary"]["settings"]
+    assert s["units"] == "um" and s["unit_factor"] == pytest.approx(1e-6) and s["length_unit"] == "m"
+    assert s["voxel_size"] == pytest.approx(1e-5)
+    ref = fit_ct(_balls(), voxel_size=1e-5, **opts)
+    np.testing.assert_allclose([g["shape"]["radii"] for g in doc["grains"]],
+                               [g["shape"]["radii"] for g in ref["grains"]], rtol=1e-6)
+    with pytest.raises(ValueError, match="unknown length unit"):
+        fit_ct(_balls(), voxel_size=10, units="furlong", **opts)
+
+
+def test_describe_greyscale_scan_segments_it(tmp_path, capsys, synthetic):
+    vol, truth = synthetic
+    p = tmp_path / "scan.tif"
+    save_volume(p, vol)
+    code, out, err = _run(["describe", p, "--voxel-size", "1e-5", "-o", tmp_path / "d.csv"], capsys)
+    assert code == 0, err
+    assert f"{len(truth['grains'])} grains" in out  # before: "2340 grains", one per grey value
+    table, info = volume_descriptors(vol, voxel_size=1e-5, return_info=True)
+    assert not info["labelled"] and len(table) == len(truth["grains"])
+    d_true = np.sort([(6 * g["volume"] / np.pi) ** (1 / 3) for g in truth["grains"]])
+    np.testing.assert_allclose(np.sort(table["equivalent_diameter"]), d_true, rtol=0.1)
+
+
+def test_describe_snow_scan_in_bounded_time(shared_data, tmp_path):
+    # in a subprocess with a timeout: before the fix it treated the 28000 grey values as grains for minutes
+    t0 = time.perf_counter()
+    res = subprocess.run([sys.executable, "-m", "morpho", "describe", str(shared_data / "ct" / "snow.tif"),
+                          "-o", str(tmp_path / "snow.csv")], capture_output=True, text=True, timeout=90,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr
+    n = int(res.stdout.split(" grains")[0].split()[-1])
+    assert 150 <= n <= 220 and time.perf_counter() - t0 < 90

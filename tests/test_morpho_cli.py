@@ -1,7 +1,7 @@
 """The ``morpho`` command line (:mod:`morpho.cli`) and its output rule: no command writes over one of its inputs,
 an existing output file or a non-empty report folder is refused without ``--force``, a folder export checks every
-planned file; bad ``--workers`` are refused, ``describe`` reads point clouds strictly and ``mass`` reads grain
-libraries and refuses a zero density."""
+planned file; bad ``--workers`` and ``--scale`` are refused, ``describe`` reads point clouds strictly and ``mass``
+reads grain libraries and refuses a zero density."""
 import json
 
 import pytest
@@ -187,3 +187,16 @@ def test_morpho_mass_refuses_a_zero_density(tmp_path, lib8, capsys):
     shapes = _write(tmp_path / "s.json", {"shapes": [lib8[0].to_dict()], "density": 0})
     with pytest.raises(ValueError, match="density .* must be finite and > 0, got 0"):
         load_shapes(shapes)
+
+
+def _argparse_error(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        morpho_cli.main([str(a) for a in argv])
+    assert exc.value.code == 2
+    return capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["nan", "-2", "0", "inf"])
+def test_bad_scale_is_a_clear_error(value, tmp_path, capsys):
+    err = _argparse_error(["fit", "a.xyz", "--scale", value, "-o", tmp_path / "x.json"], capsys)
+    assert "scale must be finite and positive" in err and "JSON" not in err

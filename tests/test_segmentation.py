@@ -1,14 +1,7 @@
-"""Issue 27, CT side: masked scans read as label images (item 2), --units/--scale ignored with --ct (item 3),
-``morpho describe`` of a greyscale TIFF (item 7), and the tracebacks of --voxel-size / --scale / huge label ids.
-
-Each test reproduces a defect found by using the toolkit as a new user would; before the fixes every one failed
-(one giant "grain", no grain, radii 1e6 times too large, one grain per grey value, an argparse or JSON error, a
-MemoryError).
-"""
+"""CT segmentation (:mod:`morpho.segmentation`): label images are recognised and greyscale scans (windowed uint8
+with half zeros included) segmented at the midpoint threshold; a masked field of view is found and its grains kept;
+bad or overflowing voxel sizes are clear errors, and label ids up to 2**31 are renumbered, not a MemoryError."""
 import json
-import os
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -16,7 +9,7 @@ import pytest
 
 from morpho import cli as morpho_cli
 from morpho.ct import field_of_view_mask, is_label_image, load_volume, save_volume, segment
-from morpho.descriptors import volume_descriptors, voxel_descriptors
+from morpho.descriptors import voxel_descriptors
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +52,6 @@ def _argparse_error(argv, capsys):
     return capsys.readouterr().err
 
 
-# ------------------------------------------------------------------------------------ item 2: label recognition
 def test_windowed_uint8_scan_with_half_zeros_is_greyscale_and_segments_like_the_scan(synthetic):
     vol, truth = synthetic
     u8 = _window_uint8(vol)
@@ -198,102 +190,12 @@ def test_cli_labelled_and_greyscale_flags(tmp_path, capsys, synthetic):
                                              "-o", tmp_path / "x.json"], capsys)
 
 
-# ------------------------------------------------------------------------------------ item 3: units with --ct
-def test_units_apply_to_ct_and_the_library_is_in_metres(tmp_path, capsys, synthetic, repo_root):
-    vol, truth = synthetic
-    out = tmp_path / "fit.json"
-    code, text, err = _run(["fit", repo_root / "data" / "synthetic_ct" / "volume.tif", "--ct", "--voxel-size", "10",
-                            "--units", "um", "--preset", "fast", "--no-progress", "-o", out], capsys)
-    assert code == 0, err
-    assert "volume.tif: read as grey values" in text and "--labelled to override" in text
-    doc = json.loads(out.read_text())
-    conv = doc["summary"]["settings"]["unit_conversion"]
-    assert conv["units_input"] == "um" and conv["length_unit"] == "m"
-    assert conv["unit_factor"] == pytest.approx(1e-6) and conv["voxel_size_m"] == pytest.approx(1e-5)
-    assert doc["summary"]["n_fitted"] == len(truth["grains"])
-    for g in doc["grains"]:
-        t = min(truth["grains"], key=lambda x: np.linalg.norm(np.array(x["center"]) - g["center"]))
-        assert np.linalg.norm(np.array(t["center"]) - g["center"]) < 2e-5  # metres (was 1e6 times larger)
-        assert max(g["shape"]["radii"]) == pytest.approx(max(t["shape"]["radii"]), rel=0.2)
-    lib = tmp_path / "lib.json"
-    code, _, err = _run(["library", "--from-fits", out, "-o", lib], capsys)
-    assert code == 0, err
-    from morpho.library import GrainLibrary
-    d = GrainLibrary.load(lib).descriptors()["equivalent_diameter"]
-    d_true = np.sort([(6 * g["volume"] / np.pi) ** (1 / 3) for g in truth["grains"]])
-    assert len(d) >= len(d_true) - 1
-    assert 0.8 * d_true.min() < d.min() and d.max() < 1.2 * d_true.max() and d.max() < 1e-3  # ~0.1 mm, not 109 m
-
-
-def test_scale_applies_to_ct(tmp_path, capsys):
-    vol = tmp_path / "balls.tif"
-    save_volume(vol, _balls())
-    radii = {}
-    for scale in ("1", "1000"):
-        out = tmp_path / f"s{scale}.json"
-        code, _, err = _run(["fit", vol, "--ct", "--voxel-size", "10", "--units", "um", "--scale", scale,
-                             "--min-voxels", "20", "--preset", "fast", "--no-progress", "-o", out], capsys)
-        assert code == 0, err
-        doc = json.loads(out.read_text())
-        assert doc["summary"]["settings"]["unit_conversion"]["scale"] == float(scale)
-        radii[scale] = np.array([g["shape"]["radii"] for g in doc["grains"]])
-    assert radii["1"].max() == pytest.approx(6e-5, rel=0.15)  # the 6-voxel ball at 10 um
-    np.testing.assert_allclose(radii["1000"], 1000 * radii["1"], rtol=1e-3)
-
-
-def test_fit_ct_takes_the_unit_of_the_voxel_size():
-    from morpho.ct import fit_ct
-
-    opts = {"preset": "fast", "segment_options": {"min_voxels": 20}}
-    doc = fit_ct(_balls(), voxel_size=10, units="um", **opts)
-    s = doc["summary"]["settings"]
-    assert s["units"] == "um" and s["unit_factor"] == pytest.approx(1e-6) and s["length_unit"] == "m"
-    assert s["voxel_size"] == pytest.approx(1e-5)
-    ref = fit_ct(_balls(), voxel_size=1e-5, **opts)
-    np.testing.assert_allclose([g["shape"]["radii"] for g in doc["grains"]],
-                               [g["shape"]["radii"] for g in ref["grains"]], rtol=1e-6)
-    with pytest.raises(ValueError, match="unknown length unit"):
-        fit_ct(_balls(), voxel_size=10, units="furlong", **opts)
-
-
-# ------------------------------------------------------------------------------------ item 7: describe a scan
-def test_describe_greyscale_scan_segments_it(tmp_path, capsys, synthetic):
-    vol, truth = synthetic
-    p = tmp_path / "scan.tif"
-    save_volume(p, vol)
-    code, out, err = _run(["describe", p, "--voxel-size", "1e-5", "-o", tmp_path / "d.csv"], capsys)
-    assert code == 0, err
-    assert f"{len(truth['grains'])} grains" in out  # before: "2340 grains", one per grey value
-    table, info = volume_descriptors(vol, voxel_size=1e-5, return_info=True)
-    assert not info["labelled"] and len(table) == len(truth["grains"])
-    d_true = np.sort([(6 * g["volume"] / np.pi) ** (1 / 3) for g in truth["grains"]])
-    np.testing.assert_allclose(np.sort(table["equivalent_diameter"]), d_true, rtol=0.1)
-
-
-def test_describe_snow_scan_in_bounded_time(shared_data, tmp_path):
-    # in a subprocess with a timeout: before the fix it treated the 28000 grey values as grains for minutes
-    t0 = time.perf_counter()
-    res = subprocess.run([sys.executable, "-m", "morpho", "describe", str(shared_data / "ct" / "snow.tif"),
-                          "-o", str(tmp_path / "snow.csv")], capture_output=True, text=True, timeout=90,
-                         env={**os.environ, "OMP_NUM_THREADS": "1"})
-    assert res.returncode == 0, res.stderr
-    n = int(res.stdout.split(" grains")[0].split()[-1])
-    assert 150 <= n <= 220 and time.perf_counter() - t0 < 90
-
-
-# ------------------------------------------------------------------------------------ tracebacks and smaller
 @pytest.mark.parametrize("value", ["-1", "-1e-5", "-.5", "0", "nan", "inf", "-inf", "x"])
 def test_bad_voxel_size_is_a_clear_error(value, tmp_path, capsys):
     err = _argparse_error(["fit", "v.tif", "--ct", "--voxel-size", value, "-o", tmp_path / "x.json"], capsys)
     assert "voxel size must be" in err and value in err and "expected one argument" not in err
     err = _argparse_error(["describe", "v.tif", "--voxel-size", value], capsys)
     assert "voxel size must be" in err
-
-
-@pytest.mark.parametrize("value", ["nan", "-2", "0", "inf"])
-def test_bad_scale_is_a_clear_error(value, tmp_path, capsys):
-    err = _argparse_error(["fit", "a.xyz", "--scale", value, "-o", tmp_path / "x.json"], capsys)
-    assert "scale must be finite and positive" in err and "JSON" not in err
 
 
 def test_overflowing_voxel_size_names_the_product(tmp_path, capsys):
