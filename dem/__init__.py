@@ -69,8 +69,7 @@ __all__ = list(_LAZY) + list(_LAZY_MODULES) + ["__version__"]
 def __getattr__(name):
     if name == "__version__":
         # one version for the toolkit: morpho's (morpho/_version.py), looked up on access (``import dem`` stays light)
-        import morpho
-        return morpho.__version__
+        return importlib.import_module("morpho").__version__
     if name in _LAZY:
         mod, attr = _LAZY[name]
         value = getattr(importlib.import_module(mod), attr)
