@@ -1,6 +1,6 @@
-"""The broad phase (``dem/_broad.pxi``) for any finite positions: a far-away grain no longer switches the contacts off, the
-candidates are exactly the pairs whose bounding spheres plus the skin overlap wherever the grains are, non-finite
-positions stop the run with a clear error, and a declared domain reports the grains that leave it."""
+"""The broad phase (``dem/_broad.pxi``) for any finite positions: a far-away grain no longer switches the contacts
+off, the candidates are exactly the pairs whose bounding spheres plus the skin overlap wherever the grains are,
+non-finite positions stop the run with a clear error, and a declared domain reports the grains that leave it."""
 import logging
 import textwrap
 
