@@ -21,13 +21,13 @@ import os
 
 import numpy as np
 
-from . import overlaps, timestep
+from . import bonds, overlaps, timestep
 from ._vecmath import atomic_savez, conj, qmul, rotate, rows, shape_row, vec, is_sphere
 from .checkpoint import check_snapshot, read_checkpoint
 from .laws import NORMAL_LAWS, normal_law, rolling_id
-from .materials import Material, pair_tables
+from .materials import pair_tables
 from .operations import Operations, operation_trigger
-from .overlaps import KIND_NAMES
+from .overlaps import KIND_NAMES  # noqa: F401  (dem.simulation.KIND_NAMES of earlier releases)
 from .state import State, normalise_reuse
 from .updaters import Updater
 
@@ -47,7 +47,9 @@ _normalise_reuse = normalise_reuse
 
 def _alias(collection, name, method=False):
     """A Simulation member delegating to ``sim.<collection>.<name>`` (the older spelling, kept for one release)."""
-    doc = f"Alias of :meth:`sim.{collection}.{name} <dem.{'particles.ParticleSet' if collection == 'particles' else 'wallset.WallSet'}.{name}>`."
+    owner = "dem.particles.ParticleSet" if collection == "particles" else "dem.wallset.WallSet"
+    role = "meth" if method else "attr"
+    doc = f"Alias of ``sim.{collection}.{name}`` (:{role}:`{owner}.{name}`), kept for one release."
     if method:
         def call(self, *args, **kwargs):
             return getattr(getattr(self.state, collection), name)(*args, **kwargs)
@@ -286,28 +288,6 @@ class Simulation:
         """list of Material: all materials in use, in index order."""
         return self.state.materials
 
-    def _resolve_material(self, which):
-        """Index into :attr:`materials` of ``which`` (a registered Material, by identity then equality, or an
-        index)."""
-        if isinstance(which, Material):
-            for k, m in enumerate(self.materials):
-                if m is which:
-                    return k
-            for k, m in enumerate(self.materials):
-                if m == which:
-                    return k
-            names = [m.name or repr(m) for m in self.materials]
-            raise ValueError(f"material {which.name or which!r} is not used by this simulation (its materials: "
-                             f"{names})")
-        if isinstance(which, bool) or not isinstance(which, (int, np.integer)):
-            raise TypeError(f"which must be a dem.Material of this simulation or an index into sim.materials, got "
-                            f"{type(which).__name__}")
-        k = int(which)
-        if not 0 <= k < len(self.materials):
-            raise ValueError(f"material index {k} out of range for the {len(self.materials)} materials of this "
-                             f"simulation")
-        return k
-
     def set_material(self, which, material):
         """Replace a material for every particle and wall that uses it, keeping the state.
 
@@ -339,33 +319,7 @@ class Simulation:
             material lacking the contact law's parameters; switching rolling resistance on or off once the
             engine is built (its rolling history is laid out at the build: restore a snapshot instead).
         """
-        if not isinstance(material, Material):
-            raise TypeError(f"material must be a dem.Material, got {type(material).__name__}")
-        k = self._resolve_material(which)
-        old = self.materials[k]
-        parts = self.state.particles
-        used = list(parts.pending["mat"]) + ([] if parts.arrays is None else parts.arrays["mat"].tolist())
-        if material.density != old.density and k in used:
-            raise ValueError(f"set_material cannot change the density of material {old.name or k!r} "
-                             f"({old.density:g} -> {material.density:g} kg/m^3): particles use it and their masses "
-                             "and moments of inertia were computed from it")
-        mats = list(self.materials)
-        mats[k] = material
-        try:
-            tables = pair_tables(mats, self.contact_model)
-        except ValueError as exc:
-            raise ValueError(f"set_material: {exc}") from None
-        rolling = any(m.rolling_friction > 0 for m in mats)
-        built = self.state.is_current
-        if built and rolling != any(m.rolling_friction > 0 for m in self.materials):
-            raise ValueError("set_material cannot switch rolling resistance on or off in a built simulation (every "
-                             "material had rolling_friction 0 and the new one has some, or the reverse); give the "
-                             "materials their rolling friction before the first run")
-        self.state.replace_material(k, material, int(any(m.friction > 0 for m in mats)))
-        if built:
-            self.state.particles.sync_from_engine(("x", "v", "L"))
-            self._check_dt(tables)
-        return k
+        return self.state.set_material(which, material)
 
     # ------------------------------------------------------------------------------------------ updaters
     def add_updater(self, updater):
@@ -638,6 +592,26 @@ class Simulation:
             for w in writers:
                 if hasattr(w, "close"):
                     w.close(self)
+
+    # ------------------------------------------------------------------------------------------ cemented contacts
+    def bond_contacts(self):
+        """Bond every particle pair in contact now with a parallel bond (:mod:`dem.bonds`, Potyondy & Cundall
+        2004): the pairs whose two materials give ``bond_strength_normal`` and ``bond_strength_shear``. A bond
+        carries normal and shear force and moment until its strength is exceeded, then breaks for good; a bonded
+        pair is evaluated even when its grains separate, and bonds survive list rebuilds and checkpoints.
+
+        Returns
+        -------
+        int
+            Number of contacts bonded (pairs bonded or broken before are left as they are).
+
+        Raises
+        ------
+        ValueError
+            When no material has bond strengths.
+        """
+        return bonds.bond_contacts(self.state.build(), self.materials, self.contact_model,
+                                   pair_tables(self.materials, self.contact_model), self.dt)
 
     # ------------------------------------------------------------------------------------------ measures
     def contacts(self):

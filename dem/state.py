@@ -19,9 +19,9 @@ import math
 import numpy as np
 
 from . import _engine
-from ._vecmath import conj, rotate
+from .bonds import bond_model_id
 from .cell import PeriodicCell, as_matrix, check_cell, wrap_positions
-from .checkpoint import SNAPSHOT_FORMAT, check_snapshot, read_checkpoint, save_snapshot
+from .checkpoint import SNAPSHOT_FORMAT, read_checkpoint, save_snapshot
 from .laws import NORMAL_LAWS, rolling_id
 from .materials import Material, pair_tables
 from .motions import MOTION_MODES, MPAR_WIDTH
@@ -89,7 +89,7 @@ class State:
         ``damping``, ``skin`` (None: derived from the radii), ``threads``, ``tolerances``, ``twist``,
         ``prefilter``, ``reuse``, ``allow_unstable_dt``, ``rolling_model``): the owner's *how*.
     on_build : callable, optional
-        ``on_build(tables)`` after every engine build (the owner's time-step check).
+        ``on_build(tables)`` after every engine build and pair-table change (the owner's time-step check).
     cell : PeriodicCell, optional
     domain : (2, 3) float, optional
     owner : object, optional
@@ -161,17 +161,65 @@ class State:
         """Register ``material`` without particles or walls (e.g. for walls added later); returns its index."""
         return self.material_index(material)
 
-    def replace_material(self, k, material, friction):
-        """Put ``material`` at index ``k`` and, when the engine is built, its pair tables in the engine in place
-        (``friction``: the engine's Coulomb switch). Used by :meth:`dem.Simulation.set_material`, which checks the
-        replacement first; returns the new pair tables."""
+    def _resolve_material(self, which):
+        """Index into :attr:`materials` of ``which`` (a registered Material, by identity then equality, or an
+        index)."""
+        if isinstance(which, Material):
+            for k, m in enumerate(self.materials):
+                if m is which:
+                    return k
+            for k, m in enumerate(self.materials):
+                if m == which:
+                    return k
+            names = [m.name or repr(m) for m in self.materials]
+            raise ValueError(f"material {which.name or which!r} is not used by this simulation (its materials: "
+                             f"{names})")
+        if isinstance(which, bool) or not isinstance(which, (int, np.integer)):
+            raise TypeError(f"which must be a dem.Material of this simulation or an index into sim.materials, got "
+                            f"{type(which).__name__}")
+        k = int(which)
+        if not 0 <= k < len(self.materials):
+            raise ValueError(f"material index {k} out of range for the {len(self.materials)} materials of this "
+                             f"simulation")
+        return k
+
+    def set_material(self, which, material):
+        """Replace a material in place (:meth:`dem.Simulation.set_material` documents it); returns its index."""
+        if not isinstance(material, Material):
+            raise TypeError(f"material must be a dem.Material, got {type(material).__name__}")
+        k = self._resolve_material(which)
+        old = self._materials[k]
+        parts = self.particles
+        used = list(parts.pending["mat"]) + ([] if parts.arrays is None else parts.arrays["mat"].tolist())
+        if material.density != old.density and k in used:
+            raise ValueError(f"set_material cannot change the density of material {old.name or k!r} "
+                             f"({old.density:g} -> {material.density:g} kg/m^3): particles use it and their masses "
+                             "and moments of inertia were computed from it")
+        mats = list(self._materials)
+        mats[k] = material
+        try:
+            tables = pair_tables(mats, self._settings()["contact_model"])
+        except ValueError as exc:
+            raise ValueError(f"set_material: {exc}") from None
+        rolling = any(m.rolling_friction > 0 for m in mats)
+        built = self.is_current
+        if built and rolling != any(m.rolling_friction > 0 for m in self._materials):
+            raise ValueError("set_material cannot switch rolling resistance on or off in a built simulation (every "
+                             "material had rolling_friction 0 and the new one has some, or the reverse); give the "
+                             "materials their rolling friction before the first run")
+        if built and bond_model_id(mats) != bond_model_id(self._materials):
+            raise ValueError("set_material cannot switch cemented contacts on or off in a built simulation (no "
+                             "material had bond strengths and the new one has, or the reverse); give the materials "
+                             "their bond strengths before the first run")
         self._materials[k] = material
-        tables = pair_tables(self._materials, self._settings()["contact_model"])
-        if self.is_current:
-            self._engine.set_pair_tables(tables, friction)
+        if built:
+            self._engine.set_pair_tables(tables, int(any(m.friction > 0 for m in mats)))
+            self.particles.sync_from_engine(("x", "v", "L"))
+            if self._on_build is not None:
+                self._on_build(tables)
         else:
             self._dirty = True
-        return tables
+        return k
 
     # ------------------------------------------------------------------------------------------ engine
     @property
@@ -220,6 +268,7 @@ class State:
         rolling = any(m.rolling_friction > 0 for m in self._materials)
         return {"model": NORMAL_LAWS[s["contact_model"]].id, "friction": int(friction),
                 "local_damping": s["damping"], "rolling": rolling_id(s["rolling_model"]) if rolling else 0,
+                "bond": bond_model_id(self._materials),
                 "threads": s["threads"], "twist": int(s["twist"]), "dt": s["dt"], "skin": skin,
                 "gravity": s["gravity"], "tolerances": s["tolerances"], "prefilter": int(s["prefilter"]),
                 "reuse": reuse_flags(s["reuse"]), **self._cell_config(), **self._domain_config()}
