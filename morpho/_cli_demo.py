@@ -4,6 +4,10 @@ import logging
 import time
 from pathlib import Path
 
+from . import _demo_stages
+from .atomic import atomic_write_text, output_policy
+from .reports import load_shapes, mass_report
+
 logger = logging.getLogger(__name__)
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -25,8 +29,6 @@ def register(subparsers):
 
 
 def run(args):
-    from ._atomic import output_policy
-
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     inputs = [p for p in DATA.rglob("*") if p.is_file()]  # the shipped sample data
@@ -38,9 +40,6 @@ def run(args):
 
 
 def _run(args):
-    from ._atomic import atomic_write_text
-    from .reports import load_shapes, mass_report
-
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     index = ["# morpho demo report\n"]
@@ -52,7 +51,6 @@ def _run(args):
           f"{s['max_abs_z']:.2f} standard errors -> {out / 'mass'}/")
     index.append(f"1. [Mass properties vs QMC](mass/mass_report.md): {s['grains']} grains, largest |z| "
                  f"{s['max_abs_z']:.2f}.")
-    from . import _demo_stages
     for line in _demo_stages.run_ct_fit_library(out, preset=args.preset, workers=args.workers, seed=args.seed):
         print(line)
         index.append(line)

@@ -3,12 +3,22 @@ import argparse
 import logging
 import os
 import re
+import time
 
 import numpy as np
 
+from ._reimage import apply_reimage, check_uncertainty, reimage_summary, store_reimage
+from .atomic import atomic_path, output_policy
+from .batch import fit_batch, read_input
+from .ct import is_label_image, load_volume, segment
+from .descriptors import volume_descriptors
+from .fit import COSTS, PRESETS, FitResult
+from .io import unit_factor
+
 logger = logging.getLogger(__name__)
 
-__all__ = ["register", "run", "plot_grain", "plot_summary", "positive_float", "accept_negative_numbers"]
+__all__ = ["register", "run", "plot_grain", "plot_summary", "positive_float", "accept_negative_numbers",
+           "CommandParser"]
 
 #: what argparse takes for a negative number (its own pattern misses exponents such as -1e-5, which it then reads
 #: as an unknown option and reports as a missing value of the option before it)
@@ -29,17 +39,37 @@ def positive_float(name):
     return parse
 
 
+class CommandParser(argparse.ArgumentParser):
+    """The parser class of the ``morpho`` commands: :func:`accept_negative_numbers` lets one of them read
+    ``-1e-5`` (or ``-inf``) as an option's value instead of argparse's narrower ``-1`` / ``-.5``."""
+
+    #: whether negative numbers with exponents (and -inf, -nan) are option values (:func:`accept_negative_numbers`)
+    negative_values = False
+
+    @property
+    def _negative_number_matcher(self):
+        return _NEGATIVE_NUMBER if self.negative_values else self._plain_negative_number
+
+    @_negative_number_matcher.setter
+    def _negative_number_matcher(self, matcher):  # argparse sets its own pattern in __init__
+        self._plain_negative_number = matcher
+
+
 def accept_negative_numbers(parser):
-    """Let ``parser`` read ``-1e-5`` (or ``-inf``) as an option's value, so that its type check can refuse it with
-    a clear message (argparse's own pattern stops at ``-1`` / ``-.5``)."""
-    parser._negative_number_matcher = _NEGATIVE_NUMBER
+    """Let ``parser`` (a :class:`CommandParser`, as every ``morpho`` sub-command parser is) read ``-1e-5`` (or
+    ``-inf``) as an option's value, so that its type check can refuse it with a clear message (argparse's own
+    pattern stops at ``-1`` / ``-.5``). A plain ``argparse`` parser keeps argparse's pattern (such a value is then
+    refused by argparse itself, as a missing option value)."""
+    if isinstance(parser, CommandParser):
+        parser.negative_values = True
+    else:
+        logger.debug("accept_negative_numbers: %s is not a CommandParser; argparse's negative-number pattern kept",
+                     type(parser).__name__)
     return parser
 
 
 def register(subparsers):
     """Add the ``fit`` sub-command to an argparse ``subparsers`` object."""
-    from .fit import COSTS, PRESETS
-
     p = subparsers.add_parser(
         "fit", help="fit grains (point clouds, meshes or a CT volume) to poly-superellipsoids",
         description="Fit each INPUT (a point cloud or mesh file, or with --ct a CT volume) to a posed "
@@ -111,8 +141,6 @@ def _labelled(args):
 
 def ct_voxel_size(args):
     """``(voxel size in metres, record)``: ``--voxel-size`` times the factor of ``--units`` and ``--scale``."""
-    from .io import unit_factor
-
     factor = unit_factor(args.units, args.scale)
     vs = float(args.voxel_size) * factor
     if not (np.isfinite(vs) and vs > 0):
@@ -124,10 +152,6 @@ def ct_voxel_size(args):
 
 def describe_volume(path, args):
     """``morpho describe`` of a CT volume: the descriptor table (prints how the volume was read)."""
-    from .ct import load_volume
-    from .descriptors import volume_descriptors
-    from .io import unit_factor
-
     vs = float(args.voxel_size) * unit_factor(getattr(args, "units", None))
     table, info = volume_descriptors(load_volume(path), voxel_size=vs, labelled=_labelled(args),
                                      threshold=_threshold(args.threshold), return_info=True)
@@ -140,7 +164,6 @@ def _items(args):
     """Batch items and a map grain_id -> points source for plotting."""
     items = []
     if args.ct:
-        from .ct import load_volume, segment
         if args.voxel_size is None:
             raise ValueError("--ct needs --voxel-size")
         vs, _ = ct_voxel_size(args)
@@ -149,7 +172,6 @@ def _items(args):
             vol = load_volume(path)
             lab = labelled
             if lab is None and args.threshold is None:
-                from .ct import is_label_image
                 lab, why = is_label_image(vol, return_reason=True)
                 print(f"{os.path.basename(path)}: read as {'a label image' if lab else 'grey values'} ({why}; "
                       f"{'--greyscale' if lab else '--labelled'} to override)")
@@ -171,10 +193,6 @@ def _items(args):
 
 def _reimage(args, items, doc, opts):
     """--uncertainty reimage: calibrated error bars of the CT fits (morpho._reimage), written into the output."""
-    import time
-    from ._reimage import apply_reimage, reimage_summary, store_reimage
-    from .ct import load_volume
-
     t0 = time.perf_counter()
     vs, _ = ct_voxel_size(args)
     so = {"threshold": _threshold(args.threshold), "labelled": _labelled(args), "min_voxels": args.min_voxels}
@@ -191,16 +209,11 @@ def _reimage(args, items, doc, opts):
 
 def run(args):
     """Execute ``morpho fit``; returns the exit code (0 if at least one grain was fitted)."""
-    from ._atomic import output_policy
-
-    from .io import unit_factor
-
     if args.ct and args.voxel_size is None:
         raise ValueError("--ct needs --voxel-size")
     if not args.ct and (getattr(args, "labelled", False) or getattr(args, "greyscale", False)):
         raise ValueError("--labelled and --greyscale apply to CT volumes (--ct)")
     if getattr(args, "uncertainty", "asymptotic") == "reimage":
-        from ._reimage import check_uncertainty
         if not args.ct:
             raise ValueError("--uncertainty reimage applies to CT volumes (--ct)")
         check_uncertainty("reimage", args.reimage_k)
@@ -216,8 +229,6 @@ def run(args):
 
 
 def _run(args):
-    from .batch import fit_batch
-
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1 (1 = in this process), got {args.workers}")
     if args.max_plots < 0:
@@ -258,14 +269,12 @@ def _run(args):
         print(f"  failed {f['grain_id']}: {f['error']}")
     if args.plots:
         os.makedirs(args.plots, exist_ok=True)
-        from .fit import FitResult
         by_id = {str(it["grain_id"]): it for it in items}
         for g in doc["grains"][:max(0, args.max_plots)]:
             it = by_id.get(str(g["grain_id"]))
             pts = it["points"]
             if isinstance(pts, str):
-                from .batch import _read_input
-                pts, _ = _read_input(pts, it["options"]["read_options"])
+                pts, _ = read_input(pts, it["options"]["read_options"])
             name = "".join(c if c.isalnum() or c in "-_." else "_" for c in str(g["grain_id"]))
             plot_grain(FitResult.from_dict(g), pts, os.path.join(args.plots, f"grain_{name}.png"))
         plot_summary(doc, os.path.join(args.plots, "summary.png"))
@@ -274,8 +283,6 @@ def _run(args):
 
 
 def _save(fig, path):
-    from ._atomic import atomic_path
-
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
 
@@ -338,7 +345,7 @@ def plot_summary(doc, path):
 
 
 def main(argv=None):  # pragma: no cover - convenience for running before the dispatcher is complete
-    parser = argparse.ArgumentParser(prog="morpho")
+    parser = CommandParser(prog="morpho")
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(argv)
     return args.func(args)

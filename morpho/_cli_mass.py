@@ -1,6 +1,10 @@
 """``morpho mass``: exact mass properties of grains, validated by QMC, written as a report folder."""
 import logging
 
+from .atomic import output_policy
+from .reports import load_shapes, mass_report
+from .validate import check_positive
+
 logger = logging.getLogger(__name__)
 
 
@@ -22,17 +26,12 @@ def register(subparsers):
 
 
 def run(args):
-    from ._atomic import output_policy
-
     with output_policy([args.input], force=getattr(args, "force", False)) as pol:
         pol.claim(folders=[args.out])
         return _run(args)
 
 
 def _run(args):
-    from ._validate import check_positive
-    from .reports import load_shapes, mass_report
-
     if args.density is not None:  # checked before the (possibly long) read; 0 is refused, never replaced
         check_positive(args.density, "--density (kg/m^3)")
     shapes, density = load_shapes(args.input)

@@ -234,6 +234,10 @@ def _read_input(path, read_options):
     return pts, mesh
 
 
+#: the reader of :func:`fit_batch` under a public name (``morpho fit --plots`` reads the points to draw with it)
+read_input = _read_input
+
+
 def _read_partial(path):
     """``(header, records)`` of a partial JSONL file (a truncated line is ignored; header None when absent)."""
     recs = []

@@ -3,11 +3,11 @@
 Each sub-command lives in a private module ``morpho._cli_<topic>`` that defines ``register(subparsers)``; the
 library functions never print or exit, this module does (and configures logging).
 """
-import argparse
 import importlib
 import logging
 import sys
 
+from ._cli_fit import CommandParser
 from ._version import distribution_version
 
 logger = logging.getLogger(__name__)
@@ -17,7 +17,7 @@ SUBCOMMAND_MODULES = ("morpho._cli_fit", "morpho._cli_library", "morpho._cli_mas
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(prog="morpho", description="Poly-superellipsoid grains from micro-CT: "
+    parser = CommandParser(prog="morpho", description="Poly-superellipsoid grains from micro-CT: "
                                      "fit, describe, generate libraries, export to DEM codes.")
     parser.add_argument("--version", action="version", version=f"morpho {distribution_version()}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")

@@ -1,5 +1,4 @@
 """Tests of morpho.clump, morpho.export file contents and the CLI sub-commands (no external programs)."""
-import argparse
 import json
 import xml.etree.ElementTree as ET
 
@@ -8,6 +7,7 @@ import pytest
 
 from morpho import PolySuperellipsoid
 from morpho import _cli_library
+from morpho._cli_fit import CommandParser
 from morpho.clump import clump_quality, sphere_clump
 from morpho.export import FORMATS, clump_settings, export_library
 from morpho.library import GrainLibrary
@@ -142,7 +142,7 @@ def test_neutral_csv_json(tmp_path, lib):
 
 
 def _parser():
-    p = argparse.ArgumentParser()
+    p = CommandParser()
     sub = p.add_subparsers(dest="command")
     _cli_library.register(sub)
     return p
