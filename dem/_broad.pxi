@@ -463,6 +463,61 @@ cdef void domain_flag(Sys* s) noexcept nogil:
                 break
 
 
+cdef inline void _kept_image(Sys* s, int t) noexcept nogil:
+    """Image offset of kept slot ``t`` (a pair the broad phase no longer lists): the minimum image after the wrap
+    of this rebuild (as dem/_cell.pxi gives it to the listed pairs); 0 without a cell."""
+    cdef double d[3]
+    cdef double r[3]
+    cdef int a, i = s.c.ci[t], j = s.c.cj[t]
+    if not s.cell.periodic:
+        for a in range(3):
+            s.c.cim[3 * t + a] = 0
+        return
+    for a in range(3):
+        d[a] = s.p.x[3 * j + a] - s.p.x[3 * i + a]
+    _m3_vec(s.cell.hinv, d, r)
+    for a in range(3):
+        s.c.cim[3 * t + a] = -(<int> floor(r[a] + 0.5))
+
+
+cdef int _merge_kept(Sys* s, Buf* b, const Contacts* old, int nold, int nkeep) noexcept nogil:
+    """The new list of a rebuild when a model keeps pairs (``contacts_keep``): the candidates ``b`` merged with the
+    kept old slots the broad phase no longer lists, in (kind, i, j) order; the listed pairs carry their history
+    as in :func:`rebuild`, the kept ones carry theirs with their image recomputed. -1 when out of memory."""
+    cdef int t = 0, u = 0, q, a, c
+    if contacts_grow(&s.c, b.n + nkeep) < 0:
+        return -1
+    for q in range(b.n + 1):
+        # the kept old slots before candidate q (all of the rest after the last candidate)
+        while u < nold and (q == b.n or _cmp(old.ck[u], old.ci[u], old.cj[u], b.k[q], b.i[q], b.j[q]) < 0):
+            if contacts_keep(old, u):
+                s.c.ci[t] = old.ci[u]
+                s.c.cj[t] = old.cj[u]
+                s.c.ck[t] = old.ck[u]
+                contacts_carry(&s.c, t, old, u)
+                contacts_rebuild_reset(&s.c, t)
+                _kept_image(s, t)
+                t += 1
+            u += 1
+        if q == b.n:
+            break
+        s.c.ci[t] = b.i[q]
+        s.c.cj[t] = b.j[q]
+        s.c.ck[t] = b.k[q]
+        c = 1 if u < nold and _cmp(old.ck[u], old.ci[u], old.cj[u], b.k[q], b.i[q], b.j[q]) == 0 else 0
+        if c:
+            contacts_carry(&s.c, t, old, u)
+            u += 1
+        else:
+            contacts_fresh(&s.c, t)
+        contacts_rebuild_reset(&s.c, t)
+        for a in range(3):
+            s.c.cim[3 * t + a] = s.cell.boff[3 * q + a] if s.cell.periodic else 0
+        t += 1
+    s.c.n = t
+    return 0
+
+
 cdef int rebuild(Sys* s) noexcept nogil:
     """New candidate list merged with the old one: the history fields (dem/laws.py) of persisting pairs are
     carried, new pairs start fresh. -1 when out of memory (every temporary is freed; the old list stays valid),
@@ -470,7 +525,7 @@ cdef int rebuild(Sys* s) noexcept nogil:
     cdef Buf b
     cdef Contacts old
     cdef int nold = s.c.n
-    cdef int t, u, err
+    cdef int t, u, err, nkeep
     if not positions_finite(s):
         return -3
     domain_flag(s)
@@ -493,26 +548,40 @@ cdef int rebuild(Sys* s) noexcept nogil:
         free(b.j)
         free(b.k)
         return -1
-    if contacts_grow(&s.c, b.n) < 0:
-        contacts_free(&old)
-        free(b.i)
-        free(b.j)
-        free(b.k)
-        return -1
-    u = 0
-    for t in range(b.n):
-        s.c.ci[t] = b.i[t]
-        s.c.cj[t] = b.j[t]
-        s.c.ck[t] = b.k[t]
-        while u < nold and _cmp(old.ck[u], old.ci[u], old.cj[u], b.k[t], b.i[t], b.j[t]) < 0:
-            u += 1
-        if u < nold and _cmp(old.ck[u], old.ci[u], old.cj[u], b.k[t], b.i[t], b.j[t]) == 0:
-            contacts_carry(&s.c, t, &old, u)
-        else:
-            contacts_fresh(&s.c, t)
-        contacts_rebuild_reset(&s.c, t)
-    s.c.n = b.n
-    cell_store_images(s, b.n)
+    nkeep = 0
+    if contacts_keeps(&s.c):
+        for u in range(nold):
+            nkeep += contacts_keep(&old, u)
+    if nkeep > 0:
+        # a model keeps some pairs whatever the distance of their grains (Law.keeps_separated: bonds)
+        err = _merge_kept(s, &b, &old, nold, nkeep)
+        if err < 0:
+            contacts_free(&old)
+            free(b.i)
+            free(b.j)
+            free(b.k)
+            return -1
+    else:
+        if contacts_grow(&s.c, b.n) < 0:
+            contacts_free(&old)
+            free(b.i)
+            free(b.j)
+            free(b.k)
+            return -1
+        u = 0
+        for t in range(b.n):
+            s.c.ci[t] = b.i[t]
+            s.c.cj[t] = b.j[t]
+            s.c.ck[t] = b.k[t]
+            while u < nold and _cmp(old.ck[u], old.ci[u], old.cj[u], b.k[t], b.i[t], b.j[t]) < 0:
+                u += 1
+            if u < nold and _cmp(old.ck[u], old.ci[u], old.cj[u], b.k[t], b.i[t], b.j[t]) == 0:
+                contacts_carry(&s.c, t, &old, u)
+            else:
+                contacts_fresh(&s.c, t)
+            contacts_rebuild_reset(&s.c, t)
+        s.c.n = b.n
+        cell_store_images(s, b.n)
     # the motion bounds restart with the new list (every proof above is dropped with them)
     for t in range(s.n):
         s.p.mv[t] = 0.0

@@ -6,6 +6,7 @@ cdef struct Contacts:
     int n            # contacts in the list
     int cap          # allocated slots
     int roll         # rolling model id (its history fields are allocated only when it is active)
+    int bond         # bond model id (its history fields are allocated only when it is active)
     int* ci    # key, width 1; particle index
     int* cj    # key, width 1; partner: particle or wall index
     int* ck    # key, width 1; 0 particle pair, 1 plane, 2 facet
@@ -32,6 +33,7 @@ cdef struct Contacts:
     double* ta    # scratch, width 3; torque on i
     double* tb    # scratch, width 3; torque on the partner
     double* roll_spring    # history, width 3; elastic-plastic rolling spring torque on i (N m)
+    double* bnd    # history, width 11; state (0 none, 1 intact, 2 broken), Fn (compression > 0), Fs (3), M (3) on the partner, radius, kn, ks per area
 
 
 cdef inline double* rolling_history(Contacts* c, int model, int k) noexcept nogil:
@@ -44,6 +46,34 @@ cdef inline void rolling_history_alias(Contacts* c, double* buf) noexcept nogil:
     """Point the history field of every rolling model at ``buf`` (one contact; test entry points)."""
     c.roll_spring = buf
     pass
+
+
+cdef inline double* bond_history(Contacts* c, int model, int k) noexcept nogil:
+    if model == BOND_PARALLEL:
+        return &c.bnd[11 * k]
+    return NULL
+
+
+cdef inline void bond_history_alias(Contacts* c, double* buf) noexcept nogil:
+    """Point the history field of every bond model at ``buf`` (one contact; test entry points)."""
+    c.bnd = buf
+    pass
+
+
+cdef inline int contacts_keeps(const Contacts* c) noexcept nogil:
+    """1 when an active model keeps pairs while their grains are apart (Law.keeps_separated)."""
+    return (c.bond == BOND_PARALLEL)
+
+
+cdef inline int contacts_keep(const Contacts* c, int k) noexcept nogil:
+    """1 when slot ``k`` stays in the list at a rebuild whatever the distance of its grains (the flag of a
+    keeping model is not 0: e.g. bonded or broken)."""
+    return (c.bond == BOND_PARALLEL and c.bnd[11 * k] != 0.0)
+
+
+cdef inline int contacts_engaged(const Contacts* c, int k) noexcept nogil:
+    """1 when slot ``k`` is evaluated even while its grains are apart (the flag of a keeping model is 1)."""
+    return (c.bond == BOND_PARALLEL and c.bnd[11 * k] == 1.0)
 
 
 cdef int contacts_grow(Contacts* c, int cap) noexcept nogil:
@@ -158,6 +188,11 @@ cdef int contacts_grow(Contacts* c, int cap) noexcept nogil:
         if t == NULL:
             return -1
         c.roll_spring = <double*> t
+    if c.bond == BOND_PARALLEL:
+        t = realloc(c.bnd, 11 * cap * sizeof(double))
+        if t == NULL:
+            return -1
+        c.bnd = <double*> t
     c.cap = cap
     return 0
 
@@ -215,6 +250,8 @@ cdef void contacts_free(Contacts* c) noexcept nogil:
     c.tb = NULL
     free(c.roll_spring)
     c.roll_spring = NULL
+    free(c.bnd)
+    c.bnd = NULL
     c.n = 0
     c.cap = 0
 
@@ -225,6 +262,7 @@ cdef int contacts_save_history(const Contacts* c, Contacts* old) noexcept nogil:
     cdef int m = c.n
     memset(old, 0, sizeof(Contacts))
     old.roll = c.roll
+    old.bond = c.bond
     old.ci = <int*> malloc((1 * m + 1) * sizeof(int))
     if old.ci == NULL:
         contacts_free(old)
@@ -286,6 +324,13 @@ cdef int contacts_save_history(const Contacts* c, Contacts* old) noexcept nogil:
             return -1
         if m > 0:
             memcpy(old.roll_spring, c.roll_spring, 3 * m * sizeof(double))
+    if old.bond == BOND_PARALLEL:
+        old.bnd = <double*> malloc((11 * m + 1) * sizeof(double))
+        if old.bnd == NULL:
+            contacts_free(old)
+            return -1
+        if m > 0:
+            memcpy(old.bnd, c.bnd, 11 * m * sizeof(double))
     old.n = m
     old.cap = m
     return 0
@@ -304,6 +349,9 @@ cdef inline void contacts_carry(Contacts* c, int t, const Contacts* old, int u) 
     if c.roll == ROLL_EPSD2:
         for a in range(3):
             c.roll_spring[3 * t + a] = old.roll_spring[3 * u + a]
+    if c.bond == BOND_PARALLEL:
+        for a in range(11):
+            c.bnd[11 * t + a] = old.bnd[11 * u + a]
 
 
 cdef inline void contacts_fresh(Contacts* c, int t) noexcept nogil:
@@ -319,6 +367,9 @@ cdef inline void contacts_fresh(Contacts* c, int t) noexcept nogil:
     if c.roll == ROLL_EPSD2:
         for a in range(3):
             c.roll_spring[3 * t + a] = 0.0
+    if c.bond == BOND_PARALLEL:
+        for a in range(11):
+            c.bnd[11 * t + a] = 0.0
 
 
 cdef inline void contacts_rebuild_reset(Contacts* c, int t) noexcept nogil:
@@ -389,6 +440,8 @@ cdef object contacts_export(Contacts* c, object idx, bint proofs):
     out['support_calls'] = _view_i(c.nsc, n, 1)[idx].copy()
     if c.roll == ROLL_EPSD2:
         out['rolling_spring'] = _view_d(c.roll_spring, n, 3)[idx].copy()
+    if c.bond == BOND_PARALLEL:
+        out['bond'] = _view_d(c.bnd, n, 11)[idx].copy()
     return out
 
 
@@ -491,9 +544,14 @@ cdef int contacts_import(Contacts* c, dict d) except -1:
             _view_d(c.roll_spring, m, 3)[...] = np.asarray(d['rolling_spring']).reshape(_view_d(c.roll_spring, m, 3).shape)
         else:
             _view_d(c.roll_spring, m, 3)[...] = 0.0
+    if c.bond == BOND_PARALLEL:
+        if 'bond' in d:
+            _view_d(c.bnd, m, 11)[...] = np.asarray(d['bond']).reshape(_view_d(c.bnd, m, 11).shape)
+        else:
+            _view_d(c.bnd, m, 11)[...] = 0.0
     return 0
 
 
 # exported names (for the Python side)
-CONTACT_EXPORTS = ('i', 'j', 'kind', 'image', 'have_cache', 'stage', 'curvature_radius', 'tangential_spring', 'normal_cache', 'active', 'overlap', 'normal_force', 'elastic_energy', 'force', 'point', 'normal', 'support_calls', 'rolling_spring',)
+CONTACT_EXPORTS = ('i', 'j', 'kind', 'image', 'have_cache', 'stage', 'curvature_radius', 'tangential_spring', 'normal_cache', 'active', 'overlap', 'normal_force', 'elastic_energy', 'force', 'point', 'normal', 'support_calls', 'rolling_spring', 'bond',)
 PROOF_EXPORTS = ('gap_bound', 'cert_bound', 'eval_mark', 'search_mark',)

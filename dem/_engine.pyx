@@ -662,6 +662,9 @@ cdef class Engine:
         if s.roll != ROLL_NONE and s.roll not in ROLLING_IDS.values():
             raise ValueError(f"unknown rolling model id {s.roll}")
         s.c.roll = s.roll
+        s.c.bond = int(config.get("bond", BOND_NONE))
+        if s.c.bond != BOND_NONE and s.c.bond not in BOND_IDS.values():
+            raise ValueError(f"unknown bond model id {s.c.bond}")
         # the frozen curvature radius R* is computed when a model of the registry needs it (Law.needs_curvature)
         s.need_rstar = 1 if (s.model in NEEDS_CURVATURE_NORMAL or s.roll in NEEDS_CURVATURE_ROLLING) else 0
         s.friction = int(config["friction"])
@@ -917,6 +920,25 @@ cdef class Engine:
     def rolling(self):
         """int: the rolling model id (0: off)."""
         return int(self.s.roll)
+
+    @property
+    def bond(self):
+        """int: the bond model id (0: off)."""
+        return int(self.s.c.bond)
+
+    def bond_counts(self):
+        """(intact, broken): the bonds of the contact list by state (dem/bonds.py; (0, 0) without a bond model)."""
+        cdef int k, intact = 0, broken = 0
+        cdef double st
+        if self.s.c.bond == BOND_NONE:
+            return 0, 0
+        for k in range(self.s.c.n):
+            st = bond_history(&self.s.c, self.s.c.bond, k)[0]
+            if st == 1.0:
+                intact += 1
+            elif st == 2.0:
+                broken += 1
+        return intact, broken
 
     def scalars(self):
         """dict of the scalar state (time, step, accumulators, timers)."""

@@ -177,3 +177,43 @@ def quat_matrix_py(quat):
         q[t] = quat[t]
     quat_matrix(q, R)
     return np.array([R[t] for t in range(9)]).reshape(3, 3)
+
+
+def bond_law(double dt, normal, vrel, wa, wb, hist, double sigma_c, double tau_c, int model=BOND_PARALLEL):
+    """The compiled bond model ``model`` (dem/laws.py BOND_LAWS) for one evaluation of one contact with history
+    ``hist`` (11,): returns ``(force (3,), torque on i (3,), fn, e_el, diss, hist)``, what it adds to a zeroed law
+    output."""
+    cdef PairParams pp
+    cdef ContactKin c
+    cdef LawOut o
+    cdef double n[3]
+    cdef double vr[3]
+    cdef double w1[3]
+    cdef double w2[3]
+    cdef double h[11]
+    cdef int a
+    memset(&pp, 0, sizeof(PairParams))
+    pp.bond_sigma_c = sigma_c
+    pp.bond_tau_c = tau_c
+    for a in range(3):
+        n[a] = normal[a]
+        vr[a] = vrel[a]
+        w1[a] = wa[a]
+        w2[a] = wb[a]
+    for a in range(11):
+        h[a] = hist[a]
+    c.dt = dt
+    c.overlap = 0.0
+    c.n = n
+    c.vrel = vr
+    c.vn = v_dot(vr, n)
+    c.meff = 0.0
+    c.rstar = 0.0
+    c.wa = w1
+    c.wb = w2
+    c.irot = 0.0
+    memset(&o, 0, sizeof(LawOut))
+    bond_dispatch(model, &pp, &c, h, &o)
+    tq = np.array([o.torque[0], o.torque[1], o.torque[2]]) if o.has_torque else np.zeros(3)
+    return (np.array([o.force[0], o.force[1], o.force[2]]), tq, o.fn, o.e_el, o.diss,
+            np.array([h[a] for a in range(11)]))

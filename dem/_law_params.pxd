@@ -8,3 +8,5 @@ ctypedef struct PairParams:
     double estar
     double gstar
     double mu_roll
+    double bond_sigma_c
+    double bond_tau_c

@@ -6,6 +6,7 @@ from dem._law_linear cimport normal_linear
 from dem._law_hertz cimport normal_hertz
 from dem._roll_epsd2 cimport rolling_epsd2
 from dem._roll_cdt cimport rolling_cdt
+from dem._law_bond_pc cimport bond_parallel
 
 cdef enum:
     LAW_LINEAR = 0
@@ -13,6 +14,8 @@ cdef enum:
     ROLL_NONE = 0
     ROLL_EPSD2 = 1
     ROLL_CDT = 2
+    BOND_NONE = 0
+    BOND_PARALLEL = 1
 
 
 cdef inline void normal_dispatch(int law, const PairParams* p, const ContactKin* c, NormalOut* o) noexcept nogil:
@@ -35,11 +38,18 @@ cdef inline void rolling_dispatch(int model, const PairParams* p, const ContactK
         rolling_cdt(p, c, no, hist, o)
 
 
+cdef inline void bond_dispatch(int model, const PairParams* p, const ContactKin* c, double* hist, LawOut* o) noexcept nogil:
+    if model == BOND_PARALLEL:
+        bond_parallel(p, c, hist, o)
+
+
 # (registry data for the Python side)
 NORMAL_IDS = {'linear': 0, 'hertz_mindlin': 1}
 ROLLING_IDS = {'epsd2': 1, 'cdt': 2}
+BOND_IDS = {'parallel': 1}
 # ids of the models that read the contact's frozen curvature radius R* (Law.needs_curvature)
 NEEDS_CURVATURE_NORMAL = frozenset((1, ))
 NEEDS_CURVATURE_ROLLING = frozenset((1, 2, ))
+NEEDS_CURVATURE_BOND = frozenset(())
 # the PairParams fields in struct order (dem/_law_params.pxd): columns of pair_param_array
-PAIR_PARAM_NAMES = ('kn', 'kt', 'mu', 'damp', 'estar', 'gstar', 'mu_roll', )
+PAIR_PARAM_NAMES = ('kn', 'kt', 'mu', 'damp', 'estar', 'gstar', 'mu_roll', 'bond_sigma_c', 'bond_tau_c', )

@@ -94,6 +94,24 @@ cdef inline double _set(double* dst, double v) noexcept nogil:
     return v
 
 
+cdef inline void carry_direction(double* n, const double* wa, const double* wb, double dt) noexcept nogil:
+    """Rotate the unit direction ``n`` with the mean spin of two grains over ``dt`` (first order, renormalised):
+    the separating direction of a pair kept while its grains are apart turns with them."""
+    cdef double th[3]
+    cdef double dn[3]
+    cdef double nrm
+    cdef int a
+    for a in range(3):
+        th[a] = 0.5 * dt * (wa[a] + wb[a])
+    v_cross(th, n, dn)
+    for a in range(3):
+        n[a] += dn[a]
+    nrm = sqrt(v_dot(n, n))
+    if nrm > 0.0:
+        for a in range(3):
+            n[a] /= nrm
+
+
 cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t img) noexcept nogil:
     """Sphere-sphere candidate ``k`` = (i, j): the path of :func:`contact_one` for a pair of spheres without the
     generic contact record (same stages, same arithmetic: the forces are those of the general path bit for bit).
@@ -113,12 +131,15 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
     cdef LawOut o
     cdef const double* wa
     cdef const double* wb
+    cdef int engaged
     dsum = s.p.mv[i] + s.p.mv[j]
     if (s.reuse & REUSE_GAPS) and s.prefilter and dsum < s.c.gsk[k]:
         # (nothing else to write: the evaluation that proved the gap ended the history and cleared the flag and
         # the overlap, and a list rebuild resets the proof; writing the same zeros again costs a store stream)
         s.c.stg[k] = ST_GAP
         return
+    # a pair a model keeps evaluated while the grains are apart (an intact bond: never gap-skipped, gsk = -1)
+    engaged = contacts_engaged(&s.c, k)
     s.c.act[k] = 0
     for a in range(3):
         xi[a] = s.p.x[3 * i + a]
@@ -131,7 +152,7 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
     rr = s.p.rad[i] + s.p.rad[j]
     gap = -1.0
     ovl = 0.0
-    if d2 >= rr * rr:
+    if d2 >= rr * rr and not engaged:
         s.c.stg[k] = ST_SPHERE
         gap = sqrt(d2) - rr
     else:
@@ -154,14 +175,15 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
         else:
             s.c.stg[k] = ST_NARROW_SEP
             gap = -ovl
-    if gap > 0.0 and (s.reuse & REUSE_GAPS):
+    if gap > 0.0 and (s.reuse & REUSE_GAPS) and not engaged:
         s.c.gsk[k] = dsum + gap * (1.0 - 1e-9) - 1e-10 * rr
     else:
         s.c.gsk[k] = -1.0
     if not (ovl > 0.0):
         contacts_clear_history(&s.c, k)
         s.c.ov[k] = 0.0
-        return
+        if not engaged:
+            return
     pid = s.p.mat[i] * s.nmat + s.p.mat[j]
     meff = s.p.m[i] * s.p.m[j] / (s.p.m[i] + s.p.m[j])
     wa = &s.p.w[3 * i]
@@ -180,6 +202,11 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
         cell_image_velocity(s, sh, dv)
         for a in range(3):
             vrel[a] += dv[a]
+    if not (ovl > 0.0):
+        # apart and engaged: the centre line is the normal, the midpoint of the surface points the point
+        law_eval_apart(s, k, pid, ovl, c, vrel, meff, wa, wb, &o)
+        record_contact(s, k, 1, &o, ovl, p, c, ra, rb)
+        return
     rstar = 0.0
     if s.need_rstar:
         # the same history as the general path keeps (R* of the contact; exact and constant for two spheres)
@@ -262,6 +289,9 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
     cdef Body bimg
     cdef double xgs[3]
     cdef double obs[3]
+    cdef int engaged = 0
+    cdef int apart = 0
+    cdef int pf = s.prefilter
     if kind == KIND_PAIR and s.p.sph[i] and s.p.sph[j]:
         sphere_pair_one(s, k, i, j, sh, img)
         return
@@ -282,6 +312,12 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
             # (that evaluation ended the history and cleared the overlap: see sphere_pair_one)
             s.c.stg[k] = ST_GAP
             return
+        # a pair a model keeps evaluated while the grains are apart (an intact bond): no rejection stage, the
+        # narrow phase decides, and when it finds the grains apart its separating direction and support points
+        # (warm-started from the last normal carried with the grains' mean spin) are the bond's normal and point
+        engaged = contacts_engaged(&s.c, k)
+        if engaged:
+            pf = 0
         if pbc_t is PBC_IMAGE:
             bimg = s.p.bod[j]
             for a in range(3):
@@ -294,7 +330,7 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
                 d[a] = s.p.x[3 * j + a] - s.p.x[3 * i + a]
         d2 = v_dot(d, d)
         rr = s.p.rad[i] + s.p.rad[j]
-        if d2 >= rr * rr:
+        if d2 >= rr * rr and not engaged:
             stage = ST_SPHERE
             gap = sqrt(d2) - rr
         elif s.p.sph[i] and s.p.sph[j]:
@@ -309,17 +345,17 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
         # along the cached separating direction (~100 instructions) first: it takes 11% of the rejections
         # the oriented boxes (~330 instructions) made when they ran first; then the boxes, the centre-direction bound and
         # the exact cached direction (2 support calls).
-        elif s.prefilter and s.c.hc[k] and s.c.stg[k] != ST_NARROW_HIT and _set(&gap, bound_gap(
+        elif pf and s.c.hc[k] and s.c.stg[k] != ST_NARROW_HIT and _set(&gap, bound_gap(
                 s, i, j, _xg_of(s, j, xgs, img), &s.c.ncache[3 * k])) > 1e-12 * rr:
             stage = ST_BOUND
             # the bound shapes lie in the boxes, whose points move up to kap times the motion bound: with the gap
             # divided by kap, the same test still rejects whenever the skip holds (bit-identical skips)
             gap = gap / (s.p.kap[i] if s.p.kap[i] > s.p.kap[j] else s.p.kap[j])
-        elif s.prefilter and s.c.stg[k] != ST_NARROW_HIT and _set(&gap, obb_gap(
+        elif pf and s.c.stg[k] != ST_NARROW_HIT and _set(&gap, obb_gap(
                 &s.p.obc[3 * i], &s.p.rot[9 * i], &s.p.obh[3 * i], _obc_of(s, j, obs, img), &s.p.rot[9 * j], &s.p.obh[3 * j])) > 0.0:
             stage = ST_OBB
             gap = gap / (s.p.kap[i] if s.p.kap[i] > s.p.kap[j] else s.p.kap[j])
-        elif s.prefilter and s.c.stg[k] != ST_NARROW_HIT and _set(&gap, bound_gap(s, i, j, _xg_of(s, j, xgs, img), d)) > 1e-12 * rr:
+        elif pf and s.c.stg[k] != ST_NARROW_HIT and _set(&gap, bound_gap(s, i, j, _xg_of(s, j, xgs, img), d)) > 1e-12 * rr:
             # the centre line changes from step to step. A pair without a cached direction keeps it as its cached
             # separating direction, so that the next evaluation tests the same direction first and the skip stays
             # bit-identical; a pair with one keeps that (it is what a later narrow phase starts from) and gets no
@@ -333,7 +369,7 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
                     s.c.ncache[3 * k + a] = d[a] / dist
                 s.c.hc[k] = 1
                 gap = gap / (s.p.kap[i] if s.p.kap[i] > s.p.kap[j] else s.p.kap[j])
-        elif (s.prefilter and s.c.hc[k] and s.c.stg[k] != ST_NARROW_HIT
+        elif (pf and s.c.hc[k] and s.c.stg[k] != ST_NARROW_HIT
               and _set(&gap, direction_gap(&s.p.bod[i], _bod_of(s, j, &bimg, img), &s.c.ncache[3 * k])) > 1e-12 * rr):
             stage = ST_SEP
         else:
@@ -348,6 +384,8 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
                 warm.f_max = s.c.ov[k] + (dsum - s.c.dlast[k]) + 1e-12 * rr
                 warm.skip_global = 1 if ((s.reuse & REUSE_SEARCHES) and s.c.dgl[k] >= 0.0
                                          and 2.0 * (dsum - s.c.dgl[k]) <= GLOBAL_TOL * s.c.ov[k]) else 0
+            elif engaged and s.c.hc[k]:
+                carry_direction(&s.c.ncache[3 * k], &s.p.w[3 * i], &s.p.w[3 * j], s.dt)
             hit = contact_bodies_warm(&s.p.bod[i], _bod_of(s, j, &bimg, img), &s.c.ncache[3 * k], s.c.hc[k], &s.tol, &warm, &res)
             s.c.hc[k] = 1
             s.c.nsc[k] = res.support_calls
@@ -373,10 +411,14 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
             # a proved gap (any rejection stage): skip the pair until the bodies may have closed it. Margins:
             # 1e-9 relative and 1e-10 of the pair's size (rounding, and the 1e-12 tolerances of the tests, which
             # must still reject while the skip holds)
-            s.c.gsk[k] = (dsum + gap * (1.0 - 1e-9) - 1e-10 * rr) if ((s.reuse & REUSE_GAPS) and gap > 0.0) else -1.0
+            s.c.gsk[k] = (dsum + gap * (1.0 - 1e-9) - 1e-10 * rr) if ((s.reuse & REUSE_GAPS) and gap > 0.0
+                                                                     and not engaged) else -1.0
         else:
             s.c.gsk[k] = -1.0
-        if hit and res.overlap > 0.0:
+        if not (hit and res.overlap > 0.0):
+            hit = 0
+            apart = engaged
+        if hit or apart:
             mj = s.p.mat[j]
             for a in range(3):
                 vb[a] = s.p.v[3 * j + a]
@@ -386,8 +428,6 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
                     vb[a] = vb[a] + xgs[a]
             wb = &s.p.w[3 * j]
             meff = s.p.m[i] * s.p.m[j] / (s.p.m[i] + s.p.m[j])
-        else:
-            hit = 0
     else:
         # walls (dem/_walls.pxi): geometry of the wall type, and the partner velocity of its motion mode (never a
         # periodic image: walls and cells exclude each other)
@@ -401,7 +441,8 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
     if not hit:
         contacts_clear_history(&s.c, k)
         s.c.ov[k] = 0.0
-        return
+        if not apart:
+            return
     mi = s.p.mat[i]
     pid = mi * s.nmat + mj
     for a in range(3):
@@ -422,6 +463,10 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
     else:
         for a in range(3):
             vrel[a] = vb[a] - va[a]
+    if apart:
+        law_eval_apart(s, k, pid, res.overlap, res.normal, vrel, meff, &s.p.w[3 * i], wb, &o)
+        record_contact(s, k, 1, &o, res.overlap, p, res.normal, ra, rb)
+        return
     # equivalent curvature radius (the models that need it), frozen at first touch: the Hertz force kh(R*) d^1.5 is
     # then the gradient of the reported elastic energy 0.4 kh d^2.5 for the whole contact (a radius re-evaluated at
     # every step at the moving contact point makes the law non-conservative on PSEs: +2.6% energy at eps 0.5, +48%

@@ -15,12 +15,16 @@ import zlib
 import numpy as np
 
 from ._vecmath import atomic_savez
+from .laws import all_fields
 from .motions import MOTION_MODES, MPAR_WIDTH
 
 __all__ = ["SNAPSHOT_FORMAT", "save_snapshot", "read_checkpoint", "check_snapshot"]
 
 #: format tag of snapshots / checkpoints
 SNAPSHOT_FORMAT = "dem-checkpoint-1"
+
+# widths of the per-contact arrays wider than 3 by export name (checkpoint key "c_<name>"), from the registry
+_CONTACT_WIDTHS = {f.export: f.width for f in all_fields() if f.export and f.width > 3}
 
 
 def save_snapshot(path, data):
@@ -190,8 +194,9 @@ def check_snapshot(d, source):
         if k.startswith("c_") and k not in ("c_xref", "c_pl_disp", "c_tri_disp", "c_motion"):
             a = d[k]
             if not isinstance(a, np.ndarray) or a.dtype.kind not in "biuf" or a.ndim not in (1, 2) or \
-                    a.shape[0] != m or (a.ndim == 2 and a.shape[1] != 3):
-                raise _bad(source, f"the contact array {k!r} is not a numeric ({m},) or ({m}, 3) array")
+                    a.shape[0] != m or (a.ndim == 2 and a.shape[1] != _CONTACT_WIDTHS.get(k[2:], 3)):
+                raise _bad(source, f"the contact array {k!r} is not a numeric ({m},) or "
+                                   f"({m}, {_CONTACT_WIDTHS.get(k[2:], 3)}) array")
             if a.dtype.kind == "f" and np.isnan(a).any():
                 raise _bad(source, f"the contact array {k!r} holds NaN values")
     if "c_image" in d:

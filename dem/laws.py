@@ -36,9 +36,9 @@ Pure data: importing it loads nothing compiled (the hooks are resolved by :func:
 import importlib
 from dataclasses import dataclass, field
 
-__all__ = ["Field", "Law", "LawKind", "PairParam", "MaterialParam", "NORMAL_LAWS", "ROLLING_LAWS", "TANGENTIAL",
-           "LAW_KINDS", "PAIR_PARAMS", "PAIR_RULES", "CONTACT_FIELDS", "all_fields", "all_laws", "material_params",
-           "pair_param", "law_id", "rolling_id", "normal_law", "hook"]
+__all__ = ["Field", "Law", "LawKind", "PairParam", "MaterialParam", "NORMAL_LAWS", "ROLLING_LAWS", "BOND_LAWS",
+           "TANGENTIAL", "LAW_KINDS", "PAIR_PARAMS", "PAIR_RULES", "CONTACT_FIELDS", "all_fields", "all_laws",
+           "material_params", "pair_param", "law_id", "rolling_id", "normal_law", "hook"]
 
 
 @dataclass(frozen=True)
@@ -146,7 +146,10 @@ class Law:
     computes its ``rule="law"`` pair parameters; ``critical_step`` (``"module:function"``, ``f(ctx) -> dict or
     None``, normal laws: see :mod:`dem._critical`) estimates the critical time step; ``reference``
     (``"module:function"``) is its NumPy reference; ``history`` its own per-contact fields; ``needs_curvature``: it
-    uses the contact's frozen equivalent curvature radius R*; ``label``: its name in error messages."""
+    uses the contact's frozen equivalent curvature radius R*; ``label``: its name in error messages;
+    ``keeps_separated``: the law acts between grains that are apart (a bond): its pairs stay in the contact list
+    across rebuilds whatever their distance while the first value of its history slot is not 0, and are evaluated
+    (geometry, then this law alone while apart) while it is 1 (give its history ``clear=False``)."""
 
     name: str
     kind: str
@@ -163,6 +166,7 @@ class Law:
     critical_step: str = None
     reference: str = None
     label: str = ""
+    keeps_separated: bool = False
 
 
 @dataclass(frozen=True)
@@ -230,6 +234,29 @@ ROLLING_LAWS = {
                material=("rolling_friction",), reference="dem._reference:rolling_cdt"),
 }
 
+BOND_LAWS = {
+    "parallel": Law("parallel", "bond", 1, "_law_bond_pc", "bond_parallel", ("bond_sigma_c", "bond_tau_c"),
+                    label="parallel bond", keeps_separated=True,
+                    doc="parallel bond (Potyondy & Cundall 2004): Fn, Fs, M from the relative motion at the contact "
+                        "point; breaks for good at -Fn/A + |Ms| R/I > sigma_c or |Fs|/A + |Mn| R/J > tau_c",
+                    history=(Field("bnd", "double", 11, "history", 0.0, "bond", "bond:parallel",
+                                   "state (0 none, 1 intact, 2 broken), Fn (compression > 0), Fs (3), M (3) on the "
+                                   "partner, radius, kn, ks per area", clear=False),),
+                    pair_params=(PairParam("bond_sigma_c", None, "law", "tensile strength (the smaller; 0: none)"),
+                                 PairParam("bond_tau_c", None, "law", "shear strength (the smaller; 0: none)")),
+                    material=(MaterialParam("bond_strength_normal", None, lo=0.0, lo_open=True, allow_inf=True,
+                                            allow_none=True, doc="tensile strength sigma_c of a bond (Pa)"),
+                              MaterialParam("bond_strength_shear", None, lo=0.0, lo_open=True, allow_inf=True,
+                                            allow_none=True, doc="shear strength tau_c of a bond (Pa)"),
+                              MaterialParam("bond_radius_ratio", 1.0, lo=0.0, lo_open=True,
+                                            doc="bond radius / the smaller grain radius (lambda)"),
+                              MaterialParam("bond_normal_stiffness", None, lo=0.0, lo_open=True, allow_none=True,
+                                            doc="normal stiffness per area (Pa/m); None: from the contact law"),
+                              MaterialParam("bond_shear_stiffness", None, lo=0.0, lo_open=True, allow_none=True,
+                                            doc="shear stiffness per area (Pa/m); None: from the contact law")),
+                    pair="dem.bonds:pair_bond", reference="dem.bonds:bond_parallel"),
+}
+
 #: the kinds with a generated dispatch (dem/_laws.pxi): name -> (LawKind, its table of laws)
 LAW_KINDS = {
     "normal": (LawKind("normal", "LAW", "normal_dispatch", "law",
@@ -240,6 +267,9 @@ LAW_KINDS = {
                         "const PairParams* p, const ContactKin* c, const NormalOut* no, double* hist, LawOut* o",
                         "p, c, no, hist, o", "ROLLING_IDS", off="ROLL_NONE", contacts_member="roll"),
                 ROLLING_LAWS),
+    "bond": (LawKind("bond", "BOND", "bond_dispatch", "model",
+                     "const PairParams* p, const ContactKin* c, double* hist, LawOut* o", "p, c, hist, o",
+                     "BOND_IDS", off="BOND_NONE", contacts_member="bond"), BOND_LAWS),
 }
 
 # the historical layout of the PairParams struct (kept so that the struct does not move); the fields a new law

@@ -309,7 +309,8 @@ def measure(sim, volume=None, strain_rate=None, mean_diameter=None, min_contacts
         contact, YADE's ``unbalancedForce``; NaN without contacts); ``inertial_number``
         (``|strain_rate| d sqrt(rho / p)``, ``rho`` the grain density; NaN without ``strain_rate`` or with
         ``p <= 0``); ``kinetic_energy`` (J, translational + rotational), ``kinetic_translational``,
-        ``kinetic_rotational``; ``step``, ``time``.
+        ``kinetic_rotational``; ``bonds_intact``, ``bonds_broken`` (cemented contacts, :mod:`dem.bonds`; 0 without
+        bonds); ``step``, ``time``.
 
     Raises
     ------
@@ -347,6 +348,7 @@ def measure(sim, volume=None, strain_rate=None, mean_diameter=None, min_contacts
         inertial = abs(float(strain_rate)) * dm * math.sqrt(rho / p)
     bs = boundary_stress(sim) if (not sim.state.has_cell and len(sim.walls.box_indices) == 1) else np.full(3, math.nan)
     sc = eng.scalars()
+    nbond = eng.bond_counts()
     return {
         "step": int(sc["step"]), "time": float(sc["time"]),
         "stress": sigma, "p": p, "q": q, "boundary_stress": bs,
@@ -359,4 +361,5 @@ def measure(sim, volume=None, strain_rate=None, mean_diameter=None, min_contacts
         "unbalanced_force": unb, "inertial_number": inertial,
         "kinetic_energy": d["kinetic_translational"] + d["kinetic_rotational"],
         "kinetic_translational": d["kinetic_translational"], "kinetic_rotational": d["kinetic_rotational"],
+        "bonds_intact": nbond[0], "bonds_broken": nbond[1],
     }

@@ -104,6 +104,34 @@ def _literal(f):
     return repr(float(f.reset)) if f.ctype == "double" else str(int(f.reset))
 
 
+def _gen_keeps():
+    """The support of the laws that act between grains apart (``Law.keeps_separated``: bonds): the flag is the
+    first value of the law's history slot; the rebuild keeps a pair while it is not 0 (dem/_broad.pxi), the pair
+    stage evaluates it while it is 1 (dem/_pair.pxi)."""
+    keep = []
+    for law in laws.all_laws():
+        if not law.keeps_separated:
+            continue
+        kind = laws.LAW_KINDS[law.kind][0]
+        if not (kind.contacts_member and law.history and law.history[0].ctype == "double"
+                and all(not f.clear for f in law.history)):
+            raise ValueError(f"law {law.name!r} keeps separated pairs: its kind needs a contacts_member and its "
+                             "history a double slot (the flag first), every field clear=False")
+        keep.append((f"c.{kind.contacts_member} == {kind.prefix}_{law.name.upper()}",
+                     f"c.{law.history[0].name}[{sum(f.width for f in law.history)} * k]"))
+    L = ["", "", "cdef inline int contacts_keeps(const Contacts* c) noexcept nogil:",
+         '    """1 when an active model keeps pairs while their grains are apart (Law.keeps_separated)."""',
+         "    return " + (" or ".join(f"({cond})" for cond, _ in keep) or "0"),
+         "", "", "cdef inline int contacts_keep(const Contacts* c, int k) noexcept nogil:",
+         '    """1 when slot ``k`` stays in the list at a rebuild whatever the distance of its grains (the flag of a',
+         '    keeping model is not 0: e.g. bonded or broken)."""',
+         "    return " + (" or ".join(f"({cond} and {flag} != 0.0)" for cond, flag in keep) or "0"),
+         "", "", "cdef inline int contacts_engaged(const Contacts* c, int k) noexcept nogil:",
+         '    """1 when slot ``k`` is evaluated even while its grains are apart (the flag of a keeping model is 1)."""',
+         "    return " + (" or ".join(f"({cond} and {flag} == 1.0)" for cond, flag in keep) or "0")]
+    return L
+
+
 def gen_fields():
     fields = laws.all_fields()
     L = [HEADER, "# included by dem/_engine.pyx after dem/_laws.pxi", "", "cdef struct Contacts:",
@@ -128,6 +156,7 @@ def gen_fields():
             for f in law.history:
                 L.append(f"    c.{f.name} = buf")
         L.append("    pass")
+    L += _gen_keeps()
     # grow
     L += ["", "", "cdef int contacts_grow(Contacts* c, int cap) noexcept nogil:",
           '    """Capacity for at least ``cap`` contacts (amortised growth). -1 when out of memory; every array then',
