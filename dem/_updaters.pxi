@@ -14,6 +14,7 @@ cdef enum:
     UPD_VRESET = 4
     UPD_CELL = 5
     UPD_CELLSERVO = 6
+    UPD_VCAP = 7
     UPD_IPAR = 8        # ints of parameters per row
     UPD_DPAR = 12       # doubles of parameters per row
     UPD_STATE = 12      # doubles of state per row
@@ -25,6 +26,7 @@ include "_upd_growth.pxi"
 include "_upd_vreset.pxi"
 include "_upd_cell_strain.pxi"
 include "_upd_cell_servo.pxi"
+include "_upd_vcap.pxi"
 
 
 cdef void updater_release(Sys* s, int kind, const int* ip) noexcept nogil:
@@ -79,13 +81,16 @@ cdef void updaters_run(Sys* s) noexcept nogil:
         elif kind == UPD_CELLSERVO:
             if not upd_cell_servo(s, tr, ip, dp, st):
                 continue
+        elif kind == UPD_VCAP:
+            if not upd_vcap(s, tr, ip, dp, st):
+                continue
         s.up.fired[u] += 1
 
 
 # (registry data for the Python side: dem/updaters/registry.py)
-UPDATER_KINDS = {'servo': 1, 'strain_rate': 2, 'radius_growth': 3, 'velocity_reset': 4, 'cell_strain': 5, 'cell_servo': 6}
+UPDATER_KINDS = {'servo': 1, 'strain_rate': 2, 'radius_growth': 3, 'velocity_reset': 4, 'cell_strain': 5, 'cell_servo': 6, 'velocity_cap': 7}
 UPDATER_WIDTHS = {"ipar": UPD_IPAR, "dpar": UPD_DPAR, "state": UPD_STATE}
-UPDATER_IDS = frozenset((1, 2, 3, 4, 5, 6, ))
+UPDATER_IDS = frozenset((1, 2, 3, 4, 5, 6, 7, ))
 # rows the engine refuses without a periodic cell: id -> what (in the error)
 UPDATER_NEEDS_CELL = {5: 'a cell strain rate', 6: 'a cell servo'}
 # ipar slots holding plane indices (checked), and optional ones (checked when the first is >= 0)

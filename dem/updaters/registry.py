@@ -80,4 +80,6 @@ UPDATERS = {
     "cell_servo": UpdaterKind("cell_servo", 6, "CELLSERVO", "dem.updaters.cell_servo:CellServo",
                               "_upd_cell_servo.pxi", "upd_cell_servo", "release_cell", needs_cell="a cell servo",
                               doc="periodic cell driven by stress / strain-rate goals"),
+    "velocity_cap": UpdaterKind("velocity_cap", 7, "VCAP", "dem.updaters.velocity_cap:VelocityCap",
+                                "_upd_vcap.pxi", "upd_vcap", doc="speed limit of every grain"),
 }
