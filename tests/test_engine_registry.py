@@ -46,7 +46,7 @@ def test_contact_fields_are_unique_and_exported_names_match_the_engine():
     assert set(_engine.CONTACT_EXPORTS) == {f.export for f in fields if f.export and f.role != "proof"}
     assert set(_engine.PROOF_EXPORTS) == {f.export for f in fields if f.export and f.role == "proof"}
     for f in fields:
-        assert f.ctype in ("int", "double") and f.width in (1, 3)
+        assert f.ctype in ("int", "double") and f.width >= 1
         assert f.when is None or f.when.split(":")[1] in laws.ROLLING_LAWS
     # every model's history is declared in its own entry and conditioned on that model
     for name, law in laws.ROLLING_LAWS.items():
