@@ -22,7 +22,7 @@ PACKAGES = ("dem", "morpho")
 
 #: third-party packages a function may import where it needs them (heavy to import, used by a few paths)
 LAZY_OK = {"matplotlib", "trimesh", "open3d", "pyceres", "skimage", "tifffile", "dask", "distributed", "pyarrow",
-           "pandas", "mpmath", "scipy", "tqdm", "vtk", "numba", "lammps", "yaml"}
+           "pandas", "mpmath", "scipy", "tqdm", "vtk", "numba", "lammps", "yaml", "mpl_toolkits"}
 #: underscore members that are public API of the standard library (namedtuple)
 PUBLIC_UNDERSCORE = {"_replace", "_asdict", "_fields", "_make", "_field_defaults"}
 #: modules of the engine below the simulation (they must not import it, directly or through others)
