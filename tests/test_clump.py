@@ -138,6 +138,26 @@ def test_clump_shapes_cache_workers_and_progress(shape, capsys):
         clump_shapes(shapes, 0)
 
 
+def test_clump_spheres_are_inscribed_and_improve_with_count():
+    s = PolySuperellipsoid((1.0, 0.6, 0.7, 0.5, 0.4, 0.35), 0.6, 1.3)
+    q = []
+    for k in (1, 5, 20):
+        c = sphere_clump(s, k, seed=0)
+        assert len(c) == k
+        # every sphere lies inside the PSE: its surface points are inside (F <= 1)
+        d = np.random.default_rng(0).normal(size=(200, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        pts = (c.centers[:, None, :] + c.radii[:, None, None] * d[None]).reshape(-1, 3)
+        assert np.all(s.inside_outside(pts) <= 1.0 + 1e-9)
+        q.append(clump_quality(s, c, n_points=2 ** 15))
+    ious = [x["iou"] for x in q]
+    assert ious[0] < ious[1] < ious[2] <= 1.0
+    assert all(x["volume_error"] < 0 for x in q)  # inscribed clumps under-fill
+    assert sphere_clump(s, 5, seed=0).centers.tobytes() == sphere_clump(s, 5, seed=0).centers.tobytes()
+    with pytest.raises(ValueError):
+        sphere_clump(s, 0)
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # grid method (method="optimized-grid", the previous default; its kernels are shared with the fast default
 # "optimized", tests/test_clump_fast.py): compiled kernels against their NumPy references, quality against the

@@ -31,6 +31,8 @@ frame (None settings = the method's defaults; check them there), end it with
 ``register_method(ClumpMethod("<name>", build, "..."))`` and import it in the list below; ``sphere_clump(...,
 method="<name>")``, :func:`clump_shapes` and :data:`METHODS`-based checks find it in the registry.
 """
+import logging
+
 from . import _common  # noqa: F401
 # the method modules, in the order of METHODS: importing one registers its method (the "registry entry")
 from . import fast, grid, sobol, greedy  # noqa: F401
@@ -45,6 +47,8 @@ from .spheres import SphereClump
 
 __all__ = ["SphereClump", "sphere_clump", "clump_quality", "clump_protrusion", "clump_shapes", "clump_library",
            "METHODS", "ClumpMethod", "register_method", "unregister_method", "method_names", "get_method"]
+
+logger = logging.getLogger(__name__)
 
 #: the built-in methods (registered by the modules above); :func:`method_names` also lists methods registered later
 METHODS = method_names()

@@ -99,7 +99,11 @@ module in the list below. ``morpho export --format <name>`` and :func:`export_li
 """
 import logging
 
-from .._atomic import atomic_write_bytes, atomic_write_text  # noqa: F401  (re-exported for callers of the old module)
+# names the single-module morpho.export had in its namespace (kept importable from here)
+from ..atomic import atomic_write_bytes, atomic_write_text  # noqa: F401
+from ..clump import clump_shapes  # noqa: F401
+from ..transforms import quaternion_to_matrix  # noqa: F401
+from ..vtk import grain_mesh_list, merge_meshes  # noqa: F401
 from . import _common
 # the format modules, in the order of FORMATS: importing one registers its formats (the "registry entry")
 from . import yade, liggghts, lammps, sudodem, meshes, vtp, neutral  # noqa: F401
