@@ -47,11 +47,12 @@ def test_contact_fields_are_unique_and_exported_names_match_the_engine():
     assert set(_engine.PROOF_EXPORTS) == {f.export for f in fields if f.export and f.role == "proof"}
     for f in fields:
         assert f.ctype in ("int", "double") and f.width >= 1
-        assert f.when is None or f.when.split(":")[1] in laws.ROLLING_LAWS
+        assert f.when is None or f.when.split(":")[1] in laws.LAW_KINDS[f.when.split(":")[0]][1]
     # every model's history is declared in its own entry and conditioned on that model
-    for name, law in laws.ROLLING_LAWS.items():
-        for f in law.history:
-            assert f.role == "history" and f.when == f"rolling:{name}"
+    for kind in ("rolling", "bond"):
+        for name, law in laws.LAW_KINDS[kind][1].items():
+            for f in law.history:
+                assert f.role == "history" and f.when == f"{kind}:{name}"
 
 
 def _pse_scene(model, contact_model):
