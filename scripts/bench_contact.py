@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dem import contact as C
+from dem import contact_pairs as CP
 from morpho.transforms import quaternion_multiply, quaternion_to_matrix
 
 KEYS = ("shape_a", "pos_a", "quat_a", "shape_b", "pos_b", "quat_b")
@@ -196,11 +197,11 @@ def main(argv=None):
     base = load_baseline(args.baseline) if args.baseline else None
     out = dict(n=args.n, repeats=args.repeats, python=sys.version.split()[0], machine=platform.machine(),
                processor=platform.processor(), tolerances=C.default_tolerances(), groups={})
-    for name, P in [("group1_contact", C.paper_pairs(1, args.n, (0.0, 0.01), seed=1)),
-                    ("group2_contact", C.paper_pairs(2, args.n, (0.0, 0.01), seed=2)),
-                    ("group3_contact", C.paper_pairs(3, args.n, (0.0, 0.01), seed=3)),
-                    ("group1_separated", C.paper_pairs(1, args.n, (-0.25, 0.0), seed=4)),
-                    ("group3_separated", C.paper_pairs(3, args.n, (-0.25, 0.0), seed=5)),
+    for name, P in [("group1_contact", CP.paper_pairs(1, args.n, (0.0, 0.01), seed=1)),
+                    ("group2_contact", CP.paper_pairs(2, args.n, (0.0, 0.01), seed=2)),
+                    ("group3_contact", CP.paper_pairs(3, args.n, (0.0, 0.01), seed=3)),
+                    ("group1_separated", CP.paper_pairs(1, args.n, (-0.25, 0.0), seed=4)),
+                    ("group3_separated", CP.paper_pairs(3, args.n, (-0.25, 0.0), seed=5)),
                     ("spheres_contact", sphere_pairs(args.n, rng))]:
         seed_state = rng.bit_generator.state
         out["groups"][name] = dict(ours=bench_ours(P, args.repeats, rng))

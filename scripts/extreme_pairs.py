@@ -1,6 +1,6 @@
 """A million random extreme pairs through the contact kernel: NaN, missed and wrong-sign contacts, cost.
 
-Pairs from :func:`dem.contact.extreme_pairs` (eps 0.05-1.95, aspect ratios to 50:1, size ratios to 20:1, random
+Pairs from :func:`dem.contact_pairs.extreme_pairs` (eps 0.05-1.95, aspect ratios to 50:1, size ratios to 20:1, random
 rotations, axis-aligned normals, shallow/deep/touching/tiny/separated depths, coincident centres), in chunks.
 A contact is *certain* for coincident centres, or when a constructed contact point lies strictly inside the other
 body and the depth exceeds 1e-6 of the size (below that the pair is touching within rounding); a pair is certainly
@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from dem import contact as C
+from dem import contact_pairs as CP
 
 KEYS = ("shape_a", "pos_a", "quat_a", "shape_b", "pos_b", "quat_b")
 
@@ -35,14 +36,14 @@ def main(argv=None):
     seed = 0
     while tot["pairs"] < args.n:
         n = min(args.chunk, args.n - tot["pairs"])
-        P = C.extreme_pairs(n, seed=10_000 + seed)
+        P = CP.extreme_pairs(n, seed=10_000 + seed)
         seed += 1
         t0 = time.perf_counter()
         r = C.detect_pairs(**{k: P[k] for k in KEYS})
         tot["seconds"] += time.perf_counter() - t0
         bad = ~(np.isfinite(r.overlap) & np.all(np.isfinite(r.normal), axis=1)
                 & np.all(np.isfinite(r.point_a), axis=1) & np.all(np.isfinite(r.point_b), axis=1))
-        certain, size = C.certain_contacts(P)
+        certain, size = CP.certain_contacts(P)
         missed = certain & (r.overlap <= 0)
         false = P["separated"] & (r.overlap > 0)
         above = (P["depth"] > 0) & ~P["coincident"] & (r.overlap > P["depth"] * (1 + 1e-3) + 1e-8 * size)

@@ -1,7 +1,7 @@
 """Reproduce the contact-detection validation of paper section 5.3.3 (Figs. 15-18, Table 1) with our kernel.
 
 Three groups of Table 1 (1: PSEs, 2: superellipsoids, 3: ellipsoids), the paper's pair protocol
-(:func:`dem.contact.paper_pairs`), 10^4 pairs each: non-contacting pairs (d in [-0.25, 0]) give the iteration PDF;
+(:func:`dem.contact_pairs.paper_pairs`), 10^4 pairs each: non-contacting pairs (d in [-0.25, 0]) give the iteration PDF;
 contacting pairs (d in [0, 0.01]) give the CDFs of the contact-point and depth relative errors (Eq. 38; the contact
 point error is the larger of the errors of the two points, divided by the mean half-axis of the pair), the iteration
 PDF and the support-call CDF. Plus the flat face-to-face case (Fig. 18): blocky grains stacked face to face.
@@ -23,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dem import contact as C  # noqa: E402
+from dem import contact_pairs as CP  # noqa: E402
 
 KEYS = ("shape_a", "pos_a", "quat_a", "shape_b", "pos_b", "quat_b")
 PAPER = {  # paper section 5.3.3 as summarised in REFERENCE.md section 4
@@ -32,8 +33,8 @@ PAPER = {  # paper section 5.3.3 as summarised in REFERENCE.md section 4
 
 
 def run_group(group, n, seed):
-    sep = C.paper_pairs(group, n, (-0.25, 0.0), seed=seed)
-    con = C.paper_pairs(group, n, (0.0, 0.01), seed=seed + 100)
+    sep = CP.paper_pairs(group, n, (-0.25, 0.0), seed=seed)
+    con = CP.paper_pairs(group, n, (0.0, 0.01), seed=seed + 100)
     rs = C.detect_pairs(**{k: sep[k] for k in KEYS})
     rc = C.detect_pairs(**{k: con[k] for k in KEYS})
     depth_err = np.abs(rc.overlap - con["depth"]) / con["depth"]
@@ -177,7 +178,7 @@ def plot_face(curves, path):
 
 def render(stats, face, tol, n):
     L = ["# Contact detection: paper section 5.3.3 reproduced", "",
-         f"{n} pairs per group and case, paper pair protocol (`dem.contact.paper_pairs`), cold start, default "
+         f"{n} pairs per group and case, paper pair protocol (`dem.contact_pairs.paper_pairs`), cold start, default "
          f"tolerances {tol}. One support call = one evaluation of S_A(c) - S_B(-c) (both bodies), as in the paper.",
          "", "## Non-contacting pairs (d in [-0.25, 0])", "",
          "| | group 1 | group 2 | group 3 | paper |", "|---|---|---|---|---|"]

@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dem import contact as C  # noqa: E402
+from dem import contact_pairs as CP  # noqa: E402
 
 KEYS = ("shape_a", "pos_a", "quat_a", "shape_b", "pos_b", "quat_b")
 
@@ -46,7 +47,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default="benchmarks")
     args = ap.parse_args(argv)
-    P = C.paper_pairs(1, args.n, (0.0, 0.01), seed=99)
+    P = CP.paper_pairs(1, args.n, (0.0, 0.01), seed=99)
     rows = []
     for e_l in (0.05, 1e-2, 1e-3, 1e-4, 1e-5, 1e-7):
         rows.append(dict(sweep="e_l", **measure(P, args.repeats, e_l=e_l)))

@@ -5,6 +5,7 @@ import pytest
 from dem import _contact_ref as ref
 from dem import _contact_testing
 from dem import contact as C
+from dem import contact_pairs as CP
 from morpho.shape import PolySuperellipsoid
 from morpho.transforms import quaternion_to_matrix, random_quaternions
 
@@ -24,7 +25,7 @@ def _errors(r, P):
 
 @pytest.mark.parametrize("group", [1, 2, 3])
 def test_paper_groups_contacting(group):
-    P = C.paper_pairs(group, 4000, (0.0, 0.01), seed=10 + group)
+    P = CP.paper_pairs(group, 4000, (0.0, 0.01), seed=10 + group)
     r = C.detect_pairs(**_kw(P))
     assert np.all(np.isfinite(r.overlap)) and np.all(np.isfinite(r.normal))
     assert np.all(r.overlap > 0.0), "missed contact"
@@ -40,7 +41,7 @@ def test_paper_groups_contacting(group):
 
 @pytest.mark.parametrize("group", [1, 2, 3])
 def test_paper_groups_separated(group):
-    P = C.paper_pairs(group, 4000, (-0.25, 0.0), seed=20 + group)
+    P = CP.paper_pairs(group, 4000, (-0.25, 0.0), seed=20 + group)
     r = C.detect_pairs(**_kw(P))
     assert np.all(np.isfinite(r.overlap))
     assert np.all(r.overlap <= 0.0), "wrong-sign contact"
@@ -51,8 +52,8 @@ def test_paper_groups_separated(group):
 
 
 def test_kernel_matches_reference():
-    P = C.paper_pairs(1, 60, (0.0, 0.01), seed=3)
-    Q = C.paper_pairs(1, 30, (-0.25, 0.0), seed=4)
+    P = CP.paper_pairs(1, 60, (0.0, 0.01), seed=3)
+    Q = CP.paper_pairs(1, 30, (-0.25, 0.0), seed=4)
     # The reference evaluates pow/log with NumPy, the kernel with the project's inline log2/exp2: a last-bit
     # difference (e.g. a new NumPy release) may flip a borderline stopping test and change a counter by one
     # iteration, never the answer. Counters must agree on all but a few pairs; the answers on every pair.
@@ -71,7 +72,7 @@ def test_kernel_matches_reference():
 
 
 def test_reference_against_bruteforce_depth():
-    P = C.paper_pairs(1, 6, (0.0, 0.01), seed=5)
+    P = CP.paper_pairs(1, 6, (0.0, 0.01), seed=5)
     for i in range(6):
         args = [P[k][i] for k in KEYS]
         o = ref.contact_pair(*args)
@@ -81,7 +82,7 @@ def test_reference_against_bruteforce_depth():
 
 
 def test_warm_start_reduces_calls():
-    P = C.paper_pairs(1, 2000, (0.0, 0.01), seed=6)
+    P = CP.paper_pairs(1, 2000, (0.0, 0.01), seed=6)
     cold = C.detect_pairs(**_kw(P))
     rng = np.random.default_rng(0)
     guess = P["normal"] + 0.01 * rng.normal(size=P["normal"].shape)
@@ -95,7 +96,7 @@ def test_warm_start_reduces_calls():
 
 
 def test_threads_match_serial():
-    P = C.paper_pairs(1, 3000, (-0.05, 0.01), seed=7)
+    P = CP.paper_pairs(1, 3000, (-0.05, 0.01), seed=7)
     a = C.detect_pairs(**_kw(P), threads=1)
     b = C.detect_pairs(**_kw(P), threads=0)
     for x, y in zip(a, b):
@@ -377,7 +378,7 @@ def _face_pairs(eps, n, seed):
 def test_kernel_matches_reference_descent_and_global_paths():
     # flat faces (descent after LM stalls) and deep extreme pairs (global seed search): same path, same answer
     S = _face_pairs(0.1, 6, 1)
-    P = C.extreme_pairs(400, seed=12)
+    P = CP.extreme_pairs(400, seed=12)
     deep = np.where(P["mode"] == "deep")[0][:10]
     T = {k: P[k][deep] for k in KEYS}
     seen = set()
@@ -443,7 +444,7 @@ def test_warm_persistent_contact_matches_cold(group):
     each step warm-starting the next) gives the overlaps, normals and contact points of cold starts."""
     from morpho.transforms import quaternion_multiply
 
-    P = C.paper_pairs(group, 300, (0.002, 0.01), seed=40 + group)
+    P = CP.paper_pairs(group, 300, (0.002, 0.01), seed=40 + group)
     rng = np.random.default_rng(41)
     n = len(P["depth"])
     axis = rng.normal(size=(n, 3))
@@ -532,3 +533,13 @@ def test_support_kernels_match_their_generator():
     spec.loader.exec_module(gen)
     with open(os.path.join(root, "dem", "_contact_body.pxi")) as fh:
         assert gen.generated() in fh.read()
+
+
+def test_pair_generators_moved_to_contact_pairs_keep_their_old_names():
+    """``dem.contact.paper_pairs`` / ``extreme_pairs`` / ``certain_contacts`` (moved to :mod:`dem.contact_pairs`)
+    still resolve, to the same functions, with a DeprecationWarning naming the new place."""
+    for name in ("paper_pairs", "extreme_pairs", "certain_contacts"):
+        with pytest.warns(DeprecationWarning, match=f"dem.contact_pairs.{name}"):
+            assert getattr(C, name) is getattr(CP, name)
+    with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
+        C.no_such_name

@@ -7,6 +7,7 @@ import pytest
 import dem
 from dem import _contact_ref as ref
 from dem import contact as C
+from dem import contact_pairs as CP
 from dem.contact import detect_pairs
 from morpho.shape import PolySuperellipsoid
 
@@ -15,7 +16,7 @@ KEYS = ("shape_a", "pos_a", "quat_a", "shape_b", "pos_b", "quat_b")
 
 @pytest.fixture(scope="module")
 def extreme():
-    P = C.extreme_pairs(20000, seed=77)
+    P = CP.extreme_pairs(20000, seed=77)
     return P, C.detect_pairs(**{k: P[k] for k in KEYS})
 
 
@@ -33,7 +34,7 @@ def test_no_wrong_sign(extreme):
 
 def test_no_missed_contact(extreme):
     P, r = extreme
-    certain, _ = C.certain_contacts(P)
+    certain, _ = CP.certain_contacts(P)
     assert certain.sum() > 10000
     assert np.sum(certain & (r.overlap <= 0.0)) == 0
 
@@ -69,7 +70,7 @@ def test_deep_overlap_against_bruteforce(extreme):
 
 
 def test_touching_pairs_are_not_wrong():
-    P = C.extreme_pairs(3000, seed=5)
+    P = CP.extreme_pairs(3000, seed=5)
     r = C.detect_pairs(**{k: P[k] for k in KEYS})
     t = P["mode"] == "touching"
     size = np.minimum(P["shape_a"][:, :6].max(axis=1), P["shape_b"][:, :6].max(axis=1))
@@ -112,8 +113,8 @@ Q0 = np.array([1.0, 0.0, 0.0, 0.0])
 Q1 = np.array([0.9, 0.3, -0.2, 0.25]) / np.linalg.norm([0.9, 0.3, -0.2, 0.25])
 # (identical PSEs at one pose with the identity orientation are the case that had no contact: GJK's first two
 # support points are exactly opposite)
-PAIRS = {"pse-pse": (PSE, PSE, Q0, Q0), "pse-pse-rotated": (PSE, PSE, Q1, Q1), "pse-sphere": (PSE, SPHERE, Q1, Q0), "sphere-pse": (SPHERE, PSE, Q0, Q1),
-         "sphere-sphere": (SPHERE, SPHERE, Q0, Q0)}
+PAIRS = {"pse-pse": (PSE, PSE, Q0, Q0), "pse-pse-rotated": (PSE, PSE, Q1, Q1), "pse-sphere": (PSE, SPHERE, Q1, Q0),
+         "sphere-pse": (SPHERE, PSE, Q0, Q1), "sphere-sphere": (SPHERE, SPHERE, Q0, Q0)}
 OFFSETS = [0.0, 1e-300, 1e-15 * 4e-3, 1e-9]
 
 
