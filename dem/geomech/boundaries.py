@@ -36,9 +36,10 @@ class WallBoundary:
     name = "walls"
 
     def __init__(self, sim):
-        if not sim._boxes:
+        boxes = sim.walls.box_indices
+        if not boxes:
             raise ValueError("the simulation has no box (Simulation.add_box)")
-        self.box = list(sim._boxes[0])
+        self.box = boxes[0]
         self.sim = sim
 
     def lengths(self):
@@ -109,7 +110,7 @@ class CellBoundary:
     name = "periodic"
 
     def __init__(self, sim):
-        if sim._cell is None:
+        if not sim.state.has_cell:
             raise ValueError("the simulation has no periodic cell")
         self.sim = sim
 
@@ -181,21 +182,18 @@ def cell_retune(sim, config, info, friction):
     """Set the gain of the cell servo rows of ``sim`` to ``min(default, CELL_GAIN_PRODUCT / (M dt))`` (M from
     :func:`cell_affine_modulus`; ``TriaxialConfig.cell_gain``). The updater table is part of the checkpoint, so a
     resumed run carries the same gain."""
+    table = sim.state.updater_table
     if config.boundary != "periodic" or config.cell_gain != "measured" or config.servo_gain is not None or \
-            sim._upd is None:
+            table is None:
         return
-    rows = np.flatnonzero(sim._upd["kind"] == KINDS["cell_servo"])
+    rows = np.flatnonzero(table["kind"] == KINDS["cell_servo"])
     if not len(rows):
         return
     g = CellBoundary.gain(config, info["kn"], info["d_mean"])
     m = cell_affine_modulus(sim, info["kn"], info["kt"] if friction > 0 else 0.0)
     if m > 0:
         g = min(g, CELL_GAIN_PRODUCT / (m * config.dt))
-    sim._upd["dpar"][rows, 6] = g
-    eng = getattr(sim, "_engine", None)
-    arr = getattr(eng, "arrays", {}).get("upd_dpar") if eng is not None else None
-    if arr is not None and arr is not sim._upd["dpar"]:
-        arr[rows, 6] = g
+    sim.state.set_updater_value("dpar", rows, 6, g)
 
 
 def boundary_of(sim, config):

@@ -14,7 +14,6 @@ import numpy as np
 from morpho.atomic import atomic_open
 
 from ..render import TRIAXIAL_SNAPSHOTS
-from ..simulation import _atomic_savez
 from ..state import read_checkpoint, restore
 from .config import LEGACY_DEFAULTS, RECORD_FORMAT, RESULT_NEUTRAL, STOP_FIELDS, TriaxialConfig
 from .logs import STAGES
@@ -102,7 +101,8 @@ def save_checkpoint(path, sim, meta, key="triaxial_meta"):
     data[key] = np.array(json.dumps(json_tagged(meta), allow_nan=False))
     if os.path.exists(path):
         os.replace(path, previous_path(path))
-    _atomic_savez(path, **data)
+    with atomic_open(path, "wb") as fh:     # (through the open file: np.savez appends no suffix)
+        np.savez(fh, **data)
 
 
 def load_checkpoint(path, key="triaxial_meta", check=None, kind="triaxial"):

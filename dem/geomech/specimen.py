@@ -5,9 +5,11 @@ import os
 
 import numpy as np
 
+from morpho.atomic import atomic_open
+
 from ..cell import PeriodicCell
 from ..materials import Material, pair_tables
-from ..simulation import Simulation, _atomic_savez
+from ..simulation import Simulation
 from ..state import read_checkpoint
 from .boundaries import CellBoundary, WallBoundary
 
@@ -26,7 +28,7 @@ def save_specimen(sim, path, confining, strain_rate, max_strain, friction=None):
     orthorhombic, and the wall entries those of the wall material the pipeline defines).
     """
 
-    periodic = sim._cell is not None
+    periodic = sim.state.has_cell
     b = CellBoundary(sim) if periodic else WallBoundary(sim)
     lo, hi = b.bounds()
     mats = sim.materials
@@ -38,7 +40,7 @@ def save_specimen(sim, path, confining, strain_rate, max_strain, friction=None):
         names = [m.name for m in mats]
         wm = names.index("walls") if "walls" in names else g
     else:
-        wm = int(sim._planes["mat"][b.box[0]])
+        wm = sim.walls.plane(b.box[0]).material_index
     t = pair_tables(mats, sim.contact_model)
     sh = sim.shapes
     sph = sim.is_sphere
@@ -54,7 +56,8 @@ def save_specimen(sim, path, confining, strain_rate, max_strain, friction=None):
             "confining": np.float64(confining), "strain_rate": np.float64(strain_rate),
             "max_strain": np.float64(max_strain), "gravity": np.asarray(sim.gravity, float),
             "periodic": np.bool_(periodic)}
-    _atomic_savez(path, **data)
+    with atomic_open(path, "wb") as fh:     # (through the open file: np.savez appends no suffix)
+        np.savez(fh, **data)
 
 
 def load_specimen(path, threads=1):
@@ -97,7 +100,7 @@ def load_specimen(path, threads=1):
                      threads=threads, cell=cell)
     sim.add_particles(rows, d["positions"], d["quaternions"], material=grains)
     if periodic:
-        sim._material_index(walls)     # the wall material is part of the specimen (save_specimen round trip)
+        sim.state.add_material(walls)     # the wall material is part of the specimen (save_specimen round trip)
     else:
         sim.add_box(d["box_lo"], d["box_hi"], material=walls)
     return sim

@@ -331,7 +331,7 @@ def check_final_cell(sim, config):
 
     h = float(np.diag(sim.cell.matrix)[2])
     final = h * math.exp(-config.strain)
-    need = minimum_image_width(np.max(sim.bounding_radii), sim._config()["skin"])
+    need = minimum_image_width(np.max(sim.bounding_radii), sim.state.skin)
     if final <= need:
         eps_max = math.log(h / need)
         raise ValueError(

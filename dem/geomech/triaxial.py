@@ -39,9 +39,10 @@ then the axial strain rate on z with the lateral stresses held at the confining 
 
 The pipeline drives :meth:`dem.Simulation.run` in pieces between log and checkpoint steps (rather than through
 writers) because a resume must drop the log rows written after the checkpoint and the checkpoint carries the stage
-(its reference lengths, start step, results) with the engine state in one atomic file. A stage transition (new
-friction, new updaters) is a restore of the exact snapshot with those edits only, so the run is the same whether
-or not it was interrupted.
+(its reference lengths, start step, results) with the engine state in one atomic file. A stage transition
+(:func:`dem.geomech.stages.restage`: new friction, new updaters) is a restore of the exact snapshot without its
+updaters and wall motion, the grain material then replaced through :meth:`dem.Simulation.set_material`, so the run
+is the same whether or not it was interrupted.
 
 Contact law and units (paper Table 2, all configurable in :class:`TriaxialConfig`): linear law with
 ``kn = kn_over_r * r_mean`` and ``kt = kt_over_r * r_mean`` (``r_mean`` the mean volume-equivalent radius of the
