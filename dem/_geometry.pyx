@@ -205,14 +205,6 @@ def _normal_batch(const double[:, ::1] shapes, const double[:, ::1] pts, double[
         normal_local(&shapes[i * stride, 0], &pts[i, 0], &out[i, 0])
 
 
-def _radial_batch_log(const double[:, ::1] shapes, const double[:, ::1] pts, double[::1] out):
-    # the log form (the fallback of radial_distance_pow), kept for tests and comparisons
-    cdef Py_ssize_t i, n = pts.shape[0]
-    cdef Py_ssize_t stride = 0 if shapes.shape[0] == 1 else 1
-    for i in prange(n, nogil=True, schedule="static"):
-        out[i] = radial_distance_local(&shapes[i * stride, 0], &pts[i, 0])
-
-
 def _radial_batch(const double[:, ::1] shapes, const double[:, ::1] pts, double[::1] out):
     cdef Py_ssize_t i, n = pts.shape[0]
     cdef Py_ssize_t stride = 0 if shapes.shape[0] == 1 else 1

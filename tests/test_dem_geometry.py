@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from dem import _geometry_testing
 from dem import geometry as G
 from morpho import geometry as M
 from morpho.transforms import quaternion_to_matrix, random_quaternions
@@ -94,3 +95,23 @@ def test_validation():
         G.support([1, 1, 1, 1, 1, 1, 0.0, 1], [[1, 0, 0]])
     with pytest.raises(ValueError, match="origin"):
         G.surface_normal([1, 1, 1, 1, 1, 1, 1, 1], [[0, 0, 0]])
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1.0, 1e3])
+def test_radial_distance_log_form_matches_reference_and_pow_form(scale):
+    """The log form of the radial distance (the fallback the exp2/log2 form takes for tiny or huge coordinates)
+    matches the NumPy reference and the exp2/log2 form on ordinary points, and stays finite where coordinates are
+    zero, denormal or 1e-150 of the size."""
+    rng = np.random.default_rng(8)
+    n = 20000
+    s = _shapes(rng, n, scale=scale)
+    p = scale * rng.normal(size=(n, 3)) * np.exp(rng.uniform(-3, 3, (n, 1)))
+    p[::7, 0] = 0.0
+    p[::11, 1] = 5e-324
+    p[::13, 2] = 1e-150 * scale
+    out = np.empty(n)
+    _geometry_testing.radial_batch_log(s, p, out)
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(out, M.radial_distance(p, s[:, :6], s[:, 6], s[:, 7]), rtol=1e-10,
+                               atol=1e-12 * scale)
+    np.testing.assert_allclose(out, G.radial_distance(s, p), rtol=1e-10, atol=1e-12 * scale)
