@@ -85,10 +85,11 @@ def register(subparsers):
     p.add_argument("library", help="library file (.json/.parquet) or fit results (.json)")
     p.add_argument("--format", required=True, choices=export_registry.format_names())
     p.add_argument("-o", "--output", required=True, help="output file or folder")
-    p.add_argument("--n-spheres", type=int, default=10, help="spheres per clump (yade, liggghts-multisphere, lammps)")
+    clumped = ", ".join(_formats_taking("n_spheres"))
+    p.add_argument("--n-spheres", type=int, default=10, help=f"spheres per clump ({clumped})")
     p.add_argument("--clump", choices=CLUMP_MODES, default="inscribed",
-                   help="clump mode (yade, liggghts-multisphere, lammps): inscribed (default, spheres inside the grain), "
-                   "protruding (higher IoU, unbounded protrusion; see benchmarks/clump.md) or greedy")
+                   help=f"clump mode ({', '.join(_formats_taking('clump'))}): inscribed (default, spheres inside the "
+                   "grain), protruding (higher IoU, unbounded protrusion; see benchmarks/clump.md) or greedy")
     p.add_argument("--workers", type=int, default=0,
                    help="worker processes for the clumps (0 = one per CPU core; results do not depend on it)")
     p.add_argument("--no-progress", action="store_true", help="do not show the clump progress bar")
@@ -97,10 +98,12 @@ def register(subparsers):
     p.add_argument("--lammps-shape", choices=("multisphere", "superellipsoid"), default="multisphere",
                    help="lammps: rigid multisphere bodies (default) or symmetric superellipsoids (needs a LAMMPS "
                    "with pair style granular/superellipsoid, 30Mar2026 or later; refused otherwise)")
-    p.add_argument("--restitution", type=float, default=0.5, help="restitution coefficient (lammps)")
-    p.add_argument("--resolution", type=int, default=24, help="mesh resolution (stl/ply/obj/vtp): intervals per "
-                   "cube edge, 12 x resolution^2 triangles per grain; 2 to 1024, and refused when the export would "
-                   "not fit in the available memory")
+    p.add_argument("--restitution", type=float, default=0.5,
+                   help=f"restitution coefficient ({', '.join(_formats_taking('restitution'))})")
+    meshed = "/".join(_formats_taking("resolution"))
+    p.add_argument("--resolution", type=int, default=24, help=f"mesh resolution ({meshed}): intervals per cube edge, "
+                   "12 x resolution^2 triangles per grain; 2 to 1024, and refused when the export would not fit in the "
+                   "available memory")
     p.add_argument("--seed", type=int, default=0, help="seed of clumps and of grid poses for unposed libraries")
     p.add_argument("--force", action="store_true", help="overwrite existing output files (never the input) and "
                    "remove the files of a previous export of the same format to the same output that this one no "
@@ -248,6 +251,11 @@ def _library_run(args):
         lib.to_csv(args.csv)
         print(f"wrote {args.csv}")
     return 0
+
+
+def _formats_taking(option):
+    """The registered export formats whose writer takes ``option`` from the command line."""
+    return [name for name in export_registry.format_names() if option in export_registry.get_format(name).options]
 
 
 def export_targets(lib, fmt, output):

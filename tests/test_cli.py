@@ -11,7 +11,8 @@ from morpho.cli import build_parser, main as morpho_main
 @pytest.mark.parametrize("argv, message", [
     (["fit", "a.xyz", "--ct", "--voxel-size", "-1e-5", "-o", "x.json"],
      "argument --voxel-size: voxel size must be finite and positive, got '-1e-5'"),
-    (["describe", "a.tif", "--voxel-size", "-inf"], "argument --voxel-size: voxel size must be finite and positive, got '-inf'"),
+    (["describe", "a.tif", "--voxel-size", "-inf"],
+     "argument --voxel-size: voxel size must be finite and positive, got '-inf'"),
 ])
 def test_negative_numbers_reach_the_type_check(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as e:

@@ -1,4 +1,5 @@
-"""Tests of morpho.export.lammps: the LAMMPS folder (molecule templates, rigid-body infile, walls, run script) and its command line."""
+"""Tests of morpho.export.lammps: the LAMMPS folder (molecule templates, rigid-body infile, walls, run script) and
+its command line."""
 import os
 import subprocess
 

@@ -118,3 +118,14 @@ def test_builtin_formats_are_registry_entries():
     assert with_manifest == {"liggghts-multisphere", "lammps", "stl", "ply", "obj"}
     assert get_format("liggghts-multisphere").manifest_path("run/in.grains") == os.path.join(
         os.path.abspath("run/in_clumps"), ".morpho-export-liggghts-multisphere.json")
+
+
+def test_the_cli_help_names_the_formats_taking_an_option(xyz_format, monkeypatch, capsys):
+    register_format(ExportFormat(NAME, _export_xyz, options=("n_spheres", "steps")), replace=True)
+    monkeypatch.setenv("COLUMNS", "1000")  # one help line per option
+    with pytest.raises(SystemExit) as e:
+        morpho_main(["export", "--help"])
+    assert e.value.code == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any(f"spheres per clump (yade, liggghts-multisphere, lammps, {NAME})" in ln for ln in lines)
+    assert any("mesh resolution (stl/ply/obj/vtp): intervals" in ln for ln in lines)

@@ -82,7 +82,8 @@ def grid_indicator(shape, axes):
 
 
 def fast_grid(shape, blo, bhi, n, L, mid):
-    """Like :func:`morpho.clump.gridtools.grain_grid` (same nodes), with the separable indicator: ``(t, origin, spacing, X (n, 3))``."""
+    """Like :func:`morpho.clump.gridtools.grain_grid` (same nodes), with the separable indicator:
+    ``(t, origin, spacing, X (n, 3))``."""
     origin, sp, axes, X = grid_nodes(blo, bhi, n)
     t = grid_indicator(shape, [axes[a] * L + mid[a] for a in range(3)])
     return t, origin, sp, X

@@ -15,8 +15,8 @@ The objective of the optimiser below, evaluated by compiled kernels (:mod:`morph
   nodes by 600 candidate spheres centred on a seeded subset of them.
 * Spheres that cover no grain node alone after a stage are moved to the deepest uncovered nodes and the stage is
   re-run briefly (kept if better); the ones still redundant at the end are dropped (logged).
-* The optimiser is a lean projected L-BFGS (:func:`morpho.clump.gridtools.lbfgs_box`): scipy's L-BFGS-B wrapper cost as much per
-  evaluation as the compiled objective.
+* The optimiser is a lean projected L-BFGS (:func:`morpho.clump.gridtools.lbfgs_box`): scipy's L-BFGS-B wrapper
+  cost as much per evaluation as the compiled objective.
 
 At the same IoU metric and points it was 10-40 times faster than ``"optimized-sobol"`` at about the same IoU. The
 planes of the inner polytope are built directly from the surface grid of :meth:`PolySuperellipsoid.mesh` (same

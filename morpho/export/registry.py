@@ -13,7 +13,7 @@ An entry declares everything the package and the command line need to know:
   (:data:`CLI_OPTIONS` names the ones the command offers);
 * ``extensions`` and ``default_name``: the main file's name endings and its name when ``output`` is a folder;
 * ``targets(library, output) -> (files, folders)``: the paths an export will write, claimed by the command before
-  anything is written (default: the one main file, :func:`morpho.export._common.single_file_targets`);
+  anything is written (default: the one main file, ``_common.single_file_targets``);
 * ``manifest_folder(output)``: for formats that write one file per grain, the folder of those files, where the
   manifest ``.morpho-export-<name>.json`` is kept (:mod:`morpho.export.manifest`); None for single-file formats.
 """
