@@ -2,8 +2,8 @@
 #
 # Types: WALL_PLANE (infinite plane: point, unit normal into the domain) and WALL_FACET (two-sided triangle).
 # Boxes are six planes, meshes are facets (grouped on the Python side, dem/walls.py). Each wall moves by its motion
-# mode (dem/walls.py MOTION_MODES): "fixed" (never moves), "velocity" (prescribed velocity), "driven" (velocity
-# written by a compiled updater every step, dem/_updaters.pxi).
+# mode (registry dem/motions.py, generated dem/_motions.pxi): "fixed" (never moves), "velocity" (prescribed
+# velocity), "driven" (velocity written by a compiled updater every step, dem/_updaters.pxi), "sine", ...
 # Every wall carries the force and the moment (about the world origin) the particles exert on it.
 
 cdef enum:
@@ -12,38 +12,10 @@ cdef enum:
     WALL_GEO = 12       # doubles of geometry per wall
     WALL_MPAR = 8       # doubles of motion parameters per wall
 
-cdef enum:
-    MOTION_FIXED = 0
-    MOTION_VELOCITY = 1
-    MOTION_DRIVEN = 2
-    MOTION_SINE = 3
+# the motion modes: ids, units and the dispatch wall_velocity, generated from dem/motions.py
+include "_motions.pxi"
 
-# the compiled ids by name (dem/walls.py MOTION_MODES must match; checked by tests/test_wall_table.py)
-MOTION_IDS = {"fixed": MOTION_FIXED, "velocity": MOTION_VELOCITY, "driven": MOTION_DRIVEN, "sine": MOTION_SINE}
 WALL_MPAR_WIDTH = WALL_MPAR
-
-
-cdef inline void wall_velocity(const Sys* s, int w, double* out) noexcept nogil:
-    """Velocity (3) of wall ``w`` at the current time, by its motion mode."""
-    cdef int mode = s.wl.mode[w]
-    cdef const double* p = &s.wl.mpar[WALL_MPAR * w]
-    cdef double u
-    if mode == MOTION_FIXED:
-        out[0] = 0.0
-        out[1] = 0.0
-        out[2] = 0.0
-    elif mode == MOTION_SINE:
-        # mpar: direction (3), amplitude A, omega, phase: the mean over the step [t, t + dt] of
-        # A omega cos(omega t + phase) direction, so the wall follows A (sin(omega t + phase) - sin(phase)) exactly
-        u = p[3] * (sin(p[4] * (s.time + s.dt) + p[5]) - sin(p[4] * s.time + p[5])) / s.dt
-        out[0] = u * p[0]
-        out[1] = u * p[1]
-        out[2] = u * p[2]
-    else:
-        # MOTION_VELOCITY, MOTION_DRIVEN: the velocity in the table (prescribed, or written by an updater)
-        out[0] = s.wl.vel[3 * w]
-        out[1] = s.wl.vel[3 * w + 1]
-        out[2] = s.wl.vel[3 * w + 2]
 
 
 cdef inline void _tri_normal(const double* t, double* nout) noexcept nogil:

@@ -1,22 +1,69 @@
 """The wall motion-mode registry: how a wall of the compiled wall table moves.
 
-Each mode has a compiled id (``MOTION_*`` of ``dem/_walls.pxi``) and, optionally, parameters stored in the wall's
-``mpar`` row (at most :data:`MPAR_WIDTH` doubles). Adding a mode: an entry in :data:`MOTION_MODES` (and its
-parameters in :data:`MOTION_PARAMS`) plus its case in ``wall_velocity`` of ``dem/_walls.pxi``.
+Each mode is one :class:`MotionMode` entry of :data:`MODES`: its compiled id (``MOTION_<cname>``), its parameters
+stored in the wall's ``mpar`` row (at most :data:`MPAR_WIDTH` doubles) and, for a mode that computes its velocity,
+its compiled unit ``dem/_motion_<name>.pxi`` defining
+``cdef inline void <function>(const Sys* s, int w, const double* p, double* out) noexcept nogil`` (``p`` the wall's
+``mpar`` row, ``out`` the velocity (3) over the step from ``s.time``); a mode without a function moves with the
+velocity in the table (prescribed, or written by a compiled updater). ``scripts/gen_engine.py`` generates from it
+``dem/_motions.pxi`` (the ids, the includes and the dispatch ``wall_velocity``); :data:`MOTION_MODES` and
+:data:`MOTION_PARAMS` derive from it. Adding a mode: its ``.pxi`` plus one entry here, then
+``python scripts/gen_engine.py``.
 """
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["MOTION_MODES", "MOTION_PARAMS", "MPAR_WIDTH", "motion_id", "motion_name", "pack_motion_params"]
+__all__ = ["MotionMode", "MODES", "MOTION_MODES", "MOTION_PARAMS", "MPAR_WIDTH", "motion_id", "motion_name",
+           "pack_motion_params"]
 
-#: motion mode name -> compiled id (``MOTION_*`` of ``dem/_walls.pxi``)
-MOTION_MODES = {"fixed": 0, "velocity": 1, "driven": 2, "sine": 3}
+#: doubles of motion parameters per wall (``WALL_MPAR`` of ``dem/_walls.pxi``)
+MPAR_WIDTH = 8
+
+
+@dataclass(frozen=True)
+class MotionMode:
+    """One wall motion mode.
+
+    Parameters
+    ----------
+    name : str
+        The mode's name (:meth:`dem.Simulation.set_wall_motion`).
+    id : int
+        Compiled id, C enum ``MOTION_<cname>``.
+    cname : str
+        Suffix of the C enum.
+    params : tuple of (str, int)
+        ``(parameter, width)`` in the order of the ``mpar`` row (a parameter named ``direction`` is normalised).
+    pxi : str or None
+        Compiled unit defining ``function`` (None: a built-in of ``dem/_motion_basic.pxi`` or the table velocity).
+    function : str or None
+        C function giving the wall's velocity (None: the velocity in the table).
+    """
+
+    name: str
+    id: int
+    cname: str
+    params: tuple = ()
+    pxi: str = None
+    function: str = None
+    doc: str = ""
+
+
+MODES = {
+    "fixed": MotionMode("fixed", 0, "FIXED", function="motion_fixed", doc="never moves"),
+    "velocity": MotionMode("velocity", 1, "VELOCITY", doc="prescribed velocity (the table's)"),
+    "driven": MotionMode("driven", 2, "DRIVEN", doc="velocity written by a compiled updater"),
+    # displacement amplitude (m) x (sin(omega t + phase) - sin(phase)) along the unit direction, omega in rad/s
+    "sine": MotionMode("sine", 3, "SINE", (("direction", 3), ("amplitude", 1), ("omega", 1), ("phase", 1)),
+                       "_motion_sine.pxi", "motion_sine", doc="sinusoidal oscillation along a direction"),
+}
+
+#: motion mode name -> compiled id (``MOTION_*`` of the generated ``dem/_motions.pxi``)
+MOTION_MODES = {name: m.id for name, m in MODES.items()}
 #: parameters of the modes that have some: name -> ((parameter, width), ...) in the order of the wall's ``mpar``
 #: row (at most 8 doubles); a parameter named ``direction`` is normalised
-MOTION_PARAMS = {
-    # displacement amplitude (m) x (sin(omega t + phase) - sin(phase)) along the unit direction, omega in rad/s
-    "sine": (("direction", 3), ("amplitude", 1), ("omega", 1), ("phase", 1)),
-}
-MPAR_WIDTH = 8
+MOTION_PARAMS = {name: m.params for name, m in MODES.items() if m.params}
 
 
 def motion_id(mode):
@@ -35,7 +82,7 @@ def motion_name(mode_id):
 
 def pack_motion_params(mode, params):
     """The ``mpar`` row (8,) of mode ``mode`` from the keyword parameters ``params`` (all required)."""
-    spec = MOTION_PARAMS.get(mode, ())
+    spec = MODES[mode].params if mode in MODES else ()
     names = [n for n, _ in spec]
     extra = sorted(set(params) - set(names))
     if extra:
