@@ -78,10 +78,10 @@ def test_grid_indicator_is_the_exact_indicator():
         assert 0 < t.sum() < t.size
 
 
-@needs_cy
 def test_fast_exp_matches_numpy():
+    testing = pytest.importorskip("morpho._clump_testing", reason="morpho._clump_testing is not built")
     z = np.concatenate([np.linspace(-60.0, 45.0, 20001), [-700.0, 0.0, 700.0]])
-    np.testing.assert_allclose(kernels.compiled.fast_exp(z), np.exp(z), rtol=2e-15)
+    np.testing.assert_allclose(testing.fast_exp(z), np.exp(z), rtol=2e-15)
 
 
 def _problem_pair(free, seed=1, k=5):
