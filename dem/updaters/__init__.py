@@ -30,7 +30,7 @@ then ``python scripts/gen_engine.py`` (``dem/_updaters.pxi``: ids, includes, dis
 """
 import importlib
 
-from .base import Updater, _rows, compile_trigger
+from .base import Updater, compile_trigger, table_rows
 from .cell_servo import CELL_COMPONENTS, CellServo
 from .cell_strain import CellStrainRate
 from .radius_growth import RadiusGrowth

@@ -9,11 +9,11 @@ from .registry import DPAR, IPAR, STATE, UPDATERS
 __all__ = ["Updater", "compile_trigger"]
 
 
-def _int(v, name, lo=None):
+def as_int(v, name, lo=None):
     return check_int(v, name, lo=lo)
 
 
-def _real(v, name, positive=False):
+def as_real(v, name, positive=False):
     """A finite float (> 0 with ``positive``)."""
     return check_positive(v, name) if positive else check_real(v, name)
 
@@ -34,21 +34,21 @@ def compile_trigger(trigger=None, every=None, start=None, stop=None):
             period, phase, first, last = got
         except (TypeError, ValueError):
             raise TypeError(f"{trigger!r}.compiled() must return (period, phase, start, stop), got {got!r}") from None
-        period = _int(period, "trigger period", 1)
-        phase = _int(phase, "trigger phase")
-        first = _int(0 if first is None else first, "trigger start", 0)
-        last = -1 if last is None else _int(last, "trigger stop", -1)
+        period = as_int(period, "trigger period", 1)
+        phase = as_int(phase, "trigger phase")
+        first = as_int(0 if first is None else first, "trigger start", 0)
+        last = -1 if last is None else as_int(last, "trigger stop", -1)
         return period, phase, first, last
-    period = _int(1 if trigger is None and every is None else (trigger if trigger is not None else every),
+    period = as_int(1 if trigger is None and every is None else (trigger if trigger is not None else every),
                   "every", 1)
-    first = 0 if start is None else _int(start, "start", 0)
-    last = -1 if stop is None else _int(stop, "stop", 0)
+    first = 0 if start is None else as_int(start, "start", 0)
+    last = -1 if stop is None else as_int(stop, "stop", 0)
     if last >= 0 and last < first:
         raise ValueError(f"stop ({last}) must not precede start ({first})")
     return period, first, first, last
 
 
-def _rows(kind, trig, ipar, dpar, state=None):
+def table_rows(kind, trig, ipar, dpar, state=None):
     """Compiled table rows: ``ipar`` (n, <= IPAR) ints, ``dpar`` (n, <= DPAR) reals."""
     ipar = np.atleast_2d(np.asarray(ipar, dtype=np.int32))
     dpar = np.atleast_2d(np.asarray(dpar, dtype=np.float64))
@@ -64,7 +64,7 @@ def _rows(kind, trig, ipar, dpar, state=None):
             "ipar": ip, "dpar": dp, "state": st, "fired": np.zeros(n, np.int64)}
 
 
-def _planes_of(sim, walls):
+def planes_of(sim, walls):
     """Plane indices of ``walls`` (a plane index, a dem.walls.Wall, or a sequence of them)."""
     items = [walls] if isinstance(walls, (int, np.integer, Wall)) and not isinstance(walls, bool) else walls
     try:
@@ -76,7 +76,7 @@ def _planes_of(sim, walls):
         raise ValueError("walls must name at least one plane")
     out = []
     for w in items:
-        kind, idx = sim._resolve_wall(w)
+        kind, idx = sim.walls.resolve(w)
         if kind != "plane":
             raise ValueError("compiled updaters drive planes only (a mesh has no single normal)")
         if idx in out:
@@ -138,7 +138,7 @@ class Updater:
         if self._sim is None:
             raise RuntimeError(f"{self!r} is not registered (Simulation.add_updater)")
         a, b = self._rows
-        return self._sim._upd[key][a:b]
+        return self._sim.state.updater_table[key][a:b]
 
     @property
     def fired(self):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from ..materials import linear_damping_ratio
-from .base import Updater, _int, _real, _rows
+from .base import Updater, as_int, as_real, table_rows
 
 __all__ = ["CellServo", "CELL_COMPONENTS"]
 
@@ -19,14 +19,14 @@ def _goals(v, n, name):
     if v is None:
         return [None] * n
     if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool):
-        return [_real(v, name)] * n
+        return [as_real(v, name)] * n
     if isinstance(v, (str, bytes)) or not hasattr(v, "__len__"):
         raise TypeError(f"{name} must be a number or a sequence of {n} numbers / None, got {v!r}")
     v = list(v)
     if len(v) != n:
         raise ValueError(f"{name} must have {n} entries (one per component, None where not prescribed), got "
                          f"{len(v)}")
-    return [None if g is None else _real(g, f"{name}[{k}]") for k, g in enumerate(v)]
+    return [None if g is None else as_real(g, f"{name}[{k}]") for k, g in enumerate(v)]
 
 
 
@@ -105,9 +105,9 @@ class CellServo(Updater):
         super().__init__(trigger, every, start, stop)
         if gain is None or max_strain_rate is None:
             raise TypeError("CellServo needs gain= (1/(Pa s)) and max_strain_rate= (1/s)")
-        self.gain = _real(gain, "gain", positive=True)
-        self.max_strain_rate = _real(max_strain_rate, "max_strain_rate", positive=True)
-        self.tol = _real(tol, "tol", positive=True)
+        self.gain = as_real(gain, "gain", positive=True)
+        self.max_strain_rate = as_real(max_strain_rate, "max_strain_rate", positive=True)
+        self.tol = as_real(tol, "tol", positive=True)
         st = _goals(stress, 3, "stress")
         sr = _goals(strain_rate, 3, "strain_rate")
         ss = _goals(shear_stress, 3, "shear_stress")
@@ -155,18 +155,18 @@ class CellServo(Updater):
         float
             Gain (1/(Pa s)).
         """
-        kn = _real(kn, "kn", positive=True)
-        d = _real(diameter, "diameter", positive=True)
-        dt = _real(dt, "dt", positive=True)
-        p = _int(period, "period", 1)
-        z = _real(coordination, "coordination", positive=True)
-        phi = _real(solid_fraction, "solid_fraction", positive=True)
+        kn = as_real(kn, "kn", positive=True)
+        d = as_real(diameter, "diameter", positive=True)
+        dt = as_real(dt, "dt", positive=True)
+        p = as_int(period, "period", 1)
+        z = as_real(coordination, "coordination", positive=True)
+        phi = as_real(solid_fraction, "solid_fraction", positive=True)
         xi = linear_damping_ratio(restitution)
         cn = 0.0
         if xi > 0.0:
             if mass is None:
                 raise ValueError("restitution < 1 needs mass= (the dashpot coefficient 2 xi sqrt(m_eff kn))")
-            cn = 2.0 * xi * math.sqrt(0.5 * _real(mass, "mass", positive=True) * kn)
+            cn = 2.0 * xi * math.sqrt(0.5 * as_real(mass, "mass", positive=True) * kn)
         geo = z * phi / (math.pi * d)
         return 2.0 / (geo * kn * p * dt + 2.0 * geo * cn)
 
@@ -183,19 +183,18 @@ class CellServo(Updater):
         return modes, goals
 
     def _compile(self, sim):
-        if sim._cell is None:
+        if not sim.state.has_cell:
             raise ValueError("CellServo needs a periodic cell (Simulation(cell=dem.PeriodicCell(...)))")
         if not any(m == 0 for m in self._modes_goals()[0]):
             raise ValueError("CellServo without a stress goal: use CellStrainRate for a prescribed deformation")
         if any(g != 0.0 for g in self.shear_stress_goal + self.shear_rate_goal if g is not None):
-            h = sim._cell.matrix
+            h = sim.cell.matrix
             if np.any(np.tril(h, -1) != 0.0):
                 raise ValueError("shear control needs an upper-triangular cell matrix (PeriodicCell(lo, hi, tilt))")
         # the engine is rebuilt with the proofs off (the cell will deform)
-        sim._cell_strain = True
-        sim._dirty = True
+        sim.state.mark_cell_deforming()
         modes, goals = self._modes_goals()
-        return _rows("cell_servo", self._trig, [modes], [goals + [self.gain, self.max_strain_rate, self.tol]])
+        return table_rows("cell_servo", self._trig, [modes], [goals + [self.gain, self.max_strain_rate, self.tol]])
 
     def _state(self):
         return self._table("state")[0]
@@ -251,7 +250,7 @@ class CellServo(Updater):
         sig = np.asarray(stress, dtype=np.float64)
         if sig.shape != (3, 3) or not np.all(np.isfinite(sig)):
             raise ValueError("stress must be a finite (3, 3) array")
-        dt = _real(dt, "dt", positive=True)
+        dt = as_real(dt, "dt", positive=True)
         sig = 0.5 * (sig + sig.T)
         modes, goals = self._modes_goals()
         L = np.zeros((3, 3))
@@ -286,8 +285,8 @@ class CellServo(Updater):
         bool
             False before the first firing.
         """
-        tol = _real(tol, "tol")
-        atol = _real(atol, "atol")
+        tol = as_real(tol, "tol")
+        atol = as_real(atol, "atol")
         if tol < 0 or atol < 0:
             raise ValueError(f"tol and atol must be >= 0, got {tol}, {atol}")
         if self.fired == 0:

@@ -2,7 +2,7 @@
 ``dem/_upd_cell_strain.pxi``)."""
 import numpy as np
 
-from .base import Updater, _rows
+from .base import Updater, table_rows
 
 __all__ = ["CellStrainRate"]
 
@@ -40,12 +40,11 @@ class CellStrainRate(Updater):
         self.shear = g
 
     def _compile(self, sim):
-        if sim._cell is None:
+        if not sim.state.has_cell:
             raise ValueError("CellStrainRate needs a periodic cell (Simulation(cell=dem.PeriodicCell(...)))")
         # the engine is rebuilt with the proofs off (the cell will deform)
-        sim._cell_strain = True
-        sim._dirty = True
-        return _rows("cell_strain", self._trig, [[]], [list(self.rates) + list(self.shear)])
+        sim.state.mark_cell_deforming()
+        return table_rows("cell_strain", self._trig, [[]], [list(self.rates) + list(self.shear)])
 
     def _params(self):
         return {"rates": self.rates.tolist(), "shear": self.shear.tolist()}

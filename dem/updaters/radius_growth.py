@@ -1,5 +1,5 @@
 """Grains scaled about their mass centre (:class:`RadiusGrowth`; compiled part ``dem/_upd_growth.pxi``)."""
-from .base import Updater, _real, _rows
+from .base import Updater, as_real, table_rows
 
 __all__ = ["RadiusGrowth"]
 
@@ -31,15 +31,15 @@ class RadiusGrowth(Updater):
 
     def __init__(self, factor, every=None, until=None, total=None, trigger=None, start=None):
         super().__init__(trigger, every, start, until)
-        self.factor = _real(factor, "factor", positive=True)
+        self.factor = as_real(factor, "factor", positive=True)
         if total is not None:
-            total = _real(total, "total", positive=True)
+            total = as_real(total, "total", positive=True)
             if (self.factor > 1.0 and total < 1.0) or (self.factor < 1.0 and total > 1.0):
                 raise ValueError(f"total {total} cannot be reached with factor {self.factor}")
         self.total = total
 
     def _compile(self, sim):
-        return _rows("radius_growth", self._trig, [[]], [[self.factor, 0.0 if self.total is None else self.total]],
+        return table_rows("radius_growth", self._trig, [[]], [[self.factor, 0.0 if self.total is None else self.total]],
                      state=[1.0])
 
     @property

@@ -1,7 +1,7 @@
 """Speed limit of every grain (:class:`VelocityCap`; compiled part ``dem/_upd_vcap.pxi``)."""
 import math
 
-from .base import Updater, _real, _rows
+from .base import Updater, as_real, table_rows
 
 __all__ = ["VelocityCap"]
 
@@ -42,10 +42,10 @@ class VelocityCap(Updater):
     def _cap(v, name):
         if isinstance(v, float) and v == math.inf:
             return v
-        return _real(v, name, positive=True)
+        return as_real(v, name, positive=True)
 
     def _compile(self, sim):
-        return _rows("velocity_cap", self._trig, [[]], [[self.max_velocity, self.max_angular_velocity]])
+        return table_rows("velocity_cap", self._trig, [[]], [[self.max_velocity, self.max_angular_velocity]])
 
     def _state(self):
         return self._table("state")[0]

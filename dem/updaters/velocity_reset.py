@@ -1,5 +1,5 @@
 """Velocities set to zero (:class:`VelocityReset`; compiled part ``dem/_upd_vreset.pxi``)."""
-from .base import Updater, _rows
+from .base import Updater, table_rows
 
 __all__ = ["VelocityReset"]
 
@@ -13,7 +13,7 @@ class VelocityReset(Updater):
         super().__init__(trigger, every, start, stop)
 
     def _compile(self, sim):
-        return _rows("velocity_reset", self._trig, [[]], [[]])
+        return table_rows("velocity_reset", self._trig, [[]], [[]])
 
     def _params(self):
         return {}

@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 
-from .base import Updater, _planes_of, _real, _rows
+from .base import Updater, as_real, planes_of, table_rows
 
 __all__ = ["WallServo"]
 
@@ -46,8 +46,8 @@ class WallServo(Updater):
         if st.ndim > 1 or not np.all(np.isfinite(st)):
             raise ValueError("stress must be a finite number or a 1-D sequence of finite numbers")
         self.stress = st
-        self.gain = _real(gain, "gain", positive=True)
-        self.max_velocity = _real(max_velocity, "max_velocity", positive=True)
+        self.gain = as_real(gain, "gain", positive=True)
+        self.max_velocity = as_real(max_velocity, "max_velocity", positive=True)
         self._planes = None
 
     def _targets(self, sim, planes):
@@ -59,7 +59,7 @@ class WallServo(Updater):
         if len(st) == 3:
             out = []
             for w in planes:
-                box = sim._box_of(w)
+                box = sim.walls.box_of(w)
                 if box is None:
                     raise ValueError(f"3 per-axis stresses need the faces of a box; plane {w} is in none")
                 out.append(st[box.index(w) // 2])
@@ -68,12 +68,12 @@ class WallServo(Updater):
                          f"{len(st)}")
 
     def _compile(self, sim):
-        planes = _planes_of(sim, self.walls)
+        planes = planes_of(sim, self.walls)
         targets = self._targets(sim, planes)
         ipar, dpar = [], []
         for w, t in zip(planes, targets):
-            area = float(sim._planes["area"][w])
-            aw = sim._area_walls(w)
+            area = sim.walls.given_area(w)
+            aw = sim.walls.face_walls(w)
             if math.isfinite(area):
                 ipar.append([w, -1, -1, -1, -1])
             elif aw is not None:
@@ -85,7 +85,7 @@ class WallServo(Updater):
             dpar.append([t, self.gain, self.max_velocity, area])
         self._planes = planes
         self.stress = targets
-        return _rows("servo", self._trig, ipar, dpar)
+        return table_rows("servo", self._trig, ipar, dpar)
 
     def _driven_walls(self):
         return list(self._planes or [])
