@@ -1424,7 +1424,7 @@ cdef inline void _store(const ContactResult* r, Py_ssize_t i, double[::1] overla
     method[i] = r.method
 
 
-def _defaults():
+def tolerance_defaults():
     """Default tolerances as a dict (e_l, e_m, e_c, max_iter, gjk_max_iter)."""
     cdef ContactTol t
     default_tolerances(&t)
@@ -1442,12 +1442,12 @@ cdef void _pair_into(Py_ssize_t i, const double[:, ::1] shape_a, const double[:,
     _store(&r, i, overlap, normal, point_a, point_b, iterations, calls, method)
 
 
-def _pairs_batch(const double[:, ::1] shape_a, const double[:, ::1] pos_a, const double[:, ::1] quat_a,
-                 const double[:, ::1] shape_b, const double[:, ::1] pos_b, const double[:, ::1] quat_b,
-                 double[:, ::1] cache, const unsigned char[::1] have_cache,
-                 double e_l, double e_m, double e_c, int max_iter, int gjk_max_iter,
-                 double[::1] overlap, double[:, ::1] normal, double[:, ::1] point_a, double[:, ::1] point_b,
-                 int[::1] iterations, int[::1] calls, int[::1] method, int threads=0):
+def pairs_batch(const double[:, ::1] shape_a, const double[:, ::1] pos_a, const double[:, ::1] quat_a,
+                const double[:, ::1] shape_b, const double[:, ::1] pos_b, const double[:, ::1] quat_b,
+                double[:, ::1] cache, const unsigned char[::1] have_cache,
+                double e_l, double e_m, double e_c, int max_iter, int gjk_max_iter,
+                double[::1] overlap, double[:, ::1] normal, double[:, ::1] point_a, double[:, ::1] point_b,
+                int[::1] iterations, int[::1] calls, int[::1] method, int threads=0):
     cdef Py_ssize_t i, n = pos_a.shape[0]
     cdef ContactTol tol
     _tol_from(&tol, e_l, e_m, e_c, max_iter, gjk_max_iter)
@@ -1471,10 +1471,10 @@ cdef void _wall_into(Py_ssize_t i, const double[:, ::1] shape, const double[:, :
     _store(&r, i, overlap, normal, point_a, point_b, iterations, calls, method)
 
 
-def _walls_batch(const double[:, ::1] shape, const double[:, ::1] pos, const double[:, ::1] quat,
-                 const double[:, ::1] plane_point, const double[:, ::1] plane_normal,
-                 double[::1] overlap, double[:, ::1] normal, double[:, ::1] point_a, double[:, ::1] point_b,
-                 int[::1] iterations, int[::1] calls, int[::1] method):
+def walls_batch(const double[:, ::1] shape, const double[:, ::1] pos, const double[:, ::1] quat,
+                const double[:, ::1] plane_point, const double[:, ::1] plane_normal,
+                double[::1] overlap, double[:, ::1] normal, double[:, ::1] point_a, double[:, ::1] point_b,
+                int[::1] iterations, int[::1] calls, int[::1] method):
     cdef Py_ssize_t i, n = pos.shape[0]
     for i in prange(n, nogil=True, schedule="static"):
         _wall_into(i, shape, pos, quat, plane_point, plane_normal, overlap, normal, point_a, point_b, iterations,
@@ -1490,10 +1490,10 @@ cdef void _facet_into(Py_ssize_t i, const double[:, ::1] shape, const double[:, 
     _store(&r, i, overlap, normal, point_a, point_b, iterations, calls, method)
 
 
-def _facets_batch(const double[:, ::1] shape, const double[:, ::1] pos, const double[:, ::1] quat,
-                  const double[:, ::1] tri, double e_l, double e_m, double e_c, int max_iter, int gjk_max_iter,
-                  double[::1] overlap, double[:, ::1] normal, double[:, ::1] point_a, double[:, ::1] point_b,
-                  int[::1] iterations, int[::1] calls, int[::1] method):
+def facets_batch(const double[:, ::1] shape, const double[:, ::1] pos, const double[:, ::1] quat,
+                 const double[:, ::1] tri, double e_l, double e_m, double e_c, int max_iter, int gjk_max_iter,
+                 double[::1] overlap, double[:, ::1] normal, double[:, ::1] point_a, double[:, ::1] point_b,
+                 int[::1] iterations, int[::1] calls, int[::1] method):
     cdef Py_ssize_t i, n = pos.shape[0]
     cdef ContactTol tol
     _tol_from(&tol, e_l, e_m, e_c, max_iter, gjk_max_iter)
@@ -1501,8 +1501,8 @@ def _facets_batch(const double[:, ::1] shape, const double[:, ::1] pos, const do
         _facet_into(i, shape, pos, quat, tri, &tol, overlap, normal, point_a, point_b, iterations, calls, method)
 
 
-def _bounding_radius_batch(const double[:, ::1] shapes, const double[:, ::1] about, int have_about,
-                           double[::1] out):
+def bounding_radius_batch(const double[:, ::1] shapes, const double[:, ::1] about, int have_about,
+                          double[::1] out):
     cdef Py_ssize_t i, n = shapes.shape[0]
     for i in prange(n, nogil=True, schedule="static"):
         if have_about:

@@ -177,35 +177,35 @@ cdef void normal_local(const double* shape, const double* p, double* out) noexce
 
 
 # --------------------------------------------------------------------------- batch wrappers (private)
-def _support_batch(const double[:, ::1] shapes, const double[:, ::1] dirs, double[:, ::1] out):
+def support_batch(const double[:, ::1] shapes, const double[:, ::1] dirs, double[:, ::1] out):
     cdef Py_ssize_t i, n = dirs.shape[0]
     cdef Py_ssize_t stride = 0 if shapes.shape[0] == 1 else 1
     for i in prange(n, nogil=True, schedule="static"):
         support_local(&shapes[i * stride, 0], &dirs[i, 0], &out[i, 0])
 
 
-def _support_world_batch(const double[:, ::1] shapes, const double[:, ::1] pos, const double[:, ::1] quat,
-                         const double[:, ::1] dirs, double[:, ::1] out):
+def support_world_batch(const double[:, ::1] shapes, const double[:, ::1] pos, const double[:, ::1] quat,
+                        const double[:, ::1] dirs, double[:, ::1] out):
     cdef Py_ssize_t i, n = dirs.shape[0]
     for i in prange(n, nogil=True, schedule="static"):
         support_world(&shapes[i, 0], &pos[i, 0], &quat[i, 0], &dirs[i, 0], &out[i, 0])
 
 
-def _log_io_batch(const double[:, ::1] shapes, const double[:, ::1] pts, double[::1] out):
+def log_io_batch(const double[:, ::1] shapes, const double[:, ::1] pts, double[::1] out):
     cdef Py_ssize_t i, n = pts.shape[0]
     cdef Py_ssize_t stride = 0 if shapes.shape[0] == 1 else 1
     for i in prange(n, nogil=True, schedule="static"):
         out[i] = log_inside_outside_local(&shapes[i * stride, 0], &pts[i, 0])
 
 
-def _normal_batch(const double[:, ::1] shapes, const double[:, ::1] pts, double[:, ::1] out):
+def normal_batch(const double[:, ::1] shapes, const double[:, ::1] pts, double[:, ::1] out):
     cdef Py_ssize_t i, n = pts.shape[0]
     cdef Py_ssize_t stride = 0 if shapes.shape[0] == 1 else 1
     for i in prange(n, nogil=True, schedule="static"):
         normal_local(&shapes[i * stride, 0], &pts[i, 0], &out[i, 0])
 
 
-def _radial_batch(const double[:, ::1] shapes, const double[:, ::1] pts, double[::1] out):
+def radial_batch(const double[:, ::1] shapes, const double[:, ::1] pts, double[::1] out):
     cdef Py_ssize_t i, n = pts.shape[0]
     cdef Py_ssize_t stride = 0 if shapes.shape[0] == 1 else 1
     for i in prange(n, nogil=True, schedule="static"):

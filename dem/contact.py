@@ -77,7 +77,7 @@ class Contacts(NamedTuple):
 
 def default_tolerances():
     """Default kernel tolerances, a dict with ``e_l``, ``e_m``, ``e_c``, ``max_iter``, ``gjk_max_iter``."""
-    return dict(_contact._defaults())
+    return dict(_contact.tolerance_defaults())
 
 
 def method_names(codes):
@@ -192,8 +192,8 @@ def detect_pairs(shape_a, pos_a, quat_a, shape_b, pos_b, quat_b, normal_guess=No
         have = good.astype(np.uint8)
         cache = np.ascontiguousarray(cache)
     out = _outputs(n)
-    _contact._pairs_batch(sa, pa, qa, sb, pb, qb, cache, have, tol["e_l"], tol["e_m"], tol["e_c"],
-                          tol["max_iter"], tol["gjk_max_iter"], *out, threads=int(threads))
+    _contact.pairs_batch(sa, pa, qa, sb, pb, qb, cache, have, tol["e_l"], tol["e_m"], tol["e_c"],
+                         tol["max_iter"], tol["gjk_max_iter"], *out, threads=int(threads))
     return Contacts(*out)
 
 
@@ -227,7 +227,7 @@ def detect_walls(shape, pos, quat, plane_point, plane_normal):
         raise ValueError("plane_normal rows must be non-zero")
     pn = np.ascontiguousarray(pn / nrm[:, None])
     out = _outputs(n)
-    _contact._walls_batch(s, p, q, pp, pn, *out)
+    _contact.walls_batch(s, p, q, pp, pn, *out)
     return Contacts(*out)
 
 
@@ -271,8 +271,8 @@ def detect_facets(shape, pos, quat, triangles, **tolerances):
     p = _rows(pos, n, "pos")
     q = as_quaternions(quat, n, name="quat")
     out = _outputs(n)
-    _contact._facets_batch(s, p, q, np.ascontiguousarray(t.reshape(n, 9)), tol["e_l"], tol["e_m"], tol["e_c"],
-                           tol["max_iter"], tol["gjk_max_iter"], *out)
+    _contact.facets_batch(s, p, q, np.ascontiguousarray(t.reshape(n, 9)), tol["e_l"], tol["e_m"], tol["e_c"],
+                          tol["max_iter"], tol["gjk_max_iter"], *out)
     return Contacts(*out)
 
 
@@ -298,8 +298,8 @@ def bounding_radius(shapes, about=None):
     n = len(s)
     out = np.empty(n)
     if about is None:
-        _contact._bounding_radius_batch(s, np.zeros((1, 3)), 0, out)
+        _contact.bounding_radius_batch(s, np.zeros((1, 3)), 0, out)
     else:
         a = _rows(about, n, "about")
-        _contact._bounding_radius_batch(s, a, 1, out)
+        _contact.bounding_radius_batch(s, a, 1, out)
     return out

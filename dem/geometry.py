@@ -24,7 +24,7 @@ def support(shapes, directions):
     d = as_directions(directions)
     s = _shapes_for(shapes, len(d))
     out = np.empty_like(d)
-    _geometry._support_batch(s, d, out)
+    _geometry.support_batch(s, d, out)
     return out
 
 
@@ -40,7 +40,7 @@ def support_world(shapes, positions, quaternions, directions):
         raise ValueError(f"positions has {len(p)} rows, expected {n}")
     q = as_quaternions(quaternions, n)
     out = np.empty_like(d)
-    _geometry._support_world_batch(s, np.ascontiguousarray(p), q, d, out)
+    _geometry.support_world_batch(s, np.ascontiguousarray(p), q, d, out)
     return out
 
 
@@ -49,7 +49,7 @@ def log_inside_outside(shapes, points):
     p = as_points(points)
     s = _shapes_for(shapes, len(p))
     out = np.empty(len(p))
-    _geometry._log_io_batch(s, p, out)
+    _geometry.log_io_batch(s, p, out)
     return out
 
 
@@ -60,7 +60,7 @@ def surface_normal(shapes, points):
         raise ValueError("surface_normal is undefined at the origin of the shape frame")
     s = _shapes_for(shapes, len(p))
     out = np.empty_like(p)
-    _geometry._normal_batch(s, p, out)
+    _geometry.normal_batch(s, p, out)
     return out
 
 
@@ -69,5 +69,5 @@ def radial_distance(shapes, points):
     p = as_points(points)
     s = _shapes_for(shapes, len(p))
     out = np.empty(len(p))
-    _geometry._radial_batch(s, p, out)
+    _geometry.radial_batch(s, p, out)
     return out

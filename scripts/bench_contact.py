@@ -14,6 +14,7 @@ import json
 import platform
 import sys
 import time
+import types
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +67,11 @@ def load_baseline(path):
     spec = importlib.util.spec_from_file_location("contact_baseline._contact", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    if not hasattr(mod, "pairs_batch"):
+        # a build from before the entry points lost their underscore (_defaults, _pairs_batch, ...)
+        mod = types.SimpleNamespace(**{name: getattr(mod, "_" + name) for name in
+                                       ("pairs_batch", "walls_batch", "facets_batch", "bounding_radius_batch")},
+                                    tolerance_defaults=mod._defaults, METHOD_NAMES=mod.METHOD_NAMES)
 
     def detect(normal_guess=None, threads=0, **kw):
         saved = C._contact
