@@ -10,6 +10,7 @@ import dataclasses
 import importlib.util
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -22,7 +23,7 @@ from dem import laws, materials
 from dem._reference import contact_law
 from dem.laws import Field, Law, MaterialParam, PairParam
 
-GENERATED = ("dem/_law_params.pxd", "dem/_laws.pxi", "dem/_contact_fields.pxi")
+REGISTRIES = ("dem/laws.py", "dem/updaters/registry.py", "dem/motions.py")
 
 STICKY = Law("sticky", "rolling", 7, "_roll_sticky", "rolling_sticky", ("mu_roll", "stick"),
              history=(Field("stick_state", "double", 1, "history", 0.0, "stick_state", "rolling:sticky",
@@ -134,8 +135,8 @@ def test_generator_emits_every_mirror_of_a_new_law(sticky, repo_root):
     assert "from dem._roll_sticky cimport rolling_sticky" in text
     assert "    ROLL_STICKY = 7" in text
     assert "    elif model == ROLL_STICKY:\n        rolling_sticky(p, c, no, hist, o)" in text
-    assert "'sticky': 7" in text and "'stick', )" in text
-    assert gen.gen_params().rstrip().endswith("double stick")
+    assert "'sticky': 7" in text and re.search(r"PAIR_PARAM_NAMES = \(.*'stick', ", text)
+    assert "\n    double stick\n" in gen.gen_params()
     fields = gen.gen_fields()
     assert "    double* stick_state    # history, width 1; throw-away history" in fields
     assert "    if c.roll == ROLL_STICKY:\n        t = realloc(c.stick_state, 1 * cap * sizeof(double))" in fields
@@ -146,12 +147,12 @@ def test_generator_emits_every_mirror_of_a_new_law(sticky, repo_root):
 
 
 def test_one_entry_in_a_copy_of_the_registry_regenerates_the_engine_files(repo_root, tmp_path):
-    (tmp_path / "dem").mkdir()
+    # the registries (pure data) and the generator, with empty package files: nothing compiled is needed
+    (tmp_path / "dem" / "updaters").mkdir(parents=True)
     (tmp_path / "scripts").mkdir()
     (tmp_path / "dem" / "__init__.py").write_text("")
-    shutil.copy(os.path.join(repo_root, "dem", "laws.py"), tmp_path / "dem" / "laws.py")
-    shutil.copy(os.path.join(repo_root, "scripts", "gen_engine.py"), tmp_path / "scripts" / "gen_engine.py")
-    for rel in GENERATED:
+    (tmp_path / "dem" / "updaters" / "__init__.py").write_text("")
+    for rel in REGISTRIES + ("scripts/gen_engine.py",) + tuple(_gen_module(repo_root).TARGETS):
         shutil.copy(os.path.join(repo_root, rel), tmp_path / rel)
 
     def check():
