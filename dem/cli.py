@@ -393,6 +393,10 @@ def _triaxial(args):
             opts[name] = v
     if args.allow_unconsolidated:
         opts["allow_unconsolidated"] = True
+    if args.bonded:
+        opts["bonded"] = True
+    if args.bond_strength is not None:
+        opts["bond_strength_normal"], opts["bond_strength_shear"] = args.bond_strength
     opts.update(_parse_set(args.set))
     config = TriaxialConfig.from_dict(opts)
     if args.void_ratio is not None or args.relative_density is not None:
@@ -579,6 +583,11 @@ def main(argv=None):
     t.add_argument("--allow-unconsolidated", action="store_true",
                    help="shear even when the consolidation stopped at its step cap far from the confining stress "
                         "(by default the run stops there with an error naming the stress reached)")
+    t.add_argument("--bonded", action="store_true",
+                   help="cement the specimen after the consolidation: bond every grain contact (parallel bonds, "
+                        "Potyondy & Cundall 2004) before the shear; needs --bond-strength")
+    t.add_argument("--bond-strength", type=float, nargs=2, default=None, metavar=("NORMAL", "SHEAR"),
+                   help="tensile and shear strength of the grains' bonds (Pa)")
     t.add_argument("--void-ratio", type=float, default=None, metavar="E",
                    help="prepare the specimen to the void ratio E after consolidation (within --density-tolerance; "
                         "calibrates the preparation friction, trials in OUT/density.json; replaces "

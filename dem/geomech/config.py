@@ -192,6 +192,15 @@ class TriaxialConfig(ConfigRecord):
         Shear a specimen whose consolidation failed (default False: :func:`run_triaxial` stops before the shear
         with a ValueError naming the stress reached; ``summary.json`` records the stop). Neither field changes the
         results of the stages run: a stopped run may be resumed with them changed.
+    bonded : bool
+        Cement the specimen after the consolidation (default False): every grain contact present at the start of
+        the shear is bonded (:meth:`dem.Simulation.bond_contacts`, parallel bonds of Potyondy & Cundall 2004),
+        and a bond breaks for good when its strength is exceeded. Needs ``bond_strength_normal`` and
+        ``bond_strength_shear``.
+    bond_strength_normal, bond_strength_shear : float, optional
+        Tensile and shear strength of the grain material's bonds (Pa, > 0; default None: the grain material has
+        no bond strengths). Given from the start of the run (the engine's bond law is set when it is built); no
+        bond forms before the shear of a ``bonded`` run.
     """
 
     n: int = 2000
@@ -234,6 +243,9 @@ class TriaxialConfig(ConfigRecord):
     allow_unconsolidated: bool = False
     drainage: str = "drained"
     cell_gain: str = "measured"
+    bonded: bool = False
+    bond_strength_normal: float = None
+    bond_strength_shear: float = None
 
     def __post_init__(self):
         if self.accuracy not in ACCURACY_PRESETS:
@@ -293,6 +305,17 @@ class TriaxialConfig(ConfigRecord):
         if not isinstance(self.allow_unconsolidated, (bool, np.bool_)):
             raise TypeError(f"allow_unconsolidated must be True or False, got {self.allow_unconsolidated!r}")
         self.allow_unconsolidated = bool(self.allow_unconsolidated)
+        if not isinstance(self.bonded, (bool, np.bool_)):
+            raise TypeError(f"bonded must be True or False, got {self.bonded!r}")
+        self.bonded = bool(self.bonded)
+        for k in ("bond_strength_normal", "bond_strength_shear"):
+            setattr(self, k, number(getattr(self, k), k, lo=0.0, allow_none=True))
+        if (self.bond_strength_normal is None) != (self.bond_strength_shear is None):
+            raise ValueError("bond_strength_normal and bond_strength_shear go together (Pa; --bond-strength NORMAL "
+                             f"SHEAR), got {self.bond_strength_normal!r} and {self.bond_strength_shear!r}")
+        if self.bonded and self.bond_strength_normal is None:
+            raise ValueError("bonded=True (--bonded) needs the grain material's bond strengths: bond_strength_normal "
+                             "and bond_strength_shear (Pa; --bond-strength NORMAL SHEAR)")
 
     def to_dict(self):
         """dict: JSON-ready copy of the fields."""

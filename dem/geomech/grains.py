@@ -93,12 +93,18 @@ def critical_step(config, rows, density, friction):
 
 
 def specimen_materials(config, rows, density):
+    """The pipeline's grain and wall materials (module docstring of :mod:`dem.geomech.triaxial`), the grains'
+    volume-equivalent radii and volumes: ``(grains, walls, r_eq, vol)``. The grain material carries the bond
+    strengths of ``config`` when it has them (the walls never bond)."""
     r_eq, vol = equivalent_radii(rows)
     r_mean = float(np.mean(r_eq))
     kn = config.kn_over_r * r_mean
     kt = config.kt_over_r * r_mean
+    bond = {}
+    if config.bond_strength_normal is not None:
+        bond = {"bond_strength_normal": config.bond_strength_normal, "bond_strength_shear": config.bond_strength_shear}
     grains = Material(density=density * config.density_scale, kn=kn, kt=kt,
-                      friction=config.friction_consolidation, restitution=1.0, name="grains")
+                      friction=config.friction_consolidation, restitution=1.0, name="grains", **bond)
     walls = Material(density=density * config.density_scale, kn=kn, kt=kt, friction=config.friction_wall,
                      restitution=1.0, name="walls")
     return grains, walls, r_eq, vol

@@ -12,7 +12,7 @@ from morpho.atomic import atomic_open
 from ..measure import measure
 
 __all__ = ["LOG_COLUMNS", "STAGES", "StageLog", "read_log", "read_stage_log", "measure_row", "format_value",
-           "STAGE_RANKS"]
+           "STAGE_RANKS", "BONDED_LOG_COLUMNS", "log_columns"]
 
 #: columns of ``log.csv`` (stresses in Pa, compression positive; forces in N; energies in J; lengths in m):
 #: ``p``, ``q`` and ``sigma_xx/yy/zz`` from the Love-Weber stress (:func:`dem.measure.measure`), ``wall_xx/yy/zz``
@@ -25,11 +25,21 @@ LOG_COLUMNS = ("stage", "step", "time", "eps_z", "eps_v", "p", "q", "coordinatio
                "n_contacts", "n_wall_contacts", "kinetic_energy", "sigma_xx", "sigma_yy", "sigma_zz", "wall_xx",
                "wall_yy", "wall_zz", "lx", "ly", "lz")
 
+#: columns of the log of a cemented specimen (``TriaxialConfig.bonded``): :data:`LOG_COLUMNS` and the bonds
+#: intact and broken (:func:`dem.measure.measure`; 0 before the shear, where the contacts are bonded)
+BONDED_LOG_COLUMNS = LOG_COLUMNS + ("bonds_intact", "bonds_broken")
+
 STAGES = ("expansion", "consolidation", "consolidated", "shear", "done")
 
 
+def log_columns(config):
+    """The columns of a triaxial run's ``log.csv``: :data:`BONDED_LOG_COLUMNS` when ``config.bonded``, else
+    :data:`LOG_COLUMNS`."""
+    return BONDED_LOG_COLUMNS if getattr(config, "bonded", False) else LOG_COLUMNS
+
+
 def measure_row(sim, boundary, config, ref):
-    """One log row of the current state (dict over :data:`LOG_COLUMNS` except ``stage``), from
+    """One log row of the current state (dict over :data:`BONDED_LOG_COLUMNS` except ``stage``), from
     :func:`dem.measure.measure` (Love-Weber stress over the specimen volume, coordination with and without
     rattlers, void ratio from the exact grain volumes, unbalanced force, inertial number in shear) plus the wall
     stresses and the specimen lengths."""
@@ -49,7 +59,8 @@ def measure_row(sim, boundary, config, ref):
             "n_wall_contacts": int(m["n_wall_contacts"]), "kinetic_energy": float(m["kinetic_energy"]),
             "sigma_xx": float(sig[0, 0]), "sigma_yy": float(sig[1, 1]), "sigma_zz": float(sig[2, 2]),
             "wall_xx": float(wall[0]), "wall_yy": float(wall[1]), "wall_zz": float(wall[2]),
-            "lx": float(lengths[0]), "ly": float(lengths[1]), "lz": float(lengths[2])}
+            "lx": float(lengths[0]), "ly": float(lengths[1]), "lz": float(lengths[2]),
+            "bonds_intact": int(m["bonds_intact"]), "bonds_broken": int(m["bonds_broken"])}
 
 
 def format_value(v):
@@ -143,8 +154,16 @@ class StageLog:
 
 
 def read_log(path):
-    """``log.csv`` as a dict of arrays (``stage`` as an array of str, the rest float; ``step`` int)."""
-    return read_stage_log(path, LOG_COLUMNS, "a triaxial log", STAGES)
+    """``log.csv`` of a triaxial run as a dict of arrays (``stage`` as an array of str, the rest float; ``step``
+    int): the :data:`LOG_COLUMNS`, and the bond counts of a cemented specimen (:data:`BONDED_LOG_COLUMNS`)."""
+    columns = LOG_COLUMNS
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            if fh.readline().rstrip("\r\n").split(",") == list(BONDED_LOG_COLUMNS):
+                columns = BONDED_LOG_COLUMNS
+    except UnicodeDecodeError:
+        pass            # (refused by read_stage_log, naming the file)
+    return read_stage_log(path, columns, "a triaxial log", STAGES)
 
 
 def read_stage_log(path, columns, what, stages=None):

@@ -211,16 +211,21 @@ def begin_consolidation(sim, config, info):
 
 
 def begin_shear(sim, config, info):
-    """The shear stage set up on a consolidated specimen: grain friction restaged to ``friction_shear`` and the
-    boundary's shear updaters (drained or undrained, from the current step for ``shear_steps``) added; returns
-    ``(sim, boundary)``."""
+    """The shear stage set up on a consolidated specimen: grain friction restaged to ``friction_shear``, the
+    boundary's shear updaters (drained or undrained, from the current step for ``shear_steps``) added and, with
+    ``config.bonded``, every grain contact bonded (:meth:`dem.Simulation.bond_contacts`); returns
+    ``(sim, boundary, bonds)`` (``bonds``: the number of contacts bonded, None when not ``bonded``)."""
     sim = restage(sim, config.friction_shear)
     start = sim.step
     b = boundary_of(sim, config)
     gain = b.shear_gain(config, info["kn_wall"], info["d_mean"])
     for u in b.shear(config, gain, start, start + config.shear_steps):
         sim.add_updater(u)
-    return sim, b
+    bonds = None
+    if config.bonded:
+        bonds = int(sim.bond_contacts())
+        logger.info("bonded %d grain contacts at the start of the shear (step %d)", bonds, start)
+    return sim, b, bonds
 
 
 def consolidate(sim, config, info=None, progress=None, _driver=None, _ref=None, _start=None, _rule=None):
@@ -300,17 +305,19 @@ def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start
     sim : Simulation
         A new simulation continuing from ``sim`` (``sim`` is not changed), at the end of the shear.
     result : dict
-        ``steps``, ``row`` (the last log row), ``ref`` (``L0``, ``V0``: lengths and volume at the start).
+        ``steps``, ``row`` (the last log row), ``ref`` (``L0``, ``V0``: lengths and volume at the start); with
+        ``config.bonded``, ``bonds`` (contacts bonded at the start, :func:`begin_shear`).
     """
     if config.dt == "auto":
         config = dataclasses.replace(config, dt=sim.dt)
     info = info or getattr(sim, "triaxial_info", None)
     if info is None:
         raise ValueError("shear needs the grain sizes and stiffnesses: pass info= (sim.triaxial_info)")
+    bonds = None
     if _start is None:
         if config.boundary == "periodic":
             check_final_cell(sim, config)
-        sim, b = begin_shear(sim, config, info)
+        sim, b, bonds = begin_shear(sim, config, info)
         start = sim.step
     else:
         start = _start
@@ -322,7 +329,10 @@ def shear(sim, config, info=None, progress=None, _driver=None, _ref=None, _start
         driver.row(sim, b, ref, "shear")
     row = driver.advance(sim, b, ref, "shear", start + config.shear_steps, meta={"ref": ref, "stage_start": start},
                          retune=lambda s: cell_retune(s, config, info, config.friction_shear))
-    return sim, {"steps": int(sim.step - start), "row": row, "ref": ref}
+    out = {"steps": int(sim.step - start), "row": row, "ref": ref}
+    if bonds is not None:
+        out["bonds"] = bonds
+    return sim, out
 
 
 def check_final_cell(sim, config):

@@ -25,7 +25,10 @@ The pipeline of Zhao & Zhao (2019) sections 6.1-6.2, on any grain library (fitte
    stress (:class:`dem.updaters.WallServo`), to the axial strain ``strain``. ``eps_z = ln(H0 / H)`` and
    ``eps_v = ln(V0 / V)`` (compression / contraction positive) from the state at the start of the stage. With
    ``drainage="undrained"`` the lateral walls are strained at ``+strain_rate / 2`` each instead (constant volume;
-   :func:`undrained_path`).
+   :func:`undrained_path`). With ``bonded`` (and the grain material's bond strengths ``bond_strength_normal``,
+   ``bond_strength_shear``), every grain contact is bonded at the start of the shear
+   (:meth:`dem.Simulation.bond_contacts`); ``summary.json`` gives the bonds made and those intact and broken at
+   the end (``stages.bonds``).
 
 :func:`run_triaxial` runs the three stages into a folder with a live ``log.csv``, checkpoints, the consolidated
 specimen (:func:`save_specimen`, for the YADE side-by-side) and plots; killed at any moment, the same call resumes
@@ -77,11 +80,12 @@ import time
 
 import numpy as np
 
+from ..measure import measure
 from ..render import triaxial_stage_snapshot
 from .boundaries import boundary_of
 from .config import LEGACY_DEFAULTS, RECORD_FORMAT, STOP_FIELDS, TriaxialConfig
 from .grains import fingerprint, load_grains, resolve_dt
-from .logs import StageLog, read_log
+from .logs import StageLog, log_columns, read_log
 from .plots import plot_triaxial
 from .records import (check_folder, clear_products, differences, load_resume, previous_path, read_record,
                       save_checkpoint, write_json, write_summary)
@@ -175,7 +179,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False, inherit=(
     provisional = [not have_ckpt]
     if provisional[0]:
         write_json(cfg_path, dict(record, provisional=True))
-    log = StageLog(os.path.join(out_dir, "log.csv"))
+    log = StageLog(os.path.join(out_dir, "log.csv"), log_columns(config))
 
     def save(sim, meta):
         save_checkpoint(ckpt, sim, meta)
@@ -276,7 +280,9 @@ def run_triaxial(library, out_dir, config, progress=None, force=False, inherit=(
                 warnings.append(failure + "; sheared anyway (allow_unconsolidated)")
             save_specimen(sim, os.path.join(out_dir, "specimen.npz"), config.confining, config.strain_rate,
                           config.strain, friction=config.friction_shear)
-            sim, b = begin_shear(sim, config, info)
+            sim, b, bonds = begin_shear(sim, config, info)
+            if bonds is not None:
+                results["bonds"] = {"bonded": bonds}
             start = sim.step
             ref = stage_reference(b, sim, info["solid_volume"], info["d_mean"], info["density"])
             driver.row(sim, b, ref, "shear")
@@ -285,6 +291,10 @@ def run_triaxial(library, out_dir, config, progress=None, force=False, inherit=(
         if meta["stage"] == "shear":
             sim, res = shear(sim, config, info, _driver=driver, _ref=meta["ref"], _start=meta["stage_start"])
             results["shear"] = {"steps": int(config.shear_steps)}
+            if config.bonded:
+                m = measure(sim)
+                results.setdefault("bonds", {}).update(intact_final=int(m["bonds_intact"]),
+                                                       broken_final=int(m["bonds_broken"]))
             meta = base("done", ref=meta["ref"], stage_start=meta["stage_start"])
             save(sim, meta)
             sim.save_checkpoint(os.path.join(out_dir, "final.npz"))
