@@ -84,3 +84,16 @@ def test_markdown_reports_ratio_and_failures():
     assert "Not run (no SudoDEM binary)" in md
     with pytest.raises(KeyError):
         sbs.markdown({k: v for k, v in r.items() if k != "settings"})
+
+
+def test_build_state_reads_the_failing_step_and_errors(tmp_path):
+    sbs = _sbs()
+    log = tmp_path / "build.log"
+    log.write_text("[10:00:00] == step: configure\n[10:00:01] == step: build\n[ 12%] Building CXX object a.o\n"
+                   "/x/y.cpp:3:1: error: 'foo' was not declared in this scope\n[10:09:00] FAILED at step 'build'\n")
+    st = sbs.build_state(log)
+    assert st["last_step"].endswith("== step: build")
+    assert st["last_progress"].startswith("[ 12%]")
+    assert st["failed"].endswith("FAILED at step 'build'")
+    assert st["n_errors"] == 1 and "'foo' was not declared" in st["errors"][0]
+    assert sbs.build_state(tmp_path / "absent.log")["readable"] is False

@@ -18,6 +18,14 @@
 #                * GUI off: _utils no longer links _GLViewer; its OpenGL includes and SaveSnapshot are guarded by
 #                  SUDODEM_OPENGL (as the rest of the tree already is)
 #                * drops -save-temps (writes GBs of .ii files), install prefix from the PREFIX argument
+#                * FAST_BUILD=1 (default): the per-step code of a PolySuperellipsoid run (core/, lib/, the collider,
+#                  dispatchers, interaction loop, walls, PolySuperellipsoid*.cpp, NewtonIntegrator.cpp: $HOT below)
+#                  keeps the upstream Release flags (-O3), combined 7 to a file, and comes first in the link (so the
+#                  linker keeps its copies of inline functions); every other translation unit (other shapes, FEM,
+#                  GJK, engines not used per step, the Python wrappers) is compiled with -O0, combined 8 to a file
+#                  (upstream's CombineSources, as its CHUNKSIZE option). Several times less compile work on a
+#                  shared 2-core machine. FAST_BUILD=0: upstream
+#                  flags everywhere.
 #   configure  cmake -DENABLE_GUI=OFF (Release, OpenMP on; run with OMP_NUM_THREADS / -j1 for one thread)
 #   build      nice -n 10 make -j${JOBS:-2}
 #   install    make install into PREFIX
@@ -101,6 +109,40 @@ if [ ! -f "$WORK/.patched" ]; then
     p "$C" "s|^SET(CMAKE_INSTALL_PREFIX .*|SET(CMAKE_INSTALL_PREFIX \"\${SUDODEM_PREFIX}\")|" "install prefix from SUDODEM_PREFIX"
     p "$WORK/src/py/CMakeLists.txt" "s/^TARGET_LINK_LIBRARIES(_utils sudodem _GLViewer)/TARGET_LINK_LIBRARIES(_utils sudodem)/" "_utils: no _GLViewer (GUI off)"
     p "$WORK/src/py/_utils.cpp" 's|^#include<sudodem/lib/opengl/OpenGLWrapper.hpp>$|#ifdef SUDODEM_OPENGL\n&|;s|^#include<sudodem/gui/qt5/OpenGLManager.hpp>$|&\n#endif|;s|^//#ifdef SUDODEM_OPENGL$|#ifdef SUDODEM_OPENGL|;s|^//#endif /\* SUDODEM_OPENGL \*/|#endif|;s|^\(\s*py::def("SaveSnapshot".*\)$|#ifdef SUDODEM_OPENGL\n\1\n#endif|' "_utils.cpp: OpenGL parts guarded by SUDODEM_OPENGL"
+    p "$C" 's|^  ADD_LIBRARY(sudodem SHARED ${SRC_CORE} ${SRC_PKG} ${SRC_LIB})$|  IF (SUDODEM_HOT)\
+    # build_sudodem.sh FAST_BUILD: hot sources first (upstream flags), the rest at SUDODEM_COLD_FLAGS, combined\
+    SET(_hot "")\
+    FOREACH(f ${SUDODEM_HOT})\
+      LIST(APPEND _hot "${CMAKE_SOURCE_DIR}/${f}")\
+    ENDFOREACH()\
+    SET(_hotsrc ${_hot})\
+    SET(_cold "")\
+    FOREACH(f ${SRC_CORE} ${SRC_PKG} ${SRC_LIB})\
+      GET_FILENAME_COMPONENT(a "${f}" ABSOLUTE BASE_DIR "${CMAKE_SOURCE_DIR}")\
+      LIST(FIND _hot "${a}" i)\
+      IF (i EQUAL -1)\
+        LIST(APPEND _cold "${a}")\
+      ENDIF ()\
+    ENDFOREACH()\
+    LIST(REMOVE_DUPLICATES _cold)\
+    INCLUDE(CombineSources)\
+    IF (SUDODEM_HOT_CHUNK)\
+      COMBINE_SOURCES(${CMAKE_BINARY_DIR}/hot "${_hot}" ${SUDODEM_HOT_CHUNK})\
+      FILE(GLOB _hotsrc "${CMAKE_BINARY_DIR}/hot.*.cpp")\
+    ENDIF ()\
+    IF (SUDODEM_COLD_CHUNK)\
+      COMBINE_SOURCES(${CMAKE_BINARY_DIR}/cold "${_cold}" ${SUDODEM_COLD_CHUNK})\
+      FILE(GLOB _cold "${CMAKE_BINARY_DIR}/cold.*.cpp")\
+    ENDIF ()\
+    SET_SOURCE_FILES_PROPERTIES(${_cold} PROPERTIES COMPILE_OPTIONS "${SUDODEM_COLD_FLAGS}")\
+    ADD_LIBRARY(sudodem SHARED ${_hotsrc} ${_cold})\
+  ELSE ()\
+    ADD_LIBRARY(sudodem SHARED ${SRC_CORE} ${SRC_PKG} ${SRC_LIB})\
+  ENDIF ()|' "FAST_BUILD hook: hot sources first at upstream flags, the others at SUDODEM_COLD_FLAGS (combined)"
+    p "$WORK/src/py/CMakeLists.txt" '1s|^|IF (SUDODEM_COLD_FLAGS)\
+  SET_SOURCE_FILES_PROPERTIES(_utils.cpp wrapper/sudodemWrapper.cpp wrapper/customConverters.cpp _superquadrics_utils.cpp _fem_utils.cpp _gjkparticle_utils.cpp PROPERTIES COMPILE_OPTIONS "${SUDODEM_COLD_FLAGS}")\
+ENDIF ()\
+|' "FAST_BUILD hook: Python wrapper modules at SUDODEM_COLD_FLAGS"
     if [ -n "${EXTRA_PATCH_HOOK:-}" ]; then run bash "$EXTRA_PATCH_HOOK" "$WORK/src"; fi
     touch "$WORK/.patched"
 else
@@ -119,10 +161,31 @@ fix() { # file grep-pattern-that-means-unfixed sed-expression description
 #FIXES
 
 step configure
+# per-step code of a PolySuperellipsoid simulation (FAST_BUILD keeps these at the upstream Release flags)
+HOT="core/Scene.cpp;core/Body.cpp;core/BodyContainer.cpp;core/Interaction.cpp;core/InteractionContainer.cpp"
+HOT="$HOT;core/State.cpp;core/Omega.cpp;core/SimulationFlow.cpp;core/ThreadRunner.cpp;core/ThreadWorker.cpp"
+HOT="$HOT;lib/base/Math.cpp;pkg/common/Aabb.cpp;pkg/common/Collider.cpp;pkg/common/Dispatching.cpp"
+HOT="$HOT;pkg/common/InsertionSortCollider.cpp;pkg/common/InteractionLoop.cpp;pkg/common/Wall.cpp;pkg/common/common.cpp"
+HOT="$HOT;pkg/dem/PolySuperellipsoid.cpp;pkg/dem/PolySuperellipsoid_Ig2.cpp;pkg/dem/NewtonIntegrator.cpp"
+if [ "${FAST_BUILD:-1}" = 1 ]; then
+    FAST_ARGS=(-DSUDODEM_HOT="$HOT" -DSUDODEM_COLD_FLAGS="-O0;-g0" -DSUDODEM_COLD_CHUNK="${COLD_CHUNK:-8}"
+               -DSUDODEM_HOT_CHUNK="${HOT_CHUNK:-7}")
+    log "FAST_BUILD=1: hot sources at upstream flags combined by ${HOT_CHUNK:-7}, others -O0 combined by ${COLD_CHUNK:-8}"
+else
+    FAST_ARGS=(-USUDODEM_HOT -USUDODEM_COLD_FLAGS -USUDODEM_COLD_CHUNK -USUDODEM_HOT_CHUNK)
+fi
 mkdir -p "$WORK/build"
 cd "$WORK/build" || fail
-run cmake "$WORK/src" -DENABLE_GUI=OFF -DSUDODEM_PREFIX="$PREFIX" -DPYTHON_EXECUTABLE="$PY" \
-    -DPYTHON_INCLUDE_DIR="$PYINC" -DPYTHON_LIBRARY="$PYLIB" -DCMAKE_BUILD_TYPE=Release
+CMAKE_ARGS=("$WORK/src" -DENABLE_GUI=OFF -DSUDODEM_PREFIX="$PREFIX" -DPYTHON_EXECUTABLE="$PY"
+    -DPYTHON_INCLUDE_DIR="$PYINC" -DPYTHON_LIBRARY="$PYLIB" -DCMAKE_BUILD_TYPE=Release "${FAST_ARGS[@]}")
+# configure again only when something changed (a new cmake run rewrites the combined sources: full rebuild)
+if [ -f Makefile ] && [ Makefile -nt "$WORK/src/CMakeLists.txt" ] && [ -f .configure_args ] \
+        && [ "$(cat .configure_args)" = "${CMAKE_ARGS[*]}" ]; then
+    log "configured already with the same arguments"
+else
+    run cmake "${CMAKE_ARGS[@]}"
+    echo "${CMAKE_ARGS[*]}" > .configure_args
+fi
 
 step build
 T0=$(date +%s)

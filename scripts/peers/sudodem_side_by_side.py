@@ -187,6 +187,22 @@ sys.exit(0)
 '''
 
 
+def build_state(log_path):
+    """What a (failed or unfinished) ``build_sudodem.sh`` log says: last step, last progress line, errors."""
+    try:
+        text = Path(log_path).read_text(errors="replace")
+    except OSError as exc:
+        return {"log": str(log_path), "readable": False, "reason": str(exc)}
+    lines = text.splitlines()
+    steps = [ln for ln in lines if "== step:" in ln]
+    progress = [ln for ln in lines if re.match(r"^\[\s*\d+%\]", ln)]
+    failed = [ln for ln in lines if "FAILED at step" in ln]
+    errors = [ln for ln in lines if " error: " in ln or ln.startswith("CMake Error")]
+    return {"log": str(log_path), "readable": True, "last_step": steps[-1] if steps else None,
+            "last_progress": progress[-1] if progress else None, "failed": failed[-1] if failed else None,
+            "errors": errors[:12], "n_errors": len(errors)}
+
+
 def machine():
     cpu = "unknown"
     try:
@@ -207,8 +223,11 @@ def materials():
     return grain, wall
 
 
-def pack(n, seed, max_steps, log, layers=25):
-    """Settle ``n`` paper shapes in a six-wall box under gravity in ``dem``; returns the specimen dict."""
+def pack(n, seed, max_steps, log, layers=25, vcap=2.0, rest_speed=0.01):
+    """Settle ``n`` paper shapes in a six-wall box under gravity in ``dem``; returns the specimen dict.
+
+    Every 250 steps speeds above ``vcap`` (m/s) are scaled down to it (impact overlaps stay small with the soft
+    1e5 N/m springs); stops at rest (largest speed below ``rest_speed``) or after ``max_steps``."""
     shapes = paper_shapes(n, seed=seed)
     lib0 = GrainLibrary(shapes, density=DENSITY)
     mp = lib0.mass_properties()
@@ -232,13 +251,18 @@ def pack(n, seed, max_steps, log, layers=25):
     sim.add_box(lo, hi, material=wall)
     t0 = time.perf_counter()
     done = 0
-    chunk = 2000
+    chunk = 250
     while done < max_steps:
         sim.run(chunk, progress=False)
         done += chunk
-        vmax = float(np.linalg.norm(sim.velocities, axis=1).max())
-        log(f"pack: {done} steps, max speed {vmax:.3g} m/s")
-        if done >= 10000 and vmax < 0.01:
+        v = sim.velocities
+        speed = np.linalg.norm(v, axis=1)
+        vmax = float(speed.max())
+        if vmax > vcap:     # the drop is tall (a loose grid of elongated grains): cap the impact speed
+            sim.set_velocities(v * np.minimum(1.0, vcap / np.maximum(speed, 1e-300))[:, None])
+        if done % 2000 == 0:
+            log(f"pack: {done} steps, max speed {vmax:.3g} m/s")
+        if done >= 10000 and vmax < rest_speed:
             break
     top = float((sim.positions[:, 2] + sim.bounding_radii).max())
     return {"shapes": shapes, "positions": sim.positions, "quaternions": sim.quaternions, "dt": dt,
@@ -415,6 +439,14 @@ def markdown(r):
         lines.append("Not run (no SudoDEM binary).")
     if r.get("errors"):
         lines += ["", "## What failed", ""] + [f"- {e}" for e in r["errors"]]
+    b = r.get("build")
+    if b and b.get("readable"):
+        lines += ["", f"Build log `{b['log']}`: last step `{b['last_step']}`; last progress line "
+                  f"`{b['last_progress']}`; {b['failed'] or 'no step reported FAILED (still running or stopped)'}; "
+                  f"{b['n_errors']} compiler error line(s)" + (":" if b["errors"] else ".")]
+        lines += [f"    {e}" for e in b["errors"]]
+    elif b:
+        lines += ["", f"Build log `{b['log']}` unreadable: {b['reason']}"]
     lines += ["", "## Notes", "",
               "- Same start in both codes: the settled poses, zero velocities, no contact history; the same six "
               "walls (SudoDEM needs its walls to be bodies 0-5); Verlet skin of dem "
@@ -440,6 +472,9 @@ def main(argv=None):
     ap.add_argument("--check-steps", type=int, default=200, help="steps of the exported script in the load check")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workdir", default=None)
+    ap.add_argument("--build-log", help="build_sudodem.sh log, quoted in the report when the binary is missing")
+    ap.add_argument("--reuse-specimen", action="store_true",
+                    help="reuse the settled specimen already in --workdir (same -n and --seed)")
     ap.add_argument("--timeout", type=float, default=3600)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "sudodem"), help="output stem (.md and .json)")
     a = ap.parse_args(argv)
@@ -452,7 +487,23 @@ def main(argv=None):
     r = {"date": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "machine": machine(), "n_grains": a.n_grains,
          "seed": a.seed, "steps": a.steps, "warmup": a.warmup, "shear_strain": a.shear_strain, "phases": {},
          "errors": [], "workdir": str(workdir)}
-    spec = pack(a.n_grains, a.seed, a.pack_steps, log, layers=a.layers)
+    meta_path = workdir / "specimen_meta.json"
+    if a.reuse_specimen and meta_path.exists():
+        spec = json.loads(meta_path.read_text())
+        lib = GrainLibrary.load(workdir / "specimen.json")
+        spec.update(shapes=np.asarray(lib.params), positions=np.asarray(lib.positions),
+                    quaternions=np.asarray(lib.quaternions))
+        if len(lib) != a.n_grains or spec.get("seed") != a.seed:
+            raise SystemExit(f"{workdir} holds a specimen of {len(lib)} grains, seed {spec.get('seed')}: "
+                             f"not the one asked for")
+        log(f"reusing the settled specimen of {workdir}")
+    else:
+        spec = pack(a.n_grains, a.seed, a.pack_steps, log, layers=a.layers)
+        spec["seed"] = a.seed
+        GrainLibrary(spec["shapes"], density=DENSITY, positions=spec["positions"],
+                     quaternions=spec["quaternions"]).save(workdir / "specimen.json")
+        meta_path.write_text(json.dumps({k: v for k, v in spec.items()
+                                         if k not in ("shapes", "positions", "quaternions")}))
     r["pack"] = {k: spec[k] for k in ("pack_steps", "pack_seconds", "max_speed_end", "skin", "box", "dt")}
     export_path, grains, settings, r["export_command"] = export(spec, workdir, a.check_steps)
     r["settings"] = settings
@@ -460,6 +511,11 @@ def main(argv=None):
     total_t = (a.warmup + a.steps) * settings["dt"]
     r["wall_speed"] = 0.5 * a.shear_strain * lx / total_t
     exe = Path(a.sudodem) if a.sudodem else None
+    if exe is not None and not exe.is_file():
+        r["errors"].append(f"no SudoDEM binary at {exe}: SudoDEM was not run")
+        if a.build_log:
+            r["build"] = build_state(a.build_log)
+        exe = None
     if exe is not None:
         r["sudodem_version"] = sudodem_version(exe)
         try:
