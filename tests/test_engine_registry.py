@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import dem
-from dem import _engine, laws
+from dem import _engine, laws, motions, updaters
 
 
 def test_generated_engine_files_are_up_to_date(repo_root):
@@ -111,3 +111,15 @@ def test_every_exported_field_survives_a_checkpoint(tmp_path, model, contact_mod
     back.run(500)
     np.testing.assert_array_equal(sim.positions, back.positions)
     np.testing.assert_array_equal(sim.angular_momenta, back.angular_momenta)
+
+
+def test_every_mirror_of_the_registries_in_the_compiled_engine():
+    # each kind of law: its generated id table; the pair-parameter struct order; the updaters; the motion modes
+    for kind, table in laws.LAW_KINDS.values():
+        assert getattr(_engine, kind.ids) == {name: law.id for name, law in table.items()}, kind.name
+        assert getattr(_engine, f"NEEDS_CURVATURE_{kind.name.upper()}") == frozenset(
+            law.id for law in table.values() if law.needs_curvature)
+    assert _engine.PAIR_PARAM_NAMES == laws.PAIR_PARAMS
+    assert _engine.pair_param_array({k: np.zeros((2, 2)) for k in laws.PAIR_PARAMS}).shape == (4, len(laws.PAIR_PARAMS))
+    assert _engine.UPDATER_KINDS == updaters.KINDS
+    assert _engine.MOTION_IDS == motions.MOTION_MODES
