@@ -1,4 +1,5 @@
-"""Compiled updaters (dem/_updaters.pxi, dem/updaters.py): servo, strain rate, radius growth, velocity reset."""
+"""Compiled updaters (dem/updaters/, compiled units dem/_upd_*.pxi): servo, strain rate, radius growth, velocity
+reset."""
 import math
 
 import numpy as np
