@@ -6,6 +6,10 @@ import pytest
 
 import dem
 from dem import _engine_testing, bonds
+from dem.geomech.config import TriaxialConfig
+from dem.geomech.logs import read_log
+from dem.geomech.triaxial import run_triaxial
+from morpho.library import OTTAWA_20_30, GrainLibrary
 
 R = 1e-3          # sphere radius (m)
 KN = 1e5          # contact stiffness (N/m); the derived bond normal stiffness kn A equals it
@@ -272,3 +276,26 @@ def test_no_bond_materials_build_nothing():
     assert bonds.bond_counts(sim.contacts()) == {"intact": 0, "broken": 0}
     with pytest.raises(ValueError, match="bond_strength_normal"):
         _mat(bond_strength_normal=-1.0)
+
+
+# ------------------------------------------------------------------------------------------ a cemented specimen
+def test_broken_bonds_rise_through_the_peak_of_a_bonded_triaxial(tmp_path):
+    lib = GrainLibrary.from_distribution(200, seed=1, eps1=1.0, eps2=1.0, aspect_y=1.0, aspect_z=1.0,
+                                         eccentricity=0.5, length_x=1.0, size=OTTAWA_20_30)
+    cfg = TriaxialConfig(n=200, bonded=True, bond_strength_normal=2e5, bond_strength_shear=2e5, dt=5e-4,
+                         strain=0.015, strain_rate=0.02, log_every=100, checkpoint_every=100000,
+                         expansion_growth_steps=300, expansion_relax_steps=200, consolidation_max_steps=30000)
+    summary = run_triaxial(lib, tmp_path / "tri", cfg)
+    log = read_log(tmp_path / "tri" / "log.csv")
+    shear = np.asarray(log["stage"]) == "shear"
+    q = np.asarray(log["q"], float)[shear]
+    intact = np.asarray(log["bonds_intact"], int)[shear]
+    broken = np.asarray(log["bonds_broken"], int)[shear]
+    bonded = summary["stages"]["bonds"]["bonded"]
+    assert bonded > 300 and broken[0] == 0
+    assert np.all(intact + broken == bonded)              # a bond only ever goes intact -> broken
+    assert np.all(np.diff(broken) >= 0)
+    k = int(np.argmax(q))
+    assert 2 <= k < len(q) - 3                              # a peak inside the shear
+    assert broken[k - 2] < broken[k] < broken[-1]           # bonds break before, at and after the peak
+    assert broken[-1] > 0.5 * bonded
