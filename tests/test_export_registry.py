@@ -6,9 +6,10 @@ import pytest
 
 from morpho import _cli_library
 from morpho.atomic import atomic_write_text
-from morpho.cli import main as morpho_main
+from morpho.cli import build_parser, main as morpho_main
 from morpho.export import (FORMATS, ExportFormat, export_library, format_names, get_format, register_format,
                            unregister_format)
+from morpho.export.registry import CLI_OPTIONS
 from morpho.library import GrainLibrary
 
 NAME = "xyz-test"
@@ -129,3 +130,12 @@ def test_the_cli_help_names_the_formats_taking_an_option(xyz_format, monkeypatch
     lines = capsys.readouterr().out.splitlines()
     assert any(f"spheres per clump (yade, liggghts-multisphere, lammps, {NAME})" in ln for ln in lines)
     assert any("mesh resolution (stl/ply/obj/vtp): intervals" in ln for ln in lines)
+
+
+def test_every_cli_option_of_the_registry_is_filled_by_the_command(xyz_format):
+    register_format(ExportFormat(NAME, lambda library, output, **kw: kw, options=CLI_OPTIONS), replace=True)
+    args = build_parser().parse_args(["export", "lib.json", "--format", NAME, "-o", "out", "--no-progress",
+                                      "--lammps-shape", "superellipsoid", "--n-spheres", "7"])
+    opts = _cli_library.export_options(args)
+    assert set(opts) == set(CLI_OPTIONS)
+    assert opts["progress"] is False and opts["shape"] == "superellipsoid" and opts["n_spheres"] == 7
