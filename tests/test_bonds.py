@@ -299,3 +299,31 @@ def test_broken_bonds_rise_through_the_peak_of_a_bonded_triaxial(tmp_path):
     assert 2 <= k < len(q) - 3                              # a peak inside the shear
     assert broken[k - 2] < broken[k] < broken[-1]           # bonds break before, at and after the peak
     assert broken[-1] > 0.5 * bonded
+
+
+def test_bond_across_a_periodic_boundary_survives_rebuilds_beyond_the_skin():
+    # the soft unbreakable bond of the test above, its pair straddling the cell boundary: the kept slot's image
+    # is recomputed at every rebuild, whatever the wrap does to the two grains
+    area = math.pi * R ** 2
+    kbar, v0, side = 0.05, 0.15, 0.02
+    mat = _mat(bond_strength_normal=math.inf, bond_strength_shear=math.inf, bond_normal_stiffness=kbar / area,
+               bond_shear_stiffness=kbar / area)
+    sim = dem.Simulation(dt=5e-6, gravity=(0.0, 0.0, 0.0), cell=dem.PeriodicCell((0.0, 0.0, 0.0), (side,) * 3))
+    sim.add_particle([R] * 6 + [1.0, 1.0], (0.5 * R, 0.01, 0.01), material=mat)
+    sim.add_particle([R] * 6 + [1.0, 1.0], (side + 0.5 * R - (2 * R - 1e-9), 0.01, 0.01), material=mat)
+    assert sim.bond_contacts() == 1
+
+    def dist():
+        d = sim.positions[1] - sim.positions[0]
+        return float(np.linalg.norm(d - side * np.round(d / side)))
+    d0 = dist()
+    peak = 2 * v0 * math.sqrt(_meff() / kbar)
+    period = 2 * math.pi * math.sqrt(_meff() / kbar)
+    nb0 = sim.state.scalars["nbuild"]
+    sim.set_velocities(np.array([[v0, 0.0, 0.0], [-v0, 0.0, 0.0]]))
+    sim.run(int(0.25 * period / sim.dt))
+    assert dist() - d0 == pytest.approx(peak, rel=0.02)
+    assert sim.state.scalars["nbuild"] > nb0 + 2
+    sim.run(int(0.25 * period / sim.dt))
+    assert dist() - d0 < 0.1 * peak
+    assert _state(sim)["state"].tolist() == [1]
