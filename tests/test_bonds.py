@@ -327,3 +327,32 @@ def test_bond_across_a_periodic_boundary_survives_rebuilds_beyond_the_skin():
     sim.run(int(0.25 * period / sim.dt))
     assert dist() - d0 < 0.1 * peak
     assert _state(sim)["state"].tolist() == [1]
+
+
+def test_bonded_cluster_energy_balance_and_thread_independence():
+    # a 3 x 3 x 2 block of touching spheres, bonded, shaken: the bonds stretch, bend, twist and some break; the
+    # energy balance closes (stored + kinetic + dissipated, the breaks releasing their stored energy) and two
+    # threads give the bits of one
+    def run(threads):
+        mat = _mat(bond_strength_normal=1e4, bond_strength_shear=1e4, friction=0.3, restitution=0.8)
+        sim = dem.Simulation(dt=5e-8, gravity=(0.0, 0.0, 0.0), threads=threads)
+        for ix in range(3):
+            for iy in range(3):
+                for iz in range(2):
+                    sim.add_particle([R] * 6 + [1.0, 1.0], ((2 * R - 1e-9) * ix, (2 * R - 1e-9) * iy,
+                                                           (2 * R - 1e-9) * iz), material=mat)
+        assert sim.bond_contacts() == 33
+        rng = np.random.default_rng(3)
+        sim.set_velocities(rng.normal(size=(18, 3)) * 0.01, rng.normal(size=(18, 3)) * 20.0)
+        e0 = sim.energies()["total"]
+        sim.run(3000)
+        return sim, e0
+    sim, e0 = run(1)
+    e = sim.energies()
+    counts = bonds.bond_counts(sim.state.contacts)
+    assert counts["intact"] + counts["broken"] == 33 and 0 < counts["broken"] < 33
+    assert e["elastic"] > 0 and e["dissipated"] > 0
+    assert e["total"] == pytest.approx(e0, rel=2e-3)
+    sim2, _ = run(2)
+    assert np.array_equal(sim.positions, sim2.positions)
+    assert np.array_equal(sim.angular_momenta, sim2.angular_momenta)
