@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from morpho._atomic import TMP_TAG, atomic_write_text, output_policy
+from morpho._atomic import TMP_TAG, atomic_open, atomic_write_text, output_policy
 
 
 def test_output_policy_protects_inputs_even_with_force(tmp_path):
@@ -65,7 +65,6 @@ def test_leftover_temporaries_of_a_killed_run_are_removed(tmp_path):
     assert live.exists() and other.exists()  # another live writer's file and other targets are left alone
     # a failing write leaves nothing behind, and the names are recognisable
     with pytest.raises(RuntimeError):
-        from morpho._atomic import atomic_open
         with atomic_open(tmp_path / "fail.txt") as fh:
             fh.write("half")
             names = [p.name for p in tmp_path.iterdir() if p.name.startswith(".fail.txt" + TMP_TAG)]

@@ -9,7 +9,9 @@ from dem import _contact_ref as ref
 from dem import contact as C
 from dem import contact_pairs as CP
 from dem.contact import detect_pairs
+from morpho.geometry import support
 from morpho.shape import PolySuperellipsoid
+from morpho.transforms import quaternion_to_matrix
 
 KEYS = ("shape_a", "pos_a", "quat_a", "shape_b", "pos_b", "quat_b")
 
@@ -130,8 +132,6 @@ def test_coincident_centres_get_a_contact(name, offset):
     assert np.linalg.norm(n) == pytest.approx(1.0, abs=1e-12)
     # the depth is the true penetration along the normal, h_A(n) + h_B(-n) - n.(pb - pa), and (coincident
     # centres) the smallest over all directions: the brute-force minimum
-    from morpho.geometry import support
-    from morpho.transforms import quaternion_to_matrix
     ra, rb = quaternion_to_matrix(qa), quaternion_to_matrix(qb)
     ha = float(n @ (ra @ support((ra.T @ n)[None], sa[:6], sa[6], sa[7])[0]))
     hb = float(-n @ (rb @ support((rb.T @ -n)[None], sb[:6], sb[6], sb[7])[0]))

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from morpho import cli as morpho_cli
+import morpho.export as E
+import morpho.export.meshes as mesh_export
 from morpho.cli import main as morpho_main
-from morpho.export import export_library, FORMATS
+from morpho.export import FORMATS, export_library, lammps_command
 from morpho.library import GrainLibrary
 
 
@@ -57,9 +59,6 @@ def test_exporting_an_empty_library_is_refused(tmp_path, lib8, fmt):
 
 
 def test_mesh_resolution_beyond_memory_is_refused(tmp_path, lib8, monkeypatch, capsys):
-    import morpho.export as E
-    import morpho.export.meshes as mesh_export
-
     lib = lib8.subset([0, 1, 2])
     for fmt in ("vtp", "stl"):
         with pytest.raises(ValueError, match=r"resolution must be <= 1024, got 100000.*GiB"):
@@ -129,8 +128,6 @@ def test_liggghts_reads_the_file_with_such_ids(tmp_path, lib8):
 
 
 def test_lammps_reads_the_files_with_such_ids(tmp_path, lib8):
-    from morpho.export import lammps_command
-
     try:
         argv, env = lammps_command(1)
     except FileNotFoundError as exc:

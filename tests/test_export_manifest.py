@@ -7,6 +7,7 @@ import os
 
 import pytest
 
+from morpho._cli_library import export_targets
 from morpho.cli import main as morpho_main
 from morpho.export import export_library
 from morpho.library import GrainLibrary
@@ -42,7 +43,6 @@ def test_liggghts_multisphere_clump_files_in_their_own_folder(lib_path, tmp_path
 
 
 def test_planned_export_files_match_what_is_written(lib_path, tmp_path):
-    from morpho._cli_library import export_targets
     lib = GrainLibrary.load(lib_path)
     for fmt in EXPORTS:
         for out in (tmp_path / f"f_{fmt}", tmp_path / "files" / f"o_{fmt}.out"):

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 import dem
+from morpho.transforms import random_quaternions
 
 
 def _collision(eps, model="hertz_mindlin", seed=1, dt=2e-7, checkpoint=None):
-    from morpho.transforms import random_quaternions
     rng = np.random.default_rng(seed)
     sim = dem.Simulation(dt=dt, gravity=(0, 0, 0), contact_model=model)
     mat = dem.Material(density=2650.0, youngs_modulus=5e7, poisson_ratio=0.25, kn=2e4, restitution=1.0)

@@ -7,6 +7,7 @@ import os
 import numpy as np
 import pytest
 
+from dem.demo import _load_params
 from morpho.cli import main as morpho_main
 from morpho.export import export_library
 from morpho.library import GrainLibrary
@@ -154,8 +155,6 @@ def test_neutral_json_with_a_short_shape_is_refused(tmp_path, lib8):
 
 def test_dem_refuses_the_reshaped_library(tmp_path, lib8):
     """``dem triaxial`` read the 7-value library as 7 grains and ran to e 1.3e6; its loader now refuses it."""
-    from dem.demo import _load_params
-
     d = lib8.to_dict()
     d["params"] = [r[:7] for r in d["params"]]
     p = _write(tmp_path / "short.json", d)

@@ -6,8 +6,10 @@ import time
 
 import numpy as np
 import pytest
+from scipy import ndimage as ndi
 
 from morpho import cli as morpho_cli
+from morpho.cli import build_parser
 from morpho.ct import field_of_view_mask, is_label_image, load_volume, save_volume, segment
 from morpho.descriptors import voxel_descriptors
 
@@ -69,8 +71,6 @@ def test_windowed_uint8_scan_with_half_zeros_is_greyscale_and_segments_like_the_
 
 
 def test_default_threshold_is_the_midpoint_the_help_names(synthetic):
-    from morpho.cli import build_parser
-
     vol, truth = synthetic
     u8 = _window_uint8(vol)
     default = segment(u8, voxel_size=1.0)
@@ -89,7 +89,6 @@ def test_label_images_are_recognised(kind, synthetic):
         lab = _balls(ids=(65535, 7), dtype=np.uint16)
     elif kind == "tessellation":
         # every voxel in a grain (no background), ids shuffled: not "mostly zeros" at all
-        from scipy import ndimage as ndi
         rng = np.random.default_rng(0)
         seeds = rng.integers(0, 40, (150, 3))
         mk = np.zeros((40, 40, 40), np.int32)
@@ -132,7 +131,6 @@ def test_masked_scan_keeps_the_grains_inside_the_field_of_view(synthetic):
     full = segment(vol, voxel_size=vs)
     grains = segment(masked, voxel_size=vs)  # before: taken as labels, one "grain" of every non-zero voxel
     # the grains of the full scan that lie wholly inside the field of view (one voxel of margin), no others
-    from scipy import ndimage as ndi
     near_mask = ndi.binary_dilation(cyl, iterations=2)
     inside = [g for g in full if not near_mask[tuple(np.argwhere(g.mask).T + (g.origin / vs).round().astype(int)[:, None])].any()]
     assert 0 < len(inside) < len(full)

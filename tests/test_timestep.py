@@ -7,6 +7,9 @@ import numpy as np
 import pytest
 
 import dem
+from dem.demo import paper_shapes
+from morpho.geometry import support
+from morpho.transforms import quaternion_to_matrix, random_quaternions
 
 
 PSE = np.array([3e-3, 2e-3, 4e-3, 2.5e-3, 2e-3, 3e-3, 0.7, 1.3])
@@ -65,9 +68,6 @@ def test_point_mobility_matches_dense_sampling():
     """The rotational mobility of the time-step estimate (326 sampled normals) is within 5% of a dense sampling
     (2000 random normals) in any force direction and within 15% along the normal (it peaks sharply at edges);
     along the normal it is smaller. (A 15% lower mobility raises the time-step estimate by under 8%.)"""
-    from morpho.geometry import support
-    from morpho.transforms import quaternion_to_matrix, random_quaternions
-    from dem.demo import paper_shapes
     sim = dem.Simulation(dt=1e-6, gravity=(0, 0, 0))
     rows = np.vstack([paper_shapes(6, seed=3), PSE, SPHERE])
     sim.add_particles(rows, np.arange(len(rows))[:, None] * np.array([1.0, 0, 0]),
