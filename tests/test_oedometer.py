@@ -243,3 +243,17 @@ def test_stage_step_cap_is_reported(sphere_lib, tmp_path, caplog):
     assert st[1]["stop_reason"] == "max_steps" and st[1]["steps"] == 100 and not st[1]["converged"]
     assert abs(st[1]["sigma_v"] / 400e3 - 1) > cfg.stress_tolerance
     assert "load_2" in caplog.text and "max_steps" in caplog.text
+
+
+def test_progress_bar_shows_the_stage_goal_and_k0():
+    """The ``dem oedometer`` bar (the one stage bar of dem/cli.py with the oedometer's postfix): one bar per stage,
+    postfix the vertical stress and its goal, K0, e and the unbalanced force; it closes at the stage's cap."""
+    bar = cli._StageBar(cli._oedometer_postfix)
+    row = {"sigma_v": 99.5e3, "target": 100e3, "K0": 0.42, "void_ratio": 0.61, "unbalanced_force": 0.004}
+    bar({"stage": "load_1", "step": 3000, "done": 1000, "end": 12000, "row": {}, "oedometer_row": row})
+    assert bar.bar.total == 12000 - 2000
+    text = str(bar.bar)
+    assert "load_1" in text and "sigma_v=9.95e+04" in text and "goal=1e+05" in text and "K0=0.420" in text
+    bar({"stage": "load_1", "step": 12000, "done": 9000, "end": 12000, "row": None, "oedometer_row": None})
+    assert bar.bar is None
+    bar.close()
