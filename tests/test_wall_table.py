@@ -73,7 +73,7 @@ def test_bad_wall_motion_input():
         sim.walls.mesh(m).normal
     other = dem.Simulation(dt=1e-5)
     with pytest.raises(ValueError, match="another simulation"):
-        other.set_wall_motion(Wall(sim, "plane", 0), "fixed")
+        other.set_wall_motion(Wall(sim.walls, "plane", 0), "fixed")
 
 
 def _resting(wall="plane"):
