@@ -120,6 +120,10 @@ class Wall:
         """Same as :meth:`WallSet.set_motion` for this wall."""
         self._walls.set_motion(self, mode, velocity=velocity, **params)
 
+    def move(self, displacement):
+        """Same as :meth:`WallSet.move` for this wall."""
+        self._walls.move(self, displacement)
+
 
 def _empty_planes():
     return {"p": np.zeros((0, 3)), "n": np.zeros((0, 3)), "v": np.zeros((0, 3)), "mat": np.zeros(0, np.int32),
@@ -389,6 +393,30 @@ class WallSet:
                 arr["wall_v"][rows] = v
                 arr["wall_mode"][rows] = mid
                 arr["wall_mpar"][rows] = row
+
+    def move(self, wall, displacement):
+        """Translate a plane or a mesh (all its facets) by ``displacement`` (3,) now, without a time step (its
+        motion mode and velocity are kept). The contact list is rebuilt and the forces evaluated again at the
+        next step (the history of the pairs that persist is kept)."""
+        kind, idx = self.resolve(wall)
+        d = vec(displacement, "displacement")
+        self.sync_from_engine()
+        if kind == "plane":
+            self.planes["p"][idx] += d
+        else:
+            a, b = self.mesh_ranges[idx]
+            self.tris["tri"][a:b] += np.tile(d, 3)
+        eng = self._state.current_engine
+        if eng is None:
+            return
+        arr = eng.arrays
+        npl = len(arr["pl_p"])
+        if kind == "plane" and idx < npl:
+            arr["wall_geo"][idx, 0:3] += d
+        elif kind == "mesh" and b <= len(arr["tri"]):
+            arr["wall_geo"][npl + a:npl + b, 0:9] += np.tile(d, 3)
+        eng.request_rebuild()
+        eng.invalidate_forces()
 
     def set_velocity(self, wall, velocity):
         """Prescribe the velocity (3,) of plane ``wall`` (motion mode ``"velocity"``)."""

@@ -198,3 +198,44 @@ def test_an_operation_runs_once_per_step_across_runs():
     assert w.steps == [0, 5, 10, 15, 20]
     assert sim.operations.last_fired(w) == 20
     assert sim.operations.last_fired(_Counter(5)) is None
+
+
+def _resting_on(kind):
+    sim = dem.Simulation(dt=1e-5, gravity=(0, 0, 0))
+    sim.particles.add(0.01, (0.0, 0.0, 0.0099), material=dem.Material(kn=1e4))
+    if kind == "plane":
+        w = sim.walls.plane(sim.walls.add_plane((0, 0, 0), (0, 0, 1)))
+    else:
+        v = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
+        w = sim.walls.mesh(sim.walls.add_mesh((v, [[0, 1, 2], [0, 2, 3]])))
+    return sim, w
+
+
+@pytest.mark.parametrize("kind", ["plane", "mesh"])
+def test_move_a_wall(kind):
+    sim, w = _resting_on(kind)
+    sim.run(1)
+    assert sim.contacts()["overlap"][0] == pytest.approx(1e-4, rel=1e-3)
+    w.move((0.0, 0.0, 2e-4))
+    # the overlap grows by the displacement at once, the next step pushes the grain harder
+    assert sim.contacts()["overlap"][0] == pytest.approx(3e-4, rel=1e-3)
+    sim.run(1)
+    assert w.force[2] < 0 and sim.particles.forces[0, 2] == pytest.approx(-w.force[2])
+    if kind == "plane":
+        np.testing.assert_allclose(sim.walls.points[0], [0, 0, 2e-4])
+    else:
+        np.testing.assert_allclose(sim.state.wall_table["wall_geo"][:, 2], 2e-4)
+    # kept through an engine rebuild
+    sim.particles.add(0.01, (0.5, 0.0, 0.5))
+    sim.run(1)
+    geo = sim.state.wall_table["wall_geo"]
+    np.testing.assert_allclose(geo[:, 2] if kind == "mesh" else geo[0, 2], 2e-4)
+    assert w.mode == "fixed"
+    with pytest.raises(ValueError, match="displacement"):
+        w.move((0.0, np.nan, 0.0))
+
+
+def test_move_before_the_first_build():
+    sim, w = _resting_on("plane")
+    w.move((0.0, 0.0, 2e-4))
+    assert sim.contacts()["overlap"][0] == pytest.approx(3e-4, rel=1e-3)
