@@ -1,5 +1,15 @@
 """The user-facing DEM simulation (:class:`Simulation`).
 
+Composition
+-----------
+A :class:`Simulation` holds the run settings (``dt``, contact model, damping, skin, tolerances, ...), its
+:attr:`~Simulation.state` and its :attr:`~Simulation.operations`, and runs them (:meth:`Simulation.run`).
+Everything simulated belongs to the state (:class:`dem.state.State`): the materials, the particles
+(:attr:`Simulation.particles`, :class:`dem.particles.ParticleSet`), the walls (:attr:`Simulation.walls`,
+:class:`dem.wallset.WallSet`), the periodic cell, the declared domain, the compiled updaters' table and the
+compiled engine. The particle and wall members of earlier releases (``sim.add_particle``, ``sim.positions``,
+``sim.add_wall``, ``sim.wall_points``, ...) are thin aliases of the collections' members, kept for one release.
+
 State conventions
 -----------------
 * ``position`` of a particle is its **mass centre** (world frame, metres).
