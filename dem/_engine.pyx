@@ -250,7 +250,16 @@ cdef inline void _count_slot(const Sys* s, int k, long* cnt) noexcept nogil:
 
 
 cdef inline void _eval_slots(Sys* s, int k0, int k1, long* cnt) noexcept nogil:
-    """Evaluate slots [k0, k1) in list order and count their outcomes into ``cnt`` (layout of NCOUNT).
+    """Evaluate slots [k0, k1) in list order and count their outcomes into ``cnt`` (layout of NCOUNT): the pair
+    paths compiled with the bond support when a bond model is active (``bond_t``, dem/_pair.pxi), else without."""
+    if s.c.bond:
+        _eval_slots_of(s, k0, k1, cnt, <BOND_ON> 0)
+    else:
+        _eval_slots_of(s, k0, k1, cnt, <BOND_OFF> 0)
+
+
+cdef inline void _eval_slots_of(Sys* s, int k0, int k1, long* cnt, bond_t bnd) noexcept nogil:
+    """:func:`_eval_slots` for one specialisation of the pair paths.
 
     With a periodic cell every slot takes the image path. In a scene of spheres only (``s.allsph``) the pair slots
     (all before ``c_wall0``) go straight to :func:`sphere_pair_one`, and their only count is the stage (all that
@@ -259,17 +268,17 @@ cdef inline void _eval_slots(Sys* s, int k0, int k1, long* cnt) noexcept nogil:
     cdef int kp = k1 if k1 < s.c_wall0 else s.c_wall0
     if s.cell.periodic:
         while k < k1:
-            contact_one_periodic(s, k)     # dem/_cell.pxi: the pair path with the periodic image
+            contact_one_periodic(s, k, bnd)     # dem/_cell.pxi: the pair path with the periodic image
             _count_slot(s, k, cnt)
             k += 1
         return
     if s.allsph:
         while k < kp:
-            sphere_pair_one(s, k, s.c.ci[k], s.c.cj[k], NULL, <PBC_PLAIN> 0)
+            sphere_pair_one(s, k, s.c.ci[k], s.c.cj[k], NULL, <PBC_PLAIN> 0, bnd)
             cnt[s.c.stg[k]] += 1
             k += 1
     while k < k1:
-        contact_slot(s, k)
+        contact_slot(s, k, bnd)
         _count_slot(s, k, cnt)
         k += 1
 
@@ -381,7 +390,8 @@ cdef int compute_forces(Sys* s) noexcept nogil:
         diss = s.fdiss
         # the wall and facet slots: evaluated, then the ordered pass (facet duplicates, walls' own sums)
         for k in range(s.c_wall0, s.c.n):
-            contact_one(s, k, NULL, <PBC_PLAIN> 0)   # (walls and a periodic cell exclude each other)
+            # (walls and a periodic cell exclude each other; walls are never bonded)
+            contact_one(s, k, NULL, <PBC_PLAIN> 0, <BOND_OFF> 0)
         for k in range(s.c_wall0, s.c.n):
             _count_slot(s, k, cnt)
             if not s.c.act[k]:

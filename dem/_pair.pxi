@@ -94,6 +94,16 @@ cdef inline double _set(double* dst, double v) noexcept nogil:
     return v
 
 
+# the pair paths are compiled twice more (fused type bond_t, a compile-time switch like pbc_t): without a bond model
+# (BOND_OFF: not a line of the bond support, the code of a scene without bonds) and with one (BOND_ON: pairs kept
+# evaluated while their grains are apart, Law.keeps_separated, and the bond model added to the contact law)
+ctypedef unsigned char BOND_OFF
+ctypedef unsigned short BOND_ON
+ctypedef fused bond_t:
+    BOND_OFF
+    BOND_ON
+
+
 cdef inline void carry_direction(double* n, const double* wa, const double* wb, double dt) noexcept nogil:
     """Rotate the unit direction ``n`` with the mean spin of two grains over ``dt`` (first order, renormalised):
     the separating direction of a pair kept while its grains are apart turns with them."""
@@ -112,7 +122,7 @@ cdef inline void carry_direction(double* n, const double* wa, const double* wb, 
             n[a] /= nrm
 
 
-cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t img) noexcept nogil:
+cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t img, bond_t bnd) noexcept nogil:
     """Sphere-sphere candidate ``k`` = (i, j): the path of :func:`contact_one` for a pair of spheres without the
     generic contact record (same stages, same arithmetic: the forces are those of the general path bit for bit).
     Compiled twice (``pbc_t``, dem/_cell.pxi): plain, and for a periodic image of j shifted by ``sh``."""
@@ -139,7 +149,10 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
         s.c.stg[k] = ST_GAP
         return
     # a pair a model keeps evaluated while the grains are apart (an intact bond: never gap-skipped, gsk = -1)
-    engaged = contacts_engaged(&s.c, k)
+    if bond_t is BOND_ON:
+        engaged = contacts_engaged(&s.c, k)
+    else:
+        engaged = 0
     s.c.act[k] = 0
     for a in range(3):
         xi[a] = s.p.x[3 * i + a]
@@ -204,7 +217,8 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
             vrel[a] += dv[a]
     if not (ovl > 0.0):
         # apart and engaged: the centre line is the normal, the midpoint of the surface points the point
-        law_eval_apart(s, k, pid, ovl, c, vrel, meff, wa, wb, &o)
+        law_out_zero(&o)
+        bond_eval(s, k, pid, ovl, c, vrel, meff, wa, wb, &o)
         record_contact(s, k, 1, &o, ovl, p, c, ra, rb)
         return
     rstar = 0.0
@@ -216,6 +230,8 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
         carry_spring(&s.c.ft[3 * k], c, wa, wb, s.dt, s.twist)
     law_eval(s, k, pid, ovl, c, vrel, meff, rstar, wa, wb, contact_irot(s, i, j, 1, ra, rb) if s.roll else 0.0,
              &o)
+    if bond_t is BOND_ON:
+        bond_eval(s, k, pid, ovl, c, vrel, meff, wa, wb, &o)
     record_contact(s, k, 1, &o, ovl, p, c, ra, rb)
 
 
@@ -243,27 +259,27 @@ cdef inline const Body* _bod_of(Sys* s, int j, const Body* bimg, pbc_t img) noex
         return &s.p.bod[j]
 
 
-cdef inline void contact_slot(Sys* s, int k) noexcept nogil:
+cdef inline void contact_slot(Sys* s, int k, bond_t bnd) noexcept nogil:
     """Slot ``k`` without a periodic cell: a pair of spheres goes straight to :func:`sphere_pair_one` (the big
     general function is not entered for it), everything else to :func:`contact_one`."""
     cdef int i = s.c.ci[k]
     cdef int j = s.c.cj[k]
     if s.c.ck[k] == KIND_PAIR and s.p.sph[i] and s.p.sph[j]:
-        sphere_pair_one(s, k, i, j, NULL, <PBC_PLAIN> 0)
+        sphere_pair_one(s, k, i, j, NULL, <PBC_PLAIN> 0, bnd)
     else:
-        contact_one(s, k, NULL, <PBC_PLAIN> 0)
+        contact_one(s, k, NULL, <PBC_PLAIN> 0, bnd)
 
 
-cdef void contact_one_periodic(Sys* s, int k) noexcept nogil:
+cdef void contact_one_periodic(Sys* s, int k, bond_t bnd) noexcept nogil:
     """Candidate ``k`` in a periodic cell (dem/_cell.pxi): the image path when the partner is a shifted image."""
     cdef double sh[3]
     if s.c.ck[k] == KIND_PAIR and cell_image(s, k, sh):
-        contact_one(s, k, sh, <PBC_IMAGE> 0)
+        contact_one(s, k, sh, <PBC_IMAGE> 0, bnd)
     else:
-        contact_one(s, k, NULL, <PBC_PLAIN> 0)
+        contact_one(s, k, NULL, <PBC_PLAIN> 0, bnd)
 
 
-cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil:
+cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img, bond_t bnd) noexcept nogil:
     """Candidate ``k``, compiled twice (``pbc_t``, dem/_cell.pxi): plain (``sh`` unused: NULL), and with the
     partner j replaced by its periodic image shifted by ``sh`` (centre, box, posed body, velocity v_j + L sh)."""
     cdef int i = s.c.ci[k]
@@ -293,7 +309,7 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
     cdef int apart = 0
     cdef int pf = s.prefilter
     if kind == KIND_PAIR and s.p.sph[i] and s.p.sph[j]:
-        sphere_pair_one(s, k, i, j, sh, img)
+        sphere_pair_one(s, k, i, j, sh, img, bnd)
         return
     wz[0] = 0.0
     wz[1] = 0.0
@@ -315,9 +331,10 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
         # a pair a model keeps evaluated while the grains are apart (an intact bond): no rejection stage, the
         # narrow phase decides, and when it finds the grains apart its separating direction and support points
         # (warm-started from the last normal carried with the grains' mean spin) are the bond's normal and point
-        engaged = contacts_engaged(&s.c, k)
-        if engaged:
-            pf = 0
+        if bond_t is BOND_ON:
+            engaged = contacts_engaged(&s.c, k)
+            if engaged:
+                pf = 0
         if pbc_t is PBC_IMAGE:
             bimg = s.p.bod[j]
             for a in range(3):
@@ -464,7 +481,8 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
         for a in range(3):
             vrel[a] = vb[a] - va[a]
     if apart:
-        law_eval_apart(s, k, pid, res.overlap, res.normal, vrel, meff, &s.p.w[3 * i], wb, &o)
+        law_out_zero(&o)
+        bond_eval(s, k, pid, res.overlap, res.normal, vrel, meff, &s.p.w[3 * i], wb, &o)
         record_contact(s, k, 1, &o, res.overlap, p, res.normal, ra, rb)
         return
     # equivalent curvature radius (the models that need it), frozen at first touch: the Hertz force kh(R*) d^1.5 is
@@ -492,5 +510,8 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img) noexcept nogil
         carry_spring(&s.c.ft[3 * k], res.normal, &s.p.w[3 * i], wb, s.dt, s.twist)
     law_eval(s, k, pid, res.overlap, res.normal, vrel, meff, rstar, &s.p.w[3 * i], wb,
              contact_irot(s, i, j, kind == KIND_PAIR, ra, rb) if s.roll else 0.0, &o)
+    if bond_t is BOND_ON:
+        if kind == KIND_PAIR:
+            bond_eval(s, k, pid, res.overlap, res.normal, vrel, meff, &s.p.w[3 * i], wb, &o)
     record_contact(s, k, kind == KIND_PAIR, &o, res.overlap, p, res.normal, ra, rb)
 

@@ -33,16 +33,24 @@ cdef inline void law_eval(Sys* s, int k, int pid, double overlap, const double* 
         coulomb_spring(p.mu, no.kt, fn, &c, &s.c.ft[3 * k], o)
     if s.roll:
         rolling_dispatch(s.roll, p, &c, &no, rolling_history(&s.c, s.roll, k), o)
-    if s.c.bond:
-        bond_dispatch(s.c.bond, p, &c, bond_history(&s.c, s.c.bond, k), o)
 
 
-cdef inline void law_eval_apart(Sys* s, int k, int pid, double overlap, const double* n, const double* vrel,
-                                double meff, const double* wa, const double* wb, LawOut* o) noexcept nogil:
-    """Force of slot k whose grains are apart (``overlap`` <= 0) but whose pair a model keeps evaluated
-    (``contacts_engaged``, e.g. an intact bond): no contact force, only the bond model."""
-    cdef ContactKin c
+cdef inline void law_out_zero(LawOut* o) noexcept nogil:
+    """No force (the law output of a slot whose grains are apart, before a bond model adds its own)."""
     cdef int a
+    o.diss = 0.0
+    o.fn = 0.0
+    o.e_el = 0.0
+    o.has_torque = 0
+    for a in range(3):
+        o.force[a] = 0.0
+
+
+cdef inline void bond_eval(Sys* s, int k, int pid, double overlap, const double* n, const double* vrel,
+                           double meff, const double* wa, const double* wb, LawOut* o) noexcept nogil:
+    """Add the bond model of the simulation (dem/laws.py BOND_LAWS, dispatched by dem/_laws.pxi) to the output
+    ``o`` of slot k: after :func:`law_eval` while the grains touch, alone (``o`` zeroed) while they are apart."""
+    cdef ContactKin c
     c.dt = s.dt
     c.overlap = overlap
     c.n = n
@@ -53,10 +61,4 @@ cdef inline void law_eval_apart(Sys* s, int k, int pid, double overlap, const do
     c.wa = wa
     c.wb = wb
     c.irot = 0.0
-    o.diss = 0.0
-    o.fn = 0.0
-    o.e_el = 0.0
-    o.has_torque = 0
-    for a in range(3):
-        o.force[a] = 0.0
     bond_dispatch(s.c.bond, &s.pp[pid], &c, bond_history(&s.c, s.c.bond, k), o)
