@@ -80,8 +80,8 @@ import time
 
 import numpy as np
 
+from .. import render
 from ..measure import measure
-from ..render import triaxial_stage_snapshot
 from .boundaries import boundary_of
 from .config import LEGACY_DEFAULTS, RECORD_FORMAT, STOP_FIELDS, TriaxialConfig
 from .grains import fingerprint, load_grains, resolve_dt
@@ -187,7 +187,7 @@ def run_triaxial(library, out_dir, config, progress=None, force=False, inherit=(
             write_json(cfg_path, record)
             provisional[0] = False
         # shear_start.png / shear_end.png and vtk/ at the shear's first and last checkpoints (reads the state only)
-        triaxial_stage_snapshot(out_dir, sim, meta)
+        render.triaxial_stage_snapshot(out_dir, sim, meta)     # (looked up at the call: patchable)
 
     driver = Driver(config, log=log, checkpoint=save, progress=progress)
     t0 = time.time()
