@@ -14,7 +14,8 @@ from dem.geomech.grains import load_grains, specimen_materials
 from dem.geomech.logs import BONDED_LOG_COLUMNS, LOG_COLUMNS, read_log
 from dem.geomech.triaxial import run_triaxial
 
-from test_triaxial import FAST, _spheres
+from test_triaxial import FAST, _spheres, same_run
+from test_triaxial_creep_stop import _strip
 
 
 def test_bonded_needs_bond_strengths(tmp_path, capsys):
@@ -85,3 +86,28 @@ def test_bonds_form_at_the_start_of_the_shear(pair):
     assert bonded["bonds_intact"][bsh][-1] == b["intact_final"]
     cfg = json.loads((pair / "bonded" / "config.json").read_text())["config"]
     assert cfg["bonded"] is True and cfg["bond_strength_normal"] == 2e5
+
+
+class _Stop(Exception):
+    """Raised by a progress callback: the run stops there, as if killed after its last checkpoint."""
+
+
+@pytest.mark.parametrize("stage, after", [("consolidation", 3000), ("shear", 0)])
+def test_run_recorded_before_the_bond_fields_resumes(tmp_path, stage, after):
+    """A run folder written before ``bonded`` / ``bond_strength_*`` existed (its config.json and checkpoint records
+    without them) resumes, and ends as the uninterrupted run, bit for bit."""
+    lib = _spheres(60)
+    cfg = TriaxialConfig(n=60, **dict(FAST, strain=0.004))
+    run_triaxial(lib, tmp_path / "ref", cfg)
+
+    def stop(ev):
+        if ev["stage"] == stage and ev["step"] > after:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        run_triaxial(lib, tmp_path / "old", cfg, progress=stop)
+    _strip(str(tmp_path / "old"), ("bonded", "bond_strength_normal", "bond_strength_shear"))
+    with open(tmp_path / "old" / "config.json") as fh:
+        assert "bonded" not in json.load(fh)["config"]
+    run_triaxial(lib, tmp_path / "old", cfg)
+    same_run(str(tmp_path / "ref"), str(tmp_path / "old"))
