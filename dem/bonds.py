@@ -152,10 +152,15 @@ def pair_bond(ma, mb, e):
     return {"bond_sigma_c": min(sn), "bond_tau_c": min(ss)}
 
 
+def _bondable(m):
+    """Whether material ``m`` gives both bond strengths."""
+    return m.bond_strength_normal is not None and m.bond_strength_shear is not None
+
+
 def bond_model_id(materials):
     """Compiled id of the bond model the engine runs for ``materials``: the parallel bond when a material has
     both bond strengths, else 0 (off: nothing of the model is built, no per-contact bond history)."""
-    on = any(m.bond_strength_normal is not None and m.bond_strength_shear is not None for m in materials)
+    on = any(_bondable(m) for m in materials)
     return laws.BOND_LAWS["parallel"].id if on else 0
 
 
@@ -245,7 +250,7 @@ def bond_contacts(engine, materials, contact_model, tables, dt):
     for a in range(len(materials)):
         for b in range(len(materials)):
             ma, mb = materials[a], materials[b]
-            if ma.bond_strength_normal is None or mb.bond_strength_normal is None:
+            if not (_bondable(ma) and _bondable(mb)):
                 continue
             pick = (mat[i] == a) & (mat[j] == b)
             if not pick.any():
@@ -255,6 +260,9 @@ def bond_contacts(engine, materials, contact_model, tables, dt):
             lam = min(ma.bond_radius_ratio, mb.bond_radius_ratio)
             rb = lam * np.minimum(ri, rj)
             kn, ks = bond_stiffness(ma, mb, contact_model, tables, a, b, ri, rj, rb)
+            if not (np.all(kn > 0) and np.all(ks > 0) and np.all(np.isfinite(kn)) and np.all(np.isfinite(ks))):
+                raise ValueError(f"bond_contacts: materials {ma.name or a!r} and {mb.name or b!r} give no finite, "
+                                 "positive bond stiffness (set bond_normal_stiffness and bond_shear_stiffness, Pa/m)")
             hist[k, 0] = BOND_STATES["intact"]
             hist[k, 1:8] = 0.0
             hist[k, 8] = rb

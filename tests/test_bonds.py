@@ -356,3 +356,15 @@ def test_bonded_cluster_energy_balance_and_thread_independence():
     sim2, _ = run(2)
     assert np.array_equal(sim.positions, sim2.positions)
     assert np.array_equal(sim.angular_momenta, sim2.angular_momenta)
+
+
+def test_pairs_bond_only_between_materials_with_both_strengths():
+    cement = _mat(bond_strength_normal=1e6, bond_strength_shear=1e6, name="cement")
+    half = _mat(bond_strength_normal=1e6, name="half")          # no shear strength: never bonds
+    sim = dem.Simulation(dt=1e-7, gravity=(0.0, 0.0, 0.0))
+    for x, m in ((0.0, cement), (1.0, cement), (2.0, half), (3.0, _mat(name="plain"))):
+        sim.add_particle([R] * 6 + [1.0, 1.0], (x * (2 * R - 1e-8), 0.0, 0.0), material=m)
+    assert sim.bond_contacts() == 1
+    t = _state(sim)
+    assert t["state"][(t["i"] == 0) & (t["j"] == 1)].tolist() == [1]
+    assert np.count_nonzero(t["state"]) == 1
