@@ -45,7 +45,8 @@ from .config import ConfigRecord, TriaxialConfig, number
 from .grains import fingerprint, load_grains, resolve_dt
 from .logs import StageLog, measure_row, read_stage_log
 from .plots import plot_compression
-from .records import clear_products, load_checkpoint, load_resume, previous_path, save_checkpoint, write_summary
+from .records import (clear_products, differences, load_checkpoint, load_resume, previous_path, save_checkpoint,
+                      write_summary)
 from .stages import Driver, begin_consolidation, build_expansion, restage, stage_reference
 from .stoprules import RecordedRule, StageRule, StopRule
 
@@ -318,11 +319,7 @@ def _load_ckpt(path):
 
 
 def _differences(record, old):
-    a, b = record.get("config", {}), old.get("config", {})
-    diff = sorted(k for k in set(a) | set(b) if k not in _RESULT_NEUTRAL and a.get(k) != b.get(k))
-    if old.get("grains") != record.get("grains"):
-        diff.append("grains (library or selection)")
-    return diff
+    return differences(record, old, _RESULT_NEUTRAL, {})
 
 
 def _check_folder(out_dir, record, have_ckpt):

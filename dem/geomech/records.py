@@ -234,15 +234,20 @@ def check_folder(out_dir, record):
                              f"folder, or force=True (--force) to replace them")
 
 
-def differences(record, old):
-    """Names of the result-changing config fields (and the grains) in which two run records differ."""
+def differences(record, old, neutral=RESULT_NEUTRAL, defaults=None):
+    """Names of the result-changing config fields (and the grains) in which two run records differ.
+
+    ``neutral``: the fields that do not change the results (default the triaxial :data:`RESULT_NEUTRAL`);
+    ``defaults``: what a record without a field meant (default: the :class:`TriaxialConfig` defaults updated by
+    :data:`LEGACY_DEFAULTS`; ``{}``: a missing field differs from any value)."""
     a, b = record.get("config", {}), old.get("config", {})
     # (a field added after a record was written has its default there, or the meaning it had then:
     # LEGACY_DEFAULTS)
-    dflt = {f.name: f.default for f in dataclasses.fields(TriaxialConfig)}
-    dflt.update(LEGACY_DEFAULTS)
+    if defaults is None:
+        defaults = {f.name: f.default for f in dataclasses.fields(TriaxialConfig)}
+        defaults.update(LEGACY_DEFAULTS)
     diff = sorted(k for k in set(a) | set(b)
-                  if k not in RESULT_NEUTRAL and a.get(k, dflt.get(k)) != b.get(k, dflt.get(k)))
+                  if k not in neutral and a.get(k, defaults.get(k)) != b.get(k, defaults.get(k)))
     if old.get("grains") != record.get("grains"):
         diff.append("grains (library or selection)")
     return diff
