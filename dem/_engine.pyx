@@ -38,7 +38,7 @@ cdef extern from *:
 from libc.math cimport sqrt, fabs, cos, sin, floor, log, INFINITY
 from libc.stdlib cimport malloc, realloc, free
 from libc.string cimport memcpy, memset
-from posix.time cimport clock_gettime, timespec, CLOCK_MONOTONIC
+from dem._clock cimport now as _now
 
 import numpy as np
 cimport numpy as cnp
@@ -64,12 +64,6 @@ STAGE_NAMES = ("none", "bounding_sphere", "obb", "cached_direction", "narrow_sep
 
 MODEL_LINEAR = LAW_LINEAR
 MODEL_HERTZ = LAW_HERTZ_MINDLIN
-
-
-cdef inline double _now() noexcept nogil:
-    cdef timespec ts
-    clock_gettime(CLOCK_MONOTONIC, &ts)
-    return ts.tv_sec + 1e-9 * ts.tv_nsec
 
 
 include "_walls.pxi"

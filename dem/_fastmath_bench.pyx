@@ -6,7 +6,7 @@
 without the GIL; :func:`apply` evaluates any of the timed kernels, libm's included, on arrays.
 """
 from libc.math cimport log2 as libm_log2, exp2 as libm_exp2, pow as libm_pow
-from posix.time cimport clock_gettime, timespec, CLOCK_MONOTONIC
+from dem._clock cimport now as _now
 
 import numpy as np
 cimport numpy as cnp
@@ -35,12 +35,6 @@ _KERNEL_IDS = {
 
 # written by the benchmark loops so that the compiler cannot drop the timed work
 cdef double _sink = 0.0
-
-
-cdef inline double _now() noexcept nogil:
-    cdef timespec ts
-    clock_gettime(CLOCK_MONOTONIC, &ts)
-    return ts.tv_sec + 1e-9 * ts.tv_nsec
 
 
 include "_fastmath_common.pxi"
