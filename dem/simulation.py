@@ -644,7 +644,7 @@ class Simulation(SimulationAliases):
         -------
         dict
             ``kinetic_translational``, ``kinetic_rotational``, ``potential`` (``-sum m g.x``), ``elastic``
-            (normal and tangential springs), ``dissipated`` (viscous, friction and local damping, cumulative),
+            (normal and tangential springs, rolling springs and bonds), ``dissipated`` (viscous, friction and local damping, cumulative),
             ``wall_work`` (work done on the grains by moving walls, cumulative) and ``total``
             (= the first five minus ``wall_work``; constant up to the integration error).
         """
