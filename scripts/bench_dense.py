@@ -31,6 +31,7 @@ Writes ``OUT/dense.json`` and ``OUT/dense.md`` (atomically); the runs live under
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -83,6 +84,11 @@ def _run(cmd, log):
     if res.returncode != 0:
         raise RuntimeError(f"command failed ({res.returncode}): {' '.join(cmd)}\n{res.stdout[-3000:]}")
     return res.stdout
+
+
+def _children_cpu():
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def make_libraries(name, spec, n, seed, work, log=print):
@@ -151,16 +157,25 @@ def run_row(name, args, log=print):
             out = os.path.join(args.work, name, f"{kind}_t{threads}")
             cmd = triaxial_command(libs[kind], n, out, threads, args, spec)
             load = os.getloadavg()[0]
+            cpu0 = _children_cpu()
             t0 = time.perf_counter()
             _run(cmd, log)
+            wall = time.perf_counter() - t0
+            cpu = _children_cpu() - cpu0
             r = read_run(out, n)
-            r.update(wall_s=time.perf_counter() - t0, load_before=load, load_after=os.getloadavg()[0],
+            # CPU seconds of the whole run over its wall seconds: below 1 on one thread when the machine's cores
+            # are oversubscribed (the process waited for a core)
+            r.update(wall_s=wall, cpu_s=cpu, cpu_share=cpu / wall if wall > 0 else None, load_before=load,
+                     load_after=os.getloadavg()[0],
                      command=" ".join(os.path.relpath(c, REPO) if os.path.isabs(c) and c.startswith(REPO)
                                       else c for c in cmd[1:]))
             entry[kind] = r
             log(f"{name} {kind} t{threads}: {r['particle_steps_per_s']:.3g} particle-steps/s in shear "
                 f"({r['steps']} steps)")
         entry["pse_over_sphere_cost"] = entry["sphere"]["particle_steps_per_s"] / entry["pse"]["particle_steps_per_s"]
+        # the same ratio with each run's shear rate scaled by 1 / its CPU share (the share of a core it got)
+        entry["pse_over_sphere_cost_cpu"] = (entry["pse_over_sphere_cost"] * entry["pse"]["cpu_share"]
+                                             / entry["sphere"]["cpu_share"])
         results.append(entry)
     return results
 
@@ -205,7 +220,8 @@ def markdown(data):
         lines += ["**Note:** " + data["note"], ""]
     head = ["row", "grains", "boundary", "threads", "PSE particle-steps/s", "sphere particle-steps/s",
             "PSE / sphere cost", "before: PSE", "before: sphere", "before: cost", "PSE shear steps",
-            "sphere shear steps", "PSE coordination", "sphere coordination", "load avg (PSE, sphere)"]
+            "sphere shear steps", "PSE coordination", "sphere coordination", "CPU share (PSE, sphere)",
+            "cost, CPU-share corrected", "load avg (PSE, sphere)"]
     rows = []
     for e in data["results"]:
         p, s = e["pse"], e["sphere"]
@@ -215,6 +231,7 @@ def markdown(data):
                      _g(b["pse"]) if b else "-", _g(b["sphere"]) if b else "-",
                      f"{b['cost']:.1f}x" if b else "-", p["steps"], s["steps"],
                      _g(p["coordination"]), _g(s["coordination"]),
+                     f"{p['cpu_share']:.2f}, {s['cpu_share']:.2f}", f"{e['pse_over_sphere_cost_cpu']:.2f}x",
                      f"{p['load_before']:.1f}, {s['load_before']:.1f}"])
     lines += [md_table(head, rows)]
     if data["speedups"]:
@@ -226,6 +243,9 @@ def markdown(data):
               "measured here: " + "; ".join(f"{k}: {v['what']}" for k, v in BEFORE.items()) + ". "
               "A shorter shear (this table) starts from the same consolidated specimen; contact counts grow "
               "with strain, so the full-length runs may be slower per step.", "",
+              "CPU share: CPU seconds over wall seconds of the whole `dem triaxial` process (expansion, "
+              "consolidation and shear); on one thread it is the share of a core the run got. The corrected cost "
+              "scales each run's rate by 1 / its share (a run-average, so an estimate for the shear stage).", "",
               "Commands of each run: `dense.json` (`results[].pse.command`, `.sphere.command`).", ""]
     return "\n".join(lines)
 

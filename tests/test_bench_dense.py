@@ -38,6 +38,9 @@ def test_bench_dense_end_to_end(tmp_path):
             assert r["steps"] == t["steps"] > 0 and r["threads"] == e["threads"] and r["n"] == 12
         assert e["pse_over_sphere_cost"] == pytest.approx(
             e["sphere"]["particle_steps_per_s"] / e["pse"]["particle_steps_per_s"], rel=1e-12)
+        assert e["pse"]["cpu_s"] > 0 and e["sphere"]["cpu_share"] > 0
+        assert e["pse_over_sphere_cost_cpu"] == pytest.approx(
+            e["pse_over_sphere_cost"] * e["pse"]["cpu_share"] / e["sphere"]["cpu_share"], rel=1e-12)
     assert saved["speedups"] == []
     one = saved["results"][0]
     assert data["results"][0]["pse_over_sphere_cost"] == saved["results"][0]["pse_over_sphere_cost"]
