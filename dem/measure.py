@@ -30,6 +30,8 @@ import numbers
 
 import numpy as np
 
+from morpho.validate import check_real
+
 from .simulation import Simulation
 
 logger = logging.getLogger(__name__)
@@ -44,14 +46,7 @@ def _check_sim(sim):
 
 
 def _positive(value, name):
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return value
+    return check_real(value, name, lo=0.0, lo_open=True, allow_none=True)
 
 
 def _sums(sim, pairs=False):

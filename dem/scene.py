@@ -75,7 +75,7 @@ import os
 import numpy as np
 
 from morpho.transforms import random_quaternions
-from morpho.validate import check_real
+from morpho.validate import check_int, check_real
 
 from . import demo
 from ._vecmath import vec as _checked_vec
@@ -160,11 +160,7 @@ def _need(table, key, where):
 
 
 def _int(v, name, lo=0):
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {_kind(v)}")
-    if v < lo:
-        raise ValueError(f"{name} must be >= {lo}, got {v}")
-    return int(v)
+    return check_int(v, name, lo=lo)
 
 
 def _bool(v, name):

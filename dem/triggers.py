@@ -32,6 +32,8 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
+from morpho.validate import check_int
+
 logger = logging.getLogger(__name__)
 
 __all__ = ["Trigger", "Periodic", "On", "After", "Before", "AtTimes", "LogSpaced", "When", "And", "Or", "Not",
@@ -46,12 +48,7 @@ _MAX_STEP = 2 ** 62
 
 
 def _int(value, name, minimum=0):
-    if isinstance(value, bool) or not isinstance(value, (numbers.Integral, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    value = int(value)
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return value
+    return check_int(value, name, lo=minimum)
 
 
 def _step(step):

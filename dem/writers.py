@@ -23,6 +23,7 @@ import numpy as np
 
 from morpho import vtk as _vtk
 from morpho.atomic import atomic_open, atomic_path
+from morpho.validate import check_int
 
 from ._measure_ref import branch_vectors
 from .triggers import Periodic, as_trigger
@@ -47,9 +48,7 @@ _atomic_write = atomic_write    # (the older private name)
 
 
 def _check_every(every):
-    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
-        raise ValueError(f"every must be a positive integer, got {every!r}")
-    return int(every)
+    return check_int(every, "every", lo=1)
 
 
 # ------------------------------------------------------------------------------------------------ VTP

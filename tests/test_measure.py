@@ -349,7 +349,7 @@ def test_bad_input():
         dem.measure.stress_tensor(sim)
     with pytest.raises(ValueError, match="exactly one box"):
         dem.measure.boundary_stress(sim)
-    with pytest.raises(ValueError, match="volume must be finite and > 0"):
+    with pytest.raises(ValueError, match="volume must be > 0"):
         dem.measure.stress_tensor(sim, volume=-1.0)
     with pytest.raises(TypeError, match="volume must be a number"):
         dem.measure.stress_tensor(sim, volume="1")

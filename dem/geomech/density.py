@@ -32,6 +32,8 @@ import os
 
 import numpy as np
 
+from morpho.validate import check_real
+
 from .boundaries import boundary_of
 from .config import TriaxialConfig, number
 from .grains import fingerprint, load_grains, resolve_dt
@@ -67,13 +69,7 @@ def _config(config):
 
 
 def _finite(v, name, lo=None, hi=None):
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
-        rng = f" in [{lo}, {hi}]" if hi is not None else (f" >= {lo}" if lo is not None else "")
-        raise ValueError(f"{name} must be a finite number{rng}, got {v!r}")
-    return v
+    return check_real(v, name, lo=lo, hi=hi)
 
 
 def preparation_trial(library, config, friction, rows=None, density=None):
