@@ -13,7 +13,7 @@ Main entry points (imported lazily, so ``import dem`` stays light):
   operations container ``sim.operations``;
 * :mod:`dem.updaters` -- compiled updaters run inside the step loop (:class:`dem.WallServo`,
   :class:`dem.StrainRate`, :class:`dem.RadiusGrowth`, :class:`dem.VelocityReset`, :class:`dem.CellStrainRate`,
-  :class:`dem.CellServo`);
+  :class:`dem.CellServo`, :class:`dem.VelocityCap`; every class of the registry ``dem.updaters.registry``);
 * :mod:`dem.measure` -- stress (Love-Weber and boundary), fabric, coordination, porosity, unbalanced force
   (:func:`dem.measure.measure`);
 * :mod:`dem.scene` -- TOML scenes (``dem run scene.toml``);
@@ -48,25 +48,26 @@ _LAZY = {
     "as_trigger": ("dem.triggers", "as_trigger"),
     "Operations": ("dem.operations", "Operations"),
     "PythonUpdater": ("dem.operations", "PythonUpdater"),
-    "WallServo": ("dem.updaters", "WallServo"),
-    "StrainRate": ("dem.updaters", "StrainRate"),
-    "RadiusGrowth": ("dem.updaters", "RadiusGrowth"),
-    "VelocityReset": ("dem.updaters", "VelocityReset"),
-    "CellStrainRate": ("dem.updaters", "CellStrainRate"),
-    "CellServo": ("dem.updaters", "CellServo"),
     "load_scene": ("dem.scene", "load_scene"),
     "run_scene": ("dem.scene", "run_scene"),
     "TriaxialConfig": ("dem.triaxial", "TriaxialConfig"),
     "run_triaxial": ("dem.triaxial", "run_triaxial"),
 }
+# every updater class of the registry (dem.WallServo, dem.VelocityCap, ...) is looked up in dem.updaters on first
+# access, and ``__all__`` is computed on access too: a new updater needs no edit here
 
 # submodules exposed as attributes on first access (``dem.measure.measure(sim)``)
 _LAZY_MODULES = ("measure", "triaxial")
 
-__all__ = list(_LAZY) + list(_LAZY_MODULES) + ["__version__"]
+
+
+def _updater_names():
+    return list(importlib.import_module("dem.updaters").updater_types())
 
 
 def __getattr__(name):
+    if name == "__all__":
+        return list(_LAZY) + _updater_names() + list(_LAZY_MODULES) + ["__version__"]
     if name == "__version__":
         # one version for the toolkit: morpho's (morpho/_version.py), looked up on access (``import dem`` stays light)
         return importlib.import_module("morpho").__version__
@@ -77,8 +78,14 @@ def __getattr__(name):
         return value
     if name in _LAZY_MODULES:
         return importlib.import_module(f"dem.{name}")
+    if name[:1].isupper():
+        updaters = importlib.import_module("dem.updaters")
+        if name in updaters.updater_types():
+            value = updaters.updater_types()[name]
+            globals()[name] = value
+            return value
     raise AttributeError(f"module 'dem' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(list(globals()) + list(_LAZY) + list(_LAZY_MODULES))
+    return sorted(set(globals()) | set(_LAZY) | set(_updater_names()) | set(_LAZY_MODULES))
