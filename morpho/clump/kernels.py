@@ -12,7 +12,7 @@ except ImportError:  # pragma: no cover - exercised only without the build
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["compiled", "grid_kernels", "fast_kernels"]
+__all__ = ["grid_kernels", "fast_kernels"]  # and ``compiled``: the module morpho._clump_cy, or None
 
 
 def grid_kernels():
