@@ -26,7 +26,8 @@ quoted in issue 22 (main 818c364, one thread) is printed beside the new figures 
         --set expansion_stages=1 --out /tmp/dense                  # a smoke run (seconds)
 
 Writes ``OUT/dense.json`` and ``OUT/dense.md`` (atomically); the runs live under ``--work``
-(default ``build/bench_dense``, not committed).
+(default ``build/bench_dense``, not committed). ``--markdown-only JSON`` rewrites ``OUT/dense.md`` from a
+``dense.json`` without running anything.
 """
 import argparse
 import json
@@ -246,7 +247,9 @@ def markdown(data):
               "CPU share: CPU seconds over wall seconds of the whole `dem triaxial` process (expansion, "
               "consolidation and shear); on one thread it is the share of a core the run got. The corrected cost "
               "scales each run's rate by 1 / its share (a run-average, so an estimate for the shear stage).", "",
-              "Commands of each run: `dense.json` (`results[].pse.command`, `.sphere.command`).", ""]
+              "Commands of each run: `dense.json` (`results[].pse.command`, `.sphere.command`). Where the shear "
+              "step goes (profile of these specimens sheared, at rest and in a periodic cell): "
+              "`benchmarks/dem_notes.md`, round 4.", ""]
     return "\n".join(lines)
 
 
@@ -276,6 +279,8 @@ def parse_args(argv=None):
     ap.add_argument("--work", default=os.path.join(REPO, "build", "bench_dense"), help="folder of the runs")
     ap.add_argument("--note", default="", help="text put at the top of the table (e.g. the machine's load)")
     ap.add_argument("--calibration-repeats", type=int, default=7)
+    ap.add_argument("--markdown-only", metavar="JSON", default=None,
+                    help="run nothing: rewrite OUT/dense.md from a dense.json of an earlier run")
     args = ap.parse_args(argv)
     if args.n is not None and args.n < 2:
         ap.error("--n must be at least 2")
@@ -289,6 +294,13 @@ def parse_args(argv=None):
 def main(argv=None):
     args = parse_args(argv)
     log = lambda m: print(m, flush=True)  # noqa: E731
+    if args.markdown_only:
+        with open(args.markdown_only) as fh:
+            data = json.load(fh)
+        os.makedirs(args.out, exist_ok=True)
+        atomic_write_text(os.path.join(args.out, "dense.md"), markdown(data))
+        log(f"wrote {os.path.join(args.out, 'dense.md')}")
+        return data
     os.makedirs(args.work, exist_ok=True)
     os.makedirs(args.out, exist_ok=True)
     cal = machine_calibration(args.calibration_repeats)

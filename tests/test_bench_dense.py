@@ -55,6 +55,10 @@ def test_bench_dense_end_to_end(tmp_path):
     cells = [c.strip() for c in body[0].strip("|").split("|")]
     assert cells[cols.index("PSE / sphere cost")] == f"{one['pse_over_sphere_cost']:.2f}x"
     assert "tiny test run" in md
+    # the table rewritten from the JSON alone is the same table
+    (out / "dense.md").unlink()
+    bench_dense.main(["--markdown-only", str(out / "dense.json"), "--out", str(out)])
+    assert (out / "dense.md").read_text() == md
 
 
 def test_speedups_from_measured_entries():
