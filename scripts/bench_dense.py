@@ -213,7 +213,10 @@ def markdown(data):
              + (f", consolidation capped at {data['config']['max_consolidation_steps']} steps"
                 if data['config']['max_consolidation_steps'] else "")
              + (f", extra settings {', '.join(data['config']['set'])}" if data['config']['set'] else "")
-             + f". Build {data['commit']}; machine {data['machine']['cpu']}, {data['machine']['cores']} cores; "
+             + f". Build {data['commit']}"
+             + (f" (at the end: {data['commit_end']})" if data.get("commit_end", data["commit"]) != data["commit"]
+                else "")
+             + f"; machine {data['machine']['cpu']}, {data['machine']['cores']} cores; "
              f"calibration {data['calibration']['calibration_s']:.4f} s before the runs, "
              f"{data['calibration_end']['calibration_s']:.4f} s after (`scripts/_common.py` machine_calibration: "
              "divide a time by it to compare machines).", ""]
@@ -253,12 +256,18 @@ def markdown(data):
     return "\n".join(lines)
 
 
-def _commit():
+def _git(*cmd):
     try:
-        return subprocess.run(["git", "-C", REPO, "rev-parse", "--short", "HEAD"], stdout=subprocess.PIPE,
-                              stderr=subprocess.DEVNULL, text=True).stdout.strip() or "unknown"
+        return subprocess.run(["git", "-C", REPO, *cmd], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                              text=True).stdout.strip()
     except OSError:
-        return "unknown"
+        return ""
+
+
+def _commit():
+    """The HEAD commit, with ``+modified`` when the engine or library sources differ from it."""
+    head = _git("rev-parse", "--short", "HEAD") or "unknown"
+    return head + ("+modified" if _git("status", "--porcelain", "--", "dem", "morpho", "setup.py") else "")
 
 
 def parse_args(argv=None):
@@ -303,11 +312,12 @@ def main(argv=None):
         return data
     os.makedirs(args.work, exist_ok=True)
     os.makedirs(args.out, exist_ok=True)
+    commit = _commit()              # the build the runs use: taken before them
     cal = machine_calibration(args.calibration_repeats)
     results = []
     for name in args.rows:
         results += run_row(name, args, log)
-    data = {"commit": _commit(), "machine": machine(), "calibration": cal,
+    data = {"commit": commit, "commit_end": _commit(), "machine": machine(), "calibration": cal,
             "calibration_end": machine_calibration(args.calibration_repeats),
             "config": {"rows": args.rows, "n": args.n, "strain": args.strain, "strain_rate": args.strain_rate,
                        "confining": args.confining, "threads": args.threads, "seed": args.seed,
