@@ -166,7 +166,7 @@ class StopRule:
 
 
 def replay_rule(config, log_path, start, upto):
-    """The stop rule fed the consolidation rows of ``log_path`` logged at steps ``start .. upto`` (a resume).
+    """The stop rule fed the consolidation rows of ``log_path`` logged at steps ``start`` to ``upto`` (a resume).
 
     Returns the rule; when it stopped at one of them, ``reason`` is set and ``steps[-1]`` is that step (the rows
     after it are not fed)."""
