@@ -12,7 +12,8 @@ __all__ = ["plane_depth", "soft_depth", "grid_objective", "greedy_cover", "greed
 
 
 def plane_depth(normals, offsets, points):
-    """NumPy reference of :func:`morpho._clump_cy.plane_depth`: the depth (n,) ``min_f (offsets_f - dot(normals_f, p))``."""
+    """NumPy reference of :func:`morpho._clump_cy.plane_depth`: the depth (n,)
+    ``min_f (offsets_f - dot(normals_f, p))``."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     out = np.empty(len(p))
     for s in range(0, len(p), 1024):
