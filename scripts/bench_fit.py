@@ -27,6 +27,7 @@ Usage: python scripts/bench_fit.py [--grains 20] [--timing-grains 15] [--snow PA
 [--bias] [--bias-poses 6] [--profile]
 """
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -236,7 +237,7 @@ def run_bias_diagnosis(poses=20, n_points=2000, noises=(0.01, 0.03), seed=11):
     refinement), of the first-order orthogonal refinement without the second-order offsets, and of the full
     refinement; the predicted second-order bias of the radial fit against its measured mean error; the scaling of
     the bias with the noise; the voxel downsampling's centroid shrinkage at 0.5% noise and 5000 points."""
-    import morpho.fit as F
+    import morpho.fit.driver as F  # fit_points looks its steps up here
     from morpho import _fit_solvers as S
     from morpho.fit import align_shape_parameters
 
@@ -244,7 +245,7 @@ def run_bias_diagnosis(poses=20, n_points=2000, noises=(0.01, 0.03), seed=11):
         res = S.solve(backend, res.x, y, r0, "orthogonal", lower, upper, sw=sw, **kw)
         return res, np.zeros(len(y)), 0.0
 
-    full = F._refine_orthogonal
+    full = F.refine_orthogonal
     variants = [("radial (accurate, refine=None)", {"refine": None}, None),
                 ("orthogonal, first order only", {}, first_order_only),
                 ("orthogonal + second-order offsets (accurate)", {}, None)]
@@ -265,7 +266,7 @@ def run_bias_diagnosis(poses=20, n_points=2000, noises=(0.01, 0.03), seed=11):
                 clouds.append((rot, c, pts + noise * scale * rng.normal(size=pts.shape)))
             for name, opts, patch in variants:
                 if patch is not None:
-                    F._refine_orthogonal = patch
+                    F.refine_orthogonal = patch
                 try:
                     z, err = [], []
                     for rot, c, pts in clouds:
@@ -276,7 +277,7 @@ def run_bias_diagnosis(poses=20, n_points=2000, noises=(0.01, 0.03), seed=11):
                         z.append(d / std)
                         err.append(d)
                 finally:
-                    F._refine_orthogonal = full
+                    F.refine_orthogonal = full
                 st = {k: v.tolist() for k, v in _z_stats(np.array(z)).items()}
                 st["mean_error"] = np.mean(err, axis=0).tolist()
                 st["sem_error"] = (np.std(err, axis=0, ddof=1) / np.sqrt(len(err))).tolist()
@@ -294,10 +295,10 @@ def run_bias_diagnosis(poses=20, n_points=2000, noises=(0.01, 0.03), seed=11):
         out["shapes"][str(i)] = rec
     # the voxel downsampling: 5000 points, 0.5% noise, accurate with cell centroids (as the other presets) or members
     vox = {}
-    ds = F._voxel_downsample
+    ds = F.voxel_downsample
     for name, force in (("cell centroids", True), ("one member per cell (accurate)", None)):
         if force:
-            F._voxel_downsample = lambda p, t, rng, average=True: ds(p, t, rng, average=True)
+            F.voxel_downsample = lambda p, t, rng, average=True: ds(p, t, rng, average=True)
         try:
             z = []
             for i, (radii, e1, e2) in enumerate(BIAS_SHAPES):
@@ -313,7 +314,7 @@ def run_bias_diagnosis(poses=20, n_points=2000, noises=(0.01, 0.03), seed=11):
                     est, cov, _ = align_shape_parameters(r, rot)
                     z.append((est - shape.params) / np.sqrt(np.diagonal(cov)))
         finally:
-            F._voxel_downsample = ds
+            F.voxel_downsample = ds
         vox[name] = {k: v.tolist() for k, v in _z_stats(np.array(z)).items()}
         print(f"diag voxel {name:32s} mean z " + " ".join(f"{v:+.2f}" for v in vox[name]["mean"]) + " | RMS " +
               " ".join(f"{v:.2f}" for v in vox[name]["rms"]), flush=True)
@@ -396,18 +397,19 @@ def run_timing(cases, sizes=(2000, 3000, 5000), repeats=3):
     return out
 
 
-PROFILE_STAGES = [  # (label, attribute of morpho.fit wrapped by a timer)
-    ("validation + dedup (prepare_points)", "prepare_points"),
-    ("outlier removal", "_density_filter"),
-    ("outlier removal", "_statistical_outlier_removal"),
-    ("voxel downsampling", "_voxel_downsample"),
-    ("PCA", "_pca"),
-    ("initial guesses", "_initial_x"),
-    ("duality candidates (setup)", "_dual_candidates"),
-    ("radial distances (ranking, scores, rms/p95)", "_radial"),
-    ("mass properties (principal pose)", "_principal_pose"),
-    ("covariance", "_covariance"),
-    ("quaternions", "matrix_to_quaternion"),
+PROFILE_STAGES = [  # (label, module of morpho.fit where fit_points' steps look the name up, attribute wrapped)
+    ("validation + dedup (prepare_points)", "driver", "prepare_points"),
+    ("outlier removal", "driver", "density_filter"),
+    ("outlier removal", "driver", "statistical_outlier_removal"),
+    ("voxel downsampling", "driver", "voxel_downsample"),
+    ("PCA", "driver", "pca"),
+    ("initial guesses", "driver", "initial_x"),
+    ("duality candidates (setup)", "driver", "dual_candidates"),
+    ("radial distances (ranking, scores, rms/p95)", "driver", "radial"),
+    ("radial distances (ranking, scores, rms/p95)", "scores", "radial"),
+    ("mass properties (principal pose)", "driver", "principal_pose"),
+    ("covariance", "driver", "parameter_covariance"),
+    ("quaternions", "driver", "matrix_to_quaternion"),
 ]
 
 
@@ -433,9 +435,10 @@ def run_profile(cases, n_pts=3000, reps=3):
                 acc[label] = acc.get(label, 0.0) + time.perf_counter() - t0
         return inner
 
-    for label, attr in PROFILE_STAGES:
-        originals[attr] = getattr(F, attr)
-        setattr(F, attr, wrap(label, originals[attr]))
+    for label, mod, attr in PROFILE_STAGES:
+        m = importlib.import_module(f"morpho.fit.{mod}")
+        originals[mod, attr] = getattr(m, attr)
+        setattr(m, attr, wrap(label, originals[mod, attr]))
     solve0 = S.solve
 
     def solve(backend, x0, pts, *a, **k):
@@ -470,8 +473,8 @@ def run_profile(cases, n_pts=3000, reps=3):
                 print(f"profile {preset}/{v}: " + ", ".join(f"{k} {val:.2f}" for k, val in out[f"{preset}/{v}"].items()),
                       flush=True)
     finally:
-        for attr, fn in originals.items():
-            setattr(F, attr, fn)
+        for (mod, attr), fn in originals.items():
+            setattr(importlib.import_module(f"morpho.fit.{mod}"), attr, fn)
         S.solve = solve0
     return out
 
