@@ -2,8 +2,12 @@
 
 Usage (one build per tree, same checkpoint; instructions do not depend on the machine's load)::
 
-    PYTHONPATH=TREE valgrind --tool=callgrind --toggle-collect='*Engine_*run*' \
+    PYTHONPATH=TREE OMP_NUM_THREADS=1 valgrind --tool=callgrind \
+        --toggle-collect='*pf_3dem_7_engine_6Engine_*run' \
         python scripts/step_instructions.py build/bench_dem/pse_500_s0.npz 30
+
+(toggle on the implementation ``__pyx_pf_...Engine_<k>run``: the Python wrapper ``__pyx_pw_...`` ends in a tail
+call, so collecting on it counts a few dozen instructions only.)
 
 The collected instructions cover ``20 + steps`` steps (20 untimed warm-up steps, then the timed ones).
 """
