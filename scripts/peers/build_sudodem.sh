@@ -17,6 +17,8 @@
 #                  /usr instead of the bundled ../3rdlib/HeaderLib
 #                * GUI off: _utils no longer links _GLViewer; its OpenGL includes and SaveSnapshot are guarded by
 #                  SUDODEM_OPENGL (as the rest of the tree already is)
+#                * GUI off: lib/nogl_stubs.cpp gives the Gl1_* render functors (declared unguarded upstream) their
+#                  vtables; core/main/sudodem.cpp gets #include <sstream> (gcc 12)
 #                * drops -save-temps (writes GBs of .ii files), install prefix from the PREFIX argument
 #                * FAST_BUILD=1 (default): the per-step code of a PolySuperellipsoid run (core/, lib/, the collider,
 #                  dispatchers, interaction loop, walls, PolySuperellipsoid*.cpp, NewtonIntegrator.cpp: $HOT below)
@@ -29,7 +31,8 @@
 #   configure  cmake -DENABLE_GUI=OFF (Release, OpenMP on; run with OMP_NUM_THREADS / -j1 for one thread)
 #   build      nice -n 10 make -j${JOBS:-2}
 #   install    make install into PREFIX
-#   smoke      PREFIX/bin/sudodem3d -n on a two-PolySuperellipsoid script
+#   smoke      sudodem3d -n (started by name with PREFIX/bin on PATH: it finds its libraries from there) on a
+#              two-PolySuperellipsoid script. Run your scripts the same way: PATH=PREFIX/bin:$PATH sudodem3d -n x.py
 # Idempotent: rerunning skips the copy/patch when done and lets make rebuild only what changed.
 set -u -o pipefail
 
@@ -143,22 +146,58 @@ if [ ! -f "$WORK/.patched" ]; then
   SET_SOURCE_FILES_PROPERTIES(_utils.cpp wrapper/sudodemWrapper.cpp wrapper/customConverters.cpp _superquadrics_utils.cpp _fem_utils.cpp _gjkparticle_utils.cpp PROPERTIES COMPILE_OPTIONS "${SUDODEM_COLD_FLAGS}")\
 ENDIF ()\
 |' "FAST_BUILD hook: Python wrapper modules at SUDODEM_COLD_FLAGS"
+    # GUI off: upstream declares and registers the Gl1_* render functors unguarded but defines them under
+    # SUDODEM_OPENGL, so libsudodem.so would not load ("undefined symbol: _ZTV9Gl1_Facet"): give them empty bodies
+    cat >"$WORK/src/lib/nogl_stubs.cpp" <<'CPPEOF'
+// Added by build_sudodem.sh (GUI off). Upstream declares the Gl1_* render functors in headers without the
+// SUDODEM_OPENGL guard that protects their definitions, and registers them (REGISTER_SERIALIZABLE), so a build
+// without OpenGL leaves their vtables undefined and libsudodem.so fails to load. Empty bodies of their key
+// functions give them vtables; nothing calls them without a GUI.
+#ifndef SUDODEM_OPENGL
+#include <sudodem/pkg/common/Aabb.hpp>
+#include <sudodem/pkg/common/Box.hpp>
+#include <sudodem/pkg/common/Facet.hpp>
+#include <sudodem/pkg/common/Sphere.hpp>
+#include <sudodem/pkg/fem/TriElement.hpp>
+void Gl1_Aabb::go(const shared_ptr<Bound>&, Scene*) {}
+void Gl1_Box::go(const shared_ptr<Shape>&, const shared_ptr<State>&, bool, const GLViewInfo&) {}
+void Gl1_Facet::go(const shared_ptr<Shape>&, const shared_ptr<State>&, bool, const GLViewInfo&) {}
+void Gl1_Sphere::go(const shared_ptr<Shape>&, const shared_ptr<State>&, bool, const GLViewInfo&) {}
+void Gl1_TriElement::go(const shared_ptr<Shape>&, const shared_ptr<State>&, bool, const GLViewInfo&) {}
+// their static attributes (upstream defines them inside the guarded blocks too)
+bool Gl1_Facet::normals = false;
+Real Gl1_Sphere::quality = 1.0;
+bool Gl1_Sphere::wire = false;
+bool Gl1_Sphere::stripes = false;
+bool Gl1_Sphere::localSpecView = true;
+int Gl1_Sphere::glutSlices = 12;
+int Gl1_Sphere::glutStacks = 6;
+bool Gl1_TriElement::wire = true;
+bool Gl1_TriElement::normals = false;
+#endif
+CPPEOF
+    { echo "## new file lib/nogl_stubs.cpp (GUI off: vtables and static attributes of the Gl1_* functors)";
+      cat "$WORK/src/lib/nogl_stubs.cpp"; } >>"$WORK/patches.log"
+    log "patched: lib/nogl_stubs.cpp (Gl1_* functors of a GUI-off build)"
+    if [ "${FAST_BUILD:-1}" = 1 ]; then
+        p "$WORK/src/py/CMakeLists.txt" '/^ADD_LIBRARY(_fem_utils /,/^INSTALL(TARGETS _fem_utils /{s/^/#FAST_BUILD (not needed) /};/^ADD_LIBRARY(_gjkparticle_utils /,/^INSTALL(TARGETS _gjkparticle_utils /{s/^/#FAST_BUILD (not needed) /}' "FAST_BUILD: Python modules _fem_utils and _gjkparticle_utils not built (nothing imports them)"
+    fi
     if [ -n "${EXTRA_PATCH_HOOK:-}" ]; then run bash "$EXTRA_PATCH_HOOK" "$WORK/src"; fi
     touch "$WORK/.patched"
 else
     log "patches already applied (see $WORK/patches.log)"
 fi
 # source-level fixes for newer compilers / libraries found while building (idempotent, logged)
-fix() { # file grep-pattern-that-means-unfixed sed-expression description
+fix() { # file grep-pattern-present-once-fixed sed-expression description
     local f=$WORK/src/$1
-    if grep -q -e "$2" "$f"; then
+    if ! grep -q -e "$2" "$f"; then
         cp "$f" "$f.orig.fix"; sed -i -e "$3" "$f" || fail
         { echo "## $4 ($f)"; diff -u "$f.orig.fix" "$f"; } >>"$WORK/patches.log"; rm -f "$f.orig.fix"
         log "patched: $4"
     fi
 }
 # (filled in below as the build shows what gcc 12 / Boost 1.74 / Eigen 3.4 / Python 3.11 need)
-#FIXES
+fix core/main/sudodem.cpp 'build_sudodem.sh: std::istringstream' 's|^#include <iostream>$|&\n#include <sstream>  // build_sudodem.sh: std::istringstream (gcc 12 no longer pulls it in)\n#include <iterator>\n#include <cstring>|' "sudodem.cpp: #include <sstream> for std::istringstream (gcc 12)"
 
 step configure
 # per-step code of a PolySuperellipsoid simulation (FAST_BUILD keeps these at the upstream Release flags)
@@ -211,6 +250,7 @@ sys.exit(0)
 PYEOF
 cd "$WORK" || fail
 log "+ sudodem3d -n smoke.py"
-env OMP_NUM_THREADS=1 "$PREFIX/bin/sudodem3d" -n "$WORK/smoke.py" </dev/null >>"$LOG" 2>&1 || fail
+# sudodem3d locates its libraries from its own path only when started by name through PATH
+env OMP_NUM_THREADS=1 PATH="$PREFIX/bin:$PATH" sudodem3d -n "$WORK/smoke.py" </dev/null >>"$LOG" 2>&1 || fail
 grep -q "SMOKE bodies 2" "$LOG" || { log "smoke script did not report its bodies"; fail; }
 log "OK: $PREFIX/bin/sudodem3d"

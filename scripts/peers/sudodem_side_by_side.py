@@ -26,7 +26,8 @@ What it does, one code after the other in the same run, one thread each:
 SudoDEM specifics honoured here: its first six bodies must be the walls (``Ip2_PolySuperellipsoidMat...`` gives a
 contact with ``id1 <= 5`` the wall material's ``Kn`` directly, grain pairs the harmonic mean ``2 k1 k2 / (k1 + k2)``,
 as ``dem`` does); ``InsertionSortCollider.verletDist`` enlarges every bound, so it is set to half our Verlet skin;
-``NewtonIntegrator(isSuperquadrics=2)`` for poly-superellipsoids; ``-j1`` (one OpenMP thread).
+``NewtonIntegrator(isSuperquadrics=2)`` for poly-superellipsoids; one OpenMP thread (sudodem3d sets
+OMP_NUM_THREADS=1 without ``-j``; its ``-jN`` parsing is broken: an unterminated string, rejected by libgomp).
 Not part of CI (needs a SudoDEM build); writes ``benchmarks/sudodem.md`` and ``benchmarks/sudodem.json``.
 """
 import argparse
@@ -105,8 +106,10 @@ O.bodies[1].state.vel = Vector3(-v, 0, 0)
 n = len(GRAINS)
 O.run(cfg["warmup"], True)
 t0 = time.perf_counter()
+c0 = time.process_time()
 O.run(cfg["steps"], True)
 wall_s = time.perf_counter() - t0
+cpu_s = time.process_time() - c0
 pair = wall = 0
 for I in O.interactions:
     if not I.isReal or I.phys.normalForce.norm() <= 0:
@@ -117,7 +120,9 @@ for I in O.interactions:
         wall += 1
 zs = [b.state.pos[2] for b in O.bodies if b.id > 5]
 fx = [O.forces.f(0)[0], O.forces.f(1)[0]]
-res = {"seconds": wall_s, "particle_steps_per_s": n * cfg["steps"] / wall_s, "contacts_per_grain": 2.0 * pair / n,
+res = {"seconds": wall_s, "particle_steps_per_s": n * cfg["steps"] / wall_s, "cpu_seconds": cpu_s,
+       "particle_steps_per_cpu_s": n * cfg["steps"] / cpu_s, "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+       "contacts_per_grain": 2.0 * pair / n,
        "wall_contacts_per_grain": wall / n, "mean_height": sum(zs) / n, "x_wall_force": fx, "iterations": O.iter,
        "n_bodies": len(O.bodies), "x_walls": [O.bodies[0].state.pos[0], O.bodies[1].state.pos[0]]}
 print("SBS_RESULT " + json.dumps(res))
@@ -308,15 +313,18 @@ def run_dem(grains, settings, spec, phase_cfg):
     sim.run(phase_cfg["warmup"], progress=False)
     sim.reset_timings()
     t0 = time.perf_counter()
+    c0 = time.process_time()
     sim.run(phase_cfg["steps"], progress=False)
     wall_s = time.perf_counter() - t0
+    cpu_s = time.process_time() - c0
     tm = sim.timings()
     c = sim.contacts()
     pos = c["normal_force"] > 0
     pair = (c["kind"] == 0) & pos
     wl = (c["kind"] == 1) & pos
     wf = sim.wall_forces
-    return {"seconds": wall_s, "particle_steps_per_s": n * phase_cfg["steps"] / wall_s,
+    return {"seconds": wall_s, "particle_steps_per_s": n * phase_cfg["steps"] / wall_s, "cpu_seconds": cpu_s,
+            "particle_steps_per_cpu_s": n * phase_cfg["steps"] / cpu_s,
             "contacts_per_grain": 2.0 * int(np.count_nonzero(pair)) / n,
             "wall_contacts_per_grain": int(np.count_nonzero(wl)) / n,
             "mean_height": float(sim.positions[:, 2].mean()), "x_wall_force": [float(wf[0, 0]), float(wf[1, 0])],
@@ -328,9 +336,13 @@ def run_dem(grains, settings, spec, phase_cfg):
 def run_sudodem_script(exe, script_text, env_extra, workdir, name, timeout):
     script = workdir / f"{name}.py"
     script.write_text(script_text)
-    env = dict(os.environ, OMP_NUM_THREADS="1", **env_extra)
+    # sudodem3d finds its libraries from its own location only when started by name through PATH
+    env = dict(os.environ, OMP_NUM_THREADS="1", PATH=f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}",
+               **env_extra)
     t0 = time.perf_counter()
-    proc = subprocess.run([str(exe), "-n", "-j1", str(script)], cwd=workdir, env=env, stdin=subprocess.DEVNULL,
+    # no -j1: sudodem3d copies the digits of -jN into an unterminated buffer for OMP_NUM_THREADS (libgomp rejects
+    # the value and uses every core); without -j it sets OMP_NUM_THREADS=1 itself
+    proc = subprocess.run([exe.name, "-n", str(script)], cwd=workdir, env=env, stdin=subprocess.DEVNULL,
                           capture_output=True, text=True, timeout=timeout)
     (workdir / f"{name}.log").write_text(proc.stdout + "\n--- stderr ---\n" + proc.stderr)
     for line in proc.stdout.splitlines():
@@ -351,7 +363,9 @@ def run_sudodem(exe, export_path, spec, phase_cfg, workdir, name, timeout):
 
 def sudodem_version(exe):
     try:
-        p = subprocess.run([str(exe), "-v"], capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+        env = dict(os.environ, PATH=f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}")
+        p = subprocess.run([exe.name, "-v"], capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
+                           env=env)
         return " ".join((p.stdout + p.stderr).split())[:200]
     except (OSError, subprocess.SubprocessError) as exc:
         return f"unknown ({exc})"
@@ -394,26 +408,31 @@ def markdown(r):
              f"dt {r['settings']['dt']:.4g} s; walls kn {r['settings']['kn']:g} N/m, frictionless. "
              f"{r['warmup']} untimed + {r['steps']} timed steps per phase. Shear: both x walls driven inwards at "
              f"{r['wall_speed']:.4g} m/s each ({100 * r['shear_strain']:.1f}% lateral strain over the phase).", "",
-             "| phase | code | particle-steps/s | seconds | contacts/grain | wall contacts/grain | mean z (m) |"
-             " x-wall force (N) |", "|---|---|---|---|---|---|---|---|"]
+             "| phase | code | particle-steps/s (wall) | particle-steps per CPU s | seconds | contacts/grain |"
+             " wall contacts/grain | mean z (m) | x-wall force (N) |", "|---|---|---|---|---|---|---|---|---|"]
     for ph in ("rest", "shear"):
         for code in ("dem", "sudodem"):
             x = r["phases"].get(ph, {}).get(code)
             if not x:
                 continue
-            lines.append(f"| {ph} | {code} | {x['particle_steps_per_s']:.3g} | {x['seconds']:.1f} | "
+            lines.append(f"| {ph} | {code} | {x['particle_steps_per_s']:.3g} | "
+                         f"{x.get('particle_steps_per_cpu_s', float('nan')):.3g} | {x['seconds']:.1f} | "
                          f"{x['contacts_per_grain']:.2f} | {x['wall_contacts_per_grain']:.2f} | "
                          f"{x['mean_height']:.4f} | {abs(x['x_wall_force'][0]):.3g}, {abs(x['x_wall_force'][1]):.3g} |")
     lines.append("")
     for ph in ("rest", "shear"):
         d = r["phases"].get(ph, {})
         if "dem" in d and "sudodem" in d:
-            lines.append(f"- {ph}: dem / SudoDEM particle-steps/s = "
-                         f"**{d['dem']['particle_steps_per_s'] / d['sudodem']['particle_steps_per_s']:.2f}x**")
+            cpu = ""
+            if "particle_steps_per_cpu_s" in d["dem"] and "particle_steps_per_cpu_s" in d["sudodem"]:
+                cpu = (f"; per CPU second **{d['dem']['particle_steps_per_cpu_s'] / "
+                       f"d['sudodem']['particle_steps_per_cpu_s']:.2f}x**")
+            lines.append(f"- {ph}: dem / SudoDEM particle-steps/s (wall) = "
+                         f"**{d['dem']['particle_steps_per_s'] / d['sudodem']['particle_steps_per_s']:.2f}x**{cpu}")
     lc = r.get("load_check")
     lines += ["", "## Does our SudoDEM export load and run in SudoDEM?", ""]
     if lc:
-        lines.append(f"The exported script ran in SudoDEM (`sudodem3d -n -j1`; its text up to its final `O.run` "
+        lines.append(f"The exported script ran in SudoDEM (`sudodem3d -n`, one OpenMP thread; its text up to its final `O.run` "
                      f"line, the scene inspected, then that `O.run`): {lc['n_grains']} PolySuperellipsoid bodies of "
                      f"{lc['expected_grains']} ({lc['n_bodies']} bodies with the floor), {lc['iterations']} steps; "
                      f"SudoDEM's masses (its own volume formula) against ours: largest relative difference "
