@@ -10,8 +10,8 @@ import os
 
 import numpy as np
 
-from .._atomic import atomic_path
-from ..descriptors import DescriptorTable, atomic_write_text
+from .._atomic import atomic_path, atomic_write_text
+from ..descriptors import DescriptorTable
 from .fields import (PARAM_NAMES, ROW_LABELS, check_density, check_version, numeric_column, numeric_rows, read_json,
                      string_list)
 
