@@ -69,17 +69,19 @@ def test_export_round_trip_feeds_both_codes(tmp_path):
 
 def test_markdown_reports_ratio_and_failures():
     sbs = _sbs()
-    phase = {"particle_steps_per_s": 4.0e5, "seconds": 3.0, "contacts_per_grain": 5.0,
+    phase = {"particle_steps_per_s": 4.0e5, "particle_steps_per_cpu_s": 5.0e5, "seconds": 3.0, "contacts_per_grain": 5.0,
              "wall_contacts_per_grain": 0.5, "mean_height": 0.1, "x_wall_force": [-1.0, 2.0]}
-    slow = dict(phase, particle_steps_per_s=1.6e5)
+    slow = dict(phase, particle_steps_per_s=1.6e5, particle_steps_per_cpu_s=2.0e5)
     r = {"date": "d", "machine": {"cpu": "c", "cores": 2, "python": "3", "load_average_at_start": [0.5, 0, 0]},
-         "n_grains": 10, "seed": 0, "pack": {"pack_steps": 10, "skin": 0.01}, "export_command": "x",
+         "n_grains": 10, "seed": 0, "pack": {"pack_steps": 10, "skin": 0.01, "max_speed_end": 0.1},
+         "export_command": "x",
          "settings": {"kn": 1e5, "ks": 7e4, "friction": 0.3, "damping": 0.3, "density": 2650, "dt": 1e-5},
          "warmup": 1, "steps": 2, "wall_speed": 0.1, "shear_strain": 0.05,
          "phases": {"rest": {"dem": phase, "sudodem": slow}, "shear": {"dem": phase}},
          "errors": ["shear in SudoDEM: boom"]}
     md = sbs.markdown(r)
     assert f"**{4.0e5 / 1.6e5:.2f}x**" in md
+    assert f"per CPU second **{5.0e5 / 2.0e5:.2f}x**" in md
     assert "shear in SudoDEM: boom" in md
     assert "Not run (no SudoDEM binary)" in md
     with pytest.raises(KeyError):
