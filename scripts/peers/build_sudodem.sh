@@ -34,6 +34,7 @@
 #   smoke      sudodem3d -n (started by name with PREFIX/bin on PATH: it finds its libraries from there) on a
 #              two-PolySuperellipsoid script. Run your scripts the same way: PATH=PREFIX/bin:$PATH sudodem3d -n x.py
 # Idempotent: rerunning skips the copy/patch when done and lets make rebuild only what changed.
+# STOP_AFTER=configure (or deps, copy, patch, build, install) stops after that step.
 set -u -o pipefail
 
 SRC=${1:?usage: build_sudodem.sh SRC [PREFIX]}
@@ -49,7 +50,9 @@ STEP=start
 
 log() { echo "[$(date -u +%H:%M:%S)] $*" | tee -a "$LOG"; }
 fail() { log "FAILED at step '$STEP' (see $LOG)"; exit 1; }
-step() { STEP=$1; log "== step: $1"; }
+step() { # STOP_AFTER=<step> ends the run (exit 0) when the next step would start, e.g. to check the patches
+    if [ -n "${STOP_AFTER:-}" ] && [ "$STEP" = "$STOP_AFTER" ]; then log "STOP_AFTER=$STOP_AFTER: done"; exit 0; fi
+    STEP=$1; log "== step: $1"; }
 run() { log "+ $*"; "$@" >>"$LOG" 2>&1 || fail; }
 
 step check-source
