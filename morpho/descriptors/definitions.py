@@ -3,7 +3,8 @@ Potticary indices, Wadell sphericity) and the table columns built from them.
 """
 import numpy as np
 
-__all__ = ['ZINGG_THRESHOLD', 'equivalent_diameter', 'inertia_equivalent_dimensions', 'shape_indices', 'zingg_class', 'wadell_sphericity', 'minimal_obb', 'form_columns']
+__all__ = ["ZINGG_THRESHOLD", "equivalent_diameter", "inertia_equivalent_dimensions", "shape_indices", "zingg_class",
+           "wadell_sphericity", "minimal_obb", "form_columns"]
 
 
 #: Zingg class boundary for both ratios

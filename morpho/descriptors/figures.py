@@ -1,5 +1,4 @@
-"""Figures of descriptor tables: the Zingg diagram and descriptor histograms (matplotlib, written atomically).
-"""
+"""Figures of descriptor tables: the Zingg diagram and descriptor histograms (matplotlib, written atomically)."""
 import os
 
 import numpy as np
@@ -7,7 +6,7 @@ import numpy as np
 from .._atomic import atomic_path
 from .definitions import ZINGG_THRESHOLD
 
-__all__ = ['save_figure', 'zingg_diagram', 'descriptor_histograms']
+__all__ = ["save_figure", "zingg_diagram", "descriptor_histograms"]
 
 
 def save_figure(fig, path):

@@ -9,7 +9,8 @@ from ..shape import PolySuperellipsoid
 from .definitions import form_columns, inertia_equivalent_dimensions, minimal_obb, wadell_sphericity
 from .table import DescriptorTable
 
-__all__ = ['as_params', 'cube_topology', 'mesh_area_batch', 'surface_area_batch', 'principal_box_dimensions', 'shape_covariances', 'propagate_std', 'pse_descriptor_std', 'pse_descriptors']
+__all__ = ["as_params", "cube_topology", "mesh_area_batch", "surface_area_batch", "principal_box_dimensions",
+           "shape_covariances", "propagate_std", "pse_descriptor_std", "pse_descriptors"]
 
 
 def as_params(shapes_or_params):

@@ -1,5 +1,4 @@
-"""Descriptors of raw grains: meshes, point clouds, labelled voxel images and CT volumes (segmented first).
-"""
+"""Descriptors of raw grains: meshes, point clouds, labelled voxel images and CT volumes (segmented first)."""
 import numpy as np
 
 from .._validate import as_points
@@ -7,7 +6,7 @@ from ..segmentation import check_voxel_size, is_label_image, segment
 from .definitions import form_columns, inertia_equivalent_dimensions, minimal_obb
 from .table import DescriptorTable
 
-__all__ = ['raw_row', 'mesh_descriptors', 'point_cloud_descriptors', 'voxel_descriptors', 'volume_descriptors']
+__all__ = ["raw_row", "mesh_descriptors", "point_cloud_descriptors", "voxel_descriptors", "volume_descriptors"]
 
 
 def raw_row(volume, area, inertia_unit, hull_volume, obb_ext):

@@ -1,5 +1,4 @@
-"""Sand Atlas descriptor tables (CSV): column names, units in the headers, and :func:`read_sand_atlas_csv`.
-"""
+"""Sand Atlas descriptor tables (CSV): column names, units in the headers, and :func:`read_sand_atlas_csv`."""
 import csv
 import io
 import logging
@@ -14,7 +13,8 @@ from .table import DescriptorTable
 
 logger = logging.getLogger("morpho.descriptors")
 
-__all__ = ['SAND_ATLAS_NAMES', 'UNIT_FACTORS', 'LENGTH_COLUMNS', 'PLAUSIBLE_DIAMETER', 'parse_header', 'read_sand_atlas_csv']
+__all__ = ["SAND_ATLAS_NAMES", "UNIT_FACTORS", "LENGTH_COLUMNS", "PLAUSIBLE_DIAMETER", "parse_header",
+           "read_sand_atlas_csv"]
 
 
 SAND_ATLAS_NAMES = {

@@ -1,5 +1,4 @@
-"""The descriptor table: :class:`DescriptorTable`, an ordered mapping of columns with CSV I/O and a summary.
-"""
+"""The descriptor table: :class:`DescriptorTable`, an ordered mapping of columns with CSV I/O and a summary."""
 import csv
 import io
 
@@ -7,7 +6,7 @@ import numpy as np
 
 from .._atomic import atomic_write_text
 
-__all__ = ['DescriptorTable', 'format_value']
+__all__ = ["DescriptorTable", "format_value"]
 
 
 class DescriptorTable:

@@ -5,7 +5,8 @@ import numpy as np
 
 from .result import FitResult, rowmat
 
-__all__ = ['z_preserving_permutations', 'align_shape_parameters', 'world_aabb', 'solid_iou', 'mask_iou', 'mesh_contains', 'compare_to_reference']
+__all__ = ["z_preserving_permutations", "align_shape_parameters", "world_aabb", "solid_iou", "mask_iou",
+           "mesh_contains", "compare_to_reference"]
 
 
 def z_preserving_permutations():

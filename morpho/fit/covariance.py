@@ -1,11 +1,10 @@
-"""The asymptotic covariance of the 14 fitted parameters (:data:`morpho.fit.COVARIANCE_PARAMETERS`).
-"""
+"""The asymptotic covariance of the 14 fitted parameters (:data:`morpho.fit.COVARIANCE_PARAMETERS`)."""
 import numpy as np
 
 from .. import _fit_cy
 from .. import _fit_model as _m
 
-__all__ = ['parameter_covariance']
+__all__ = ["parameter_covariance"]
 
 
 def parameter_covariance(x, y, r0, cost, sw, scale, cutoff=1e-10, off=None):

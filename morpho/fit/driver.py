@@ -23,7 +23,7 @@ from .starts import dual_candidates, initial_x, start_frames
 
 logger = logging.getLogger("morpho.fit")
 
-__all__ = ['fit_points']
+__all__ = ["fit_points"]
 
 
 def fit_points(points, preset="balanced", robust=False, **options):

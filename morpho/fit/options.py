@@ -3,7 +3,8 @@ a call's options (:func:`resolve_options`).
 """
 from .. import _fit_model as _m
 
-__all__ = ['COSTS', 'PRESETS', 'REFINEMENTS', 'REFINE_TOLERANCE', 'REFINE_ITERATIONS', 'COARSE_TOLERANCE', 'COARSE_MARGIN', 'COARSE_SAME', 'MIN_POINTS', 'resolve_options']
+__all__ = ["COSTS", "PRESETS", "REFINEMENTS", "REFINE_TOLERANCE", "REFINE_ITERATIONS", "COARSE_TOLERANCE",
+           "COARSE_MARGIN", "COARSE_SAME", "MIN_POINTS", "resolve_options"]
 
 
 COSTS = _m.COSTS

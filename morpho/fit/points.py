@@ -10,7 +10,7 @@ from .options import MIN_POINTS
 
 logger = logging.getLogger("morpho.fit")
 
-__all__ = ['columns_of', 'voxel_downsample', 'statistical_outlier_removal', 'density_filter', 'prepare_points', 'pca']
+__all__ = ["columns_of", "voxel_downsample", "statistical_outlier_removal", "density_filter", "prepare_points", "pca"]
 
 
 def columns_of(a):

@@ -1,5 +1,4 @@
-"""The bias-corrected orthogonal-distance refinement of a solution (preset ``accurate``, ``refine="orthogonal"``).
-"""
+"""The bias-corrected orthogonal-distance refinement of a solution (preset ``accurate``, ``refine="orthogonal"``)."""
 import numpy as np
 
 from .. import _fit_cy
@@ -7,7 +6,7 @@ from .. import _fit_model as _m
 from .. import _fit_solvers as _s
 from .scores import residual_variance
 
-__all__ = ['refine_orthogonal']
+__all__ = ["refine_orthogonal"]
 
 
 def refine_orthogonal(res, y, r0, lower, upper, sw, backend, kw):

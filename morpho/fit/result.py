@@ -10,7 +10,8 @@ from .._validate import as_points
 from ..shape import PolySuperellipsoid
 from ..transforms import matrix_to_quaternion, quaternion_to_matrix
 
-__all__ = ['COVARIANCE_PARAMETERS', 'FitResult', 'rowmat', 'std_from_json', 'covariance_from_json', 'json_id', 'json_safe', 'principal_pose']
+__all__ = ["COVARIANCE_PARAMETERS", "FitResult", "rowmat", "std_from_json", "covariance_from_json", "json_id",
+           "json_safe", "principal_pose"]
 
 
 #: the 14 parameters of :attr:`FitResult.covariance`, in order: the 8 shape parameters (radii in the length unit of

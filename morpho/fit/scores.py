@@ -6,7 +6,7 @@ import numpy as np
 from .. import _fit_cy
 from .. import _fit_model as _m
 
-__all__ = ['percentile', 'radial', 'score', 'residual_variance', 'em_weights']
+__all__ = ["percentile", "radial", "score", "residual_variance", "em_weights"]
 
 
 def percentile(a, q):

@@ -5,7 +5,7 @@ import numpy as np
 
 from .. import _fit_model as _m
 
-__all__ = ['initial_x', 'start_frames', 'dual_candidates']
+__all__ = ["initial_x", "start_frames", "dual_candidates"]
 
 
 def initial_x(y, r0, quantile, eps0=(1.0, 1.0)):
