@@ -17,7 +17,13 @@ def test_sudodem_script_content(tmp_path, lib):
     info = export_library(lib, "sudodem", tmp_path / "s")
     text = open(info["script"]).read()
     compile(text, info["script"], "exec")
-    assert "NewPolySuperellipsoid" in text
+    # the orientation goes into the constructor (_rot sets the shape's rotation matrices that SudoDEM's contact
+    # geometry reads); a state.ori set afterwards left them at the identity for the first step (found in SudoDEM)
+    assert "NewPolySuperellipsoid_rot(" in text and "*g[\"quaternion\"]" in text
+    assert "state.ori" not in text.split("for g in GRAINS:")[1]
+    grains = json.loads(text.split('GRAINS = json.loads(r"""')[1].split('""")')[0])
+    assert np.allclose([g["quaternion"] for g in grains], lib.quaternions)
+    assert not np.allclose(lib.quaternions, [1.0, 0.0, 0.0, 0.0])  # posed grains: the test sees rotations
 
 
 def test_sudodem_time_step_follows_the_grain_mass(tmp_path):

@@ -1,8 +1,11 @@
 """SudoDEM export: a script creating SudoDEM's own PolySuperellipsoid bodies (mass centre, shape-frame orientation).
 
-``NewPolySuperellipsoid([eps1, eps2], [rx+, rx-, ry+, ry-, rz+, rz-], mat, False, False)`` with ``state.pos`` = mass
-centre and ``state.ori`` = shape-frame quaternion (SudoDEM's body axes are the shape axes; it uses a diagonal
-inertia, i.e. no products of inertia).
+``NewPolySuperellipsoid_rot([eps1, eps2], [rx+, rx-, ry+, ry-, rz+, rz-], mat, w, x, y, z, False)`` (the body's
+shape-frame orientation as the quaternion (w, x, y, z); ``_rot`` also sets the shape's own rotation matrices, which
+SudoDEM's contact geometry reads: ``NewPolySuperellipsoid`` followed by setting ``state.ori`` leaves them at the
+identity until the integrator's first update, so every grain touched as if unrotated on the first step) and
+``state.pos`` = mass centre. SudoDEM's body axes are the shape axes; it uses a diagonal inertia, i.e. no products of
+inertia. Checked in SudoDEM itself by ``scripts/peers/sudodem_side_by_side.py`` (``benchmarks/sudodem.md``).
 """
 import json
 
@@ -33,9 +36,9 @@ O.materials.append(p_mat)
 O.materials.append(w_mat)
 O.bodies.append(utils.wall(SETTINGS["floor_z"], axis=2, sense=1, material=w_mat))
 for g in GRAINS:
-    b = NewPolySuperellipsoid([g["eps1"], g["eps2"]], g["radii"], p_mat, False, False)
+    # _rot sets the shape's rotation matrices with the orientation (the contact geometry reads those)
+    b = NewPolySuperellipsoid_rot([g["eps1"], g["eps2"]], g["radii"], p_mat, *g["quaternion"], False)
     b.state.pos = g["mass_centre"]
-    b.state.ori = Quaternion(*g["quaternion"])
     O.bodies.append(b)
 
 newton = NewtonIntegrator(damping=SETTINGS["damping"], gravity=(0.0, 0.0, -9.81), label="newton", isSuperquadrics=2)
