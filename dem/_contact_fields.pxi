@@ -16,6 +16,8 @@ cdef struct Contacts:
     double* rst    # history, width 1; equivalent curvature radius R* frozen at first touch (0: not touching)
     double* ft    # history, width 3; tangential spring force on the partner
     double* ncache    # history, width 3; warm-start / separating direction
+    double* nrt    # history, width 3; change of the contact normal per evaluation, from the last two LM solutions (warm-start predictor)
+    int* nag    # history, width 1; evaluations since the last LM solution (0: no reference, the predictor is off)
     int* act    # flag, width 1; 1 when in contact at the last evaluation
     double* ov    # output, width 1
     double* fnm    # output, width 1; signed normal force
@@ -119,6 +121,14 @@ cdef int contacts_grow(Contacts* c, int cap) noexcept nogil:
     if t == NULL:
         return -1
     c.ncache = <double*> t
+    t = realloc(c.nrt, 3 * cap * sizeof(double))
+    if t == NULL:
+        return -1
+    c.nrt = <double*> t
+    t = realloc(c.nag, 1 * cap * sizeof(int))
+    if t == NULL:
+        return -1
+    c.nag = <int*> t
     t = realloc(c.act, 1 * cap * sizeof(int))
     if t == NULL:
         return -1
@@ -216,6 +226,10 @@ cdef void contacts_free(Contacts* c) noexcept nogil:
     c.ft = NULL
     free(c.ncache)
     c.ncache = NULL
+    free(c.nrt)
+    c.nrt = NULL
+    free(c.nag)
+    c.nag = NULL
     free(c.act)
     c.act = NULL
     free(c.ov)
@@ -317,6 +331,18 @@ cdef int contacts_save_history(const Contacts* c, Contacts* old) noexcept nogil:
         return -1
     if m > 0:
         memcpy(old.ncache, c.ncache, 3 * m * sizeof(double))
+    old.nrt = <double*> malloc((3 * m + 1) * sizeof(double))
+    if old.nrt == NULL:
+        contacts_free(old)
+        return -1
+    if m > 0:
+        memcpy(old.nrt, c.nrt, 3 * m * sizeof(double))
+    old.nag = <int*> malloc((1 * m + 1) * sizeof(int))
+    if old.nag == NULL:
+        contacts_free(old)
+        return -1
+    if m > 0:
+        memcpy(old.nag, c.nag, 1 * m * sizeof(int))
     if old.roll == ROLL_EPSD2:
         old.roll_spring = <double*> malloc((3 * m + 1) * sizeof(double))
         if old.roll_spring == NULL:
@@ -346,6 +372,9 @@ cdef inline void contacts_carry(Contacts* c, int t, const Contacts* old, int u) 
         c.ft[3 * t + a] = old.ft[3 * u + a]
     for a in range(3):
         c.ncache[3 * t + a] = old.ncache[3 * u + a]
+    for a in range(3):
+        c.nrt[3 * t + a] = old.nrt[3 * u + a]
+    c.nag[t] = old.nag[u]
     if c.roll == ROLL_EPSD2:
         for a in range(3):
             c.roll_spring[3 * t + a] = old.roll_spring[3 * u + a]
@@ -364,6 +393,9 @@ cdef inline void contacts_fresh(Contacts* c, int t) noexcept nogil:
         c.ft[3 * t + a] = 0.0
     for a in range(3):
         c.ncache[3 * t + a] = 0.0
+    for a in range(3):
+        c.nrt[3 * t + a] = 0.0
+    c.nag[t] = 0
     if c.roll == ROLL_EPSD2:
         for a in range(3):
             c.roll_spring[3 * t + a] = 0.0
@@ -389,6 +421,10 @@ cdef inline void contacts_clear_history(Contacts* c, int k) noexcept nogil:
     c.ft[3 * k + 0] = 0.0
     c.ft[3 * k + 1] = 0.0
     c.ft[3 * k + 2] = 0.0
+    c.nrt[3 * k + 0] = 0.0
+    c.nrt[3 * k + 1] = 0.0
+    c.nrt[3 * k + 2] = 0.0
+    c.nag[k] = 0
     if c.roll == ROLL_EPSD2:
         c.roll_spring[3 * k + 0] = 0.0
         c.roll_spring[3 * k + 1] = 0.0
@@ -410,6 +446,8 @@ cdef object contacts_export(Contacts* c, object idx, bint proofs):
     out['curvature_radius'] = _view_d(c.rst, n, 1)[idx].copy()
     out['tangential_spring'] = _view_d(c.ft, n, 3)[idx].copy()
     out['normal_cache'] = _view_d(c.ncache, n, 3)[idx].copy()
+    out['normal_rate'] = _view_d(c.nrt, n, 3)[idx].copy()
+    out['normal_age'] = _view_i(c.nag, n, 1)[idx].copy()
     out['active'] = act.copy()
     v = _view_d(c.ov, n, 1)[idx].copy()
     v[~act] = 0
@@ -490,6 +528,14 @@ cdef int contacts_import(Contacts* c, dict d) except -1:
         _view_d(c.ncache, m, 3)[...] = np.asarray(d['normal_cache']).reshape(_view_d(c.ncache, m, 3).shape)
     else:
         _view_d(c.ncache, m, 3)[...] = 0.0
+    if 'normal_rate' in d:
+        _view_d(c.nrt, m, 3)[...] = np.asarray(d['normal_rate']).reshape(_view_d(c.nrt, m, 3).shape)
+    else:
+        _view_d(c.nrt, m, 3)[...] = 0.0
+    if 'normal_age' in d:
+        _view_i(c.nag, m, 1)[...] = np.asarray(d['normal_age']).reshape(_view_i(c.nag, m, 1).shape)
+    else:
+        _view_i(c.nag, m, 1)[...] = 0
     if 'active' in d:
         _view_i(c.act, m, 1)[...] = np.asarray(d['active']).reshape(_view_i(c.act, m, 1).shape)
     else:
@@ -553,5 +599,5 @@ cdef int contacts_import(Contacts* c, dict d) except -1:
 
 
 # exported names (for the Python side)
-CONTACT_EXPORTS = ('i', 'j', 'kind', 'image', 'have_cache', 'stage', 'curvature_radius', 'tangential_spring', 'normal_cache', 'active', 'overlap', 'normal_force', 'elastic_energy', 'force', 'point', 'normal', 'support_calls', 'rolling_spring', 'bond',)
+CONTACT_EXPORTS = ('i', 'j', 'kind', 'image', 'have_cache', 'stage', 'curvature_radius', 'tangential_spring', 'normal_cache', 'normal_rate', 'normal_age', 'active', 'overlap', 'normal_force', 'elastic_energy', 'force', 'point', 'normal', 'support_calls', 'rolling_spring', 'bond',)
 PROOF_EXPORTS = ('gap_bound', 'cert_bound', 'eval_mark', 'search_mark',)

@@ -74,6 +74,7 @@ include "_integrate.pxi"
 include "_cell.pxi"
 include "_pair_law.pxi"
 include "_pair_geom.pxi"
+include "_predict.pxi"
 include "_pair.pxi"
 include "_broad.pxi"
 
@@ -725,7 +726,7 @@ cdef class Engine:
         s.p.xref = _ptr(arr["xref"])
         s.p.mv = _ptr(arr["mv"])
         s.ldis = _ptr(arr["ldis"])
-        s.reuse = int(config.get("reuse", 7))
+        s.reuse = int(config.get("reuse", 15))
         s.pp = <PairParams*> _ptr(arr["pair_params"])
         s.wl.n = int(wt["wall_geo"].shape[0])
         s.wl.npl = npl

@@ -308,6 +308,8 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img, bond_t bnd) no
     cdef int engaged = 0
     cdef int apart = 0
     cdef int pf = s.prefilter
+    cdef int pred = 0
+    cdef double cpred[3]
     if kind == KIND_PAIR and s.p.sph[i] and s.p.sph[j]:
         sphere_pair_one(s, k, i, j, sh, img, bnd)
         return
@@ -403,6 +405,12 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img, bond_t bnd) no
                                          and 2.0 * (dsum - s.c.dgl[k]) <= GLOBAL_TOL * s.c.ov[k]) else 0
             elif engaged and s.c.hc[k]:
                 carry_direction(&s.c.ncache[3 * k], &s.p.w[3 * i], &s.p.w[3 * j], s.dt)
+            pred = 0
+            if ((s.reuse & REUSE_NORMALS) and s.c.stg[k] == ST_NARROW_HIT and s.c.nag[k] > 0
+                    and not warm.skip_global):
+                # warm start from the normal extrapolated with its rate (dem/_predict.pxi); the seed-search reuse,
+                # whose proof is about the previous normal itself, keeps that one
+                pred = predict_normal(&s.c.ncache[3 * k], &s.c.nrt[3 * k], cpred)
             hit = contact_bodies_warm(&s.p.bod[i], _bod_of(s, j, &bimg, img), &s.c.ncache[3 * k], s.c.hc[k], &s.tol, &warm, &res)
             s.c.hc[k] = 1
             s.c.nsc[k] = res.support_calls
@@ -419,9 +427,12 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img, bond_t bnd) no
                     s.c.dgl[k] = -1.0
                 # (counted in compute_forces from the per-slot flags)
                 s.c.wfl[k] = warm.reused + 2 * warm.global_skipped + 4 * warm.global_done
+                if s.reuse & REUSE_NORMALS:
+                    track_normal(&s.c, k, &res, pred, cpred, warm.global_done or warm.global_skipped)
             else:
                 s.c.cth[k] = -1.0
                 s.c.dgl[k] = -1.0
+                forget_normal(&s.c, k)
                 if res.overlap < 0.0:
                     gap = -res.overlap
         if stage != ST_NARROW_HIT:

@@ -24,6 +24,7 @@ cdef enum:
     REUSE_GAPS = 1      # separated pairs skipped while their proved gap exceeds the motion since
     REUSE_CERTS = 2     # contacts accepted without re-certification while their certificate depth exceeds it
     REUSE_SEARCHES = 4  # deep contacts keep a recent seed search's normal (GLOBAL_TOL)
+    REUSE_NORMALS = 8   # persistent contacts start LM from the normal extrapolated from their last two LM solutions
 
 # a deep contact (narrow-phase seed search) keeps its normal without a new search while twice the motion of its
 # bodies since the last search stays below this fraction of its depth (the tracked and any other local minimum of

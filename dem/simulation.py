@@ -90,7 +90,7 @@ class Simulation(SimulationAliases):
         Exact cheap rejections before the narrow phase (oriented bounding boxes of each grain's exact shape-frame
         box, then the pair's previous separating direction re-tested with two support calls). They never reject
         a touching pair; ``False`` only to measure what they save.
-    reuse : bool or iterable of {"gaps", "certificates", "searches"}
+    reuse : bool or iterable of {"gaps", "certificates", "searches", "normals"}
         Reuse proofs across steps with per-particle motion bounds (the accumulated ``|v| dt`` plus the chord of
         the rotation times the bounding radius since the last list build). ``"gaps"``: a pair separated by a
         proved gap is skipped until the bodies may have closed it (with ``prefilter`` only). ``"certificates"``: a contact whose overlap was
@@ -101,7 +101,12 @@ class Simulation(SimulationAliases):
         only fail at a spurious stationary point, and were bit-identical in every scene tested. ``"searches"``: a deep
         contact keeps the normal of its last seed search while twice the motion since stays below 0.1% of its
         depth (every local minimum of the depth moves by at most the motion, so the answer stays within 0.1% of
-        the searched one). ``True`` (default): all three; ``False``: none, only to measure what they save.
+        the searched one). ``"normals"``: a persistent contact starts its narrow phase from the normal extrapolated
+        with the rate of its last two Levenberg-Marquardt solutions instead of the last normal (a warm start, no
+        proof: the answer is accepted by the same tests and differs only within the solver's tolerance; in shear
+        it saves most of the LM steps, whose normals turn faster than the tolerance per step; it also stays on
+        while a deforming periodic cell turns the proofs off). ``True`` (default): all four; ``False``: none,
+        only to measure what they save.
     rolling_model : str
         Rolling resistance model of :data:`dem.laws.ROLLING_LAWS` (default ``"epsd2"``, the elastic-plastic
         spring of Ai et al. 2011), used by the pairs whose materials have ``rolling_friction > 0``.
@@ -359,9 +364,9 @@ class Simulation(SimulationAliases):
 
     @property
     def reuse(self):
-        """True, False or a sorted tuple of ``"certificates"``, ``"gaps"``, ``"searches"``: the proofs reused across
-        steps (see the class docstring). Setting it takes effect at the next step (the engine is rebuilt from the
-        current state)."""
+        """True, False or a sorted tuple of ``"certificates"``, ``"gaps"``, ``"normals"``, ``"searches"``: the
+        proofs (and the normal predictor) reused across steps (see the class docstring). Setting it takes effect at
+        the next step (the engine is rebuilt from the current state)."""
         return self._reuse
 
     @reuse.setter
@@ -626,7 +631,7 @@ class Simulation(SimulationAliases):
         eng = self.state.build()
         eng.prepare()
         d = eng.get_contacts(True)
-        for k in ("active", "normal_cache", "have_cache"):
+        for k in ("active", "normal_cache", "have_cache", "normal_rate", "normal_age"):
             d.pop(k)
         return d
 

@@ -38,7 +38,7 @@ _WALL_ROWS = ("pl_p", "pl_n", "pl_v", "pl_mat", "pl_F", "tri", "tri_v", "tri_mat
 _SCALARS = ("time", "step", "dissipated", "wall_work", "nbuild", "forces_valid")
 
 #: the proofs reused across steps (``Simulation(reuse=...)``) and their engine bit flags
-REUSE_FLAGS = {"gaps": 1, "certificates": 2, "searches": 4}
+REUSE_FLAGS = {"gaps": 1, "certificates": 2, "searches": 4, "normals": 8}
 
 
 def normalise_reuse(reuse):
@@ -64,7 +64,7 @@ def normalise_reuse(reuse):
 def reuse_flags(reuse):
     """Engine bit flags of a normalised ``reuse`` value."""
     if isinstance(reuse, bool):
-        return 7 if reuse else 0
+        return 15 if reuse else 0
     flags = 0
     for name in reuse:
         flags |= REUSE_FLAGS[name]
@@ -271,7 +271,8 @@ class State:
                 "bond": bond_model_id(self._materials),
                 "threads": s["threads"], "twist": int(s["twist"]), "dt": s["dt"], "skin": skin,
                 "gravity": s["gravity"], "tolerances": s["tolerances"], "prefilter": int(s["prefilter"]),
-                "reuse": reuse_flags(s["reuse"]), **self._cell_config(), **self._domain_config()}
+                "reuse": reuse_flags(s["reuse"]), **self._cell_config(reuse_flags(s["reuse"])),
+                **self._domain_config()}
 
     def build(self):
         """The engine of the current state: returned as is when current, else (re)built: pending particles get
@@ -414,16 +415,17 @@ class State:
         """bool: the state has a periodic cell."""
         return self._cell is not None
 
-    def _cell_config(self):
+    def _cell_config(self, flags=0):
         """Engine config of the periodic cell (dem/cell.py); the proofs reused across steps are off while the cell
-        deforms (the images move with the cell, not with the particle motion bounds)."""
+        deforms (the images move with the cell, not with the particle motion bounds); the normal predictor of the
+        ``reuse`` flags ``flags`` (a warm start, no proof) stays."""
         if self._cell is None:
             return {}
         cfg = self._cell.to_config()
         if self._cell_href is not None:
             cfg["cell_href"] = self._cell_href.copy()
         if np.any(self._cell.velocity_gradient != 0) or self._cell_strain:
-            cfg["reuse"] = 0
+            cfg["reuse"] = flags & REUSE_FLAGS["normals"]
         return cfg
 
     def _sync_cell_from_engine(self):

@@ -218,11 +218,16 @@ def gen_fields():
             L += [f"{ind}for a in range({f.width}):", f"{ind}    c.{f.name}[{f.width} * t + a] = {val}"]
     L += ["", "", "cdef inline void contacts_rebuild_reset(Contacts* c, int t) noexcept nogil:",
           '    """Per-evaluation state of slot ``t`` after a list rebuild (flag, proofs, bookkeeping)."""']
+    if any(f.width > 1 for f in fields if f.role in ("flag", "proof", "rebuild_scratch")):
+        L.append("    cdef int a")
     for f in fields:
         if f.role not in ("flag", "proof", "rebuild_scratch"):
             continue
         val = _literal(f)
-        L.append(f"    c.{f.name}[t] = {val}")
+        if f.width == 1:
+            L.append(f"    c.{f.name}[t] = {val}")
+        else:
+            L += [f"    for a in range({f.width}):", f"        c.{f.name}[{f.width} * t + a] = {val}"]
     L += ["", "", "cdef inline void contacts_clear_history(Contacts* c, int k) noexcept nogil:",
           '    """The pair of slot ``k`` is not touching: its contact history ends (the spring fields and R*)."""']
     for f in fields:

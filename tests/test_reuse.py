@@ -140,7 +140,9 @@ def test_reuse_argument_validation():
         dem.Simulation(dt=1e-5, reuse=3.5)
     assert dem.Simulation(dt=1e-5, reuse="gaps").reuse == ("gaps",)
     assert dem.Simulation(dt=1e-5, reuse=np.True_).reuse is True
-    assert dem.Simulation(dt=1e-5, reuse=iter(["searches", "gaps", "certificates"])).reuse is True
+    assert dem.Simulation(dt=1e-5, reuse=iter(["searches", "normals", "gaps", "certificates"])).reuse is True
+    assert dem.Simulation(dt=1e-5, reuse=["searches", "gaps", "certificates"]).reuse == ("certificates", "gaps",
+                                                                                          "searches")
     assert dem.Simulation(dt=1e-5, reuse=[]).reuse is False
 
 
@@ -196,3 +198,54 @@ def test_checkpoint_restart_with_reuse_is_bit_exact(tmp_path):
     b.run(300, progress=False)
     np.testing.assert_array_equal(a.positions, b.positions)
     np.testing.assert_array_equal(a.quaternions, b.quaternions)
+
+
+def _turning_pair(reuse):
+    """Two PSEs overlapping by 2e-5 m and turning together as one rigid body at ~1.2 rad/s (soft contact, no
+    gravity): the contact persists and its normal turns by ~1e-4 rad per step, far more than the LM tolerance."""
+    shapes = np.array([[0.010, 0.008, 0.007, 0.009, 0.006, 0.008, 0.6, 1.2],
+                       [0.009, 0.010, 0.008, 0.007, 0.007, 0.006, 1.1, 0.8]])
+    q = random_quaternions(2, seed=5)
+    mat = dict(density=2650, kn=10.0, kt=7.0, friction=0.3)
+
+    def make(x2, spin):
+        sim = dem.Simulation(dt=1e-4, gravity=(0, 0, 0), reuse=reuse)
+        x = np.array([[0.0, 0.0, 0.0], [x2, 0.002, 0.001]])
+        kw = {}
+        if spin:
+            probe = dem.Simulation(dt=1e-4)
+            probe.add_particles(shapes, x, q, material=dem.Material(**mat))
+            m = probe.masses
+            xc = (m[:, None] * x).sum(0) / m.sum()
+            w = np.array([0.3, -0.5, 1.0])
+            kw = dict(velocities=np.cross(w, x - xc), angular_velocities=np.tile(w, (2, 1)))
+        sim.add_particles(shapes, x, q, material=dem.Material(**mat), **kw)
+        return sim
+
+    lo, hi = 0.0, 0.05      # bisection: the separation of the centres at an overlap of 2e-5 m
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        ov = make(mid, False).contacts()["overlap"]
+        lo, hi = (mid, hi) if len(ov) and ov[0] > 2e-5 else (lo, mid)
+    return make(lo, True)
+
+
+def test_normal_predictor_saves_lm_steps_in_a_turning_contact():
+    """reuse "normals": the warm start extrapolated from the last two LM solutions is accepted as it is (one
+    support call) where the last normal needs an LM step every step (two), and the answers agree within the LM
+    tolerance; without the predictor the run is the no-reuse run bit for bit."""
+    on = _turning_pair(True)
+    off = _turning_pair(("certificates", "gaps", "searches"))
+    none = _turning_pair(False)
+    for sim in (on, off, none):
+        sim.run(200, progress=False)
+    st_on, st_off = on.stage_counts()["pair"], off.stage_counts()["pair"]
+    assert st_on["narrow_contact"] == st_off["narrow_contact"] == 201
+    assert st_on["support_calls_contact"] / st_on["narrow_contact"] < 1.2
+    assert st_off["support_calls_contact"] / st_off["narrow_contact"] > 1.9
+    a, b = on.contacts(), off.contacts()
+    assert abs(a["overlap"][0] - b["overlap"][0]) < 1e-4 * b["overlap"][0]
+    assert np.linalg.norm(a["normal"][0] - b["normal"][0]) < 1e-5
+    np.testing.assert_allclose(on.positions, off.positions, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(off.positions, none.positions)
+    np.testing.assert_array_equal(off.quaternions, none.quaternions)
