@@ -39,20 +39,15 @@ cdef inline void forget_normal(Contacts* c, int k) noexcept nogil:
 
 
 cdef inline int predict_normal(double* n, const double* rate, double* npred) noexcept nogil:
-    """Replace the warm normal ``n`` (unit) by ``normalise(n + rate)``, also written to ``npred``. Returns 1, or 0
-    (``n`` kept, ``npred`` = ``n``) when the sum has no direction."""
-    cdef double nrm
-    cdef int a
-    for a in range(3):
-        npred[a] = n[a] + rate[a]
-    nrm = sqrt(npred[0] * npred[0] + npred[1] * npred[1] + npred[2] * npred[2])
-    if not (nrm > 0.0):
-        for a in range(3):
-            npred[a] = n[a]
-        return 0
-    for a in range(3):
-        npred[a] = npred[a] / nrm
-        n[a] = npred[a]
+    """Replace the warm normal ``n`` (unit) by ``n + rate``, also written to ``npred`` (not normalised here: the
+    narrow phase normalises its start, and :func:`track_normal` normalises ``npred`` only when it needs it, on an
+    evaluation where LM took a step). Returns 1."""
+    npred[0] = n[0] + rate[0]
+    npred[1] = n[1] + rate[1]
+    npred[2] = n[2] + rate[2]
+    n[0] = npred[0]
+    n[1] = npred[1]
+    n[2] = npred[2]
     return 1
 
 
@@ -61,24 +56,35 @@ cdef inline void track_normal(Contacts* c, int k, const ContactResult* res, int 
     """Update the rate of slot ``k`` after a contact answer ``res`` that started from ``npred`` (``pred`` = 1) or
     from the unchanged warm normal (``pred`` = 0). ``reset``: the seed search ran or was reused (its normal is
     not on the LM path)."""
-    cdef double m, r2
+    if pred and not reset and res.iterations == 0 and res.method == METHOD_LM and c.nag[k] < NORMAL_AGE_MAX:
+        # the common case (inline): the prediction was accepted as it is, one more evaluation along the same rate
+        c.nag[k] += 1
+        return
+    _track_normal_slow(c, k, res, pred, npred, reset)
+
+
+cdef void _track_normal_slow(Contacts* c, int k, const ContactResult* res, int pred, const double* npred,
+                             int reset) noexcept nogil:
+    cdef double m, r2, nrm
     cdef int a
     if reset or res.method != METHOD_LM or (c.nag[k] > 0 and not pred):
         forget_normal(c, k)
         return
     if res.iterations == 0:
-        # the start was accepted as it is: one more evaluation along the same rate
+        # accepted as it is: nag > 0 only with pred (above), so here either no reference yet or nag at its cap
         if c.nag[k] > 0:
-            if c.nag[k] >= NORMAL_AGE_MAX:
-                forget_normal(c, k)
-            else:
-                c.nag[k] += 1
+            forget_normal(c, k)
         return
     if c.nag[k] > 0:
         m = <double> c.nag[k]
+        nrm = sqrt(npred[0] * npred[0] + npred[1] * npred[1] + npred[2] * npred[2])
+        if not (nrm > 0.0):
+            forget_normal(c, k)
+            return
         r2 = 0.0
         for a in range(3):
-            c.nrt[3 * k + a] += (res.normal[a] - npred[a]) / m
+            # the new rate is (n_new - n_solution) / nag = rate + (n_new - n_predicted) / nag
+            c.nrt[3 * k + a] += (res.normal[a] - npred[a] / nrm) / m
             r2 += c.nrt[3 * k + a] * c.nrt[3 * k + a]
         if not (r2 <= NORMAL_RATE_MAX2):
             c.nrt[3 * k] = 0.0
