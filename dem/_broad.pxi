@@ -585,6 +585,9 @@ cdef int rebuild(Sys* s) noexcept nogil:
     # the motion bounds restart with the new list (every proof above is dropped with them)
     for t in range(s.n):
         s.p.mv[t] = 0.0
+    s.cell.cmv[0] = 0.0
+    s.cell.cmv[1] = 0.0
+    s.cell.cmv[2] = 0.0
     contacts_free(&old)
     free(b.i)
     free(b.j)

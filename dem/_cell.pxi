@@ -273,6 +273,16 @@ cdef inline double cell_strain_bound(const Sys* s) noexcept nogil:
     return tot
 
 
+cdef inline double cell_image_motion(const Sys* s, int k) noexcept nogil:
+    """Bound of how far the image of the partner of slot ``k`` has moved with the cell since the last list build,
+    beyond the partner's own motion: ``sum_a abs(n_a) cmv_a`` >= ``abs((h - href) n)`` (``cmv`` sums per step the
+    length of each column of dh). Non-decreasing in time, so the difference of two values bounds the image's
+    motion between them, as the particle motion bounds ``mv`` do (the proofs reused across steps add it for image
+    pairs: dem/_pair.pxi)."""
+    cdef const int* n = &s.c.cim[3 * k]
+    return (fabs(<double> n[0]) * s.cell.cmv[0] + fabs(<double> n[1]) * s.cell.cmv[1]) + fabs(<double> n[2]) * s.cell.cmv[2]
+
+
 cdef inline int cell_image(const Sys* s, int k, double* sh) noexcept nogil:
     """Image shift h n of the partner of slot ``k`` into ``sh``; 1 when it is non-zero."""
     cdef const int* n = &s.c.cim[3 * k]
@@ -295,10 +305,19 @@ cdef void cell_advance(Sys* s) noexcept nogil:
     cdef double dv[3]
     cdef int r, c, i, a
     cdef double dt = s.dt
+    cdef double d0, d1, d2
     for r in range(3):
         for c in range(3):
             hn[3 * r + c] = s.cell.h[3 * r + c] + dt * (s.cell.L[3 * r] * s.cell.h[c] + s.cell.L[3 * r + 1] * s.cell.h[3 + c]
                                                         + s.cell.L[3 * r + 2] * s.cell.h[6 + c])
+    # motion bound of the images (cell_image_motion): per column, its change, with margins for the rounding of the
+    # image shifts h n computed from it (as the particle motion bounds have, dem/_integrate.pxi)
+    for c in range(3):
+        d0 = hn[c] - s.cell.h[c]
+        d1 = hn[3 + c] - s.cell.h[3 + c]
+        d2 = hn[6 + c] - s.cell.h[6 + c]
+        s.cell.cmv[c] += sqrt(d0 * d0 + d1 * d1 + d2 * d2) * (1.0 + 1e-9) + 1e-15 * (fabs(hn[c]) + fabs(hn[3 + c])
+                                                                                   + fabs(hn[6 + c]))
     memcpy(s.cell.h, hn, 9 * sizeof(double))
     if _m3_inv(s.cell.h, s.cell.hinv) < 0:
         s.cell.err = 2
@@ -336,6 +355,9 @@ cdef int cell_configure(Sys* s, dict config) except -1:
         raise ValueError("the periodic cell matrix is singular")
     s.cell.periodic = 1
     s.cell.deform = 1 if np.any(L != 0.0) else 0
+    s.cell.cmv[0] = 0.0
+    s.cell.cmv[1] = 0.0
+    s.cell.cmv[2] = 0.0
     return 0
 
 

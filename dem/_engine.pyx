@@ -1014,6 +1014,8 @@ cdef class Engine:
         d = self._export(False, True)
         d["xref"] = self.arrays["xref"].copy()
         d["motion"] = self.arrays["mv"].copy()
+        if self.s.cell.periodic:
+            d["cell_motion"] = np.array([self.s.cell.cmv[0], self.s.cell.cmv[1], self.s.cell.cmv[2]])
         d["pl_disp"] = self.arrays["pl_disp"].copy()
         d["tri_disp"] = self.arrays["tri_disp"].copy()
         return d
@@ -1030,9 +1032,14 @@ cdef class Engine:
         for k in range(m):
             self.s.c.cdis[k] = 0.0
         self.arrays["xref"][...] = d["xref"]
-        if "motion" in d and len(d["motion"]) == len(self.arrays["mv"]) and "gap_bound" in d:
+        if "motion" in d and len(d["motion"]) == len(self.arrays["mv"]) and "gap_bound" in d and (
+                not self.s.cell.periodic or "cell_motion" in d):
             self.arrays["mv"][...] = d["motion"]
+            if self.s.cell.periodic:
+                for k in range(3):
+                    self.s.cell.cmv[k] = float(d["cell_motion"][k])
         else:
+            # (a periodic list without the cell's motion bound: written when a deforming cell had no proofs)
             # (older checkpoints) no proofs carried: every pair is evaluated afresh once
             self.arrays["mv"][...] = 0.0
             for k in range(m):

@@ -143,6 +143,9 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
     cdef const double* wb
     cdef int engaged
     dsum = s.p.mv[i] + s.p.mv[j]
+    if pbc_t is PBC_IMAGE:
+        # the image also moves with the cell (dem/_cell.pxi: cell_image_motion)
+        dsum = dsum + cell_image_motion(s, k)
     if (s.reuse & REUSE_GAPS) and s.prefilter and dsum < s.c.gsk[k]:
         # (nothing else to write: the evaluation that proved the gap ended the history and cleared the flag and
         # the overlap, and a list rebuild resets the proof; writing the same zeros again costs a store stream)
@@ -322,6 +325,9 @@ cdef void contact_one(Sys* s, int k, const double* sh, pbc_t img, bond_t bnd) no
     s.c.act[k] = 0
     if kind == KIND_PAIR:
         dsum = s.p.mv[i] + s.p.mv[j]
+        if pbc_t is PBC_IMAGE:
+            # the image also moves with the cell (dem/_cell.pxi: cell_image_motion)
+            dsum = dsum + cell_image_motion(s, k)
         gap = -1.0
         if (s.reuse & REUSE_GAPS) and s.prefilter and dsum < s.c.gsk[k]:
             # separated at an earlier evaluation by a proved gap larger than the motion of both bodies since

@@ -111,6 +111,7 @@ cdef struct Cell:
     double o[3]         # origin (the reduced coordinates hinv (x - o) of wrapped positions lie in [0, 1))
     double L[9]         # velocity gradient, row-major
     double href[9]      # h at the last list build
+    double cmv[3]       # per cell vector a: sum over the steps since the last list build of |column a of dh|
     double wmin         # smallest perpendicular width at the last list build
     double cut          # 2 x largest bounding radius + skin at the last list build
     int* boff           # image offsets of the candidates being built (3 per candidate)

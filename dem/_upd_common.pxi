@@ -47,10 +47,11 @@ cdef void set_cell_gradient(Sys* s, const double* Lnew) noexcept nogil:
         for a in range(3):
             s.p.v[3 * i + a] += dL[3 * a] * d[0] + dL[3 * a + 1] * d[1] + dL[3 * a + 2] * d[2]
     s.cell.deform = nz
-    # the proofs reused across steps assume particle motion alone; a deforming cell moves the images
-    if nz:
-        s.reuse = 0
-    s.forces_valid = 0
+    # YADE's order (PeriTriaxController after the interaction loop, the velocity jump in NewtonIntegrator): the new
+    # gradient and the jump act from this step's kick and drift on, and the forces of the last evaluation stay
+    # valid (the geometry has not changed). Evaluating the contacts again here would apply a second tangential
+    # spring increment (-kt vt dt) and a second dissipation sum in the same step. The proofs reused across steps
+    # stay valid: the images' motion with the cell is bounded by ``cell.cmv`` (dem/_cell.pxi: cell_advance).
 
 
 cdef void release_cell(Sys* s, const int* ip) noexcept nogil:

@@ -28,7 +28,13 @@ homogeneously with the velocity gradient ``L`` (YADE's ``velGrad``): the mean (a
   exceeds ``2 (2 r_max + skin)``; a thinner cell is refused with a ValueError (at construction and at every list
   rebuild of a deforming cell).
 * **Rebuild trigger**: the list is rebuilt when ``2 max|x - x_ref| + sum_a |(h - h_ref) e_a| > skin`` (the images
-  move with the cell). The proofs reused across steps (``reuse``) are turned off while ``L != 0``.
+  move with the cell). The proofs reused across steps (``reuse``) stay on while ``L != 0``: an image pair's motion
+  bound adds ``sum_a |n_a| c_a``, ``c_a`` the sum over the steps since the list build of the length of column ``a``
+  of the cell's change ``dh`` (>= ``|(h - h_ref) n|``).
+* **Order of a step with a compiled cell updater** (YADE's: ``PeriTriaxController`` after the interaction loop):
+  the updater reads the stress of the last force evaluation and sets ``L`` with the velocity jump; the forces are
+  not evaluated again before the kick (a second evaluation would give every tangential spring a second increment
+  in the same step); the next evaluation, at the end of the step, sees the new velocities.
 
 Walls cannot be combined with a periodic cell (ValueError).
 """

@@ -190,8 +190,11 @@ def check_snapshot(d, source):
     _array(d, "c_tri_disp", source, (nt, 3), finite=True)
     if "c_motion" in d:
         _array(d, "c_motion", source, (n,), finite=True)
+    if "c_cell_motion" in d:
+        # the periodic images' motion bound per cell vector (dem/_cell.pxi: cell_image_motion)
+        _array(d, "c_cell_motion", source, (3,), finite=True)
     for k in d:
-        if k.startswith("c_") and k not in ("c_xref", "c_pl_disp", "c_tri_disp", "c_motion"):
+        if k.startswith("c_") and k not in ("c_xref", "c_pl_disp", "c_tri_disp", "c_motion", "c_cell_motion"):
             a = d[k]
             if not isinstance(a, np.ndarray) or a.dtype.kind not in "biuf" or a.ndim not in (1, 2) or \
                     a.shape[0] != m or (a.ndim == 2 and a.shape[1] != _CONTACT_WIDTHS.get(k[2:], 3)):

@@ -125,7 +125,7 @@ class State:
         self._cell = None if cell is None else PeriodicCell.from_matrix(cell.matrix, cell.origin,
                                                                          cell.velocity_gradient)
         self._cell_href = None
-        self._cell_strain = False   # a compiled updater deforms the cell: the proofs are off
+        self._cell_strain = False   # a compiled updater deforms the cell
         self._cell_L_pending = False
         self._engine = None
         self._dirty = True
@@ -400,11 +400,12 @@ class State:
 
     @property
     def cell_deforming(self):
-        """bool: a compiled updater deforms the periodic cell (the engine runs with the proofs off)."""
+        """bool: a compiled updater deforms the periodic cell."""
         return self._cell_strain
 
     def mark_cell_deforming(self):
-        """A compiled updater will deform the periodic cell: the engine is rebuilt with the proofs off."""
+        """A compiled updater will deform the periodic cell: the engine is rebuilt (the proofs stay on: the engine
+        bounds the images' motion with the cell, dem/_cell.pxi)."""
         self._cell_strain = True
         self._dirty = True
 
@@ -415,15 +416,13 @@ class State:
         return self._cell is not None
 
     def _cell_config(self):
-        """Engine config of the periodic cell (dem/cell.py); the proofs reused across steps are off while the cell
-        deforms (the images move with the cell, not with the particle motion bounds)."""
+        """Engine config of the periodic cell (dem/cell.py). The proofs reused across steps stay on while the cell
+        deforms: the engine adds the images' motion with the cell to the motion bounds of image pairs."""
         if self._cell is None:
             return {}
         cfg = self._cell.to_config()
         if self._cell_href is not None:
             cfg["cell_href"] = self._cell_href.copy()
-        if np.any(self._cell.velocity_gradient != 0) or self._cell_strain:
-            cfg["reuse"] = 0
         return cfg
 
     def _sync_cell_from_engine(self):
@@ -604,7 +603,7 @@ class State:
         if "cell_matrix" in d:
             self._cell = PeriodicCell.from_matrix(d["cell_matrix"], d["cell_origin"], d["cell_velocity_gradient"])
             self._cell_href = d["cell_href"].copy()
-            # a compiled updater deforms the cell: the engine is built with the proofs off, as it was when saved
+            # a compiled updater deforms the cell
             if any(ud.get("type") in ("CellStrainRate", "CellServo") for ud in meta.get("updaters") or []):
                 self._cell_strain = True
         self._materials = [Material.from_dict(m) for m in meta["materials"]]

@@ -170,7 +170,12 @@ def test_servo_restart_is_bit_exact_and_threads_agree(tmp_path, python_calls):
 @pytest.mark.parametrize("restitution", [1.0, 0.5])
 def test_stability_bound_of_the_docstring(restitution):
     """Below the bound of CellServo.max_stable_gain (defaults Z = 6, phi = 0.64) the servo settles on the goal;
-    at 1.7 times it (beyond the bound with the packing's own Z ~ 4.5, phi ~ 0.6) it oscillates between the caps."""
+    at 1.7 times it (beyond the bound with the packing's own Z ~ 4.5, phi ~ 0.6) it oscillates between the caps.
+
+    The oscillation's error amplitude is set by the rate cap and the packing's tangent modulus (the stress moves
+    by about M EMAX dt per step at the cap): 4.7% of the goal at restitution 1 with one contact evaluation per
+    step, 6.3% when a servo step evaluated the contacts twice (two tangential spring increments per step, a
+    stiffer packing). The stable case stays within 1%: 2% with the rate at its cap separates the two."""
     mass = 2600.0 * 4.0 / 3.0 * np.pi * 0.01 ** 3
     bound = CellServo.max_stable_gain(1e5, 0.02, DT, restitution=restitution, mass=mass)
     for factor, stable in ((0.7, True), (1.7, False)):
@@ -185,7 +190,7 @@ def test_stability_bound_of_the_docstring(restitution):
         if stable:
             assert max(err) < 0.01 * GOAL and max(rate) < 0.01 * EMAX
         else:
-            assert max(err) > 0.05 * GOAL and max(rate) > 0.5 * EMAX
+            assert max(err) > 0.02 * GOAL and max(rate) > 0.9 * EMAX
 
 
 def test_max_stable_gain_formula():

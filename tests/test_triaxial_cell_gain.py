@@ -33,15 +33,17 @@ def lib(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def stiff_run(lib, tmp_path_factory):
-    """servo_gain_factor 2: four times the default gain, above the oscillation bound of this specimen."""
+    """servo_gain_factor 3: six times the default gain, above the oscillation bound of this specimen (factor 2 was
+    above it while a cell-servo step evaluated the contacts twice, which gave the tangential springs two increments
+    per step and the specimen a larger tangent modulus; with one evaluation per step factor 2 converges)."""
     out = tmp_path_factory.mktemp("peri") / "measured"
-    return run_triaxial(lib, out, _cfg(servo_gain_factor=2.0)), str(out)
+    return run_triaxial(lib, out, _cfg(servo_gain_factor=3.0)), str(out)
 
 
 def test_fixed_gain_above_the_bound_stalls(lib, tmp_path):
     """The failure as reported: stresses stalled several percent off the goal, high unbalanced force, the cell
     oscillating about a fixed size (its lengths change by less than the servo's per-step cap between rows)."""
-    s = run_triaxial(lib, tmp_path / "fixed", _cfg(servo_gain_factor=2.0, cell_gain="fixed"))
+    s = run_triaxial(lib, tmp_path / "fixed", _cfg(servo_gain_factor=3.0, cell_gain="fixed"))
     c = s["stages"]["consolidation"]
     assert c["stop_reason"] == "max_steps"
     err = [abs(v / 1e5 - 1) for v in c["stresses"].values()]
@@ -63,7 +65,7 @@ def test_measured_gain_consolidates(stiff_run):
     sim.run(1)
     m = cell_affine_modulus(sim, s["kn"], s["kt"])
     assert m > 0
-    cfg = _cfg(servo_gain_factor=2.0)
+    cfg = _cfg(servo_gain_factor=3.0)
     g_default = CellBoundary.gain(TriaxialConfig(**dict(cfg.to_dict(), dt=s["dt"])), s["kn"], 2 * s["r_mean"])
     assert CELL_GAIN_PRODUCT / (m * s["dt"]) < g_default      # the default would have been above the cap
 
@@ -82,8 +84,8 @@ def test_measured_gain_resumes_bit_identical(lib, stiff_run, tmp_path):
                 raise Stop
     out = str(tmp_path / "resumed")
     with pytest.raises(Stop):
-        run_triaxial(lib, out, _cfg(servo_gain_factor=2.0), progress=progress)
-    run_triaxial(lib, out, _cfg(servo_gain_factor=2.0))
+        run_triaxial(lib, out, _cfg(servo_gain_factor=3.0), progress=progress)
+    run_triaxial(lib, out, _cfg(servo_gain_factor=3.0))
     same_run(ref, out)
 
 

@@ -185,8 +185,9 @@ class TriaxialConfig(ConfigRecord):
         eigenvalue of the specimen's measured affine stiffness (:func:`cell_affine_modulus`): a fixed gain above ``1
         / (M dt)`` makes the servo oscillate with a period of two steps at its strain-rate cap, the cell stays where
         it is on average and the stresses stall off the goal while the unbalanced force rises (measured: 80 periodic
-        spheres, friction 0.3, ``servo_gain_factor`` 2: 114.6 / 93.7 / 93.0 kPa and an unbalanced force of 0.094
-        after 8000 steps; 729 PSEs at twice the default gain: 107 / 114 / 109 kPa against 110). A record without
+        spheres, friction 0.3, ``servo_gain_factor`` 3: stresses up to 11.8% off 100 kPa and an unbalanced force
+        of 0.078 after 8000 steps; 729 PSEs at twice the default gain: 107 / 114 / 109 kPa against 110, measured
+        while a cell-servo step still evaluated the contacts twice). A record without
         this field reads it as ``"fixed"``.
     allow_unconsolidated : bool
         Shear a specimen whose consolidation failed (default False: :func:`run_triaxial` stops before the shear

@@ -49,7 +49,9 @@ class CellServo(Updater):
     * shear entries not given stay 0 (the cell keeps its shape).
 
     The particle velocities get the jump ``(L_new - L_old)(x - origin)`` of the mean field at each change (as
-    YADE's ``homoDeform``), so the stress responds to a change of ``L`` within a step.
+    YADE's ``homoDeform``), so the stress responds to a change of ``L`` within a step: the force evaluation at
+    the end of the step (read at the next firing) sees the new velocities. As in YADE, the forces of the last
+    evaluation are kept for the step's first kick (one contact evaluation per step).
 
     Control law and stability: this is a first-order (proportional) law on the strain rate, capped, instead of
     YADE's second-order one (a cell "mass" with ``growDamping``); it is the law of :class:`WallServo` on the cell.
@@ -191,7 +193,7 @@ class CellServo(Updater):
             h = sim.cell.matrix
             if np.any(np.tril(h, -1) != 0.0):
                 raise ValueError("shear control needs an upper-triangular cell matrix (PeriodicCell(lo, hi, tilt))")
-        # the engine is rebuilt with the proofs off (the cell will deform)
+        # the engine is rebuilt (the cell will deform; the proofs bound the images' motion with it)
         sim.state.mark_cell_deforming()
         modes, goals = self._modes_goals()
         return table_rows("cell_servo", self._trig, [modes], [goals + [self.gain, self.max_strain_rate, self.tol]])

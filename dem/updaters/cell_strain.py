@@ -15,7 +15,9 @@ class CellStrainRate(Updater):
     and ``L_xy, L_xz, L_yz`` from ``shear`` (simple shear, exact for the integrator's ``h <- (I + dt L) h``); the
     particle velocities get the jump ``(L_new - L_old)(x - origin)`` of the mean field, as YADE's
     ``PeriTriaxController`` / ``homoDeform``. At the trigger's ``stop`` the gradient returns to 0 (with the
-    opposite jump). The proofs reused across steps are off while the cell deforms.
+    opposite jump). The new gradient acts from the step's kick and drift on; the forces of the last evaluation are
+    kept (YADE's order: one contact evaluation per step). The proofs reused across steps stay on (the engine bounds
+    the images' motion with the cell).
 
     Parameters
     ----------
@@ -42,7 +44,7 @@ class CellStrainRate(Updater):
     def _compile(self, sim):
         if not sim.state.has_cell:
             raise ValueError("CellStrainRate needs a periodic cell (Simulation(cell=dem.PeriodicCell(...)))")
-        # the engine is rebuilt with the proofs off (the cell will deform)
+        # the engine is rebuilt (the cell will deform; the proofs bound the images' motion with it)
         sim.state.mark_cell_deforming()
         return table_rows("cell_strain", self._trig, [[]], [list(self.rates) + list(self.shear)])
 
