@@ -117,3 +117,25 @@ def test_image_motion_bound_bounds_the_image_motion():
         assert np.all(cell_part > 0) and np.max(np.linalg.norm(img[sel] @ (h1 - h0).T, axis=1) / cell_part) > 0.5
         checked += int(np.sum(sel))
     assert checked > 0
+
+
+def test_reuse_sees_images_that_move_with_the_cell_alone():
+    """Grains at rest in the lab frame while the cell shears (every velocity set to 0 once the gradient is on): the
+    particles' motion bounds stay 0 and only the images move, so only the cell term of an image pair's bound keeps
+    its gap skips honest. Same contacts and bit-identical trajectories as without reuse."""
+    sims = [_sheared(("gaps", "certificates"), seed=4), _sheared(False, seed=4)]
+    for sim in sims:
+        sim.run(1, progress=False)
+        sim.set_velocities(np.zeros((sim.n_particles, 3)), np.zeros((sim.n_particles, 3)))
+    seen = 0
+    for _ in range(30):
+        keys = []
+        for sim in sims:
+            sim.run(10, progress=False)
+            c = sim.contacts()
+            keys.append(sorted(zip(c["i"].tolist(), c["j"].tolist(), map(tuple, c["image"].tolist()))))
+        assert keys[0] == keys[1]
+        seen += sum(1 for k in keys[0] if any(k[2]))
+    assert seen > 0                                   # image contacts were made (the images hit resting grains)
+    np.testing.assert_array_equal(sims[0].positions, sims[1].positions)
+    assert sims[0].stage_counts()["pair"]["gap_skip"] > 0
