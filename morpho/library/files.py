@@ -35,7 +35,6 @@ def to_dict(self):
         d["quaternions"] = self._quaternions.tolist()
     return d
 
-@classmethod
 def from_dict(cls, d, where=None):
     """Inverse of :meth:`to_dict`.
 
@@ -100,7 +99,6 @@ def save(self, path):
     else:
         raise ValueError(f"unknown library format {ext!r}: use .json or .parquet")
 
-@classmethod
 def load(cls, path):
     """Load a library saved by :meth:`save`, a ``morpho-fit-results`` file (:meth:`from_fit_results`) or the
     neutral ``morpho-grains`` JSON written by ``morpho export --format json`` (shapes, density, poses, ids)."""
@@ -145,7 +143,6 @@ def save_parquet(self, path):
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp)
 
-@classmethod
 def load_parquet(cls, path):
     """Read a library written by :meth:`_save_parquet`, checking every column it needs (ValueError/TypeError
     naming the file and the missing or mistyped column otherwise)."""
