@@ -127,7 +127,14 @@ def union_counts(X, c, r):
     return cnt, owner
 
 
-def stages(n_points, smoothing):
+def stages(n_points, smoothing, defaults=None):
+    """The (points, smoothing width) pairs of the optimisation stages, checked; ``n_points`` / ``smoothing`` left
+    None take ``defaults["n_points"]`` / ``defaults["smoothing"]`` (default: :data:`DEFAULT_POINTS`,
+    :data:`DEFAULT_SMOOTHING`)."""
+    if n_points is None:
+        n_points = DEFAULT_POINTS if defaults is None else defaults["n_points"]
+    if smoothing is None:
+        smoothing = DEFAULT_SMOOTHING if defaults is None else defaults["smoothing"]
     try:
         sm = tuple(float(s) for s in smoothing)
     except TypeError:

@@ -157,11 +157,7 @@ def fast_clump(shape, n_spheres, free, stages, maxiter, redo, resolution, n_cand
 def build(shape, n_spheres, *, free, seed, n_candidates, n_cover, resolution, min_gain, n_points, smoothing, maxiter):
     """The ``"optimized"`` entry of the method registry (:mod:`morpho.clump.registry`)."""
     gdef = FAST_DEFAULTS["free" if free else "inscribed"]
-    if n_points is None:
-        n_points = gdef["n_points"]
-    if smoothing is None:
-        smoothing = gdef["smoothing"]
-    stages = _common.stages(n_points, smoothing)
+    stages = _common.stages(n_points, smoothing, gdef)
     few = n_spheres <= _FAST_FEW
     if maxiter is None:
         maxiter = gdef["maxiter_few" if few else "maxiter"]

@@ -15,8 +15,7 @@ GREEDY_SETS = (2500, 16384)
 def build(shape, n_spheres, *, free, seed, n_candidates, n_cover, resolution, min_gain, n_points, smoothing, maxiter):
     """The ``"greedy"`` entry of the method registry (:mod:`morpho.clump.registry`); ``free`` is ignored (greedy
     spheres are inscribed), the optimiser settings are checked as for ``"optimized-sobol"``."""
-    _common.stages(_common.DEFAULT_POINTS if n_points is None else n_points,
-                   _common.DEFAULT_SMOOTHING if smoothing is None else smoothing)
+    _common.stages(n_points, smoothing)
     _common.run_iterations(40 if maxiter is None else maxiter, "greedy")
     n_candidates, n_cover = _common.point_counts(n_candidates, n_cover, GREEDY_SETS, grid=False)
     # the historical stream (seed -> default_rng) keeps greedy clumps identical to earlier versions

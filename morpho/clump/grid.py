@@ -156,11 +156,7 @@ def grid_clump(shape, n_spheres, free, stages, maxiter, resolution, n_candidates
 def build(shape, n_spheres, *, free, seed, n_candidates, n_cover, resolution, min_gain, n_points, smoothing, maxiter):
     """The ``"optimized-grid"`` entry of the method registry (:mod:`morpho.clump.registry`)."""
     gdef = GRID_DEFAULTS["free" if free else "inscribed"]
-    if n_points is None:
-        n_points = gdef["n_points"]
-    if smoothing is None:
-        smoothing = gdef["smoothing"]
-    stages = _common.stages(n_points, smoothing)
+    stages = _common.stages(n_points, smoothing, gdef)
     if maxiter is None:
         maxiter = gdef["maxiter"]
     iters = _common.stage_iterations(maxiter, stages)

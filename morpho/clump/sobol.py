@@ -295,8 +295,7 @@ def top_up(c, r, n, X, t, poly, allow_protrusion):
 
 def build(shape, n_spheres, *, free, seed, n_candidates, n_cover, resolution, min_gain, n_points, smoothing, maxiter):
     """The ``"optimized-sobol"`` entry of the method registry (:mod:`morpho.clump.registry`)."""
-    stages = _common.stages(_common.DEFAULT_POINTS if n_points is None else n_points,
-                            _common.DEFAULT_SMOOTHING if smoothing is None else smoothing)
+    stages = _common.stages(n_points, smoothing)
     maxiter = _common.run_iterations(40 if maxiter is None else maxiter, "optimized-sobol")
     n_candidates, n_cover = _common.point_counts(n_candidates, n_cover, GREEDY_SETS, grid=False)
     rng_greedy, rng_opt = _common.seeded_streams(seed)
