@@ -188,8 +188,6 @@ def _own_members(tree):
                     for t in targets:
                         if isinstance(t, ast.Name):
                             own.add(t.id)
-                    if isinstance(item, ast.Assign) and isinstance(item.value, ast.Tuple):
-                        pass
             for sub in ast.walk(node):
                 if (isinstance(sub, ast.Attribute) and isinstance(sub.ctx, ast.Store)
                         and isinstance(sub.value, ast.Name) and sub.value.id in ("self", "cls")):
