@@ -438,8 +438,3 @@ def write_mesh(path, mesh, units=None, scale=1.0):
     if ext not in MESH_FORMATS:
         raise ValueError(f"unsupported mesh format {ext!r}; supported: {MESH_FORMATS}")
     _atomic(path, lambda tmp: m.export(tmp, file_type=ext[1:]))
-
-
-# old private names, for callers not yet moved to the public ones
-_is_mesh_ply = is_mesh_ply
-_sample_mesh = sample_mesh
