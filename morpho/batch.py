@@ -205,7 +205,7 @@ def _fit_one(payload):
     t0 = time.perf_counter()
     try:
         if isinstance(pts, str):
-            pts, mesh = _read_input(pts, options.pop("read_options", {}))
+            pts, mesh = read_input(pts, options.pop("read_options", {}))
             if reference is None and mesh is not None and mesh.is_watertight:
                 reference = mesh  # a closed grain surface: score the fit against it
         res = fit_points(pts, preset=preset, robust=robust, reference=reference, source=source, grain_id=gid,
@@ -217,7 +217,7 @@ def _fit_one(payload):
                             "time": time.perf_counter() - t0}}
 
 
-def _read_input(path, read_options):
+def read_input(path, read_options):
     """Points of a cloud or mesh file, and the mesh itself for mesh formats (else None)."""
     ext = os.path.splitext(path)[1].lower()
     is_mesh = ext in (".stl", ".obj", ".off", ".glb") or (ext == ".ply" and _io.is_mesh_ply(path))
@@ -232,10 +232,6 @@ def _read_input(path, read_options):
     else:
         pts = np.asarray(mesh.vertices, dtype=np.float64)
     return pts, mesh
-
-
-#: the reader of :func:`fit_batch` under a public name (``morpho fit --plots`` reads the points to draw with it)
-read_input = _read_input
 
 
 def _read_partial(path):
