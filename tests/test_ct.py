@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from morpho import PolySuperellipsoid
-from morpho import cli as morpho_cli
 from morpho.ct import extract_grain, fit_ct, load_volume, midpoint_threshold, save_volume, segment
 from morpho.descriptors import volume_descriptors
 from morpho.fit import fit_points, solid_iou
+
+from _morpho_helpers import balls, run_morpho
 
 
 @pytest.fixture(scope="module")
@@ -167,25 +168,11 @@ def test_snow_scan_segments_about_180_interior_grains(shared_data):
     assert np.median(np.abs(errs)) < 0.08
 
 
-def _balls(shape=(36, 36, 36), ids=(1, 2), dtype=np.int32):
-    """Label image: two separated balls of radius 6 and 5 voxels."""
-    lab = np.zeros(shape, dtype=dtype)
-    z, y, x = np.mgrid[:shape[0], :shape[1], :shape[2]]
-    lab[(z - 18) ** 2 + (y - 18) ** 2 + (x - 10) ** 2 <= 36] = ids[0]
-    lab[(z - 18) ** 2 + (y - 18) ** 2 + (x - 25) ** 2 <= 25] = ids[1]
-    return lab
-
-
-def _run(argv, capsys):
-    code = morpho_cli.main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
 
 def test_units_apply_to_ct_and_the_library_is_in_metres(tmp_path, capsys, synthetic, repo_root):
     vol, truth = synthetic
     out = tmp_path / "fit.json"
-    code, text, err = _run(["fit", repo_root / "data" / "synthetic_ct" / "volume.tif", "--ct", "--voxel-size", "10",
+    code, text, err = run_morpho(["fit", repo_root / "data" / "synthetic_ct" / "volume.tif", "--ct", "--voxel-size", "10",
                             "--units", "um", "--preset", "fast", "--no-progress", "-o", out], capsys)
     assert code == 0, err
     assert "volume.tif: read as grey values" in text and "--labelled to override" in text
@@ -199,7 +186,7 @@ def test_units_apply_to_ct_and_the_library_is_in_metres(tmp_path, capsys, synthe
         assert np.linalg.norm(np.array(t["center"]) - g["center"]) < 2e-5  # metres (was 1e6 times larger)
         assert max(g["shape"]["radii"]) == pytest.approx(max(t["shape"]["radii"]), rel=0.2)
     lib = tmp_path / "lib.json"
-    code, _, err = _run(["library", "--from-fits", out, "-o", lib], capsys)
+    code, _, err = run_morpho(["library", "--from-fits", out, "-o", lib], capsys)
     assert code == 0, err
     from morpho.library import GrainLibrary
     d = GrainLibrary.load(lib).descriptors()["equivalent_diameter"]
@@ -210,11 +197,11 @@ def test_units_apply_to_ct_and_the_library_is_in_metres(tmp_path, capsys, synthe
 
 def test_scale_applies_to_ct(tmp_path, capsys):
     vol = tmp_path / "balls.tif"
-    save_volume(vol, _balls())
+    save_volume(vol, balls())
     radii = {}
     for scale in ("1", "1000"):
         out = tmp_path / f"s{scale}.json"
-        code, _, err = _run(["fit", vol, "--ct", "--voxel-size", "10", "--units", "um", "--scale", scale,
+        code, _, err = run_morpho(["fit", vol, "--ct", "--voxel-size", "10", "--units", "um", "--scale", scale,
                              "--min-voxels", "20", "--preset", "fast", "--no-progress", "-o", out], capsys)
         assert code == 0, err
         doc = json.loads(out.read_text())
@@ -228,22 +215,22 @@ def test_fit_ct_takes_the_unit_of_the_voxel_size():
     from morpho.ct import fit_ct
 
     opts = {"preset": "fast", "segment_options": {"min_voxels": 20}}
-    doc = fit_ct(_balls(), voxel_size=10, units="um", **opts)
+    doc = fit_ct(balls(), voxel_size=10, units="um", **opts)
     s = doc["summary"]["settings"]
     assert s["units"] == "um" and s["unit_factor"] == pytest.approx(1e-6) and s["length_unit"] == "m"
     assert s["voxel_size"] == pytest.approx(1e-5)
-    ref = fit_ct(_balls(), voxel_size=1e-5, **opts)
+    ref = fit_ct(balls(), voxel_size=1e-5, **opts)
     np.testing.assert_allclose([g["shape"]["radii"] for g in doc["grains"]],
                                [g["shape"]["radii"] for g in ref["grains"]], rtol=1e-6)
     with pytest.raises(ValueError, match="unknown length unit"):
-        fit_ct(_balls(), voxel_size=10, units="furlong", **opts)
+        fit_ct(balls(), voxel_size=10, units="furlong", **opts)
 
 
 def test_describe_greyscale_scan_segments_it(tmp_path, capsys, synthetic):
     vol, truth = synthetic
     p = tmp_path / "scan.tif"
     save_volume(p, vol)
-    code, out, err = _run(["describe", p, "--voxel-size", "1e-5", "-o", tmp_path / "d.csv"], capsys)
+    code, out, err = run_morpho(["describe", p, "--voxel-size", "1e-5", "-o", tmp_path / "d.csv"], capsys)
     assert code == 0, err
     assert f"{len(truth['grains'])} grains" in out  # before: "2340 grains", one per grey value
     table, info = volume_descriptors(vol, voxel_size=1e-5, return_info=True)

@@ -13,6 +13,8 @@ from morpho.cli import build_parser
 from morpho.ct import field_of_view_mask, is_label_image, load_volume, save_volume, segment
 from morpho.descriptors import voxel_descriptors
 
+from _morpho_helpers import balls, run_morpho
+
 
 @pytest.fixture(scope="module")
 def synthetic(repo_root):
@@ -31,20 +33,6 @@ def _cylinder_mask(shape, frac=0.45):
     y, x = np.mgrid[:shape[1], :shape[2]] - (n - 1) / 2
     return np.broadcast_to((x ** 2 + y ** 2) > (frac * n) ** 2, shape)
 
-
-def _balls(shape=(36, 36, 36), ids=(1, 2), dtype=np.int32):
-    """Label image: two separated balls of radius 6 and 5 voxels."""
-    lab = np.zeros(shape, dtype=dtype)
-    z, y, x = np.mgrid[:shape[0], :shape[1], :shape[2]]
-    lab[(z - 18) ** 2 + (y - 18) ** 2 + (x - 10) ** 2 <= 36] = ids[0]
-    lab[(z - 18) ** 2 + (y - 18) ** 2 + (x - 25) ** 2 <= 25] = ids[1]
-    return lab
-
-
-def _run(argv, capsys):
-    code = morpho_cli.main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def _argparse_error(argv, capsys):
@@ -84,9 +72,9 @@ def test_default_threshold_is_the_midpoint_the_help_names(synthetic):
 @pytest.mark.parametrize("kind", ["balls", "balls_uint16_huge_ids", "tessellation", "watershed_of_scan"])
 def test_label_images_are_recognised(kind, synthetic):
     if kind == "balls":
-        lab = _balls()
+        lab = balls()
     elif kind == "balls_uint16_huge_ids":
-        lab = _balls(ids=(65535, 7), dtype=np.uint16)
+        lab = balls(ids=(65535, 7), dtype=np.uint16)
     elif kind == "tessellation":
         # every voxel in a grain (no background), ids shuffled: not "mostly zeros" at all
         rng = np.random.default_rng(0)
@@ -168,20 +156,20 @@ def test_masked_snow_scan_finds_its_grains(shared_data):
 
 def test_cli_labelled_and_greyscale_flags(tmp_path, capsys, synthetic):
     lab = tmp_path / "balls.tif"
-    save_volume(lab, _balls())
+    save_volume(lab, balls())
     grey = tmp_path / "u8.tif"
     save_volume(grey, _window_uint8(synthetic[0]))
-    code, out, _ = _run(["describe", lab, "--voxel-size", "1e-5"], capsys)
+    code, out, _ = run_morpho(["describe", lab, "--voxel-size", "1e-5"], capsys)
     assert code == 0 and "read as a label image" in out and "2 grains" in out
-    code, out, _ = _run(["describe", grey, "--voxel-size", "1e-5"], capsys)
+    code, out, _ = run_morpho(["describe", grey, "--voxel-size", "1e-5"], capsys)
     assert code == 0 and "read as grey values" in out and "7 grains" in out
     small = tmp_path / "u8_crop.tif"  # a crop: every grey value taken as a grain is a lot of grains
     save_volume(small, _window_uint8(synthetic[0])[:16, :16, :16])
-    code, out, _ = _run(["describe", small, "--voxel-size", "1e-5", "--labelled"], capsys)
+    code, out, _ = run_morpho(["describe", small, "--voxel-size", "1e-5", "--labelled"], capsys)
     assert code == 0 and "read as a label image (labelled=True)" in out
-    code, out, _ = _run(["describe", lab, "--voxel-size", "1e-5", "--greyscale"], capsys)
+    code, out, _ = run_morpho(["describe", lab, "--voxel-size", "1e-5", "--greyscale"], capsys)
     assert code == 0 and "read as grey values" in out
-    code, _, err = _run(["fit", lab, "--ct", "--voxel-size", "1e-5", "--labelled", "--threshold", "otsu",
+    code, _, err = run_morpho(["fit", lab, "--ct", "--voxel-size", "1e-5", "--labelled", "--threshold", "otsu",
                          "-o", tmp_path / "x.json"], capsys)
     assert code == 1 and "a --labelled volume is not thresholded" in err
     assert "--greyscale" in _argparse_error(["fit", lab, "--ct", "--voxel-size", "1", "--labelled", "--greyscale",
@@ -198,32 +186,32 @@ def test_bad_voxel_size_is_a_clear_error(value, tmp_path, capsys):
 
 def test_overflowing_voxel_size_names_the_product(tmp_path, capsys):
     vol = tmp_path / "balls.tif"
-    save_volume(vol, _balls())
-    code, _, err = _run(["fit", vol, "--ct", "--voxel-size", "1e300", "-o", tmp_path / "x.json"], capsys)
+    save_volume(vol, balls())
+    code, _, err = run_morpho(["fit", vol, "--ct", "--voxel-size", "1e300", "-o", tmp_path / "x.json"], capsys)
     assert code == 1 and "voxel_size**3" in err and "overflows" in err  # before: OverflowError traceback
     with pytest.raises(ValueError, match=r"voxel_size\*\*3 \(the voxel volume\) underflows"):
-        segment(_balls(), voxel_size=1e-300)
+        segment(balls(), voxel_size=1e-300)
     with pytest.raises(ValueError, match="float32 range"):
-        segment(_balls(), voxel_size=1e60)
-    code, _, err = _run(["fit", vol, "--ct", "--voxel-size", "1e300", "--units", "nm", "-o", tmp_path / "x.json"],
+        segment(balls(), voxel_size=1e60)
+    code, _, err = run_morpho(["fit", vol, "--ct", "--voxel-size", "1e300", "--units", "nm", "-o", tmp_path / "x.json"],
                         capsys)
     assert code == 1 and "voxel_size" in err
 
 
 def test_label_id_two_to_the_31_is_renumbered(tmp_path, capsys):
     big = 2 ** 31
-    lab = _balls(ids=(5, big), dtype=np.uint32)
+    lab = balls(ids=(5, big), dtype=np.uint32)
     p = tmp_path / "big.tif"
     save_volume(p, lab)
     t = voxel_descriptors(lab, voxel_size=1e-5)  # before: MemoryError (find_objects sized by the largest id)
     assert sorted(t["label"].tolist()) == [5, big]
-    code, out, err = _run(["describe", p, "--voxel-size", "1e-5"], capsys)
+    code, out, err = run_morpho(["describe", p, "--voxel-size", "1e-5"], capsys)
     assert code == 0 and "2 grains" in out, err
     grains, labels = segment(lab, voxel_size=1e-5, min_voxels=20, return_labels=True)
     assert sorted(g.label for g in grains) == [5, big]
     assert labels.dtype == np.int64 and set(np.unique(labels).tolist()) == {0, 5, big}
     out = tmp_path / "big.json"
-    code, _, err = _run(["fit", p, "--ct", "--voxel-size", "1e-5", "--min-voxels", "20", "--preset", "fast",
+    code, _, err = run_morpho(["fit", p, "--ct", "--voxel-size", "1e-5", "--min-voxels", "20", "--preset", "fast",
                          "--no-progress", "-o", out], capsys)
     assert code == 0, err
     assert sorted(g["grain_id"] for g in json.loads(out.read_text())["grains"]) == [5, big]
