@@ -40,6 +40,7 @@ from .materials import pair_tables
 from .operations import Operations, operation_trigger
 from .overlaps import KIND_NAMES  # noqa: F401  (dem.simulation.KIND_NAMES of earlier releases)
 from .state import State, normalise_reuse
+from .thread_policy import ThreadPolicy
 from .updaters import Updater
 
 logger = logging.getLogger(__name__)
@@ -168,6 +169,9 @@ class Simulation(SimulationAliases):
         self.damping = damping
         self.skin = None if skin is None else float(skin)
         self.state = None
+        #: :class:`dem.thread_policy.ThreadPolicy`: small scenes run on fewer threads when a step is too short to
+        #: share (``sim.thread_policy.enabled = False`` keeps the requested count)
+        self.thread_policy = ThreadPolicy()
         self.threads = threads
         if accuracy not in ACCURACY_PRESETS:
             raise ValueError(f"accuracy must be one of {sorted(ACCURACY_PRESETS)}, got {accuracy!r}")
@@ -348,7 +352,8 @@ class Simulation(SimulationAliases):
     @property
     def threads(self):
         """int: threads of the parallel stages; may be changed at any time (the results do not depend on it, bit
-        for bit)."""
+        for bit). A scene below ``thread_policy.always_from`` particles uses fewer when they are faster
+        (:class:`dem.thread_policy.ThreadPolicy`; the count of the last step: ``thread_policy.used``)."""
         return self._threads
 
     @threads.setter
@@ -358,6 +363,7 @@ class Simulation(SimulationAliases):
         if int(value) < 1:
             raise ValueError("threads must be >= 1")
         self._threads = int(value)
+        self.thread_policy.reset()
         eng = None if self.state is None else self.state.current_engine
         if eng is not None:
             eng.set_threads(self._threads)
@@ -581,7 +587,7 @@ class Simulation(SimulationAliases):
                     if n is not None and n < nxt:
                         nxt = n
                 nxt = min(nxt, cur + chunk) if bar is not None else nxt
-                eng.run(nxt - cur)
+                self.thread_policy.run(eng, nxt - cur, self._threads, self.n_particles, cur)
                 if bar is not None:
                     bar.update(nxt - cur)
                 cur = nxt

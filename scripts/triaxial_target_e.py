@@ -44,7 +44,8 @@ def run_shape(shape, args):
         print(f"{shape}: trial {t['trial']}: friction {t['friction']:.5g} -> e {t['void_ratio']:.4f} "
               f"({t['stop_reason']}, {time.time() - t0:.0f} s)", flush=True)
 
-    rec = {"shape": shape, "target": PAPER_E[shape], "folder": os.path.relpath(out, REPO), "status": "complete"}
+    rec = {"shape": shape, "target": PAPER_E[shape], "folder": os.path.relpath(out, REPO), "status": "complete",
+           "threads": args.threads}
     lib = library(shape, args.n, args.seed)
     try:
         s = run_triaxial_at_density(lib, out, cfg, void_ratio=PAPER_E[shape], trial_progress=trial)
@@ -82,24 +83,69 @@ def markdown(meta, results):
              f"boundary, confining "
              f"{meta['confining']:.4g} Pa, axial strain rate {meta['strain_rate']:g}/s to eps_z = {meta['strain']:g}, "
              f"dt {meta['dt']}, friction 0.3 in shear; preparation friction calibrated "
-             f"(`dem.geomech.density`, tolerance 0.005); {meta['threads']} thread on a {meta['cpu_count']}-core "
-             "machine shared with other jobs.", "",
+             f"(`dem.geomech.density`, tolerance 0.005); a {meta['cpu_count']}-core machine (threads per run in the "
+             "table; wall s: calibration trials, the chosen trial's preparation and the shear).", "",
              "| shape | target e | achieved e | range e_min-e_max | preparation friction | trials | peak q/p (eps_z) "
-             "| final q/p | max eps_v | final eps_v | softens | dilates | wall s |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---:|"]
+             "| final q/p | max eps_v | final eps_v | softens | dilates | threads | wall s |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---:|---:|"]
     for r in results.values():
         if r["status"] == "refused":
             lines.append(f"| {r['shape']} | {r['target']} | refused: {r.get('error', r['status'])} "
-                         f"| | | | | | | | | | {r.get('wall_s', 0):.0f} |")
+                         f"| | | | | | | | | | {r.get('threads', meta['threads'])} | {r.get('wall_s', 0):.0f} |")
             continue
         mark = "" if r["status"] == "complete" else " (nearest limit: target out of range)"
         lines.append(f"| {r['shape']} | {r['target']} | {r['achieved']:.4f}{mark} | {r['e_min']:.4f}-{r['e_max']:.4f} "
                      f"| {r['friction']:.4g} | {r['iterations']} | {r['peak_q_over_p']:.3f} ({r['peak_eps_z']:.3f}) "
                      f"| {r['final_q_over_p']:.3f} | {r['max_eps_v']:.4f} | {r['final_eps_v']:.4f} "
-                     f"| {'yes' if r['softens'] else 'no'} | {'yes' if r['dilates'] else 'no'} | {r['wall_s']:.0f} |")
+                     f"| {'yes' if r['softens'] else 'no'} | {'yes' if r['dilates'] else 'no'} "
+                     f"| {r.get('threads', meta['threads'])} | {r['wall_s']:.0f} |")
     lines += ["", "eps_v = ln(V0 / V), contraction positive: 'dilates' = the final eps_v is below its maximum "
               "(the specimen expands after its initial contraction); 'softens' = final q/p below 0.95 x peak.", ""]
     return "\n".join(lines)
+
+
+RUN_FILES = ("log.csv", "summary.json", "density.json")
+
+
+def collect(args, meta, results):
+    """``--collect``: merge results, copy each run's files into ``OUT/<shape>/``, write table and figures."""
+    import shutil
+    from morpho.atomic import atomic_open
+    from triaxial_paper import figures
+
+    for extra in args.collect:
+        with open(extra, encoding="utf-8") as fh:
+            data = json.load(fh)
+        for shape, r in data["results"].items():
+            r = dict(r)
+            r.setdefault("threads", data.get("meta", {}).get("threads"))
+            src = os.path.join(REPO, r["folder"])
+            if not os.path.exists(os.path.join(src, "log.csv")):
+                # a run folder that is gone: its files were kept beside the results.json
+                src = os.path.dirname(os.path.abspath(extra))
+            r["_src"] = src
+            results[shape] = r
+    for shape, r in results.items():
+        src = r.pop("_src", os.path.join(REPO, r["folder"]))
+        if r["status"] == "refused":
+            continue
+        dst = os.path.join(args.out, shape)
+        os.makedirs(dst, exist_ok=True)
+        for name in RUN_FILES:
+            a, b = os.path.join(src, name), os.path.join(dst, name)
+            if not os.path.exists(a):
+                raise FileNotFoundError(f"{shape}: no {name} in {src}")
+            if os.path.abspath(a) != os.path.abspath(b):
+                shutil.copyfile(a, b)
+        r["folder"] = os.path.relpath(dst, REPO)
+    done = {s: r for s, r in results.items() if r["status"] != "refused"}
+    meta["threads"] = sorted({r.get("threads") for r in results.values() if r.get("threads")})
+    meta["figures"] = figures(done, args.out, {s: os.path.join(REPO, r["folder"], "log.csv") for s, r in done.items()})
+    with atomic_open(os.path.join(args.out, "results.json"), "w") as fh:
+        json.dump({"meta": meta, "results": results}, fh, indent=1)
+    with atomic_open(os.path.join(args.out, "README.md"), "w") as fh:
+        fh.write(markdown(meta, results))
+    print(markdown(meta, results))
 
 
 def main(argv=None):
@@ -123,6 +169,10 @@ def main(argv=None):
                     choices=list(PAPER_E))
     ap.add_argument("--work", default=os.path.join(REPO, "build", "triaxial_target_e"))
     ap.add_argument("--out", default=os.path.join(REPO, "benchmarks", "triaxial_target_e"))
+    ap.add_argument("--collect", nargs="*", metavar="RESULTS_JSON", default=None,
+                    help="run nothing: merge OUT/results.json with these results.json files (shapes run in other "
+                         "processes or sessions; a later file wins), keep each run's log.csv, summary.json and "
+                         "density.json in OUT/<shape>/, and rebuild the table and the figures")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     from morpho.atomic import atomic_open
@@ -135,6 +185,9 @@ def main(argv=None):
             results = json.load(fh).get("results", {})
     meta = {"n": args.n, "boundary": args.boundary, "strain": args.strain, "strain_rate": args.strain_rate, "dt": args.dt,
             "confining": args.confining, "threads": args.threads, "cpu_count": os.cpu_count()}
+    if args.collect is not None:
+        collect(args, meta, results)
+        return
     for shape in args.shapes:
         results[shape] = run_shape(shape, args)
         print(f"{shape}: {json.dumps(results[shape])}", flush=True)

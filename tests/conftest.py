@@ -7,6 +7,10 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
+# the small-scene thread fallback (dem.thread_policy) off by default in the tests and in the CLI runs they start:
+# tests that compare thread counts must exercise the parallel stages on small scenes (test_thread_policy turns it on)
+os.environ["DEM_THREAD_POLICY"] = "0"
+
 
 def _shared_data_dir():
     env = os.environ.get("PSE_SHARED_DATA")
