@@ -225,7 +225,7 @@ def markdown(data):
     head = ["row", "grains", "boundary", "threads", "PSE particle-steps/s", "sphere particle-steps/s",
             "PSE / sphere cost", "before: PSE", "before: sphere", "before: cost", "PSE shear steps",
             "sphere shear steps", "PSE coordination", "sphere coordination", "CPU share (PSE, sphere)",
-            "cost, CPU-share corrected", "load avg (PSE, sphere)"]
+            "cost, CPU-share corrected", "load avg (PSE, sphere)", "build (calibration s)"]
     rows = []
     for e in data["results"]:
         p, s = e["pse"], e["sphere"]
@@ -236,7 +236,8 @@ def markdown(data):
                      f"{b['cost']:.1f}x" if b else "-", p["steps"], s["steps"],
                      _g(p["coordination"]), _g(s["coordination"]),
                      f"{p['cpu_share']:.2f}, {s['cpu_share']:.2f}", f"{e['pse_over_sphere_cost_cpu']:.2f}x",
-                     f"{p['load_before']:.1f}, {s['load_before']:.1f}"])
+                     f"{p['load_before']:.1f}, {s['load_before']:.1f}",
+                     f"{e.get('commit', data['commit'])} ({e.get('calibration_s', data['calibration']['calibration_s']):.3f})"])
     lines += [md_table(head, rows)]
     if data["speedups"]:
         lines += ["2-thread speedup of the shear stage (same row and kind, separate runs):", "",
@@ -286,6 +287,9 @@ def parse_args(argv=None):
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="passed on to dem triaxial --set")
     ap.add_argument("--out", default=os.path.join(REPO, "benchmarks"), help="folder of dense.json / dense.md")
     ap.add_argument("--work", default=os.path.join(REPO, "build", "bench_dense"), help="folder of the runs")
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the rows of OUT/dense.json that this run does not repeat (each row keeps the build "
+                         "and calibration it was measured with, shown in the table)")
     ap.add_argument("--note", default="", help="text put at the top of the table (e.g. the machine's load)")
     ap.add_argument("--calibration-repeats", type=int, default=7)
     ap.add_argument("--markdown-only", metavar="JSON", default=None,
@@ -316,7 +320,22 @@ def main(argv=None):
     cal = machine_calibration(args.calibration_repeats)
     results = []
     for name in args.rows:
-        results += run_row(name, args, log)
+        for e in run_row(name, args, log):
+            e.update(commit=commit, calibration_s=cal["calibration_s"])
+            results.append(e)
+    if args.merge and os.path.exists(os.path.join(args.out, "dense.json")):
+        with open(os.path.join(args.out, "dense.json")) as fh:
+            old = json.load(fh)
+        kept = []
+        for e in old["results"]:
+            if e["row"] in args.rows:
+                continue
+            e.setdefault("commit", old["commit"])
+            e.setdefault("calibration_s", old["calibration"]["calibration_s"])
+            kept.append(e)
+        order = list(ROWS)
+        results = sorted(kept + results, key=lambda e: (order.index(e["row"]), e["threads"]))
+        args.note = "; ".join(x for x in (old.get("note", "") if kept else "", args.note) if x)
     data = {"commit": commit, "commit_end": _commit(), "machine": machine(), "calibration": cal,
             "calibration_end": machine_calibration(args.calibration_repeats),
             "config": {"rows": args.rows, "n": args.n, "strain": args.strain, "strain_rate": args.strain_rate,
