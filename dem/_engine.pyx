@@ -261,6 +261,12 @@ cdef inline void _eval_slots_of(Sys* s, int k0, int k1, long* cnt, bond_t bnd) n
     :func:`_count_slot` counts for a sphere pair); every other slot is dispatched by :func:`contact_slot`."""
     cdef int k = k0
     cdef int kp = k1 if k1 < s.c_wall0 else s.c_wall0
+    cdef int i, j
+    cdef int gskip = (s.reuse & REUSE_GAPS) and s.prefilter
+    cdef const double* mv = s.p.mv
+    cdef const double* gsk = s.c.gsk
+    cdef const int* ci = s.c.ci
+    cdef const int* cj = s.c.cj
     if s.cell.periodic:
         while k < k1:
             contact_one_periodic(s, k, bnd)     # dem/_cell.pxi: the pair path with the periodic image
@@ -269,8 +275,15 @@ cdef inline void _eval_slots_of(Sys* s, int k0, int k1, long* cnt, bond_t bnd) n
         return
     if s.allsph:
         while k < kp:
-            sphere_pair_one(s, k, s.c.ci[k], s.c.cj[k], NULL, <PBC_PLAIN> 0, bnd)
-            cnt[s.c.stg[k]] += 1
+            i = ci[k]
+            j = cj[k]
+            if gskip and mv[i] + mv[j] < gsk[k]:
+                # the gap skip of sphere_pair_one (its first test, the same sum and comparison) without the call
+                s.c.stg[k] = ST_GAP
+                cnt[ST_GAP] += 1
+            else:
+                sphere_pair_one(s, k, i, j, NULL, <PBC_PLAIN> 0, bnd)
+                cnt[s.c.stg[k]] += 1
             k += 1
     while k < k1:
         contact_slot(s, k, bnd)
@@ -345,6 +358,22 @@ cdef inline void _add_counts(Sys* s, const long* cnt) noexcept nogil:
     s.nreuse[2] += cnt[2 * NSTAGE + 4]
 
 
+cdef inline void _init_forces(Sys* s) noexcept nogil:
+    """F = m g and T = 0 for every particle (local pointers and gravity: one load of each per particle)."""
+    cdef double* F = s.p.F
+    cdef double* T = s.p.T
+    cdef const double* m = s.p.m
+    cdef double g0 = s.g[0], g1 = s.g[1], g2 = s.g[2]
+    cdef int i
+    for i in range(s.n):
+        F[3 * i] = m[i] * g0
+        F[3 * i + 1] = m[i] * g1
+        F[3 * i + 2] = m[i] * g2
+        T[3 * i] = 0.0
+        T[3 * i + 1] = 0.0
+        T[3 * i + 2] = 0.0
+
+
 cdef int compute_forces(Sys* s) noexcept nogil:
     """Forces and torques of the current state: broad phase if due, every contact slot, the walls, every
     particle's sum.
@@ -372,10 +401,7 @@ cdef int compute_forces(Sys* s) noexcept nogil:
         s.wl.M[k] = 0.0
     if s.nthreads <= 1:
         # one thread: each slot is added to its particles in list order (the order of the gather)
-        for i in range(s.n):
-            for a in range(3):
-                s.p.F[3 * i + a] = s.p.m[i] * s.g[a]
-                s.p.T[3 * i + a] = 0.0
+        _init_forces(s)
         memset(cnt, 0, NCOUNT * sizeof(long))
         # the pair slots (the list starts with them): evaluated and added to their particles in one pass
         s.fuse = 1
@@ -480,8 +506,7 @@ cdef int step(Sys* s) noexcept nogil:
             if compute_forces(s) < 0:
                 return -1
     t0 = _now()
-    predict(s)
-    update_geometry(s)
+    predict_geometry(s)     # predict(s) then update_geometry(s)
     s.t_integrate += _now() - t0
     if compute_forces(s) < 0:
         return -1

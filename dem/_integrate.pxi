@@ -151,6 +151,104 @@ cdef inline void _predict_one(Sys* s, int i) noexcept nogil:
     _predict_second(s, i)
 
 
+cdef inline void _advance_sphere(Sys* s, int i, double h, double dt, int reuse) noexcept nogil:
+    """:func:`_predict_one` then :func:`_geometry_one` of sphere i in one pass (the same operations in the same
+    order, ``h`` = 0.5 dt), on local copies: the extension is compiled without strict aliasing, so a field read
+    through a pointer is reloaded after every store through another, and the state of a sphere is read once and
+    written once here."""
+    cdef double* x = &s.p.x[3 * i]
+    cdef double* v = &s.p.v[3 * i]
+    cdef double* L = &s.p.L[3 * i]
+    cdef double* q = &s.p.q[4 * i]
+    cdef double* vh = &s.p.vh[3 * i]
+    cdef double* Lh = &s.p.Lh[3 * i]
+    cdef double* w = &s.p.w[3 * i]
+    cdef double* xg = &s.p.xg[3 * i]
+    cdef double* obc = &s.p.obc[3 * i]
+    cdef double* qs = &s.p.qs[4 * i]
+    cdef double* bp = s.p.bod[i].pos
+    cdef const double* F = &s.p.F[3 * i]
+    cdef const double* T = &s.p.T[3 * i]
+    cdef double im = s.p.im[i]
+    cdef double I = s.p.Imom[3 * i]
+    cdef double xl[3]
+    cdef double vl[3]
+    cdef double Ll[3]
+    cdef double Fl[3]
+    cdef double Tl[3]
+    cdef double ql[4]
+    cdef double vv, sn, rad, ii
+    cdef int a
+    for a in range(3):
+        Fl[a] = F[a]
+        Tl[a] = T[a]
+        vl[a] = v[a]
+        Ll[a] = L[a]
+        xl[a] = x[a]
+    for a in range(4):
+        ql[a] = q[a]
+    # _predict_first: kick, drift, motion bound
+    for a in range(3):
+        vl[a] += Fl[a] * im * h
+        Ll[a] += Tl[a] * h
+    for a in range(3):
+        xl[a] += vl[a] * dt
+    sphere_drift(ql, Ll, I, dt)
+    if reuse:
+        vv = sqrt(v_dot(vl, vl)) * dt
+        sn = 0.0
+        rad = s.p.rad[i]
+        s.p.mv[i] += (vv + 2.0 * rad * sn) * (1.0 + 1e-9) + 1e-15 * (fabs(xl[0]) + fabs(xl[1]) + fabs(xl[2]) + rad)
+    # _predict_second: half-step copies, second kick
+    for a in range(3):
+        vh[a] = vl[a]
+        Lh[a] = Ll[a]
+    for a in range(3):
+        vl[a] += Fl[a] * im * h
+        Ll[a] += Tl[a] * h
+    # _geometry_one
+    ii = 1.0 / I
+    for a in range(3):
+        x[a] = xl[a]
+        v[a] = vl[a]
+        L[a] = Ll[a]
+        w[a] = Ll[a] * ii
+        xg[a] = xl[a]
+        obc[a] = xl[a]
+        bp[a] = xl[a]
+    for a in range(4):
+        q[a] = ql[a]
+        qs[a] = ql[a]
+
+
+cdef inline void _advance_one(Sys* s, int i, double h, double dt, int reuse) noexcept nogil:
+    if s.p.sph[i]:
+        _advance_sphere(s, i, h, dt, reuse)
+    else:
+        _predict_one(s, i)
+        _geometry_one(s, i)
+
+
+cdef void predict_geometry(Sys* s) noexcept nogil:
+    """:func:`predict` then :func:`update_geometry`, in one pass over the particles when the cell does not deform
+    (the walls' motion between them reads no particle; every particle's geometry reads its own state only)."""
+    cdef int i
+    cdef double h = 0.5 * s.dt
+    cdef double dt = s.dt
+    cdef int reuse = s.reuse
+    if s.cell.deform:
+        predict(s)
+        update_geometry(s)
+        return
+    if s.nthreads > 1:
+        for i in prange(s.n, nogil=True, num_threads=s.nthreads, schedule="static"):
+            _advance_one(s, i, h, dt, reuse)
+    else:
+        for i in range(s.n):
+            _advance_one(s, i, h, dt, reuse)
+    walls_move(s)
+
+
 cdef void predict(Sys* s) noexcept nogil:
     """First half of a step for every particle (one pass, parallel), the walls move; with a deforming periodic
     cell the homogeneous deformation (dem/_cell.pxi) comes between the drift and the half-step copies."""
@@ -189,7 +287,19 @@ cdef inline void _correct_one(Sys* s, int i) noexcept nogil:
     cdef const double* T = &s.p.T[3 * i]
     cdef double im = s.p.im[i]
     cdef double h = 0.5 * s.dt
+    cdef double ii
+    cdef double Ll[3]
     cdef int a
+    if s.p.sph[i]:
+        # (the sphere branch of _omega_one on the local L)
+        for a in range(3):
+            v[a] = vh[a] + F[a] * im * h
+            Ll[a] = Lh[a] + T[a] * h
+        ii = 1.0 / s.p.Imom[3 * i]
+        for a in range(3):
+            L[a] = Ll[a]
+            s.p.w[3 * i + a] = Ll[a] * ii
+        return
     for a in range(3):
         v[a] = vh[a] + F[a] * im * h
         L[a] = Lh[a] + T[a] * h
