@@ -12,6 +12,56 @@ cdef inline void _omega(const double* q, const double* Lw, const double* I, doub
 
 
 
+# the steps of a scene of spheres only: two spheres per pass in packed registers, the same operations
+cdef extern from "_sphere_step.h":
+    ctypedef struct dem_sph_t:
+        double* x
+        double* v
+        double* L
+        double* q
+        double* vh
+        double* Lh
+        double* w
+        double* xg
+        double* obc
+        double* qs
+        double* mv
+        const double* F
+        const double* T
+        const double* im
+        const double* Imom
+        const double* rad
+        char* bod
+        size_t bstride
+    void dem_sphere_advance(const dem_sph_t* P, int i0, int i1, double h, double dt, int reuse) noexcept nogil
+    void dem_sphere_correct(const dem_sph_t* P, int i0, int i1, double h) noexcept nogil
+
+
+cdef inline void _sph_arrays(Sys* s, dem_sph_t* P) noexcept nogil:
+    P.x = s.p.x
+    P.v = s.p.v
+    P.L = s.p.L
+    P.q = s.p.q
+    P.vh = s.p.vh
+    P.Lh = s.p.Lh
+    P.w = s.p.w
+    P.xg = s.p.xg
+    P.obc = s.p.obc
+    P.qs = s.p.qs
+    P.mv = s.p.mv
+    P.F = s.p.F
+    P.T = s.p.T
+    P.im = s.p.im
+    P.Imom = s.p.Imom
+    P.rad = s.p.rad
+    P.bod = <char*> &s.p.bod[0].pos[0]
+    P.bstride = sizeof(Body)
+
+
+cdef enum:
+    SPH_CHUNK = 256     # spheres per chunk of the parallel sphere passes (even: the pairs of a chunk are its own)
+
+
 # ----------------------------------------------------------------------------------------------- step pieces
 cdef inline void _omega_one(Sys* s, int i) noexcept nogil:
     cdef double ii
@@ -236,11 +286,23 @@ cdef void predict_geometry(Sys* s) noexcept nogil:
     cdef double h = 0.5 * s.dt
     cdef double dt = s.dt
     cdef int reuse = s.reuse
+    cdef dem_sph_t P
+    cdef int c, nc
     if s.cell.deform:
         predict(s)
         update_geometry(s)
         return
-    if s.nthreads > 1:
+    if s.allsph:
+        # dem/_sphere_step.h: dem_sphere_advance is _advance_sphere for every sphere of the range
+        _sph_arrays(s, &P)
+        if s.nthreads > 1:
+            nc = (s.n + SPH_CHUNK - 1) // SPH_CHUNK
+            for c in prange(nc, nogil=True, num_threads=s.nthreads, schedule="static"):
+                dem_sphere_advance(&P, c * SPH_CHUNK, s.n if (c + 1) * SPH_CHUNK > s.n else (c + 1) * SPH_CHUNK, h,
+                                   dt, reuse)
+        else:
+            dem_sphere_advance(&P, 0, s.n, h, dt, reuse)
+    elif s.nthreads > 1:
         for i in prange(s.n, nogil=True, num_threads=s.nthreads, schedule="static"):
             _advance_one(s, i, h, dt, reuse)
     else:
@@ -308,7 +370,19 @@ cdef inline void _correct_one(Sys* s, int i) noexcept nogil:
 
 cdef void correct(Sys* s) noexcept nogil:
     """Closing half kick from the half-step momenta with the new forces, and the new angular velocities."""
-    cdef int i
+    cdef int i, c, nc
+    cdef dem_sph_t P
+    if s.allsph:
+        # dem/_sphere_step.h: dem_sphere_correct is _correct_one for every sphere of the range
+        _sph_arrays(s, &P)
+        if s.nthreads > 1:
+            nc = (s.n + SPH_CHUNK - 1) // SPH_CHUNK
+            for c in prange(nc, nogil=True, num_threads=s.nthreads, schedule="static"):
+                dem_sphere_correct(&P, c * SPH_CHUNK, s.n if (c + 1) * SPH_CHUNK > s.n else (c + 1) * SPH_CHUNK,
+                                   0.5 * s.dt)
+        else:
+            dem_sphere_correct(&P, 0, s.n, 0.5 * s.dt)
+        return
     if s.nthreads > 1:
         for i in prange(s.n, nogil=True, num_threads=s.nthreads, schedule="static"):
             _correct_one(s, i)
