@@ -10,7 +10,8 @@
  * forms), the per-particle state kept in its row-major layout where an operation is per component (kicks, drift,
  * copies: three registers hold the six components of two spheres) and transposed where it mixes the components of
  * one sphere (rotation, motion bound). A pair whose rotation needs the libm branch (half angle >= 0.05) or a
- * renormalisation of its quaternion is redone by the scalar code (nothing of it is stored before that test). */
+ * renormalisation of its quaternion gets the scalar rotation (from the quaternions in memory and the first-kick
+ * momenta just stored as the half-step copies Lh). */
 #ifndef DEM_SPHERE_STEP_H
 #define DEM_SPHERE_STEP_H
 #include <math.h>
@@ -139,42 +140,94 @@ static inline void dem_sphere_correct1(const dem_sph_t* P, int i, double h) {
 #define DEM_SPREAD(a, r0, r1, r2) do { r0 = _mm_unpacklo_pd(a, a); r1 = a; r2 = _mm_unpackhi_pd(a, a); } while (0)
 
 static inline void dem_sphere_advance2(const dem_sph_t* P, int i, double h, double dt, int reuse) {
-    const double* F = P->F + 3 * i;
-    const double* T = P->T + 3 * i;
-    __m128d hh = _mm_set1_pd(h), dd = _mm_set1_pd(dt);
-    __m128d im = _mm_loadu_pd(P->im + i);
-    __m128d Iv = _mm_set_pd(P->Imom[3 * i + 3], P->Imom[3 * i]);
-    __m128d m0, m1, m2, f0, f1, f2, t0, t1, t2, v0, v1, v2, l0, l1, l2, x0, x1, x2;
+    /* (the pointers first: an intrinsic store may alias anything, a field of P read after it is reloaded) */
+    double *x_ = P->x + 3 * i, *v_ = P->v + 3 * i, *L_ = P->L + 3 * i, *q_ = P->q + 4 * i, *vh_ = P->vh + 3 * i;
+    double *Lh_ = P->Lh + 3 * i, *w_ = P->w + 3 * i, *xg_ = P->xg + 3 * i, *obc_ = P->obc + 3 * i, *qs_ = P->qs + 4 * i;
+    double* mv_ = P->mv + i;
+    const double *F_ = P->F + 3 * i, *T_ = P->T + 3 * i, *im_ = P->im + i, *Imom_ = P->Imom + 3 * i, *rad_ = P->rad + i;
+    /* (stored as soon as computed, to keep few registers live: translation, motion bound, half-step copies, second
+       kick, angular velocity, then the rotation) */
+    __m128d hh = _mm_set1_pd(h), dd = _mm_set1_pd(dt), one = _mm_set1_pd(1.0);
+    __m128d im = _mm_loadu_pd(im_);
+    __m128d Iv = _mm_set_pd(Imom_[3], Imom_[0]);
+    __m128d m0, m1, m2, f0, f1, f2, v0, v1, v2, x0, x1, x2, l0, l1, l2, t0, t1, t2;
     __m128d Lx, Ly, Lz, qa, qb, qc, qd, W, X, Y, Z, ll, hw, tt, c, sn, ax, ay, az, nw, nx, ny, nz, n2, z0;
-    __m128d one = _mm_set1_pd(1.0), ii, w0, w1, w2;
+    double* b0 = (double*) (P->bod + (size_t) i * P->bstride);
+    double* b1 = (double*) (P->bod + (size_t) (i + 1) * P->bstride);
     int bad;
+    /* translation: F im h (the same product in both kicks), first kick, drift */
     DEM_SPREAD(im, m0, m1, m2);
-    f0 = _mm_loadu_pd(F); f1 = _mm_loadu_pd(F + 2); f2 = _mm_loadu_pd(F + 4);
-    t0 = _mm_loadu_pd(T); t1 = _mm_loadu_pd(T + 2); t2 = _mm_loadu_pd(T + 4);
-    /* F im h and T h: the same products in both kicks */
-    f0 = _mm_mul_pd(_mm_mul_pd(f0, m0), hh);
-    f1 = _mm_mul_pd(_mm_mul_pd(f1, m1), hh);
-    f2 = _mm_mul_pd(_mm_mul_pd(f2, m2), hh);
-    t0 = _mm_mul_pd(t0, hh);
-    t1 = _mm_mul_pd(t1, hh);
-    t2 = _mm_mul_pd(t2, hh);
-    v0 = _mm_add_pd(_mm_loadu_pd(P->v + 3 * i), f0);
-    v1 = _mm_add_pd(_mm_loadu_pd(P->v + 3 * i + 2), f1);
-    v2 = _mm_add_pd(_mm_loadu_pd(P->v + 3 * i + 4), f2);
-    l0 = _mm_add_pd(_mm_loadu_pd(P->L + 3 * i), t0);
-    l1 = _mm_add_pd(_mm_loadu_pd(P->L + 3 * i + 2), t1);
-    l2 = _mm_add_pd(_mm_loadu_pd(P->L + 3 * i + 4), t2);
-    x0 = _mm_add_pd(_mm_loadu_pd(P->x + 3 * i), _mm_mul_pd(v0, dd));
-    x1 = _mm_add_pd(_mm_loadu_pd(P->x + 3 * i + 2), _mm_mul_pd(v1, dd));
-    x2 = _mm_add_pd(_mm_loadu_pd(P->x + 3 * i + 4), _mm_mul_pd(v2, dd));
-    /* rotation: components of L and q per lane */
+    f0 = _mm_mul_pd(_mm_mul_pd(_mm_loadu_pd(F_), m0), hh);
+    f1 = _mm_mul_pd(_mm_mul_pd(_mm_loadu_pd(F_ + 2), m1), hh);
+    f2 = _mm_mul_pd(_mm_mul_pd(_mm_loadu_pd(F_ + 4), m2), hh);
+    v0 = _mm_add_pd(_mm_loadu_pd(v_), f0);
+    v1 = _mm_add_pd(_mm_loadu_pd(v_ + 2), f1);
+    v2 = _mm_add_pd(_mm_loadu_pd(v_ + 4), f2);
+    x0 = _mm_add_pd(_mm_loadu_pd(x_), _mm_mul_pd(v0, dd));
+    x1 = _mm_add_pd(_mm_loadu_pd(x_ + 2), _mm_mul_pd(v1, dd));
+    x2 = _mm_add_pd(_mm_loadu_pd(x_ + 4), _mm_mul_pd(v2, dd));
+    _mm_storeu_pd(x_, x0);
+    _mm_storeu_pd(x_ + 2, x1);
+    _mm_storeu_pd(x_ + 4, x2);
+    _mm_storeu_pd(xg_, x0);
+    _mm_storeu_pd(xg_ + 2, x1);
+    _mm_storeu_pd(xg_ + 4, x2);
+    _mm_storeu_pd(obc_, x0);
+    _mm_storeu_pd(obc_ + 2, x1);
+    _mm_storeu_pd(obc_ + 4, x2);
+    _mm_storeu_pd(b0, x0);
+    _mm_storel_pd(b0 + 2, x1);
+    _mm_storeh_pd(b1, x1);
+    _mm_storeu_pd(b1 + 1, x2);
+    if (reuse) {
+        __m128d Vx = _mm_shuffle_pd(v0, v1, 2), Vy = _mm_shuffle_pd(v0, v2, 1), Vz = _mm_shuffle_pd(v1, v2, 2);
+        __m128d ab = _mm_set1_pd(-0.0), rad = _mm_loadu_pd(rad_), vv, b;
+        vv = _mm_mul_pd(_mm_sqrt_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(Vx, Vx), _mm_mul_pd(Vy, Vy)), _mm_mul_pd(Vz, Vz))),
+                        dd);
+        /* |x| per component, then per lane */
+        x0 = _mm_andnot_pd(ab, x0);
+        x1 = _mm_andnot_pd(ab, x1);
+        x2 = _mm_andnot_pd(ab, x2);
+        b = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_shuffle_pd(x0, x1, 2), _mm_shuffle_pd(x0, x2, 1)),
+                                  _mm_shuffle_pd(x1, x2, 2)), rad);
+        b = _mm_add_pd(_mm_mul_pd(_mm_add_pd(vv, _mm_mul_pd(_mm_mul_pd(_mm_set1_pd(2.0), rad), _mm_setzero_pd())),
+                                  _mm_set1_pd(1.0 + 1e-9)), _mm_mul_pd(_mm_set1_pd(1e-15), b));
+        _mm_storeu_pd(mv_, _mm_add_pd(_mm_loadu_pd(mv_), b));
+    }
+    _mm_storeu_pd(vh_, v0);
+    _mm_storeu_pd(vh_ + 2, v1);
+    _mm_storeu_pd(vh_ + 4, v2);
+    _mm_storeu_pd(v_, _mm_add_pd(v0, f0));
+    _mm_storeu_pd(v_ + 2, _mm_add_pd(v1, f1));
+    _mm_storeu_pd(v_ + 4, _mm_add_pd(v2, f2));
+    /* angular momentum: first kick, half-step copy, second kick, angular velocity */
+    t0 = _mm_mul_pd(_mm_loadu_pd(T_), hh);
+    t1 = _mm_mul_pd(_mm_loadu_pd(T_ + 2), hh);
+    t2 = _mm_mul_pd(_mm_loadu_pd(T_ + 4), hh);
+    l0 = _mm_add_pd(_mm_loadu_pd(L_), t0);
+    l1 = _mm_add_pd(_mm_loadu_pd(L_ + 2), t1);
+    l2 = _mm_add_pd(_mm_loadu_pd(L_ + 4), t2);
+    _mm_storeu_pd(Lh_, l0);
+    _mm_storeu_pd(Lh_ + 2, l1);
+    _mm_storeu_pd(Lh_ + 4, l2);
     Lx = _mm_shuffle_pd(l0, l1, 2);
     Ly = _mm_shuffle_pd(l0, l2, 1);
     Lz = _mm_shuffle_pd(l1, l2, 2);
-    qa = _mm_loadu_pd(P->q + 4 * i);
-    qb = _mm_loadu_pd(P->q + 4 * i + 2);
-    qc = _mm_loadu_pd(P->q + 4 * i + 4);
-    qd = _mm_loadu_pd(P->q + 4 * i + 6);
+    l0 = _mm_add_pd(l0, t0);
+    l1 = _mm_add_pd(l1, t1);
+    l2 = _mm_add_pd(l2, t2);
+    _mm_storeu_pd(L_, l0);
+    _mm_storeu_pd(L_ + 2, l1);
+    _mm_storeu_pd(L_ + 4, l2);
+    DEM_SPREAD(_mm_div_pd(one, Iv), m0, m1, m2);
+    _mm_storeu_pd(w_, _mm_mul_pd(l0, m0));
+    _mm_storeu_pd(w_ + 2, _mm_mul_pd(l1, m1));
+    _mm_storeu_pd(w_ + 4, _mm_mul_pd(l2, m2));
+    /* rotation (sphere_drift) of the quaternions, components per lane */
+    qa = _mm_loadu_pd(q_);
+    qb = _mm_loadu_pd(q_ + 2);
+    qc = _mm_loadu_pd(q_ + 4);
+    qd = _mm_loadu_pd(q_ + 6);
     W = _mm_unpacklo_pd(qa, qc);
     X = _mm_unpackhi_pd(qa, qc);
     Y = _mm_unpacklo_pd(qb, qd);
@@ -201,14 +254,19 @@ static inline void dem_sphere_advance2(const dem_sph_t* P, int i, double h, doub
     nz = _mm_add_pd(_mm_sub_pd(_mm_add_pd(_mm_mul_pd(c, Z), _mm_mul_pd(ax, Y)), _mm_mul_pd(ay, X)), _mm_mul_pd(az, W));
     n2 = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(nw, nw), _mm_mul_pd(nx, nx)), _mm_mul_pd(ny, ny)),
                     _mm_mul_pd(nz, nz));
-    /* the scalar path where a lane (with L != 0) takes the libm branch (not t2 < 0.0025, NaN included) or
-       renormalises (|n2 - 1| > 1e-13) */
+    /* the scalar rotation where a lane (with L != 0) takes the libm branch (not t2 < 0.0025, NaN included) or
+       renormalises (|n2 - 1| > 1e-13): from the stored quaternions and the first-kick momenta (Lh) */
     bad = _mm_movemask_pd(_mm_andnot_pd(z0, _mm_or_pd(
               _mm_cmpnlt_pd(tt, _mm_set1_pd(0.0025)),
               _mm_cmpgt_pd(_mm_andnot_pd(_mm_set1_pd(-0.0), _mm_sub_pd(n2, one)), _mm_set1_pd(1e-13)))));
     if (bad) {
-        dem_sphere_advance1(P, i, h, dt, reuse);
-        dem_sphere_advance1(P, i + 1, h, dt, reuse);
+        double* q = q_;
+        double* qs = qs_;
+        int a;
+        dem_sphere_drift(q, Lh_, Imom_[0], dt);
+        dem_sphere_drift(q + 4, Lh_ + 3, Imom_[3], dt);
+        for (a = 0; a < 8; a++)
+            qs[a] = q[a];
         return;
     }
     W = _mm_or_pd(_mm_and_pd(z0, W), _mm_andnot_pd(z0, nw));
@@ -219,89 +277,39 @@ static inline void dem_sphere_advance2(const dem_sph_t* P, int i, double h, doub
     qb = _mm_unpacklo_pd(Y, Z);
     qc = _mm_unpackhi_pd(W, X);
     qd = _mm_unpackhi_pd(Y, Z);
-    _mm_storeu_pd(P->q + 4 * i, qa);
-    _mm_storeu_pd(P->q + 4 * i + 2, qb);
-    _mm_storeu_pd(P->q + 4 * i + 4, qc);
-    _mm_storeu_pd(P->q + 4 * i + 6, qd);
-    _mm_storeu_pd(P->qs + 4 * i, qa);
-    _mm_storeu_pd(P->qs + 4 * i + 2, qb);
-    _mm_storeu_pd(P->qs + 4 * i + 4, qc);
-    _mm_storeu_pd(P->qs + 4 * i + 6, qd);
-    if (reuse) {
-        __m128d Vx = _mm_shuffle_pd(v0, v1, 2), Vy = _mm_shuffle_pd(v0, v2, 1), Vz = _mm_shuffle_pd(v1, v2, 2);
-        __m128d Ax = _mm_shuffle_pd(x0, x1, 2), Ay = _mm_shuffle_pd(x0, x2, 1), Az = _mm_shuffle_pd(x1, x2, 2);
-        __m128d ab = _mm_set1_pd(-0.0), rad = _mm_loadu_pd(P->rad + i), vv, b;
-        vv = _mm_mul_pd(_mm_sqrt_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(Vx, Vx), _mm_mul_pd(Vy, Vy)), _mm_mul_pd(Vz, Vz))),
-                        dd);
-        b = _mm_add_pd(_mm_mul_pd(_mm_add_pd(vv, _mm_mul_pd(_mm_mul_pd(_mm_set1_pd(2.0), rad), _mm_setzero_pd())),
-                                  _mm_set1_pd(1.0 + 1e-9)),
-                       _mm_mul_pd(_mm_set1_pd(1e-15), _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_andnot_pd(ab, Ax),
-                                  _mm_andnot_pd(ab, Ay)), _mm_andnot_pd(ab, Az)), rad)));
-        _mm_storeu_pd(P->mv + i, _mm_add_pd(_mm_loadu_pd(P->mv + i), b));
-    }
-    _mm_storeu_pd(P->vh + 3 * i, v0);
-    _mm_storeu_pd(P->vh + 3 * i + 2, v1);
-    _mm_storeu_pd(P->vh + 3 * i + 4, v2);
-    _mm_storeu_pd(P->Lh + 3 * i, l0);
-    _mm_storeu_pd(P->Lh + 3 * i + 2, l1);
-    _mm_storeu_pd(P->Lh + 3 * i + 4, l2);
-    v0 = _mm_add_pd(v0, f0);
-    v1 = _mm_add_pd(v1, f1);
-    v2 = _mm_add_pd(v2, f2);
-    l0 = _mm_add_pd(l0, t0);
-    l1 = _mm_add_pd(l1, t1);
-    l2 = _mm_add_pd(l2, t2);
-    ii = _mm_div_pd(one, Iv);
-    DEM_SPREAD(ii, w0, w1, w2);
-    _mm_storeu_pd(P->x + 3 * i, x0);
-    _mm_storeu_pd(P->x + 3 * i + 2, x1);
-    _mm_storeu_pd(P->x + 3 * i + 4, x2);
-    _mm_storeu_pd(P->v + 3 * i, v0);
-    _mm_storeu_pd(P->v + 3 * i + 2, v1);
-    _mm_storeu_pd(P->v + 3 * i + 4, v2);
-    _mm_storeu_pd(P->L + 3 * i, l0);
-    _mm_storeu_pd(P->L + 3 * i + 2, l1);
-    _mm_storeu_pd(P->L + 3 * i + 4, l2);
-    _mm_storeu_pd(P->w + 3 * i, _mm_mul_pd(l0, w0));
-    _mm_storeu_pd(P->w + 3 * i + 2, _mm_mul_pd(l1, w1));
-    _mm_storeu_pd(P->w + 3 * i + 4, _mm_mul_pd(l2, w2));
-    _mm_storeu_pd(P->xg + 3 * i, x0);
-    _mm_storeu_pd(P->xg + 3 * i + 2, x1);
-    _mm_storeu_pd(P->xg + 3 * i + 4, x2);
-    _mm_storeu_pd(P->obc + 3 * i, x0);
-    _mm_storeu_pd(P->obc + 3 * i + 2, x1);
-    _mm_storeu_pd(P->obc + 3 * i + 4, x2);
-    {
-        double* b0 = (double*) (P->bod + (size_t) i * P->bstride);
-        double* b1 = (double*) (P->bod + (size_t) (i + 1) * P->bstride);
-        _mm_storeu_pd(b0, x0);
-        _mm_storel_pd(b0 + 2, x1);
-        _mm_storeh_pd(b1, x1);
-        _mm_storeu_pd(b1 + 1, x2);
-    }
+    _mm_storeu_pd(q_, qa);
+    _mm_storeu_pd(q_ + 2, qb);
+    _mm_storeu_pd(q_ + 4, qc);
+    _mm_storeu_pd(q_ + 6, qd);
+    _mm_storeu_pd(qs_, qa);
+    _mm_storeu_pd(qs_ + 2, qb);
+    _mm_storeu_pd(qs_ + 4, qc);
+    _mm_storeu_pd(qs_ + 6, qd);
 }
 
 static inline void dem_sphere_correct2(const dem_sph_t* P, int i, double h) {
+    double *v_ = P->v + 3 * i, *L_ = P->L + 3 * i, *vh_ = P->vh + 3 * i, *Lh_ = P->Lh + 3 * i, *w_ = P->w + 3 * i;
+    const double *F_ = P->F + 3 * i, *T_ = P->T + 3 * i, *im_ = P->im + i, *Imom_ = P->Imom + 3 * i;
     __m128d hh = _mm_set1_pd(h), m0, m1, m2, w0, w1, w2, l0, l1, l2, ii;
-    __m128d im = _mm_loadu_pd(P->im + i);
+    __m128d im = _mm_loadu_pd(im_);
     DEM_SPREAD(im, m0, m1, m2);
-    _mm_storeu_pd(P->v + 3 * i, _mm_add_pd(_mm_loadu_pd(P->vh + 3 * i),
-                                          _mm_mul_pd(_mm_mul_pd(_mm_loadu_pd(P->F + 3 * i), m0), hh)));
-    _mm_storeu_pd(P->v + 3 * i + 2, _mm_add_pd(_mm_loadu_pd(P->vh + 3 * i + 2),
-                                              _mm_mul_pd(_mm_mul_pd(_mm_loadu_pd(P->F + 3 * i + 2), m1), hh)));
-    _mm_storeu_pd(P->v + 3 * i + 4, _mm_add_pd(_mm_loadu_pd(P->vh + 3 * i + 4),
-                                              _mm_mul_pd(_mm_mul_pd(_mm_loadu_pd(P->F + 3 * i + 4), m2), hh)));
-    l0 = _mm_add_pd(_mm_loadu_pd(P->Lh + 3 * i), _mm_mul_pd(_mm_loadu_pd(P->T + 3 * i), hh));
-    l1 = _mm_add_pd(_mm_loadu_pd(P->Lh + 3 * i + 2), _mm_mul_pd(_mm_loadu_pd(P->T + 3 * i + 2), hh));
-    l2 = _mm_add_pd(_mm_loadu_pd(P->Lh + 3 * i + 4), _mm_mul_pd(_mm_loadu_pd(P->T + 3 * i + 4), hh));
-    ii = _mm_div_pd(_mm_set1_pd(1.0), _mm_set_pd(P->Imom[3 * i + 3], P->Imom[3 * i]));
+    _mm_storeu_pd(v_, _mm_add_pd(_mm_loadu_pd(vh_),
+                                          _mm_mul_pd(_mm_mul_pd(_mm_loadu_pd(F_), m0), hh)));
+    _mm_storeu_pd(v_ + 2, _mm_add_pd(_mm_loadu_pd(vh_ + 2),
+                                              _mm_mul_pd(_mm_mul_pd(_mm_loadu_pd(F_ + 2), m1), hh)));
+    _mm_storeu_pd(v_ + 4, _mm_add_pd(_mm_loadu_pd(vh_ + 4),
+                                              _mm_mul_pd(_mm_mul_pd(_mm_loadu_pd(F_ + 4), m2), hh)));
+    l0 = _mm_add_pd(_mm_loadu_pd(Lh_), _mm_mul_pd(_mm_loadu_pd(T_), hh));
+    l1 = _mm_add_pd(_mm_loadu_pd(Lh_ + 2), _mm_mul_pd(_mm_loadu_pd(T_ + 2), hh));
+    l2 = _mm_add_pd(_mm_loadu_pd(Lh_ + 4), _mm_mul_pd(_mm_loadu_pd(T_ + 4), hh));
+    ii = _mm_div_pd(_mm_set1_pd(1.0), _mm_set_pd(Imom_[3], Imom_[0]));
     DEM_SPREAD(ii, w0, w1, w2);
-    _mm_storeu_pd(P->L + 3 * i, l0);
-    _mm_storeu_pd(P->L + 3 * i + 2, l1);
-    _mm_storeu_pd(P->L + 3 * i + 4, l2);
-    _mm_storeu_pd(P->w + 3 * i, _mm_mul_pd(l0, w0));
-    _mm_storeu_pd(P->w + 3 * i + 2, _mm_mul_pd(l1, w1));
-    _mm_storeu_pd(P->w + 3 * i + 4, _mm_mul_pd(l2, w2));
+    _mm_storeu_pd(L_, l0);
+    _mm_storeu_pd(L_ + 2, l1);
+    _mm_storeu_pd(L_ + 4, l2);
+    _mm_storeu_pd(w_, _mm_mul_pd(l0, w0));
+    _mm_storeu_pd(w_ + 2, _mm_mul_pd(l1, w1));
+    _mm_storeu_pd(w_ + 4, _mm_mul_pd(l2, w2));
 }
 #endif
 
