@@ -50,7 +50,7 @@ if OPENMP:
 
 # per-extension extra flags: the engine's per-contact pipeline (geometry -> law -> record) is a chain of small inline
 # functions behind the registry's interfaces; a larger inlining budget lets GCC fold them into the contact loops
-_EXTRA_ARGS = {"dem._engine": ["--param=max-inline-insns-single=1200", "--param=large-function-growth=400"]
+_EXTRA_ARGS = {"dem._engine": ["--param=max-inline-insns-single=1200", "--param=large-function-growth=400", "-fno-tree-slp-vectorize"]
                if sys.platform != "win32" else []}
 
 # DEM_EXTENSIONS=_contact,_engine restricts an in-place developer build to the named modules (of either package)
