@@ -616,14 +616,16 @@ cdef inline double _max_disp2(const Sys* s, int i0, int i1) noexcept nogil:
     return m2
 
 
-cdef int need_rebuild(Sys* s) noexcept nogil:
+cdef int need_rebuild(Sys* s, int have_m2, double m2_in) noexcept nogil:
     """1 when a particle may have moved half the skin since the last build (or a wall, with the particles' largest
     motion, the whole skin). The largest displacement is a max over blocks of particles (parallel; a max does not
-    depend on the order)."""
+    depend on the order), or ``m2_in`` when ``have_m2`` (the squared one, computed by the step's drift pass)."""
     cdef double m2 = 0.0, dmax, wmax2
     cdef double part[64]
     cdef int nb, c, blk
-    if s.nthreads > 1 and s.n >= 4096:
+    if have_m2:
+        m2 = m2_in
+    elif s.nthreads > 1 and s.n >= 4096:
         nb = 64
         blk = (s.n + nb - 1) // nb
         for c in prange(nb, nogil=True, num_threads=s.nthreads, schedule="static"):

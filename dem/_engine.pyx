@@ -374,7 +374,7 @@ cdef inline void _init_forces(Sys* s) noexcept nogil:
         T[3 * i + 2] = 0.0
 
 
-cdef int compute_forces(Sys* s) noexcept nogil:
+cdef int compute_forces(Sys* s, int have_m2, double m2) noexcept nogil:
     """Forces and torques of the current state: broad phase if due, every contact slot, the walls, every
     particle's sum.
 
@@ -389,7 +389,7 @@ cdef int compute_forces(Sys* s) noexcept nogil:
     cdef double ld[6]
     cdef void* tmp
     t0 = _now()
-    if s.dirty or s.nbuild == 0 or need_rebuild(s):
+    if s.dirty or s.nbuild == 0 or need_rebuild(s, have_m2, m2):
         if rebuild(s) < 0:
             return -1
         if build_scatter_index(s) < 0:
@@ -493,22 +493,23 @@ cdef int compute_forces(Sys* s) noexcept nogil:
 cdef int step(Sys* s) noexcept nogil:
     """One kick-drift-kick step. Velocity-dependent forces (dashpots, friction, local damping) are evaluated
     with the velocities predicted at the force time, ``v_half + F_old dt / 2m`` (second order)."""
-    cdef double t0
+    cdef double t0, m2 = 0.0
+    cdef int have_m2
     if not s.forces_valid:
         update_geometry(s)
-        if compute_forces(s) < 0:
+        if compute_forces(s, 0, 0.0) < 0:
             return -1
     if s.up.n > 0:
         # the one point where compiled updaters run (dem/_updaters.pxi): start of the step, forces valid
         updaters_run(s)
         if not s.forces_valid:
             update_geometry(s)
-            if compute_forces(s) < 0:
+            if compute_forces(s, 0, 0.0) < 0:
                 return -1
     t0 = _now()
-    predict_geometry(s)     # predict(s) then update_geometry(s)
+    have_m2 = predict_geometry(s, &m2)      # predict(s) then update_geometry(s)
     s.t_integrate += _now() - t0
-    if compute_forces(s) < 0:
+    if compute_forces(s, have_m2, m2) < 0:
         return -1
     t0 = _now()
     correct(s)
@@ -867,7 +868,7 @@ cdef class Engine:
         with nogil:
             if not self.s.forces_valid:
                 update_geometry(&self.s)
-                err = compute_forces(&self.s)
+                err = compute_forces(&self.s, 0, 0.0)
         if err:
             raise self._step_error()
 

@@ -31,9 +31,10 @@ cdef extern from "_sphere_step.h":
         const double* im
         const double* Imom
         const double* rad
+        const double* xref
         char* bod
         size_t bstride
-    void dem_sphere_advance(const dem_sph_t* P, int i0, int i1, double h, double dt, int reuse) noexcept nogil
+    double dem_sphere_advance(const dem_sph_t* P, int i0, int i1, double h, double dt, int reuse) noexcept nogil
     void dem_sphere_correct(const dem_sph_t* P, int i0, int i1, double h) noexcept nogil
 
 
@@ -54,6 +55,7 @@ cdef inline void _sph_arrays(Sys* s, dem_sph_t* P) noexcept nogil:
     P.im = s.p.im
     P.Imom = s.p.Imom
     P.rad = s.p.rad
+    P.xref = NULL
     P.bod = <char*> &s.p.bod[0].pos[0]
     P.bstride = sizeof(Body)
 
@@ -279,9 +281,12 @@ cdef inline void _advance_one(Sys* s, int i, double h, double dt, int reuse) noe
         _geometry_one(s, i)
 
 
-cdef void predict_geometry(Sys* s) noexcept nogil:
+cdef int predict_geometry(Sys* s, double* m2) noexcept nogil:
     """:func:`predict` then :func:`update_geometry`, in one pass over the particles when the cell does not deform
-    (the walls' motion between them reads no particle; every particle's geometry reads its own state only)."""
+    (the walls' motion between them reads no particle; every particle's geometry reads its own state only).
+
+    Returns 1 when the pass also left in ``m2`` the largest squared displacement since the last list build (the
+    one-thread pass of a scene of spheres: :func:`need_rebuild` takes it instead of a pass of its own), else 0."""
     cdef int i
     cdef double h = 0.5 * s.dt
     cdef double dt = s.dt
@@ -291,7 +296,7 @@ cdef void predict_geometry(Sys* s) noexcept nogil:
     if s.cell.deform:
         predict(s)
         update_geometry(s)
-        return
+        return 0
     if s.allsph:
         # dem/_sphere_step.h: dem_sphere_advance is _advance_sphere for every sphere of the range
         _sph_arrays(s, &P)
@@ -301,7 +306,10 @@ cdef void predict_geometry(Sys* s) noexcept nogil:
                 dem_sphere_advance(&P, c * SPH_CHUNK, s.n if (c + 1) * SPH_CHUNK > s.n else (c + 1) * SPH_CHUNK, h,
                                    dt, reuse)
         else:
-            dem_sphere_advance(&P, 0, s.n, h, dt, reuse)
+            P.xref = s.p.xref
+            m2[0] = dem_sphere_advance(&P, 0, s.n, h, dt, reuse)
+            walls_move(s)
+            return 1
     elif s.nthreads > 1:
         for i in prange(s.n, nogil=True, num_threads=s.nthreads, schedule="static"):
             _advance_one(s, i, h, dt, reuse)
@@ -309,6 +317,7 @@ cdef void predict_geometry(Sys* s) noexcept nogil:
         for i in range(s.n):
             _advance_one(s, i, h, dt, reuse)
     walls_move(s)
+    return 0
 
 
 cdef void predict(Sys* s) noexcept nogil:

@@ -23,6 +23,7 @@
 typedef struct {
     double *x, *v, *L, *q, *vh, *Lh, *w, *xg, *obc, *qs, *mv;
     const double *F, *T, *im, *Imom, *rad;
+    const double* xref; /* positions at the last list build: the largest squared displacement is returned (NULL: 0) */
     char* bod;          /* &bod[0].pos[0] */
     size_t bstride;     /* sizeof(Body) */
 } dem_sph_t;
@@ -139,7 +140,8 @@ static inline void dem_sphere_correct1(const dem_sph_t* P, int i, double h) {
 /* (a0, a1) -> the per-component factors of the row-major pair: (a0, a0), (a0, a1), (a1, a1) */
 #define DEM_SPREAD(a, r0, r1, r2) do { r0 = _mm_unpacklo_pd(a, a); r1 = a; r2 = _mm_unpackhi_pd(a, a); } while (0)
 
-static inline void dem_sphere_advance2(const dem_sph_t* P, int i, double h, double dt, int reuse) {
+static inline void dem_sphere_advance2(const dem_sph_t* P, int i, double h, double dt, int reuse, const double* xref,
+                                       __m128d* mx, __m128d* nan) {
     /* (the pointers first: an intrinsic store may alias anything, a field of P read after it is reloaded) */
     double *x_ = P->x + 3 * i, *v_ = P->v + 3 * i, *L_ = P->L + 3 * i, *q_ = P->q + 4 * i, *vh_ = P->vh + 3 * i;
     double *Lh_ = P->Lh + 3 * i, *w_ = P->w + 3 * i, *xg_ = P->xg + 3 * i, *obc_ = P->obc + 3 * i, *qs_ = P->qs + 4 * i;
@@ -179,6 +181,18 @@ static inline void dem_sphere_advance2(const dem_sph_t* P, int i, double h, doub
     _mm_storel_pd(b0 + 2, x1);
     _mm_storeh_pd(b1, x1);
     _mm_storeu_pd(b1 + 1, x2);
+    if (xref) {
+        /* the squared displacement since the list build (_max_disp2 of dem/_broad.pxi: 0 + dx^2 = dx^2) */
+        __m128d d0 = _mm_sub_pd(x0, _mm_loadu_pd(xref + 3 * i));
+        __m128d d1 = _mm_sub_pd(x1, _mm_loadu_pd(xref + 3 * i + 2));
+        __m128d d2 = _mm_sub_pd(x2, _mm_loadu_pd(xref + 3 * i + 4)), D;
+        d0 = _mm_mul_pd(d0, d0);
+        d1 = _mm_mul_pd(d1, d1);
+        d2 = _mm_mul_pd(d2, d2);
+        D = _mm_add_pd(_mm_add_pd(_mm_shuffle_pd(d0, d1, 2), _mm_shuffle_pd(d0, d2, 1)), _mm_shuffle_pd(d1, d2, 2));
+        *nan = _mm_or_pd(*nan, _mm_cmpunord_pd(D, D));
+        *mx = _mm_max_pd(*mx, D);
+    }
     if (reuse) {
         __m128d Vx = _mm_shuffle_pd(v0, v1, 2), Vy = _mm_shuffle_pd(v0, v2, 1), Vz = _mm_shuffle_pd(v1, v2, 2);
         __m128d ab = _mm_set1_pd(-0.0), rad = _mm_loadu_pd(rad_), vv, b;
@@ -313,15 +327,36 @@ static inline void dem_sphere_correct2(const dem_sph_t* P, int i, double h) {
 }
 #endif
 
-/* spheres [i0, i1) */
-static void dem_sphere_advance(const dem_sph_t* P, int i0, int i1, double h, double dt, int reuse) {
-    int i = i0;
+/* spheres [i0, i1); returns the largest squared displacement of their positions from P->xref, as _max_disp2 of
+   dem/_broad.pxi (at least 0, infinite when one is NaN), or 0 without xref */
+static double dem_sphere_advance(const dem_sph_t* P, int i0, int i1, double h, double dt, int reuse) {
+    const double* xref = P->xref;
+    double m2 = 0.0, d2, dx;
+    int i = i0, a, bad = 0;
 #if defined(__SSE2__)
+    __m128d mx = _mm_setzero_pd(), nan = _mm_setzero_pd();
+    double lane[2];
     for (; i + 1 < i1; i += 2)
-        dem_sphere_advance2(P, i, h, dt, reuse);
+        dem_sphere_advance2(P, i, h, dt, reuse, xref, &mx, &nan);
+    bad = _mm_movemask_pd(nan);
+    _mm_storeu_pd(lane, mx);
+    m2 = lane[0] > lane[1] ? lane[0] : lane[1];
 #endif
-    for (; i < i1; i++)
+    for (; i < i1; i++) {
         dem_sphere_advance1(P, i, h, dt, reuse);
+        if (xref) {
+            d2 = 0.0;
+            for (a = 0; a < 3; a++) {
+                dx = P->x[3 * i + a] - xref[3 * i + a];
+                d2 += dx * dx;
+            }
+            if (d2 > m2)
+                m2 = d2;
+            else if (d2 != d2)
+                bad = 1;
+        }
+    }
+    return bad ? INFINITY : m2;
 }
 
 static void dem_sphere_correct(const dem_sph_t* P, int i0, int i1, double h) {
