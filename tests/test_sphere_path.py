@@ -138,3 +138,32 @@ def test_spheres_and_pses_mixed_bed_conserves_momentum():
     assert sim.energies()["dissipated"] > 0.0   # the grains did collide
     p1 = (sim.masses[:, None] * sim.velocities).sum(axis=0)
     np.testing.assert_allclose(p1, p0, atol=1e-12 * np.abs(sim.masses[:, None] * vel).sum())
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_all_sphere_step_kernels_match_the_per_particle_path(threads):
+    """A scene of spheres only takes the packed two-spheres-per-pass step kernels (dem/_sphere_step.h); the same
+    spheres next to one far, resting PSE take the per-particle path of a mixed scene. Same operations: the sphere
+    states agree to the bit (odd count for the scalar tail, spins above the series threshold for the libm branch,
+    some exactly zero, walls, friction, local damping)."""
+    rng = np.random.default_rng(11)
+    n = 51
+    r = rng.uniform(0.004, 0.006, n)
+    x = np.column_stack([rng.uniform(0.01, 0.09, n), rng.uniform(0.01, 0.09, n), rng.uniform(0.01, 0.09, n)])
+    v = rng.normal(0.0, 0.3, (n, 3))
+    w = rng.normal(0.0, 1.0, (n, 3)) * rng.choice([0.0, 30.0, 6000.0], (n, 1))
+    mat = dem.Material(density=2500.0, kn=1e4, kt=7e3, friction=0.4, restitution=0.5)
+    states = []
+    for mixed in (False, True):
+        sim = dem.Simulation(dt=2e-5, gravity=(0, 0, 0), damping=0.2, threads=threads, skin=0.002)
+        sim.particles.add_many([float(a) for a in r], x, material=mat, velocities=v, angular_velocities=w)
+        if mixed:
+            sim.add_particle((0.012, 0.008, 0.01, 0.009, 0.007, 0.011, 0.8, 1.2), (0.5, 0.5, 0.5), material=mat)
+        sim.add_box((0, 0, 0), (0.6, 0.6, 0.6), material=mat)
+        sim.run(600)
+        assert sim.energies()["dissipated"] > 0.0   # the spheres did collide
+        states.append([a[:n].copy() for a in (sim.positions, sim.velocities, sim.angular_momenta,
+                                               sim.angular_velocities, sim.principal_quaternions, sim.quaternions,
+                                               sim.geometric_centres, sim.forces, sim.torques)])
+    for a, b in zip(*states):
+        np.testing.assert_array_equal(a, b)
