@@ -489,7 +489,8 @@ cdef int step(Sys* s) noexcept nogil:
     correct(s)
     s.t_integrate += _now() - t0
     s.step += 1
-    s.time = s.step * s.dt
+    # (tbase = 0, sbase = 0 unless dt changed during the run: then time = step dt, the same bits as always)
+    s.time = s.tbase + (s.step - s.sbase) * s.dt
     return 0
 
 
@@ -742,6 +743,8 @@ cdef class Engine:
         s.forces_valid = int(config.get("forces_valid", 0))
         s.time = float(config.get("time", 0.0))
         s.step = int(config.get("step", 0))
+        s.tbase = float(config.get("time_base", 0.0))
+        s.sbase = int(config.get("step_base", 0))
         s.diss = float(config.get("dissipated", 0.0))
         s.wall_work = float(config.get("wall_work", 0.0))
         s.nbuild = int(config.get("nbuild", 0))
@@ -947,7 +950,8 @@ cdef class Engine:
 
     def scalars(self):
         """dict of the scalar state (time, step, accumulators, timers)."""
-        return {"time": self.s.time, "step": int(self.s.step), "dissipated": self.s.diss,
+        return {"time": self.s.time, "step": int(self.s.step), "time_base": self.s.tbase,
+                "step_base": int(self.s.sbase), "dissipated": self.s.diss,
                 "wall_work": self.s.wall_work, "nbuild": int(self.s.nbuild),
                 "forces_valid": int(self.s.forces_valid), "skin": self.s.skin, "t_broad": self.s.t_broad,
                 "t_contact": self.s.t_contact, "t_integrate": self.s.t_integrate, "n_candidates": int(self.s.c.n)}

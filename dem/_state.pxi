@@ -175,6 +175,8 @@ cdef struct Sys:
     # accumulators
     double time
     long step
+    double tbase        # the clock: time = tbase + (step - sbase) dt (0, 0 unless dt changed during the run)
+    long sbase
     long nbuild
     double diss
     double wall_work

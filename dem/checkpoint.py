@@ -7,6 +7,7 @@ indices in range, finite state) and returns the parsed ``meta``. :func:`dem.stat
 a checked snapshot. The format (:data:`SNAPSHOT_FORMAT`) is stable: older checkpoints keep loading.
 """
 import json
+import math
 import os
 import struct
 import zipfile
@@ -139,6 +140,12 @@ def check_snapshot(d, source):
         v = meta["scalars"].get(k)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise _bad(source, f"its scalar {k!r} is {v!r}, not a number")
+    for k in ("time_base", "step_base"):
+        v = meta["scalars"].get(k, 0)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise _bad(source, f"its scalar {k!r} is {v!r}, not a finite number")
+    if not isinstance(meta["scalars"].get("step_base", 0), int):
+        raise _bad(source, f"its scalar 'step_base' is {meta['scalars']['step_base']!r}, not an integer")
     for k in ("step", "nbuild", "forces_valid"):
         if not isinstance(meta["scalars"][k], int):
             raise _bad(source, f"its scalar {k!r} is {meta['scalars'][k]!r}, not an integer")

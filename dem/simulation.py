@@ -57,6 +57,90 @@ _atomic_savez = atomic_savez
 _normalise_reuse = normalise_reuse
 
 
+def _check_dt(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError("dt must be a number")
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"dt must be finite and > 0, got {value!r}")
+    return float(value)
+
+
+def _check_damping(value):
+    value = float(value)
+    if not 0.0 <= value < 1.0:
+        raise ValueError(f"damping must lie in [0, 1), got {value!r}")
+    return value
+
+
+def _check_skin(value):
+    if value is not None and (not math.isfinite(float(value)) or float(value) <= 0):
+        raise ValueError(f"skin must be > 0, got {value!r}")
+    return None if value is None else float(value)
+
+
+def _check_contact_model(value):
+    normal_law(value)   # validates the name (the error lists the registered laws)
+    return value
+
+
+def _check_rolling_model(value):
+    rolling_id(value)   # validates the name
+    if value in (None, "none"):
+        raise ValueError("rolling_model must name a model of dem.laws.ROLLING_LAWS; rolling resistance is off "
+                         "while every material has rolling_friction = 0")
+    return value
+
+
+def _check_tolerances(value):
+    if not isinstance(value, dict):
+        raise TypeError("tolerances must be a dict")
+    return dict(value)
+
+
+def _same(a, b):
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(a, b)
+    return a == b
+
+
+class _EngineSetting:
+    """A run setting that enters the compiled engine: validated when set, and, set on a simulation whose engine
+    exists, the engine is rebuilt from the current state at the next step (contacts and their history kept), so a
+    setting changed between two runs takes effect (a change of ``dt`` also rebases the clock:
+    :meth:`dem.state.State.rebase_clock`)."""
+
+    def __init__(self, check, doc, rebase=False):
+        self.check = check
+        self.rebase = rebase
+        self.__doc__ = doc
+
+    def __set_name__(self, owner, name):
+        self.name = name
+        self.slot = "_setting_" + name
+
+    def __get__(self, obj, objtype=None):
+        if obj is None:
+            return self
+        return obj.__dict__[self.slot]
+
+    def __set__(self, obj, value):
+        value = self.check(value)
+        d = obj.__dict__
+        old = d.get(self.slot, _UNSET)
+        d[self.slot] = value
+        state = d.get("state")
+        if state is None or old is _UNSET or _same(old, value):
+            return
+        if self.rebase:
+            state.rebase_clock()
+        else:
+            state.invalidate()
+        logger.debug("Simulation.%s changed: the engine is rebuilt at the next step", self.name)
+
+
+_UNSET = object()
+
+
 class Simulation(SimulationAliases):
     """A DEM simulation of poly-superellipsoid and spherical grains.
 
@@ -150,25 +234,32 @@ class Simulation(SimulationAliases):
     #: the first run() warns when an initial overlap exceeds this fraction of the smaller half-axis
     OVERLAP_WARNING = 0.05
 
+    # run settings (validated; changed on a built simulation they take effect at the next step)
+    dt = _EngineSetting(_check_dt, "float: the time step (s). Changed during a run, the clock continues from the "
+                        "current time (``sim.time`` stays continuous).", rebase=True)
+    gravity = _EngineSetting(lambda v: vec(v, "gravity"), "(3,) float: gravitational acceleration (m/s^2).")
+    contact_model = _EngineSetting(_check_contact_model, "str: the normal contact law (a name of "
+                                   ":data:`dem.laws.NORMAL_LAWS`).")
+    damping = _EngineSetting(_check_damping, "float: local non-viscous damping coefficient in [0, 1).")
+    skin = _EngineSetting(_check_skin, "float or None: Verlet skin of the broad phase (m); None: 0.3 x the median "
+                          "bounding radius.")
+    tolerances = _EngineSetting(_check_tolerances, "dict: narrow-phase tolerances (``e_l``, ``e_m``, ``e_c``, "
+                                "``max_iter``, ``gjk_max_iter``; set by :attr:`accuracy`).")
+    twist = _EngineSetting(bool, "bool: rotate the tangential spring with the mean spin about the normal.")
+    prefilter = _EngineSetting(bool, "bool: exact cheap rejections before the narrow phase.")
+    allow_unstable_dt = _EngineSetting(bool, "bool: run even when dt exceeds the critical-step estimate.")
+    rolling_model = _EngineSetting(_check_rolling_model, "str: the rolling-resistance model (a name of "
+                                   ":data:`dem.laws.ROLLING_LAWS`).")
+
     def __init__(self, dt, gravity=(0.0, 0.0, -9.81), contact_model="linear", damping=0.0, skin=None, threads=1,
                  tolerances=None, twist=True, prefilter=True, accuracy="balanced", reuse=True,
                  allow_unstable_dt=False, rolling_model="epsd2", cell=None, domain=None):
-        if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)):
-            raise TypeError("dt must be a number")
-        if not math.isfinite(dt) or dt <= 0:
-            raise ValueError(f"dt must be finite and > 0, got {dt!r}")
-        normal_law(contact_model)   # validates the name (the error lists the registered laws)
-        damping = float(damping)
-        if not 0.0 <= damping < 1.0:
-            raise ValueError(f"damping must lie in [0, 1), got {damping!r}")
-        if skin is not None and (not math.isfinite(float(skin)) or float(skin) <= 0):
-            raise ValueError(f"skin must be > 0, got {skin!r}")
-        self.dt = float(dt)
-        self.gravity = vec(gravity, "gravity")
+        self.state = None
+        self.dt = dt
+        self.gravity = gravity
         self.contact_model = contact_model
         self.damping = damping
-        self.skin = None if skin is None else float(skin)
-        self.state = None
+        self.skin = skin
         #: :class:`dem.thread_policy.ThreadPolicy`: small scenes run on fewer threads when a step is too short to
         #: share (``sim.thread_policy.enabled = False`` keeps the requested count)
         self.thread_policy = ThreadPolicy()
@@ -177,17 +268,14 @@ class Simulation(SimulationAliases):
             raise ValueError(f"accuracy must be one of {sorted(ACCURACY_PRESETS)}, got {accuracy!r}")
         if tolerances is not None and not isinstance(tolerances, dict):
             raise TypeError("tolerances must be a dict")
-        self.accuracy = accuracy
-        self.tolerances = dict(ACCURACY_PRESETS[accuracy])
-        self.tolerances.update(tolerances or {})
-        self.twist = bool(twist)
-        self.prefilter = bool(prefilter)
+        self._accuracy = accuracy
+        tol = dict(ACCURACY_PRESETS[accuracy])
+        tol.update(tolerances or {})
+        self.tolerances = tol
+        self.twist = twist
+        self.prefilter = prefilter
         self._reuse = normalise_reuse(reuse)
-        self.allow_unstable_dt = bool(allow_unstable_dt)
-        rolling_id(rolling_model)   # validates the name
-        if rolling_model in (None, "none"):
-            raise ValueError("rolling_model must name a model of dem.laws.ROLLING_LAWS; rolling resistance is off "
-                             "while every material has rolling_friction = 0")
+        self.allow_unstable_dt = allow_unstable_dt
         self.rolling_model = rolling_model
         self._dt_estimate = None
         self._started = False
@@ -367,6 +455,21 @@ class Simulation(SimulationAliases):
         eng = None if self.state is None else self.state.current_engine
         if eng is not None:
             eng.set_threads(self._threads)
+
+    @property
+    def accuracy(self):
+        """str: the narrow-phase preset (``"fast"``, ``"balanced"``, ``"precise"``); setting it sets
+        :attr:`tolerances` to the preset's (the engine is rebuilt at the next step)."""
+        return self._accuracy
+
+    @accuracy.setter
+    def accuracy(self, value):
+        if value not in ACCURACY_PRESETS:
+            raise ValueError(f"accuracy must be one of {sorted(ACCURACY_PRESETS)}, got {value!r}")
+        self._accuracy = value
+        tol = dict(self.tolerances)
+        tol.update(ACCURACY_PRESETS[value])
+        self.tolerances = tol
 
     @property
     def reuse(self):

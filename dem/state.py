@@ -37,6 +37,16 @@ __all__ = ["State", "read_checkpoint", "save_snapshot", "SNAPSHOT_FORMAT", "PART
 _WALL_ROWS = ("pl_p", "pl_n", "pl_v", "pl_mat", "pl_F", "tri", "tri_v", "tri_mat", "tri_F")
 _SCALARS = ("time", "step", "dissipated", "wall_work", "nbuild", "forces_valid")
 
+def _snapshot_scalars(sc):
+    """The scalars a snapshot keeps: ``_SCALARS``, and the clock base only when dt changed during the run (the
+    snapshots of every other run stay as they were)."""
+    out = {k: sc[k] for k in _SCALARS}
+    if sc.get("time_base", 0.0) != 0.0 or sc.get("step_base", 0) != 0:
+        out["time_base"] = sc["time_base"]
+        out["step_base"] = int(sc["step_base"])
+    return out
+
+
 #: the proofs reused across steps (``Simulation(reuse=...)``) and their engine bit flags
 REUSE_FLAGS = {"gaps": 1, "certificates": 2, "searches": 4, "normals": 8}
 
@@ -129,6 +139,7 @@ class State:
         self._cell_L_pending = False
         self._engine = None
         self._dirty = True
+        self._rebase = False
         self._scalars = {"time": 0.0, "step": 0, "dissipated": 0.0, "wall_work": 0.0, "nbuild": 0,
                          "forces_valid": 0}
         self.snapshot_hooks = []
@@ -239,6 +250,14 @@ class State:
         ``arrays`` are the live state."""
         return self.build()
 
+    def rebase_clock(self):
+        """The time step changes: rebuild the engine at the next step with its clock continuing from the current
+        time (``time = time_base + (step - step_base) dt``; a run whose dt never changed keeps ``time = step
+        dt``)."""
+        if self._engine is not None or self._scalars["step"] > 0:
+            self._rebase = True
+        self._dirty = True
+
     def invalidate(self):
         """Mark the engine stale: the next :meth:`build` rebuilds it from the current state (keeping the contact
         list and its history)."""
@@ -286,7 +305,8 @@ class State:
             parts.sync_from_engine()
             parts.sync_grown()
             self._scalars.update({k: v for k, v in self._engine.scalars().items()
-                                  if k in ("time", "step", "dissipated", "wall_work", "nbuild")})
+                                  if k in ("time", "step", "dissipated", "wall_work", "nbuild", "time_base",
+                                           "step_base")})
             self.walls.sync_from_engine()
             self._sync_cell_from_engine()
             old_list = self._engine.export_list()
@@ -302,7 +322,13 @@ class State:
             p["xref"] = np.concatenate([old_list["xref"], p["x"][len(old_list["xref"]):]])
         tables = pair_tables(self._materials, self._settings()["contact_model"])
         cfg = self.config()
+        if self._rebase:
+            # dt changed during the run: the clock continues from here (time = time_base + (step - step_base) dt)
+            self._scalars["time_base"] = self._scalars["time"]
+            self._scalars["step_base"] = self._scalars["step"]
+            self._rebase = False
         cfg.update({"time": self._scalars["time"], "step": self._scalars["step"],
+                    "time_base": self._scalars.get("time_base", 0.0), "step_base": self._scalars.get("step_base", 0),
                     "dissipated": self._scalars["dissipated"], "wall_work": self._scalars["wall_work"],
                     "nbuild": self._scalars["nbuild"], "forces_valid": 0})
         if self._on_build is not None:
@@ -584,7 +610,7 @@ class State:
                 "allow_unstable_dt": s["allow_unstable_dt"], "rolling_model": s["rolling_model"],
                 "materials": [m.to_dict() for m in self._materials], "mesh_ranges": self.walls.mesh_ranges,
                 "boxes": self.walls.box_indices, "updaters": [u.to_dict() for u in self.compiled],
-                "scalars": {k: sc[k] for k in _SCALARS},
+                "scalars": _snapshot_scalars(sc),
                 "format": SNAPSHOT_FORMAT}
         if self._domain is not None:
             # the declared domain and its per-grain flags: a restart reports only grains newly leaving it
