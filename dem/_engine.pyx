@@ -261,6 +261,12 @@ cdef inline void _eval_slots_of(Sys* s, int k0, int k1, long* cnt, bond_t bnd) n
     :func:`_count_slot` counts for a sphere pair); every other slot is dispatched by :func:`contact_slot`."""
     cdef int k = k0
     cdef int kp = k1 if k1 < s.c_wall0 else s.c_wall0
+    cdef int i, j
+    cdef int gskip = (s.reuse & REUSE_GAPS) and s.prefilter
+    cdef const double* mv = s.p.mv
+    cdef const double* gsk = s.c.gsk
+    cdef const int* ci = s.c.ci
+    cdef const int* cj = s.c.cj
     if s.cell.periodic:
         while k < k1:
             contact_one_periodic(s, k, bnd)     # dem/_cell.pxi: the pair path with the periodic image
@@ -269,8 +275,15 @@ cdef inline void _eval_slots_of(Sys* s, int k0, int k1, long* cnt, bond_t bnd) n
         return
     if s.allsph:
         while k < kp:
-            sphere_pair_one(s, k, s.c.ci[k], s.c.cj[k], NULL, <PBC_PLAIN> 0, bnd)
-            cnt[s.c.stg[k]] += 1
+            i = ci[k]
+            j = cj[k]
+            if gskip and mv[i] + mv[j] < gsk[k]:
+                # the gap skip of sphere_pair_one (its first test, the same sum and comparison) without the call
+                s.c.stg[k] = ST_GAP
+                cnt[ST_GAP] += 1
+            else:
+                sphere_pair_one(s, k, i, j, NULL, <PBC_PLAIN> 0, bnd)
+                cnt[s.c.stg[k]] += 1
             k += 1
     while k < k1:
         contact_slot(s, k, bnd)
@@ -345,7 +358,23 @@ cdef inline void _add_counts(Sys* s, const long* cnt) noexcept nogil:
     s.nreuse[2] += cnt[2 * NSTAGE + 4]
 
 
-cdef int compute_forces(Sys* s) noexcept nogil:
+cdef inline void _init_forces(Sys* s) noexcept nogil:
+    """F = m g and T = 0 for every particle (local pointers and gravity: one load of each per particle)."""
+    cdef double* F = s.p.F
+    cdef double* T = s.p.T
+    cdef const double* m = s.p.m
+    cdef double g0 = s.g[0], g1 = s.g[1], g2 = s.g[2]
+    cdef int i
+    for i in range(s.n):
+        F[3 * i] = m[i] * g0
+        F[3 * i + 1] = m[i] * g1
+        F[3 * i + 2] = m[i] * g2
+        T[3 * i] = 0.0
+        T[3 * i + 1] = 0.0
+        T[3 * i + 2] = 0.0
+
+
+cdef int compute_forces(Sys* s, int have_m2, double m2) noexcept nogil:
     """Forces and torques of the current state: broad phase if due, every contact slot, the walls, every
     particle's sum.
 
@@ -360,7 +389,7 @@ cdef int compute_forces(Sys* s) noexcept nogil:
     cdef double ld[6]
     cdef void* tmp
     t0 = _now()
-    if s.dirty or s.nbuild == 0 or need_rebuild(s):
+    if s.dirty or s.nbuild == 0 or need_rebuild(s, have_m2, m2):
         if rebuild(s) < 0:
             return -1
         if build_scatter_index(s) < 0:
@@ -372,10 +401,7 @@ cdef int compute_forces(Sys* s) noexcept nogil:
         s.wl.M[k] = 0.0
     if s.nthreads <= 1:
         # one thread: each slot is added to its particles in list order (the order of the gather)
-        for i in range(s.n):
-            for a in range(3):
-                s.p.F[3 * i + a] = s.p.m[i] * s.g[a]
-                s.p.T[3 * i + a] = 0.0
+        _init_forces(s)
         memset(cnt, 0, NCOUNT * sizeof(long))
         # the pair slots (the list starts with them): evaluated and added to their particles in one pass
         s.fuse = 1
@@ -467,29 +493,30 @@ cdef int compute_forces(Sys* s) noexcept nogil:
 cdef int step(Sys* s) noexcept nogil:
     """One kick-drift-kick step. Velocity-dependent forces (dashpots, friction, local damping) are evaluated
     with the velocities predicted at the force time, ``v_half + F_old dt / 2m`` (second order)."""
-    cdef double t0
+    cdef double t0, m2 = 0.0
+    cdef int have_m2
     if not s.forces_valid:
         update_geometry(s)
-        if compute_forces(s) < 0:
+        if compute_forces(s, 0, 0.0) < 0:
             return -1
     if s.up.n > 0:
         # the one point where compiled updaters run (dem/_updaters.pxi): start of the step, forces valid
         updaters_run(s)
         if not s.forces_valid:
             update_geometry(s)
-            if compute_forces(s) < 0:
+            if compute_forces(s, 0, 0.0) < 0:
                 return -1
     t0 = _now()
-    predict(s)
-    update_geometry(s)
+    have_m2 = predict_geometry(s, &m2)      # predict(s) then update_geometry(s)
     s.t_integrate += _now() - t0
-    if compute_forces(s) < 0:
+    if compute_forces(s, have_m2, m2) < 0:
         return -1
     t0 = _now()
     correct(s)
     s.t_integrate += _now() - t0
     s.step += 1
-    s.time = s.step * s.dt
+    # (tbase = 0, sbase = 0 unless dt changed during the run: then time = step dt, the same bits as always)
+    s.time = s.tbase + (s.step - s.sbase) * s.dt
     return 0
 
 
@@ -742,6 +769,8 @@ cdef class Engine:
         s.forces_valid = int(config.get("forces_valid", 0))
         s.time = float(config.get("time", 0.0))
         s.step = int(config.get("step", 0))
+        s.tbase = float(config.get("time_base", 0.0))
+        s.sbase = int(config.get("step_base", 0))
         s.diss = float(config.get("dissipated", 0.0))
         s.wall_work = float(config.get("wall_work", 0.0))
         s.nbuild = int(config.get("nbuild", 0))
@@ -842,7 +871,7 @@ cdef class Engine:
         with nogil:
             if not self.s.forces_valid:
                 update_geometry(&self.s)
-                err = compute_forces(&self.s)
+                err = compute_forces(&self.s, 0, 0.0)
         if err:
             raise self._step_error()
 
@@ -947,7 +976,8 @@ cdef class Engine:
 
     def scalars(self):
         """dict of the scalar state (time, step, accumulators, timers)."""
-        return {"time": self.s.time, "step": int(self.s.step), "dissipated": self.s.diss,
+        return {"time": self.s.time, "step": int(self.s.step), "time_base": self.s.tbase,
+                "step_base": int(self.s.sbase), "dissipated": self.s.diss,
                 "wall_work": self.s.wall_work, "nbuild": int(self.s.nbuild),
                 "forces_valid": int(self.s.forces_valid), "skin": self.s.skin, "t_broad": self.s.t_broad,
                 "t_contact": self.s.t_contact, "t_integrate": self.s.t_integrate, "n_candidates": int(self.s.c.n)}
