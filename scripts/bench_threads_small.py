@@ -92,11 +92,12 @@ def markdown(data):
     cal = data["calibration"]
     return "\n".join([
         "# Small scenes on 1 and 2 threads, and the thread fallback (`scripts/bench_threads_small.py`)", "",
-        f"{data['steps']} steps per run after 200 untimed, median of {data['repeats']} interleaved repeats; "
-        f"machine {data['machine']}, calibration {cal['before']['calibration_s']:.4f} s before, "
-        f"{cal['after']['calibration_s']:.4f} s after (`scripts/_common.py`); load average at the start "
-        f"{data['load_start']}, at the end {data['load_end']}. The policy's time includes its probes; "
-        "'policy / best' near 1 means it ran at the speed of the faster thread count.", "",
+        f"Steps per run ({data['steps']}) after 200 untimed, median of {data['repeats']} interleaved repeats; "
+        f"machine {data['machine']['cpu']}, {data['machine']['cores']} cores, calibration "
+        f"{cal['before']['calibration_s']:.4f} s before, {cal['after']['calibration_s']:.4f} s after "
+        f"(`scripts/_common.py`); load average {data['load_start']:.2f} at the start, {data['load_end']:.2f} at the "
+        "end. The policy's time includes its probes; 'policy / best' near 1 means it ran at the speed of the faster "
+        "thread count.", "",
         md_table(head, rows), ""])
 
 
@@ -107,7 +108,13 @@ def main(argv=None):
     ap.add_argument("--work", type=float, default=2e6, help="particle-steps per timed run (sphere; PSE / 4)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=os.path.join(REPO, "benchmarks"))
+    ap.add_argument("--markdown-only", action="store_true", help="rewrite OUT/threads_small.md from its JSON")
     args = ap.parse_args(argv)
+    if args.markdown_only:
+        import json
+        with open(os.path.join(args.out, "threads_small.json")) as fh:
+            atomic_write_text(os.path.join(args.out, "threads_small.md"), markdown(json.load(fh)))
+        return
     data = {"machine": machine(), "repeats": args.repeats, "load_start": os.getloadavg()[0],
             "calibration": {"before": machine_calibration()}, "results": []}
     for kind in args.kinds:
@@ -119,7 +126,7 @@ def main(argv=None):
                   f"{r['us_per_particle_step']['2 requested, policy']:.3f} (chose {r['policy_chose']}), "
                   f"same bits {r['bit_identical']}", flush=True)
             data["results"].append(r)
-    data["steps"] = "sphere: work / N, PSE: work / 4N"
+    data["steps"] = f"spheres {args.work:g} / N, PSEs {args.work:g} / 4N"
     data["calibration"]["after"] = machine_calibration()
     data["load_end"] = os.getloadavg()[0]
     write_json(os.path.join(args.out, "threads_small.json"), data)
