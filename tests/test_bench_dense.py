@@ -92,3 +92,38 @@ def test_bad_arguments():
         bench_dense.parse_args(["--rows", "nonesuch"])
     with pytest.raises(SystemExit):
         bench_dense.parse_args(["--strain", "0"])
+
+
+def test_merge_keeps_the_rows_not_rerun(tmp_path, monkeypatch):
+    """--merge: a run of one row keeps the other rows of OUT/dense.json with the build and calibration they were
+    measured with; the re-run row replaces its old entries."""
+    def entry(row, threads, pse, commit=None):
+        e = {"row": row, "label": row, "n": 10, "boundary": "walls", "threads": threads,
+             "pse_over_sphere_cost": 2.0, "pse_over_sphere_cost_cpu": 2.0}
+        for kind, rate in (("pse", pse), ("sphere", 2 * pse)):
+            e[kind] = {"particle_steps_per_s": rate, "steps": 5, "coordination": 4.0, "cpu_share": 1.0,
+                       "load_before": 0.1}
+        if commit:
+            e["commit"] = commit
+        return e
+
+    old = {"commit": "old1234", "calibration": {"calibration_s": 0.3}, "note": "old note",
+           "results": [entry("hostun_400", 1, 10.0), entry("ottawa_500", 1, 20.0)]}
+    (tmp_path / "dense.json").write_text(json.dumps(old))
+    monkeypatch.setattr(bench_dense, "run_row", lambda name, args, log=print: [entry(name, 1, 99.0)])
+    monkeypatch.setattr(bench_dense, "machine_calibration", lambda repeats=7: {"calibration_s": 0.2})
+    monkeypatch.setattr(bench_dense, "_commit", lambda: "new5678")
+    data = bench_dense.main(["--rows", "ottawa_500", "--threads", "1", "--merge", "--out", str(tmp_path),
+                             "--work", str(tmp_path / "w")])
+    rows = {(e["row"], e["threads"]): e for e in data["results"]}
+    assert set(rows) == {("hostun_400", 1), ("ottawa_500", 1)}
+    assert rows[("hostun_400", 1)]["pse"]["particle_steps_per_s"] == 10.0
+    assert rows[("hostun_400", 1)]["commit"] == "old1234" and rows[("hostun_400", 1)]["calibration_s"] == 0.3
+    assert rows[("ottawa_500", 1)]["pse"]["particle_steps_per_s"] == 99.0
+    assert rows[("ottawa_500", 1)]["commit"] == "new5678"
+    md = (tmp_path / "dense.md").read_text()
+    assert "old1234 (0.300)" in md and "new5678 (0.200)" in md and "old note" in md
+    # without --merge the file holds the new rows only
+    data = bench_dense.main(["--rows", "ottawa_500", "--threads", "1", "--out", str(tmp_path),
+                             "--work", str(tmp_path / "w")])
+    assert [e["row"] for e in data["results"]] == ["ottawa_500"]
