@@ -6,7 +6,8 @@ faster on one thread than on two. :class:`ThreadPolicy` decides, while a :meth:`
 many of the requested threads the engine uses: a scene of at least ``always_from`` particles uses them all
 without probing; a smaller one is probed at the start of a run and every ``probe_every`` steps after it (a few
 steps on one thread and on the requested count, interleaved, timed; the shortest time of each kept) and then runs
-on the count that was faster, one thread unless the requested count was faster by more than ``margin``.
+on one thread only when one thread was faster by more than ``margin`` (otherwise on the requested count: a noisy
+probe must not take away threads the user asked for).
 
 ``DEM_THREAD_POLICY=0`` in the environment turns it off by default (the test suite does, so that its comparisons of
 thread counts exercise the parallel stages on small scenes; ``tests/test_thread_policy.py`` turns it on).
@@ -41,13 +42,13 @@ class ThreadPolicy:
     rounds : int
         Interleaved rounds per probe (one thread, then the requested count, ``rounds`` times).
     margin : float
-        The requested count is kept only when its shortest time is below ``(1 - margin)`` x one thread's.
+        One thread is chosen only when its shortest step is below ``(1 - margin)`` x the requested count's.
     """
 
     #: a step of the requested count slower than this many times one thread's shortest ends that probe round
     SLOW = 20.0
 
-    def __init__(self, enabled=None, always_from=2000, probe_every=5000, probe_steps=4, rounds=2, margin=0.05):
+    def __init__(self, enabled=None, always_from=2000, probe_every=5000, probe_steps=4, rounds=3, margin=0.1):
         if enabled is None:
             enabled = os.environ.get("DEM_THREAD_POLICY", "1").strip().lower() not in ("0", "off", "false", "no")
         self.enabled = bool(enabled)
@@ -89,7 +90,7 @@ class ThreadPolicy:
                         break
             if r == 0 and not 0.5 < best[requested] / best[1] < 2.0:
                 break               # clear after one round
-        chosen = requested if best[requested] < (1.0 - self.margin) * best[1] else 1
+        chosen = 1 if best[1] < (1.0 - self.margin) * best[requested] else requested
         self.probes.append((step, best[1], best[requested], chosen))
         log.debug("thread probe at step %d: %.3g s/step on 1 thread, %.3g s/step on %d: %d", step, best[1],
                   best[requested], requested, chosen)

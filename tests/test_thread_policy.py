@@ -65,11 +65,12 @@ def test_requested_count_kept_when_faster(fake_clock):
     assert len(pol.probes) == 1
 
 
-def test_margin_prefers_one_thread_when_the_gain_is_small(fake_clock):
-    eng = FakeEngine({1: 1e-5, 2: 0.97e-5})
-    pol = ThreadPolicy(True, margin=0.05)
-    _run(pol, eng, fake_clock, [1000])
-    assert pol.used == 1
+def test_margin_keeps_the_requested_count_when_one_thread_is_barely_faster(fake_clock):
+    for one, chosen in ((0.95e-5, 2), (0.85e-5, 1)):
+        eng = FakeEngine({1: one, 2: 1e-5})
+        pol = ThreadPolicy(True, margin=0.1)
+        _run(pol, eng, fake_clock, [1000])
+        assert pol.used == chosen
 
 
 def test_large_scenes_and_disabled_policy_use_the_requested_count(fake_clock):
@@ -93,6 +94,7 @@ def test_short_runs_are_not_split_and_probe_when_long_enough(fake_clock):
 def test_slow_thread_steps_end_the_probe_early(fake_clock):
     eng = FakeEngine({1: 1e-6, 2: 0.1})                  # a descheduled partner thread: 0.1 s per step
     pol = ThreadPolicy(True, probe_steps=4, rounds=2)
+    # (rounds=2: the first round is clear, so the second is skipped)
     _run(pol, eng, fake_clock, [200])
     assert pol.used == 1
     assert eng.steps[2] <= 2                             # the warm step and one timed step, then it stops
