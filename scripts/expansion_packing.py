@@ -203,6 +203,9 @@ def main(argv=None):
     ap.add_argument("--log-every", type=int, default=500, help="steps between rows of the live log")
     ap.add_argument("--expansion-steps", type=int, nargs=2, default=None, metavar=("GROWTH", "RELAX"),
                     help="steps of each growth and relaxation phase (default: dem.triaxial's)")
+    ap.add_argument("--servo-integral-steps", default="default",
+                    help="integral time of the consolidation's wall servo in steps, 'none' for a proportional servo "
+                         "(default: TriaxialConfig's)")
     args = ap.parse_args(argv)
     if args.checkpoint_every < 1:
         ap.error("--checkpoint-every must be a positive number of steps")
@@ -213,6 +216,12 @@ def main(argv=None):
 
     rows = shapes_of(args.shapes, args.n, args.seed)
     extra = {}
+    if args.servo_integral_steps != "default":
+        try:
+            extra["servo_integral_steps"] = (None if args.servo_integral_steps.lower() == "none"
+                                             else int(args.servo_integral_steps))
+        except ValueError:
+            ap.error(f"--servo-integral-steps must be a number of steps or 'none', got {args.servo_integral_steps!r}")
     if args.expansion_steps is not None:
         extra = dict(expansion_growth_steps=args.expansion_steps[0], expansion_relax_steps=args.expansion_steps[1])
     cfg = TriaxialConfig(n=args.n, confining=args.confining, friction_consolidation=args.friction,
@@ -268,6 +277,7 @@ def main(argv=None):
            "coordination_no_rattlers": m["coordination_no_rattlers"], "n_rattlers": m["n_rattlers"],
            "coordination_histogram": hist.tolist(), "p": m["p"], "boundary_stress": m["boundary_stress"].tolist(),
            "unbalanced_force": m["unbalanced_force"], "converged": res["converged"],
+           "stop_reason": res["stop_reason"],
            "steps_expansion": int(steps_exp), "steps_consolidation": res["steps"],
            "wall_s_expansion": results["expansion"]["wall_s"], "wall_s_consolidation": res["wall_s"],
            "threads": args.threads, "run_dir": run_dir,
@@ -285,7 +295,8 @@ def main(argv=None):
                  "converged | steps | wall s | paper |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
         fh.write(f"| {args.shapes} | {args.n} | {m['p'] / 1e3:.2f} | {args.friction} | {m['void_ratio']:.3f} | "
                  f"{m['coordination']:.3f} | {m['coordination_no_rattlers']:.3f} | {m['n_rattlers']} | "
-                 f"{m['unbalanced_force']:.2g} | {res['converged']} | {steps_exp + res['steps']} | "
+                 f"{m['unbalanced_force']:.2g} | {res['converged']} ({res['stop_reason']}) | "
+                 f"{steps_exp + res['steps']} | "
                  f"{out['wall_s_expansion'] + out['wall_s_consolidation']:.0f} | "
                  f"{out['paper']} |\n")
     print(json.dumps(out, indent=1, default=float))

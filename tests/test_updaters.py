@@ -289,3 +289,67 @@ def test_updaters_survive_an_engine_rebuild():
     sim.add_particle(0.002, (0.02, 0.02, 0.02))
     sim.run(100)
     assert [u.fired for u in sim.updaters] == [200, 67, 4, 3]
+
+
+def _chasing_servo(integral_time, steps=40000, band=0.05):
+    """A sphere between a plane that retreats at constant speed u (x = 1 + u t, normal -x) and a servoed plane
+    (normal +x) that must follow it at u: a proportional servo lags the target by u / gain (3% here: within the
+    PI servo's default band of 5%, as the creeping 5000-PSE packing lagged by 3-4%), a PI servo does not."""
+    u, gain, target, area = 0.003, 1e-5, 1e4, 1e-4
+    sim = dem.Simulation(dt=1e-5, gravity=(0, 0, 0), damping=0.3)
+    sim.add_particle(0.01, (0.5, 0.0, 0.0), material=dem.Material(kn=1e5))
+    lo = sim.add_wall((0.49 - 1e-4, 0, 0), (1, 0, 0), area=area, material=dem.Material(kn=1e5))
+    sim.add_wall((0.51, 0, 0), (-1, 0, 0), velocity=(u, 0, 0), material=dem.Material(kn=1e5))
+    servo = sim.add_updater(WallServo(lo, target, gain=gain, max_velocity=1.0, integral_time=integral_time,
+                                           integral_band=band))
+    stress = []
+    for _ in range(steps // 500):
+        sim.run(500)
+        stress.append(servo.stresses[0])
+    return np.array(stress), u / gain, target, servo
+
+
+def test_proportional_servo_lags_a_retreating_load_by_velocity_over_gain():
+    stress, lag, target, servo = _chasing_servo(None)
+    # the steady lag of the law v = gain (target - stress) at v = u
+    np.testing.assert_allclose(stress[-20:], target - lag, rtol=1e-3)
+    np.testing.assert_array_equal(servo.integrals, 0.0)
+
+
+def test_pi_servo_removes_the_lag_without_wind_up():
+    stress, lag, target, servo = _chasing_servo(0.02)
+    assert lag == pytest.approx(0.03 * target)
+    np.testing.assert_allclose(stress[-20:], target, rtol=1e-3)
+    # the integral holds the velocity the proportional term no longer gives: gain I / T = u
+    assert servo.integrals[0] * servo.gain / servo.integral_time == pytest.approx(0.003, rel=2e-3)
+    # it only integrates within the band: the approach (from no contact, error = target) adds nothing, and the
+    # stress does not overshoot
+    assert stress.max() <= target * 1.01
+
+
+def test_pi_servo_leaves_a_lag_beyond_its_band_to_the_proportional_term():
+    stress, lag, target, servo = _chasing_servo(0.02, band=0.02)
+    np.testing.assert_allclose(stress[-20:], target - lag, rtol=1e-3)
+    # (only the first pass through the band on the approach added to the integral)
+    assert 0.0 < servo.integrals[0] * servo.gain / servo.integral_time < 0.05 * 0.003
+
+
+def test_pi_servo_checkpoint_round_trip_and_bad_input(tmp_path):
+    sim, box = _grains_in_box(n_side=3)
+    sim.add_updater(WallServo(box, 5e3, gain=5e-6, max_velocity=0.05, integral_time=0.01, integral_band=1.0))
+    sim.run(3000)
+    path = tmp_path / "c.npz"
+    sim.save_checkpoint(str(path))
+    sim.run(2000)
+    again = dem.Simulation.load_checkpoint(str(path))
+    u = again.updaters[0]
+    assert (u.integral_time, u.integral_band) == (0.01, 1.0)
+    again.run(2000)
+    np.testing.assert_array_equal(again.positions, sim.positions)
+    np.testing.assert_array_equal(u.integrals, sim.updaters[0].integrals)
+    assert np.any(u.integrals != 0.0)
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match="integral_time"):
+            WallServo(box, 5e3, gain=5e-6, max_velocity=0.05, integral_time=bad)
+    with pytest.raises(ValueError, match="integral_band"):
+        WallServo(box, 5e3, gain=5e-6, max_velocity=0.05, integral_time=0.01, integral_band=0.0)

@@ -64,7 +64,8 @@ class WallBoundary:
     def consolidation(self, config, gain):
 
         vmax = 0.5 * config.consolidation_max_strain_rate * float(np.mean(self.lengths()))
-        return [WallServo(self.box, config.confining, gain, vmax, every=1)]
+        ti = None if config.servo_integral_steps is None else config.servo_integral_steps * config.dt
+        return [WallServo(self.box, config.confining, gain, vmax, every=1, integral_time=ti)]
 
     def wall_contacts(self):
         """(6,) int: grain contacts on each face of the box at the last force evaluation."""

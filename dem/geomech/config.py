@@ -162,6 +162,13 @@ class TriaxialConfig(ConfigRecord):
         Fraction of the monotone-convergence gain bound (see the module docstring).
     servo_gain : float, optional
         Explicit servo gain (m/s per Pa for walls, 1/(Pa s) for the cell servo); overrides ``servo_gain_factor``.
+    servo_integral_steps : int, optional
+        Integral time T of the wall servo of the consolidation, in steps (default 2000;
+        ``dem.WallServo(integral_time=T dt)``: a proportional-integral servo, integrating within 5% of the
+        target); None: proportional only (the behaviour of run records written before this field existed). A
+        proportional servo lags the target of a creeping specimen by ``creep velocity / gain`` (measured: 3-4% of
+        10 kPa in the frictionless 5000-PSE expansion packing at step 184000, so the creep stop, which asks for the
+        stresses within ``stress_tolerance``, never acted); the integral term removes the lag.
     accuracy : {"fast", "balanced", "precise"}
         Narrow-phase preset of :class:`dem.Simulation` (collinearity tolerance of the PSE contact normals).
         Default ``"precise"``: the normal errors of the looser presets leave an unbalanced-force floor above 1e-3
@@ -239,6 +246,7 @@ class TriaxialConfig(ConfigRecord):
     lateral_max_strain_rate: float = None
     servo_gain_factor: float = 0.5
     servo_gain: float = None
+    servo_integral_steps: int = 2000
     accuracy: str = "precise"
     consolidation_failure_tolerance: float = 0.1
     allow_unconsolidated: bool = False
@@ -301,6 +309,8 @@ class TriaxialConfig(ConfigRecord):
                                                allow_none=True)
         self.servo_gain_factor = number(self.servo_gain_factor, "servo_gain_factor", lo=0.0)
         self.servo_gain = number(self.servo_gain, "servo_gain", lo=0.0, allow_none=True)
+        self.servo_integral_steps = number(self.servo_integral_steps, "servo_integral_steps", lo=1, lo_open=False,
+                                           integer=True, allow_none=True)
         self.consolidation_failure_tolerance = number(self.consolidation_failure_tolerance,
                                                        "consolidation_failure_tolerance", lo=0.0)
         if not isinstance(self.allow_unconsolidated, (bool, np.bool_)):
@@ -341,7 +351,7 @@ STOP_FIELDS = ("stress_tolerance", "unbalanced_tolerance", "plateau_window", "co
 
 #: what a run record without a field meant (fields added, or whose default changed, after records were written)
 LEGACY_DEFAULTS = {"creep_tolerance": None, "creep_window": "auto", "drainage": "drained", "dt": 1e-5,
-                    "cell_gain": "fixed"}
+                    "cell_gain": "fixed", "servo_integral_steps": None}
 
 
 def creep_window(config):

@@ -20,6 +20,14 @@ class WallServo(Updater):
     face of :meth:`dem.Simulation.add_box` is its current area (from the four other side walls), else the
     ``area`` given to :meth:`~dem.Simulation.add_wall`.
 
+    With ``integral_time`` T the law is proportional-integral: ``v = clip(gain (e + I / T), ...)`` with
+    ``e = target - stress`` and ``I`` its integral over time, accumulated only while ``|e| <= integral_band |target|``
+    and the velocity is not at the cap (no wind-up on the approach: measured on 400 frictionless PSEs closing from
+    e 1.49, a servo integrating all the way overshot 10 kPa to 20.9 kPa). A proportional servo holding a specimen
+    that creeps at velocity ``u`` lags the target by ``u / gain``; the integral term removes that lag over a few T
+    (choose T long against the specimen's response, e.g. thousands of steps). A lag larger than the band is left
+    to the proportional term (raise the gain or the band).
+
     Parameters
     ----------
     walls : int, dem.walls.Wall or sequence
@@ -32,11 +40,16 @@ class WallServo(Updater):
         Velocity cap (m/s), > 0.
     trigger, every, start, stop
         See :mod:`dem.updaters`.
+    integral_time : float, optional
+        T (s), > 0; None (default): proportional only.
+    integral_band : float
+        Relative stress error within which the integral accumulates (default 0.05).
     """
 
     kind = "servo"
 
-    def __init__(self, walls, stress, gain, max_velocity, trigger=None, every=None, start=None, stop=None):
+    def __init__(self, walls, stress, gain, max_velocity, trigger=None, every=None, start=None, stop=None,
+                 integral_time=None, integral_band=0.05):
         super().__init__(trigger, every, start, stop)
         self.walls = walls
         try:
@@ -48,6 +61,9 @@ class WallServo(Updater):
         self.stress = st
         self.gain = as_real(gain, "gain", positive=True)
         self.max_velocity = as_real(max_velocity, "max_velocity", positive=True)
+        self.integral_time = None if integral_time is None else as_real(integral_time, "integral_time",
+                                                                        positive=True)
+        self.integral_band = as_real(integral_band, "integral_band", positive=True)
         self._planes = None
 
     def _targets(self, sim, planes):
@@ -82,7 +98,8 @@ class WallServo(Updater):
             else:
                 raise ValueError(f"plane {w} has no area for its stress: give area= to add_wall (a box face of an "
                                  f"open box has no height either)")
-            dpar.append([t, self.gain, self.max_velocity, area])
+            dpar.append([t, self.gain, self.max_velocity, area,
+                         0.0 if self.integral_time is None else 1.0 / self.integral_time, self.integral_band])
         self._planes = planes
         self.stress = targets
         return table_rows("servo", self._trig, ipar, dpar)
@@ -97,9 +114,18 @@ class WallServo(Updater):
             raise RuntimeError(f"{self!r} is not registered (Simulation.add_updater)")
         return np.array([self._sim.walls.plane(w).stress for w in self._planes])
 
+    @property
+    def integrals(self):
+        """(k,) float: the integral of the stress error of each plane (Pa s; zeros without ``integral_time``)."""
+        return np.array(self._table("state")[:, 0])
+
     def _params(self):
-        return {"walls": self._planes if self._planes is not None else self.walls,
-                "stress": self.stress.tolist(), "gain": self.gain, "max_velocity": self.max_velocity}
+        d = {"walls": self._planes if self._planes is not None else self.walls,
+             "stress": self.stress.tolist(), "gain": self.gain, "max_velocity": self.max_velocity}
+        if self.integral_time is not None:
+            d["integral_time"] = self.integral_time
+            d["integral_band"] = self.integral_band
+        return d
 
     def _restore(self, d):
         self.walls = list(d["walls"])
@@ -107,4 +133,7 @@ class WallServo(Updater):
         self.stress = np.asarray(d["stress"], dtype=np.float64)
         self.gain = float(d["gain"])
         self.max_velocity = float(d["max_velocity"])
+        it = d.get("integral_time")
+        self.integral_time = None if it is None else float(it)
+        self.integral_band = float(d.get("integral_band", 0.05))
 
