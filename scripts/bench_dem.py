@@ -170,8 +170,9 @@ def relax_more(kind, n, max_steps, seed=0, chunk=2000, log=print):
     return info
 
 
-def settle(kind, n, seed=0, depth=5.0, threads=1, chunk=2000, max_steps=80000, accuracy="balanced", log=print):
-    """Gravity-settle ``n`` grains of ``kind`` and save the checkpoint; returns the settling summary."""
+def drop_scene(kind, n, seed=0, depth=5.0, threads=1, accuracy="balanced"):
+    """The drop of the settling runs (module docstring) before its first step: ``(sim, lo, hi, grid, size)``, the
+    box corners, the drop grid (k, k, nz) and the mean volume-equivalent size."""
     rows = packing_rows(kind, n, seed)
     sim = dem.Simulation(dt=DT, gravity=(0, 0, -9.81), damping=0.3, threads=threads, accuracy=accuracy)
     mat = dem.Material(name="grains", **GRAIN)
@@ -194,6 +195,12 @@ def settle(kind, n, seed=0, depth=5.0, threads=1, chunk=2000, max_steps=80000, a
     pos = (idx + 0.5) * cell + rng.uniform(-0.005, 0.005, (n, 3)) * cell
     sim.add_particles(rows, pos, random_quaternions(n, seed=seed + 1), material=mat)
     sim.add_box(lo, hi, material=dem.Material(name="walls", **WALL))
+    return sim, lo, hi, (k, k, nz), size
+
+
+def settle(kind, n, seed=0, depth=5.0, threads=1, chunk=2000, max_steps=80000, accuracy="balanced", log=print):
+    """Gravity-settle ``n`` grains of ``kind`` and save the checkpoint; returns the settling summary."""
+    sim, lo, hi, (k, _, nz), size = drop_scene(kind, n, seed, depth, threads, accuracy)
     rest = 0.01 * math.sqrt(9.81 * size)
     done, vmax, wall = _run_to_rest(sim, rest, max_steps, chunk, 4 * chunk, f"settle {kind} {n}", log)
     os.makedirs(BUILD, exist_ok=True)
