@@ -225,6 +225,8 @@ cdef enum:
                         # arrays, and a cache line shared at a block boundary ping-pongs between them; 64 gave 1.2x on
                         # 2 threads for the 5000-PSE packing, 1024 gives 1.9x)
     NCOUNT = 24         # counters per block: stages of pairs and walls (2 NSTAGE), support calls (2), reuse (3)
+    GBLOCK = 256        # particles per block of the parallel gather
+    GWEIGHT = 4         # cost of a particle's own terms in the gather (gravity, local damping), in scatter entries
 
 
 cdef inline void _count_slot(const Sys* s, int k, long* cnt) noexcept nogil:
@@ -347,6 +349,55 @@ cdef void _contact_worker(Sys* s, int t) noexcept nogil:
             s.btime[b] = _now() - t0
 
 
+cdef inline long _gather_block_weight(const Sys* s, int b) noexcept nogil:
+    """Cost of gather block b: GWEIGHT per particle plus its scatter entries (the contact slots it sums)."""
+    cdef int i0 = b * GBLOCK
+    cdef int i1 = i0 + GBLOCK
+    if i1 > s.n:
+        i1 = s.n
+    return GWEIGHT * (i1 - i0) + s.sc_off[i1] - s.sc_off[i0]
+
+
+cdef void _partition_gather(Sys* s, int nb) noexcept nogil:
+    """Split the nb gather blocks into s.nthreads contiguous ranges of about equal cost (``s.gpart``) and reset
+    their front counters. The cost of a particle is its scatter entries plus GWEIGHT: where the contacts sit in one
+    end of the particle range (grains falling onto a bed, the drop grid sorted by height) a static split by
+    particle count gave one thread seven times the other's work. Which thread sums a particle changes no bit."""
+    cdef int t, b = 0, nt = s.nthreads
+    cdef long tot = GWEIGHT * <long> s.n + s.sc_off[s.n]
+    cdef long acc = 0, goal, w
+    s.gpart[0] = 0
+    s.gpart[nt] = nb
+    for t in range(1, nt):
+        goal = (tot * t) // nt
+        while b < nb:
+            w = _gather_block_weight(s, b)
+            if acc + w // 2 >= goal:
+                break
+            acc += w
+            b += 1
+        s.gpart[t] = b
+    for t in range(nt):
+        s.gfront[t] = s.gpart[t]
+
+
+cdef void _gather_worker(Sys* s, int t) noexcept nogil:
+    """Thread t's share of the gather: the blocks of its own range (``s.gpart``), then what is left of the others
+    (claimed one block at a time, as :func:`_contact_worker` does): every particle is summed exactly once."""
+    cdef int r, u, b, i, i1
+    for r in range(s.nthreads):
+        u = (t + r) % s.nthreads
+        while True:
+            b = dem_claim(&s.gfront[u])
+            if b >= s.gpart[u + 1]:
+                break
+            i1 = (b + 1) * GBLOCK
+            if i1 > s.n:
+                i1 = s.n
+            for i in range(b * GBLOCK, i1):
+                _gather_one(s, i)
+
+
 cdef inline void _add_counts(Sys* s, const long* cnt) noexcept nogil:
     cdef int t
     for t in range(2 * NSTAGE):
@@ -454,10 +505,12 @@ cdef int compute_forces(Sys* s, int have_m2, double m2) noexcept nogil:
             s.btime = <double*> tmp
             s.bcap = nb
         if s.bpart == NULL:
-            s.bpart = <int*> malloc((2 * s.nthreads + 1) * sizeof(int))
+            s.bpart = <int*> malloc((4 * s.nthreads + 2) * sizeof(int))
             if s.bpart == NULL:
                 return -1
             s.bfront = s.bpart + s.nthreads + 1
+            s.gpart = s.bfront + s.nthreads
+            s.gfront = s.gpart + s.nthreads + 1
         _partition_blocks(s, nb)
         for t in range(s.nthreads):
             s.bfront[t] = s.bpart[t]
@@ -477,8 +530,9 @@ cdef int compute_forces(Sys* s, int have_m2, double m2) noexcept nogil:
         for k in range(s.c_wall0, s.c.n):
             if s.c.act[k]:
                 wall_scatter(s, k)
-        for i in prange(s.n, nogil=True, num_threads=s.nthreads, schedule="static"):
-            _gather_one(s, i)
+        _partition_gather(s, (s.n + GBLOCK - 1) // GBLOCK)
+        with parallel(num_threads=s.nthreads):
+            _gather_worker(s, threadid())
     if s.use_local and s.nthreads > 1:
         for i in range(s.n):
             for a in range(3):
@@ -927,6 +981,8 @@ cdef class Engine:
         free(self.s.bpart)          # sized by the thread count: allocated again at the next parallel step
         self.s.bpart = NULL
         self.s.bfront = NULL
+        self.s.gpart = NULL
+        self.s.gfront = NULL
 
     def invalidate_forces(self):
         self.s.forces_valid = 0

@@ -160,6 +160,8 @@ cdef struct Sys:
     int bnb             # number of blocks the times in btime belong to (0: none yet)
     int* bpart          # nthreads + 1 block bounds: thread t's own blocks are [bpart[t], bpart[t + 1])
     int* bfront         # nthreads counters (in the bpart allocation): next unclaimed block of each range
+    int* gpart          # nthreads + 1 bounds of the gather's particle blocks (in the bpart allocation)
+    int* gfront         # nthreads counters (in the bpart allocation): next unclaimed gather block of each range
     int fuse            # 1 in the one-thread pass over the pair slots: record_contact adds each pair straight to its two
                         # particles (and its dissipation to fdiss) instead of storing the scratch torques for a second pass
     double fdiss
