@@ -408,8 +408,7 @@ def _triaxial(args):
         return run_series_command(args.library, args.out, config, stresses, workers=args.workers,
                                   scheduler=args.scheduler, force=args.force, quiet=args.quiet)
     # options whose default changed and that were not given: a run in --out keeps the values it was started with
-    inherit = [k for k in ("dt", "creep_tolerance", "creep_window", "cell_gain", "servo_integral_steps")
-               if k not in opts]
+    inherit = [k for k in ("dt", "creep_tolerance", "creep_window", "cell_gain") if k not in opts]
     return run_triaxial_command(args.library, args.out, config, force=args.force, quiet=args.quiet,
                                 inherit=inherit)
 

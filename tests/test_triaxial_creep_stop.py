@@ -66,9 +66,9 @@ def test_new_defaults():
     assert creep_window(TriaxialConfig(dt=1e-4, creep_window=300)) == 300
     with pytest.raises(ValueError, match="resolved from the grains"):
         creep_window(TriaxialConfig())
-    # the consolidation's wall servo is proportional-integral, T = 2000 steps (a lag of a creeping specimen
-    # kept the creep stop from acting: tests/test_updaters.py::test_pi_servo_removes_the_lag_without_wind_up)
-    assert cfg.servo_integral_steps == 2000
+    # the consolidation's wall servo is proportional unless servo_integral_steps is given (then PI, T in steps:
+    # tests/test_updaters.py::test_pi_servo_removes_the_lag_without_wind_up)
+    assert cfg.servo_integral_steps is None
     sim = dem.Simulation(dt=1e-4, gravity=(0, 0, 0), allow_unstable_dt=True)
     sim.add_particle(0.001, (0.05, 0.05, 0.05))
     sim.add_box((0, 0, 0), (0.1, 0.1, 0.1))
@@ -221,20 +221,15 @@ def test_old_record_resumes_with_its_old_meaning(lib60, tmp_path, capsys):
     exist) is resumed by the same command without --dt: it keeps its dt and no creep stop (a record without the
     field reads it as off), instead of refusing the folder as another run."""
     out = str(tmp_path / "old")
-    old = TriaxialConfig(n=60, creep_tolerance=None, servo_integral_steps=None, **dict(FAST, strain=0.002, unbalanced_tolerance=1e-12,
+    old = TriaxialConfig(n=60, creep_tolerance=None, **dict(FAST, strain=0.002, unbalanced_tolerance=1e-12,
                                                             consolidation_max_steps=3000))
     ref = run_triaxial(lib60, out, old)
     assert ref["stages"]["consolidation"]["stop_reason"] == "max_steps"
-    _strip(out, ("creep_tolerance", "creep_window", "drainage", "servo_integral_steps"))
+    _strip(out, ("creep_tolerance", "creep_window", "drainage"))
     with open(os.path.join(out, "log.csv")) as fh:
         log = fh.read()
     # the library call with the new defaults is another stop rule for a finished run: refused, nothing changed
     with pytest.raises(ValueError, match="another stop rule"):
-        run_triaxial(lib60, out, TriaxialConfig(n=60, servo_integral_steps=None,
-                                                **dict(FAST, strain=0.002, unbalanced_tolerance=1e-12,
-                                                       consolidation_max_steps=3000)))
-    # (and with the PI servo of the consolidation, another configuration)
-    with pytest.raises(ValueError, match="servo_integral_steps"):
         run_triaxial(lib60, out, TriaxialConfig(n=60, **dict(FAST, strain=0.002, unbalanced_tolerance=1e-12,
                                                               consolidation_max_steps=3000)))
     # the command without --dt and creep options resumes it with the record's meaning

@@ -163,12 +163,13 @@ class TriaxialConfig(ConfigRecord):
     servo_gain : float, optional
         Explicit servo gain (m/s per Pa for walls, 1/(Pa s) for the cell servo); overrides ``servo_gain_factor``.
     servo_integral_steps : int, optional
-        Integral time T of the wall servo of the consolidation, in steps (default 2000;
-        ``dem.WallServo(integral_time=T dt)``: a proportional-integral servo, integrating within 5% of the
-        target); None: proportional only (the behaviour of run records written before this field existed). A
-        proportional servo lags the target of a creeping specimen by ``creep velocity / gain`` (measured: 3-4% of
-        10 kPa in the frictionless 5000-PSE expansion packing at step 184000, so the creep stop, which asks for the
-        stresses within ``stress_tolerance``, never acted); the integral term removes the lag.
+        Integral time T of the wall servo of the consolidation, in steps (``dem.WallServo(integral_time=T dt)``:
+        a proportional-integral servo, integrating within 5% of the target); None (default): proportional only. A
+        proportional servo lags the target of a creeping specimen by ``creep velocity / gain``: 3-4% of 10 kPa in
+        the frictionless 5000-PSE expansion packing at step 184000, so the creep stop, which asks for the stresses
+        within ``stress_tolerance``, never acted; 2000 removes the lag there. Not the default: on the frictional
+        300-grain Ottawa-matched specimen of the README the proportional servo converged after 59000 steps
+        (e 0.5029), the PI one after 88000 (e 0.5016).
     accuracy : {"fast", "balanced", "precise"}
         Narrow-phase preset of :class:`dem.Simulation` (collinearity tolerance of the PSE contact normals).
         Default ``"precise"``: the normal errors of the looser presets leave an unbalanced-force floor above 1e-3
@@ -246,7 +247,7 @@ class TriaxialConfig(ConfigRecord):
     lateral_max_strain_rate: float = None
     servo_gain_factor: float = 0.5
     servo_gain: float = None
-    servo_integral_steps: int = 2000
+    servo_integral_steps: int = None
     accuracy: str = "precise"
     consolidation_failure_tolerance: float = 0.1
     allow_unconsolidated: bool = False
@@ -351,7 +352,7 @@ STOP_FIELDS = ("stress_tolerance", "unbalanced_tolerance", "plateau_window", "co
 
 #: what a run record without a field meant (fields added, or whose default changed, after records were written)
 LEGACY_DEFAULTS = {"creep_tolerance": None, "creep_window": "auto", "drainage": "drained", "dt": 1e-5,
-                    "cell_gain": "fixed", "servo_integral_steps": None}
+                    "cell_gain": "fixed"}
 
 
 def creep_window(config):
