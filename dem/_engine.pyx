@@ -261,7 +261,7 @@ cdef inline void _eval_slots_of(Sys* s, int k0, int k1, long* cnt, bond_t bnd) n
     :func:`_count_slot` counts for a sphere pair); every other slot is dispatched by :func:`contact_slot`."""
     cdef int k = k0
     cdef int kp = k1 if k1 < s.c_wall0 else s.c_wall0
-    cdef int i, j
+    cdef int i, j, model
     cdef int gskip = (s.reuse & REUSE_GAPS) and s.prefilter
     cdef const double* mv = s.p.mv
     cdef const double* gsk = s.c.gsk
@@ -274,6 +274,12 @@ cdef inline void _eval_slots_of(Sys* s, int k0, int k1, long* cnt, bond_t bnd) n
             k += 1
         return
     if s.allsph:
+        if bond_t is BOND_OFF:
+            model = sphere_kernel_model(s)
+            if model >= 0 and k < kp:
+                # dem/_sphere_contact.h: sphere_pair_one and the gap skip below for every pair slot of the range
+                sphere_contacts(s, k, kp, model, cnt)
+                k = kp
         while k < kp:
             i = ci[k]
             j = cj[k]

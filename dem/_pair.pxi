@@ -238,6 +238,137 @@ cdef void sphere_pair_one(Sys* s, int k, int i, int j, const double* sh, pbc_t i
     record_contact(s, k, 1, &o, ovl, p, c, ra, rb)
 
 
+# the sphere pair slots of a scene of spheres only (no periodic cell, no bond model, no rolling model): the C
+# transcription of sphere_pair_one, law_eval and record_contact with the normal model out of the per-contact path
+cdef extern from "_sphere_contact.h":
+    ctypedef struct dem_sc_t:
+        const double* x
+        const double* v
+        const double* w
+        const double* m
+        const double* rad
+        const double* shape
+        const double* mv
+        const int* mat
+        double* F
+        double* T
+        const int* ci
+        const int* cj
+        int* stg
+        int* act
+        int* nsc
+        int* nag
+        double* gsk
+        double* ov
+        double* fnm
+        double* eel
+        double* cf
+        double* cp
+        double* cn
+        double* ft
+        double* rst
+        double* nrt
+        double* cdis
+        double* ta
+        double* tb
+        const double* pp
+        int pp_stride
+        int o_kn
+        int o_kt
+        int o_mu
+        int o_damp
+        int o_estar
+        int o_gstar
+        int nmat
+        double dt
+        int gskip
+        int reuse_gaps
+        int friction
+        int twist
+        int need_rstar
+        int fuse
+        int st_gap
+        int st_sphere
+        int st_hit
+        int st_sep
+    void dem_sphere_contacts(const dem_sc_t* P, int k0, int k1, int model, long* cnt, double* fdiss) noexcept nogil
+
+
+cdef inline int sphere_kernel_model(const Sys* s) noexcept nogil:
+    """The normal model of the C sphere kernel (0 linear, 1 hertz_mindlin) when it applies to the sphere pair
+    slots of this scene (no rolling model; the caller checks: all spheres, no periodic cell, no bond model), else
+    -1 (the slots take sphere_pair_one)."""
+    if s.roll != ROLL_NONE or s.c.roll != ROLL_NONE:
+        return -1
+    if s.model == LAW_LINEAR:
+        return 0
+    if s.model == LAW_HERTZ_MINDLIN:
+        return 1
+    return -1
+
+
+cdef void sphere_contacts(Sys* s, int k0, int k1, int model, long* cnt) noexcept nogil:
+    """Sphere pair slots [k0, k1) by dem_sphere_contacts (dem/_sphere_contact.h): the results of
+    :func:`sphere_pair_one` for each slot bit for bit, the gap skip and the stage counts of _eval_slots_of, and
+    (``s.fuse``) the additions to the particles and to ``s.fdiss`` in slot order."""
+    cdef dem_sc_t P
+    cdef double scratch = 0.0
+    cdef const double* pp0 = <const double*> s.pp
+    P.x = s.p.x
+    P.v = s.p.v
+    P.w = s.p.w
+    P.m = s.p.m
+    P.rad = s.p.rad
+    P.shape = s.p.shape
+    P.mv = s.p.mv
+    P.mat = s.p.mat
+    P.F = s.p.F
+    P.T = s.p.T
+    P.ci = s.c.ci
+    P.cj = s.c.cj
+    P.stg = s.c.stg
+    P.act = s.c.act
+    P.nsc = s.c.nsc
+    P.nag = s.c.nag
+    P.gsk = s.c.gsk
+    P.ov = s.c.ov
+    P.fnm = s.c.fnm
+    P.eel = s.c.eel
+    P.cf = s.c.cf
+    P.cp = s.c.cp
+    P.cn = s.c.cn
+    P.ft = s.c.ft
+    P.rst = s.c.rst
+    P.nrt = s.c.nrt
+    P.cdis = s.c.cdis
+    P.ta = s.c.ta
+    P.tb = s.c.tb
+    P.pp = pp0
+    P.pp_stride = <int> (sizeof(PairParams) // sizeof(double))
+    P.o_kn = <int> (&s.pp[0].kn - pp0)
+    P.o_kt = <int> (&s.pp[0].kt - pp0)
+    P.o_mu = <int> (&s.pp[0].mu - pp0)
+    P.o_damp = <int> (&s.pp[0].damp - pp0)
+    P.o_estar = <int> (&s.pp[0].estar - pp0)
+    P.o_gstar = <int> (&s.pp[0].gstar - pp0)
+    P.nmat = s.nmat
+    P.dt = s.dt
+    P.gskip = 1 if ((s.reuse & REUSE_GAPS) and s.prefilter) else 0
+    P.reuse_gaps = 1 if (s.reuse & REUSE_GAPS) else 0
+    P.friction = s.friction
+    P.twist = s.twist
+    P.need_rstar = s.need_rstar
+    P.fuse = s.fuse
+    P.st_gap = ST_GAP
+    P.st_sphere = ST_SPHERE
+    P.st_hit = ST_NARROW_HIT
+    P.st_sep = ST_NARROW_SEP
+    if s.fuse:
+        dem_sphere_contacts(&P, k0, k1, model, cnt, &s.fdiss)
+    else:
+        dem_sphere_contacts(&P, k0, k1, model, cnt, &scratch)
+
+
 cdef inline const double* _xg_of(Sys* s, int j, const double* xgs, pbc_t img) noexcept nogil:
     """Geometric centre of the partner: its own, or of its periodic image (``xgs``)."""
     if pbc_t is PBC_IMAGE:
