@@ -15,6 +15,9 @@
 #define DEM_SPHERE_CONTACT_H
 #include <math.h>
 #include <stddef.h>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 typedef struct {
     /* particles */
@@ -42,19 +45,14 @@ typedef struct {
 #define DEM_SC_INLINE static inline
 #endif
 
-/* one slot k = (i, j) that the gap skip did not take; model 0: linear, 1: hertz_mindlin */
-DEM_SC_INLINE void dem_sphere_contact1(const dem_sc_t* P, int k, int i, int j, double dsum, int model,
-                                       long* cnt, double* fdiss) {
-    /* (fdiss: a local accumulator of the loop) */
+/* the geometry of slot k = (i, j) that the gap skip did not take (the part of sphere_pair_one before the law):
+ * stage, count, proved gap; a pair apart ends its history. Returns 1 when the spheres touch: the normal and the
+ * overlap are then stored (cn, ov: outputs of the record) for the law stage, which reads them back. */
+DEM_SC_INLINE int dem_sphere_geom1(const dem_sc_t* P, int k, int i, int j, double dsum, long* cnt) {
     const double xi0 = P->x[3 * i], xi1 = P->x[3 * i + 1], xi2 = P->x[3 * i + 2];
     const double xj0 = P->x[3 * j], xj1 = P->x[3 * j + 1], xj2 = P->x[3 * j + 2];
-    double d0, d1, d2v, d2, rr, gap, ovl, r_i, r_j, dist, c0, c1, c2;
-    double meff, p0, p1, p2, ra0, ra1, ra2, rb0, rb1, rb2, va0, va1, va2, vr0, vr1, vr2;
-    double rstar, vn, fel, fd, kt, e_el, fn, diss, f0x, f1x, f2x;
-    double t0, t1, t2, ta0, ta1, ta2, tb0, tb1, tb2;
-    const double *wa, *wb, *vi, *vj, *pp;
-    double* ft;
-    int st, pid;
+    double d0, d1, d2v, d2, rr, gap, ovl, dist, c0, c1, c2;
+    int st;
     d0 = xj0 - xi0;
     d1 = xj1 - xi1;
     d2v = xj2 - xi2;
@@ -62,52 +60,69 @@ DEM_SC_INLINE void dem_sphere_contact1(const dem_sc_t* P, int k, int i, int j, d
     rr = P->rad[i] + P->rad[j];
     gap = -1.0;
     ovl = 0.0;
-    r_i = 0.0;
-    r_j = 0.0;
-    c0 = 1.0;
-    c1 = 0.0;
-    c2 = 0.0;
     if (d2 >= rr * rr) {
         st = P->st_sphere;
         gap = sqrt(d2) - rr;
     } else {
-        r_i = P->shape[8 * i];
-        r_j = P->shape[8 * j];
         dist = sqrt(d2);
+        c0 = 1.0;
+        c1 = 0.0;
+        c2 = 0.0;
         if (dist > 0.0) {
             c0 = d0 / dist;
             c1 = d1 / dist;
             c2 = d2v / dist;
         }
-        ovl = (r_i + r_j) - dist;
+        ovl = (P->shape[8 * i] + P->shape[8 * j]) - dist;
         P->nsc[k] = 0;
         if (ovl > 0.0) {
-            st = P->st_hit;
-        } else {
-            st = P->st_sep;
-            gap = -ovl;
+            P->stg[k] = P->st_hit;
+            cnt[P->st_hit] += 1;
+            P->gsk[k] = -1.0;
+            P->ov[k] = ovl;
+            P->cn[3 * k] = c0;
+            P->cn[3 * k + 1] = c1;
+            P->cn[3 * k + 2] = c2;
+            return 1;
         }
+        st = P->st_sep;
+        gap = -ovl;
     }
     P->stg[k] = st;
     cnt[st] += 1;
-    if (!(ovl > 0.0)) {
-        if (gap > 0.0 && P->reuse_gaps)
-            P->gsk[k] = (dsum + (gap * (1.0 - 1e-9))) - (1e-10 * rr);
-        else
-            P->gsk[k] = -1.0;
-        P->act[k] = 0;
-        /* contacts_clear_history (no rolling model: no rolling spring) and the overlap */
-        P->rst[k] = 0.0;
-        P->ft[3 * k] = 0.0;
-        P->ft[3 * k + 1] = 0.0;
-        P->ft[3 * k + 2] = 0.0;
-        P->nrt[3 * k] = 0.0;
-        P->nrt[3 * k + 1] = 0.0;
-        P->nrt[3 * k + 2] = 0.0;
-        P->nag[k] = 0;
-        P->ov[k] = 0.0;
-        return;
-    }
+    if (gap > 0.0 && P->reuse_gaps)
+        P->gsk[k] = (dsum + (gap * (1.0 - 1e-9))) - (1e-10 * rr);
+    else
+        P->gsk[k] = -1.0;
+    P->act[k] = 0;
+    /* contacts_clear_history (no rolling model: no rolling spring) and the overlap */
+    P->rst[k] = 0.0;
+    P->ft[3 * k] = 0.0;
+    P->ft[3 * k + 1] = 0.0;
+    P->ft[3 * k + 2] = 0.0;
+    P->nrt[3 * k] = 0.0;
+    P->nrt[3 * k + 1] = 0.0;
+    P->nrt[3 * k + 2] = 0.0;
+    P->nag[k] = 0;
+    P->ov[k] = 0.0;
+    return 0;
+}
+
+/* the law and the record of touching slot k = (i, j) (the rest of sphere_pair_one, law_eval, record_contact);
+ * model 0: linear, 1: hertz_mindlin. Returns the dissipation of the evaluation (the caller adds it in slot
+ * order when P->fuse). */
+DEM_SC_INLINE double dem_sphere_law1(const dem_sc_t* P, int k, int i, int j, int model) {
+    const double xi0 = P->x[3 * i], xi1 = P->x[3 * i + 1], xi2 = P->x[3 * i + 2];
+    const double xj0 = P->x[3 * j], xj1 = P->x[3 * j + 1], xj2 = P->x[3 * j + 2];
+    const double c0 = P->cn[3 * k], c1 = P->cn[3 * k + 1], c2 = P->cn[3 * k + 2];
+    const double ovl = P->ov[k];
+    const double r_i = P->shape[8 * i], r_j = P->shape[8 * j];
+    double meff, p0, p1, p2, ra0, ra1, ra2, rb0, rb1, rb2, va0, va1, va2, vr0, vr1, vr2;
+    double rstar, vn, fel, fd, kt, e_el, fn, diss, f0x, f1x, f2x;
+    double t0, t1, t2, ta0, ta1, ta2, tb0, tb1, tb2;
+    const double *wa, *wb, *vi, *vj, *pp;
+    double* ft;
+    int pid;
     pid = P->mat[i] * P->nmat + P->mat[j];
     pp = P->pp + (size_t) pid * (size_t) P->pp_stride;
     meff = (P->m[i] * P->m[j]) / (P->m[i] + P->m[j]);
@@ -223,11 +238,8 @@ DEM_SC_INLINE void dem_sphere_contact1(const dem_sc_t* P, int k, int i, int j, d
         ft[1] = s1;
         ft[2] = s2;
     }
-    /* (touching: no proved gap) */
-    P->gsk[k] = -1.0;
-    /* record_contact (no rolling torque) */
+    /* record_contact (no rolling torque; the overlap and the normal are stored) */
     P->act[k] = 1;
-    P->ov[k] = ovl;
     P->fnm[k] = fn;
     P->eel[k] = e_el;
     P->cf[3 * k] = f0x;
@@ -236,9 +248,6 @@ DEM_SC_INLINE void dem_sphere_contact1(const dem_sc_t* P, int k, int i, int j, d
     P->cp[3 * k] = p0;
     P->cp[3 * k + 1] = p1;
     P->cp[3 * k + 2] = p2;
-    P->cn[3 * k] = c0;
-    P->cn[3 * k + 1] = c1;
-    P->cn[3 * k + 2] = c2;
     t0 = (ra1 * f2x) - (ra2 * f1x);
     t1 = (ra2 * f0x) - (ra0 * f2x);
     t2 = (ra0 * f1x) - (ra1 * f0x);
@@ -253,7 +262,6 @@ DEM_SC_INLINE void dem_sphere_contact1(const dem_sc_t* P, int k, int i, int j, d
         double* Ti = P->T + 3 * i;
         double* Fj = P->F + 3 * j;
         double* Tj = P->T + 3 * j;
-        *fdiss = *fdiss + diss;
         Fi[0] = Fi[0] - f0x;
         Ti[0] = Ti[0] + ta0;
         Fi[1] = Fi[1] - f1x;
@@ -266,7 +274,7 @@ DEM_SC_INLINE void dem_sphere_contact1(const dem_sc_t* P, int k, int i, int j, d
         Tj[1] = Tj[1] + tb1;
         Fj[2] = Fj[2] + f2x;
         Tj[2] = Tj[2] + tb2;
-        return;
+        return diss;
     }
     P->cdis[k] = diss;
     P->ta[3 * k] = ta0;
@@ -275,9 +283,339 @@ DEM_SC_INLINE void dem_sphere_contact1(const dem_sc_t* P, int k, int i, int j, d
     P->tb[3 * k] = tb0;
     P->tb[3 * k + 1] = tb1;
     P->tb[3 * k + 2] = tb2;
+    return diss;
 }
 
-/* the slots [k0, k1) of one normal model (a constant: the loop is compiled once per model) */
+#if defined(__SSE2__)
+/* two touching slots ka < kb through dem_sphere_law1's operations in the two lanes of packed registers (packed
+ * add, sub, mul, div and sqrt round exactly as their scalar forms; the branches of one contact are masks that
+ * select, per lane, the value its branch computes); the particles get ka's additions, then kb's, and ``acc`` ka's
+ * dissipation, then kb's (P->fuse). */
+#define DEM_L2(a, b) _mm_loadh_pd(_mm_load_sd(a), (b))
+#define DEM_S2(a, b, v) do { __m128d v_ = (v); _mm_storel_pd((a), v_); _mm_storeh_pd((b), v_); } while (0)
+#define DEM_M(a, b) _mm_mul_pd((a), (b))
+#define DEM_A(a, b) _mm_add_pd((a), (b))
+#define DEM_S(a, b) _mm_sub_pd((a), (b))
+#define DEM_DOT(a0, a1, a2, b0, b1, b2) DEM_A(DEM_A(DEM_M(a0, b0), DEM_M(a1, b1)), DEM_M(a2, b2))
+
+DEM_SC_INLINE __m128d dem_sel2(__m128d m, __m128d a, __m128d b) {
+    return _mm_or_pd(_mm_and_pd(m, a), _mm_andnot_pd(m, b));
+}
+
+DEM_SC_INLINE void dem_sphere_law2(const dem_sc_t* P, int ka, int ia, int ja, int kb, int ib, int jb, int model,
+                                   double* acc) {
+    const double *xa = P->x + 3 * ia, *xb = P->x + 3 * ib, *ya = P->x + 3 * ja, *yb = P->x + 3 * jb;
+    const double *na = P->cn + 3 * ka, *nb = P->cn + 3 * kb;
+    const double* ppa = P->pp + (size_t) (P->mat[ia] * P->nmat + P->mat[ja]) * (size_t) P->pp_stride;
+    const double* ppb = P->pp + (size_t) (P->mat[ib] * P->nmat + P->mat[jb]) * (size_t) P->pp_stride;
+    const double *waa = P->w + 3 * ia, *wab = P->w + 3 * ib, *wba = P->w + 3 * ja, *wbb = P->w + 3 * jb;
+    const double *vaa = P->v + 3 * ia, *vab = P->v + 3 * ib, *vba = P->v + 3 * ja, *vbb = P->v + 3 * jb;
+    const __m128d half = _mm_set1_pd(0.5);
+    const __m128d zero = _mm_setzero_pd();
+    const __m128d sgn = _mm_set1_pd(-0.0);
+    const __m128d dt = _mm_set1_pd(P->dt);
+    __m128d xi0, xi1, xi2, xj0, xj1, xj2, c0, c1, c2, ovl, r_i, r_j, mi, mj, meff;
+    __m128d p0, p1, p2, ra0, ra1, ra2, rb0, rb1, rb2, va0, va1, va2, vr0, vr1, vr2;
+    __m128d rstar, vn, fel, fd, kt, e_el, fn, diss, f0, f1, f2, t0, t1, t2, u0, u1, u2;
+    xi0 = DEM_L2(xa, xb);
+    xi1 = DEM_L2(xa + 1, xb + 1);
+    xi2 = DEM_L2(xa + 2, xb + 2);
+    xj0 = DEM_L2(ya, yb);
+    xj1 = DEM_L2(ya + 1, yb + 1);
+    xj2 = DEM_L2(ya + 2, yb + 2);
+    c0 = DEM_L2(na, nb);
+    c1 = DEM_L2(na + 1, nb + 1);
+    c2 = DEM_L2(na + 2, nb + 2);
+    ovl = DEM_L2(P->ov + ka, P->ov + kb);
+    r_i = DEM_L2(P->shape + 8 * ia, P->shape + 8 * ib);
+    r_j = DEM_L2(P->shape + 8 * ja, P->shape + 8 * jb);
+    mi = DEM_L2(P->m + ia, P->m + ib);
+    mj = DEM_L2(P->m + ja, P->m + jb);
+    meff = _mm_div_pd(DEM_M(mi, mj), DEM_A(mi, mj));
+    p0 = DEM_M(half, DEM_A(DEM_A(xi0, DEM_M(r_i, c0)), DEM_S(xj0, DEM_M(r_j, c0))));
+    p1 = DEM_M(half, DEM_A(DEM_A(xi1, DEM_M(r_i, c1)), DEM_S(xj1, DEM_M(r_j, c1))));
+    p2 = DEM_M(half, DEM_A(DEM_A(xi2, DEM_M(r_i, c2)), DEM_S(xj2, DEM_M(r_j, c2))));
+    DEM_S2(P->cp + 3 * ka, P->cp + 3 * kb, p0);
+    DEM_S2(P->cp + 3 * ka + 1, P->cp + 3 * kb + 1, p1);
+    DEM_S2(P->cp + 3 * ka + 2, P->cp + 3 * kb + 2, p2);
+    ra0 = DEM_S(p0, xi0);
+    ra1 = DEM_S(p1, xi1);
+    ra2 = DEM_S(p2, xi2);
+    rb0 = DEM_S(p0, xj0);
+    rb1 = DEM_S(p1, xj1);
+    rb2 = DEM_S(p2, xj2);
+    {
+        const __m128d wa0 = DEM_L2(waa, wab), wa1 = DEM_L2(waa + 1, wab + 1), wa2 = DEM_L2(waa + 2, wab + 2);
+        const __m128d wb0 = DEM_L2(wba, wbb), wb1 = DEM_L2(wba + 1, wbb + 1), wb2 = DEM_L2(wba + 2, wbb + 2);
+        va0 = DEM_A(DEM_S(DEM_M(wa1, ra2), DEM_M(wa2, ra1)), DEM_L2(vaa, vab));
+        va1 = DEM_A(DEM_S(DEM_M(wa2, ra0), DEM_M(wa0, ra2)), DEM_L2(vaa + 1, vab + 1));
+        va2 = DEM_A(DEM_S(DEM_M(wa0, ra1), DEM_M(wa1, ra0)), DEM_L2(vaa + 2, vab + 2));
+        vr0 = DEM_A(DEM_S(DEM_M(wb1, rb2), DEM_M(wb2, rb1)), DEM_S(DEM_L2(vba, vbb), va0));
+        vr1 = DEM_A(DEM_S(DEM_M(wb2, rb0), DEM_M(wb0, rb2)), DEM_S(DEM_L2(vba + 1, vbb + 1), va1));
+        vr2 = DEM_A(DEM_S(DEM_M(wb0, rb1), DEM_M(wb1, rb0)), DEM_S(DEM_L2(vba + 2, vbb + 2), va2));
+    }
+    rstar = zero;
+    if (P->need_rstar) {
+        rstar = _mm_div_pd(DEM_M(r_i, r_j), DEM_A(r_i, r_j));
+        DEM_S2(P->rst + ka, P->rst + kb, rstar);
+    }
+    vn = DEM_DOT(vr0, vr1, vr2, c0, c1, c2);
+    if (model == 0) {
+        const __m128d kn = DEM_L2(ppa + P->o_kn, ppb + P->o_kn);
+        const __m128d damp = DEM_L2(ppa + P->o_damp, ppb + P->o_damp);
+        fel = DEM_M(kn, ovl);
+        fd = DEM_M(DEM_M(_mm_xor_pd(damp, sgn), _mm_sqrt_pd(DEM_M(meff, kn))), vn);
+        kt = DEM_L2(ppa + P->o_kt, ppb + P->o_kt);
+        e_el = DEM_M(DEM_M(DEM_M(half, kn), ovl), ovl);
+    } else {
+        const __m128d estar = DEM_L2(ppa + P->o_estar, ppb + P->o_estar);
+        const __m128d gstar = DEM_L2(ppa + P->o_gstar, ppb + P->o_gstar);
+        const __m128d damp = DEM_L2(ppa + P->o_damp, ppb + P->o_damp);
+        const __m128d sd = _mm_sqrt_pd(ovl);
+        const __m128d sr = _mm_sqrt_pd(rstar);
+        const __m128d kh = DEM_M(DEM_M(_mm_set1_pd(4.0 / 3.0), estar), sr);
+        fel = DEM_M(DEM_M(kh, ovl), sd);
+        fd = DEM_M(DEM_M(DEM_M(_mm_xor_pd(damp, sgn), _mm_sqrt_pd(DEM_M(meff, kh))), _mm_sqrt_pd(sd)), vn);
+        kt = DEM_M(DEM_M(DEM_M(_mm_set1_pd(8.0), gstar), sr), sd);
+        e_el = DEM_M(DEM_M(DEM_M(DEM_M(_mm_set1_pd(0.4), kh), ovl), ovl), sd);
+    }
+    fn = DEM_A(fel, fd);
+    diss = DEM_M(DEM_M(_mm_xor_pd(fd, sgn), vn), dt);
+    f0 = DEM_M(fn, c0);
+    f1 = DEM_M(fn, c1);
+    f2 = DEM_M(fn, c2);
+    if (P->friction) {
+        double* fta = P->ft + 3 * ka;
+        double* ftb = P->ft + 3 * kb;
+        __m128d s0 = DEM_L2(fta, ftb), s1 = DEM_L2(fta + 1, ftb + 1), s2 = DEM_L2(fta + 2, ftb + 2);
+        __m128d mu, mc;
+        int bc;
+        /* carry_spring: lanes with g0 == 0 keep their spring, lanes with g1 > 0 rescale (the masks select only
+         * when the lanes differ) */
+        const __m128d g0 = DEM_DOT(s0, s1, s2, s0, s1, s2);
+        const int b0 = _mm_movemask_pd(_mm_cmpneq_pd(g0, zero));
+        if (b0) {
+            const __m128d fdn = DEM_DOT(s0, s1, s2, c0, c1, c2);
+            __m128d g1, sc, m1, m0;
+            int b1;
+            t0 = DEM_S(s0, DEM_M(fdn, c0));
+            t1 = DEM_S(s1, DEM_M(fdn, c1));
+            t2 = DEM_S(s2, DEM_M(fdn, c2));
+            if (P->twist) {
+                const __m128d wa0 = DEM_L2(waa, wab), wa1 = DEM_L2(waa + 1, wab + 1);
+                const __m128d wa2 = DEM_L2(waa + 2, wab + 2);
+                const __m128d wb0 = DEM_L2(wba, wbb), wb1 = DEM_L2(wba + 1, wbb + 1);
+                const __m128d wb2 = DEM_L2(wba + 2, wbb + 2);
+                const __m128d om = DEM_M(_mm_set1_pd(0.5 * P->dt),
+                                         DEM_A(DEM_A(DEM_M(DEM_A(wa0, wb0), c0), DEM_M(DEM_A(wa1, wb1), c1)),
+                                               DEM_M(DEM_A(wa2, wb2), c2)));
+                const __m128d x0 = DEM_S(DEM_M(c1, t2), DEM_M(c2, t1));
+                const __m128d x1 = DEM_S(DEM_M(c2, t0), DEM_M(c0, t2));
+                const __m128d x2 = DEM_S(DEM_M(c0, t1), DEM_M(c1, t0));
+                t0 = DEM_A(t0, DEM_M(om, x0));
+                t1 = DEM_A(t1, DEM_M(om, x1));
+                t2 = DEM_A(t2, DEM_M(om, x2));
+            }
+            g1 = DEM_DOT(t0, t1, t2, t0, t1, t2);
+            m1 = _mm_cmpgt_pd(g1, zero);
+            b1 = _mm_movemask_pd(m1);
+            if (b1) {
+                sc = _mm_sqrt_pd(_mm_div_pd(g0, g1));
+                if (b1 == 3) {
+                    t0 = DEM_M(t0, sc);
+                    t1 = DEM_M(t1, sc);
+                    t2 = DEM_M(t2, sc);
+                } else {
+                    t0 = dem_sel2(m1, DEM_M(t0, sc), t0);
+                    t1 = dem_sel2(m1, DEM_M(t1, sc), t1);
+                    t2 = dem_sel2(m1, DEM_M(t2, sc), t2);
+                }
+            }
+            if (b0 == 3) {
+                s0 = t0;
+                s1 = t1;
+                s2 = t2;
+            } else {
+                m0 = _mm_cmpneq_pd(g0, zero);
+                s0 = dem_sel2(m0, t0, s0);
+                s1 = dem_sel2(m0, t1, s1);
+                s2 = dem_sel2(m0, t2, s2);
+            }
+        }
+        /* coulomb_spring in the lanes with mu > 0 and kt > 0 */
+        mu = DEM_L2(ppa + P->o_mu, ppb + P->o_mu);
+        mc = _mm_and_pd(_mm_cmpgt_pd(mu, zero), _mm_cmpgt_pd(kt, zero));
+        bc = _mm_movemask_pd(mc);
+        if (bc) {
+            const __m128d e_old = _mm_div_pd(DEM_M(half, DEM_DOT(s0, s1, s2, s0, s1, s2)), kt);
+            const __m128d vt0 = DEM_S(vr0, DEM_M(vn, c0));
+            const __m128d vt1 = DEM_S(vr1, DEM_M(vn, c1));
+            const __m128d vt2 = DEM_S(vr2, DEM_M(vn, c2));
+            const __m128d fmax = DEM_M(mu, _mm_max_pd(fn, zero));   /* fn > 0 ? fn : 0 (maxpd: the second) */
+            const __m128d fm2 = DEM_M(fmax, fmax);
+            __m128d n2, mcap, sc, q2, hf;
+            int bcap;
+            u0 = DEM_S(s0, DEM_M(DEM_M(kt, vt0), dt));
+            u1 = DEM_S(s1, DEM_M(DEM_M(kt, vt1), dt));
+            u2 = DEM_S(s2, DEM_M(DEM_M(kt, vt2), dt));
+            n2 = DEM_DOT(u0, u1, u2, u0, u1, u2);
+            /* v_cap: in a capped lane n2 > fmax^2 >= 0, so its scale is fmax / sqrt(n2) (the n2 > 0 branch) */
+            mcap = _mm_cmpgt_pd(n2, fm2);
+            bcap = _mm_movemask_pd(mcap);
+            q2 = n2;
+            if (bcap) {
+                sc = _mm_div_pd(fmax, _mm_sqrt_pd(n2));
+                if (bcap == 3) {
+                    u0 = DEM_M(u0, sc);
+                    u1 = DEM_M(u1, sc);
+                    u2 = DEM_M(u2, sc);
+                    q2 = fm2;
+                } else {
+                    u0 = dem_sel2(mcap, DEM_M(u0, sc), u0);
+                    u1 = dem_sel2(mcap, DEM_M(u1, sc), u1);
+                    u2 = dem_sel2(mcap, DEM_M(u2, sc), u2);
+                    q2 = dem_sel2(mcap, fm2, n2);
+                }
+            }
+            hf = _mm_div_pd(DEM_M(half, q2), kt);
+            if (bc == 3) {
+                diss = DEM_A(diss, DEM_S(DEM_M(_mm_xor_pd(DEM_DOT(u0, u1, u2, vt0, vt1, vt2), sgn), dt),
+                                         DEM_S(hf, e_old)));
+                e_el = DEM_A(e_el, hf);
+                f0 = DEM_A(f0, u0);
+                f1 = DEM_A(f1, u1);
+                f2 = DEM_A(f2, u2);
+                s0 = u0;
+                s1 = u1;
+                s2 = u2;
+            } else {
+                diss = dem_sel2(mc, DEM_A(diss, DEM_S(DEM_M(_mm_xor_pd(DEM_DOT(u0, u1, u2, vt0, vt1, vt2), sgn),
+                                                            dt), DEM_S(hf, e_old))), diss);
+                e_el = dem_sel2(mc, DEM_A(e_el, hf), e_el);
+                f0 = dem_sel2(mc, DEM_A(f0, u0), f0);
+                f1 = dem_sel2(mc, DEM_A(f1, u1), f1);
+                f2 = dem_sel2(mc, DEM_A(f2, u2), f2);
+                s0 = dem_sel2(mc, u0, s0);
+                s1 = dem_sel2(mc, u1, s1);
+                s2 = dem_sel2(mc, u2, s2);
+            }
+        }
+        DEM_S2(fta, ftb, s0);
+        DEM_S2(fta + 1, ftb + 1, s1);
+        DEM_S2(fta + 2, ftb + 2, s2);
+    }
+    /* record_contact (no rolling torque) */
+    P->act[ka] = 1;
+    P->act[kb] = 1;
+    DEM_S2(P->fnm + ka, P->fnm + kb, fn);
+    DEM_S2(P->eel + ka, P->eel + kb, e_el);
+    DEM_S2(P->cf + 3 * ka, P->cf + 3 * kb, f0);
+    DEM_S2(P->cf + 3 * ka + 1, P->cf + 3 * kb + 1, f1);
+    DEM_S2(P->cf + 3 * ka + 2, P->cf + 3 * kb + 2, f2);
+    /* torques: on i -(ra x f), on the partner rb x f */
+    t0 = _mm_xor_pd(DEM_S(DEM_M(ra1, f2), DEM_M(ra2, f1)), sgn);
+    t1 = _mm_xor_pd(DEM_S(DEM_M(ra2, f0), DEM_M(ra0, f2)), sgn);
+    t2 = _mm_xor_pd(DEM_S(DEM_M(ra0, f1), DEM_M(ra1, f0)), sgn);
+    u0 = DEM_S(DEM_M(rb1, f2), DEM_M(rb2, f1));
+    u1 = DEM_S(DEM_M(rb2, f0), DEM_M(rb0, f2));
+    u2 = DEM_S(DEM_M(rb0, f1), DEM_M(rb1, f0));
+    if (P->fuse) {
+        double* Fi = P->F + 3 * ia;
+        double* Ti = P->T + 3 * ia;
+        double* Fj = P->F + 3 * ja;
+        double* Tj = P->T + 3 * ja;
+        /* slot ka (low lanes), then kb (high lanes): the order of the ordered scatter */
+        acc[0] = acc[0] + _mm_cvtsd_f64(diss);
+        Fi[0] = Fi[0] - _mm_cvtsd_f64(f0);
+        Ti[0] = Ti[0] + _mm_cvtsd_f64(t0);
+        Fi[1] = Fi[1] - _mm_cvtsd_f64(f1);
+        Ti[1] = Ti[1] + _mm_cvtsd_f64(t1);
+        Fi[2] = Fi[2] - _mm_cvtsd_f64(f2);
+        Ti[2] = Ti[2] + _mm_cvtsd_f64(t2);
+        Fj[0] = Fj[0] + _mm_cvtsd_f64(f0);
+        Tj[0] = Tj[0] + _mm_cvtsd_f64(u0);
+        Fj[1] = Fj[1] + _mm_cvtsd_f64(f1);
+        Tj[1] = Tj[1] + _mm_cvtsd_f64(u1);
+        Fj[2] = Fj[2] + _mm_cvtsd_f64(f2);
+        Tj[2] = Tj[2] + _mm_cvtsd_f64(u2);
+        diss = _mm_unpackhi_pd(diss, diss);
+        f0 = _mm_unpackhi_pd(f0, f0);
+        f1 = _mm_unpackhi_pd(f1, f1);
+        f2 = _mm_unpackhi_pd(f2, f2);
+        t0 = _mm_unpackhi_pd(t0, t0);
+        t1 = _mm_unpackhi_pd(t1, t1);
+        t2 = _mm_unpackhi_pd(t2, t2);
+        u0 = _mm_unpackhi_pd(u0, u0);
+        u1 = _mm_unpackhi_pd(u1, u1);
+        u2 = _mm_unpackhi_pd(u2, u2);
+        Fi = P->F + 3 * ib;
+        Ti = P->T + 3 * ib;
+        Fj = P->F + 3 * jb;
+        Tj = P->T + 3 * jb;
+        acc[0] = acc[0] + _mm_cvtsd_f64(diss);
+        Fi[0] = Fi[0] - _mm_cvtsd_f64(f0);
+        Ti[0] = Ti[0] + _mm_cvtsd_f64(t0);
+        Fi[1] = Fi[1] - _mm_cvtsd_f64(f1);
+        Ti[1] = Ti[1] + _mm_cvtsd_f64(t1);
+        Fi[2] = Fi[2] - _mm_cvtsd_f64(f2);
+        Ti[2] = Ti[2] + _mm_cvtsd_f64(t2);
+        Fj[0] = Fj[0] + _mm_cvtsd_f64(f0);
+        Tj[0] = Tj[0] + _mm_cvtsd_f64(u0);
+        Fj[1] = Fj[1] + _mm_cvtsd_f64(f1);
+        Tj[1] = Tj[1] + _mm_cvtsd_f64(u1);
+        Fj[2] = Fj[2] + _mm_cvtsd_f64(f2);
+        Tj[2] = Tj[2] + _mm_cvtsd_f64(u2);
+        return;
+    }
+    DEM_S2(P->cdis + ka, P->cdis + kb, diss);
+    DEM_S2(P->ta + 3 * ka, P->ta + 3 * kb, t0);
+    DEM_S2(P->ta + 3 * ka + 1, P->ta + 3 * kb + 1, t1);
+    DEM_S2(P->ta + 3 * ka + 2, P->ta + 3 * kb + 2, t2);
+    DEM_S2(P->tb + 3 * ka, P->tb + 3 * kb, u0);
+    DEM_S2(P->tb + 3 * ka + 1, P->tb + 3 * kb + 1, u1);
+    DEM_S2(P->tb + 3 * ka + 2, P->tb + 3 * kb + 2, u2);
+}
+#define LAW_PAIR(P, ka, ia, ja, kb, ib, jb, model, acc) dem_sphere_law2(P, ka, ia, ja, kb, ib, jb, model, &(acc))
+#else
+/* two touching slots in slot order (scalar) */
+#define LAW_PAIR(P, ka, ia, ja, kb, ib, jb, model, acc) do { \
+        double da_ = dem_sphere_law1(P, ka, ia, ja, model); \
+        double db_; \
+        if ((P)->fuse) acc = acc + da_; \
+        db_ = dem_sphere_law1(P, kb, ib, jb, model); \
+        if ((P)->fuse) acc = acc + db_; \
+    } while (0)
+#endif
+
+/* the laws of one model, each compiled once (own register allocation: out of the slot loop) */
+#if defined(__GNUC__)
+#define DEM_SC_NOINLINE static __attribute__((noinline))
+#else
+#define DEM_SC_NOINLINE static
+#endif
+DEM_SC_NOINLINE double dem_sphere_law1_m0(const dem_sc_t* __restrict P, int k) {
+    return dem_sphere_law1(P, k, P->ci[k], P->cj[k], 0);
+}
+DEM_SC_NOINLINE double dem_sphere_law1_m1(const dem_sc_t* __restrict P, int k) {
+    return dem_sphere_law1(P, k, P->ci[k], P->cj[k], 1);
+}
+DEM_SC_NOINLINE void dem_sphere_law2_m0(const dem_sc_t* __restrict P, int ka, int kb, double* acc) {
+    double a = *acc;
+    LAW_PAIR(P, ka, P->ci[ka], P->cj[ka], kb, P->ci[kb], P->cj[kb], 0, a);
+    *acc = a;
+}
+DEM_SC_NOINLINE void dem_sphere_law2_m1(const dem_sc_t* __restrict P, int ka, int kb, double* acc) {
+    double a = *acc;
+    LAW_PAIR(P, ka, P->ci[ka], P->cj[ka], kb, P->ci[kb], P->cj[kb], 1, a);
+    *acc = a;
+}
+
+#define DEM_SC_CHUNK 256
+
+/* the slots [k0, k1) of one normal model (a constant: the loop is compiled once per model), by chunks of slots:
+ * the gap skip over the chunk, the geometry of the slots it left (list order), then the touching ones through
+ * the law two at a time (dem_sphere_law2: the two lanes of packed registers; an odd one waits for the next
+ * chunk), so that the additions to the particles and the dissipation sum keep the slot order. */
 DEM_SC_INLINE void dem_sphere_contacts_of(const dem_sc_t* P, int k0, int k1, int model, long* cnt,
                                           double* fdiss) {
     /* a local copy of the parameters: the stores to the slots cannot alias it (no reloads) */
@@ -286,20 +624,55 @@ DEM_SC_INLINE void dem_sphere_contacts_of(const dem_sc_t* P, int k0, int k1, int
     const double* gsk = L.gsk;
     const int* ci = L.ci;
     const int* cj = L.cj;
-    int k, i, j;
-    double dsum;
-    double acc = *fdiss;
-    for (k = k0; k < k1; k++) {
-        i = ci[k];
-        j = cj[k];
-        dsum = mv[i] + mv[j];
-        if (L.gskip && dsum < gsk[k]) {
-            L.stg[k] = L.st_gap;
-            cnt[L.st_gap] += 1;
-            continue;
+    int q[DEM_SC_CHUNK];
+    int t[DEM_SC_CHUNK + 1];
+    int k, kc, ke, nq, nt = 0, a, b, i, j;
+    long nskip = 0;
+    double d, acc = *fdiss;
+    for (kc = k0; kc < k1; kc = ke) {
+        ke = kc + DEM_SC_CHUNK < k1 ? kc + DEM_SC_CHUNK : k1;
+        nq = 0;
+        if (L.gskip) {
+            int* stg = L.stg;
+            const int stgap = L.st_gap;
+            for (k = kc; k < ke; k++) {
+                if (mv[ci[k]] + mv[cj[k]] < gsk[k]) {
+                    stg[k] = stgap;
+                } else {
+                    q[nq++] = k;
+                }
+            }
+            nskip += (ke - kc) - nq;
+        } else {
+            for (k = kc; k < ke; k++)
+                q[nq++] = k;
         }
-        dem_sphere_contact1(&L, k, i, j, dsum, model, cnt, &acc);
+        for (a = 0; a < nq; a++) {
+            k = q[a];
+            i = ci[k];
+            j = cj[k];
+            if (dem_sphere_geom1(&L, k, i, j, mv[i] + mv[j], cnt))
+                t[nt++] = k;
+        }
+        for (b = 0; b + 1 < nt; b += 2) {
+            if (model == 0)
+                dem_sphere_law2_m0(&L, t[b], t[b + 1], &acc);
+            else
+                dem_sphere_law2_m1(&L, t[b], t[b + 1], &acc);
+        }
+        if (b < nt) {
+            t[0] = t[b];
+            nt = 1;
+        } else {
+            nt = 0;
+        }
     }
+    if (nt) {
+        d = model == 0 ? dem_sphere_law1_m0(&L, t[0]) : dem_sphere_law1_m1(&L, t[0]);
+        if (L.fuse)
+            acc = acc + d;
+    }
+    cnt[L.st_gap] += nskip;
     *fdiss = acc;
 }
 
