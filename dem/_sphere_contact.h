@@ -593,18 +593,18 @@ DEM_SC_INLINE void dem_sphere_law2(const dem_sc_t* P, int ka, int ia, int ja, in
 #else
 #define DEM_SC_NOINLINE static
 #endif
-DEM_SC_NOINLINE double dem_sphere_law1_m0(const dem_sc_t* __restrict P, int k) {
+DEM_SC_NOINLINE double dem_sphere_law1_m0(const dem_sc_t* P, int k) {
     return dem_sphere_law1(P, k, P->ci[k], P->cj[k], 0);
 }
-DEM_SC_NOINLINE double dem_sphere_law1_m1(const dem_sc_t* __restrict P, int k) {
+DEM_SC_NOINLINE double dem_sphere_law1_m1(const dem_sc_t* P, int k) {
     return dem_sphere_law1(P, k, P->ci[k], P->cj[k], 1);
 }
-DEM_SC_NOINLINE void dem_sphere_law2_m0(const dem_sc_t* __restrict P, int ka, int kb, double* acc) {
+DEM_SC_NOINLINE void dem_sphere_law2_m0(const dem_sc_t* P, int ka, int kb, double* acc) {
     double a = *acc;
     LAW_PAIR(P, ka, P->ci[ka], P->cj[ka], kb, P->ci[kb], P->cj[kb], 0, a);
     *acc = a;
 }
-DEM_SC_NOINLINE void dem_sphere_law2_m1(const dem_sc_t* __restrict P, int ka, int kb, double* acc) {
+DEM_SC_NOINLINE void dem_sphere_law2_m1(const dem_sc_t* P, int ka, int kb, double* acc) {
     double a = *acc;
     LAW_PAIR(P, ka, P->ci[ka], P->cj[ka], kb, P->ci[kb], P->cj[kb], 1, a);
     *acc = a;
