@@ -579,18 +579,25 @@ DEM_SC_INLINE void dem_sphere_law2(const dem_sc_t* P, int ka, int ia, int ja, in
 #else
 #define DEM_SC_NOINLINE static
 #endif
+/* GCC: the pressure-aware scheduling before register allocation (fewer spills of the packed law: -1% of the
+ * instructions of the dense drop; scheduling moves no floating-point operation across another it depends on) */
+#if defined(__GNUC__) && !defined(__clang__)
+#define DEM_SC_SCHED __attribute__((optimize("schedule-insns", "sched-pressure")))
+#else
+#define DEM_SC_SCHED
+#endif
 DEM_SC_NOINLINE double dem_sphere_law1_m0(const dem_sc_t* P, int k) {
     return dem_sphere_law1(P, k, P->ci[k], P->cj[k], 0);
 }
 DEM_SC_NOINLINE double dem_sphere_law1_m1(const dem_sc_t* P, int k) {
     return dem_sphere_law1(P, k, P->ci[k], P->cj[k], 1);
 }
-DEM_SC_NOINLINE void dem_sphere_law2_m0(const dem_sc_t* P, int ka, int kb, double* acc) {
+DEM_SC_SCHED DEM_SC_NOINLINE void dem_sphere_law2_m0(const dem_sc_t* P, int ka, int kb, double* acc) {
     double a = *acc;
     LAW_PAIR(P, ka, P->ci[ka], P->cj[ka], kb, P->ci[kb], P->cj[kb], 0, a);
     *acc = a;
 }
-DEM_SC_NOINLINE void dem_sphere_law2_m1(const dem_sc_t* P, int ka, int kb, double* acc) {
+DEM_SC_SCHED DEM_SC_NOINLINE void dem_sphere_law2_m1(const dem_sc_t* P, int ka, int kb, double* acc) {
     double a = *acc;
     LAW_PAIR(P, ka, P->ci[ka], P->cj[ka], kb, P->ci[kb], P->cj[kb], 1, a);
     *acc = a;
