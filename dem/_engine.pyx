@@ -257,8 +257,10 @@ cdef inline void _eval_slots_of(Sys* s, int k0, int k1, long* cnt, bond_t bnd) n
     """:func:`_eval_slots` for one specialisation of the pair paths.
 
     With a periodic cell every slot takes the image path. In a scene of spheres only (``s.allsph``) the pair slots
-    (all before ``c_wall0``) go straight to :func:`sphere_pair_one`, and their only count is the stage (all that
-    :func:`_count_slot` counts for a sphere pair); every other slot is dispatched by :func:`contact_slot`."""
+    (all before ``c_wall0``) go to the C kernel of dem/_sphere_contact.h when no bond and no rolling model is on
+    (:func:`sphere_contacts`, the same bits), else straight to :func:`sphere_pair_one`, and their only count is the
+    stage (all that :func:`_count_slot` counts for a sphere pair); every other slot is dispatched by
+    :func:`contact_slot`."""
     cdef int k = k0
     cdef int kp = k1 if k1 < s.c_wall0 else s.c_wall0
     cdef int i, j, model
