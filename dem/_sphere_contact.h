@@ -49,13 +49,17 @@ typedef struct {
  * stage, count, proved gap; a pair apart ends its history. Returns 1 when the spheres touch: the normal and the
  * overlap are then stored (cn, ov: outputs of the record) for the law stage, which reads them back. */
 DEM_SC_INLINE int dem_sphere_geom1(const dem_sc_t* P, int k, int i, int j, double dsum, long* cnt) {
-    const double xi0 = P->x[3 * i], xi1 = P->x[3 * i + 1], xi2 = P->x[3 * i + 2];
-    const double xj0 = P->x[3 * j], xj1 = P->x[3 * j + 1], xj2 = P->x[3 * j + 2];
+    /* (pointers to the rows: with -fwrapv, int offsets such as 3 * i + 1 are computed and extended one by one) */
+    const double* xi = P->x + 3 * (ptrdiff_t) i;
+    const double* xj = P->x + 3 * (ptrdiff_t) j;
+    double* cn = P->cn + 3 * (ptrdiff_t) k;
+    double* ft = P->ft + 3 * (ptrdiff_t) k;
+    double* nrt = P->nrt + 3 * (ptrdiff_t) k;
     double d0, d1, d2v, d2, rr, gap, ovl, dist, c0, c1, c2;
     int st;
-    d0 = xj0 - xi0;
-    d1 = xj1 - xi1;
-    d2v = xj2 - xi2;
+    d0 = xj[0] - xi[0];
+    d1 = xj[1] - xi[1];
+    d2v = xj[2] - xi[2];
     d2 = ((d0 * d0) + (d1 * d1)) + (d2v * d2v);
     rr = P->rad[i] + P->rad[j];
     gap = -1.0;
@@ -73,16 +77,16 @@ DEM_SC_INLINE int dem_sphere_geom1(const dem_sc_t* P, int k, int i, int j, doubl
             c1 = d1 / dist;
             c2 = d2v / dist;
         }
-        ovl = (P->shape[8 * i] + P->shape[8 * j]) - dist;
+        ovl = (P->shape[8 * (ptrdiff_t) i] + P->shape[8 * (ptrdiff_t) j]) - dist;
         P->nsc[k] = 0;
         if (ovl > 0.0) {
             P->stg[k] = P->st_hit;
             cnt[P->st_hit] += 1;
             P->gsk[k] = -1.0;
             P->ov[k] = ovl;
-            P->cn[3 * k] = c0;
-            P->cn[3 * k + 1] = c1;
-            P->cn[3 * k + 2] = c2;
+            cn[0] = c0;
+            cn[1] = c1;
+            cn[2] = c2;
             return 1;
         }
         st = P->st_sep;
@@ -97,12 +101,12 @@ DEM_SC_INLINE int dem_sphere_geom1(const dem_sc_t* P, int k, int i, int j, doubl
     P->act[k] = 0;
     /* contacts_clear_history (no rolling model: no rolling spring) and the overlap */
     P->rst[k] = 0.0;
-    P->ft[3 * k] = 0.0;
-    P->ft[3 * k + 1] = 0.0;
-    P->ft[3 * k + 2] = 0.0;
-    P->nrt[3 * k] = 0.0;
-    P->nrt[3 * k + 1] = 0.0;
-    P->nrt[3 * k + 2] = 0.0;
+    ft[0] = 0.0;
+    ft[1] = 0.0;
+    ft[2] = 0.0;
+    nrt[0] = 0.0;
+    nrt[1] = 0.0;
+    nrt[2] = 0.0;
     P->nag[k] = 0;
     P->ov[k] = 0.0;
     return 0;
@@ -111,7 +115,7 @@ DEM_SC_INLINE int dem_sphere_geom1(const dem_sc_t* P, int k, int i, int j, doubl
 /* the law and the record of touching slot k = (i, j) (the rest of sphere_pair_one, law_eval, record_contact);
  * model 0: linear, 1: hertz_mindlin. Returns the dissipation of the evaluation (the caller adds it in slot
  * order when P->fuse). */
-DEM_SC_INLINE double dem_sphere_law1(const dem_sc_t* P, int k, int i, int j, int model) {
+DEM_SC_INLINE double dem_sphere_law1(const dem_sc_t* P, ptrdiff_t k, ptrdiff_t i, ptrdiff_t j, int model) {
     const double xi0 = P->x[3 * i], xi1 = P->x[3 * i + 1], xi2 = P->x[3 * i + 2];
     const double xj0 = P->x[3 * j], xj1 = P->x[3 * j + 1], xj2 = P->x[3 * j + 2];
     const double c0 = P->cn[3 * k], c1 = P->cn[3 * k + 1], c2 = P->cn[3 * k + 2];
@@ -302,7 +306,8 @@ DEM_SC_INLINE __m128d dem_sel2(__m128d m, __m128d a, __m128d b) {
     return _mm_or_pd(_mm_and_pd(m, a), _mm_andnot_pd(m, b));
 }
 
-DEM_SC_INLINE void dem_sphere_law2(const dem_sc_t* P, int ka, int ia, int ja, int kb, int ib, int jb, int model,
+DEM_SC_INLINE void dem_sphere_law2(const dem_sc_t* P, ptrdiff_t ka, ptrdiff_t ia, ptrdiff_t ja, ptrdiff_t kb,
+                                   ptrdiff_t ib, ptrdiff_t jb, int model,
                                    double* acc) {
     const double *xa = P->x + 3 * ia, *xb = P->x + 3 * ib, *ya = P->x + 3 * ja, *yb = P->x + 3 * jb;
     const double *na = P->cn + 3 * ka, *nb = P->cn + 3 * kb;
