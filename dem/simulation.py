@@ -833,8 +833,11 @@ class Simulation(SimulationAliases):
                             f"{type(snapshot).__name__}") from None
         meta = check_snapshot(d, source)
         try:
+            # the preset's name is not stored: it is the preset whose e_l the tolerances carry (else the default)
+            e_l = meta["tolerances"].get("e_l")
+            accuracy = next((k for k, v in ACCURACY_PRESETS.items() if v["e_l"] == e_l), "balanced")
             sim = cls(dt=meta["dt"], gravity=meta["gravity"], contact_model=meta["contact_model"],
-                      damping=meta["damping"], skin=meta["skin"], threads=meta["threads"],
+                      damping=meta["damping"], skin=meta["skin"], threads=meta["threads"], accuracy=accuracy,
                       tolerances=meta["tolerances"], twist=meta["twist"], prefilter=meta.get("prefilter", True),
                       reuse=meta.get("reuse", True), allow_unstable_dt=meta.get("allow_unstable_dt", False),
                       rolling_model=meta.get("rolling_model", "epsd2"))

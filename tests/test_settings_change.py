@@ -101,3 +101,14 @@ def test_bad_settings_are_refused_and_leave_the_old_value(name, value, err):
         setattr(sim, name, value)
     new = getattr(sim, name)
     assert np.array_equal(new, old) if isinstance(old, np.ndarray) else new == old
+
+
+@pytest.mark.parametrize("accuracy", ["fast", "balanced", "precise"])
+def test_restored_simulation_reports_its_accuracy_preset(tmp_path, accuracy):
+    """The preset's name is not in a checkpoint: a restored simulation names the preset of its tolerances (it
+    used to report the default "balanced" with the precise tolerances of a triaxial run)."""
+    sim = dem.Simulation(dt=1e-5, accuracy=accuracy)
+    sim.add_particle(0.001, (0, 0, 0))
+    sim.save_checkpoint(tmp_path / "c.npz")
+    back = dem.Simulation.load_checkpoint(tmp_path / "c.npz")
+    assert back.accuracy == accuracy and back.tolerances == sim.tolerances

@@ -1,5 +1,6 @@
 """Triaxial pipeline (dem/geomech, ``dem triaxial``, TOML ``[triaxial]``): expansion packing, consolidation,
 shear, log, checkpoints and exact resume after SIGKILL, specimen file, bad input."""
+import dataclasses
 import json
 import os
 import signal
@@ -10,6 +11,7 @@ import time
 import numpy as np
 import pytest
 
+import dem
 from dem import cli
 from dem.geomech.config import TriaxialConfig
 from dem.geomech.logs import LOG_COLUMNS, read_log
@@ -242,7 +244,7 @@ def test_force_restarts(sphere_lib, tmp_path):
     assert s["timing_this_call"]["shear"]["steps"] == cfg2.shear_steps
 
 
-def test_stage_functions_pse():
+def test_stage_functions_pse(tmp_path):
     """The stage functions on their own, on poly-superellipsoids (friction 0.2 in the preparation, paper)."""
     from morpho.library import GrainLibrary
     lib = GrainLibrary.from_distribution(60, seed=3, preset="triaxial")
@@ -262,6 +264,18 @@ def test_stage_functions_pse():
     assert sim3.materials[0].friction == cfg.friction_shear
     assert res3["steps"] == cfg.shear_steps
     assert res3["row"]["eps_z"] == pytest.approx(cfg.strain, rel=1e-9)
+    assert sim3.accuracy == sim2.accuracy == "precise"
+    # accuracy_shear: the shear stage on another narrow-phase preset (the consolidation keeps ``accuracy``),
+    # kept across a checkpoint
+    sim4, res4 = shear(sim2, dataclasses.replace(cfg, accuracy_shear="balanced"))
+    assert sim2.accuracy == "precise" and sim4.accuracy == "balanced" and sim4.tolerances["e_l"] == 1e-4
+    assert res4["steps"] == cfg.shear_steps
+    assert res4["row"]["q"] != res3["row"]["q"]
+    assert res4["row"]["q"] == pytest.approx(res3["row"]["q"], rel=0.2)
+    sim4.save_checkpoint(tmp_path / "c.npz")
+    assert dem.Simulation.load_checkpoint(tmp_path / "c.npz").accuracy == "balanced"
+    with pytest.raises(ValueError, match="accuracy_shear"):
+        TriaxialConfig(accuracy_shear="exact")
 
 
 def test_toml_scene_same_as_command(sphere_lib, tmp_path, capsys):

@@ -176,6 +176,11 @@ class TriaxialConfig(ConfigRecord):
         in a static frictional PSE packing (measured: 150 snow grains fitted from CT, friction 0.2, 100 kPa:
         ``"balanced"`` stalled at 1.3-2.3e-3 for 35000 steps, ``"precise"`` met the 1e-3 criterion after 15000);
         it costs about 3% more per step (``benchmarks/dem.md``).
+    accuracy_shear : {"fast", "balanced", "precise"}, optional
+        Narrow-phase preset of the shear stage (default None: ``accuracy``). The shear needs no unbalanced-force
+        floor, and a shearing PSE contact costs more support calls at a tighter tolerance (``benchmarks/dem_notes.md``
+        round 4: ``"balanced"`` 1.26x fewer instructions than ``"precise"`` in the Ottawa-matched shear); the
+        measured trade on whole runs is in ``benchmarks/accuracy_shear.md``.
     consolidation_failure_tolerance : float
         A consolidation that stopped at ``consolidation_max_steps`` has failed when an axis stress (the walls', or
         the Love-Weber stress in a periodic cell) is off the confining stress by more than this (relative, default
@@ -249,6 +254,7 @@ class TriaxialConfig(ConfigRecord):
     servo_gain: float = None
     servo_integral_steps: int = None
     accuracy: str = "precise"
+    accuracy_shear: str = None
     consolidation_failure_tolerance: float = 0.1
     allow_unconsolidated: bool = False
     drainage: str = "drained"
@@ -260,6 +266,9 @@ class TriaxialConfig(ConfigRecord):
     def __post_init__(self):
         if self.accuracy not in ACCURACY_PRESETS:
             raise ValueError(f"accuracy must be one of {sorted(ACCURACY_PRESETS)}, got {self.accuracy!r}")
+        if self.accuracy_shear is not None and self.accuracy_shear not in ACCURACY_PRESETS:
+            raise ValueError(f"accuracy_shear must be None or one of {sorted(ACCURACY_PRESETS)}, got "
+                             f"{self.accuracy_shear!r}")
         self.n = number(self.n, "n", lo=1, lo_open=False, integer=True)
         self.confining = number(self.confining, "confining", lo=0.0)
         self.strain = number(self.strain, "strain", lo=0.0, hi=0.99)

@@ -216,6 +216,9 @@ def begin_shear(sim, config, info):
     ``config.bonded``, every grain contact bonded (:meth:`dem.Simulation.bond_contacts`); returns
     ``(sim, boundary, bonds)`` (``bonds``: the number of contacts bonded, None when not ``bonded``)."""
     sim = restage(sim, config.friction_shear)
+    if config.accuracy_shear is not None and config.accuracy_shear != sim.accuracy:
+        sim.accuracy = config.accuracy_shear
+        logger.info("shear stage on the %r narrow-phase preset", config.accuracy_shear)
     start = sim.step
     b = boundary_of(sim, config)
     gain = b.shear_gain(config, info["kn_wall"], info["d_mean"])
