@@ -178,9 +178,11 @@ class TriaxialConfig(ConfigRecord):
         it costs about 3% more per step (``benchmarks/dem.md``).
     accuracy_shear : {"fast", "balanced", "precise"}, optional
         Narrow-phase preset of the shear stage (default None: ``accuracy``). The shear needs no unbalanced-force
-        floor, and a shearing PSE contact costs more support calls at a tighter tolerance (``benchmarks/dem_notes.md``
-        round 4: ``"balanced"`` 1.26x fewer instructions than ``"precise"`` in the Ottawa-matched shear); the
-        measured trade on whole runs is in ``benchmarks/accuracy_shear.md``.
+        floor. Measured (``benchmarks/accuracy_shear.md``: 400 Ottawa-matched grains, 100 kPa, to 8% strain, one
+        consolidated state): ``"balanced"`` took 0.89x the time of ``"precise"`` (1.028 against 1.097 support
+        calls per evaluation) with q/p 0.0097 lower at the peak and eps_v 4e-5 apart; ``"fast"`` 0.99x (within
+        the timing noise of those runs). Round 4 (``benchmarks/dem_notes.md``, before the normal predictor)
+        had measured 1.26x in instructions.
     consolidation_failure_tolerance : float
         A consolidation that stopped at ``consolidation_max_steps`` has failed when an axis stress (the walls', or
         the Love-Weber stress in a periodic cell) is off the confining stress by more than this (relative, default
