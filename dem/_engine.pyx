@@ -339,22 +339,33 @@ cdef void _partition_blocks(Sys* s, int nb) noexcept nogil:
         s.bpart[t] = b
 
 
+cdef inline int _claim_block(int* front, const int* part, int nt, int t, int* r) noexcept nogil:
+    """The next block for thread t of ranges ``part`` (nt + 1 bounds) with front counters ``front``: from its own
+    range first, then from the ranges after it in turn (``r``, from 0: how many ranges it has emptied), claimed one
+    at a time (a thread the machine slows down does not hold up the step: the others take over the rest of its
+    range); -1 when every range is empty. Each block is handed out exactly once."""
+    cdef int u, b
+    while r[0] < nt:
+        u = (t + r[0]) % nt
+        b = dem_claim(&front[u])
+        if b < part[u + 1]:
+            return b
+        r[0] += 1
+    return -1
+
+
 cdef void _contact_worker(Sys* s, int t) noexcept nogil:
-    """Thread t's share of the parallel contact loop: the blocks of its own range first (``s.bpart``), claimed one
-    at a time from the range's front counter, then whatever is left of the other ranges, claimed the same way (a
-    thread the machine slows down does not hold up the step: the other takes over the rest of its range). Every
-    block is evaluated exactly once and timed for the next partition."""
-    cdef int r, u, b
+    """Thread t's share of the parallel contact loop (:func:`_claim_block` over ``s.bpart``): every block is
+    evaluated exactly once and timed for the next partition."""
+    cdef int r = 0, b
     cdef double t0
-    for r in range(s.nthreads):
-        u = (t + r) % s.nthreads
-        while True:
-            b = dem_claim(&s.bfront[u])
-            if b >= s.bpart[u + 1]:
-                break
-            t0 = _now()
-            _contact_block(s, b)
-            s.btime[b] = _now() - t0
+    while True:
+        b = _claim_block(s.bfront, s.bpart, s.nthreads, t, &r)
+        if b < 0:
+            break
+        t0 = _now()
+        _contact_block(s, b)
+        s.btime[b] = _now() - t0
 
 
 cdef inline long _gather_block_weight(const Sys* s, int b) noexcept nogil:
@@ -390,20 +401,18 @@ cdef void _partition_gather(Sys* s, int nb) noexcept nogil:
 
 
 cdef void _gather_worker(Sys* s, int t) noexcept nogil:
-    """Thread t's share of the gather: the blocks of its own range (``s.gpart``), then what is left of the others
-    (claimed one block at a time, as :func:`_contact_worker` does): every particle is summed exactly once."""
-    cdef int r, u, b, i, i1
-    for r in range(s.nthreads):
-        u = (t + r) % s.nthreads
-        while True:
-            b = dem_claim(&s.gfront[u])
-            if b >= s.gpart[u + 1]:
-                break
-            i1 = (b + 1) * GBLOCK
-            if i1 > s.n:
-                i1 = s.n
-            for i in range(b * GBLOCK, i1):
-                _gather_one(s, i)
+    """Thread t's share of the gather (:func:`_claim_block` over ``s.gpart``): every particle is summed exactly
+    once."""
+    cdef int r = 0, b, i, i1
+    while True:
+        b = _claim_block(s.gfront, s.gpart, s.nthreads, t, &r)
+        if b < 0:
+            break
+        i1 = (b + 1) * GBLOCK
+        if i1 > s.n:
+            i1 = s.n
+        for i in range(b * GBLOCK, i1):
+            _gather_one(s, i)
 
 
 cdef inline void _add_counts(Sys* s, const long* cnt) noexcept nogil:

@@ -35,7 +35,7 @@ PRESETS = ("fast", "balanced", "precise")
 
 
 def prepare(table, n, seed, confining, strain, log=print):
-    """The consolidated specimen: ``(sim, config)``."""
+    """The consolidated specimen: ``(sim, config, result)`` (``result`` of :func:`dem.geomech.stages.consolidate`)."""
     from dem.geomech.config import TriaxialConfig
     from dem.geomech.grains import load_grains, resolve_dt
     from dem.geomech.stages import consolidate, expansion_packing
