@@ -3,47 +3,71 @@
 
 
 # ----------------------------------------------------------------------------------------------- rotation drift
+cdef inline void _half_angle_sincos(double x, double* c, double* s) noexcept nogil:
+    """cos x and sin x of a half angle x. Below |x| = 0.05 (every practical step: a grain turns by ~1e-6 rad per
+    step in a dense shear) by their Taylor series to x^8 / x^9: the first omitted terms (x^10/10!, x^11/11!) are
+    below 3e-20 there, far under an ulp of the unit terms, so the pair is as accurate as libm's and costs a few
+    multiplications instead of a sincos call."""
+    cdef double x2 = x * x
+    if x2 < 0.0025:
+        c[0] = 1.0 - x2 * (0.5 - x2 * (1.0 / 24.0 - x2 * (1.0 / 720.0 - x2 * (1.0 / 40320.0))))
+        s[0] = x * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0 - x2 * (1.0 / 5040.0 - x2 * (1.0 / 362880.0)))))
+    else:
+        c[0] = cos(x)
+        s[0] = sin(x)
+
+
+cdef inline void _drift_axis(double* q, double* Lb, const double* I, int k, double h) noexcept nogil:
+    """One stage of the splitting: rotate the body by th = Lb[k] / I[k] h about its body axis k (q <- q (c, s e_k),
+    half angle th / 2), and the body-frame angular momentum by -th about the same axis. Called with a constant k,
+    so after inlining the axis selection and the zero terms of the Hamilton product vanish."""
+    cdef double th = Lb[k] / I[k] * h
+    cdef double c, s, a, b, w0, x0, y0, z0
+    cdef int k1 = 1 if k == 0 else (2 if k == 1 else 0)
+    cdef int k2 = 2 if k == 0 else (0 if k == 1 else 1)
+    _half_angle_sincos(0.5 * th, &c, &s)
+    w0 = q[0]
+    x0 = q[1]
+    y0 = q[2]
+    z0 = q[3]
+    # q (c, s e_k): the Hamilton product with the zero components of the axis quaternion left out
+    if k == 0:
+        q[0] = w0 * c - x0 * s
+        q[1] = w0 * s + x0 * c
+        q[2] = y0 * c + z0 * s
+        q[3] = -y0 * s + z0 * c
+    elif k == 1:
+        q[0] = w0 * c - y0 * s
+        q[1] = x0 * c - z0 * s
+        q[2] = w0 * s + y0 * c
+        q[3] = x0 * s + z0 * c
+    else:
+        q[0] = w0 * c - z0 * s
+        q[1] = x0 * c + y0 * s
+        q[2] = -x0 * s + y0 * c
+        q[3] = w0 * s + z0 * c
+    # cos th, sin th from the half angle (no second sincos)
+    a = c
+    c = (a - s) * (a + s)
+    s = 2.0 * s * a
+    a = Lb[k1]
+    b = Lb[k2]
+    Lb[k1] = c * a + s * b
+    Lb[k2] = -s * a + c * b
+
+
 cdef void rot_drift(double* q, const double* Lw, const double* I, double dt) noexcept nogil:
-    """Free rotation of a rigid body over dt by the symmetric principal-axis splitting (world L is invariant)."""
+    """Free rotation of a rigid body over dt by the symmetric principal-axis splitting (world L is invariant):
+    half steps about body x and y, a full step about z, half steps about y and x, then q renormalised."""
     cdef double Lb[3]
-    cdef double qa[4]
-    cdef double qn[4]
-    cdef double h, th, c, s, a, b, nrm
-    cdef int stage, k, k1, k2
-    quat_rotate_inv(q, Lw, Lb)
-    for stage in range(5):
-        if stage == 0 or stage == 4:
-            k = 0
-            h = 0.5 * dt
-        elif stage == 1 or stage == 3:
-            k = 1
-            h = 0.5 * dt
-        else:
-            k = 2
-            h = dt
-        th = Lb[k] / I[k] * h
-        c = cos(0.5 * th)
-        s = sin(0.5 * th)
-        qa[0] = c
-        qa[1] = 0.0
-        qa[2] = 0.0
-        qa[3] = 0.0
-        qa[k + 1] = s
-        q_mul(q, qa, qn)
-        q[0] = qn[0]
-        q[1] = qn[1]
-        q[2] = qn[2]
-        q[3] = qn[3]
-        # body-frame angular momentum rotates by -th about axis k (cos th, sin th from the half angle: one sincos)
-        k1 = (k + 1) % 3
-        k2 = (k + 2) % 3
-        a = c
-        c = (a - s) * (a + s)
-        s = 2.0 * s * a
-        a = Lb[k1]
-        b = Lb[k2]
-        Lb[k1] = c * a + s * b
-        Lb[k2] = -s * a + c * b
+    cdef double nrm
+    cdef double h = 0.5 * dt
+    q_rotate_inv(q, Lw, Lb)           # body-frame angular momentum
+    _drift_axis(q, Lb, I, 0, h)
+    _drift_axis(q, Lb, I, 1, h)
+    _drift_axis(q, Lb, I, 2, dt)
+    _drift_axis(q, Lb, I, 1, h)
+    _drift_axis(q, Lb, I, 0, h)
     nrm = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     q[0] /= nrm
     q[1] /= nrm

@@ -47,7 +47,7 @@ from dem._geometry cimport quat_matrix, quat_rotate, quat_rotate_inv, support_lo
 from dem._contact cimport (ContactTol, ContactResult, Body, WarmInfo, default_tolerances, init_body, pose_body,
                            contact_bodies_warm, body_h, contact_sphere_sphere, contact_pse_plane,
                            contact_pse_triangle)
-from dem._vec cimport v_dot, v_cross, q_mul
+from dem._vec cimport v_dot, v_cross, q_mul, q_rotate, q_rotate_inv
 from dem._law cimport ContactKin, NormalOut, LawOut
 from dem._law_params cimport PairParams
 from dem._law_coulomb cimport coulomb_spring, carry_spring

@@ -16,7 +16,7 @@ cimport numpy as cnp
 
 from dem._geometry cimport quat_matrix, quat_rotate, quat_rotate_inv, support_local
 from dem._contact cimport ContactTol, Body
-from dem._vec cimport v_dot, v_cross, q_mul
+from dem._vec cimport v_dot, v_cross, q_mul, q_rotate, q_rotate_inv
 from dem._law cimport ContactKin, NormalOut, LawOut
 from dem._law_params cimport PairParams
 from dem._law_coulomb cimport coulomb_spring, carry_spring
@@ -51,6 +51,13 @@ def rot_drift_py(q, L, I, double dt):
         II[a] = I[a]
     rot_drift(qq, LL, II, dt)
     return np.array([qq[0], qq[1], qq[2], qq[3]])
+
+
+def half_angle_sincos_py(double x):
+    """(cos x, sin x) of the rotation drift's half angle (series below |x| = 0.05, libm above)."""
+    cdef double c, s
+    _half_angle_sincos(x, &c, &s)
+    return c, s
 
 
 def sphere_drift_py(q, L, double I, double dt):

@@ -4,11 +4,11 @@
 
 cdef inline void _omega(const double* q, const double* Lw, const double* I, double* w) noexcept nogil:
     cdef double Lb[3]
-    quat_rotate_inv(q, Lw, Lb)
+    q_rotate_inv(q, Lw, Lb)
     Lb[0] /= I[0]
     Lb[1] /= I[1]
     Lb[2] /= I[2]
-    quat_rotate(q, Lb, w)
+    q_rotate(q, Lb, w)
 
 
 
@@ -102,7 +102,7 @@ cdef inline void _geometry_one(Sys* s, int i) noexcept nogil:
         s.p.qs[4 * i + 3] = s.p.q[4 * i + 3]
         return
     _omega(&s.p.q[4 * i], &s.p.L[3 * i], &s.p.Imom[3 * i], &s.p.w[3 * i])
-    quat_rotate(&s.p.q[4 * i], &s.p.offp[3 * i], o)
+    q_rotate(&s.p.q[4 * i], &s.p.offp[3 * i], o)
     for a in range(3):
         s.p.xg[3 * i + a] = s.p.x[3 * i + a] + o[a]
     q_mul(&s.p.q[4 * i], &s.p.qrt[4 * i], &s.p.qs[4 * i])

@@ -79,3 +79,24 @@ cdef inline void mt_vec(const double* R, const double* v, double* out) noexcept 
     out[0] = R[0] * v[0] + R[3] * v[1] + R[6] * v[2]
     out[1] = R[1] * v[0] + R[4] * v[1] + R[7] * v[2]
     out[2] = R[2] * v[0] + R[5] * v[1] + R[8] * v[2]
+
+
+cdef inline void q_rotate(const double* q, const double* v, double* out) noexcept nogil:
+    """out = q v q* for a unit (w, x, y, z) quaternion: v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z); the same
+    operations as dem._geometry.quat_rotate (same bits), inlined for the per-particle integration."""
+    cdef double tx = 2.0 * (q[2] * v[2] - q[3] * v[1])
+    cdef double ty = 2.0 * (q[3] * v[0] - q[1] * v[2])
+    cdef double tz = 2.0 * (q[1] * v[1] - q[2] * v[0])
+    out[0] = v[0] + q[0] * tx + (q[2] * tz - q[3] * ty)
+    out[1] = v[1] + q[0] * ty + (q[3] * tx - q[1] * tz)
+    out[2] = v[2] + q[0] * tz + (q[1] * ty - q[2] * tx)
+
+
+cdef inline void q_rotate_inv(const double* q, const double* v, double* out) noexcept nogil:
+    """out = q* v q (the inverse rotation of q_rotate; same bits as dem._geometry.quat_rotate_inv)."""
+    cdef double qc[4]
+    qc[0] = q[0]
+    qc[1] = -q[1]
+    qc[2] = -q[2]
+    qc[3] = -q[3]
+    q_rotate(qc, v, out)

@@ -128,3 +128,31 @@ def test_sphere_free_rotation_is_exact():
     sim.run(100)
     ang = 2.0 * 1.0
     np.testing.assert_allclose(sim.quaternions[0], [np.cos(ang / 2), 0, 0, np.sin(ang / 2)], atol=1e-12)
+
+
+def test_half_angle_sincos_is_as_accurate_as_libm():
+    # the drift's cos/sin of the half angle: Taylor series below |x| = 0.05, libm above; against mpmath within an
+    # ulp on both sides of the switch, down to denormal angles and with signs
+    import mpmath
+    mpmath.mp.prec = 120
+    xs = np.concatenate([np.geomspace(1e-300, 0.2, 400), [5e-324, 0.0, 0.0499999999, 0.05, 0.0500000001]])
+    xs = np.concatenate([xs, -xs])
+    for x in xs:
+        c, s = _engine_testing.half_angle_sincos_py(float(x))
+        cr, sr = float(mpmath.cos(mpmath.mpf(float(x)))), float(mpmath.sin(mpmath.mpf(float(x))))
+        assert abs(c - cr) <= np.spacing(abs(cr)), (x, c, cr)
+        assert abs(s - sr) <= np.spacing(abs(sr)) + 5e-324, (x, s, sr)
+        assert np.copysign(1.0, s) == np.copysign(1.0, x)
+
+
+def test_rot_drift_matches_reference_at_small_steps(rng):
+    # a dense shear turns a grain by ~1e-6 rad per step: the series branch of the drift, against the NumPy
+    # reference (np.cos / np.sin) to a few ulp
+    for scale in (1e-12, 1e-8, 1e-6, 1e-3, 0.03):
+        for _ in range(10):
+            q = random_quaternions(1, seed=rng.integers(1 << 30))[0]
+            L = rng.normal(size=3)
+            inertia = np.sort(rng.uniform(0.5, 2.0, 3))
+            dt = scale
+            np.testing.assert_allclose(_engine_testing.rot_drift_py(q, L, inertia, dt),
+                                       _reference.rot_drift(q, L, inertia, dt), rtol=0, atol=4e-16)
