@@ -117,9 +117,9 @@ cdef inline double _mink(Pair* P, const double* c, double* d, double* pa, double
         _rot_t(P.a.rot, c, nla)
         _rot_t(P.b.rot, nc, nlb)
         if _pse_support_regular(P.a.shape, nla) and _pse_support_regular(P.b.shape, nlb):
-            # both supports at once (interleaved, bit-identical to _body_support)
-            _pse_support_core2(P.a.shape, P.a.k1, P.a.k2, nla, sla, &P.ia, P.b.shape, P.b.k1, P.b.k2, nlb, slb,
-                               &P.ib)
+            # both supports at once (2-lane SSE2, bit-identical to _body_support)
+            _pse_support_core2v(P.a.shape, P.a.k1, P.a.k2, nla, sla, &P.ia, P.b.shape, P.b.k1, P.b.k2, nlb, slb,
+                                &P.ib)
             _pose_out(P.a, sla, &P.ia, nla, pa)
             _pose_out(P.b, slb, &P.ib, nlb, pb)
             d[0] = pa[0] - pb[0]

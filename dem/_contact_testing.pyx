@@ -65,3 +65,75 @@ def pse_support_points(const double[:, ::1] shapes, const double[:, ::1] dirs, b
             _pse_support_local(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &ia)
             i += 1
     return out
+
+
+def pse_support_info(const double[:, ::1] shapes, const double[:, ::1] dirs, int mode):
+    """Local support points and SupInfo fields of PSE rows: (out (n, 3), weights (n, 4) = G, Tt, H, Uu, flags
+    (n, 3) = ok, ab, gc). mode 0: one row at a time (_pse_support_local); mode 1: rows (2k, 2k + 1) through the
+    interleaved scalar kernel _pse_support_core2, mode 2: through the 2-lane SSE2 kernel _pse_support_core2v, where
+    both rows are regular (otherwise, and for the last row of odd n, single). Rows that are not regular leave the
+    weights and ab, gc at zero."""
+    cdef Py_ssize_t n = shapes.shape[0], i, j
+    cdef double k1a, k2a, k1b, k2b
+    out = np.zeros((n, 3))
+    wts = np.zeros((n, 4))
+    flg = np.zeros((n, 3), dtype=np.intc)
+    cdef double[:, ::1] o = out
+    cdef double[:, ::1] w = wts
+    cdef int[:, ::1] fl = flg
+    cdef SupInfo inf[2]
+    cdef int m
+    i = 0
+    while i < n:
+        for j in range(2):
+            inf[j].ok = 0
+            inf[j].G = 0.0
+            inf[j].Tt = 0.0
+            inf[j].H = 0.0
+            inf[j].Uu = 0.0
+            inf[j].ab = 0
+            inf[j].gc = 0
+        k1a = shapes[i, 6] / (2.0 - shapes[i, 6])
+        k2a = shapes[i, 7] / (2.0 - shapes[i, 7])
+        m = 1
+        if mode != 0 and i + 1 < n and _pse_support_regular(&shapes[i, 0], &dirs[i, 0]) and \
+                _pse_support_regular(&shapes[i + 1, 0], &dirs[i + 1, 0]):
+            k1b = shapes[i + 1, 6] / (2.0 - shapes[i + 1, 6])
+            k2b = shapes[i + 1, 7] / (2.0 - shapes[i + 1, 7])
+            if mode == 1:
+                _pse_support_core2(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &inf[0],
+                                   &shapes[i + 1, 0], k1b, k2b, &dirs[i + 1, 0], &o[i + 1, 0], &inf[1])
+            else:
+                _pse_support_core2v(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &inf[0],
+                                    &shapes[i + 1, 0], k1b, k2b, &dirs[i + 1, 0], &o[i + 1, 0], &inf[1])
+            m = 2
+        else:
+            _pse_support_local(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &inf[0])
+        for j in range(m):
+            w[i + j, 0] = inf[j].G
+            w[i + j, 1] = inf[j].Tt
+            w[i + j, 2] = inf[j].H
+            w[i + j, 3] = inf[j].Uu
+            fl[i + j, 0] = inf[j].ok
+            fl[i + j, 1] = inf[j].ab
+            fl[i + j, 2] = inf[j].gc
+        i += m
+    return out, wts, flg
+
+
+cdef extern from "_pse_support2.h" nogil:
+    void _x2_log2 "dem_log2_x2_mem"(const double* x, double* out)
+    void _x2_exp2 "dem_exp2_x2_mem"(const double* x, double* out)
+
+
+def log2_exp2_x2(const double[::1] x):
+    """(dem_log2_x2, dem_exp2_x2) of dem/_pse_support2.h over x taken two elements at a time (even length)."""
+    cdef Py_ssize_t n = x.shape[0], i
+    lg = np.zeros(n)
+    ex = np.zeros(n)
+    cdef double[::1] l = lg
+    cdef double[::1] e = ex
+    for i in range(0, n - 1, 2):
+        _x2_log2(&x[i], &l[i])
+        _x2_exp2(&x[i], &e[i])
+    return lg, ex

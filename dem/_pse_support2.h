@@ -1,0 +1,287 @@
+/* dem/_pse_support2.h -- the PSE support of two bodies at once, body A in lane 0 and body B in lane 1 of SSE2
+ * __m128d vectors, bit-identical to two scalar evaluations (dem/_contact_body.pxi, _pse_support_core).
+ *
+ *   int dem_pse_support2(sh_a, k1_a, k2_a, n_a, out_a, gthu_a, sh_b, k1_b, k2_b, n_b, out_b, gthu_b)
+ *       support points out_a, out_b (local frames) and the Jacobian weights gthu = (1 + X, X, 1 + Y, Y) of each
+ *       body; returns the selection bits sw_a | sw_b << 1 | zb_a << 2 | zb_b << 3 (a < b; lgc > 0)
+ *   __m128d dem_log2_x2(__m128d x), dem_exp2_x2(__m128d x)
+ *       dem_log2 / dem_exp2 of dem/_fastmath.h on both lanes, the same bits per lane (SSE2 only)
+ *   void dem_log2_x2_mem(const double *x, double *out), dem_exp2_x2_mem(...)   the same on two doubles in memory
+ *
+ * Why bit-identical: packed SSE2 add/sub/mul round exactly like the scalar SSE2 instructions, and every formula
+ * below performs the operations of the scalar code in the same order (no FMA: the extensions are compiled with
+ * -ffp-contract=off and without -march). Selections are comparison masks combined with and/andnot/or, which pick
+ * the same operand as the scalar branch (a NaN compares false in both). The integer steps SSE2 lacks are replaced
+ * by exact equivalents: the signed exponent k of log2 (an arithmetic shift plus int64 -> double conversion in the
+ * scalar code) is formed from the logical shift with the magic number 2^52 + 2^11 (k + 2^11 in [0, 4096) is
+ * exactly representable in the low mantissa bits); table offsets are extracted per lane with pextrw (they fit
+ * 16 bits), and both table entries are loaded and combined (SSE2 has no gather). When a lane needs the special
+ * path of the scalar function (log2: not a positive normal number; exp2: |x| < 2^-54, |x| >= 512 or NaN), both
+ * lanes are evaluated by the scalar function, so the results stay identical.
+ *
+ * Without SSE2 the functions fall back to the scalar code (the same arithmetic, lane by lane).
+ */
+#ifndef DEM_PSE_SUPPORT2_H
+#define DEM_PSE_SUPPORT2_H
+
+#include "_fastmath.h"
+
+#if defined(DEM__HAVE_SSE2)
+
+/* the two lanes of v through memory-free moves */
+static inline double dem__lo(__m128d v) { return _mm_cvtsd_f64(v); }
+static inline double dem__hi(__m128d v) { return _mm_cvtsd_f64(_mm_unpackhi_pd(v, v)); }
+
+/* m ? a : b per lane (m all ones or all zeros) */
+static inline __m128d dem__sel(__m128d m, __m128d a, __m128d b) {
+    return _mm_or_pd(_mm_and_pd(m, a), _mm_andnot_pd(m, b));
+}
+
+static inline __m128d dem__mask_pd(uint64_t m) { return _mm_castsi128_pd(_mm_set1_epi64x((long long)m)); }
+
+/* dem__log2_core on both lanes (bit patterns of positive normal numbers), returning hi + lo as dem_log2 does */
+static inline __m128d dem__log2_core_x2(__m128d x) {
+    const __m128i ix = _mm_castpd_si128(x);
+    const __m128i tmp = _mm_sub_epi64(ix, _mm_set1_epi64x((long long)DEM_LOG2_OFF));
+    /* byte offsets of the 32-byte table entries (below 2^13: pextrw reads them) */
+    const __m128i offv = _mm_and_si128(_mm_srli_epi64(tmp, 52 - DEM_LOG2_TABLE_BITS - 5),
+                                       _mm_set1_epi64x(((long long)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32));
+    const size_t off0 = (size_t)_mm_extract_epi16(offv, 0);
+    const size_t off1 = (size_t)_mm_extract_epi16(offv, 4);
+    const double *e0 = (const double *)((const char *)dem_log2_table + off0);
+    const double *e1 = (const double *)((const char *)dem_log2_table + off1);
+    /* (invc, logc_hi) of each entry, transposed */
+    const __m128d p0 = _mm_loadu_pd(e0);
+    const __m128d p1 = _mm_loadu_pd(e1);
+    const __m128d invc = _mm_unpacklo_pd(p0, p1);
+    const __m128d logc = _mm_unpackhi_pd(p0, p1);
+    const __m128d logclo = _mm_loadh_pd(_mm_load_sd(e0 + 2), e1 + 2);
+    /* (double)k, k = tmp >> 52 (arithmetic): u = tmp >> 52 (logical) is k mod 2^12, and u ^ 2^11 = k + 2^11; with
+       the exponent field of 2^52 above it, the double 2^52 + k + 2^11 minus (2^52 + 2^11) is k, exactly */
+    const __m128d kd = _mm_sub_pd(
+        _mm_castsi128_pd(_mm_xor_si128(_mm_srli_epi64(tmp, 52), _mm_set1_epi64x(0x4330000000000800LL))),
+        _mm_set1_pd(0x1p52 + 0x1p11));
+    const __m128i iz = _mm_sub_epi64(ix, _mm_and_si128(tmp, _mm_set1_epi64x((long long)(UINT64_C(0xfff) << 52))));
+    const __m128d z = _mm_castsi128_pd(iz);
+    /* zmask: all ones in the bin of 1.0, else the 26-bit split; off < 2^13 so the 32-bit compare of the low dword
+       decides, and the shuffle copies that dword's mask into the high one */
+    const __m128i one = _mm_cmpeq_epi32(offv, _mm_set1_epi64x((long long)DEM_LOG2_ONE_BIN * 32));
+    const __m128i zmask = _mm_or_si128(_mm_shuffle_epi32(one, _MM_SHUFFLE(2, 2, 0, 0)),
+                                       _mm_set1_epi64x((long long)DEM__HI26_MASK));
+    const __m128d zh = _mm_castsi128_pd(_mm_and_si128(iz, zmask));
+    const __m128d zl = _mm_sub_pd(z, zh);
+    const __m128d rh = _mm_sub_pd(_mm_mul_pd(zh, invc), _mm_set1_pd(1.0));
+    const __m128d rl = _mm_mul_pd(zl, invc);
+    const __m128d r = _mm_add_pd(rh, rl);
+    const __m128d rhi = _mm_and_pd(rh, dem__mask_pd(DEM__HI21_MASK));
+    const __m128d t1 = _mm_mul_pd(rhi, _mm_set1_pd(DEM_INVLN2_HI));
+    const __m128d t2 = _mm_add_pd(_mm_mul_pd(_mm_add_pd(_mm_sub_pd(rh, rhi), rl), _mm_set1_pd(DEM_INVLN2_HI)),
+                                  _mm_add_pd(_mm_mul_pd(r, _mm_set1_pd(DEM_INVLN2_LO)), logclo));
+    const __m128d t3 = _mm_add_pd(kd, logc);
+    const __m128d hi = _mm_add_pd(t3, t1);
+    const __m128d lo = _mm_add_pd(_mm_add_pd(_mm_sub_pd(t3, hi), t1), t2);
+    const __m128d r2 = _mm_mul_pd(r, r);
+    const __m128d r4 = _mm_mul_pd(r2, r2);
+    /* r2 (A0 + r A1) + r4 ((A2 + r A3) + r2 A4) */
+    const __m128d q = _mm_add_pd(
+        _mm_mul_pd(r2, _mm_add_pd(_mm_set1_pd(DEM_LOG2_A0), _mm_mul_pd(r, _mm_set1_pd(DEM_LOG2_A1)))),
+        _mm_mul_pd(r4, _mm_add_pd(_mm_add_pd(_mm_set1_pd(DEM_LOG2_A2), _mm_mul_pd(r, _mm_set1_pd(DEM_LOG2_A3))),
+                                  _mm_mul_pd(r2, _mm_set1_pd(DEM_LOG2_A4)))));
+    return _mm_add_pd(hi, _mm_add_pd(lo, q));
+}
+
+/**
+ * dem_log2 on both lanes. Lanes that are not positive normal numbers (0, subnormal, negative, inf, NaN) send both
+ * lanes to the scalar dem_log2.
+ */
+static inline __m128d dem_log2_x2(__m128d x) {
+    /* positive normal <=> DBL_MIN <= x < inf (NaN fails both), the test (ix >> 52) - 1 < 0x7fe of dem_log2 */
+    const __m128d ok = _mm_and_pd(_mm_cmpge_pd(x, _mm_set1_pd(0x1p-1022)), _mm_cmplt_pd(x, _mm_set1_pd(INFINITY)));
+    if (DEM__UNLIKELY(_mm_movemask_pd(ok) != 3))
+        return _mm_set_pd(dem_log2(dem__hi(x)), dem_log2(dem__lo(x)));
+    return dem__log2_core_x2(x);
+}
+
+/**
+ * dem_exp2 on both lanes. A lane outside 2^-54 <= |x| < 512 (NaN included) sends both lanes to the scalar
+ * dem_exp2.
+ */
+static inline __m128d dem_exp2_x2(__m128d x) {
+    const __m128d ax = _mm_andnot_pd(_mm_set1_pd(-0.0), x);
+    /* 2^-54 <= |x| < 2^9: the exponent-field test 0x3c9 <= abstop < 0x408 of dem__exp2_inline */
+    const __m128d ok = _mm_and_pd(_mm_cmpge_pd(ax, _mm_set1_pd(0x1p-54)), _mm_cmplt_pd(ax, _mm_set1_pd(512.0)));
+    if (DEM__UNLIKELY(_mm_movemask_pd(ok) != 3))
+        return _mm_set_pd(dem_exp2(dem__hi(x)), dem_exp2(dem__lo(x)));
+    {
+        const __m128d shift = _mm_set1_pd(DEM_EXP2_SHIFT);
+        __m128d kd = _mm_add_pd(x, shift);
+        const __m128i ki = _mm_castpd_si128(kd);
+        /* table indices k mod N (pextrw reads the low 16 bits of each lane), 16-byte entries (tail, sbits) */
+        const __m128i idx = _mm_and_si128(ki, _mm_set1_epi64x((1 << DEM_EXP2_TABLE_BITS) - 1));
+        const dem_exp2_entry *e0 = dem_exp2_table + _mm_extract_epi16(idx, 0);
+        const dem_exp2_entry *e1 = dem_exp2_table + _mm_extract_epi16(idx, 4);
+        const __m128i p0 = _mm_loadu_si128((const __m128i *)e0);
+        const __m128i p1 = _mm_loadu_si128((const __m128i *)e1);
+        const __m128d tail = _mm_castsi128_pd(_mm_unpacklo_epi64(p0, p1));
+        const __m128i sbits = _mm_add_epi64(_mm_unpackhi_epi64(p0, p1), _mm_slli_epi64(ki, 52 - DEM_EXP2_TABLE_BITS));
+        __m128d r, r2, tmp, scale;
+        kd = _mm_sub_pd(kd, shift);
+        r = _mm_sub_pd(x, kd);
+        r2 = _mm_mul_pd(r, r);
+        /* ((tail + r C1) + r2 (C2 + r C3)) + (r2 r2) (C4 + r C5) */
+        tmp = _mm_add_pd(
+            _mm_add_pd(_mm_add_pd(tail, _mm_mul_pd(r, _mm_set1_pd(DEM_EXP2_C1))),
+                       _mm_mul_pd(r2, _mm_add_pd(_mm_set1_pd(DEM_EXP2_C2), _mm_mul_pd(r, _mm_set1_pd(DEM_EXP2_C3))))),
+            _mm_mul_pd(_mm_mul_pd(r2, r2),
+                       _mm_add_pd(_mm_set1_pd(DEM_EXP2_C4), _mm_mul_pd(r, _mm_set1_pd(DEM_EXP2_C5)))));
+        scale = _mm_castsi128_pd(sbits);
+        return _mm_add_pd(scale, _mm_mul_pd(scale, tmp));
+    }
+}
+
+/* memory forms of dem_log2_x2 / dem_exp2_x2 (two doubles in, two out) for the tests */
+static inline void dem_log2_x2_mem(const double *x, double *out) { _mm_storeu_pd(out, dem_log2_x2(_mm_loadu_pd(x))); }
+static inline void dem_exp2_x2_mem(const double *x, double *out) { _mm_storeu_pd(out, dem_exp2_x2(_mm_loadu_pd(x))); }
+
+/* -v where m, else v (m all ones or zeros): a sign flip, the bits of the scalar (-r) p */
+static inline __m128d dem__negsel(__m128d m, __m128d v) {
+    return _mm_xor_pd(v, _mm_and_pd(m, _mm_set1_pd(-0.0)));
+}
+
+static inline __m128d dem__pair(const double *a, const double *b, int i) {
+    return _mm_loadh_pd(_mm_load_sd(a + i), b + i);
+}
+
+/**
+ * The two-body PSE support of _pse_support_core2 (dem/_contact_body.pxi) in the two lanes, same statements in the
+ * same order: out_a, out_b the local support points, gthu_a, gthu_b (four consecutive doubles each: the G, Tt, H,
+ * Uu fields of SupInfo) the weights (1 + X, X, 1 + Y, Y); returns sw_a | sw_b << 1 | zb_a << 2 | zb_b << 3.
+ * Preconditions of _pse_support_core for both bodies (_pse_support_regular).
+ */
+static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
+                                   double *gthu_a, const double *sh_b, double k1_b, double k2_b, const double *n_b,
+                                   double *out_b, double *gthu_b) {
+    const __m128d zero = _mm_setzero_pd();
+    const __m128d onev = _mm_set1_pd(1.0);
+    const __m128d absm = _mm_set1_pd(-0.0);
+    const __m128d k1 = _mm_set_pd(k1_b, k1_a);
+    const __m128d k2 = _mm_set_pd(k2_b, k2_a);
+    const __m128d e1 = dem__pair(sh_a, sh_b, 6);
+    const __m128d e2 = dem__pair(sh_a, sh_b, 7);
+    const __m128d nx = dem__pair(n_a, n_b, 0);
+    const __m128d ny = dem__pair(n_a, n_b, 1);
+    const __m128d nz = dem__pair(n_a, n_b, 2);
+    /* n_i >= 0 (false for NaN, like the scalar test) */
+    const __m128d gx = _mm_cmpge_pd(nx, zero);
+    const __m128d gy = _mm_cmpge_pd(ny, zero);
+    const __m128d gz = _mm_cmpge_pd(nz, zero);
+    const __m128d rx = dem__sel(gx, dem__pair(sh_a, sh_b, 0), dem__pair(sh_a, sh_b, 1));
+    const __m128d ry = dem__sel(gy, dem__pair(sh_a, sh_b, 2), dem__pair(sh_a, sh_b, 3));
+    const __m128d rz = dem__sel(gz, dem__pair(sh_a, sh_b, 4), dem__pair(sh_a, sh_b, 5));
+    const __m128d a = _mm_mul_pd(_mm_andnot_pd(absm, nx), rx);
+    const __m128d b = _mm_mul_pd(_mm_andnot_pd(absm, ny), ry);
+    const __m128d c = _mm_mul_pd(_mm_andnot_pd(absm, nz), rz);
+    const __m128d sw = _mm_cmplt_pd(a, b);
+    const __m128d ma = dem__sel(sw, b, a);
+    const __m128d mi = dem__sel(sw, a, b);
+    const __m128d la = dem_log2_x2(ma);
+    const __m128d lt = _mm_sub_pd(dem_log2_x2(mi), la);
+    const __m128d lc = dem_log2_x2(c);
+    const __m128d X = dem_exp2_x2(_mm_mul_pd(_mm_add_pd(k1, onev), lt));
+    const __m128d G = _mm_add_pd(onev, X);
+    const __m128d LG = dem_log2_x2(G);
+    /* lc - (la + (1 - 0.5 e1) LG) */
+    const __m128d lgc = _mm_sub_pd(lc, _mm_add_pd(la, _mm_mul_pd(_mm_sub_pd(onev, _mm_mul_pd(_mm_set1_pd(0.5), e1)),
+                                                                 LG)));
+    const __m128d zb = _mm_cmpgt_pd(lgc, zero);
+    const __m128d lu = dem__negsel(zb, lgc);
+    const __m128d Y = dem_exp2_x2(_mm_mul_pd(_mm_add_pd(k2, onev), lu));
+    const __m128d H = _mm_add_pd(onev, Y);
+    const __m128d LH = dem_log2_x2(H);
+    /* (-0.5 e1) LG - (0.5 e2) LH */
+    const __m128d E = _mm_sub_pd(_mm_mul_pd(_mm_mul_pd(_mm_set1_pd(-0.5), e1), LG),
+                                 _mm_mul_pd(_mm_mul_pd(_mm_set1_pd(0.5), e2), LH));
+    const __m128d Ul = _mm_mul_pd(k2, lu);
+    const __m128d Ls = dem__sel(zb, _mm_add_pd(E, Ul), E);
+    /* (-0.5 e2) LH + (zb ? 0 : Ul): the addition of +0.0 is kept (it turns -0.0 into +0.0) */
+    const __m128d Lz = _mm_add_pd(_mm_mul_pd(_mm_mul_pd(_mm_set1_pd(-0.5), e2), LH), _mm_andnot_pd(zb, Ul));
+    const __m128d xM = dem_exp2_x2(Ls);
+    const __m128d xm = dem_exp2_x2(_mm_add_pd(Ls, _mm_mul_pd(k1, lt)));
+    const __m128d zz = dem_exp2_x2(Lz);
+    const __m128d px = dem__sel(sw, xm, xM);
+    const __m128d py = dem__sel(sw, xM, xm);
+    /* n_i >= 0 ? r p : (-r) p */
+    const __m128d ox = dem__negsel(_mm_cmpnge_pd(nx, zero), _mm_mul_pd(rx, px));
+    const __m128d oy = dem__negsel(_mm_cmpnge_pd(ny, zero), _mm_mul_pd(ry, py));
+    const __m128d oz = dem__negsel(_mm_cmpnge_pd(nz, zero), _mm_mul_pd(rz, zz));
+    _mm_storel_pd(out_a, ox);
+    _mm_storeh_pd(out_b, ox);
+    _mm_storel_pd(out_a + 1, oy);
+    _mm_storeh_pd(out_b + 1, oy);
+    _mm_storel_pd(out_a + 2, oz);
+    _mm_storeh_pd(out_b + 2, oz);
+    /* (1 + X, X) and (1 + Y, Y) of each lane */
+    _mm_storeu_pd(gthu_a, _mm_unpacklo_pd(G, X));
+    _mm_storeu_pd(gthu_a + 2, _mm_unpacklo_pd(H, Y));
+    _mm_storeu_pd(gthu_b, _mm_unpackhi_pd(G, X));
+    _mm_storeu_pd(gthu_b + 2, _mm_unpackhi_pd(H, Y));
+    return _mm_movemask_pd(sw) | (_mm_movemask_pd(zb) << 2);
+}
+
+#else /* no SSE2: the scalar statements, lane by lane */
+
+static inline void dem_log2_x2_mem(const double *x, double *out) {
+    out[0] = dem_log2(x[0]);
+    out[1] = dem_log2(x[1]);
+}
+static inline void dem_exp2_x2_mem(const double *x, double *out) {
+    out[0] = dem_exp2(x[0]);
+    out[1] = dem_exp2(x[1]);
+}
+
+static inline int dem__pse_support1(const double *sh, double k1, double k2, const double *n, double *out,
+                                    double *gthu) {
+    double rx = n[0] >= 0.0 ? sh[0] : sh[1];
+    double ry = n[1] >= 0.0 ? sh[2] : sh[3];
+    double rz = n[2] >= 0.0 ? sh[4] : sh[5];
+    double a = fabs(n[0]) * rx, b = fabs(n[1]) * ry, c = fabs(n[2]) * rz;
+    int sw = a < b;
+    double ma = sw ? b : a, mi = sw ? a : b;
+    double la = dem_log2(ma);
+    double lt = dem_log2(mi) - la;
+    double lc = dem_log2(c);
+    double X = dem_exp2((k1 + 1.0) * lt);
+    double LG = dem_log2(1.0 + X);
+    double lgc = lc - (la + (1.0 - 0.5 * sh[6]) * LG);
+    int zb = lgc > 0.0;
+    double lu = zb ? -lgc : lgc;
+    double Y = dem_exp2((k2 + 1.0) * lu);
+    double LH = dem_log2(1.0 + Y);
+    double E = (-0.5 * sh[6]) * LG - (0.5 * sh[7]) * LH;
+    double Ul = k2 * lu;
+    double Ls = zb ? E + Ul : E;
+    double Lz = (-0.5 * sh[7]) * LH + (zb ? 0.0 : Ul);
+    double xM = dem_exp2(Ls);
+    double xm = dem_exp2(Ls + k1 * lt);
+    double zz = dem_exp2(Lz);
+    double px = sw ? xm : xM, py = sw ? xM : xm;
+    out[0] = n[0] >= 0.0 ? rx * px : (-rx) * px;
+    out[1] = n[1] >= 0.0 ? ry * py : (-ry) * py;
+    out[2] = n[2] >= 0.0 ? rz * zz : (-rz) * zz;
+    gthu[0] = 1.0 + X;
+    gthu[1] = X;
+    gthu[2] = 1.0 + Y;
+    gthu[3] = Y;
+    return sw | (zb << 2);
+}
+
+static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
+                                   double *gthu_a, const double *sh_b, double k1_b, double k2_b, const double *n_b,
+                                   double *out_b, double *gthu_b) {
+    return dem__pse_support1(sh_a, k1_a, k2_a, n_a, out_a, gthu_a)
+           | (dem__pse_support1(sh_b, k1_b, k2_b, n_b, out_b, gthu_b) << 1);
+}
+
+#endif /* DEM__HAVE_SSE2 */
+
+#endif /* DEM_PSE_SUPPORT2_H */
