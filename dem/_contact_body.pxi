@@ -321,27 +321,32 @@ cdef inline void _pse_support_core2(const double* sh_a, double k1_a, double k2_a
         info_b.gc = 1 - zb_b
 
 
-# ---- the two-body kernel in the two lanes of SSE2 vectors (dem/_pse_support2.h): the statements of
-# ---- _pse_support_core2 in the same order, bit-identical (tests/test_support_simd.py); scalar code without SSE2
+# ---- the two-body kernel in the two lanes of SSE2 vectors (dem/_pse_support2.h): _pse_support_regular of both
+# ---- directions, then the statements of _pse_support_core2 in the same order, bit-identical
+# ---- (tests/test_support_simd.py); scalar code without SSE2
 cdef extern from "_pse_support2.h" nogil:
     int _pse_support2_x2 "dem_pse_support2"(const double* sh_a, double k1_a, double k2_a, const double* n_a,
                                             double* out_a, double* gthu_a, const double* sh_b, double k1_b,
                                             double k2_b, const double* n_b, double* out_b, double* gthu_b)
 
 
-cdef inline void _pse_support_core2v(const double* sh_a, double k1_a, double k2_a, const double* n_a, double* out_a,
-                                     SupInfo* info_a, const double* sh_b, double k1_b, double k2_b,
-                                     const double* n_b, double* out_b, SupInfo* info_b) noexcept nogil:
-    """_pse_support_core2 through the 2-lane kernel (info_a, info_b not NULL): same outputs and SupInfo fields.
-    The kernel writes G, Tt, H, Uu as four consecutive doubles (declared in that order in SupInfo)."""
+cdef inline int _pse_support_pair(const double* sh_a, double k1_a, double k2_a, const double* n_a, double* out_a,
+                                  SupInfo* info_a, const double* sh_b, double k1_b, double k2_b,
+                                  const double* n_b, double* out_b, SupInfo* info_b) noexcept nogil:
+    """0 (nothing written) unless _pse_support_regular holds for both directions; otherwise 1, with the outputs and
+    SupInfo fields (ok, G, Tt, H, Uu, ab, gc; info_a, info_b not NULL) of _pse_support_core2. The kernel writes
+    G, Tt, H, Uu as four consecutive doubles (declared in that order in SupInfo)."""
     cdef int f = _pse_support2_x2(sh_a, k1_a, k2_a, n_a, out_a, &info_a.G, sh_b, k1_b, k2_b, n_b, out_b,
                                   &info_b.G)
-    info_a.ok = 1 if (n_a[0] != 0.0 and n_a[1] != 0.0 and n_a[2] != 0.0) else 0
+    if f < 0:
+        return 0
+    info_a.ok = (f >> 4) & 1
     info_a.ab = 1 - (f & 1)
     info_a.gc = 1 - ((f >> 2) & 1)
-    info_b.ok = 1 if (n_b[0] != 0.0 and n_b[1] != 0.0 and n_b[2] != 0.0) else 0
+    info_b.ok = (f >> 5) & 1
     info_b.ab = 1 - ((f >> 1) & 1)
     info_b.gc = 1 - ((f >> 3) & 1)
+    return 1
 
 
 cdef inline void _pse_support_local(const double* s, double k1, double k2, const double* n, double* out,

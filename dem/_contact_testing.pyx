@@ -70,8 +70,9 @@ def pse_support_points(const double[:, ::1] shapes, const double[:, ::1] dirs, b
 def pse_support_info(const double[:, ::1] shapes, const double[:, ::1] dirs, int mode):
     """Local support points and SupInfo fields of PSE rows: (out (n, 3), weights (n, 4) = G, Tt, H, Uu, flags
     (n, 3) = ok, ab, gc). mode 0: one row at a time (_pse_support_local); mode 1: rows (2k, 2k + 1) through the
-    interleaved scalar kernel _pse_support_core2, mode 2: through the 2-lane SSE2 kernel _pse_support_core2v, where
-    both rows are regular (otherwise, and for the last row of odd n, single). Rows that are not regular leave the
+    interleaved scalar kernel _pse_support_core2, mode 2: through the 2-lane SSE2 kernel _pse_support_pair, where
+    both rows are regular (otherwise, and for the last row of odd n, single; mode 2 checks that the pair kernel
+    refuses such pairs). Rows that are not regular leave the
     weights and ab, gc at zero."""
     cdef Py_ssize_t n = shapes.shape[0], i, j
     cdef double k1a, k2a, k1b, k2b
@@ -104,9 +105,19 @@ def pse_support_info(const double[:, ::1] shapes, const double[:, ::1] dirs, int
                 _pse_support_core2(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &inf[0],
                                    &shapes[i + 1, 0], k1b, k2b, &dirs[i + 1, 0], &o[i + 1, 0], &inf[1])
             else:
-                _pse_support_core2v(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &inf[0],
-                                    &shapes[i + 1, 0], k1b, k2b, &dirs[i + 1, 0], &o[i + 1, 0], &inf[1])
+                m = _pse_support_pair(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &inf[0],
+                                      &shapes[i + 1, 0], k1b, k2b, &dirs[i + 1, 0], &o[i + 1, 0], &inf[1])
+                if m != 1:
+                    raise AssertionError("the pair kernel refused two regular directions")
             m = 2
+        elif mode == 2 and i + 1 < n:
+            # not both regular: the pair kernel must refuse and leave its outputs untouched
+            o[i, 0] = o[i, 1] = o[i, 2] = 7.0
+            if _pse_support_pair(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &inf[0],
+                                 &shapes[i + 1, 0], k1a, k2a, &dirs[i + 1, 0], &o[i + 1, 0], &inf[1]) != 0 or \
+                    o[i, 0] != 7.0 or inf[0].G != 0.0:
+                raise AssertionError("the pair kernel accepted a direction that is not regular")
+            _pse_support_local(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &inf[0])
         else:
             _pse_support_local(&shapes[i, 0], k1a, k2a, &dirs[i, 0], &o[i, 0], &inf[0])
         for j in range(m):

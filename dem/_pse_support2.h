@@ -2,8 +2,9 @@
  * __m128d vectors, bit-identical to two scalar evaluations (dem/_contact_body.pxi, _pse_support_core).
  *
  *   int dem_pse_support2(sh_a, k1_a, k2_a, n_a, out_a, gthu_a, sh_b, k1_b, k2_b, n_b, out_b, gthu_b)
- *       support points out_a, out_b (local frames) and the Jacobian weights gthu = (1 + X, X, 1 + Y, Y) of each
- *       body; returns the selection bits sw_a | sw_b << 1 | zb_a << 2 | zb_b << 3 (a < b; lgc > 0)
+ *       -1 (nothing written) unless both directions pass _pse_support_regular; otherwise the support points
+ *       out_a, out_b (local frames) and the Jacobian weights gthu = (1 + X, X, 1 + Y, Y) of each body, and the
+ *       bits sw_a | sw_b << 1 | zb_a << 2 | zb_b << 3 | ok_a << 4 | ok_b << 5 (a < b; lgc > 0; no zero component)
  *   __m128d dem_log2_x2(__m128d x), dem_exp2_x2(__m128d x)
  *       dem_log2 / dem_exp2 of dem/_fastmath.h on both lanes, the same bits per lane (SSE2 only)
  *   void dem_log2_x2_mem(const double *x, double *out), dem_exp2_x2_mem(...)   the same on two doubles in memory
@@ -26,26 +27,146 @@
 
 #include "_fastmath.h"
 
+#if defined(__GNUC__) || defined(__clang__)
+/* the 2-lane kernels are large enough that GCC's inliner declines them (5 call sites of dem_exp2_x2 in _mink),
+   which costs calls, constant reloads and spills on the hot path: forced inline */
+#define DEM__INLINE static inline __attribute__((always_inline))
+#else
+#define DEM__INLINE static inline
+#endif
+
 #if defined(DEM__HAVE_SSE2)
 
-/* the two lanes of v through memory-free moves */
-static inline double dem__lo(__m128d v) { return _mm_cvtsd_f64(v); }
-static inline double dem__hi(__m128d v) { return _mm_cvtsd_f64(_mm_unpackhi_pd(v, v)); }
+/* The broadcast constants of the 2-lane kernels (doubles, then bit patterns), 16-byte aligned pairs. Read through a base pointer GCC cannot see
+   through (an empty asm): for a visible constant it rebuilds every broadcast from the scalar (movsd + unpcklpd, two
+   instructions per use); opaque, each use is one aligned load or a memory operand of the arithmetic. */
+#if defined(__GNUC__) || defined(__clang__)
+#define DEM__ALIGN16 __attribute__((aligned(16)))
+#elif defined(_MSC_VER)
+#define DEM__ALIGN16 __declspec(align(16))
+#else
+#define DEM__ALIGN16
+#endif
+
+enum {
+    DEM__K_ONE,
+    DEM__K_KMAGIC,
+    DEM__K_INVLN2_HI,
+    DEM__K_INVLN2_LO,
+    DEM__K_LA0,
+    DEM__K_LA1,
+    DEM__K_LA2,
+    DEM__K_LA3,
+    DEM__K_LA4,
+    DEM__K_DBL_MIN,
+    DEM__K_INF,
+    DEM__K_NEG0,
+    DEM__K_TINY,
+    DEM__K_BIG,
+    DEM__K_SHIFT,
+    DEM__K_EC1,
+    DEM__K_EC2,
+    DEM__K_EC3,
+    DEM__K_EC4,
+    DEM__K_EC5,
+    DEM__K_HALF,
+    DEM__K_MHALF,
+    DEM__K_TINYN,
+    DEM__K_COUNT
+};
+DEM__ALIGN16 static const double dem__x2k[DEM__K_COUNT][2] = {
+    {1.0, 1.0},
+    {0x1p52 + 0x1p11, 0x1p52 + 0x1p11},
+    {DEM_INVLN2_HI, DEM_INVLN2_HI},
+    {DEM_INVLN2_LO, DEM_INVLN2_LO},
+    {DEM_LOG2_A0, DEM_LOG2_A0},
+    {DEM_LOG2_A1, DEM_LOG2_A1},
+    {DEM_LOG2_A2, DEM_LOG2_A2},
+    {DEM_LOG2_A3, DEM_LOG2_A3},
+    {DEM_LOG2_A4, DEM_LOG2_A4},
+    {0x1p-1022, 0x1p-1022},
+    {INFINITY, INFINITY},
+    {-0.0, -0.0},
+    {0x1p-54, 0x1p-54},
+    {512.0, 512.0},
+    {DEM_EXP2_SHIFT, DEM_EXP2_SHIFT},
+    {DEM_EXP2_C1, DEM_EXP2_C1},
+    {DEM_EXP2_C2, DEM_EXP2_C2},
+    {DEM_EXP2_C3, DEM_EXP2_C3},
+    {DEM_EXP2_C4, DEM_EXP2_C4},
+    {DEM_EXP2_C5, DEM_EXP2_C5},
+    {0.5, 0.5},
+    {-0.5, -0.5},
+    {1e-150, 1e-150}
+};
+
+static inline const double *dem__x2k_base(void) {
+    const double *p = &dem__x2k[0][0];
+#if defined(__GNUC__) || defined(__clang__)
+    __asm__("" : "+r"(p));
+#endif
+    return p;
+}
+
+#if defined(__GNUC__) || defined(__clang__) || defined(_MSC_VER)
+#define DEM__K(name) _mm_load_pd(dem__x2k_base() + 2 * DEM__K_##name)
+#else
+#define DEM__K(name) _mm_loadu_pd(dem__x2k_base() + 2 * DEM__K_##name)
+#endif
+
+enum {
+    DEM__KI_LOG2_OFF,
+    DEM__KI_OFFMASK,
+    DEM__KI_KXOR,
+    DEM__KI_TOP12,
+    DEM__KI_ONEBIN,
+    DEM__KI_HI26,
+    DEM__KI_HI21,
+    DEM__KI_IDXMASK,
+    DEM__KI_COUNT
+};
+DEM__ALIGN16 static const uint64_t dem__x2ki[DEM__KI_COUNT][2] = {
+    {DEM_LOG2_OFF, DEM_LOG2_OFF},
+    {(((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32), (((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32)},
+    {UINT64_C(0x4330000000000800), UINT64_C(0x4330000000000800)},
+    {(UINT64_C(0xfff) << 52), (UINT64_C(0xfff) << 52)},
+    {((uint64_t)DEM_LOG2_ONE_BIN * 32), ((uint64_t)DEM_LOG2_ONE_BIN * 32)},
+    {DEM__HI26_MASK, DEM__HI26_MASK},
+    {DEM__HI21_MASK, DEM__HI21_MASK},
+    {(((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1), (((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1)}
+};
+
+static inline const uint64_t *dem__x2ki_base(void) {
+    const uint64_t *p = &dem__x2ki[0][0];
+#if defined(__GNUC__) || defined(__clang__)
+    __asm__("" : "+r"(p));
+#endif
+    return p;
+}
+
+#define DEM__KI(name) _mm_load_si128((const __m128i *)(dem__x2ki_base() + 2 * DEM__KI_##name))
+
+/* both lanes by the scalar functions (a lane needs the special path): out of line, off the hot path */
+DEM__COLD __m128d dem__log2_x2_scalar(__m128d x) {
+    return _mm_set_pd(dem_log2(_mm_cvtsd_f64(_mm_unpackhi_pd(x, x))), dem_log2(_mm_cvtsd_f64(x)));
+}
+
+DEM__COLD __m128d dem__exp2_x2_scalar(__m128d x) {
+    return _mm_set_pd(dem_exp2(_mm_cvtsd_f64(_mm_unpackhi_pd(x, x))), dem_exp2(_mm_cvtsd_f64(x)));
+}
 
 /* m ? a : b per lane (m all ones or all zeros) */
 static inline __m128d dem__sel(__m128d m, __m128d a, __m128d b) {
     return _mm_or_pd(_mm_and_pd(m, a), _mm_andnot_pd(m, b));
 }
 
-static inline __m128d dem__mask_pd(uint64_t m) { return _mm_castsi128_pd(_mm_set1_epi64x((long long)m)); }
-
 /* dem__log2_core on both lanes (bit patterns of positive normal numbers), returning hi + lo as dem_log2 does */
-static inline __m128d dem__log2_core_x2(__m128d x) {
+DEM__INLINE __m128d dem__log2_core_x2(__m128d x) {
     const __m128i ix = _mm_castpd_si128(x);
-    const __m128i tmp = _mm_sub_epi64(ix, _mm_set1_epi64x((long long)DEM_LOG2_OFF));
+    const __m128i tmp = _mm_sub_epi64(ix, DEM__KI(LOG2_OFF));
     /* byte offsets of the 32-byte table entries (below 2^13: pextrw reads them) */
     const __m128i offv = _mm_and_si128(_mm_srli_epi64(tmp, 52 - DEM_LOG2_TABLE_BITS - 5),
-                                       _mm_set1_epi64x(((long long)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32));
+                                       DEM__KI(OFFMASK));
     const size_t off0 = (size_t)_mm_extract_epi16(offv, 0);
     const size_t off1 = (size_t)_mm_extract_epi16(offv, 4);
     const double *e0 = (const double *)((const char *)dem_log2_table + off0);
@@ -59,24 +180,24 @@ static inline __m128d dem__log2_core_x2(__m128d x) {
     /* (double)k, k = tmp >> 52 (arithmetic): u = tmp >> 52 (logical) is k mod 2^12, and u ^ 2^11 = k + 2^11; with
        the exponent field of 2^52 above it, the double 2^52 + k + 2^11 minus (2^52 + 2^11) is k, exactly */
     const __m128d kd = _mm_sub_pd(
-        _mm_castsi128_pd(_mm_xor_si128(_mm_srli_epi64(tmp, 52), _mm_set1_epi64x(0x4330000000000800LL))),
-        _mm_set1_pd(0x1p52 + 0x1p11));
-    const __m128i iz = _mm_sub_epi64(ix, _mm_and_si128(tmp, _mm_set1_epi64x((long long)(UINT64_C(0xfff) << 52))));
+        _mm_castsi128_pd(_mm_xor_si128(_mm_srli_epi64(tmp, 52), DEM__KI(KXOR))),
+        DEM__K(KMAGIC));
+    const __m128i iz = _mm_sub_epi64(ix, _mm_and_si128(tmp, DEM__KI(TOP12)));
     const __m128d z = _mm_castsi128_pd(iz);
     /* zmask: all ones in the bin of 1.0, else the 26-bit split; off < 2^13 so the 32-bit compare of the low dword
        decides, and the shuffle copies that dword's mask into the high one */
-    const __m128i one = _mm_cmpeq_epi32(offv, _mm_set1_epi64x((long long)DEM_LOG2_ONE_BIN * 32));
+    const __m128i one = _mm_cmpeq_epi32(offv, DEM__KI(ONEBIN));
     const __m128i zmask = _mm_or_si128(_mm_shuffle_epi32(one, _MM_SHUFFLE(2, 2, 0, 0)),
-                                       _mm_set1_epi64x((long long)DEM__HI26_MASK));
+                                       DEM__KI(HI26));
     const __m128d zh = _mm_castsi128_pd(_mm_and_si128(iz, zmask));
     const __m128d zl = _mm_sub_pd(z, zh);
-    const __m128d rh = _mm_sub_pd(_mm_mul_pd(zh, invc), _mm_set1_pd(1.0));
+    const __m128d rh = _mm_sub_pd(_mm_mul_pd(zh, invc), DEM__K(ONE));
     const __m128d rl = _mm_mul_pd(zl, invc);
     const __m128d r = _mm_add_pd(rh, rl);
-    const __m128d rhi = _mm_and_pd(rh, dem__mask_pd(DEM__HI21_MASK));
-    const __m128d t1 = _mm_mul_pd(rhi, _mm_set1_pd(DEM_INVLN2_HI));
-    const __m128d t2 = _mm_add_pd(_mm_mul_pd(_mm_add_pd(_mm_sub_pd(rh, rhi), rl), _mm_set1_pd(DEM_INVLN2_HI)),
-                                  _mm_add_pd(_mm_mul_pd(r, _mm_set1_pd(DEM_INVLN2_LO)), logclo));
+    const __m128d rhi = _mm_and_pd(rh, _mm_castsi128_pd(DEM__KI(HI21)));
+    const __m128d t1 = _mm_mul_pd(rhi, DEM__K(INVLN2_HI));
+    const __m128d t2 = _mm_add_pd(_mm_mul_pd(_mm_add_pd(_mm_sub_pd(rh, rhi), rl), DEM__K(INVLN2_HI)),
+                                  _mm_add_pd(_mm_mul_pd(r, DEM__K(INVLN2_LO)), logclo));
     const __m128d t3 = _mm_add_pd(kd, logc);
     const __m128d hi = _mm_add_pd(t3, t1);
     const __m128d lo = _mm_add_pd(_mm_add_pd(_mm_sub_pd(t3, hi), t1), t2);
@@ -84,9 +205,9 @@ static inline __m128d dem__log2_core_x2(__m128d x) {
     const __m128d r4 = _mm_mul_pd(r2, r2);
     /* r2 (A0 + r A1) + r4 ((A2 + r A3) + r2 A4) */
     const __m128d q = _mm_add_pd(
-        _mm_mul_pd(r2, _mm_add_pd(_mm_set1_pd(DEM_LOG2_A0), _mm_mul_pd(r, _mm_set1_pd(DEM_LOG2_A1)))),
-        _mm_mul_pd(r4, _mm_add_pd(_mm_add_pd(_mm_set1_pd(DEM_LOG2_A2), _mm_mul_pd(r, _mm_set1_pd(DEM_LOG2_A3))),
-                                  _mm_mul_pd(r2, _mm_set1_pd(DEM_LOG2_A4)))));
+        _mm_mul_pd(r2, _mm_add_pd(DEM__K(LA0), _mm_mul_pd(r, DEM__K(LA1)))),
+        _mm_mul_pd(r4, _mm_add_pd(_mm_add_pd(DEM__K(LA2), _mm_mul_pd(r, DEM__K(LA3))),
+                                  _mm_mul_pd(r2, DEM__K(LA4)))));
     return _mm_add_pd(hi, _mm_add_pd(lo, q));
 }
 
@@ -94,11 +215,11 @@ static inline __m128d dem__log2_core_x2(__m128d x) {
  * dem_log2 on both lanes. Lanes that are not positive normal numbers (0, subnormal, negative, inf, NaN) send both
  * lanes to the scalar dem_log2.
  */
-static inline __m128d dem_log2_x2(__m128d x) {
+DEM__INLINE __m128d dem_log2_x2(__m128d x) {
     /* positive normal <=> DBL_MIN <= x < inf (NaN fails both), the test (ix >> 52) - 1 < 0x7fe of dem_log2 */
-    const __m128d ok = _mm_and_pd(_mm_cmpge_pd(x, _mm_set1_pd(0x1p-1022)), _mm_cmplt_pd(x, _mm_set1_pd(INFINITY)));
+    const __m128d ok = _mm_and_pd(_mm_cmpge_pd(x, DEM__K(DBL_MIN)), _mm_cmplt_pd(x, DEM__K(INF)));
     if (DEM__UNLIKELY(_mm_movemask_pd(ok) != 3))
-        return _mm_set_pd(dem_log2(dem__hi(x)), dem_log2(dem__lo(x)));
+        return dem__log2_x2_scalar(x);
     return dem__log2_core_x2(x);
 }
 
@@ -106,18 +227,18 @@ static inline __m128d dem_log2_x2(__m128d x) {
  * dem_exp2 on both lanes. A lane outside 2^-54 <= |x| < 512 (NaN included) sends both lanes to the scalar
  * dem_exp2.
  */
-static inline __m128d dem_exp2_x2(__m128d x) {
-    const __m128d ax = _mm_andnot_pd(_mm_set1_pd(-0.0), x);
+DEM__INLINE __m128d dem_exp2_x2(__m128d x) {
+    const __m128d ax = _mm_andnot_pd(DEM__K(NEG0), x);
     /* 2^-54 <= |x| < 2^9: the exponent-field test 0x3c9 <= abstop < 0x408 of dem__exp2_inline */
-    const __m128d ok = _mm_and_pd(_mm_cmpge_pd(ax, _mm_set1_pd(0x1p-54)), _mm_cmplt_pd(ax, _mm_set1_pd(512.0)));
+    const __m128d ok = _mm_and_pd(_mm_cmpge_pd(ax, DEM__K(TINY)), _mm_cmplt_pd(ax, DEM__K(BIG)));
     if (DEM__UNLIKELY(_mm_movemask_pd(ok) != 3))
-        return _mm_set_pd(dem_exp2(dem__hi(x)), dem_exp2(dem__lo(x)));
+        return dem__exp2_x2_scalar(x);
     {
-        const __m128d shift = _mm_set1_pd(DEM_EXP2_SHIFT);
+        const __m128d shift = DEM__K(SHIFT);
         __m128d kd = _mm_add_pd(x, shift);
         const __m128i ki = _mm_castpd_si128(kd);
         /* table indices k mod N (pextrw reads the low 16 bits of each lane), 16-byte entries (tail, sbits) */
-        const __m128i idx = _mm_and_si128(ki, _mm_set1_epi64x((1 << DEM_EXP2_TABLE_BITS) - 1));
+        const __m128i idx = _mm_and_si128(ki, DEM__KI(IDXMASK));
         const dem_exp2_entry *e0 = dem_exp2_table + _mm_extract_epi16(idx, 0);
         const dem_exp2_entry *e1 = dem_exp2_table + _mm_extract_epi16(idx, 4);
         const __m128i p0 = _mm_loadu_si128((const __m128i *)e0);
@@ -130,10 +251,10 @@ static inline __m128d dem_exp2_x2(__m128d x) {
         r2 = _mm_mul_pd(r, r);
         /* ((tail + r C1) + r2 (C2 + r C3)) + (r2 r2) (C4 + r C5) */
         tmp = _mm_add_pd(
-            _mm_add_pd(_mm_add_pd(tail, _mm_mul_pd(r, _mm_set1_pd(DEM_EXP2_C1))),
-                       _mm_mul_pd(r2, _mm_add_pd(_mm_set1_pd(DEM_EXP2_C2), _mm_mul_pd(r, _mm_set1_pd(DEM_EXP2_C3))))),
+            _mm_add_pd(_mm_add_pd(tail, _mm_mul_pd(r, DEM__K(EC1))),
+                       _mm_mul_pd(r2, _mm_add_pd(DEM__K(EC2), _mm_mul_pd(r, DEM__K(EC3))))),
             _mm_mul_pd(_mm_mul_pd(r2, r2),
-                       _mm_add_pd(_mm_set1_pd(DEM_EXP2_C4), _mm_mul_pd(r, _mm_set1_pd(DEM_EXP2_C5)))));
+                       _mm_add_pd(DEM__K(EC4), _mm_mul_pd(r, DEM__K(EC5)))));
         scale = _mm_castsi128_pd(sbits);
         return _mm_add_pd(scale, _mm_mul_pd(scale, tmp));
     }
@@ -145,7 +266,7 @@ static inline void dem_exp2_x2_mem(const double *x, double *out) { _mm_storeu_pd
 
 /* -v where m, else v (m all ones or zeros): a sign flip, the bits of the scalar (-r) p */
 static inline __m128d dem__negsel(__m128d m, __m128d v) {
-    return _mm_xor_pd(v, _mm_and_pd(m, _mm_set1_pd(-0.0)));
+    return _mm_xor_pd(v, _mm_and_pd(m, DEM__K(NEG0)));
 }
 
 static inline __m128d dem__pair(const double *a, const double *b, int i) {
@@ -155,15 +276,15 @@ static inline __m128d dem__pair(const double *a, const double *b, int i) {
 /**
  * The two-body PSE support of _pse_support_core2 (dem/_contact_body.pxi) in the two lanes, same statements in the
  * same order: out_a, out_b the local support points, gthu_a, gthu_b (four consecutive doubles each: the G, Tt, H,
- * Uu fields of SupInfo) the weights (1 + X, X, 1 + Y, Y); returns sw_a | sw_b << 1 | zb_a << 2 | zb_b << 3.
- * Preconditions of _pse_support_core for both bodies (_pse_support_regular).
+ * Uu fields of SupInfo) the weights (1 + X, X, 1 + Y, Y); returns sw_a | sw_b << 1 | zb_a << 2 | zb_b << 3 |
+ * ok_a << 4 | ok_b << 5, or -1 without writing anything when a direction fails _pse_support_regular.
  */
-static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
-                                   double *gthu_a, const double *sh_b, double k1_b, double k2_b, const double *n_b,
-                                   double *out_b, double *gthu_b) {
+DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
+                                 double *gthu_a, const double *sh_b, double k1_b, double k2_b, const double *n_b,
+                                 double *out_b, double *gthu_b) {
     const __m128d zero = _mm_setzero_pd();
-    const __m128d onev = _mm_set1_pd(1.0);
-    const __m128d absm = _mm_set1_pd(-0.0);
+    const __m128d onev = DEM__K(ONE);
+    const __m128d absm = DEM__K(NEG0);
     const __m128d k1 = _mm_set_pd(k1_b, k1_a);
     const __m128d k2 = _mm_set_pd(k2_b, k2_a);
     const __m128d e1 = dem__pair(sh_a, sh_b, 6);
@@ -171,6 +292,18 @@ static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a,
     const __m128d nx = dem__pair(n_a, n_b, 0);
     const __m128d ny = dem__pair(n_a, n_b, 1);
     const __m128d nz = dem__pair(n_a, n_b, 2);
+    /* _pse_support_regular of both bodies: no component with n != 0 and |n| < 1e-150 (false for NaN, as in the
+       scalar test), and nx != 0 or ny != 0 (cmpneq is true for NaN, like the scalar !=) */
+    const __m128d tiny = DEM__K(TINYN);
+    const __m128d nzx = _mm_cmpneq_pd(nx, zero);
+    const __m128d nzy = _mm_cmpneq_pd(ny, zero);
+    const __m128d nzz = _mm_cmpneq_pd(nz, zero);
+    const __m128d bad = _mm_or_pd(
+        _mm_or_pd(_mm_and_pd(nzx, _mm_cmplt_pd(_mm_andnot_pd(absm, nx), tiny)),
+                  _mm_and_pd(nzy, _mm_cmplt_pd(_mm_andnot_pd(absm, ny), tiny))),
+        _mm_or_pd(_mm_and_pd(nzz, _mm_cmplt_pd(_mm_andnot_pd(absm, nz), tiny)), _mm_cmpeq_pd(_mm_or_pd(nzx, nzy), zero)));
+    if (_mm_movemask_pd(bad) != 0)
+        return -1;
     /* n_i >= 0 (false for NaN, like the scalar test) */
     const __m128d gx = _mm_cmpge_pd(nx, zero);
     const __m128d gy = _mm_cmpge_pd(ny, zero);
@@ -191,7 +324,7 @@ static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a,
     const __m128d G = _mm_add_pd(onev, X);
     const __m128d LG = dem_log2_x2(G);
     /* lc - (la + (1 - 0.5 e1) LG) */
-    const __m128d lgc = _mm_sub_pd(lc, _mm_add_pd(la, _mm_mul_pd(_mm_sub_pd(onev, _mm_mul_pd(_mm_set1_pd(0.5), e1)),
+    const __m128d lgc = _mm_sub_pd(lc, _mm_add_pd(la, _mm_mul_pd(_mm_sub_pd(onev, _mm_mul_pd(DEM__K(HALF), e1)),
                                                                  LG)));
     const __m128d zb = _mm_cmpgt_pd(lgc, zero);
     const __m128d lu = dem__negsel(zb, lgc);
@@ -199,12 +332,12 @@ static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a,
     const __m128d H = _mm_add_pd(onev, Y);
     const __m128d LH = dem_log2_x2(H);
     /* (-0.5 e1) LG - (0.5 e2) LH */
-    const __m128d E = _mm_sub_pd(_mm_mul_pd(_mm_mul_pd(_mm_set1_pd(-0.5), e1), LG),
-                                 _mm_mul_pd(_mm_mul_pd(_mm_set1_pd(0.5), e2), LH));
+    const __m128d E = _mm_sub_pd(_mm_mul_pd(_mm_mul_pd(DEM__K(MHALF), e1), LG),
+                                 _mm_mul_pd(_mm_mul_pd(DEM__K(HALF), e2), LH));
     const __m128d Ul = _mm_mul_pd(k2, lu);
     const __m128d Ls = dem__sel(zb, _mm_add_pd(E, Ul), E);
     /* (-0.5 e2) LH + (zb ? 0 : Ul): the addition of +0.0 is kept (it turns -0.0 into +0.0) */
-    const __m128d Lz = _mm_add_pd(_mm_mul_pd(_mm_mul_pd(_mm_set1_pd(-0.5), e2), LH), _mm_andnot_pd(zb, Ul));
+    const __m128d Lz = _mm_add_pd(_mm_mul_pd(_mm_mul_pd(DEM__K(MHALF), e2), LH), _mm_andnot_pd(zb, Ul));
     const __m128d xM = dem_exp2_x2(Ls);
     const __m128d xm = dem_exp2_x2(_mm_add_pd(Ls, _mm_mul_pd(k1, lt)));
     const __m128d zz = dem_exp2_x2(Lz);
@@ -225,7 +358,9 @@ static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a,
     _mm_storeu_pd(gthu_a + 2, _mm_unpacklo_pd(H, Y));
     _mm_storeu_pd(gthu_b, _mm_unpackhi_pd(G, X));
     _mm_storeu_pd(gthu_b + 2, _mm_unpackhi_pd(H, Y));
-    return _mm_movemask_pd(sw) | (_mm_movemask_pd(zb) << 2);
+    /* SupInfo.ok: all three components non-zero */
+    return _mm_movemask_pd(sw) | (_mm_movemask_pd(zb) << 2)
+           | (_mm_movemask_pd(_mm_and_pd(_mm_and_pd(nzx, nzy), nzz)) << 4);
 }
 
 #else /* no SSE2: the scalar statements, lane by lane */
@@ -237,6 +372,13 @@ static inline void dem_log2_x2_mem(const double *x, double *out) {
 static inline void dem_exp2_x2_mem(const double *x, double *out) {
     out[0] = dem_exp2(x[0]);
     out[1] = dem_exp2(x[1]);
+}
+
+static inline int dem__pse_regular1(const double *n) {
+    if ((n[0] != 0.0 && fabs(n[0]) < 1e-150) || (n[1] != 0.0 && fabs(n[1]) < 1e-150)
+        || (n[2] != 0.0 && fabs(n[2]) < 1e-150))
+        return 0;
+    return n[0] != 0.0 || n[1] != 0.0;
 }
 
 static inline int dem__pse_support1(const double *sh, double k1, double k2, const double *n, double *out,
@@ -272,12 +414,14 @@ static inline int dem__pse_support1(const double *sh, double k1, double k2, cons
     gthu[1] = X;
     gthu[2] = 1.0 + Y;
     gthu[3] = Y;
-    return sw | (zb << 2);
+    return sw | (zb << 2) | ((n[0] != 0.0 && n[1] != 0.0 && n[2] != 0.0) << 4);
 }
 
 static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
                                    double *gthu_a, const double *sh_b, double k1_b, double k2_b, const double *n_b,
                                    double *out_b, double *gthu_b) {
+    if (!dem__pse_regular1(n_a) || !dem__pse_regular1(n_b))
+        return -1;
     return dem__pse_support1(sh_a, k1_a, k2_a, n_a, out_a, gthu_a)
            | (dem__pse_support1(sh_b, k1_b, k2_b, n_b, out_b, gthu_b) << 1);
 }
