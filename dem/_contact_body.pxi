@@ -326,27 +326,25 @@ cdef inline void _pse_support_core2(const double* sh_a, double k1_a, double k2_a
 # ---- (tests/test_support_simd.py); scalar code without SSE2
 cdef extern from "_pse_support2.h" nogil:
     int _pse_support2_x2 "dem_pse_support2"(const double* sh_a, double k1_a, double k2_a, const double* n_a,
-                                            double* out_a, double* gthu_a, const double* sh_b, double k1_b,
-                                            double k2_b, const double* n_b, double* out_b, double* gthu_b)
+                                            double* out_a, double* gthu_a, int* ok_a, int* abgc_a,
+                                            const double* sh_b, double k1_b, double k2_b, const double* n_b,
+                                            double* out_b, double* gthu_b, int* ok_b, int* abgc_b)
 
 
-cdef inline int _pse_support_pair(const double* sh_a, double k1_a, double k2_a, const double* n_a, double* out_a,
-                                  SupInfo* info_a, const double* sh_b, double k1_b, double k2_b,
-                                  const double* n_b, double* out_b, SupInfo* info_b) noexcept nogil:
-    """0 (nothing written) unless _pse_support_regular holds for both directions; otherwise 1, with the outputs and
-    SupInfo fields (ok, G, Tt, H, Uu, ab, gc; info_a, info_b not NULL) of _pse_support_core2. The kernel writes
-    G, Tt, H, Uu as four consecutive doubles (declared in that order in SupInfo)."""
-    cdef int f = _pse_support2_x2(sh_a, k1_a, k2_a, n_a, out_a, &info_a.G, sh_b, k1_b, k2_b, n_b, out_b,
-                                  &info_b.G)
-    if f < 0:
-        return 0
-    info_a.ok = (f >> 4) & 1
-    info_a.ab = 1 - (f & 1)
-    info_a.gc = 1 - ((f >> 2) & 1)
-    info_b.ok = (f >> 5) & 1
-    info_b.ab = 1 - ((f >> 1) & 1)
-    info_b.gc = 1 - ((f >> 3) & 1)
-    return 1
+# 0 (nothing written) unless _pse_support_regular holds for both directions; otherwise 1, with the outputs and the
+# SupInfo fields (ok, G, Tt, H, Uu, ab, gc) of _pse_support_core2 (info_a, info_b not NULL). A C macro, not a cdef
+# function, so that GCC inlines the (forced inline) kernel into the caller: the kernel writes G, Tt, H, Uu as four
+# consecutive doubles and ab, gc as two consecutive ints (declared in that order in SupInfo)
+cdef extern from *:
+    """
+    #define DEM_PSE_SUPPORT_PAIR(sh_a, k1_a, k2_a, n_a, out_a, info_a, sh_b, k1_b, k2_b, n_b, out_b, info_b) \\
+        dem_pse_support2((sh_a), (k1_a), (k2_a), (n_a), (out_a), &(info_a)->G, &(info_a)->ok, &(info_a)->ab, \\
+                         (sh_b), (k1_b), (k2_b), (n_b), (out_b), &(info_b)->G, &(info_b)->ok, &(info_b)->ab)
+    """
+    int _pse_support_pair "DEM_PSE_SUPPORT_PAIR"(const double* sh_a, double k1_a, double k2_a, const double* n_a,
+                                                 double* out_a, SupInfo* info_a, const double* sh_b, double k1_b,
+                                                 double k2_b, const double* n_b, double* out_b,
+                                                 SupInfo* info_b) nogil
 
 
 cdef inline void _pse_support_local(const double* s, double k1, double k2, const double* n, double* out,

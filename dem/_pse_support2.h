@@ -1,10 +1,10 @@
 /* dem/_pse_support2.h -- the PSE support of two bodies at once, body A in lane 0 and body B in lane 1 of SSE2
  * __m128d vectors, bit-identical to two scalar evaluations (dem/_contact_body.pxi, _pse_support_core).
  *
- *   int dem_pse_support2(sh_a, k1_a, k2_a, n_a, out_a, gthu_a, sh_b, k1_b, k2_b, n_b, out_b, gthu_b)
- *       -1 (nothing written) unless both directions pass _pse_support_regular; otherwise the support points
- *       out_a, out_b (local frames) and the Jacobian weights gthu = (1 + X, X, 1 + Y, Y) of each body, and the
- *       bits sw_a | sw_b << 1 | zb_a << 2 | zb_b << 3 | ok_a << 4 | ok_b << 5 (a < b; lgc > 0; no zero component)
+ *   int dem_pse_support2(sh_a, k1_a, k2_a, n_a, out_a, gthu_a, ok_a, abgc_a, sh_b, ..., ok_b, abgc_b)
+ *       0 (nothing written) unless both directions pass _pse_support_regular; otherwise 1, the support points
+ *       out_a, out_b (local frames) and the SupInfo fields of each body: gthu = (G, Tt, H, Uu) = (1 + X, X, 1 + Y, Y),
+ *       ok (no zero component), abgc = (ab, gc) = (a >= b, lgc <= 0)
  *   __m128d dem_log2_x2(__m128d x), dem_exp2_x2(__m128d x)
  *       dem_log2 / dem_exp2 of dem/_fastmath.h on both lanes, the same bits per lane (SSE2 only)
  *   void dem_log2_x2_mem(const double *x, double *out), dem_exp2_x2_mem(...)   the same on two doubles in memory
@@ -74,7 +74,23 @@ enum {
     DEM__K_TINYN,
     DEM__K_COUNT
 };
-DEM__ALIGN16 static const double dem__x2k[DEM__K_COUNT][2] = {
+enum {
+    DEM__KI_LOG2_OFF,
+    DEM__KI_OFFMASK,
+    DEM__KI_KXOR,
+    DEM__KI_TOP12,
+    DEM__KI_ONEBIN,
+    DEM__KI_HI26,
+    DEM__KI_HI21,
+    DEM__KI_IDXMASK,
+    DEM__KI_COUNT
+};
+typedef struct {
+    DEM__ALIGN16 double d[DEM__K_COUNT][2];
+    DEM__ALIGN16 uint64_t i[DEM__KI_COUNT][2];
+} dem__x2c_t;
+
+static const dem__x2c_t dem__x2c = {{
     {1.0, 1.0},
     {0x1p52 + 0x1p11, 0x1p52 + 0x1p11},
     {DEM_INVLN2_HI, DEM_INVLN2_HI},
@@ -98,34 +114,7 @@ DEM__ALIGN16 static const double dem__x2k[DEM__K_COUNT][2] = {
     {0.5, 0.5},
     {-0.5, -0.5},
     {1e-150, 1e-150}
-};
-
-static inline const double *dem__x2k_base(void) {
-    const double *p = &dem__x2k[0][0];
-#if defined(__GNUC__) || defined(__clang__)
-    __asm__("" : "+r"(p));
-#endif
-    return p;
-}
-
-#if defined(__GNUC__) || defined(__clang__) || defined(_MSC_VER)
-#define DEM__K(name) _mm_load_pd(dem__x2k_base() + 2 * DEM__K_##name)
-#else
-#define DEM__K(name) _mm_loadu_pd(dem__x2k_base() + 2 * DEM__K_##name)
-#endif
-
-enum {
-    DEM__KI_LOG2_OFF,
-    DEM__KI_OFFMASK,
-    DEM__KI_KXOR,
-    DEM__KI_TOP12,
-    DEM__KI_ONEBIN,
-    DEM__KI_HI26,
-    DEM__KI_HI21,
-    DEM__KI_IDXMASK,
-    DEM__KI_COUNT
-};
-DEM__ALIGN16 static const uint64_t dem__x2ki[DEM__KI_COUNT][2] = {
+}, {
     {DEM_LOG2_OFF, DEM_LOG2_OFF},
     {(((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32), (((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32)},
     {UINT64_C(0x4330000000000800), UINT64_C(0x4330000000000800)},
@@ -134,17 +123,20 @@ DEM__ALIGN16 static const uint64_t dem__x2ki[DEM__KI_COUNT][2] = {
     {DEM__HI26_MASK, DEM__HI26_MASK},
     {DEM__HI21_MASK, DEM__HI21_MASK},
     {(((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1), (((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1)}
-};
+}};
 
-static inline const uint64_t *dem__x2ki_base(void) {
-    const uint64_t *p = &dem__x2ki[0][0];
+/* the table through an opaque pointer; the kernels take it once (one register) and pass it on */
+static inline const dem__x2c_t *dem__x2c_base(void) {
+    const dem__x2c_t *p = &dem__x2c;
 #if defined(__GNUC__) || defined(__clang__)
     __asm__("" : "+r"(p));
 #endif
     return p;
 }
 
-#define DEM__KI(name) _mm_load_si128((const __m128i *)(dem__x2ki_base() + 2 * DEM__KI_##name))
+/* the constant pairs of table K (a variable of that name in scope) */
+#define DEM__K(name) _mm_load_pd(K->d[DEM__K_##name])
+#define DEM__KI(name) _mm_load_si128((const __m128i *)K->i[DEM__KI_##name])
 
 /* both lanes by the scalar functions (a lane needs the special path): out of line, off the hot path */
 DEM__COLD __m128d dem__log2_x2_scalar(__m128d x) {
@@ -161,7 +153,7 @@ static inline __m128d dem__sel(__m128d m, __m128d a, __m128d b) {
 }
 
 /* dem__log2_core on both lanes (bit patterns of positive normal numbers), returning hi + lo as dem_log2 does */
-DEM__INLINE __m128d dem__log2_core_x2(__m128d x) {
+DEM__INLINE __m128d dem__log2_core_x2(const dem__x2c_t *K, __m128d x) {
     const __m128i ix = _mm_castpd_si128(x);
     const __m128i tmp = _mm_sub_epi64(ix, DEM__KI(LOG2_OFF));
     /* byte offsets of the 32-byte table entries (below 2^13: pextrw reads them) */
@@ -215,19 +207,21 @@ DEM__INLINE __m128d dem__log2_core_x2(__m128d x) {
  * dem_log2 on both lanes. Lanes that are not positive normal numbers (0, subnormal, negative, inf, NaN) send both
  * lanes to the scalar dem_log2.
  */
-DEM__INLINE __m128d dem_log2_x2(__m128d x) {
+DEM__INLINE __m128d dem__log2_x2(const dem__x2c_t *K, __m128d x) {
     /* positive normal <=> DBL_MIN <= x < inf (NaN fails both), the test (ix >> 52) - 1 < 0x7fe of dem_log2 */
     const __m128d ok = _mm_and_pd(_mm_cmpge_pd(x, DEM__K(DBL_MIN)), _mm_cmplt_pd(x, DEM__K(INF)));
     if (DEM__UNLIKELY(_mm_movemask_pd(ok) != 3))
         return dem__log2_x2_scalar(x);
-    return dem__log2_core_x2(x);
+    return dem__log2_core_x2(K, x);
 }
+
+DEM__INLINE __m128d dem_log2_x2(__m128d x) { return dem__log2_x2(dem__x2c_base(), x); }
 
 /**
  * dem_exp2 on both lanes. A lane outside 2^-54 <= |x| < 512 (NaN included) sends both lanes to the scalar
  * dem_exp2.
  */
-DEM__INLINE __m128d dem_exp2_x2(__m128d x) {
+DEM__INLINE __m128d dem__exp2_x2(const dem__x2c_t *K, __m128d x) {
     const __m128d ax = _mm_andnot_pd(DEM__K(NEG0), x);
     /* 2^-54 <= |x| < 2^9: the exponent-field test 0x3c9 <= abstop < 0x408 of dem__exp2_inline */
     const __m128d ok = _mm_and_pd(_mm_cmpge_pd(ax, DEM__K(TINY)), _mm_cmplt_pd(ax, DEM__K(BIG)));
@@ -260,12 +254,14 @@ DEM__INLINE __m128d dem_exp2_x2(__m128d x) {
     }
 }
 
+DEM__INLINE __m128d dem_exp2_x2(__m128d x) { return dem__exp2_x2(dem__x2c_base(), x); }
+
 /* memory forms of dem_log2_x2 / dem_exp2_x2 (two doubles in, two out) for the tests */
 static inline void dem_log2_x2_mem(const double *x, double *out) { _mm_storeu_pd(out, dem_log2_x2(_mm_loadu_pd(x))); }
 static inline void dem_exp2_x2_mem(const double *x, double *out) { _mm_storeu_pd(out, dem_exp2_x2(_mm_loadu_pd(x))); }
 
 /* -v where m, else v (m all ones or zeros): a sign flip, the bits of the scalar (-r) p */
-static inline __m128d dem__negsel(__m128d m, __m128d v) {
+static inline __m128d dem__negsel(const dem__x2c_t *K, __m128d m, __m128d v) {
     return _mm_xor_pd(v, _mm_and_pd(m, DEM__K(NEG0)));
 }
 
@@ -275,13 +271,16 @@ static inline __m128d dem__pair(const double *a, const double *b, int i) {
 
 /**
  * The two-body PSE support of _pse_support_core2 (dem/_contact_body.pxi) in the two lanes, same statements in the
- * same order: out_a, out_b the local support points, gthu_a, gthu_b (four consecutive doubles each: the G, Tt, H,
- * Uu fields of SupInfo) the weights (1 + X, X, 1 + Y, Y); returns sw_a | sw_b << 1 | zb_a << 2 | zb_b << 3 |
- * ok_a << 4 | ok_b << 5, or -1 without writing anything when a direction fails _pse_support_regular.
+ * same order, after the test _pse_support_regular of both directions (0 and nothing written if one fails, else 1).
+ * Writes out_a, out_b (local support points) and the SupInfo fields: gthu (G, Tt, H, Uu: four consecutive
+ * doubles) = (1 + X, X, 1 + Y, Y), *ok = all components non-zero, abgc (ab, gc: two consecutive ints) =
+ * (1 - sw, 1 - zb).
  */
 DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
-                                 double *gthu_a, const double *sh_b, double k1_b, double k2_b, const double *n_b,
-                                 double *out_b, double *gthu_b) {
+                                 double *gthu_a, int *ok_a, int *abgc_a, const double *sh_b, double k1_b,
+                                 double k2_b, const double *n_b, double *out_b, double *gthu_b, int *ok_b,
+                                 int *abgc_b) {
+    const dem__x2c_t *K = dem__x2c_base();
     const __m128d zero = _mm_setzero_pd();
     const __m128d onev = DEM__K(ONE);
     const __m128d absm = DEM__K(NEG0);
@@ -303,7 +302,7 @@ DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, c
                   _mm_and_pd(nzy, _mm_cmplt_pd(_mm_andnot_pd(absm, ny), tiny))),
         _mm_or_pd(_mm_and_pd(nzz, _mm_cmplt_pd(_mm_andnot_pd(absm, nz), tiny)), _mm_cmpeq_pd(_mm_or_pd(nzx, nzy), zero)));
     if (_mm_movemask_pd(bad) != 0)
-        return -1;
+        return 0;
     /* n_i >= 0 (false for NaN, like the scalar test) */
     const __m128d gx = _mm_cmpge_pd(nx, zero);
     const __m128d gy = _mm_cmpge_pd(ny, zero);
@@ -317,20 +316,20 @@ DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, c
     const __m128d sw = _mm_cmplt_pd(a, b);
     const __m128d ma = dem__sel(sw, b, a);
     const __m128d mi = dem__sel(sw, a, b);
-    const __m128d la = dem_log2_x2(ma);
-    const __m128d lt = _mm_sub_pd(dem_log2_x2(mi), la);
-    const __m128d lc = dem_log2_x2(c);
-    const __m128d X = dem_exp2_x2(_mm_mul_pd(_mm_add_pd(k1, onev), lt));
+    const __m128d la = dem__log2_x2(K, ma);
+    const __m128d lt = _mm_sub_pd(dem__log2_x2(K, mi), la);
+    const __m128d lc = dem__log2_x2(K, c);
+    const __m128d X = dem__exp2_x2(K, _mm_mul_pd(_mm_add_pd(k1, onev), lt));
     const __m128d G = _mm_add_pd(onev, X);
-    const __m128d LG = dem_log2_x2(G);
+    const __m128d LG = dem__log2_x2(K, G);
     /* lc - (la + (1 - 0.5 e1) LG) */
     const __m128d lgc = _mm_sub_pd(lc, _mm_add_pd(la, _mm_mul_pd(_mm_sub_pd(onev, _mm_mul_pd(DEM__K(HALF), e1)),
                                                                  LG)));
     const __m128d zb = _mm_cmpgt_pd(lgc, zero);
-    const __m128d lu = dem__negsel(zb, lgc);
-    const __m128d Y = dem_exp2_x2(_mm_mul_pd(_mm_add_pd(k2, onev), lu));
+    const __m128d lu = dem__negsel(K, zb, lgc);
+    const __m128d Y = dem__exp2_x2(K, _mm_mul_pd(_mm_add_pd(k2, onev), lu));
     const __m128d H = _mm_add_pd(onev, Y);
-    const __m128d LH = dem_log2_x2(H);
+    const __m128d LH = dem__log2_x2(K, H);
     /* (-0.5 e1) LG - (0.5 e2) LH */
     const __m128d E = _mm_sub_pd(_mm_mul_pd(_mm_mul_pd(DEM__K(MHALF), e1), LG),
                                  _mm_mul_pd(_mm_mul_pd(DEM__K(HALF), e2), LH));
@@ -338,15 +337,15 @@ DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, c
     const __m128d Ls = dem__sel(zb, _mm_add_pd(E, Ul), E);
     /* (-0.5 e2) LH + (zb ? 0 : Ul): the addition of +0.0 is kept (it turns -0.0 into +0.0) */
     const __m128d Lz = _mm_add_pd(_mm_mul_pd(_mm_mul_pd(DEM__K(MHALF), e2), LH), _mm_andnot_pd(zb, Ul));
-    const __m128d xM = dem_exp2_x2(Ls);
-    const __m128d xm = dem_exp2_x2(_mm_add_pd(Ls, _mm_mul_pd(k1, lt)));
-    const __m128d zz = dem_exp2_x2(Lz);
+    const __m128d xM = dem__exp2_x2(K, Ls);
+    const __m128d xm = dem__exp2_x2(K, _mm_add_pd(Ls, _mm_mul_pd(k1, lt)));
+    const __m128d zz = dem__exp2_x2(K, Lz);
     const __m128d px = dem__sel(sw, xm, xM);
     const __m128d py = dem__sel(sw, xM, xm);
     /* n_i >= 0 ? r p : (-r) p */
-    const __m128d ox = dem__negsel(_mm_cmpnge_pd(nx, zero), _mm_mul_pd(rx, px));
-    const __m128d oy = dem__negsel(_mm_cmpnge_pd(ny, zero), _mm_mul_pd(ry, py));
-    const __m128d oz = dem__negsel(_mm_cmpnge_pd(nz, zero), _mm_mul_pd(rz, zz));
+    const __m128d ox = dem__negsel(K, _mm_cmpnge_pd(nx, zero), _mm_mul_pd(rx, px));
+    const __m128d oy = dem__negsel(K, _mm_cmpnge_pd(ny, zero), _mm_mul_pd(ry, py));
+    const __m128d oz = dem__negsel(K, _mm_cmpnge_pd(nz, zero), _mm_mul_pd(rz, zz));
     _mm_storel_pd(out_a, ox);
     _mm_storeh_pd(out_b, ox);
     _mm_storel_pd(out_a + 1, oy);
@@ -358,9 +357,19 @@ DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, c
     _mm_storeu_pd(gthu_a + 2, _mm_unpacklo_pd(H, Y));
     _mm_storeu_pd(gthu_b, _mm_unpackhi_pd(G, X));
     _mm_storeu_pd(gthu_b + 2, _mm_unpackhi_pd(H, Y));
-    /* SupInfo.ok: all three components non-zero */
-    return _mm_movemask_pd(sw) | (_mm_movemask_pd(zb) << 2)
-           | (_mm_movemask_pd(_mm_and_pd(_mm_and_pd(nzx, nzy), nzz)) << 4);
+    {
+        /* SupInfo.ok (all three components non-zero), ab = 1 - sw, gc = 1 - zb */
+        const int oks = _mm_movemask_pd(_mm_and_pd(_mm_and_pd(nzx, nzy), nzz));
+        const int sws = _mm_movemask_pd(sw);
+        const int zbs = _mm_movemask_pd(zb);
+        *ok_a = oks & 1;
+        *ok_b = oks >> 1;
+        abgc_a[0] = 1 - (sws & 1);
+        abgc_b[0] = 1 - (sws >> 1);
+        abgc_a[1] = 1 - (zbs & 1);
+        abgc_b[1] = 1 - (zbs >> 1);
+    }
+    return 1;
 }
 
 #else /* no SSE2: the scalar statements, lane by lane */
@@ -381,8 +390,8 @@ static inline int dem__pse_regular1(const double *n) {
     return n[0] != 0.0 || n[1] != 0.0;
 }
 
-static inline int dem__pse_support1(const double *sh, double k1, double k2, const double *n, double *out,
-                                    double *gthu) {
+static inline void dem__pse_support1(const double *sh, double k1, double k2, const double *n, double *out,
+                                     double *gthu, int *ok, int *abgc) {
     double rx = n[0] >= 0.0 ? sh[0] : sh[1];
     double ry = n[1] >= 0.0 ? sh[2] : sh[3];
     double rz = n[2] >= 0.0 ? sh[4] : sh[5];
@@ -414,16 +423,20 @@ static inline int dem__pse_support1(const double *sh, double k1, double k2, cons
     gthu[1] = X;
     gthu[2] = 1.0 + Y;
     gthu[3] = Y;
-    return sw | (zb << 2) | ((n[0] != 0.0 && n[1] != 0.0 && n[2] != 0.0) << 4);
+    *ok = n[0] != 0.0 && n[1] != 0.0 && n[2] != 0.0;
+    abgc[0] = 1 - sw;
+    abgc[1] = 1 - zb;
 }
 
 static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
-                                   double *gthu_a, const double *sh_b, double k1_b, double k2_b, const double *n_b,
-                                   double *out_b, double *gthu_b) {
+                                   double *gthu_a, int *ok_a, int *abgc_a, const double *sh_b, double k1_b,
+                                   double k2_b, const double *n_b, double *out_b, double *gthu_b, int *ok_b,
+                                   int *abgc_b) {
     if (!dem__pse_regular1(n_a) || !dem__pse_regular1(n_b))
-        return -1;
-    return dem__pse_support1(sh_a, k1_a, k2_a, n_a, out_a, gthu_a)
-           | (dem__pse_support1(sh_b, k1_b, k2_b, n_b, out_b, gthu_b) << 1);
+        return 0;
+    dem__pse_support1(sh_a, k1_a, k2_a, n_a, out_a, gthu_a, ok_a, abgc_a);
+    dem__pse_support1(sh_b, k1_b, k2_b, n_b, out_b, gthu_b, ok_b, abgc_b);
+    return 1;
 }
 
 #endif /* DEM__HAVE_SSE2 */
