@@ -94,34 +94,21 @@ cdef struct Pair:
     double scale        # length scale of the pair (sum of mean radii)
 
 
-cdef inline void _pose_out(const Body* b, const double* sl, double* out) noexcept nogil:
-    _rot(b.rot, sl, out)
-    out[0] += b.pos[0]
-    out[1] += b.pos[1]
-    out[2] += b.pos[2]
-
-
 cdef inline double _mink(Pair* P, const double* c, double* d, double* pa, double* pb) noexcept nogil:
     # d = S_A(c) - S_B(-c); returns f = c . d (c unit)
     cdef double nc[3]
+    cdef double f
+    if P.a.kind == K_PSE and P.b.kind == K_PSE and P.a.erode == 0.0 and P.b.erode == 0.0:
+        # both supports at once where both local directions are regular, in the two lanes of SSE2 vectors
+        # (dem/_pse_support2.h, bit-identical to _body_support): local directions and support points go straight
+        # into the SupInfo records (what _body_support leaves there; it overwrites both when the pair path does not
+        # apply)
+        if _pse_mink_pair(c, P.a, P.b, &P.ia, &P.ib, pa, pb, d, &f):
+            P.calls += 1
+            return f
     nc[0] = -c[0]
     nc[1] = -c[1]
     nc[2] = -c[2]
-    if P.a.kind == K_PSE and P.b.kind == K_PSE and P.a.erode == 0.0 and P.b.erode == 0.0:
-        # local directions and support points straight into the SupInfo records (what _body_support leaves there;
-        # it overwrites both when the pair path does not apply)
-        _rot_t(P.a.rot, c, P.ia.n)
-        _rot_t(P.b.rot, nc, P.ib.n)
-        # both supports at once where both directions are regular (2-lane SSE2, bit-identical to _body_support)
-        if _pse_support_pair(P.a.shape, P.a.k1, P.a.k2, P.ia.n, P.ia.x, &P.ia, P.b.shape, P.b.k1, P.b.k2, P.ib.n,
-                             P.ib.x, &P.ib):
-            _pose_out(P.a, P.ia.x, pa)
-            _pose_out(P.b, P.ib.x, pb)
-            d[0] = pa[0] - pb[0]
-            d[1] = pa[1] - pb[1]
-            d[2] = pa[2] - pb[2]
-            P.calls += 1
-            return _dot(c, d)
     _body_support(P.a, c, pa, &P.ia)
     _body_support(P.b, nc, pb, &P.ib)
     d[0] = pa[0] - pb[0]

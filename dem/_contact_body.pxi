@@ -340,11 +340,19 @@ cdef extern from *:
     #define DEM_PSE_SUPPORT_PAIR(sh_a, k1_a, k2_a, n_a, out_a, info_a, sh_b, k1_b, k2_b, n_b, out_b, info_b) \\
         dem_pse_support2((sh_a), (k1_a), (k2_a), (n_a), (out_a), &(info_a)->G, &(info_a)->ok, &(info_a)->ab, \\
                          (sh_b), (k1_b), (k2_b), (n_b), (out_b), &(info_b)->G, &(info_b)->ok, &(info_b)->ab)
+    #define DEM_PSE_MINK_PAIR(c, A, B, info_a, info_b, pa, pb, d, f) \\
+        dem_pse_mink2((c), (A)->rot, (A)->pos, (A)->shape, (A)->k1, (A)->k2, (info_a)->n, (info_a)->x, \\
+                      &(info_a)->G, &(info_a)->ok, &(info_a)->ab, (B)->rot, (B)->pos, (B)->shape, (B)->k1, (B)->k2, \\
+                      (info_b)->n, (info_b)->x, &(info_b)->G, &(info_b)->ok, &(info_b)->ab, (pa), (pb), (d), (f))
     """
     int _pse_support_pair "DEM_PSE_SUPPORT_PAIR"(const double* sh_a, double k1_a, double k2_a, const double* n_a,
                                                  double* out_a, SupInfo* info_a, const double* sh_b, double k1_b,
                                                  double k2_b, const double* n_b, double* out_b,
                                                  SupInfo* info_b) nogil
+    # the whole PSE-PSE Minkowski support of _mink (bodies without erosion): n = R^T (+-c) into the SupInfo records,
+    # then (0 and nothing more if a direction is not regular) the pair support, pa, pb, d = pa - pb and *f = c . d
+    int _pse_mink_pair "DEM_PSE_MINK_PAIR"(const double* c, const Body* A, const Body* B, SupInfo* info_a,
+                                           SupInfo* info_b, double* pa, double* pb, double* d, double* f) nogil
 
 
 cdef inline void _pse_support_local(const double* s, double k1, double k2, const double* n, double* out,

@@ -5,6 +5,7 @@ The kernels are not copied: this module includes the same source as ``dem._conta
 posed bodies, support maps, radial distances and depth certificates), compiled with the same flags.
 """
 from libc.math cimport sqrt, fabs, exp, log, log1p, exp2, log2, fmax, fmin, cos, sin, pow, INFINITY
+from libc.string cimport memset
 
 from dem._geometry cimport support_local, radial_distance_local, radial_distance_pow, quat_matrix
 # inline log2 / exp2 of dem/_fastmath.h (declared in dem/_geometry.pxd)
@@ -148,3 +149,68 @@ def log2_exp2_x2(const double[::1] x):
         _x2_log2(&x[i], &l[i])
         _x2_exp2(&x[i], &e[i])
     return lg, ex
+
+
+def mink_pair_support(const double[:, ::1] shapes, const double[:, ::1] pos, const double[:, ::1] quats,
+                      const double[:, ::1] dirs, bint pair):
+    """Minkowski supports of body pairs (rows 2k, 2k + 1; posed by init_body) in the world directions dirs[k]: with
+    pair, through the 2-lane kernel _pse_mink_pair of dem._contact's _mink where it applies (else, and without
+    pair, _body_support of A at c and B at -c). Returns (applied (m,), world points and d (m, 9) = pa, pb, d,
+    f (m,), local directions and points (m, 12) = n_a, x_a, n_b, x_b, weights (m, 8), flags (m, 6) = ok, ab, gc of
+    A then B); fields that a path does not set stay zero."""
+    cdef Py_ssize_t m = dirs.shape[0], k, t
+    cdef Body A
+    cdef Body B
+    cdef SupInfo ia
+    cdef SupInfo ib
+    cdef double nc[3]
+    cdef double f
+    applied = np.zeros(m, dtype=np.intc)
+    pts = np.zeros((m, 9))
+    fv = np.zeros(m)
+    loc = np.zeros((m, 12))
+    wts = np.zeros((m, 8))
+    flg = np.zeros((m, 6), dtype=np.intc)
+    cdef int[::1] ap = applied
+    cdef double[:, ::1] P = pts
+    cdef double[::1] F = fv
+    cdef double[:, ::1] L = loc
+    cdef double[:, ::1] W = wts
+    cdef int[:, ::1] G = flg
+    for k in range(m):
+        init_body(&A, &shapes[2 * k, 0], &pos[2 * k, 0], &quats[2 * k, 0])
+        init_body(&B, &shapes[2 * k + 1, 0], &pos[2 * k + 1, 0], &quats[2 * k + 1, 0])
+        memset(&ia, 0, sizeof(SupInfo))
+        memset(&ib, 0, sizeof(SupInfo))
+        if pair and A.kind == K_PSE and B.kind == K_PSE and \
+                _pse_mink_pair(&dirs[k, 0], &A, &B, &ia, &ib, &P[k, 0], &P[k, 3], &P[k, 6], &f):
+            ap[k] = 1
+        else:
+            for t in range(3):
+                nc[t] = -dirs[k, t]
+            _body_support(&A, &dirs[k, 0], &P[k, 0], &ia)
+            _body_support(&B, nc, &P[k, 3], &ib)
+            for t in range(3):
+                P[k, 6 + t] = P[k, t] - P[k, 3 + t]
+            f = _dot(&dirs[k, 0], &P[k, 6])
+        F[k] = f
+        for t in range(3):
+            L[k, t] = ia.n[t]
+            L[k, 3 + t] = ia.x[t]
+            L[k, 6 + t] = ib.n[t]
+            L[k, 9 + t] = ib.x[t]
+        W[k, 0] = ia.G
+        W[k, 1] = ia.Tt
+        W[k, 2] = ia.H
+        W[k, 3] = ia.Uu
+        W[k, 4] = ib.G
+        W[k, 5] = ib.Tt
+        W[k, 6] = ib.H
+        W[k, 7] = ib.Uu
+        G[k, 0] = ia.ok
+        G[k, 1] = ia.ab
+        G[k, 2] = ia.gc
+        G[k, 3] = ib.ok
+        G[k, 4] = ib.ab
+        G[k, 5] = ib.gc
+    return applied, pts, fv, loc, wts, flg

@@ -5,6 +5,9 @@
  *       0 (nothing written) unless both directions pass _pse_support_regular; otherwise 1, the support points
  *       out_a, out_b (local frames) and the SupInfo fields of each body: gthu = (G, Tt, H, Uu) = (1 + X, X, 1 + Y, Y),
  *       ok (no zero component), abgc = (ab, gc) = (a >= b, lgc <= 0)
+ *   int dem_pse_mink2(c, rot_a, pos_a, sh_a, k1_a, k2_a, n_a, x_a, gthu_a, ok_a, abgc_a, <the same of B>, pa, pb,
+ *                     d, f)
+ *       the PSE-PSE Minkowski support of _mink: local directions, dem_pse_support2, world points, d and c . d
  *   __m128d dem_log2_x2(__m128d x), dem_exp2_x2(__m128d x)
  *       dem_log2 / dem_exp2 of dem/_fastmath.h on both lanes, the same bits per lane (SSE2 only)
  *   void dem_log2_x2_mem(const double *x, double *out), dem_exp2_x2_mem(...)   the same on two doubles in memory
@@ -20,7 +23,8 @@
  * path of the scalar function (log2: not a positive normal number; exp2: |x| < 2^-54, |x| >= 512 or NaN), both
  * lanes are evaluated by the scalar function, so the results stay identical.
  *
- * Without SSE2 the functions fall back to the scalar code (the same arithmetic, lane by lane).
+ * Without SSE2 (or with DEM_PSE_SUPPORT2_SCALAR defined) the functions fall back to the scalar code (the same
+ * arithmetic, lane by lane).
  */
 #ifndef DEM_PSE_SUPPORT2_H
 #define DEM_PSE_SUPPORT2_H
@@ -35,7 +39,8 @@
 #define DEM__INLINE static inline
 #endif
 
-#if defined(DEM__HAVE_SSE2)
+/* DEM_PSE_SUPPORT2_SCALAR forces the scalar code (to test it on SSE2 targets) */
+#if defined(DEM__HAVE_SSE2) && !defined(DEM_PSE_SUPPORT2_SCALAR)
 
 /* The broadcast constants of the 2-lane kernels (doubles, then bit patterns), 16-byte aligned pairs. Read through a base pointer GCC cannot see
    through (an empty asm): for a visible constant it rebuilds every broadcast from the scalar (movsd + unpcklpd, two
@@ -72,6 +77,7 @@ enum {
     DEM__K_HALF,
     DEM__K_MHALF,
     DEM__K_TINYN,
+    DEM__K_NEGHI,
     DEM__K_COUNT
 };
 enum {
@@ -90,40 +96,45 @@ typedef struct {
     DEM__ALIGN16 uint64_t i[DEM__KI_COUNT][2];
 } dem__x2c_t;
 
-static const dem__x2c_t dem__x2c = {{
-    {1.0, 1.0},
-    {0x1p52 + 0x1p11, 0x1p52 + 0x1p11},
-    {DEM_INVLN2_HI, DEM_INVLN2_HI},
-    {DEM_INVLN2_LO, DEM_INVLN2_LO},
-    {DEM_LOG2_A0, DEM_LOG2_A0},
-    {DEM_LOG2_A1, DEM_LOG2_A1},
-    {DEM_LOG2_A2, DEM_LOG2_A2},
-    {DEM_LOG2_A3, DEM_LOG2_A3},
-    {DEM_LOG2_A4, DEM_LOG2_A4},
-    {0x1p-1022, 0x1p-1022},
-    {INFINITY, INFINITY},
-    {-0.0, -0.0},
-    {0x1p-54, 0x1p-54},
-    {512.0, 512.0},
-    {DEM_EXP2_SHIFT, DEM_EXP2_SHIFT},
-    {DEM_EXP2_C1, DEM_EXP2_C1},
-    {DEM_EXP2_C2, DEM_EXP2_C2},
-    {DEM_EXP2_C3, DEM_EXP2_C3},
-    {DEM_EXP2_C4, DEM_EXP2_C4},
-    {DEM_EXP2_C5, DEM_EXP2_C5},
-    {0.5, 0.5},
-    {-0.5, -0.5},
-    {1e-150, 1e-150}
-}, {
-    {DEM_LOG2_OFF, DEM_LOG2_OFF},
-    {(((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32), (((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32)},
-    {UINT64_C(0x4330000000000800), UINT64_C(0x4330000000000800)},
-    {(UINT64_C(0xfff) << 52), (UINT64_C(0xfff) << 52)},
-    {((uint64_t)DEM_LOG2_ONE_BIN * 32), ((uint64_t)DEM_LOG2_ONE_BIN * 32)},
-    {DEM__HI26_MASK, DEM__HI26_MASK},
-    {DEM__HI21_MASK, DEM__HI21_MASK},
-    {(((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1), (((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1)}
-}};
+/* designated initializers: an entry cannot land under the wrong name */
+static const dem__x2c_t dem__x2c = {
+    .d = {
+        [DEM__K_ONE] = {1.0, 1.0},
+        [DEM__K_KMAGIC] = {0x1p52 + 0x1p11, 0x1p52 + 0x1p11},
+        [DEM__K_INVLN2_HI] = {DEM_INVLN2_HI, DEM_INVLN2_HI},
+        [DEM__K_INVLN2_LO] = {DEM_INVLN2_LO, DEM_INVLN2_LO},
+        [DEM__K_LA0] = {DEM_LOG2_A0, DEM_LOG2_A0},
+        [DEM__K_LA1] = {DEM_LOG2_A1, DEM_LOG2_A1},
+        [DEM__K_LA2] = {DEM_LOG2_A2, DEM_LOG2_A2},
+        [DEM__K_LA3] = {DEM_LOG2_A3, DEM_LOG2_A3},
+        [DEM__K_LA4] = {DEM_LOG2_A4, DEM_LOG2_A4},
+        [DEM__K_DBL_MIN] = {0x1p-1022, 0x1p-1022},
+        [DEM__K_INF] = {INFINITY, INFINITY},
+        [DEM__K_NEG0] = {-0.0, -0.0},
+        [DEM__K_TINY] = {0x1p-54, 0x1p-54},
+        [DEM__K_BIG] = {512.0, 512.0},
+        [DEM__K_SHIFT] = {DEM_EXP2_SHIFT, DEM_EXP2_SHIFT},
+        [DEM__K_EC1] = {DEM_EXP2_C1, DEM_EXP2_C1},
+        [DEM__K_EC2] = {DEM_EXP2_C2, DEM_EXP2_C2},
+        [DEM__K_EC3] = {DEM_EXP2_C3, DEM_EXP2_C3},
+        [DEM__K_EC4] = {DEM_EXP2_C4, DEM_EXP2_C4},
+        [DEM__K_EC5] = {DEM_EXP2_C5, DEM_EXP2_C5},
+        [DEM__K_HALF] = {0.5, 0.5},
+        [DEM__K_MHALF] = {-0.5, -0.5},
+        [DEM__K_TINYN] = {1e-150, 1e-150},
+        [DEM__K_NEGHI] = {0.0, -0.0},
+    },
+    .i = {
+        [DEM__KI_LOG2_OFF] = {DEM_LOG2_OFF, DEM_LOG2_OFF},
+        [DEM__KI_OFFMASK] = {(((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32), (((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32)},
+        [DEM__KI_KXOR] = {UINT64_C(0x4330000000000800), UINT64_C(0x4330000000000800)},
+        [DEM__KI_TOP12] = {(UINT64_C(0xfff) << 52), (UINT64_C(0xfff) << 52)},
+        [DEM__KI_ONEBIN] = {((uint64_t)DEM_LOG2_ONE_BIN * 32), ((uint64_t)DEM_LOG2_ONE_BIN * 32)},
+        [DEM__KI_HI26] = {DEM__HI26_MASK, DEM__HI26_MASK},
+        [DEM__KI_HI21] = {DEM__HI21_MASK, DEM__HI21_MASK},
+        [DEM__KI_IDXMASK] = {(((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1), (((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1)},
+    },
+};
 
 /* the table through an opaque pointer; the kernels take it once (one register) and pass it on */
 static inline const dem__x2c_t *dem__x2c_base(void) {
@@ -276,11 +287,11 @@ static inline __m128d dem__pair(const double *a, const double *b, int i) {
  * doubles) = (1 + X, X, 1 + Y, Y), *ok = all components non-zero, abgc (ab, gc: two consecutive ints) =
  * (1 - sw, 1 - zb).
  */
-DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
-                                 double *gthu_a, int *ok_a, int *abgc_a, const double *sh_b, double k1_b,
-                                 double k2_b, const double *n_b, double *out_b, double *gthu_b, int *ok_b,
-                                 int *abgc_b) {
-    const dem__x2c_t *K = dem__x2c_base();
+/* the kernel on the direction vectors (nx, ny, nz) = ((n_a[0], n_b[0]), ...), support point vectors to *ox, *oy, *oz */
+DEM__INLINE int dem__pse_support2_v(const dem__x2c_t *K, __m128d nx, __m128d ny, __m128d nz, const double *sh_a,
+                                    double k1_a, double k2_a, double *gthu_a, int *ok_a, int *abgc_a,
+                                    const double *sh_b, double k1_b, double k2_b, double *gthu_b, int *ok_b,
+                                    int *abgc_b, __m128d *ox_out, __m128d *oy_out, __m128d *oz_out) {
     const __m128d zero = _mm_setzero_pd();
     const __m128d onev = DEM__K(ONE);
     const __m128d absm = DEM__K(NEG0);
@@ -288,9 +299,6 @@ DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, c
     const __m128d k2 = _mm_set_pd(k2_b, k2_a);
     const __m128d e1 = dem__pair(sh_a, sh_b, 6);
     const __m128d e2 = dem__pair(sh_a, sh_b, 7);
-    const __m128d nx = dem__pair(n_a, n_b, 0);
-    const __m128d ny = dem__pair(n_a, n_b, 1);
-    const __m128d nz = dem__pair(n_a, n_b, 2);
     /* _pse_support_regular of both bodies: no component with n != 0 and |n| < 1e-150 (false for NaN, as in the
        scalar test), and nx != 0 or ny != 0 (cmpneq is true for NaN, like the scalar !=) */
     const __m128d tiny = DEM__K(TINYN);
@@ -346,12 +354,9 @@ DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, c
     const __m128d ox = dem__negsel(K, _mm_cmpnge_pd(nx, zero), _mm_mul_pd(rx, px));
     const __m128d oy = dem__negsel(K, _mm_cmpnge_pd(ny, zero), _mm_mul_pd(ry, py));
     const __m128d oz = dem__negsel(K, _mm_cmpnge_pd(nz, zero), _mm_mul_pd(rz, zz));
-    _mm_storel_pd(out_a, ox);
-    _mm_storeh_pd(out_b, ox);
-    _mm_storel_pd(out_a + 1, oy);
-    _mm_storeh_pd(out_b + 1, oy);
-    _mm_storel_pd(out_a + 2, oz);
-    _mm_storeh_pd(out_b + 2, oz);
+    *ox_out = ox;
+    *oy_out = oy;
+    *oz_out = oz;
     /* (1 + X, X) and (1 + Y, Y) of each lane */
     _mm_storeu_pd(gthu_a, _mm_unpacklo_pd(G, X));
     _mm_storeu_pd(gthu_a + 2, _mm_unpacklo_pd(H, Y));
@@ -368,6 +373,94 @@ DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, c
         abgc_b[0] = 1 - (sws >> 1);
         abgc_a[1] = 1 - (zbs & 1);
         abgc_b[1] = 1 - (zbs >> 1);
+    }
+    return 1;
+}
+
+DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
+                                 double *gthu_a, int *ok_a, int *abgc_a, const double *sh_b, double k1_b,
+                                 double k2_b, const double *n_b, double *out_b, double *gthu_b, int *ok_b,
+                                 int *abgc_b) {
+    __m128d ox, oy, oz;
+    if (!dem__pse_support2_v(dem__x2c_base(), dem__pair(n_a, n_b, 0), dem__pair(n_a, n_b, 1),
+                             dem__pair(n_a, n_b, 2), sh_a, k1_a, k2_a, gthu_a, ok_a, abgc_a, sh_b, k1_b, k2_b,
+                             gthu_b, ok_b, abgc_b, &ox, &oy, &oz))
+        return 0;
+    _mm_storel_pd(out_a, ox);
+    _mm_storeh_pd(out_b, ox);
+    _mm_storel_pd(out_a + 1, oy);
+    _mm_storeh_pd(out_b + 1, oy);
+    _mm_storel_pd(out_a + 2, oz);
+    _mm_storeh_pd(out_b + 2, oz);
+    return 1;
+}
+
+/**
+ * The PSE-PSE Minkowski support of _mink (dem/_contact.pyx) for bodies without erosion: the local directions
+ * n_a = R_a^T c and n_b = R_b^T (-c) (mt_vec), written to n_a, n_b; then, if both are regular (else 0 and nothing
+ * more written), the support points x_a, x_b and SupInfo fields of dem_pse_support2, the world points
+ * pa = R_a x_a + pos_a, pb = R_b x_b + pos_b (m_vec, then the position added), d = pa - pb and *f = c . d; 1.
+ * Body A in lane 0, body B in lane 1 throughout, every operation in the order of the scalar code.
+ */
+DEM__INLINE int dem_pse_mink2(const double *c, const double *rot_a, const double *pos_a, const double *sh_a,
+                              double k1_a, double k2_a, double *n_a, double *x_a, double *gthu_a, int *ok_a,
+                              int *abgc_a, const double *rot_b, const double *pos_b, const double *sh_b, double k1_b,
+                              double k2_b, double *n_b, double *x_b, double *gthu_b, int *ok_b, int *abgc_b,
+                              double *pa, double *pb, double *d, double *f) {
+    const dem__x2c_t *K = dem__x2c_base();
+    __m128d ox, oy, oz, wx, wy, wz, nx, ny, nz;
+    /* (c_i, -c_i): the directions of A and B (the scalar -c is the same sign flip) */
+    const __m128d c0 = _mm_load_sd(c), c1 = _mm_load_sd(c + 1), c2 = _mm_load_sd(c + 2);
+    const __m128d v0 = _mm_xor_pd(_mm_unpacklo_pd(c0, c0), DEM__K(NEGHI));
+    const __m128d v1 = _mm_xor_pd(_mm_unpacklo_pd(c1, c1), DEM__K(NEGHI));
+    const __m128d v2 = _mm_xor_pd(_mm_unpacklo_pd(c2, c2), DEM__K(NEGHI));
+    /* n_i = (R[i] v0 + R[3 + i] v1) + R[6 + i] v2 */
+    nx = _mm_add_pd(_mm_add_pd(_mm_mul_pd(dem__pair(rot_a, rot_b, 0), v0), _mm_mul_pd(dem__pair(rot_a, rot_b, 3), v1)),
+                    _mm_mul_pd(dem__pair(rot_a, rot_b, 6), v2));
+    ny = _mm_add_pd(_mm_add_pd(_mm_mul_pd(dem__pair(rot_a, rot_b, 1), v0), _mm_mul_pd(dem__pair(rot_a, rot_b, 4), v1)),
+                    _mm_mul_pd(dem__pair(rot_a, rot_b, 7), v2));
+    nz = _mm_add_pd(_mm_add_pd(_mm_mul_pd(dem__pair(rot_a, rot_b, 2), v0), _mm_mul_pd(dem__pair(rot_a, rot_b, 5), v1)),
+                    _mm_mul_pd(dem__pair(rot_a, rot_b, 8), v2));
+    _mm_storel_pd(n_a, nx);
+    _mm_storeh_pd(n_b, nx);
+    _mm_storel_pd(n_a + 1, ny);
+    _mm_storeh_pd(n_b + 1, ny);
+    _mm_storel_pd(n_a + 2, nz);
+    _mm_storeh_pd(n_b + 2, nz);
+    if (!dem__pse_support2_v(K, nx, ny, nz, sh_a, k1_a, k2_a, gthu_a, ok_a, abgc_a, sh_b, k1_b, k2_b, gthu_b, ok_b,
+                             abgc_b, &ox, &oy, &oz))
+        return 0;
+    _mm_storel_pd(x_a, ox);
+    _mm_storeh_pd(x_b, ox);
+    _mm_storel_pd(x_a + 1, oy);
+    _mm_storeh_pd(x_b + 1, oy);
+    _mm_storel_pd(x_a + 2, oz);
+    _mm_storeh_pd(x_b + 2, oz);
+    /* w_i = ((R[3i] x + R[3i + 1] y) + R[3i + 2] z) + pos[i] */
+    wx = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(dem__pair(rot_a, rot_b, 0), ox),
+                                          _mm_mul_pd(dem__pair(rot_a, rot_b, 1), oy)),
+                               _mm_mul_pd(dem__pair(rot_a, rot_b, 2), oz)), dem__pair(pos_a, pos_b, 0));
+    wy = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(dem__pair(rot_a, rot_b, 3), ox),
+                                          _mm_mul_pd(dem__pair(rot_a, rot_b, 4), oy)),
+                               _mm_mul_pd(dem__pair(rot_a, rot_b, 5), oz)), dem__pair(pos_a, pos_b, 1));
+    wz = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(dem__pair(rot_a, rot_b, 6), ox),
+                                          _mm_mul_pd(dem__pair(rot_a, rot_b, 7), oy)),
+                               _mm_mul_pd(dem__pair(rot_a, rot_b, 8), oz)), dem__pair(pos_a, pos_b, 2));
+    _mm_storel_pd(pa, wx);
+    _mm_storeh_pd(pb, wx);
+    _mm_storel_pd(pa + 1, wy);
+    _mm_storeh_pd(pb + 1, wy);
+    _mm_storel_pd(pa + 2, wz);
+    _mm_storeh_pd(pb + 2, wz);
+    {
+        /* d = pa - pb (lane 0 minus lane 1), f = (c0 d0 + c1 d1) + c2 d2 */
+        const __m128d d0 = _mm_sub_sd(wx, _mm_unpackhi_pd(wx, wx));
+        const __m128d d1 = _mm_sub_sd(wy, _mm_unpackhi_pd(wy, wy));
+        const __m128d d2 = _mm_sub_sd(wz, _mm_unpackhi_pd(wz, wz));
+        _mm_store_sd(d, d0);
+        _mm_store_sd(d + 1, d1);
+        _mm_store_sd(d + 2, d2);
+        *f = _mm_cvtsd_f64(_mm_add_sd(_mm_add_sd(_mm_mul_sd(c0, d0), _mm_mul_sd(c1, d1)), _mm_mul_sd(c2, d2)));
     }
     return 1;
 }
@@ -439,6 +532,34 @@ static inline int dem_pse_support2(const double *sh_a, double k1_a, double k2_a,
     return 1;
 }
 
-#endif /* DEM__HAVE_SSE2 */
+static inline int dem_pse_mink2(const double *c, const double *rot_a, const double *pos_a, const double *sh_a,
+                                double k1_a, double k2_a, double *n_a, double *x_a, double *gthu_a, int *ok_a,
+                                int *abgc_a, const double *rot_b, const double *pos_b, const double *sh_b,
+                                double k1_b, double k2_b, double *n_b, double *x_b, double *gthu_b, int *ok_b,
+                                int *abgc_b, double *pa, double *pb, double *d, double *f) {
+    double nc[3];
+    int i;
+    nc[0] = -c[0];
+    nc[1] = -c[1];
+    nc[2] = -c[2];
+    for (i = 0; i < 3; i++) {
+        n_a[i] = rot_a[i] * c[0] + rot_a[3 + i] * c[1] + rot_a[6 + i] * c[2];
+        n_b[i] = rot_b[i] * nc[0] + rot_b[3 + i] * nc[1] + rot_b[6 + i] * nc[2];
+    }
+    if (!dem_pse_support2(sh_a, k1_a, k2_a, n_a, x_a, gthu_a, ok_a, abgc_a, sh_b, k1_b, k2_b, n_b, x_b, gthu_b,
+                          ok_b, abgc_b))
+        return 0;
+    for (i = 0; i < 3; i++) {
+        pa[i] = rot_a[3 * i] * x_a[0] + rot_a[3 * i + 1] * x_a[1] + rot_a[3 * i + 2] * x_a[2];
+        pa[i] += pos_a[i];
+        pb[i] = rot_b[3 * i] * x_b[0] + rot_b[3 * i + 1] * x_b[1] + rot_b[3 * i + 2] * x_b[2];
+        pb[i] += pos_b[i];
+        d[i] = pa[i] - pb[i];
+    }
+    *f = c[0] * d[0] + c[1] * d[1] + c[2] * d[2];
+    return 1;
+}
+
+#endif /* DEM__HAVE_SSE2 && !DEM_PSE_SUPPORT2_SCALAR */
 
 #endif /* DEM_PSE_SUPPORT2_H */

@@ -92,3 +92,33 @@ def test_two_lane_log2_exp2_are_bit_identical_to_the_scalar_functions():
     with np.errstate(all="ignore"):
         _assert_same_bits(lg, _fastmath.log2(x))
         _assert_same_bits(ex, _fastmath.exp2(x))
+
+
+def test_two_lane_minkowski_support_is_bit_identical_to_body_support():
+    """_mink's pair path (local directions, supports, world points, d and f in the two lanes) against two
+    _body_support calls: every output and SupInfo field the same bits; pairs with a non-regular local direction
+    (axis-aligned bodies and directions, subnormal components) are refused and go the scalar way."""
+    rng = np.random.default_rng(5)
+    m = 30000
+    s = _shapes(rng, 2 * m)
+    s[:, 6:] = np.where(s[:, 6:] == 1.0, 0.7, s[:, 6:])        # PSE only (eps = 1, 1 is an ellipsoid)
+    pos = rng.uniform(-5, 5, (2 * m, 3))
+    q = rng.normal(size=(2 * m, 4))
+    q[::4] = [1.0, 0.0, 0.0, 0.0]                                # unrotated bodies: zero local components
+    q[1::9] = [0.5, 0.5, 0.5, 0.5]
+    d = rng.normal(size=(m, 3))
+    d[::3, 0] = 0.0
+    d[1::7, :2] = 0.0
+    d[2::11, 1] = 1e-310
+    d[3::13, 2] = -1e-200
+    d[np.abs(d).max(axis=1) < 1e-100] = [0.0, 0.0, -1.0]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    pair = _contact_testing.mink_pair_support(s, pos, q, d, True)
+    single = _contact_testing.mink_pair_support(s, pos, q, d, False)
+    applied = pair[0].astype(bool)
+    assert 0.5 < applied.mean() < 1.0 and not single[0].any()
+    for a, b in zip(pair[1:], single[1:]):
+        if a.dtype == np.float64:
+            _assert_same_bits(a, b)
+        else:
+            np.testing.assert_array_equal(a, b)
