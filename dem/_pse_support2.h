@@ -39,12 +39,19 @@
 #define DEM__INLINE static inline
 #endif
 
+/* the table layouts the paired loads rely on (dem/_fastmath_tables.h): log2 entries of 32 bytes starting with invc,
+   logc_hi, logc_lo; exp2 entries of 16 bytes (tail, sbits) */
+typedef char dem__log2_entry_layout[(sizeof(dem_log2_entry) == 32 && offsetof(dem_log2_entry, logc_hi) == 8
+                                     && offsetof(dem_log2_entry, logc_lo) == 16) ? 1 : -1];
+typedef char dem__exp2_entry_layout[(sizeof(dem_exp2_entry) == 16 && offsetof(dem_exp2_entry, sbits) == 8) ? 1 : -1];
+
 /* DEM_PSE_SUPPORT2_SCALAR forces the scalar code (to test it on SSE2 targets) */
 #if defined(DEM__HAVE_SSE2) && !defined(DEM_PSE_SUPPORT2_SCALAR)
 
-/* The broadcast constants of the 2-lane kernels (doubles, then bit patterns), 16-byte aligned pairs. Read through a base pointer GCC cannot see
-   through (an empty asm): for a visible constant it rebuilds every broadcast from the scalar (movsd + unpcklpd, two
-   instructions per use); opaque, each use is one aligned load or a memory operand of the arithmetic. */
+/* The broadcast constants of the 2-lane kernels (doubles, then bit patterns), 16-byte aligned pairs, read through a
+   base pointer GCC cannot see through (an empty asm): for a visible constant it rebuilds every broadcast from the
+   scalar (movsd + unpcklpd, two instructions per use); opaque, each use is one aligned load or a memory operand of
+   the arithmetic. */
 #if defined(__GNUC__) || defined(__clang__)
 #define DEM__ALIGN16 __attribute__((aligned(16)))
 #elif defined(_MSC_VER)
@@ -96,6 +103,10 @@ typedef struct {
     DEM__ALIGN16 uint64_t i[DEM__KI_COUNT][2];
 } dem__x2c_t;
 
+/* byte-offset masks: log2 entry (bin) times 32, exp2 entry (k mod N) times 16 */
+#define DEM__X2_OFFMASK ((((uint64_t)1 << DEM_LOG2_TABLE_BITS) - 1) << 5)
+#define DEM__X2_IDXMASK ((((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1) << 4)
+
 /* designated initializers: an entry cannot land under the wrong name */
 static const dem__x2c_t dem__x2c = {
     .d = {
@@ -126,13 +137,13 @@ static const dem__x2c_t dem__x2c = {
     },
     .i = {
         [DEM__KI_LOG2_OFF] = {DEM_LOG2_OFF, DEM_LOG2_OFF},
-        [DEM__KI_OFFMASK] = {(((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32), (((uint64_t)1 << (DEM_LOG2_TABLE_BITS + 5)) - 32)},
+        [DEM__KI_OFFMASK] = {DEM__X2_OFFMASK, DEM__X2_OFFMASK},
         [DEM__KI_KXOR] = {UINT64_C(0x4330000000000800), UINT64_C(0x4330000000000800)},
         [DEM__KI_TOP12] = {(UINT64_C(0xfff) << 52), (UINT64_C(0xfff) << 52)},
         [DEM__KI_ONEBIN] = {((uint64_t)DEM_LOG2_ONE_BIN * 32), ((uint64_t)DEM_LOG2_ONE_BIN * 32)},
         [DEM__KI_HI26] = {DEM__HI26_MASK, DEM__HI26_MASK},
         [DEM__KI_HI21] = {DEM__HI21_MASK, DEM__HI21_MASK},
-        [DEM__KI_IDXMASK] = {(((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1), (((uint64_t)1 << DEM_EXP2_TABLE_BITS) - 1)},
+        [DEM__KI_IDXMASK] = {DEM__X2_IDXMASK, DEM__X2_IDXMASK},
     },
 };
 
@@ -242,10 +253,11 @@ DEM__INLINE __m128d dem__exp2_x2(const dem__x2c_t *K, __m128d x) {
         const __m128d shift = DEM__K(SHIFT);
         __m128d kd = _mm_add_pd(x, shift);
         const __m128i ki = _mm_castpd_si128(kd);
-        /* table indices k mod N (pextrw reads the low 16 bits of each lane), 16-byte entries (tail, sbits) */
-        const __m128i idx = _mm_and_si128(ki, DEM__KI(IDXMASK));
-        const dem_exp2_entry *e0 = dem_exp2_table + _mm_extract_epi16(idx, 0);
-        const dem_exp2_entry *e1 = dem_exp2_table + _mm_extract_epi16(idx, 4);
+        /* byte offsets 16 (k mod N) of the 16-byte entries (tail, sbits), formed in the vector unit (one shift for
+           both lanes; pextrw reads the low 16 bits of each lane) */
+        const __m128i off = _mm_and_si128(_mm_slli_epi64(ki, 4), DEM__KI(IDXMASK));
+        const dem_exp2_entry *e0 = (const dem_exp2_entry *)((const char *)dem_exp2_table + _mm_extract_epi16(off, 0));
+        const dem_exp2_entry *e1 = (const dem_exp2_entry *)((const char *)dem_exp2_table + _mm_extract_epi16(off, 4));
         const __m128i p0 = _mm_loadu_si128((const __m128i *)e0);
         const __m128i p1 = _mm_loadu_si128((const __m128i *)e1);
         const __m128d tail = _mm_castsi128_pd(_mm_unpacklo_epi64(p0, p1));
@@ -308,7 +320,8 @@ DEM__INLINE int dem__pse_support2_v(const dem__x2c_t *K, __m128d nx, __m128d ny,
     const __m128d bad = _mm_or_pd(
         _mm_or_pd(_mm_and_pd(nzx, _mm_cmplt_pd(_mm_andnot_pd(absm, nx), tiny)),
                   _mm_and_pd(nzy, _mm_cmplt_pd(_mm_andnot_pd(absm, ny), tiny))),
-        _mm_or_pd(_mm_and_pd(nzz, _mm_cmplt_pd(_mm_andnot_pd(absm, nz), tiny)), _mm_cmpeq_pd(_mm_or_pd(nzx, nzy), zero)));
+        _mm_or_pd(_mm_and_pd(nzz, _mm_cmplt_pd(_mm_andnot_pd(absm, nz), tiny)),
+                  _mm_cmpeq_pd(_mm_or_pd(nzx, nzy), zero)));
     if (_mm_movemask_pd(bad) != 0)
         return 0;
     /* n_i >= 0 (false for NaN, like the scalar test) */
