@@ -405,7 +405,9 @@ def markdown(r):
              "`-O0`). `dem`: this repository, 1 thread.", "",
              f"Specimen: {r['n_grains']} grains of the paper's section 6.1 shapes (`dem.demo.paper_shapes`, seed "
              f"{r['seed']}), settled under gravity in `dem` ({r['pack']['pack_steps']} steps; largest grain speed "
-             f"at the end {r['pack']['max_speed_end']:.2g} m/s), exported with "
+             f"at the end {r['pack']['max_speed_end']:.2g} m/s"
+             f"{'' if r['pack']['max_speed_end'] < 0.01 else ': NOT at rest, the --pack-steps cap ended the settling'}"
+             f"), exported with "
              f"`{r['export_command']}`. Law from the export's SETTINGS: kn {r['settings']['kn']:g} N/m, "
              f"ks {r['settings']['ks']:g} N/m, friction {r['settings']['friction']:g}, local damping "
              f"{r['settings']['damping']:g}, no dashpot, density {r['settings']['density']:g} kg/m^3, "
@@ -493,8 +495,10 @@ def main(argv=None):
     ap.add_argument("-n", "--n-grains", type=int, default=500)
     ap.add_argument("--steps", type=int, default=3000, help="timed steps per phase")
     ap.add_argument("--warmup", type=int, default=100)
-    ap.add_argument("--pack-steps", type=int, default=40000, help="most steps of the dem settling")
-    ap.add_argument("--layers", type=int, default=25, help="drop layers of the settling grid")
+    ap.add_argument("--pack-steps", type=int, default=80000,
+                    help="most steps of the dem settling (it stops earlier at rest: largest speed below 0.01 m/s)")
+    ap.add_argument("--layers", type=int, default=20,
+                    help="drop layers of the settling grid (20: 500 grains settle in about 52000 steps)")
     ap.add_argument("--shear-strain", type=float, default=0.05, help="lateral strain over warmup + steps")
     ap.add_argument("--check-steps", type=int, default=200, help="steps of the exported script in the load check")
     ap.add_argument("--seed", type=int, default=0)
