@@ -9,6 +9,7 @@ from cython.parallel cimport prange
 from libc.math cimport exp, log, fabs, sqrt, INFINITY, fmax, log1p
 import numpy as np
 cimport numpy as cnp
+from dem._vec cimport q_rotate, q_rotate_inv
 
 cnp.import_array()
 
@@ -30,22 +31,12 @@ cdef inline double _log0(double x) noexcept nogil:
 
 
 cdef void quat_rotate(const double* q, const double* v, double* out) noexcept nogil:
-    # v' = v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z); q assumed unit
-    cdef double tx = 2.0 * (q[2] * v[2] - q[3] * v[1])
-    cdef double ty = 2.0 * (q[3] * v[0] - q[1] * v[2])
-    cdef double tz = 2.0 * (q[1] * v[1] - q[2] * v[0])
-    out[0] = v[0] + q[0] * tx + (q[2] * tz - q[3] * ty)
-    out[1] = v[1] + q[0] * ty + (q[3] * tx - q[1] * tz)
-    out[2] = v[2] + q[0] * tz + (q[1] * ty - q[2] * tx)
+    # q v q* for a unit q (the inline kernel of dem/_vec.pxd, exported for the other extensions)
+    q_rotate(q, v, out)
 
 
 cdef void quat_rotate_inv(const double* q, const double* v, double* out) noexcept nogil:
-    cdef double qc[4]
-    qc[0] = q[0]
-    qc[1] = -q[1]
-    qc[2] = -q[2]
-    qc[3] = -q[3]
-    quat_rotate(qc, v, out)
+    q_rotate_inv(q, v, out)
 
 
 cdef inline double _log_lp_norm(double la, double lb, double q) noexcept nogil:

@@ -390,6 +390,16 @@ DEM__INLINE int dem__pse_support2_v(const dem__x2c_t *K, __m128d nx, __m128d ny,
     return 1;
 }
 
+/* lane 0 of the three component vectors to a[0..2], lane 1 to b[0..2] */
+DEM__INLINE void dem__store_lanes3(double *a, double *b, __m128d x, __m128d y, __m128d z) {
+    _mm_storel_pd(a, x);
+    _mm_storeh_pd(b, x);
+    _mm_storel_pd(a + 1, y);
+    _mm_storeh_pd(b + 1, y);
+    _mm_storel_pd(a + 2, z);
+    _mm_storeh_pd(b + 2, z);
+}
+
 DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, const double *n_a, double *out_a,
                                  double *gthu_a, int *ok_a, int *abgc_a, const double *sh_b, double k1_b,
                                  double k2_b, const double *n_b, double *out_b, double *gthu_b, int *ok_b,
@@ -399,12 +409,7 @@ DEM__INLINE int dem_pse_support2(const double *sh_a, double k1_a, double k2_a, c
                              dem__pair(n_a, n_b, 2), sh_a, k1_a, k2_a, gthu_a, ok_a, abgc_a, sh_b, k1_b, k2_b,
                              gthu_b, ok_b, abgc_b, &ox, &oy, &oz))
         return 0;
-    _mm_storel_pd(out_a, ox);
-    _mm_storeh_pd(out_b, ox);
-    _mm_storel_pd(out_a + 1, oy);
-    _mm_storeh_pd(out_b + 1, oy);
-    _mm_storel_pd(out_a + 2, oz);
-    _mm_storeh_pd(out_b + 2, oz);
+    dem__store_lanes3(out_a, out_b, ox, oy, oz);
     return 1;
 }
 
@@ -434,21 +439,11 @@ DEM__INLINE int dem_pse_mink2(const double *c, const double *rot_a, const double
                     _mm_mul_pd(dem__pair(rot_a, rot_b, 7), v2));
     nz = _mm_add_pd(_mm_add_pd(_mm_mul_pd(dem__pair(rot_a, rot_b, 2), v0), _mm_mul_pd(dem__pair(rot_a, rot_b, 5), v1)),
                     _mm_mul_pd(dem__pair(rot_a, rot_b, 8), v2));
-    _mm_storel_pd(n_a, nx);
-    _mm_storeh_pd(n_b, nx);
-    _mm_storel_pd(n_a + 1, ny);
-    _mm_storeh_pd(n_b + 1, ny);
-    _mm_storel_pd(n_a + 2, nz);
-    _mm_storeh_pd(n_b + 2, nz);
+    dem__store_lanes3(n_a, n_b, nx, ny, nz);
     if (!dem__pse_support2_v(K, nx, ny, nz, sh_a, k1_a, k2_a, gthu_a, ok_a, abgc_a, sh_b, k1_b, k2_b, gthu_b, ok_b,
                              abgc_b, &ox, &oy, &oz))
         return 0;
-    _mm_storel_pd(x_a, ox);
-    _mm_storeh_pd(x_b, ox);
-    _mm_storel_pd(x_a + 1, oy);
-    _mm_storeh_pd(x_b + 1, oy);
-    _mm_storel_pd(x_a + 2, oz);
-    _mm_storeh_pd(x_b + 2, oz);
+    dem__store_lanes3(x_a, x_b, ox, oy, oz);
     /* w_i = ((R[3i] x + R[3i + 1] y) + R[3i + 2] z) + pos[i] */
     wx = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(dem__pair(rot_a, rot_b, 0), ox),
                                           _mm_mul_pd(dem__pair(rot_a, rot_b, 1), oy)),
@@ -459,12 +454,7 @@ DEM__INLINE int dem_pse_mink2(const double *c, const double *rot_a, const double
     wz = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(dem__pair(rot_a, rot_b, 6), ox),
                                           _mm_mul_pd(dem__pair(rot_a, rot_b, 7), oy)),
                                _mm_mul_pd(dem__pair(rot_a, rot_b, 8), oz)), dem__pair(pos_a, pos_b, 2));
-    _mm_storel_pd(pa, wx);
-    _mm_storeh_pd(pb, wx);
-    _mm_storel_pd(pa + 1, wy);
-    _mm_storeh_pd(pb + 1, wy);
-    _mm_storel_pd(pa + 2, wz);
-    _mm_storeh_pd(pb + 2, wz);
+    dem__store_lanes3(pa, pb, wx, wy, wz);
     {
         /* d = pa - pb (lane 0 minus lane 1), f = (c0 d0 + c1 d1) + c2 d2 */
         const __m128d d0 = _mm_sub_sd(wx, _mm_unpackhi_pd(wx, wx));

@@ -82,8 +82,8 @@ cdef inline void mt_vec(const double* R, const double* v, double* out) noexcept 
 
 
 cdef inline void q_rotate(const double* q, const double* v, double* out) noexcept nogil:
-    """out = q v q* for a unit (w, x, y, z) quaternion: v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z); the same
-    operations as dem._geometry.quat_rotate (same bits), inlined for the per-particle integration."""
+    """out = q v q* for a unit (w, x, y, z) quaternion: v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z). Inline for
+    the per-particle integration; dem._geometry.quat_rotate exports it to the other extensions."""
     cdef double tx = 2.0 * (q[2] * v[2] - q[3] * v[1])
     cdef double ty = 2.0 * (q[3] * v[0] - q[1] * v[2])
     cdef double tz = 2.0 * (q[1] * v[1] - q[2] * v[0])
@@ -93,7 +93,7 @@ cdef inline void q_rotate(const double* q, const double* v, double* out) noexcep
 
 
 cdef inline void q_rotate_inv(const double* q, const double* v, double* out) noexcept nogil:
-    """out = q* v q (the inverse rotation of q_rotate; same bits as dem._geometry.quat_rotate_inv)."""
+    """out = q* v q (the inverse rotation of q_rotate; exported as dem._geometry.quat_rotate_inv)."""
     cdef double qc[4]
     qc[0] = q[0]
     qc[1] = -q[1]
