@@ -43,7 +43,7 @@ from dem._clock cimport now as _now
 import numpy as np
 cimport numpy as cnp
 
-from dem._geometry cimport quat_matrix, quat_rotate, quat_rotate_inv, support_local
+from dem._geometry cimport quat_matrix, quat_rotate_inv, support_local
 from dem._contact cimport (ContactTol, ContactResult, Body, WarmInfo, default_tolerances, init_body, pose_body,
                            contact_bodies_warm, body_h, contact_sphere_sphere, contact_pse_plane,
                            contact_pse_triangle)

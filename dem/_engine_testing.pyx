@@ -14,7 +14,7 @@ from libc.string cimport memcpy, memset
 import numpy as np
 cimport numpy as cnp
 
-from dem._geometry cimport quat_matrix, quat_rotate, quat_rotate_inv, support_local
+from dem._geometry cimport quat_matrix, quat_rotate_inv, support_local
 from dem._contact cimport ContactTol, Body
 from dem._vec cimport v_dot, v_cross, q_mul, q_rotate, q_rotate_inv
 from dem._law cimport ContactKin, NormalOut, LawOut
